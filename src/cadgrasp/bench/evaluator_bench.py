@@ -1,0 +1,67 @@
+"""Evaluator throughput: grasp trials per hour for a hand among N objects.
+
+The scene is a ring of N copies of the bundled box (radius 0.25 m); each trial runs the
+bundled hand-designed grasp translated onto one of the boxes, so every trial simulates the
+full pre-grasp -> lift sequence (hand plus N objects). Wall time includes waypoint
+computation and the pre-grasp collision check.
+"""
+
+import time
+
+import numpy as np
+
+from cadgrasp.bench.device import device_info
+from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
+from cadgrasp.formats import load_grasps, load_scene
+from cadgrasp.sim_eval import EvalConfig, Evaluator
+from cadgrasp.structures import GraspSet, Scene, SceneObject
+
+
+def ring_scene(n_objects: int, radius: float = 0.25) -> tuple[Scene, np.ndarray]:
+    base = load_scene(BOX_SCENE).objects[0]
+    objs, offsets = [], []
+    for k in range(n_objects):
+        a = 2 * np.pi * k / n_objects
+        p = np.array([radius * np.cos(a), radius * np.sin(a), base.position[2]])
+        objs.append(SceneObject(f"box{k}", base.asset, p, base.quat_wxyz.copy()))
+        offsets.append(p - base.position)
+    return Scene(objs, name=f"ring{n_objects}"), np.array(offsets)
+
+
+def bench_evaluator(
+    hand: str = "leap", n_objects: int = 10, trials: int = 40, workers: int | None = None, mode: str = "protocol"
+) -> dict:
+    scene, offsets = ring_scene(n_objects)
+    g = load_grasps(BOX_GRASPS[hand])
+    k = np.arange(trials) % n_objects
+    T = np.repeat(g.T_table_wrist[:1], trials, 0)
+    T[:, :3, 3] += offsets[k]
+    grasps = GraspSet(g.hand, g.joint_names, T, np.repeat(g.q[:1], trials, 0), None, [f"box{i}" for i in k])
+    cfg = EvalConfig(mode=mode, n_workers=workers)
+    t0 = time.perf_counter()
+    ev = Evaluator(scene, hand, cfg)
+    build_s = time.perf_counter() - t0
+    ev.evaluate(grasps.subset([0]))  # warm-up (thread-local data, torch)
+    t0 = time.perf_counter()
+    res = ev.evaluate(grasps)
+    wall = time.perf_counter() - t0
+    simulated = sum(r.reason != "pregrasp_collision" for r in res.records)
+    return {
+        "benchmark": "evaluator",
+        "config": {
+            "hand": hand,
+            "n_objects": n_objects,
+            "trials": trials,
+            "mode": mode,
+            "workers": cfg.n_workers or device_info()["cpu_count"],
+            "timestep_s": cfg.timestep,
+            "control_steps": cfg.steps_cover + cfg.steps_close + cfg.steps_squeeze + cfg.steps_lift,
+        },
+        "device": device_info(),
+        "build_s": build_s,
+        "wall_s": wall,
+        "s_per_trial": wall / trials,
+        "trials_per_hour": 3600 * trials / wall,
+        "fully_simulated_fraction": simulated / trials,
+        "success_rate": res.success_rate,
+    }

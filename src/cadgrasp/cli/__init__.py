@@ -1,0 +1,1 @@
+"""The ``cadgrasp`` command line: thin adapters from arguments to library calls."""

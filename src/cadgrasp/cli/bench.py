@@ -1,0 +1,38 @@
+"""``cadgrasp bench eval``: measured throughput; prints configuration and device."""
+
+import argparse
+
+from cadgrasp.cli._common import add_json_flag, print_json
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="benchmarks (print configuration and device)", description=__doc__)
+    s = p.add_subparsers(dest="bench_command", required=True)
+    ep = s.add_parser("eval", help="evaluator throughput in grasp trials per hour")
+    ep.add_argument("--hand", default="leap", choices=["leap", "allegro"])
+    ep.add_argument("--objects", type=int, default=10)
+    ep.add_argument("--trials", type=int, default=40)
+    ep.add_argument("--workers", type=int, default=None)
+    ep.add_argument("--mode", choices=["protocol", "strict"], default="protocol")
+    add_json_flag(ep)
+    ep.set_defaults(func=run_eval)
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    from cadgrasp.bench.evaluator_bench import bench_evaluator
+
+    r = bench_evaluator(args.hand, args.objects, args.trials, args.workers, args.mode)
+    if args.json:
+        print_json(r)
+        return 0
+    c, d = r["config"], r["device"]
+    print(
+        f"evaluator benchmark: hand {c['hand']}, {c['n_objects']} objects, {c['trials']} trials, mode {c['mode']}, "
+        f"{c['workers']} worker threads, dt {c['timestep_s'] * 1000:.2f} ms, {c['control_steps']} control steps"
+    )
+    print(f"device: {d['cpu']} ({d['cpu_count']} cores), mujoco {d['mujoco']}, torch {d['torch']}")
+    print(
+        f"  {r['s_per_trial'] * 1000:.1f} ms per trial -> {r['trials_per_hour']:.0f} trials/hour "
+        f"(fully simulated {r['fully_simulated_fraction']:.0%}, success {r['success_rate']:.0%})"
+    )
+    return 0

@@ -1,0 +1,47 @@
+"""``cadgrasp eval``: run grasps through the MuJoCo lift protocol and print verdicts."""
+
+import argparse
+
+from cadgrasp.cli._common import add_json_flag, print_json
+from cadgrasp.formats import load_grasps, load_scene
+from cadgrasp.sim_eval import EvalConfig, EvalResult, evaluate_grasps
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="evaluate grasps in a scene (lift protocol, MuJoCo)", description=__doc__)
+    p.add_argument("--scene", required=True, help="scene.json")
+    p.add_argument("--grasps", required=True, help="grasps .json or .npz")
+    p.add_argument(
+        "--mode",
+        choices=["protocol", "strict"],
+        default="protocol",
+        help="protocol: as published (lenient); strict: target lifted, objects collide, gravity on",
+    )
+    p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def format_result(res: EvalResult) -> str:
+    lines = [f"scene {res.scene!r}, hand {res.hand!r}, mode {res.mode}"]
+    for r in res.records:
+        verdict = "SUCCESS" if r.success else f"FAIL ({r.reason})"
+        lifts = ", ".join(f"{k} {v * 100:+.1f} cm" for k, v in r.lift_height_m.items()) or "-"
+        lines.append(
+            f"  grasp {r.index:3d}: {verdict:28s} target {r.target}; lift {lifts}; "
+            f"pre-grasp clearance {r.pregrasp_clearance_m * 1000:.1f} mm; contacts {r.contacts_after_lift}"
+        )
+    n_ok = sum(r.success for r in res.records)
+    lines.append(f"success rate: {res.success_rate:.3f} ({n_ok}/{res.n}, {res.mode} mode)")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    scene = load_scene(args.scene)
+    grasps = load_grasps(args.grasps)
+    res = evaluate_grasps(scene, grasps, EvalConfig(mode=args.mode, n_workers=args.workers))
+    if args.json:
+        print_json(res.to_dict())
+    else:
+        print(format_result(res))
+    return 0

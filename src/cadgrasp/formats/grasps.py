@@ -1,0 +1,177 @@
+"""Grasp files: ``grasps.json`` (readable) and ``.npz`` (bulk), format ``cadgrasp.grasps`` v1.
+
+Per grasp: ``T_table_wrist`` (4x4 pose of the hand's root body in the table frame, metres),
+joints by name (radians), optional score and target object. See ``docs/formats.md``.
+"""
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from cadgrasp.errors import CadGraspError, FormatError
+from cadgrasp.formats._io import (
+    atomic_write_bytes,
+    atomic_write_json,
+    check_format,
+    finite_array,
+    finite_float,
+    read_json,
+    require,
+)
+from cadgrasp.geometry.rotations import check_rotation
+from cadgrasp.kinematics.spec import get_hand
+from cadgrasp.structures import GraspSet
+
+FORMAT = "cadgrasp.grasps"
+VERSION = 1
+MAX_TRANSLATION_M = 5.0
+
+
+def validate_grasp_set(g: GraspSet, where: str = "grasps") -> GraspSet:
+    """Check shapes, finiteness, rotations, units; reorder joints to the hand's order."""
+    try:
+        spec = get_hand(g.hand)
+    except CadGraspError as exc:
+        raise FormatError(f"{where}: {exc}") from None
+    n = len(g)
+    T = finite_array(g.T_table_wrist, (n, 4, 4), f"{where}.T_table_wrist")
+    q = finite_array(g.q, (n, len(g.joint_names)), f"{where}.q")
+    if tuple(g.joint_names) != spec.joint_names:
+        q = (
+            np.stack([spec.q_from_dict(dict(zip(g.joint_names, row)), f"{where}.joints") for row in q])
+            if n
+            else (np.zeros((0, spec.num_joints)))
+        )
+    for i in range(n):
+        w = f"{where}[{i}].T_table_wrist"
+        if not np.allclose(T[i, 3], [0, 0, 0, 1]):
+            raise FormatError(f"{w}: last row must be [0, 0, 0, 1], got {T[i, 3].tolist()}")
+        check_rotation(T[i, :3, :3], w)
+        if np.any(np.abs(T[i, :3, 3]) > MAX_TRANSLATION_M):
+            raise FormatError(f"{w}: translation {T[i, :3, 3].tolist()} looks like millimetres; use metres")
+        big = np.abs(q[i]) > 2 * np.pi
+        if big.any():
+            j = spec.joint_names[int(np.argmax(big))]
+            raise FormatError(f"{where}[{i}].joints.{j} = {q[i][big][0]} looks like degrees; angles are radians")
+    score = None if g.score is None else finite_array(g.score, (n,), f"{where}.score")
+    target = None if g.target is None else list(g.target)
+    if target is not None and len(target) != n:
+        raise FormatError(f"{where}.target: expected {n} entries, got {len(target)}")
+    return GraspSet(spec.name, spec.joint_names, T, q, score, target)
+
+
+def _from_json(obj: dict, where: str) -> GraspSet:
+    check_format(obj, FORMAT, (VERSION,), where)
+    hand = require(obj, "hand", where)
+    try:
+        spec = get_hand(hand)
+    except CadGraspError as exc:
+        raise FormatError(f"{where}.hand: {exc}") from None
+    items = require(obj, "grasps", where)
+    if not isinstance(items, list):
+        raise FormatError(f"{where}.grasps: expected a list")
+    Ts, qs, scores, targets = [], [], [], []
+    for i, it in enumerate(items):
+        w = f"{where}.grasps[{i}]"
+        Ts.append(finite_array(require(it, "T_table_wrist", w), (4, 4), f"{w}.T_table_wrist"))
+        joints = require(it, "joints", w)
+        if not isinstance(joints, dict):
+            raise FormatError(f"{w}.joints: expected an object mapping joint name -> angle [rad]")
+        try:
+            qs.append(
+                spec.q_from_dict({k: finite_float(v, f"{w}.joints.{k}") for k, v in joints.items()}, f"{w}.joints")
+            )
+        except FormatError:
+            raise
+        except CadGraspError as exc:
+            raise FormatError(f"{w}.joints: {exc}") from None
+        scores.append(it.get("score"))
+        targets.append(it.get("target"))
+    n = len(items)
+    has_score = any(s is not None for s in scores)
+    if has_score and any(s is None for s in scores):
+        raise FormatError(f"{where}: either every grasp has a 'score' or none does")
+    g = GraspSet(
+        spec.name,
+        spec.joint_names,
+        np.array(Ts).reshape(n, 4, 4),
+        np.array(qs).reshape(n, spec.num_joints),
+        np.array(scores, dtype=float) if has_score else None,
+        targets if any(t is not None for t in targets) else None,
+    )
+    return validate_grasp_set(g, where)
+
+
+def _to_json(g: GraspSet) -> dict:
+    spec = get_hand(g.hand)
+    items = []
+    for i in range(len(g)):
+        it: dict = {"T_table_wrist": np.round(g.T_table_wrist[i], 9).tolist(), "joints": spec.q_to_dict(g.q[i])}
+        if g.score is not None:
+            it["score"] = float(g.score[i])
+        if g.target is not None and g.target[i] is not None:
+            it["target"] = g.target[i]
+        items.append(it)
+    return {"format": FORMAT, "version": VERSION, "hand": g.hand, "units": "m, rad", "grasps": items}
+
+
+def load_grasps(path: str | Path) -> GraspSet:
+    """Load ``.json`` or ``.npz`` grasps, validated, joints in the hand's order."""
+    path = Path(path)
+    where = str(path)
+    if path.suffix == ".npz":
+        if not path.is_file():
+            raise FormatError(f"grasps file {path} does not exist")
+        try:
+            z = np.load(path, allow_pickle=False)
+            fields = {k: z[k] for k in z.files}
+        except Exception as exc:
+            raise FormatError(f"{where}: cannot read as .npz ({exc}); is it corrupt or truncated?") from exc
+        check_format(
+            {"format": str(fields.get("format", "")), "version": int(fields.get("version", -1))},
+            FORMAT,
+            (VERSION,),
+            where,
+        )
+        for k in ("hand", "joint_names", "T_table_wrist", "q"):
+            require(fields, k, where)
+        target = None
+        if "target" in fields:
+            target = [t if t else None for t in fields["target"].tolist()]
+        g = GraspSet(
+            str(fields["hand"]),
+            tuple(str(s) for s in fields["joint_names"].tolist()),
+            fields["T_table_wrist"],
+            fields["q"],
+            fields.get("score"),
+            target,
+        )
+        return validate_grasp_set(g, where)
+    return _from_json(read_json(path, "grasps"), where)
+
+
+def save_grasps(g: GraspSet, path: str | Path) -> None:
+    """Write atomically; the suffix (``.json`` or ``.npz``) picks the encoding."""
+    path = Path(path)
+    g = validate_grasp_set(g)
+    if path.suffix == ".npz":
+        buf = io.BytesIO()
+        arrays = {
+            "format": np.array(FORMAT),
+            "version": np.array(VERSION),
+            "hand": np.array(g.hand),
+            "joint_names": np.array(g.joint_names),
+            "T_table_wrist": g.T_table_wrist,
+            "q": g.q,
+        }
+        if g.score is not None:
+            arrays["score"] = g.score
+        if g.target is not None:
+            arrays["target"] = np.array([t or "" for t in g.target])
+        np.savez_compressed(buf, **arrays)
+        atomic_write_bytes(path, buf.getvalue())
+    elif path.suffix == ".json":
+        atomic_write_json(path, _to_json(g))
+    else:
+        raise FormatError(f"{path}: grasp files end in .json or .npz")

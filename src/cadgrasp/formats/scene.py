@@ -1,0 +1,142 @@
+"""``scene.json``: a table and objects in the table frame (format ``cadgrasp.scene`` v1).
+
+See ``docs/formats.md``. Lengths are metres; a value that looks like millimetres is
+rejected with a hint.
+"""
+
+from pathlib import Path
+
+import numpy as np
+
+from cadgrasp.errors import FormatError
+from cadgrasp.formats._io import atomic_write_json, check_format, finite_array, finite_float, read_json, require
+from cadgrasp.structures import PRIMITIVE_KINDS, MeshAsset, PrimitiveAsset, Scene, SceneObject
+
+FORMAT = "cadgrasp.scene"
+VERSION = 1
+_SIZE_LEN = {"box": 3, "ellipsoid": 3, "cylinder": 2, "capsule": 2, "sphere": 1}
+MAX_EXTENT_M = 1.0
+"""No graspable object has a size parameter above 1 m; bigger values are almost surely millimetres."""
+
+
+def _mm_hint(where: str, value: object) -> str:
+    return f"{where}: {value} looks like millimetres; cadgrasp lengths are metres (e.g. 30 mm -> 0.03)"
+
+
+def _asset_from_dict(a: dict, where: str, base: Path | None) -> PrimitiveAsset | MeshAsset:
+    if not isinstance(a, dict):
+        raise FormatError(f"{where}: must be an object with a 'type'")
+    kind = require(a, "type", where)
+    if kind == "mesh":
+        files = require(a, "files", where)
+        if isinstance(files, str):
+            files = [files]
+        if not files or not all(isinstance(f, str) for f in files):
+            raise FormatError(f"{where}.files: expected a non-empty list of mesh file paths")
+        resolved = []
+        for f in files:
+            p = Path(f)
+            if not p.is_absolute() and base is not None:
+                p = base / p
+            if not p.is_file():
+                raise FormatError(f"{where}.files: mesh file {p} does not exist (paths are relative to the scene file)")
+            resolved.append(str(p.resolve()))
+        return MeshAsset(tuple(resolved), a.get("id"))
+    if kind not in PRIMITIVE_KINDS:
+        raise FormatError(f"{where}.type: unknown asset type {kind!r}; use one of {list(PRIMITIVE_KINDS)} or 'mesh'")
+    n = _SIZE_LEN[kind]
+    size = finite_array(require(a, "size", where), (n,), f"{where}.size ({kind} takes {n} numbers)")
+    if np.any(size <= 0):
+        raise FormatError(f"{where}.size: sizes must be positive, got {size.tolist()}")
+    if np.any(size > MAX_EXTENT_M):
+        raise FormatError(_mm_hint(f"{where}.size", size.tolist()))
+    return PrimitiveAsset(kind, tuple(float(s) for s in size))
+
+
+def _asset_to_dict(asset: PrimitiveAsset | MeshAsset, base: Path | None) -> dict:
+    if isinstance(asset, PrimitiveAsset):
+        return {"type": asset.kind, "size": list(asset.size)}
+    files = []
+    for f in asset.files:
+        p = Path(f)
+        if base is not None:
+            try:
+                p = p.relative_to(base.resolve())
+            except ValueError:
+                pass
+        files.append(str(p))
+    out: dict = {"type": "mesh", "files": files}
+    if asset.asset_id:
+        out["id"] = asset.asset_id
+    return out
+
+
+def scene_from_dict(obj: dict, base: Path | None = None, where: str = "scene") -> Scene:
+    """Validate and convert a scene dict; ``base`` resolves relative mesh paths."""
+    check_format(obj, FORMAT, (VERSION,), where)
+    table = obj.get("table", {"type": "plane", "z": 0.0})
+    if table.get("type", "plane") != "plane":
+        raise FormatError(f"{where}.table.type: only 'plane' is supported")
+    if finite_float(table.get("z", 0.0), f"{where}.table.z") != 0.0:
+        raise FormatError(f"{where}.table.z: the table top is the plane z = 0 by convention; move the objects instead")
+    table_friction = finite_float(table.get("friction", 1.0), f"{where}.table.friction", 0.0, 10.0)
+    raw = require(obj, "objects", where)
+    if not isinstance(raw, list):
+        raise FormatError(f"{where}.objects: expected a list")
+    objects, names = [], set()
+    for i, o in enumerate(raw):
+        w = f"{where}.objects[{i}]"
+        if not isinstance(o, dict):
+            raise FormatError(f"{w}: expected an object")
+        name = str(o.get("name", f"object_{i}"))
+        if name in names:
+            raise FormatError(f"{w}.name: duplicate object name {name!r}")
+        names.add(name)
+        w = f"{where}.objects[{i}] ({name!r})"
+        asset = _asset_from_dict(require(o, "asset", w), f"{w}.asset", base)
+        pose = require(o, "pose", w)
+        pos = finite_array(require(pose, "position", f"{w}.pose"), (3,), f"{w}.pose.position")
+        if np.any(np.abs(pos[:2]) > 5.0) or not -0.5 <= pos[2] <= 5.0:
+            raise FormatError(_mm_hint(f"{w}.pose.position", pos.tolist()))
+        quat = finite_array(require(pose, "quat_wxyz", f"{w}.pose"), (4,), f"{w}.pose.quat_wxyz")
+        if abs(np.linalg.norm(quat) - 1.0) > 1e-3:
+            raise FormatError(
+                f"{w}.pose.quat_wxyz: not a unit quaternion (norm {np.linalg.norm(quat):.4f}); normalize it"
+            )
+        scale = finite_float(o.get("scale", 1.0), f"{w}.scale", 1e-4, 100.0)
+        mass = finite_float(o.get("mass", 0.1), f"{w}.mass", 1e-4, 100.0)
+        friction = finite_float(o.get("friction", 1.0), f"{w}.friction", 0.0, 10.0)
+        objects.append(SceneObject(name, asset, pos, quat / np.linalg.norm(quat), scale, mass, friction))
+    return Scene(objects, table_friction, str(obj.get("name", "scene")), dict(obj.get("meta", {})))
+
+
+def scene_to_dict(scene: Scene, base: Path | None = None) -> dict:
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "name": scene.name,
+        "units": "m",
+        "table": {"type": "plane", "z": 0.0, "friction": scene.table_friction},
+        "objects": [
+            {
+                "name": o.name,
+                "asset": _asset_to_dict(o.asset, base),
+                "scale": o.scale,
+                "mass": o.mass,
+                "friction": o.friction,
+                "pose": {"position": np.asarray(o.position).tolist(), "quat_wxyz": np.asarray(o.quat_wxyz).tolist()},
+            }
+            for o in scene.objects
+        ],
+        "meta": scene.meta,
+    }
+
+
+def load_scene(path: str | Path) -> Scene:
+    path = Path(path)
+    return scene_from_dict(read_json(path, "scene"), base=path.parent.resolve(), where=str(path))
+
+
+def save_scene(scene: Scene, path: str | Path) -> None:
+    path = Path(path)
+    atomic_write_json(path, scene_to_dict(scene, base=path.parent.resolve()))

@@ -1,0 +1,69 @@
+"""Evaluator settings. Defaults mirror the DexGraspNet 2.0 lift protocol used for the paper's numbers."""
+
+from dataclasses import asdict, dataclass
+
+MODES = ("protocol", "strict")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    mode: str = "protocol"
+    """``protocol``: as published (objects do not collide with each other, object gravity off and
+    velocities zeroed until the squeeze is done, any object lifted counts). ``strict``: objects
+    collide, gravity always on, the grasp's target object must be lifted."""
+    control_hz: float = 60.0
+    """Waypoint interpolation rate [Hz] (the original's env_hz)."""
+    substeps: int = 8
+    """Physics steps per control step (timestep = 1 / (control_hz * substeps) = 2.08 ms)."""
+    steps_cover: int = 40
+    """Control steps pre-grasp -> cover (wrist to the grasp pose, fingers open)."""
+    steps_close: int = 20
+    """Cover -> grasp joints."""
+    steps_squeeze: int = 20
+    """Grasp -> squeeze."""
+    steps_lift: int = 60
+    """Squeeze -> lifted."""
+    pregrasp_open_m: float = 0.025
+    """Fingertips moved outward along their normals at the pre-grasp [m]."""
+    pregrasp_backoff_m: float = 0.10
+    """Wrist backed off along palm +z at the pre-grasp [m]."""
+    squeeze_m: float = 0.03
+    """Fingertip targets moved inward (parallel to the palm) for the squeeze [m]."""
+    lift_m: float = 0.20
+    lift_along_approach_max_deg: float = 60.0
+    """Lift back along the approach axis when it is within this angle of gravity, else straight up."""
+    success_height_m: float = 0.03
+    """An object must end this much above its start [m]."""
+    pregrasp_clearance_m: float = 0.0
+    """Minimum hand-scene distance at the pre-grasp [m] (protocol: 0, touching is allowed)."""
+    hand_friction: float = 0.6
+    """Effective sliding friction of every hand-object and hand-table contact pair. IsaacGym
+    averages hand 0.2 and object 1.0 to 0.6; MuJoCo would take the max (1.0). cadgrasp sets the
+    pair value explicitly: hand geoms get this friction and a higher geom priority, so MuJoCo uses
+    it for every pair the hand is in. Object-table pairs use the object friction (1.0)."""
+    object_mass: float | None = 0.1
+    """Every object's mass [kg]; None keeps the scene file's masses."""
+    solref_timeconst: float = 0.005
+    """Contact and weld stiffness time constant [s] (MuJoCo solref[0])."""
+    n_workers: int | None = None
+    """Threads for batch evaluation; None = all cores."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        for k in ("control_hz", "lift_m", "success_height_m", "hand_friction", "solref_timeconst"):
+            if getattr(self, k) <= 0:
+                raise ValueError(f"{k} must be positive, got {getattr(self, k)}")
+        for k in ("substeps", "steps_cover", "steps_close", "steps_squeeze", "steps_lift"):
+            if getattr(self, k) < 1:
+                raise ValueError(f"{k} must be >= 1, got {getattr(self, k)}")
+        if self.object_mass is not None and self.object_mass <= 0:
+            raise ValueError(f"object_mass must be positive or None, got {self.object_mass}")
+
+    @property
+    def timestep(self) -> float:
+        """Physics timestep [s]."""
+        return 1.0 / (self.control_hz * self.substeps)
+
+    def to_dict(self) -> dict:
+        return asdict(self)

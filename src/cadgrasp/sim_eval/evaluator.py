@@ -1,0 +1,221 @@
+"""Run grasps through the lift protocol in MuJoCo. The only place that decides success.
+
+Per grasp: the pre-grasp must be collision-free (analytic check), then the hand is driven
+pre-grasp -> cover -> grasp -> squeeze -> lift at ``control_hz``, and success means an object
+ends ``success_height_m`` above its start (protocol: any object; strict: the target).
+Trials are independent (fresh MjData state each), so results do not depend on threading.
+"""
+
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+
+import mujoco
+import numpy as np
+
+from cadgrasp.errors import CadGraspError
+from cadgrasp.geometry.rotations import matrix_to_quat
+from cadgrasp.kinematics.hand_model import HandModel
+from cadgrasp.kinematics.spec import get_hand
+from cadgrasp.sim_eval.collision import hand_scene_clearance
+from cadgrasp.sim_eval.config import EvalConfig
+from cadgrasp.sim_eval.waypoints import Waypoints, compute_waypoints
+from cadgrasp.sim_eval.world import EvalWorld, build_world
+from cadgrasp.structures import GraspSet, Scene
+
+REASONS = ("pregrasp_collision", "unstable", "not_lifted", "dropped", "wrong_object")
+_DROP_RISE_M = 0.01  # rose at least this much during the lift before falling back: "dropped"
+
+
+@dataclass
+class GraspRecord:
+    index: int
+    success: bool
+    reason: str | None
+    """None on success, else one of REASONS."""
+    mode: str
+    target: str | None
+    pregrasp_clearance_m: float
+    """Smallest hand-scene distance at the pre-grasp, capped at 0.01 m."""
+    lift_height_m: dict[str, float] = field(default_factory=dict)
+    """Final z minus initial z of every object [m]."""
+    lifted: list[str] = field(default_factory=list)
+    contacts_after_squeeze: int = 0
+    """Hand-object contacts at the end of the squeeze."""
+    contacts_after_lift: int = 0
+
+
+@dataclass
+class EvalResult:
+    mode: str
+    hand: str
+    scene: str
+    records: list[GraspRecord]
+    config: dict
+
+    @property
+    def n(self) -> int:
+        return len(self.records)
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean([r.success for r in self.records])) if self.records else 0.0
+
+    def to_dict(self) -> dict:
+        return {
+            "mode": self.mode,
+            "hand": self.hand,
+            "scene": self.scene,
+            "n": self.n,
+            "success_rate": self.success_rate,
+            "records": [asdict(r) for r in self.records],
+            "config": self.config,
+        }
+
+
+def _set_root(world: EvalWorld, d: mujoco.MjData, T: np.ndarray) -> None:
+    a = world.hand_root_qpos_adr
+    d.qpos[a : a + 3] = T[:3, 3]
+    d.qpos[a + 3 : a + 7] = matrix_to_quat(T[:3, :3])
+
+
+def _count_hand_object_contacts(world: EvalWorld, d: mujoco.MjData) -> int:
+    if d.ncon == 0:
+        return 0
+    g = d.contact.geom[: d.ncon]
+    hand = np.isin(g, world.hand_geoms)
+    obj = np.isin(g, np.concatenate(world.object_geoms)) if world.object_geoms else np.zeros_like(hand)
+    return int(np.sum((hand[:, 0] & obj[:, 1]) | (hand[:, 1] & obj[:, 0])))
+
+
+class Evaluator:
+    """Evaluates grasps of one hand in one scene. Reuse it for many grasps."""
+
+    def __init__(self, scene: Scene, hand: str, config: EvalConfig | None = None) -> None:
+        self.config = config or EvalConfig()
+        self.spec = get_hand(hand)
+        self.scene = scene
+        self.world = build_world(scene, self.spec, self.config)
+        self.hand_model = HandModel(self.spec, dtype=__import__("torch").float64)
+        self._local = threading.local()
+        d = mujoco.MjData(self.world.model)
+        mujoco.mj_kinematics(self.world.model, d)
+        self.object_z0 = np.array([d.xpos[b, 2] for b in self.world.object_body])
+
+    def _data(self) -> mujoco.MjData:
+        d = getattr(self._local, "data", None)
+        if d is None:
+            d = self._local.data = mujoco.MjData(self.world.model)
+        return d
+
+    def _target_of(self, grasps: GraspSet, i: int, wp: Waypoints) -> str | None:
+        if grasps.target is not None and grasps.target[i] is not None:
+            if grasps.target[i] not in self.world.object_names:
+                raise CadGraspError(
+                    f"grasp {i}: target {grasps.target[i]!r} is not an object of scene {self.scene.name!r}; "
+                    f"objects: {self.world.object_names}"
+                )
+            return grasps.target[i]
+        if not self.world.object_names:
+            return None
+        # No target given: the object nearest to the palm centre at the grasp pose.
+        palm = (wp.T_grasp[i] @ self.spec.T_root_palm_np)[:3, 3]
+        d = self._data()
+        mujoco.mj_resetData(self.world.model, d)
+        mujoco.mj_kinematics(self.world.model, d)
+        dist = [np.linalg.norm(d.xpos[b] - palm) for b in self.world.object_body]
+        return self.world.object_names[int(np.argmin(dist))]
+
+    def evaluate(self, grasps: GraspSet) -> EvalResult:
+        if grasps.hand != self.spec.name:
+            raise CadGraspError(f"grasps are for hand {grasps.hand!r}, evaluator is for {self.spec.name!r}")
+        wp = compute_waypoints(self.hand_model, grasps.T_table_wrist, grasps.q, self.config)
+        targets = [self._target_of(grasps, i, wp) for i in range(len(grasps))]
+        workers = self.config.n_workers or os.cpu_count() or 1
+        if workers == 1 or len(grasps) <= 1:
+            records = [self._trial(wp, i, targets[i]) for i in range(len(grasps))]
+        else:
+            with ThreadPoolExecutor(max_workers=workers) as ex:
+                records = list(ex.map(lambda i: self._trial(wp, i, targets[i]), range(len(grasps))))
+        return EvalResult(self.config.mode, self.spec.name, self.scene.name, records, self.config.to_dict())
+
+    def _reset(self, d: mujoco.MjData, T: np.ndarray, q: np.ndarray) -> None:
+        w, m = self.world, self.world.model
+        mujoco.mj_resetData(m, d)
+        _set_root(w, d, T)
+        d.qpos[w.hand_joint_qpos_adr] = q
+        d.mocap_pos[w.mocap_id] = T[:3, 3]
+        d.mocap_quat[w.mocap_id] = matrix_to_quat(T[:3, :3])
+        d.ctrl[w.hand_actuators] = q
+
+    def _trial(self, wp: Waypoints, i: int, target: str | None) -> GraspRecord:
+        cfg, w, m = self.config, self.world, self.world.model
+        d = self._data()
+        names = w.object_names
+        self._reset(d, wp.T_pre[i], wp.q_pre[i])
+        mujoco.mj_kinematics(m, d)
+        clearance = hand_scene_clearance(w, d)
+        rec = GraspRecord(i, False, None, cfg.mode, target, clearance)
+        if clearance < cfg.pregrasp_clearance_m:
+            rec.reason = "pregrasp_collision"
+            return rec
+        protocol = cfg.mode == "protocol"
+        # As the original: set the state, step twice, set it again.
+        mujoco.mj_forward(m, d)
+        mujoco.mj_step(m, d, 2)
+        self._reset(d, wp.T_pre[i], wp.q_pre[i])
+        mujoco.mj_forward(m, d)
+        lift_force = np.zeros((len(w.object_body), 6))
+        lift_force[:, 2] = w.object_mass * -m.opt.gravity[2]
+        ob = w.object_body
+        dofs = (w.object_dof_adr[:, None] + np.arange(6)).ravel()
+        phases = [
+            (cfg.steps_cover, wp.T_pre[i], wp.T_grasp[i], wp.q_pre[i], wp.q_pre[i]),
+            (cfg.steps_close, wp.T_grasp[i], wp.T_grasp[i], wp.q_pre[i], wp.q_grasp[i]),
+            (cfg.steps_squeeze, wp.T_grasp[i], wp.T_grasp[i], wp.q_grasp[i], wp.q_squeeze[i]),
+            (cfg.steps_lift, wp.T_grasp[i], wp.T_lift[i], wp.q_squeeze[i], wp.q_squeeze[i]),
+        ]
+        z0 = self.object_z0
+        max_rise = np.zeros(len(ob))
+        for k, (n, Ta, Tb, qa, qb) in enumerate(phases):
+            lifting = k == 3
+            if protocol:
+                d.xfrc_applied[ob] = 0.0 if lifting else lift_force
+            for s in range(1, n + 1):
+                a = s / n
+                d.mocap_pos[w.mocap_id] = (1 - a) * Ta[:3, 3] + a * Tb[:3, 3]
+                d.ctrl[w.hand_actuators] = (1 - a) * qa + a * qb
+                mujoco.mj_step(m, d, cfg.substeps)
+                if protocol and not lifting:
+                    d.qvel[dofs] = 0.0
+                if lifting:
+                    max_rise = np.maximum(max_rise, d.xpos[ob, 2] - z0)
+            if k == 2:
+                rec.contacts_after_squeeze = _count_hand_object_contacts(w, d)
+        rec.contacts_after_lift = _count_hand_object_contacts(w, d)
+        if not np.all(np.isfinite(d.qpos)) or d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
+            rec.reason = "unstable"
+            return rec
+        rise = d.xpos[ob, 2] - z0
+        rec.lift_height_m = {nm: float(r) for nm, r in zip(names, rise)}
+        rec.lifted = [nm for nm, r in zip(names, rise) if r > cfg.success_height_m]
+        if protocol:
+            rec.success = bool(rec.lifted)
+            watched = int(np.argmax(max_rise)) if len(ob) else None
+        else:
+            rec.success = target in rec.lifted
+            watched = names.index(target) if target is not None else None
+        if not rec.success:
+            if not protocol and rec.lifted:
+                rec.reason = "wrong_object"
+            elif watched is not None and max_rise[watched] > _DROP_RISE_M:
+                rec.reason = "dropped"
+            else:
+                rec.reason = "not_lifted"
+        return rec
+
+
+def evaluate_grasps(scene: Scene, grasps: GraspSet, config: EvalConfig | None = None) -> EvalResult:
+    """Evaluate a grasp set in a scene (convenience wrapper around :class:`Evaluator`)."""
+    return Evaluator(scene, grasps.hand, config).evaluate(grasps)

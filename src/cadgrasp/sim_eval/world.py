@@ -1,0 +1,201 @@
+"""The evaluation world: table plane, scene objects and a floating, position-controlled hand.
+
+The hand's root keeps its free joint and is welded to a mocap body (identity relative pose);
+moving the mocap body drives the wrist, so any wrist rotation works without Euler-angle
+joints. Hand bodies get gravity compensation (no gravity on the hand). Finger joints are
+driven by position servos with the spec's gains and torque limit.
+
+Collision bits (contype / conaffinity): table 1 / 6, hand 2 / 5, objects 4 / 3 in protocol
+mode (objects ignore each other, as in the original) and 4 / 7 in strict mode. The hand never
+collides with itself (self-collision is off in the original too).
+"""
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from cadgrasp.errors import SimulationError
+from cadgrasp.kinematics.mjcf import load_hand_spec
+from cadgrasp.kinematics.spec import HandSpec
+from cadgrasp.sim_eval.config import EvalConfig
+from cadgrasp.structures import MeshAsset, PrimitiveAsset, Scene
+
+HAND_PREFIX = "hand/"
+_PRIMITIVE_TYPE = {
+    "box": mujoco.mjtGeom.mjGEOM_BOX,
+    "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
+    "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+    "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
+    "ellipsoid": mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+}
+
+
+@dataclass
+class EvalWorld:
+    """A compiled evaluation model and the indices the evaluator needs."""
+
+    model: mujoco.MjModel
+    scene: Scene
+    hand: HandSpec
+    config: EvalConfig
+    object_body: np.ndarray
+    """(O,) body ids of the scene objects."""
+    object_qpos_adr: np.ndarray
+    """(O,) qpos address of each object's free joint."""
+    object_dof_adr: np.ndarray
+    """(O,) dof address of each object's free joint."""
+    object_mass: np.ndarray
+    """(O,) [kg] after rescaling."""
+    object_geoms: list[np.ndarray]
+    """Per object, its geom ids."""
+    table_geom: int
+    hand_geoms: np.ndarray
+    hand_root_qpos_adr: int
+    hand_root_dof_adr: int
+    hand_joint_qpos_adr: np.ndarray
+    """(J,) in the spec's joint order."""
+    hand_actuators: np.ndarray
+    """(J,) actuator ids in the spec's joint order."""
+    mocap_id: int
+
+    @property
+    def object_names(self) -> list[str]:
+        return self.scene.object_names()
+
+
+def _add_object_geoms(body: mujoco.MjsBody, mjs: mujoco.MjSpec, obj, idx: int, contype: int, conaff: int) -> None:
+    common = dict(contype=contype, conaffinity=conaff, friction=[obj.friction, 0.005, 0.0001], density=1000.0)
+    if isinstance(obj.asset, PrimitiveAsset):
+        g = body.add_geom(type=_PRIMITIVE_TYPE[obj.asset.kind], **common)
+        size = np.zeros(3)
+        size[: len(obj.asset.size)] = np.asarray(obj.asset.size) * obj.scale
+        g.size = size
+        return
+    assert isinstance(obj.asset, MeshAsset)
+    for k, f in enumerate(obj.asset.files):
+        name = f"obj{idx}_part{k}"
+        mjs.add_mesh(name=name, file=f, scale=[obj.scale] * 3)
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, **common)
+
+
+def _prepare_hand(hand: HandSpec, cfg: EvalConfig) -> mujoco.MjSpec:
+    hs = load_hand_spec(hand)
+    # attach() keeps the parent's options; matching them here avoids MuJoCo's conflict warning.
+    hs.option.impratio = 10.0
+    hs.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    hs.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    hs.option.timestep = cfg.timestep
+    solref = [cfg.solref_timeconst, 1.0]
+    for g in hs.geoms:
+        g.contype, g.conaffinity = 2, 5
+        g.friction = [cfg.hand_friction, 0.005, 0.0001]
+        g.priority = 1  # MuJoCo then uses the hand's friction for every pair it is in
+        g.solref = solref
+        g.solimp = [0.95, 0.99, 0.001, 0.5, 2.0]
+    for b in hs.bodies:
+        if b.name != "world":
+            b.gravcomp = 1.0
+    for j in hs.joints:
+        if j.type == mujoco.mjtJoint.mjJNT_HINGE:
+            j.armature = hand.gains.armature
+            j.damping = [0.0, 0.0, 0.0]
+            j.frictionloss = 0.0
+    g = hand.gains
+    for a in hs.actuators:
+        a.gainprm = [g.kp] + [0.0] * 9
+        a.biasprm = [0.0, -g.kp, -g.kv] + [0.0] * 7
+        a.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        a.forcerange = [-g.effort, g.effort]
+    for s in list(hs.sensors):
+        hs.delete(s)
+    for k in list(hs.keys):
+        hs.delete(k)
+    return hs
+
+
+def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
+    """Compile the evaluation model for one scene and hand."""
+    mjs = mujoco.MjSpec()
+    mjs.modelname = f"eval_{scene.name}"
+    opt = mjs.option
+    opt.timestep = cfg.timestep
+    opt.gravity = [0.0, 0.0, -9.81]
+    opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    opt.impratio = 10.0
+    mjs.compiler.degree = False
+    wb = mjs.worldbody
+    wb.add_geom(
+        name="table",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[0, 0, 0.05],
+        contype=1,
+        conaffinity=6,
+        friction=[scene.table_friction, 0.005, 0.0001],
+        solref=[cfg.solref_timeconst, 1.0],
+    )
+    obj_conaff = 3 if cfg.mode == "protocol" else 7
+    for i, obj in enumerate(scene.objects):
+        body = wb.add_body(name=f"object/{obj.name}", pos=np.asarray(obj.position), quat=np.asarray(obj.quat_wxyz))
+        body.add_freejoint(name=f"object/{obj.name}/free")
+        _add_object_geoms(body, mjs, obj, i, contype=4, conaff=obj_conaff)
+    wb.add_body(name="hand_target", mocap=True)
+    frame = wb.add_frame()
+    mjs.attach(_prepare_hand(hand, cfg), prefix=HAND_PREFIX, frame=frame)
+    mjs.add_equality(
+        name="wrist_weld",
+        type=mujoco.mjtEq.mjEQ_WELD,
+        objtype=mujoco.mjtObj.mjOBJ_BODY,
+        name1="hand_target",
+        name2=HAND_PREFIX + hand.root_body,
+        # anchor (3), relative pos (3), relative quat (4), torquescale, unused: identity relative pose.
+        data=[0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0],
+        solref=[cfg.solref_timeconst, 1.0],
+    )
+    try:
+        m = mjs.compile()
+    except Exception as exc:
+        raise SimulationError(f"cannot compile the evaluation world of scene {scene.name!r}: {exc}") from exc
+
+    ob = np.array([m.body(f"object/{o.name}").id for o in scene.objects], dtype=int)
+    jnt = [m.body_jntadr[b] for b in ob]
+    masses = []
+    for o, b in zip(scene.objects, ob):
+        target = cfg.object_mass if cfg.object_mass is not None else o.mass
+        s = target / m.body_mass[b]
+        m.body_mass[b] *= s
+        m.body_inertia[b] *= s
+        masses.append(target)
+    mujoco.mj_setConst(m, mujoco.MjData(m))
+    root = m.body(HAND_PREFIX + hand.root_body).id
+    root_j = m.body_jntadr[root]
+    if root_j < 0 or m.jnt_type[root_j] != mujoco.mjtJoint.mjJNT_FREE:
+        raise SimulationError(f"hand {hand.name!r}: root body {hand.root_body!r} must have a free joint")
+    hand_bodies = {b for b in range(m.nbody) if m.body(b).name.startswith(HAND_PREFIX)}
+    jq = np.array([m.jnt_qposadr[m.joint(HAND_PREFIX + n).id] for n in hand.joint_names], dtype=int)
+    act_of_joint = {int(m.actuator_trnid[a, 0]): a for a in range(m.nu)}
+    acts = []
+    for n in hand.joint_names:
+        j = m.joint(HAND_PREFIX + n).id
+        if j not in act_of_joint:
+            raise SimulationError(f"hand {hand.name!r}: joint {n!r} has no position actuator in the MJCF")
+        acts.append(act_of_joint[j])
+    return EvalWorld(
+        model=m,
+        scene=scene,
+        hand=hand,
+        config=cfg,
+        object_body=ob,
+        object_qpos_adr=np.array([m.jnt_qposadr[j] for j in jnt], dtype=int),
+        object_dof_adr=np.array([m.jnt_dofadr[j] for j in jnt], dtype=int),
+        object_mass=np.array(masses),
+        object_geoms=[np.flatnonzero(m.geom_bodyid == b) for b in ob],
+        table_geom=m.geom("table").id,
+        hand_geoms=np.flatnonzero(np.isin(m.geom_bodyid, list(hand_bodies))),
+        hand_root_qpos_adr=int(m.jnt_qposadr[root_j]),
+        hand_root_dof_adr=int(m.jnt_dofadr[root_j]),
+        hand_joint_qpos_adr=jq,
+        hand_actuators=np.array(acts, dtype=int),
+        mocap_id=int(m.body_mocapid[m.body("hand_target").id]),
+    )

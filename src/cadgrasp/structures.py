@@ -1,0 +1,91 @@
+"""Typed objects that stages hand each other.
+
+Frames: the table frame has z up and the table top at z = 0. Lengths are metres,
+angles radians, quaternions (w, x, y, z).
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+PRIMITIVE_KINDS = ("box", "cylinder", "sphere", "capsule", "ellipsoid")
+
+
+@dataclass(frozen=True)
+class PrimitiveAsset:
+    """An analytic shape. ``size`` follows MuJoCo: box/ellipsoid half-extents (3,),
+    cylinder/capsule (radius, half-length), sphere (radius,), all [m]."""
+
+    kind: str
+    size: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class MeshAsset:
+    """A mesh object made of one or more convex parts (each one MuJoCo mesh geom).
+
+    ``files`` are absolute paths (resolved against the scene file's folder on load).
+    """
+
+    files: tuple[str, ...]
+    asset_id: str | None = None
+    """Optional id in an object set (e.g. ``random_urdfs/042``)."""
+
+
+@dataclass
+class SceneObject:
+    """One rigid object resting in the scene."""
+
+    name: str
+    asset: PrimitiveAsset | MeshAsset
+    position: np.ndarray
+    """(3,) [m], table frame."""
+    quat_wxyz: np.ndarray
+    """(4,) unit quaternion, table frame."""
+    scale: float = 1.0
+    mass: float = 0.1
+    """[kg]; the evaluator protocol uses 0.1 kg for every object."""
+    friction: float = 1.0
+
+
+@dataclass
+class Scene:
+    """A table (plane z = 0) with objects on it."""
+
+    objects: list[SceneObject]
+    table_friction: float = 1.0
+    name: str = "scene"
+    meta: dict = field(default_factory=dict)
+
+    def object_names(self) -> list[str]:
+        return [o.name for o in self.objects]
+
+
+@dataclass
+class GraspSet:
+    """N grasps of one hand. ``q`` follows the hand spec's joint order."""
+
+    hand: str
+    joint_names: tuple[str, ...]
+    T_table_wrist: np.ndarray
+    """(N, 4, 4) pose of the hand's root body (its 'wrist') in the table frame."""
+    q: np.ndarray
+    """(N, J) joint angles [rad]."""
+    score: np.ndarray | None = None
+    """(N,) optional, higher is better."""
+    target: list[str | None] | None = None
+    """Per grasp, the name of the object it was aimed at (None if unknown)."""
+
+    def __len__(self) -> int:
+        return int(self.T_table_wrist.shape[0])
+
+    def subset(self, idx: np.ndarray | list[int]) -> "GraspSet":
+        idx = np.asarray(idx, dtype=int)
+        return GraspSet(
+            self.hand,
+            self.joint_names,
+            self.T_table_wrist[idx],
+            self.q[idx],
+            None if self.score is None else self.score[idx],
+            None if self.target is None else [self.target[i] for i in idx],
+        )
