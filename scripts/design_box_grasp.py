@@ -17,6 +17,8 @@ from cadgrasp.kinematics import HandModel, sample_hand_point_sets, transform_lin
 from cadgrasp.structures import GraspSet
 
 ROOT = Path(__file__).resolve().parents[1]
+GRIP_DEPTH = {"leap": 0.02, "allegro": 0.03}
+"""How far below the box top the pads go [m] (chosen for robustness to +-5 mm / +-5 deg perturbations)."""
 
 
 def box_sdf(p: torch.Tensor, half: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
@@ -24,7 +26,7 @@ def box_sdf(p: torch.Tensor, half: torch.Tensor, centre: torch.Tensor) -> torch.
     return q.clamp_min(0).norm(dim=-1) + q.max(dim=-1).values.clamp_max(0)
 
 
-def main(hand: str = "leap") -> None:
+def main(hand: str = "leap", depth: float | None = None) -> None:
     from cadgrasp.examples import BOX_GRASPS
 
     out = BOX_GRASPS[hand]
@@ -35,7 +37,8 @@ def main(hand: str = "leap") -> None:
     centre = torch.tensor(box.position, dtype=torch.float64)
     hm = HandModel(hand, dtype=torch.float64)
     pts = sample_hand_point_sets(hm)
-    grip_z = centre[2] + half[2] - 0.02  # pads 2 cm below the top face
+    depth = GRIP_DEPTH[hand] if depth is None else depth
+    grip_z = centre[2] + half[2] - depth  # pads this far below the top face
     # palm frame = table frame rotation (palm -z points down, fingers along +x)
     T_palm = torch.eye(4, dtype=torch.float64)
     t = torch.tensor([0.0, 0.0, float(centre[2] + half[2]) + 0.04], dtype=torch.float64, requires_grad=True)
@@ -78,4 +81,4 @@ def main(hand: str = "leap") -> None:
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:2])
+    main(*sys.argv[1:2], *(float(a) for a in sys.argv[2:3]))

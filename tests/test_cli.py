@@ -1,0 +1,64 @@
+import json
+import subprocess
+import sys
+
+from cadgrasp.cli.main import main
+from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
+
+
+def test_demo_json(capsys):
+    assert main(["demo", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [r["mode"] for r in out["results"]] == ["protocol", "strict"]
+    assert all(r["success_rate"] == 1.0 for r in out["results"])
+
+
+def test_eval_json_has_the_promised_fields(capsys):
+    assert (
+        main(["eval", "--scene", str(BOX_SCENE), "--grasps", str(BOX_GRASPS["leap"]), "--mode", "strict", "--json"])
+        == 0
+    )
+    out = json.loads(capsys.readouterr().out)
+    assert {"success_rate", "n", "mode", "records"} <= set(out)
+    assert out["mode"] == "strict" and out["n"] == 1
+    assert {"success", "reason", "lift_height_m", "contacts_after_lift"} <= set(out["records"][0])
+
+
+def test_eval_text_output(capsys):
+    assert main(["eval", "--scene", str(BOX_SCENE), "--grasps", str(BOX_GRASPS["leap"])]) == 0
+    assert "success rate: 1.000 (1/1, protocol mode)" in capsys.readouterr().out
+
+
+def test_bad_input_exits_2_with_a_message(tmp_path, capsys):
+    bad = tmp_path / "g.json"
+    bad.write_text(json.dumps({"format": "cadgrasp.grasps", "version": 1, "hand": "shadow", "grasps": []}))
+    assert main(["eval", "--scene", str(BOX_SCENE), "--grasps", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown hand 'shadow'" in err and "leap" in err
+
+
+def test_hands_list_and_check(capsys):
+    assert main(["hands", "list", "--json"]) == 0
+    names = [r["name"] for r in json.loads(capsys.readouterr().out)]
+    assert {"leap", "allegro"} <= set(names)
+    assert main(["hands", "check", "--hand", "leap", "--json", "--fk-samples", "8"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["ok"] and rep["fk_max_error_m"] < 1e-5
+    assert main(["hands", "check", "--hand", "nope"]) == 2
+
+
+def test_assets_list(capsys):
+    assert main(["assets", "list", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert {a["name"] for a in out["assets"]} == {"hands/leap", "hands/allegro"}
+
+
+def test_bench_eval_runs_and_reports_configuration(capsys):
+    assert main(["bench", "eval", "--trials", "2", "--objects", "3", "--workers", "1", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["config"]["n_objects"] == 3 and r["device"]["cpu_count"] >= 1 and r["trials_per_hour"] > 0
+
+
+def test_console_script_is_installed():
+    out = subprocess.run([sys.executable, "-m", "cadgrasp.cli.main", "--version"], capture_output=True, text=True)
+    assert out.returncode == 0 and "cadgrasp" in out.stdout

@@ -1,0 +1,150 @@
+import numpy as np
+import pytest
+import torch
+
+from cadgrasp.errors import CadGraspError
+from cadgrasp.kinematics import HandModel, sample_hand_point_sets, transform_link_points
+from cadgrasp.sim_eval import EvalConfig, Evaluator, compute_waypoints, evaluate_grasps
+from cadgrasp.sim_eval.collision import hand_scene_clearance
+from cadgrasp.structures import GraspSet, PrimitiveAsset, Scene, SceneObject
+from conftest import HANDS
+
+
+def _shifted(g, dxyz, target="box"):
+    T = g.T_table_wrist.copy()
+    T[:, :3, 3] += dxyz
+    return GraspSet(g.hand, g.joint_names, T, g.q.copy(), None, [target] * len(g))
+
+
+@pytest.mark.parametrize("hand", HANDS)
+@pytest.mark.parametrize("mode", ["protocol", "strict"])
+def test_hand_designed_box_grasp_succeeds(box_scene, box_grasps, hand, mode):
+    res = evaluate_grasps(box_scene, box_grasps[hand], EvalConfig(mode=mode))
+    rec = res.records[0]
+    assert rec.success, rec
+    assert rec.reason is None and res.mode == mode and rec.mode == mode
+    assert rec.lift_height_m["box"] > 0.1  # rose with the hand, not just nudged
+    assert rec.contacts_after_squeeze > 0
+
+
+def test_hand_far_from_every_object_fails(box_scene, box_grasps):
+    g = _shifted(box_grasps["leap"], [0.5, 0.5, 0.0])
+    for mode in ("protocol", "strict"):
+        rec = evaluate_grasps(box_scene, g, EvalConfig(mode=mode)).records[0]
+        assert not rec.success and rec.reason == "not_lifted"
+        assert rec.contacts_after_squeeze == 0 and abs(rec.lift_height_m["box"]) < 0.005
+
+
+def test_pregrasp_in_the_table_fails_with_that_reason(box_scene, box_grasps):
+    g = _shifted(box_grasps["leap"], [0.5, 0.0, -0.22])  # beside the box, 10 cm backed off still below z = 0
+    rec = evaluate_grasps(box_scene, g).records[0]
+    assert not rec.success and rec.reason == "pregrasp_collision" and rec.pregrasp_clearance_m < 0
+
+
+def test_pregrasp_in_the_object_fails_with_that_reason(box_scene, box_grasps):
+    g = _shifted(box_grasps["leap"], [0.0, 0.0, -0.12])  # pre-grasp (10 cm back) lands inside the box
+    rec = evaluate_grasps(box_scene, g).records[0]
+    assert not rec.success and rec.reason == "pregrasp_collision"
+
+
+def test_same_inputs_same_verdicts_any_thread_count(box_scene, box_grasps):
+    g = box_grasps["leap"]
+    T = np.concatenate([g.T_table_wrist, _shifted(g, [0.5, 0, 0]).T_table_wrist] * 2)
+    many = GraspSet("leap", g.joint_names, T, np.repeat(g.q, 4, 0), None, ["box"] * 4)
+    a = evaluate_grasps(box_scene, many, EvalConfig(n_workers=1)).to_dict()
+    b = evaluate_grasps(box_scene, many, EvalConfig(n_workers=2)).to_dict()
+    for ra, rb in zip(a["records"], b["records"]):
+        assert ra["success"] == rb["success"] and ra["reason"] == rb["reason"]
+        assert ra["lift_height_m"] == rb["lift_height_m"]  # bitwise: each trial starts from a fresh state
+    assert [r["success"] for r in a["records"]] == [True, False, True, False]
+
+
+def test_strict_mode_needs_the_target_lifted(box_grasps):
+    """Two stacked boxes: grasping the top one lifts it; strict mode with the bottom one as target fails."""
+    box = PrimitiveAsset("box", (0.025, 0.025, 0.05))
+    scene = Scene(
+        [
+            SceneObject(
+                "bottom", PrimitiveAsset("box", (0.06, 0.06, 0.02)), np.array([0, 0, 0.02]), np.array([1.0, 0, 0, 0])
+            ),
+            SceneObject("box", box, np.array([0, 0, 0.09]), np.array([1.0, 0, 0, 0])),
+        ]
+    )
+    g = _shifted(box_grasps["leap"], [0, 0, 0.04], target="box")
+    strict_ok = evaluate_grasps(scene, g, EvalConfig(mode="strict")).records[0]
+    assert strict_ok.success, strict_ok
+    g_bottom = _shifted(box_grasps["leap"], [0, 0, 0.04], target="bottom")
+    wrong = evaluate_grasps(scene, g_bottom, EvalConfig(mode="strict")).records[0]
+    assert not wrong.success and wrong.reason == "wrong_object" and wrong.lifted == ["box"]
+    protocol = evaluate_grasps(scene, g_bottom, EvalConfig(mode="protocol")).records[0]
+    assert protocol.success  # any object counts in protocol mode
+
+
+def test_unknown_target_and_wrong_hand_are_errors(box_scene, box_grasps):
+    with pytest.raises(CadGraspError, match="not an object of scene"):
+        evaluate_grasps(box_scene, _shifted(box_grasps["leap"], [0, 0, 0], target="mug"))
+    with pytest.raises(CadGraspError, match="evaluator is for"):
+        Evaluator(box_scene, "allegro").evaluate(box_grasps["leap"])
+
+
+def test_object_mass_and_friction_are_explicit(box_scene):
+    ev = Evaluator(box_scene, "leap")
+    m, w = ev.world.model, ev.world
+    assert m.body_mass[w.object_body[0]] == pytest.approx(0.1)
+    assert np.all(m.geom_friction[w.hand_geoms, 0] == pytest.approx(0.6))
+    assert np.all(m.geom_priority[w.hand_geoms] > m.geom_priority[w.object_geoms[0]].max())
+    assert m.geom_friction[w.object_geoms[0][0], 0] == pytest.approx(1.0)
+
+
+def test_clearance_agrees_with_a_point_sampled_reference(box_scene, box_grasps):
+    """mj_geomDistance clearance vs. min box-SDF over dense hand surface samples at the pre-grasp."""
+    import mujoco
+
+    hm = HandModel("leap", dtype=torch.float64)
+    ps = sample_hand_point_sets(hm)
+    ev = Evaluator(box_scene, "leap")
+    box = box_scene.objects[0]
+    half, c = np.asarray(box.asset.size), box.position
+    for dz in (-0.12, -0.09, -0.06):  # penetrating, then approaching
+        g = _shifted(box_grasps["leap"], [0, 0, dz])
+        wp = compute_waypoints(hm, g.T_table_wrist, g.q, ev.config)
+        d = mujoco.MjData(ev.world.model)
+        ev._reset(d, wp.T_pre[0], wp.q_pre[0])
+        mujoco.mj_kinematics(ev.world.model, d)
+        fast = hand_scene_clearance(ev.world, d, distmax=0.05)
+        poses = hm.forward_kinematics(torch.tensor(wp.q_pre), torch.tensor(wp.T_pre))
+        p = transform_link_points(poses, ps.surface_points, ps.surface_link)[0].numpy()
+        q = np.abs(p - c) - half
+        sdf = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)
+        ref = min(sdf.min(), p[:, 2].min())
+        # sampled points can only overestimate the exact distance, by about the sample spacing
+        assert fast <= ref + 1e-6
+        assert ref - fast < 0.004
+
+
+def test_mesh_objects_are_simulated_per_convex_part(tmp_path, box_grasps):
+    from cadgrasp.structures import MeshAsset
+
+    verts = [(x, y, z) for x in (-0.025, 0.025) for y in (-0.025, 0.025) for z in (-0.05, 0.05)]
+    lines = [f"v {x} {y} {z}" for x, y, z in verts]
+    faces = [
+        "f 1 3 2",
+        "f 2 3 4",
+        "f 5 6 7",
+        "f 6 8 7",
+        "f 1 2 5",
+        "f 2 6 5",
+        "f 3 7 4",
+        "f 4 7 8",
+        "f 1 5 3",
+        "f 3 5 7",
+        "f 2 4 6",
+        "f 4 8 6",
+    ]
+    (tmp_path / "box.obj").write_text("\n".join(lines + faces) + "\n")
+    mesh = MeshAsset((str(tmp_path / "box.obj"),) * 2)  # two coincident parts: two geoms on one body
+    scene = Scene([SceneObject("box", mesh, np.array([0, 0, 0.05]), np.array([1.0, 0, 0, 0]))])
+    ev = Evaluator(scene, "leap")
+    assert len(ev.world.object_geoms[0]) == 2
+    assert ev.world.model.body_mass[ev.world.object_body[0]] == pytest.approx(0.1)
+    assert ev.evaluate(box_grasps["leap"]).records[0].success
