@@ -148,3 +148,9 @@ def test_mesh_objects_are_simulated_per_convex_part(tmp_path, box_grasps):
     assert len(ev.world.object_geoms[0]) == 2
     assert ev.world.model.body_mass[ev.world.object_body[0]] == pytest.approx(0.1)
     assert ev.evaluate(box_grasps["leap"]).records[0].success
+
+
+def test_an_unstable_simulation_is_reported_as_such(box_scene, box_grasps):
+    # a 100 ms physics step cannot hold the stiff contacts: MuJoCo diverges and resets
+    rec = evaluate_grasps(box_scene, box_grasps["leap"], EvalConfig(control_hz=10.0, substeps=1)).records[0]
+    assert not rec.success and rec.reason == "unstable"

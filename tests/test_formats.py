@@ -7,7 +7,7 @@ from cadgrasp.errors import FormatError
 from cadgrasp.examples import BOX_SCENE
 from cadgrasp.formats import load_grasps, load_scene, save_grasps, save_scene
 from cadgrasp.kinematics import get_hand
-from cadgrasp.structures import GraspSet, MeshAsset, Scene, SceneObject
+from cadgrasp.structures import GraspSet, MeshAsset, PrimitiveAsset, Scene, SceneObject
 
 
 def _scene_dict():
@@ -151,5 +151,5 @@ def test_saving_is_atomic(tmp_path, box_grasps, monkeypatch):
 
 
 def test_scene_object_defaults():
-    s = Scene([SceneObject("a", None, np.zeros(3), np.array([1.0, 0, 0, 0]))])
+    s = Scene([SceneObject("a", PrimitiveAsset("sphere", (0.03,)), np.zeros(3), np.array([1.0, 0, 0, 0]))])
     assert s.objects[0].mass == 0.1 and s.objects[0].friction == 1.0

@@ -25,6 +25,11 @@ from cadgrasp.sim_eval.world import EvalWorld, build_world
 from cadgrasp.structures import GraspSet, Scene
 
 REASONS = ("pregrasp_collision", "unstable", "not_lifted", "dropped", "wrong_object")
+_INSTABILITY_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+)  # MuJoCo resets the state when it hits these, so final heights would be meaningless
 _DROP_RISE_M = 0.01  # rose at least this much during the lift before falling back: "dropped"
 
 
@@ -194,7 +199,7 @@ class Evaluator:
             if k == 2:
                 rec.contacts_after_squeeze = _count_hand_object_contacts(w, d)
         rec.contacts_after_lift = _count_hand_object_contacts(w, d)
-        if not np.all(np.isfinite(d.qpos)) or d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
+        if not np.all(np.isfinite(d.qpos)) or any(d.warning[w].number > 0 for w in _INSTABILITY_WARNINGS):
             rec.reason = "unstable"
             return rec
         rise = d.xpos[ob, 2] - z0
