@@ -50,7 +50,7 @@ def test_hands_list_and_check(capsys):
 def test_assets_list(capsys):
     assert main(["assets", "list", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert {a["name"] for a in out["assets"]} == {"hands/leap", "hands/allegro"}
+    assert {a["name"] for a in out["assets"]} == {"hands/leap", "hands/allegro", "objects/random_urdfs"}
 
 
 def test_bench_eval_runs_and_reports_configuration(capsys):
