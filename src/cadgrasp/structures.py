@@ -24,12 +24,19 @@ class PrimitiveAsset:
 class MeshAsset:
     """A mesh object made of one or more convex parts (each one MuJoCo mesh geom).
 
-    ``files`` are absolute paths (resolved against the scene file's folder on load).
+    ``files`` are absolute paths (resolved against the scene file's folder on load). With
+    ``split_groups`` every ``o``/``g`` group of an OBJ file is its own convex part (as in the
+    random_urdfs set); otherwise every file is one part. Vertices are multiplied by ``base_scale``
+    (the object set's unit scale, e.g. the URDF's 0.015) and then by the scene object's ``scale``.
     """
 
     files: tuple[str, ...]
     asset_id: str | None = None
-    """Optional id in an object set (e.g. ``random_urdfs/042``)."""
+    """Id in an object set, ``<set>/<id>`` (e.g. ``random_urdfs/042``); scene files then store only the id."""
+    split_groups: bool = False
+    max_parts: int | None = None
+    """Keep at most this many parts (the largest by volume)."""
+    base_scale: float = 1.0
 
 
 @dataclass

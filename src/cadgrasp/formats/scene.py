@@ -28,6 +28,8 @@ def _asset_from_dict(a: dict, where: str, base: Path | None) -> PrimitiveAsset |
         raise FormatError(f"{where}: must be an object with a 'type'")
     kind = require(a, "type", where)
     if kind == "mesh":
+        if "set" in a:
+            return _set_asset(a, where)
         files = require(a, "files", where)
         if isinstance(files, str):
             files = [files]
@@ -41,7 +43,14 @@ def _asset_from_dict(a: dict, where: str, base: Path | None) -> PrimitiveAsset |
             if not p.is_file():
                 raise FormatError(f"{where}.files: mesh file {p} does not exist (paths are relative to the scene file)")
             resolved.append(str(p.resolve()))
-        return MeshAsset(tuple(resolved), a.get("id"))
+        max_parts = a.get("max_parts")
+        return MeshAsset(
+            tuple(resolved),
+            a.get("id"),
+            split_groups=bool(a.get("split_groups", False)),
+            max_parts=None if max_parts is None else int(max_parts),
+            base_scale=finite_float(a.get("base_scale", 1.0), f"{where}.base_scale", 1e-6, 1e3),
+        )
     if kind not in PRIMITIVE_KINDS:
         raise FormatError(f"{where}.type: unknown asset type {kind!r}; use one of {list(PRIMITIVE_KINDS)} or 'mesh'")
     n = _SIZE_LEN[kind]
@@ -53,9 +62,31 @@ def _asset_from_dict(a: dict, where: str, base: Path | None) -> PrimitiveAsset |
     return PrimitiveAsset(kind, tuple(float(s) for s in size))
 
 
+def _set_asset(a: dict, where: str) -> MeshAsset:
+    """A mesh from a built-in object set, stored by id so scene files do not depend on cache paths."""
+    from cadgrasp.errors import CadGraspError
+    from cadgrasp.objects import BUILTIN_SETS, get_object_set
+
+    name, oid = a["set"], str(require(a, "id", where))
+    if name not in BUILTIN_SETS:
+        raise FormatError(f"{where}.set: unknown object set {name!r}; built-in sets: {list(BUILTIN_SETS)}")
+    try:
+        asset = get_object_set(name).asset(oid)
+    except CadGraspError as exc:
+        raise FormatError(f"{where}: {exc}") from None
+    if not isinstance(asset, MeshAsset):
+        raise FormatError(f"{where}: object set {name!r} does not hold meshes")
+    return asset
+
+
 def _asset_to_dict(asset: PrimitiveAsset | MeshAsset, base: Path | None) -> dict:
     if isinstance(asset, PrimitiveAsset):
         return {"type": asset.kind, "size": list(asset.size)}
+    from cadgrasp.objects import BUILTIN_SETS
+
+    if asset.asset_id and asset.asset_id.split("/")[0] in BUILTIN_SETS:
+        set_name, oid = asset.asset_id.split("/", 1)
+        return {"type": "mesh", "set": set_name, "id": oid}
     files = []
     for f in asset.files:
         p = Path(f)
@@ -68,6 +99,12 @@ def _asset_to_dict(asset: PrimitiveAsset | MeshAsset, base: Path | None) -> dict
     out: dict = {"type": "mesh", "files": files}
     if asset.asset_id:
         out["id"] = asset.asset_id
+    if asset.split_groups:
+        out["split_groups"] = True
+    if asset.max_parts is not None:
+        out["max_parts"] = asset.max_parts
+    if asset.base_scale != 1.0:
+        out["base_scale"] = asset.base_scale
     return out
 
 

@@ -19,16 +19,10 @@ from cadgrasp.errors import SimulationError
 from cadgrasp.kinematics.mjcf import load_hand_spec
 from cadgrasp.kinematics.spec import HandSpec
 from cadgrasp.sim_eval.config import EvalConfig
-from cadgrasp.structures import MeshAsset, PrimitiveAsset, Scene
+from cadgrasp.scenes.mjcf_scene import add_objects, add_table, object_bodies, set_object_masses
+from cadgrasp.structures import Scene
 
 HAND_PREFIX = "hand/"
-_PRIMITIVE_TYPE = {
-    "box": mujoco.mjtGeom.mjGEOM_BOX,
-    "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
-    "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
-    "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
-    "ellipsoid": mujoco.mjtGeom.mjGEOM_ELLIPSOID,
-}
 
 
 @dataclass
@@ -62,21 +56,6 @@ class EvalWorld:
     @property
     def object_names(self) -> list[str]:
         return self.scene.object_names()
-
-
-def _add_object_geoms(body: mujoco.MjsBody, mjs: mujoco.MjSpec, obj, idx: int, contype: int, conaff: int) -> None:
-    common = dict(contype=contype, conaffinity=conaff, friction=[obj.friction, 0.005, 0.0001], density=1000.0)
-    if isinstance(obj.asset, PrimitiveAsset):
-        g = body.add_geom(type=_PRIMITIVE_TYPE[obj.asset.kind], **common)
-        size = np.zeros(3)
-        size[: len(obj.asset.size)] = np.asarray(obj.asset.size) * obj.scale
-        g.size = size
-        return
-    assert isinstance(obj.asset, MeshAsset)
-    for k, f in enumerate(obj.asset.files):
-        name = f"obj{idx}_part{k}"
-        mjs.add_mesh(name=name, file=f, scale=[obj.scale] * 3)
-        body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, **common)
 
 
 def _prepare_hand(hand: HandSpec, cfg: EvalConfig) -> mujoco.MjSpec:
@@ -126,20 +105,9 @@ def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
     opt.impratio = 10.0
     mjs.compiler.degree = False
     wb = mjs.worldbody
-    wb.add_geom(
-        name="table",
-        type=mujoco.mjtGeom.mjGEOM_PLANE,
-        size=[0, 0, 0.05],
-        contype=1,
-        conaffinity=6,
-        friction=[scene.table_friction, 0.005, 0.0001],
-        solref=[cfg.solref_timeconst, 1.0],
-    )
-    obj_conaff = 3 if cfg.mode == "protocol" else 7
-    for i, obj in enumerate(scene.objects):
-        body = wb.add_body(name=f"object/{obj.name}", pos=np.asarray(obj.position), quat=np.asarray(obj.quat_wxyz))
-        body.add_freejoint(name=f"object/{obj.name}/free")
-        _add_object_geoms(body, mjs, obj, i, contype=4, conaff=obj_conaff)
+    solref = [cfg.solref_timeconst, 1.0]
+    add_table(mjs, scene, contype=1, conaffinity=6, solref=solref)
+    add_objects(mjs, scene, contype=4, conaffinity=3 if cfg.mode == "protocol" else 7, solref=solref)
     wb.add_body(name="hand_target", mocap=True)
     frame = wb.add_frame()
     mjs.attach(_prepare_hand(hand, cfg), prefix=HAND_PREFIX, frame=frame)
@@ -158,16 +126,10 @@ def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
     except Exception as exc:
         raise SimulationError(f"cannot compile the evaluation world of scene {scene.name!r}: {exc}") from exc
 
-    ob = np.array([m.body(f"object/{o.name}").id for o in scene.objects], dtype=int)
+    ob = object_bodies(m, scene)
     jnt = [m.body_jntadr[b] for b in ob]
-    masses = []
-    for o, b in zip(scene.objects, ob):
-        target = cfg.object_mass if cfg.object_mass is not None else o.mass
-        s = target / m.body_mass[b]
-        m.body_mass[b] *= s
-        m.body_inertia[b] *= s
-        masses.append(target)
-    mujoco.mj_setConst(m, mujoco.MjData(m))
+    masses = np.array([cfg.object_mass if cfg.object_mass is not None else o.mass for o in scene.objects])
+    set_object_masses(m, ob, masses)
     root = m.body(HAND_PREFIX + hand.root_body).id
     root_j = m.body_jntadr[root]
     if root_j < 0 or m.jnt_type[root_j] != mujoco.mjtJoint.mjJNT_FREE:

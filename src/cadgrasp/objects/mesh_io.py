@@ -1,0 +1,224 @@
+"""Minimal mesh readers and writers (OBJ with groups, STL, PLY) so that no mesh library is required.
+
+Every reader returns vertices (V, 3) float64 and triangles (T, 3) int64, polygons fan-triangulated.
+"""
+
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from cadgrasp.errors import FormatError
+
+Mesh = tuple[np.ndarray, np.ndarray]
+
+
+def _fan(poly: list[int]) -> list[tuple[int, int, int]]:
+    return [(poly[0], poly[i], poly[i + 1]) for i in range(1, len(poly) - 1)]
+
+
+def read_obj_groups(path: str | Path) -> list[tuple[str, Mesh]]:
+    """An OBJ file's ``o``/``g`` groups, each as its own mesh with its own vertex list."""
+    path = Path(path)
+    verts: list[list[float]] = []
+    groups: list[tuple[str, list[tuple[int, int, int]]]] = [("default", [])]
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError as exc:
+        raise FormatError(f"cannot read mesh {path}: {exc}") from exc
+    for ln, line in enumerate(lines, 1):
+        parts = line.split()
+        if not parts:
+            continue
+        tag = parts[0]
+        try:
+            if tag == "v":
+                verts.append([float(x) for x in parts[1:4]])
+            elif tag in ("o", "g"):
+                groups.append((" ".join(parts[1:]) or f"group{len(groups)}", []))
+            elif tag == "f":
+                idx = []
+                for tok in parts[1:]:
+                    i = int(tok.split("/")[0])
+                    idx.append(i - 1 if i > 0 else len(verts) + i)
+                groups[-1][1].extend(_fan(idx))
+        except (ValueError, IndexError) as exc:
+            raise FormatError(f"{path}:{ln}: cannot parse {line.strip()!r}") from exc
+    V = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+    out = []
+    for name, faces in groups:
+        if not faces:
+            continue
+        F = np.asarray(faces, dtype=np.int64)
+        if F.min() < 0 or F.max() >= len(V):
+            raise FormatError(f"{path}: group {name!r} references a vertex that does not exist")
+        used, inv = np.unique(F, return_inverse=True)
+        out.append((name, (V[used], inv.reshape(-1, 3))))
+    if not out:
+        raise FormatError(f"{path}: no faces found")
+    return out
+
+
+def read_stl(path: Path) -> Mesh:
+    data = path.read_bytes()
+    if len(data) >= 84:
+        (n,) = struct.unpack("<I", data[80:84])
+        if 84 + 50 * n == len(data):  # binary
+            rec = np.frombuffer(data[84:], dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]))
+            tri = rec["v"].astype(np.float64).reshape(-1, 3)
+            V, inv = np.unique(tri, axis=0, return_inverse=True)
+            return V, inv.reshape(-1, 3)
+    verts = [
+        [float(x) for x in ln.split()[1:4]]
+        for ln in data.decode(errors="replace").splitlines()
+        if ln.strip().startswith("vertex")
+    ]
+    if not verts or len(verts) % 3:
+        raise FormatError(f"{path}: not a valid STL file")
+    V, inv = np.unique(np.asarray(verts), axis=0, return_inverse=True)
+    return V, inv.reshape(-1, 3)
+
+
+_PLY_TYPES = {
+    "char": "i1",
+    "uchar": "u1",
+    "short": "i2",
+    "ushort": "u2",
+    "int": "i4",
+    "uint": "u4",
+    "float": "f4",
+    "double": "f8",
+    "int8": "i1",
+    "uint8": "u1",
+    "int16": "i2",
+    "uint16": "u2",
+    "int32": "i4",
+    "uint32": "u4",
+    "float32": "f4",
+    "float64": "f8",
+}
+
+
+def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """PLY (ascii or binary little/big endian): vertices (V, 3) and triangles (T, 3) or None."""
+    path = Path(path)
+    data = path.read_bytes()
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        raise FormatError(f"{path}: not a PLY file (no 'ply' magic or 'end_header')")
+    header = data[:end].decode(errors="replace").splitlines()
+    body = data[data.index(b"\n", end) + 1 :]
+    fmt, elements = "ascii", []
+    for line in header:
+        p = line.split()
+        if not p:
+            continue
+        if p[0] == "format":
+            fmt = p[1]
+        elif p[0] == "element":
+            elements.append([p[1], int(p[2]), []])
+        elif p[0] == "property" and elements:
+            elements[-1][2].append(p[1:])
+    endian = "<" if fmt == "binary_little_endian" else ">"
+    V = F = None
+    if fmt == "ascii":
+        tokens = body.decode(errors="replace").split()
+        pos = 0
+        for name, count, props in elements:
+            rows = []
+            for _ in range(count):
+                row = []
+                for prop in props:
+                    if prop[0] == "list":
+                        k = int(tokens[pos])
+                        row.append([float(t) for t in tokens[pos + 1 : pos + 1 + k]])
+                        pos += 1 + k
+                    else:
+                        row.append(float(tokens[pos]))
+                        pos += 1
+                rows.append(row)
+            V, F = _ply_assign(name, props, rows, V, F)
+    else:
+        off = 0
+        for name, count, props in elements:
+            if all(pr[0] != "list" for pr in props):
+                dt = np.dtype([(pr[1], endian + _PLY_TYPES[pr[0]]) for pr in props])
+                arr = np.frombuffer(body, dtype=dt, count=count, offset=off)
+                off += dt.itemsize * count
+                rows = [[r[pr[1]] for pr in props] for r in arr] if name != "vertex" else None
+                if name == "vertex":
+                    V = np.stack([arr[a].astype(np.float64) for a in ("x", "y", "z")], 1)
+                continue
+            rows = []
+            for _ in range(count):
+                row = []
+                for pr in props:
+                    if pr[0] == "list":
+                        ct, it = np.dtype(endian + _PLY_TYPES[pr[1]]), np.dtype(endian + _PLY_TYPES[pr[2]])
+                        k = int(np.frombuffer(body, ct, 1, off)[0])
+                        off += ct.itemsize
+                        row.append(np.frombuffer(body, it, k, off).tolist())
+                        off += it.itemsize * k
+                    else:
+                        t = np.dtype(endian + _PLY_TYPES[pr[0]])
+                        row.append(float(np.frombuffer(body, t, 1, off)[0]))
+                        off += t.itemsize
+                rows.append(row)
+            V, F = _ply_assign(name, props, rows, V, F)
+    if V is None:
+        raise FormatError(f"{path}: PLY file has no vertex element with x, y, z")
+    return V, F
+
+
+def _ply_assign(name, props, rows, V, F):
+    names = [pr[-1] for pr in props]
+    if name == "vertex":
+        if not {"x", "y", "z"} <= set(names):
+            raise FormatError("PLY vertex element lacks x, y, z")
+        ix = [names.index(a) for a in ("x", "y", "z")]
+        V = np.array([[r[i] for i in ix] for r in rows], dtype=np.float64).reshape(-1, 3)
+    elif name == "face":
+        li = next(i for i, pr in enumerate(props) if pr[0] == "list")
+        F = np.array([t for r in rows for t in _fan([int(x) for x in r[li]])], dtype=np.int64).reshape(-1, 3)
+    return V, F
+
+
+def read_mesh(path: str | Path) -> Mesh:
+    """Any supported mesh file as one mesh (OBJ groups merged)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        groups = read_obj_groups(path)
+        Vs, Fs, n = [], [], 0
+        for _, (V, F) in groups:
+            Vs.append(V)
+            Fs.append(F + n)
+            n += len(V)
+        return np.concatenate(Vs), np.concatenate(Fs)
+    if suffix == ".stl":
+        return read_stl(path)
+    if suffix == ".ply":
+        V, F = read_ply(path)
+        if F is None or not len(F):
+            raise FormatError(f"{path}: PLY file has no faces; a mesh is needed here")
+        return V, F
+    raise FormatError(f"{path}: unsupported mesh format {suffix!r}; use .obj, .stl or .ply")
+
+
+def write_obj(path: str | Path, parts: list[Mesh], names: list[str] | None = None) -> None:
+    """Write meshes as groups of one OBJ file (atomically)."""
+    from cadgrasp.formats._io import atomic_write_bytes
+
+    lines, n = [], 0
+    for k, (V, F) in enumerate(parts):
+        lines.append(f"o {names[k] if names else f'convex_{k}'}")
+        lines.extend(f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in V)
+        lines.extend(f"f {a + 1 + n} {b + 1 + n} {c + 1 + n}" for a, b, c in F)
+        n += len(V)
+    atomic_write_bytes(Path(path), ("\n".join(lines) + "\n").encode())
+
+
+def mesh_volume(V: np.ndarray, F: np.ndarray) -> float:
+    """Signed volume by the divergence theorem (positive for outward-oriented closed meshes)."""
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
