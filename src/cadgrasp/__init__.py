@@ -1,5 +1,10 @@
 """cadgrasp: collision-aware dexterous grasping in cluttered scenes (CADGrasp) on MuJoCo and PyTorch."""
 
+import os as _os
+
+# Headless offscreen rendering by default; must be set before mujoco is first imported.
+_os.environ.setdefault("MUJOCO_GL", "egl")
+
 __version__ = "0.1.0.dev0"
 
 from cadgrasp.errors import CadGraspError

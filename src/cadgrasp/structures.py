@@ -96,3 +96,58 @@ class GraspSet:
             None if self.score is None else self.score[idx],
             None if self.target is None else [self.target[i] for i in idx],
         )
+
+
+@dataclass
+class DepthView:
+    """One depth image of a scene (rendered or from a real camera).
+
+    Camera frame: OpenCV (x right, y down, z forward); ``T_table_camera`` maps it to the table frame.
+    """
+
+    depth: np.ndarray
+    """(H, W) float32 z-depth [m]; 0 = no measurement."""
+    K: np.ndarray
+    """(3, 3) pinhole intrinsics [px]."""
+    T_table_camera: np.ndarray
+    """(4, 4) camera pose in the table frame."""
+    segmentation: np.ndarray | None = None
+    """(H, W) int16: 0 table, k + 1 scene object k, -1 nothing; None for real cameras."""
+    scene: str | None = None
+    """Scene reference (file name or scene name)."""
+    view_index: int = 0
+    backend: str = "unknown"
+    """``gl``, ``raycast`` or ``camera`` (a real sensor)."""
+    noise: bool = False
+
+    @property
+    def height(self) -> int:
+        return int(self.depth.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.depth.shape[1])
+
+
+@dataclass
+class Observation:
+    """What the models see: a single-view point cloud, in the table and camera frames."""
+
+    points_table: np.ndarray
+    """(N, 3) float32 [m]."""
+    T_table_camera: np.ndarray | None
+    """(4, 4) or None when only table-frame points are known."""
+    labels: np.ndarray | None = None
+    """(N,) int16 segmentation per point (0 table, k + 1 object k), None if unknown."""
+    source: str = ""
+
+    @property
+    def points_camera(self) -> np.ndarray:
+        """(N, 3) points in the camera frame (needs ``T_table_camera``)."""
+        if self.T_table_camera is None:
+            raise ValueError("this observation has no camera pose")
+        T = np.linalg.inv(self.T_table_camera)
+        return (self.points_table @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+
+    def __len__(self) -> int:
+        return int(self.points_table.shape[0])

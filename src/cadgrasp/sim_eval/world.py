@@ -18,8 +18,8 @@ import numpy as np
 from cadgrasp.errors import SimulationError
 from cadgrasp.kinematics.mjcf import load_hand_spec
 from cadgrasp.kinematics.spec import HandSpec
-from cadgrasp.sim_eval.config import EvalConfig
 from cadgrasp.scenes.mjcf_scene import add_objects, add_table, object_bodies, set_object_masses
+from cadgrasp.sim_eval.config import EvalConfig
 from cadgrasp.structures import Scene
 
 HAND_PREFIX = "hand/"
