@@ -52,12 +52,12 @@ class CameraIntrinsics:
         return np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones(u.shape)], -1)
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+def look_at(eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
     """``T_table_camera`` of a camera at ``eye`` looking at ``target`` (OpenCV axes, image 'up' ~ ``up``)."""
     eye, target = np.asarray(eye, float), np.asarray(target, float)
     f = target - eye
     f /= np.linalg.norm(f)
-    r = np.cross(f, up)
+    r = np.cross(f, np.asarray(up, float))
     if np.linalg.norm(r) < 1e-8:  # looking straight along 'up': pick any right vector
         r = np.cross(f, [0.0, 1.0, 0.0])
     r /= np.linalg.norm(r)
@@ -81,7 +81,7 @@ class ViewSamplerConfig:
 
 
 def sample_views(
-    n: int, seed: int, centre: np.ndarray = np.zeros(3), config: ViewSamplerConfig | None = None
+    n: int, seed: int, centre: tuple[float, float, float] = (0.0, 0.0, 0.0), config: ViewSamplerConfig | None = None
 ) -> np.ndarray:
     """(n, 4, 4) camera poses ``T_table_camera``; azimuths uniform, deterministic in ``seed``."""
     cfg = config or ViewSamplerConfig()
