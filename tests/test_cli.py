@@ -62,3 +62,72 @@ def test_bench_eval_runs_and_reports_configuration(capsys):
 def test_console_script_is_installed():
     out = subprocess.run([sys.executable, "-m", "cadgrasp.cli.main", "--version"], capture_output=True, text=True)
     assert out.returncode == 0 and "cadgrasp" in out.stdout
+
+
+def test_scenes_generate_render_show(tmp_path, capsys):
+    out = tmp_path / "scenes"
+    assert (
+        main(
+            [
+                "scenes",
+                "generate",
+                "--density",
+                "loose",
+                "--objects",
+                "primitives",
+                "--count",
+                "2",
+                "--seed",
+                "1",
+                "--out",
+                str(out),
+                "--json",
+            ]
+        )
+        == 0
+    )
+    s = json.loads(capsys.readouterr().out)
+    assert s["n_scenes"] == 2 and s["generated"] == 2
+    assert (
+        main(["scenes", "render", str(out), "--views", "2", "--size", "64x48", "--backend", "raycast", "--json"]) == 0
+    )
+    r = json.loads(capsys.readouterr().out)
+    assert r["views_written"] == 4 and sorted(p.name for p in (out / "views" / "loose_00000").iterdir()) == [
+        "view_0000.npz",
+        "view_0001.npz",
+    ]
+    assert (
+        main(["scenes", "render", str(out), "--views", "2", "--size", "64x48", "--backend", "raycast", "--json"]) == 0
+    )
+    assert json.loads(capsys.readouterr().out)["views_skipped"] == 4  # resumed: nothing redone
+    png = tmp_path / "show.png"
+    assert main(["scenes", "show", str(out / "loose_00000.json"), "--out", str(png), "--backend", "raycast"]) == 0
+    from PIL import Image
+
+    assert Image.open(png).size[0] >= 2 * 480
+    assert main(["scenes", "render", str(tmp_path / "nothing"), "--views", "1"]) == 2
+
+
+def test_bench_scenes_reports_rates(capsys):
+    assert (
+        main(
+            [
+                "bench",
+                "scenes",
+                "--count",
+                "2",
+                "--density",
+                "loose",
+                "--views",
+                "2",
+                "--size",
+                "64x48",
+                "--backend",
+                "raycast",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    r = json.loads(capsys.readouterr().out)
+    assert r["scenes_per_minute"] > 0 and r["views_per_second"] > 0 and r["config"]["backend"] == "raycast"

@@ -16,6 +16,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     ep.add_argument("--mode", choices=["protocol", "strict"], default="protocol")
     add_json_flag(ep)
     ep.set_defaults(func=run_eval)
+    sp = s.add_parser("scenes", help="scene generation (scenes/min) and rendering + point clouds (views/s)")
+    sp.add_argument("--objects", default="random_urdfs")
+    sp.add_argument("--density", choices=["dense", "random", "loose"], default="dense")
+    sp.add_argument("--count", type=int, default=10)
+    sp.add_argument("--views", type=int, default=20, help="views per scene, for up to 3 scenes")
+    sp.add_argument("--size", default="640x480")
+    sp.add_argument("--backend", choices=["auto", "gl", "raycast"], default="auto")
+    add_json_flag(sp)
+    sp.set_defaults(func=run_scenes)
 
 
 def run_eval(args: argparse.Namespace) -> int:
@@ -34,5 +43,27 @@ def run_eval(args: argparse.Namespace) -> int:
     print(
         f"  {r['s_per_trial'] * 1000:.1f} ms per trial -> {r['trials_per_hour']:.0f} trials/hour "
         f"(fully simulated {r['fully_simulated_fraction']:.0%}, success {r['success_rate']:.0%})"
+    )
+    return 0
+
+
+def run_scenes(args: argparse.Namespace) -> int:
+    from cadgrasp.bench.scenes_bench import bench_scenes
+    from cadgrasp.cli.scenes import _size
+
+    r = bench_scenes(args.objects, args.density, args.count, args.views, _size(args.size), args.backend)
+    if args.json:
+        print_json(r)
+        return 0
+    c, d = r["config"], r["device"]
+    print(
+        f"scenes benchmark: {c['scenes']} {c['density']} scenes of {c['objects']}; {c['views']} views "
+        f"{c['size'][0]}x{c['size'][1]}, backend {c['backend']}, {c['n_points']} points per cloud"
+    )
+    print(f"device: {d['cpu']} ({d['cpu_count']} cores), mujoco {d['mujoco']}")
+    print(f"  generation + settling: {r['scenes_per_minute']:.1f} scenes/min ({r['mean_objects']:.1f} objects each)")
+    print(
+        f"  render + point cloud:  {r['views_per_second']:.1f} views/s "
+        f"(render {r['render_ms']:.1f} ms, cloud {r['cloud_ms']:.1f} ms)"
     )
     return 0

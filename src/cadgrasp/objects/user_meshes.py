@@ -25,17 +25,33 @@ MAX_LONGEST_M = 1.0
 MIN_LONGEST_M = 0.01
 
 
+def _run_coacd(V: np.ndarray, F: np.ndarray, threshold: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    import coacd
+
+    coacd.set_log_level("error")
+    parts = coacd.run_coacd(coacd.Mesh(np.asarray(V, np.float64), np.asarray(F, np.int32)), threshold=threshold)
+    return [(np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)) for v, f in parts]
+
+
 def _decompose(V: np.ndarray, F: np.ndarray, name: str, threshold: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    try:
-        import coacd
-    except ImportError:
+    """CoACD in a child process: it is native code that can crash on broken (non-manifold) meshes."""
+    import importlib.util
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    if importlib.util.find_spec("coacd") is None:
         raise CadGraspError(
             f"mesh {name!r} is not convex and needs a convex decomposition: install it with "
             "`pip install 'cadgrasp[meshes]'` (CoACD), or split the mesh into convex OBJ groups yourself"
+        )
+    try:
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as ex:
+            return ex.submit(_run_coacd, V, F, threshold).result()
+    except BrokenProcessPool:
+        raise CadGraspError(
+            f"CoACD crashed while decomposing {name!r}; make sure the mesh is a closed, manifold surface"
         ) from None
-    coacd.set_log_level("error")
-    parts = coacd.run_coacd(coacd.Mesh(V, F), threshold=threshold)
-    return [(np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)) for v, f in parts]
 
 
 class UserMeshSet(ObjectSet):
