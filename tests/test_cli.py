@@ -131,3 +131,31 @@ def test_bench_scenes_reports_rates(capsys):
     )
     r = json.loads(capsys.readouterr().out)
     assert r["scenes_per_minute"] > 0 and r["views_per_second"] > 0 and r["config"]["backend"] == "raycast"
+
+
+def test_ibs_compute_and_show(tmp_path, capsys):
+    import shutil
+
+    d = tmp_path / "data"
+    (d / "grasps").mkdir(parents=True)
+    shutil.copy(BOX_SCENE, d / "box.json")
+    shutil.copy(BOX_GRASPS["leap"], d / "grasps" / "box.json")
+    assert main(["scenes", "render", str(d), "--views", "1", "--size", "64x48", "--backend", "raycast", "--json"]) == 0
+    capsys.readouterr()
+    assert main(["ibs", str(d), "--views", "all", "--json"]) == 0  # short form of `ibs compute`
+    s = json.loads(capsys.readouterr().out)
+    assert s["ibs_written"] == 1 and s["with_thumb_and_other_contact"] == 1.0 and s["visible_fraction"] == 1.0
+    assert main(["ibs", "compute", str(d), "--views", "all", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["scenes_skipped"] == 1
+    for out in ("ibs.png", "ibs.html"):
+        assert main(["ibs", "show", str(d), "--out", str(tmp_path / out)]) == 0
+        assert (tmp_path / out).stat().st_size > 1000
+    html = (tmp_path / "ibs.html").read_text()
+    assert "<script>" in html and "http" not in html.split("<script>")[1]  # self-contained
+    assert main(["ibs", "show", str(tmp_path), "--out", str(tmp_path / "x.png")]) == 2
+
+
+def test_bench_ibs(capsys):
+    assert main(["bench", "ibs", "--grasps", "2", "--resolution", "20", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["labels_per_second"] > 0 and r["config"]["resolution"] == 20

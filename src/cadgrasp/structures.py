@@ -82,6 +82,9 @@ class GraspSet:
     """(N,) optional, higher is better."""
     target: list[str | None] | None = None
     """Per grasp, the name of the object it was aimed at (None if unknown)."""
+    point: np.ndarray | None = None
+    """(N, 3) optional grasp point [m], table frame: the object surface point best aligned with the
+    palm-to-fingertips axis; the origin of the grasp's IBS frame (see ``cadgrasp.ibs.grasp_point``)."""
 
     def __len__(self) -> int:
         return int(self.T_table_wrist.shape[0])
@@ -95,6 +98,7 @@ class GraspSet:
             self.q[idx],
             None if self.score is None else self.score[idx],
             None if self.target is None else [self.target[i] for i in idx],
+            None if self.point is None else self.point[idx],
         )
 
 
@@ -151,3 +155,26 @@ class Observation:
 
     def __len__(self) -> int:
         return int(self.points_table.shape[0])
+
+
+@dataclass
+class SparseIBS:
+    """A sparse IBS in its grasp's IBS frame: three sets of flat voxel indices (see ``cadgrasp.ibs.grid``).
+
+    ``other`` and ``thumb`` are disjoint contact sets; palm contacts count as ``other`` (as the official
+    labels). Both are subsets of ``occupancy`` for labels made by cadgrasp.
+    """
+
+    occupancy: np.ndarray
+    """(M,) int64 flat indices of IBS-surface voxels."""
+    other: np.ndarray
+    """(K,) int64 other-finger (and palm) contact voxels."""
+    thumb: np.ndarray
+    """(L,) int64 thumb contact voxels."""
+    T_table_ibs: np.ndarray
+    """(4, 4) IBS frame in the table frame: [R_table_palm | grasp point]."""
+    resolution: int = 40
+    extent_m: float = 0.2
+    grasp_index: int = -1
+    target: str | None = None
+    scene: str | None = None

@@ -25,6 +25,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     sp.add_argument("--backend", choices=["auto", "gl", "raycast"], default="auto")
     add_json_flag(sp)
     sp.set_defaults(func=run_scenes)
+    ip = s.add_parser("ibs", help="IBS labels per second (40^3 grid by default)")
+    ip.add_argument("--grasps", type=int, default=20)
+    ip.add_argument("--device", default="cpu")
+    ip.add_argument("--resolution", type=int, default=40)
+    ip.add_argument("--backend", choices=["auto", "kdtree", "torch"], default="auto")
+    add_json_flag(ip)
+    ip.set_defaults(func=run_ibs)
 
 
 def run_eval(args: argparse.Namespace) -> int:
@@ -65,5 +72,25 @@ def run_scenes(args: argparse.Namespace) -> int:
     print(
         f"  render + point cloud:  {r['views_per_second']:.1f} views/s "
         f"(render {r['render_ms']:.1f} ms, cloud {r['cloud_ms']:.1f} ms)"
+    )
+    return 0
+
+
+def run_ibs(args: argparse.Namespace) -> int:
+    from cadgrasp.bench.ibs_bench import bench_ibs
+
+    r = bench_ibs(args.grasps, args.device, args.resolution, args.backend)
+    if args.json:
+        print_json(r)
+        return 0
+    c, d = r["config"], r["device"]
+    print(
+        f"IBS benchmark: {c['grasps']} LEAP grasps in a {c['scene_objects']}-object scene, {c['resolution']}^3 grid "
+        f"({c['voxel_mm']:.1f} mm), nearest neighbours {c['nn_backend']}, device {c['device']}"
+    )
+    print(f"device: {d['cpu']} ({d['cpu_count']} cores){', ' + d['gpu'] if 'gpu' in d else ''}, torch {d['torch']}")
+    print(
+        f"  {r['labels_per_second']:.2f} labels/s ({r['ms_per_label']:.0f} ms each; setup {r['setup_s']:.1f} s "
+        f"per scene); mean surface voxels {r['mean_occupied_voxels']:.0f}"
     )
     return 0

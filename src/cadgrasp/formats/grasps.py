@@ -58,7 +58,10 @@ def validate_grasp_set(g: GraspSet, where: str = "grasps") -> GraspSet:
     target = None if g.target is None else list(g.target)
     if target is not None and len(target) != n:
         raise FormatError(f"{where}.target: expected {n} entries, got {len(target)}")
-    return GraspSet(spec.name, spec.joint_names, T, q, score, target)
+    point = None if g.point is None else finite_array(g.point, (n, 3), f"{where}.point")
+    if point is not None and np.any(np.abs(point) > MAX_TRANSLATION_M):
+        raise FormatError(f"{where}.point: looks like millimetres; use metres")
+    return GraspSet(spec.name, spec.joint_names, T, q, score, target, point)
 
 
 def _from_json(obj: dict, where: str) -> GraspSet:
@@ -71,7 +74,7 @@ def _from_json(obj: dict, where: str) -> GraspSet:
     items = require(obj, "grasps", where)
     if not isinstance(items, list):
         raise FormatError(f"{where}.grasps: expected a list")
-    Ts, qs, scores, targets = [], [], [], []
+    Ts, qs, scores, targets, points = [], [], [], [], []
     for i, it in enumerate(items):
         w = f"{where}.grasps[{i}]"
         Ts.append(finite_array(require(it, "T_table_wrist", w), (4, 4), f"{w}.T_table_wrist"))
@@ -88,6 +91,7 @@ def _from_json(obj: dict, where: str) -> GraspSet:
             raise FormatError(f"{w}.joints: {exc}") from None
         scores.append(it.get("score"))
         targets.append(it.get("target"))
+        points.append(it.get("point"))
     n = len(items)
     has_score = any(s is not None for s in scores)
     if has_score and any(s is None for s in scores):
@@ -99,8 +103,15 @@ def _from_json(obj: dict, where: str) -> GraspSet:
         np.array(qs).reshape(n, spec.num_joints),
         np.array(scores, dtype=float) if has_score else None,
         targets if any(t is not None for t in targets) else None,
+        None if all(p is None for p in points) else _all_points(points, where),
     )
     return validate_grasp_set(g, where)
+
+
+def _all_points(points: list, where: str) -> np.ndarray:
+    if any(p is None for p in points):
+        raise FormatError(f"{where}: either every grasp has a 'point' or none does")
+    return np.array(points, dtype=float).reshape(len(points), 3)
 
 
 def _to_json(g: GraspSet) -> dict:
@@ -112,6 +123,8 @@ def _to_json(g: GraspSet) -> dict:
             it["score"] = float(g.score[i])
         if g.target is not None and g.target[i] is not None:
             it["target"] = g.target[i]
+        if g.point is not None:
+            it["point"] = np.round(g.point[i], 9).tolist()
         items.append(it)
     return {"format": FORMAT, "version": VERSION, "hand": g.hand, "units": "m, rad", "grasps": items}
 
@@ -146,6 +159,7 @@ def load_grasps(path: str | Path) -> GraspSet:
             fields["q"],
             fields.get("score"),
             target,
+            fields.get("point"),
         )
         return validate_grasp_set(g, where)
     return _from_json(read_json(path, "grasps"), where)
@@ -169,6 +183,8 @@ def save_grasps(g: GraspSet, path: str | Path) -> None:
             arrays["score"] = g.score
         if g.target is not None:
             arrays["target"] = np.array([t or "" for t in g.target])
+        if g.point is not None:
+            arrays["point"] = g.point
         np.savez_compressed(buf, **arrays)
         atomic_write_bytes(path, buf.getvalue())
     elif path.suffix == ".json":

@@ -23,12 +23,13 @@ from cadgrasp.geometry.rotations import quat_to_matrix
 from cadgrasp.kinematics.hand_model import HandModel
 
 _G = mujoco.mjtGeom
-_BOX, _CAPSULE, _SPHERE, _CYLINDER, _MESH = (
+_BOX, _CAPSULE, _SPHERE, _CYLINDER, _MESH, _ELLIPSOID = (
     int(_G.mjGEOM_BOX),
     int(_G.mjGEOM_CAPSULE),
     int(_G.mjGEOM_SPHERE),
     int(_G.mjGEOM_CYLINDER),
     int(_G.mjGEOM_MESH),
+    int(_G.mjGEOM_ELLIPSOID),
 )
 
 
@@ -95,6 +96,9 @@ def _geom_area(m: mujoco.MjModel, g: int) -> float:
     if t == _MESH:
         v, f = _mesh(m, g)
         return float(0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum())
+    if t == _ELLIPSOID:  # Knud Thomsen's approximation (relative error < 1.1 %)
+        a, b, c = s**1.6075
+        return float(4 * np.pi * ((a * b + a * c + b * c) / 3) ** (1 / 1.6075))
     raise ValueError(f"geom type {t} of geom {m.geom(g).name!r} is not supported for hand point sampling")
 
 
@@ -105,7 +109,7 @@ def _mesh(m: mujoco.MjModel, g: int) -> tuple[np.ndarray, np.ndarray]:
     return m.mesh_vert[va : va + vn].astype(np.float64), m.mesh_face[fa : fa + fn].astype(np.int64)
 
 
-def sample_geom_surface(m: mujoco.MjModel, g: int, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def sample_geom_surface(m: mujoco.MjModel, g: int, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:  # noqa: E501
     """n area-uniform points and outward normals on geom g, in the geom frame."""
     t, s = int(m.geom_type[g]), m.geom_size[g]
     if t == _BOX:
@@ -155,7 +159,19 @@ def sample_geom_surface(m: mujoco.MjModel, g: int, n: int, rng: np.random.Genera
         p = a[tri] + u[:, None] * (b[tri] - a[tri]) + w[:, None] * (c[tri] - a[tri])
         nrm = cr[tri] / np.maximum(2 * area[tri, None], 1e-18)
         return p, nrm
-    raise ValueError(f"geom type {t} is not supported for hand point sampling")
+    if t == _ELLIPSOID:
+        # uniform directions scaled to the surface: not exactly area-uniform for elongated ellipsoids
+        u = rng.normal(size=(n, 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        p = u * s
+        nrm = p / s**2
+        return p, nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    raise ValueError(f"geom type {t} is not supported for surface sampling")
+
+
+def geom_area(m: mujoco.MjModel, g: int) -> float:
+    """Surface area [m^2] of a MuJoCo geom (box, capsule, sphere, cylinder, ellipsoid, mesh)."""
+    return _geom_area(m, g)
 
 
 def _to_body(m: mujoco.MjModel, g: int, p: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

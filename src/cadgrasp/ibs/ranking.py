@@ -1,0 +1,124 @@
+"""Force-closure ranking of IBS candidates (the paper's IBS ranking), without Open3D.
+
+For one IBS:
+1. Normals at the contact voxels by local PCA over the IBS-surface voxels within ``normal_radius``
+   voxels (the eigenvector of the smallest eigenvalue), oriented toward the hand side: away from the
+   nearest observed scene point (the IBS lies between scene and hand).
+2. Other-finger contact voxels are grouped into clusters by 26-connectivity; clusters smaller than
+   ``min_cluster`` voxels are dropped.
+3. The thumb contact is the mean thumb voxel t with mean normal n_t; a cluster c has mean point p_c and
+   mean normal n_c. Contact forces push into the object, along -n. With d = unit(p_c - t):
+   cos theta_1 = (-n_t) . d and cos theta_2 = (-n_c) . (-d). The pair is in force closure with friction
+   mu when both angles are inside the friction cone: min(cos theta_1, cos theta_2) >= cos(atan mu)
+   (0.707 for mu = 1).
+4. Score Q = max over clusters of min(cos theta_1, cos theta_2). Valid when at least ``min_thumb``
+   thumb voxels and one kept cluster exist; invalid candidates score -inf and rank last.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from cadgrasp.ibs.encoding import grid_of, ibs_point_sets
+from cadgrasp.ibs.frame import table_to_ibs
+from cadgrasp.structures import SparseIBS
+
+
+@dataclass(frozen=True)
+class FCConfig:
+    mu: float = 1.0
+    normal_radius: float = 2.0
+    """Neighbourhood radius for normals [voxels]."""
+    min_thumb: int = 2
+    min_cluster: int = 2
+
+    @property
+    def cos_cone(self) -> float:
+        return float(np.cos(np.arctan(self.mu)))
+
+
+@dataclass
+class FCScore:
+    score: float
+    """Q in [-1, 1]; -inf when invalid."""
+    valid: bool
+    force_closure: bool
+    """Q >= cos(atan mu)."""
+    n_thumb: int
+    n_clusters: int
+    best_cluster: int = -1
+
+
+def pca_normals(query: np.ndarray, surface: np.ndarray, radius: float, k: int = 64) -> np.ndarray:
+    """Unit normals (Q, 3) at query points from the local covariance of surface points within radius."""
+    tree = cKDTree(surface)
+    d, idx = tree.query(query, k=min(k, len(surface)), distance_upper_bound=radius)
+    d, idx = np.atleast_2d(d), np.atleast_2d(idx)
+    ok = np.isfinite(d)
+    nb = surface[np.where(ok, idx, 0)]  # (Q, k, 3)
+    w = ok[..., None].astype(float)
+    cnt = np.maximum(w.sum(1), 1)
+    mean = (nb * w).sum(1) / cnt
+    c = (nb - mean[:, None]) * w
+    cov = np.einsum("qki,qkj->qij", c, c) / cnt[..., None]
+    _, vec = np.linalg.eigh(cov)
+    return vec[..., 0]  # smallest eigenvalue
+
+
+def orient_towards_hand(points: np.ndarray, normals: np.ndarray, scene_points: np.ndarray) -> np.ndarray:
+    """Flip normals to point away from the nearest scene point."""
+    _, j = cKDTree(scene_points).query(points, k=1)
+    away = points - scene_points[j]
+    return np.where(((normals * away).sum(1) < 0)[:, None], -normals, normals)
+
+
+def other_clusters(ibs: SparseIBS) -> list[np.ndarray]:
+    """Other-finger contact voxels (flat indices) grouped by 26-connectivity."""
+    g = grid_of(ibs)
+    R = g.resolution
+    vol = np.zeros(g.num_voxels, dtype=bool)
+    vol[ibs.other] = True
+    lab, n = ndimage.label(vol.reshape(R, R, R), structure=np.ones((3, 3, 3), dtype=bool))
+    lab = lab.reshape(-1)
+    return [np.flatnonzero(lab == k) for k in range(1, n + 1)]
+
+
+def force_closure_score(ibs: SparseIBS, scene_points_table: np.ndarray, config: FCConfig | None = None) -> FCScore:
+    """Score one IBS against the observed scene points (table frame), see the module docstring."""
+    cfg = config or FCConfig()
+    g = grid_of(ibs)
+    sets = ibs_point_sets(ibs)
+    clusters = [c for c in other_clusters(ibs) if len(c) >= cfg.min_cluster]
+    n_thumb = len(ibs.thumb)
+    if n_thumb < cfg.min_thumb or not clusters or len(sets["surface"]) < 4:
+        return FCScore(-np.inf, False, False, n_thumb, len(clusters))
+    scene = table_to_ibs(np.asarray(scene_points_table, dtype=np.float64), ibs.T_table_ibs)
+    radius = cfg.normal_radius * g.voxel_m + 1e-9
+
+    def mean_normal(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = g.centre_of(flat)
+        n = orient_towards_hand(p, pca_normals(p, sets["surface"], radius), scene)
+        m = n.mean(0)
+        return p.mean(0), m / (np.linalg.norm(m) + 1e-12)
+
+    t, n_t = mean_normal(ibs.thumb)
+    best, best_k = -np.inf, -1
+    for k, c in enumerate(clusters):
+        p_c, n_c = mean_normal(c)
+        d = p_c - t
+        d /= np.linalg.norm(d) + 1e-12
+        q = min(float(-n_t @ d), float(-n_c @ -d))
+        if q > best:
+            best, best_k = q, k
+    return FCScore(best, True, best >= cfg.cos_cone, n_thumb, len(clusters), best_k)
+
+
+def rank_candidates(
+    candidates: list[SparseIBS], scene_points_table: np.ndarray, config: FCConfig | None = None
+) -> tuple[list[int], list[FCScore]]:
+    """Candidate indices sorted by force-closure score (best first; invalid last), and the scores."""
+    scores = [force_closure_score(c, scene_points_table, config) for c in candidates]
+    order = sorted(range(len(candidates)), key=lambda i: -scores[i].score if scores[i].valid else np.inf)
+    return order, scores

@@ -1,0 +1,103 @@
+"""Point sets of a scene's complete geometry (known in simulation), for IBS labels.
+
+As the official code: the scene set S is 4,096 farthest-point samples of area-uniform samples of the
+union of object surfaces (5 x 4,096 here; the official code draws 20 x 4,096, which only makes FPS
+slower: the 4,096 FPS points cover the surfaces alike), plus a 60 x 60 table grid at 1 cm, z = 0 (centred below the
+grasp point here, so scenes need not be centred on the origin); the target set O is 8,192 // n_objects
+area-uniform samples of the target object.
+"""
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+
+from cadgrasp.kinematics.point_sets import geom_area, sample_geom_surface
+from cadgrasp.scenes.mjcf_scene import add_objects, add_table, object_bodies
+from cadgrasp.structures import Scene
+
+
+@dataclass(frozen=True)
+class ScenePointConfig:
+    scene_points: int = 4096
+    oversample: int = 5
+    object_points_total: int = 8192
+    table_grid: int = 60
+    table_spacing_m: float = 0.01
+    seed: int = 0
+
+
+def farthest_point_sampling(points: torch.Tensor, k: int, seed: int = 0) -> torch.Tensor:
+    """Indices (k,) of k farthest-point samples (start chosen by seed)."""
+    n = points.shape[0]
+    if k >= n:
+        return torch.arange(n, device=points.device)
+    g = torch.Generator().manual_seed(seed)
+    idx = torch.empty(k, dtype=torch.long, device=points.device)
+    idx[0] = int(torch.randint(n, (1,), generator=g))
+    pts = points.detach().cpu().numpy().astype(np.float32)
+    dist = np.full(n, np.inf, dtype=np.float32)
+    out = np.empty(k, dtype=np.int64)
+    out[0] = int(idx[0])
+    for i in range(1, k):
+        diff = pts - pts[out[i - 1]]
+        np.minimum(dist, np.einsum("ij,ij->i", diff, diff), out=dist)
+        out[i] = int(np.argmax(dist))
+    return torch.as_tensor(out, device=points.device)
+
+
+class ScenePoints:
+    """Surface samples of every object of a scene (table frame), computed once per scene."""
+
+    def __init__(self, scene: Scene, config: ScenePointConfig | None = None) -> None:
+        self.scene = scene
+        self.cfg = cfg = config or ScenePointConfig()
+        mjs = mujoco.MjSpec()
+        add_table(mjs, scene, 0, 0, [0.02, 1.0])
+        add_objects(mjs, scene, 0, 0, [0.02, 1.0])
+        m = mjs.compile()
+        d = mujoco.MjData(m)
+        mujoco.mj_kinematics(m, d)
+        rng = np.random.default_rng(cfg.seed)
+        self.object_geoms = [np.flatnonzero(m.geom_bodyid == b) for b in object_bodies(m, scene)]
+        self._m, self._d, self._rng = m, d, rng
+        n_obj = max(1, len(scene.objects))
+        all_pts = self.sample_objects(list(range(len(scene.objects))), cfg.scene_points * cfg.oversample)
+        if len(all_pts):
+            pick = farthest_point_sampling(torch.as_tensor(all_pts), cfg.scene_points, cfg.seed).numpy()
+            self.objects_fps = all_pts[pick]
+        else:
+            self.objects_fps = np.zeros((0, 3))
+        self.per_object = (
+            [self.sample_objects([i], cfg.object_points_total // n_obj) for i in range(n_obj)] if scene.objects else []
+        )
+
+    def sample_objects(self, which: list[int], n: int) -> np.ndarray:
+        """n area-uniform surface points [m] (table frame) on the union of the given objects."""
+        geoms = np.concatenate([self.object_geoms[i] for i in which]) if which else np.zeros(0, int)
+        if len(geoms) == 0:
+            return np.zeros((0, 3))
+        m, d = self._m, self._d
+        areas = np.array([geom_area(m, int(g)) for g in geoms])
+        counts = self._rng.multinomial(n, areas / areas.sum())
+        out = []
+        for g, c in zip(geoms, counts):
+            if c:
+                p, _ = sample_geom_surface(m, int(g), int(c), self._rng)
+                out.append(p @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g])
+        return np.concatenate(out)
+
+    def table_grid(self, centre_xy: np.ndarray) -> np.ndarray:
+        c = self.cfg
+        ticks = (np.arange(c.table_grid) - c.table_grid / 2) * c.table_spacing_m
+        gx, gy = np.meshgrid(ticks + centre_xy[0], ticks + centre_xy[1], indexing="ij")
+        return np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], 1)
+
+    def scene_set(self, centre_xy: np.ndarray) -> np.ndarray:
+        """S: object FPS samples plus the table grid around ``centre_xy``."""
+        return np.concatenate([self.objects_fps, self.table_grid(centre_xy)])
+
+    def nearest_object(self, p: np.ndarray) -> int:
+        d = [np.linalg.norm(o - p, axis=1).min() if len(o) else np.inf for o in self.per_object]
+        return int(np.argmin(d))
