@@ -209,7 +209,8 @@ def test_force_closure_high_for_antipodal_low_for_same_side():
     a = force_closure_score(antipodal, scene)
     b = force_closure_score(same, scene)
     assert a.valid and a.force_closure and a.score > 0.95
-    assert b.valid and not b.force_closure and b.score < 0.2
+    assert not b.valid and not b.force_closure and b.score < 0.2  # no cluster passes: nothing kept
+    assert len(a.kept_other) == len(antipodal.other)
     order, scores = rank_candidates([same, antipodal], scene)
     assert order == [1, 0]
     empty = SparseIBS(antipodal.occupancy, np.zeros(0, int), antipodal.thumb, np.eye(4))

@@ -11,8 +11,14 @@ For one IBS:
    cos theta_1 = (-n_t) . d and cos theta_2 = (-n_c) . (-d). The pair is in force closure with friction
    mu when both angles are inside the friction cone: min(cos theta_1, cos theta_2) >= cos(atan mu)
    (0.707 for mu = 1).
-4. Score Q = max over clusters of min(cos theta_1, cos theta_2). Valid when at least ``min_thumb``
-   thumb voxels and one kept cluster exist; invalid candidates score -inf and rank last.
+4. Score Q = max over clusters of min(cos theta_1, cos theta_2) (failing clusters included, as the
+   official code). Kept contacts = the union of the clusters that pass the cone test. Valid (official
+   rule) when the surface, other-finger and thumb sets each have at least ``min_set`` voxels and at least
+   ``min_kept`` contact voxels are kept; invalid candidates rank last.
+
+Difference from the official code: normals are oriented away from the nearest observed scene point
+instead of by a consistent-tangent-plane pass flipped to mean +z (no Open3D; the scene points are at
+hand at inference, and the rule also holds for contacts on the sides of an object).
 """
 
 from dataclasses import dataclass
@@ -31,8 +37,12 @@ class FCConfig:
     mu: float = 1.0
     normal_radius: float = 2.0
     """Neighbourhood radius for normals [voxels]."""
-    min_thumb: int = 2
-    min_cluster: int = 2
+    min_set: int = 5
+    """Each of surface / other / thumb needs this many voxels (official: 5)."""
+    min_kept: int = 10
+    """Kept (passing-cluster) contact voxels needed (official release: >= 10)."""
+    min_cluster: int = 1
+    """Clusters smaller than this are ignored (official DBSCAN min_samples = 1)."""
 
     @property
     def cos_cone(self) -> float:
@@ -49,6 +59,8 @@ class FCScore:
     n_thumb: int
     n_clusters: int
     best_cluster: int = -1
+    kept_other: np.ndarray | None = None
+    """Flat voxel indices of the other-finger contacts in passing clusters."""
 
 
 def pca_normals(query: np.ndarray, surface: np.ndarray, radius: float, k: int = 64) -> np.ndarray:
@@ -92,8 +104,8 @@ def force_closure_score(ibs: SparseIBS, scene_points_table: np.ndarray, config: 
     sets = ibs_point_sets(ibs)
     clusters = [c for c in other_clusters(ibs) if len(c) >= cfg.min_cluster]
     n_thumb = len(ibs.thumb)
-    if n_thumb < cfg.min_thumb or not clusters or len(sets["surface"]) < 4:
-        return FCScore(-np.inf, False, False, n_thumb, len(clusters))
+    if min(len(ibs.occupancy), len(ibs.other), n_thumb) < cfg.min_set or not clusters:
+        return FCScore(-np.inf, False, False, n_thumb, len(clusters), kept_other=np.zeros(0, np.int64))
     scene = table_to_ibs(np.asarray(scene_points_table, dtype=np.float64), ibs.T_table_ibs)
     radius = cfg.normal_radius * g.voxel_m + 1e-9
 
@@ -104,15 +116,19 @@ def force_closure_score(ibs: SparseIBS, scene_points_table: np.ndarray, config: 
         return p.mean(0), m / (np.linalg.norm(m) + 1e-12)
 
     t, n_t = mean_normal(ibs.thumb)
-    best, best_k = -np.inf, -1
+    best, best_k, kept = -np.inf, -1, []
     for k, c in enumerate(clusters):
         p_c, n_c = mean_normal(c)
         d = p_c - t
         d /= np.linalg.norm(d) + 1e-12
         q = min(float(-n_t @ d), float(-n_c @ -d))
+        if q >= cfg.cos_cone:
+            kept.append(c)
         if q > best:
             best, best_k = q, k
-    return FCScore(best, True, best >= cfg.cos_cone, n_thumb, len(clusters), best_k)
+    kept_other = np.concatenate(kept) if kept else np.zeros(0, np.int64)
+    valid = len(kept_other) >= cfg.min_kept
+    return FCScore(best, valid, best >= cfg.cos_cone, n_thumb, len(clusters), best_k, kept_other)
 
 
 def rank_candidates(
