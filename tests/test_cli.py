@@ -6,11 +6,14 @@ from cadgrasp.cli.main import main
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
 
 
-def test_demo_json(capsys):
-    assert main(["demo", "--json"]) == 0
+def test_demo_json(capsys, tmp_path):
+    assert main(["demo", "--json", "--out", str(tmp_path)]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert [r["mode"] for r in out["results"]] == ["protocol", "strict"]
-    assert all(r["success_rate"] == 1.0 for r in out["results"])
+    assert [r["mode"] for r in out["designed"]] == ["protocol", "strict"]
+    assert all(r["success_rate"] == 1.0 for r in out["designed"])
+    assert all(r["success_rate"] == 1.0 for r in out["optimized"])  # the grasp optimized from the IBS holds
+    assert out["ibs"]["thumb_voxels"] > 0 and out["ibs"]["force_closure_score"] > 0.7
+    assert (tmp_path / "optimized_leap.json").is_file() and (tmp_path / "ibs_optimized.png").is_file()
 
 
 def test_eval_json_has_the_promised_fields(capsys):
@@ -159,3 +162,29 @@ def test_bench_ibs(capsys):
     assert main(["bench", "ibs", "--grasps", "2", "--resolution", "20", "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["labels_per_second"] > 0 and r["config"]["resolution"] == 20
+
+
+def test_bench_oracle_smoke(capsys):
+    from pathlib import Path
+
+    data = Path(__file__).resolve().parents[1] / "examples" / "oracle_boxes"
+    assert (
+        main(
+            [
+                "bench",
+                "oracle",
+                "--scenes",
+                str(data),
+                "--max-grasps",
+                "1",
+                "--iterations",
+                "4",
+                "--no-ablations",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    r = json.loads(capsys.readouterr().out)
+    assert r["config"]["grasps"] == 1 and set(r["results"]) == {"full"}
+    assert 0.0 <= r["results"]["full"]["success_protocol"] <= 1.0 and r["reference_penetration_mm"]["max"] >= 0

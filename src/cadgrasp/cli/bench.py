@@ -32,6 +32,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     ip.add_argument("--backend", choices=["auto", "kdtree", "torch"], default="auto")
     add_json_flag(ip)
     ip.set_defaults(func=run_ibs)
+    op = s.add_parser("oracle", help="stage 2 from ground-truth IBS: success, penetration, time, ablations")
+    op.add_argument("--hand", default="leap", choices=["leap", "allegro"])
+    op.add_argument("--scenes", required=True, help="dataset folder with grasps/<scene>.npz")
+    op.add_argument("--particles", type=int, default=5)
+    op.add_argument("--iterations", type=int, default=100)
+    op.add_argument("--max-grasps", type=int, default=None)
+    op.add_argument("--no-ablations", action="store_true")
+    op.add_argument("--device", default="cpu")
+    add_json_flag(op)
+    op.set_defaults(func=run_oracle)
 
 
 def run_eval(args: argparse.Namespace) -> int:
@@ -93,4 +103,31 @@ def run_ibs(args: argparse.Namespace) -> int:
         f"  {r['labels_per_second']:.2f} labels/s ({r['ms_per_label']:.0f} ms each; setup {r['setup_s']:.1f} s "
         f"per scene); mean surface voxels {r['mean_occupied_voxels']:.0f}"
     )
+    return 0
+
+
+def run_oracle(args: argparse.Namespace) -> int:
+    from cadgrasp.bench.oracle import bench_oracle
+
+    r = bench_oracle(
+        args.hand, args.scenes, args.particles, args.iterations, not args.no_ablations, args.max_grasps, args.device
+    )
+    if args.json:
+        print_json(r)
+        return 0
+    c, d = r["config"], r["device"]
+    print(
+        f"oracle benchmark: hand {c['hand']} on {c['ibs_hand']} IBS, {c['grasps']} grasps from {c['scenes']}, "
+        f"k = {c['particles']}, {c['iterations']} iterations, {c['ibs']}"
+    )
+    print(f"device: {d['cpu']} ({d['cpu_count']} cores), torch {d['torch']}, {c['device']}")
+    ref = r["reference_penetration_mm"]
+    print(f"  the original grasps penetrate mean {ref['mean']:.1f} / max {ref['max']:.1f} mm")
+    for name, v in r["results"].items():
+        p = v["penetration_mm"]
+        print(
+            f"  {name:17s} success protocol {v['success_protocol']:.0%}, strict {v['success_strict']:.0%}; "
+            f"penetration mean {p['mean']:.1f} / max {p['max']:.1f} mm ({p['fraction_over_2mm']:.0%} > 2 mm); "
+            f"{v['seconds_per_grasp_batched']:.2f} s/grasp batched, {v['seconds_single_ibs']:.2f} s single"
+        )
     return 0

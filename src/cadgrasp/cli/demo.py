@@ -1,39 +1,89 @@
 """``cadgrasp demo``: the main job on the bundled example.
 
-At this stage of the project it evaluates the bundled, hand-designed LEAP grasp of a box
-(``cadgrasp/examples``) in both evaluator modes and prints the verdicts. The learned stages
-are not part of it yet.
+Until the learned stage 1 exists, this runs the oracle pipeline, labelled as such: (1) evaluate the
+bundled hand-designed LEAP grasp of a box in the MuJoCo lift protocol (protocol and strict mode);
+(2) compute its ground-truth sparse IBS from the complete scene geometry; (3) throw the grasp away and
+optimize a new one from the IBS alone (stage 2, k = 5); (4) evaluate that grasp; (5) write pictures of
+the IBS with the optimized hand (PNG and interactive HTML) and the optimized grasp file to ``--out``.
+No trained model is involved.
 """
 
 import argparse
+from pathlib import Path
 
 from cadgrasp.cli._common import add_json_flag, print_json
 from cadgrasp.cli.evaluate import format_result
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
-from cadgrasp.formats import load_grasps, load_scene
+from cadgrasp.formats import load_grasps, load_scene, save_grasps
 from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="evaluate the bundled example grasp (both modes)", description=__doc__)
-    p.add_argument("--hand", choices=sorted(BOX_GRASPS), default="leap")
+    p = sub.add_parser(
+        "demo", help="bundled example: evaluate, IBS, optimize from the IBS, evaluate, pictures", description=__doc__
+    )
+    p.add_argument(
+        "--hand", choices=["leap", "allegro"], default="leap", help="hand optimized against the (LEAP) ground-truth IBS"
+    )
+    p.add_argument("--out", default="cadgrasp_demo", help="folder for pictures and the optimized grasp")
     add_json_flag(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from cadgrasp.ibs import IBSLabeler, force_closure_score
+    from cadgrasp.ibs.viz import layers, render_html, render_png
+    from cadgrasp.optimize import IBSGraspOptimizer, prepare_inputs
+
     scene = load_scene(BOX_SCENE)
-    grasps = load_grasps(BOX_GRASPS[args.hand])
-    results = [evaluate_grasps(scene, grasps, EvalConfig(mode=m)) for m in ("protocol", "strict")]
+    designed = load_grasps(BOX_GRASPS["leap"])
+    before = [evaluate_grasps(scene, designed, EvalConfig(mode=m)) for m in ("protocol", "strict")]
+    lab = IBSLabeler(scene, "leap")
+    ibs = lab.label(designed)[0]
+    cloud = lab.scene_points.scene_set(ibs.T_table_ibs[:2, 3])
+    fc = force_closure_score(ibs, cloud)
+    res = IBSGraspOptimizer(args.hand).optimize(prepare_inputs([ibs], [cloud], [fc.kept_other]), ["box"])
+    after = [evaluate_grasps(scene, res.grasps, EvalConfig(mode=m)) for m in ("protocol", "strict")]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    save_grasps(res.grasps, out / f"optimized_{args.hand}.json")
+    title = (
+        f"ground-truth IBS of the bundled LEAP box grasp (Q = {fc.score:.2f}) and the {args.hand} hand "
+        "optimized from it"
+    )
+    lay = layers(ibs, cloud, res.grasps)
+    pics = [
+        str(render_png(lay, out / "ibs_optimized.png", title=title)),
+        str(render_html(lay, out / "ibs_optimized.html", title=title)),
+    ]
     if args.json:
         print_json(
-            {"scene": str(BOX_SCENE), "grasps": str(BOX_GRASPS[args.hand]), "results": [r.to_dict() for r in results]}
+            {
+                "designed": [r.to_dict() for r in before],
+                "ibs": {
+                    "surface_voxels": len(ibs.occupancy),
+                    "other_voxels": len(ibs.other),
+                    "thumb_voxels": len(ibs.thumb),
+                    "force_closure_score": fc.score,
+                },
+                "optimized": [r.to_dict() for r in after],
+                "optimization_s": res.seconds,
+                "energy": float(res.energy[0]),
+                "files": pics,
+            }
         )
         return 0
-    print(
-        f"cadgrasp demo: bundled scene {BOX_SCENE.name}, grasps {BOX_GRASPS[args.hand].name} "
-        "(hand-designed; no learned model involved)"
-    )
-    for r in results:
+    print(f"cadgrasp demo (oracle pipeline: ground-truth IBS, no learned model): scene {BOX_SCENE.name}")
+    print("1) bundled hand-designed LEAP grasp:")
+    for r in before:
         print(format_result(r))
+    print(
+        f"2) its ground-truth sparse IBS: {len(ibs.occupancy)} surface voxels, {len(ibs.other)} other-finger "
+        f"and {len(ibs.thumb)} thumb contact voxels; force-closure score Q = {fc.score:.2f}"
+    )
+    print(f"3) {args.hand} grasp optimized from the IBS alone: energy {res.energy[0]:.3f}, {res.seconds:.1f} s")
+    print("4) the optimized grasp:")
+    for r in after:
+        print(format_result(r))
+    print(f"5) wrote {out / f'optimized_{args.hand}.json'}, {pics[0]}, {pics[1]}")
     return 0

@@ -1,0 +1,135 @@
+"""Oracle benchmark of stage 2: ground-truth IBS of held-out successful grasps -> optimize -> simulate.
+
+For every grasp of ``DIR/grasps/<scene>.npz`` that the evaluator confirms (protocol mode), its IBS is
+computed from the complete scene geometry (with the grasp's own hand), the grasp is thrown away, the
+optimizer (with ``--hand``, so Allegro runs on LEAP IBS, as the paper's cross-embodiment setting) starts
+from the IBS alone, and the result is evaluated in protocol and strict mode. Reported: success rates,
+hand-scene penetration at the final grasp pose (exact signed distances), time per grasp, and the same for
+the ablations: one contact class (no thumb / other-finger decomposition), no grasp ranking (k = 1), no
+penetration term.
+"""
+
+import dataclasses
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from cadgrasp.bench.device import device_info
+from cadgrasp.errors import CadGraspError
+from cadgrasp.formats import load_grasps, load_scene
+from cadgrasp.ibs import IBSLabeler, force_closure_score
+from cadgrasp.ibs.dataset import grasp_file
+from cadgrasp.optimize import EnergyWeights, IBSGraspOptimizer, OptimizerConfig, prepare_inputs
+from cadgrasp.scenes.render_batch import scene_files
+from cadgrasp.sim_eval import EvalConfig, Evaluator
+from cadgrasp.sim_eval.collision import hand_scene_clearance
+
+
+def _penetration(scene, grasps) -> list[float]:
+    """Deepest hand-scene penetration [m] of each grasp at its grasp pose (exact signed distances)."""
+    ev = Evaluator(scene, grasps.hand, EvalConfig())
+    lo, hi = ev.hand_model.q_lower.numpy(), ev.hand_model.q_upper.numpy()
+    out = []
+    for i in range(len(grasps)):
+        d = mujoco.MjData(ev.world.model)
+        ev._reset(d, grasps.T_table_wrist[i], np.clip(grasps.q[i], lo, hi))
+        mujoco.mj_kinematics(ev.world.model, d)
+        out.append(max(0.0, -hand_scene_clearance(ev.world, d, distmax=0.01)))
+    return out
+
+
+def _pen_stats(pen: np.ndarray) -> dict:
+    return {
+        "mean": float(pen.mean() * 1000),
+        "median": float(np.median(pen) * 1000),
+        "max": float(pen.max() * 1000),
+        "fraction_over_2mm": float(np.mean(pen > 0.002)),
+    }
+
+
+def _cases(folder: Path, max_grasps: int | None):
+    cases = []  # (scene, ibs, cloud, kept, reference penetration)
+    for f in scene_files(folder):
+        gf = grasp_file(folder, f.stem)
+        if gf is None:
+            continue
+        scene, grasps = load_scene(f), load_grasps(gf)
+        ok = [r.success for r in Evaluator(scene, grasps.hand, EvalConfig()).evaluate(grasps).records]
+        grasps = grasps.subset(np.flatnonzero(ok))
+        if not len(grasps):
+            continue
+        lab = IBSLabeler(scene, grasps.hand)
+        ref = _penetration(scene, grasps)
+        for k, ibs in enumerate(lab.label(grasps)):
+            cloud = lab.scene_points.scene_set(ibs.T_table_ibs[:2, 3])
+            cases.append((scene, ibs, cloud, force_closure_score(ibs, cloud).kept_other, ref[k]))
+            if max_grasps and len(cases) >= max_grasps:
+                return cases
+    return cases
+
+
+def _run_variant(hand: str, cfg: OptimizerConfig, cases, device: str) -> dict:
+    opt = IBSGraspOptimizer(hand, cfg, device)
+    inp = prepare_inputs([c[1] for c in cases], [c[2] for c in cases], [c[3] for c in cases], device=device)
+    targets = [c[1].target for c in cases]
+    t0 = time.perf_counter()
+    res = opt.optimize(inp, targets)
+    batch_s = time.perf_counter() - t0
+    one = opt.optimize(prepare_inputs([cases[0][1]], [cases[0][2]], [cases[0][3]], device=device), targets[:1])
+    out = {"protocol": [], "strict": [], "penetration_m": []}
+    for i, (scene, *_rest) in enumerate(cases):
+        g = res.grasps.subset([i])
+        for mode in ("protocol", "strict"):
+            ev = Evaluator(scene, hand, EvalConfig(mode=mode))
+            out[mode].append(ev.evaluate(g).records[0].success)
+        out["penetration_m"].extend(_penetration(scene, g))
+    return {
+        "success_protocol": float(np.mean(out["protocol"])),
+        "success_strict": float(np.mean(out["strict"])),
+        "penetration_mm": _pen_stats(np.array(out["penetration_m"])),
+        "seconds_per_grasp_batched": batch_s / len(cases),
+        "seconds_single_ibs": one.seconds,
+        "mean_final_energy": float(np.mean(res.energy)),
+    }
+
+
+def bench_oracle(
+    hand: str,
+    scenes: str | Path,
+    particles: int = 5,
+    iterations: int = 100,
+    ablations: bool = True,
+    max_grasps: int | None = None,
+    device: str = "cpu",
+) -> dict:
+    cases = _cases(Path(scenes), max_grasps)
+    if not cases:
+        raise CadGraspError(
+            f"no simulator-confirmed grasps under {scenes}/grasps; make a set with "
+            "`python scripts/make_oracle_set.py DIR` (or synthesize one)"
+        )
+    base = OptimizerConfig(iterations=iterations, particles=particles)
+    variants = {"full": base}
+    if ablations:
+        variants["no_decomposition"] = dataclasses.replace(base, decomposition=False)
+        variants["no_ranking_k1"] = dataclasses.replace(base, particles=1)
+        variants["no_penetration"] = dataclasses.replace(base, weights=EnergyWeights(penetration=0.0))
+    results = {name: _run_variant(hand, cfg, cases, device) for name, cfg in variants.items()}
+    return {
+        "benchmark": "oracle",
+        "config": {
+            "hand": hand,
+            "ibs_hand": load_grasps(grasp_file(Path(scenes), cases[0][0].name)).hand,
+            "scenes": str(scenes),
+            "grasps": len(cases),
+            "particles": particles,
+            "iterations": iterations,
+            "device": device,
+            "ibs": "ground truth (complete scene geometry)",
+        },
+        "device": device_info(device),
+        "reference_penetration_mm": _pen_stats(np.array([c[4] for c in cases])),
+        "results": results,
+    }

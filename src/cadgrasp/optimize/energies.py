@@ -1,0 +1,77 @@
+"""Stage-2 energies on batched tensors (B particles). Each returns (B,).
+
+As the official implementation (official section 6), where it differs from the paper:
+* distances are Euclidean, not squared; sums per particle;
+* contact: 80 x (IBS other-finger contacts -> nearest finger palmar point) + 2 x (finger palmar points ->
+  nearest other contact) + 100 x (IBS thumb contacts -> nearest thumb palmar point) (the paper lists
+  80 for the thumb and 100 for the others; the code, which produced the numbers, the reverse);
+* IBS penetration: mean over hand surface points of relu(-(p - p*) . n*), p* the nearest IBS surface
+  point and n* its unit normal pointing to the hand side; the displacement is not normalized.
+Self-penetration uses cadgrasp's keypoint spheres: sum over pairs on non-adjacent links of
+relu(r_i + r_j - |k_i - k_j|) (the official code sums relu(0.025 - d) over 19 hand-picked keypoints).
+"""
+
+import torch
+from jaxtyping import Float
+from torch import Tensor
+
+
+def joint_limit_energy(
+    q: Float[Tensor, "B J"], lower: Float[Tensor, " J"], upper: Float[Tensor, " J"]
+) -> Float[Tensor, " B"]:
+    """Sum of limit violations [rad]: zero inside the limits."""
+    return (torch.relu(q - upper) + torch.relu(lower - q)).sum(-1)
+
+
+def self_penetration_energy(
+    keypoints: Float[Tensor, "B K 3"], radius: Float[Tensor, " K"], pair_mask: Tensor
+) -> Float[Tensor, " B"]:
+    """Sum over allowed pairs (``pair_mask`` (K, K) bool, symmetric, counted once) of sphere overlaps [m]."""
+    d = torch.cdist(keypoints, keypoints, compute_mode="donot_use_mm_for_euclid_dist")  # (B, K, K)
+    overlap = torch.relu(radius[:, None] + radius[None, :] - d)
+    return (overlap * torch.triu(pair_mask, 1)).sum((-1, -2))
+
+
+def _nearest(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor]:
+    """Exact distance from each point of a (B, Na, 3) to its nearest point of b (B, Nb, 3), and its index.
+
+    The index is found with the fast matrix-product distance (no gradient needed: it is piecewise
+    constant); the distance itself is recomputed exactly, so values and gradients are precise.
+    """
+    with torch.no_grad():
+        j = torch.cdist(a, b).argmin(-1)  # (B, Na)
+    nb = torch.gather(b, 1, j.unsqueeze(-1).expand(-1, -1, 3))
+    return (a - nb).norm(dim=-1), j
+
+
+def ibs_penetration_energy(
+    hand_points: Float[Tensor, "B N 3"],
+    ibs_points: Float[Tensor, "B M 3"],
+    ibs_normals: Float[Tensor, "B M 3"],
+    nearest_index: Tensor | None = None,
+) -> Float[Tensor, " B"]:
+    """Mean depth [m] of hand points on the object side of the IBS (normals point to the hand side).
+
+    ``nearest_index`` (B, N) long: the nearest IBS point of every hand point, when already known (e.g. from
+    a KD-tree); it carries no gradient either way.
+    """
+    j = _nearest(hand_points, ibs_points)[1] if nearest_index is None else nearest_index  # (B, N)
+    p_star = torch.gather(ibs_points, 1, j.unsqueeze(-1).expand(-1, -1, 3))
+    n_star = torch.gather(ibs_normals, 1, j.unsqueeze(-1).expand(-1, -1, 3))
+    return torch.relu(-((hand_points - p_star) * n_star).sum(-1)).mean(-1)
+
+
+def contact_energy(
+    finger_points: Float[Tensor, "B P 3"],
+    other_contacts: Float[Tensor, "B C 3"],
+    thumb_points: Float[Tensor, "B T 3"],
+    thumb_contacts: Float[Tensor, "B D 3"],
+    w_other: float = 80.0,
+    w_fingers: float = 2.0,
+    w_thumb: float = 100.0,
+) -> Float[Tensor, " B"]:
+    """Weighted mean distances [m] between IBS contacts and the matching hand palmar points."""
+    d_oc, _ = _nearest(other_contacts, finger_points)  # contact -> nearest finger point
+    d_fo, _ = _nearest(finger_points, other_contacts)
+    d_tc, _ = _nearest(thumb_contacts, thumb_points)
+    return w_other * d_oc.mean(-1) + w_fingers * d_fo.mean(-1) + w_thumb * d_tc.mean(-1)

@@ -1,0 +1,283 @@
+"""Stage 2: optimize wrist pose and joints of any registered hand against sparse IBS.
+
+Variables per particle, in the IBS frame: the palm translation (3), a 6-D rotation (6) and the joints
+(J). The palm frame makes this hand-agnostic (for LEAP palm and root share their rotation, so this is the
+official parameterization up to the palm-centre offset). Initialization: the palm 0.2 m behind the grasp
+point along the IBS +z axis, palm facing it, perturbed by N(0, 1 cm) translation (clipped at 3 cm) and
+N(0, 10/3 deg) rotations (clipped at 10 deg) about the IBS origin; joints at the hand's open pose.
+
+Optimizer (official default): AdamW (weight decay 0.01) on scaled parameters (w_t t, w_r r6, w_j q); the
+first half of the iterations with (1, 0.6, 0.35), the second with (2, 0.25, 0.3) and a fresh AdamW and
+StepLR (lr 5e-3, x0.9 every 20 steps); 100 iterations; k = 5 particles per IBS, all IBS of a batch at once.
+Per IBS the particle with the lowest final energy wins (NaN/inf count as 1e10). No clamping, pre-grasp or
+squeeze here: the evaluator adds those.
+"""
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from cadgrasp.ibs.scene_points import farthest_point_sampling
+from cadgrasp.kinematics.hand_model import HandModel, transform_link_points
+from cadgrasp.kinematics.point_sets import sample_hand_point_sets
+from cadgrasp.kinematics.spec import get_hand
+from cadgrasp.optimize.energies import (
+    contact_energy,
+    ibs_penetration_energy,
+    joint_limit_energy,
+    self_penetration_energy,
+)
+from cadgrasp.optimize.inputs import IBSInputs
+from cadgrasp.optimize.rot6d import matrix_to_rot6d, rot6d_to_matrix
+from cadgrasp.structures import GraspSet
+
+
+@dataclass(frozen=True)
+class EnergyWeights:
+    joint: float = 5.0
+    self_penetration: float = 1.0
+    penetration: float = 1000.0
+    contact: float = 1.0
+    contact_other: float = 80.0
+    contact_fingers: float = 2.0
+    contact_thumb: float = 100.0
+
+    def __post_init__(self) -> None:
+        for k, v in self.__dict__.items():
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"energy weight {k} must be finite and >= 0, got {v}")
+
+
+@dataclass(frozen=True)
+class OptimizerConfig:
+    iterations: int = 100
+    lr: float = 5e-3
+    lr_step: int = 20
+    lr_decay: float = 0.9
+    particles: int = 5
+    """k trials per IBS."""
+    phase_scales: tuple[tuple[float, float, float], ...] = ((1.0, 0.6, 0.35), (2.0, 0.25, 0.3))
+    """(translation, rotation, joints) parameter scales of each phase (equal parts of the iterations)."""
+    init_distance_m: float = 0.2
+    init_trans_sigma_m: float = 0.01
+    init_trans_clip_m: float = 0.03
+    init_rot_sigma_deg: float = 10.0 / 3.0
+    init_rot_clip_deg: float = 10.0
+    weights: EnergyWeights = field(default_factory=EnergyWeights)
+    decomposition: bool = True
+    """False (ablation): one contact class; all palmar points match all contacts."""
+    surface_points: int = 1500
+    """Hand surface points for the penetration term (FPS of the collision-surface samples)."""
+    nearest_refresh: int = 4
+    """Recompute each hand point's nearest IBS point every this many iterations (1 = every step); it moves
+    little between steps and the search is the costliest part. The final ranking always uses fresh ones."""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1 or self.particles < 1:
+            raise ValueError("iterations and particles must be >= 1")
+
+
+@dataclass
+class OptimizationResult:
+    grasps: GraspSet
+    """The best particle per IBS, in the table frame."""
+    energy: np.ndarray
+    """(I,) final total energy of the chosen particle."""
+    terms: dict[str, np.ndarray]
+    """Per energy term, (I,) for the chosen particle."""
+    all_energy: np.ndarray
+    """(I, k) final energies of every particle."""
+    seconds: float
+
+
+def _euler_zyx(a: torch.Tensor) -> torch.Tensor:
+    """Rz(a2) Ry(a1) Rx(a0) for angles (B, 3) [rad]."""
+    cx, cy, cz = torch.cos(a).unbind(-1)
+    sx, sy, sz = torch.sin(a).unbind(-1)
+    Rx = torch.stack([torch.ones_like(cx), 0 * cx, 0 * cx, 0 * cx, cx, -sx, 0 * cx, sx, cx], -1).reshape(-1, 3, 3)
+    Ry = torch.stack([cy, 0 * cy, sy, 0 * cy, torch.ones_like(cy), 0 * cy, -sy, 0 * cy, cy], -1).reshape(-1, 3, 3)
+    Rz = torch.stack([cz, -sz, 0 * cz, sz, cz, 0 * cz, 0 * cz, 0 * cz, torch.ones_like(cz)], -1).reshape(-1, 3, 3)
+    return Rz @ Ry @ Rx
+
+
+class IBSGraspOptimizer:
+    """Optimizes one hand against batches of IBS (see module docstring)."""
+
+    def __init__(self, hand: str, config: OptimizerConfig | None = None, device: str | torch.device = "cpu") -> None:
+        self.cfg = cfg = config or OptimizerConfig()
+        self.device = torch.device(device)
+        self.spec = get_hand(hand)
+        self.hand = HandModel(self.spec, device=self.device, dtype=torch.float32)
+        ps = sample_hand_point_sets(self.hand)
+        fps = farthest_point_sampling(ps.surface_points.cpu(), cfg.surface_points, cfg.seed).to(self.device)
+        self.surf_pts, self.surf_link = ps.surface_points[fps], ps.surface_link[fps]
+        # Contact points: palmar points of every finger link but each chain's first (the knuckle), as the
+        # official LEAP meta (pip, dip, fingertip; thumb_dip, thumb_fingertip).
+        knuckles = {chain[0] for chain in self.spec.finger_chains} | {self.spec.thumb_links[0]}
+        thumb = torch.tensor(
+            [self.hand.link_index(n) for n in self.spec.thumb_links if n not in knuckles], device=self.device
+        )
+        fingers = torch.tensor(
+            [self.hand.link_index(n) for n in self.spec.finger_links if n not in knuckles], device=self.device
+        )
+        pal_t = ps.palmar_mask & torch.isin(ps.surface_link, thumb)
+        pal_f = ps.palmar_mask & torch.isin(ps.surface_link, fingers)
+        self.thumb_pts, self.thumb_link = ps.surface_points[pal_t], ps.surface_link[pal_t]
+        self.finger_pts, self.finger_link = ps.surface_points[pal_f], ps.surface_link[pal_f]
+        self.kp, self.kp_r, self.kp_link = ps.keypoints, ps.keypoint_radius, ps.keypoint_link
+        parent = torch.tensor([lk.parent for lk in self.hand.links], device=self.device)
+        a, b = self.kp_link[:, None], self.kp_link[None, :]
+        adjacent = (a == b) | (parent[a] == b) | (parent[b] == a)
+        self.kp_pairs = ~adjacent
+        self.T_palm_root = torch.linalg.inv(self.hand.T_root_palm)
+
+    def _energies(
+        self,
+        t: torch.Tensor,
+        r6: torch.Tensor,
+        q: torch.Tensor,
+        inp: IBSInputs,
+        rep: torch.Tensor,
+        step: int | None = None,
+    ) -> dict[str, torch.Tensor]:
+        B = t.shape[0]
+        T_palm = torch.zeros(B, 4, 4, device=self.device)
+        T_palm[:, :3, :3] = rot6d_to_matrix(r6)
+        T_palm[:, :3, 3] = t
+        T_palm[:, 3, 3] = 1.0
+        poses = self.hand.forward_kinematics(q, T_palm @ self.T_palm_root)
+        w = self.cfg.weights
+        e = {
+            "joint": joint_limit_energy(q, self.hand.q_lower, self.hand.q_upper),
+            "self_penetration": self_penetration_energy(
+                transform_link_points(poses, self.kp, self.kp_link), self.kp_r, self.kp_pairs
+            ),
+        }
+        if w.penetration > 0:
+            hand_surface = transform_link_points(poses, self.surf_pts, self.surf_link)
+            if step is None or step % self.cfg.nearest_refresh == 0 or self._j is None:
+                j = self._nearest_ibs(hand_surface, inp, rep)
+                if j is None:
+                    with torch.no_grad():
+                        j = torch.cdist(hand_surface, inp.surface[rep]).argmin(-1)
+                self._j = j
+            e["penetration"] = ibs_penetration_energy(hand_surface, inp.surface[rep], inp.normals[rep], self._j)
+        fingers = transform_link_points(poses, self.finger_pts, self.finger_link)
+        thumb = transform_link_points(poses, self.thumb_pts, self.thumb_link)
+        if self.cfg.decomposition:
+            e["contact"] = contact_energy(
+                fingers, inp.other[rep], thumb, inp.thumb[rep], w.contact_other, w.contact_fingers, w.contact_thumb
+            )
+        else:  # one contact class: any palmar point may serve any contact
+            both_pts = torch.cat([fingers, thumb], 1)
+            both_c = torch.cat([inp.other[rep], inp.thumb[rep]], 1)
+            e["contact"] = contact_energy(
+                both_pts, both_c, both_pts[:, :1], both_c[:, :1], w.contact_other, w.contact_fingers, 0.0
+            )
+        e["total"] = (
+            w.joint * e["joint"]
+            + w.self_penetration * e["self_penetration"]
+            + w.penetration * e.get("penetration", torch.zeros_like(e["joint"]))
+            + w.contact * e["contact"]
+        )
+        return e
+
+    def _nearest_ibs(self, hand_surface: torch.Tensor, inp: IBSInputs, rep: torch.Tensor) -> torch.Tensor | None:
+        """Nearest IBS point of every hand surface point via one KD-tree per IBS (CPU; None on CUDA)."""
+        if self.device.type != "cpu" or hand_surface.shape[0] * hand_surface.shape[1] * inp.surface.shape[1] < 3e7:
+            return None  # brute force wins for small batches (and on GPUs)
+        if getattr(inp, "_trees", None) is None:
+            from scipy.spatial import cKDTree
+
+            inp._trees = [cKDTree(s.numpy()) for s in inp.surface]
+        pts = hand_surface.detach().numpy()
+        rep_np = rep.cpu().numpy()
+        j = np.empty(pts.shape[:2], dtype=np.int64)
+        for i, tree in enumerate(inp._trees):
+            rows = np.flatnonzero(rep_np == i)
+            if len(rows):
+                q = pts[rows].reshape(-1, 3)
+                workers = -1 if len(q) > 50_000 else 1  # a thread pool costs ~8 ms per call
+                j[rows] = tree.query(q, k=1, workers=workers)[1].reshape(len(rows), -1)
+        return torch.as_tensor(j)
+
+    def _init(self, n_ibs: int, k: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        cfg, B = self.cfg, n_ibs * k
+        dt = (
+            torch.randn(B, 3, generator=gen)
+            .mul(cfg.init_trans_sigma_m)
+            .clamp(-cfg.init_trans_clip_m, cfg.init_trans_clip_m)
+        )
+        da = (
+            torch.randn(B, 3, generator=gen)
+            .mul(np.deg2rad(cfg.init_rot_sigma_deg))
+            .clamp(-np.deg2rad(cfg.init_rot_clip_deg), np.deg2rad(cfg.init_rot_clip_deg))
+        )
+        R = _euler_zyx(da)  # perturbation about the IBS origin, left-multiplied
+        t0 = torch.tensor([0.0, 0.0, cfg.init_distance_m]).expand(B, 3)
+        t = (R @ t0.unsqueeze(-1)).squeeze(-1) + dt
+        q = self.hand.default_q(B).cpu()
+        return t.to(self.device), matrix_to_rot6d(R).to(self.device), q.to(self.device)
+
+    def optimize(self, inp: IBSInputs, targets: list[str | None] | None = None) -> OptimizationResult:
+        cfg = self.cfg
+        t_start = time.perf_counter()
+        n_ibs, k = inp.surface.shape[0], cfg.particles
+        rep = torch.arange(n_ibs, device=self.device).repeat_interleave(k)
+        gen = torch.Generator().manual_seed(cfg.seed)
+        x = list(self._init(n_ibs, k, gen))  # [t, r6, q]
+        self._j = None
+        n_phase = len(cfg.phase_scales)
+        bounds = [round(cfg.iterations * i / n_phase) for i in range(n_phase + 1)]
+        for ph, scales in enumerate(cfg.phase_scales):
+            params = [(xi * s).detach().requires_grad_(True) for xi, s in zip(x, scales)]
+            opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.01)
+            sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_decay)
+            for it in range(bounds[ph], bounds[ph + 1]):
+                e = self._energies(*(p / s for p, s in zip(params, scales)), inp, rep, step=it)["total"]
+                loss = torch.nan_to_num(e, nan=0.0, posinf=0.0).mean()
+                opt.zero_grad()
+                loss.backward()
+                for p in params:  # a NaN gradient must not poison the other particles
+                    if p.grad is not None:
+                        torch.nan_to_num_(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
+                opt.step()
+                sched.step()
+            x = [(p / s).detach() for p, s in zip(params, scales)]
+        with torch.no_grad():
+            e = self._energies(*x, inp, rep)  # step None: fresh nearest points
+        total = torch.nan_to_num(e["total"], nan=1e10, posinf=1e10).reshape(n_ibs, k)
+        best = total.argmin(1)
+        idx = torch.arange(n_ibs, device=self.device) * k + best
+        t, r6, q = (xi[idx] for xi in x)
+        T_palm = torch.eye(4, device=self.device).repeat(n_ibs, 1, 1)
+        T_palm[:, :3, :3] = rot6d_to_matrix(r6)
+        T_palm[:, :3, 3] = t
+        T_ibs_root = (T_palm @ self.T_palm_root).detach().cpu().double().numpy()
+        T_table_wrist = inp.T_table_ibs @ T_ibs_root
+        # re-orthonormalize (float32 rounding) so the grasp file validates
+        U, _, Vt = np.linalg.svd(T_table_wrist[:, :3, :3])
+        T_table_wrist[:, :3, :3] = U @ Vt
+        energy = total.gather(1, best[:, None]).squeeze(1).cpu().numpy()
+        grasps = GraspSet(
+            self.spec.name,
+            self.spec.joint_names,
+            T_table_wrist,
+            q.cpu().double().numpy(),
+            -energy,
+            targets,
+            inp.T_table_ibs[:, :3, 3].copy(),
+        )
+        terms = {
+            n: v.reshape(n_ibs, k)
+            .gather(1, best[:, None].cpu() if v.device.type == "cpu" else best[:, None])
+            .squeeze(1)
+            .cpu()
+            .numpy()
+            for n, v in e.items()
+            if n != "total"
+        }
+        return OptimizationResult(grasps, energy, terms, total.cpu().numpy(), time.perf_counter() - t_start)

@@ -1,0 +1,1 @@
+"""Grasp generation. So far: hand-designed top grasps of upright boxes (examples, oracle benchmark sets)."""

@@ -1,0 +1,155 @@
+import numpy as np
+import pytest
+import torch
+
+from cadgrasp.geometry import invert_transform
+from cadgrasp.ibs import IBSLabeler, force_closure_score, ibs_point_sets
+from cadgrasp.kinematics import HandModel, sample_hand_point_sets, transform_link_points
+from cadgrasp.optimize import (
+    EnergyWeights,
+    IBSGraspOptimizer,
+    OptimizerConfig,
+    contact_energy,
+    ibs_penetration_energy,
+    joint_limit_energy,
+    prepare_inputs,
+    self_penetration_energy,
+)
+from cadgrasp.optimize.rot6d import matrix_to_rot6d, rot6d_to_matrix
+from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
+from cadgrasp.structures import SparseIBS
+
+D = torch.float64
+
+
+def test_rot6d_roundtrip_and_orthonormal():
+    R = torch.linalg.qr(torch.randn(8, 3, 3, dtype=D))[0]
+    R = R * torch.sign(torch.det(R))[:, None, None]
+    torch.testing.assert_close(rot6d_to_matrix(matrix_to_rot6d(R)), R)
+    M = rot6d_to_matrix(torch.randn(8, 6, dtype=D))
+    torch.testing.assert_close(M.transpose(1, 2) @ M, torch.eye(3, dtype=D).expand(8, 3, 3))
+    assert torch.allclose(torch.det(M), torch.ones(8, dtype=D))
+
+
+def test_joint_limit_energy_zero_inside_and_gradient():
+    lo, hi = torch.zeros(3, dtype=D), torch.ones(3, dtype=D)
+    assert joint_limit_energy(torch.tensor([[0.2, 0.5, 0.9]], dtype=D), lo, hi).item() == 0.0
+    q = torch.tensor([[-0.3, 0.5, 1.4]], dtype=D, requires_grad=True)
+    assert joint_limit_energy(q, lo, hi).item() == pytest.approx(0.7)
+    assert torch.autograd.gradcheck(lambda x: joint_limit_energy(x, lo, hi), (q,))
+
+
+def test_self_penetration_energy():
+    k = torch.tensor([[[0.0, 0, 0], [0.03, 0, 0], [0.1, 0, 0]]], dtype=D, requires_grad=True)
+    r = torch.tensor([0.02, 0.02, 0.02], dtype=D)
+    mask = torch.ones(3, 3, dtype=torch.bool)
+    assert self_penetration_energy(k, r, mask).item() == pytest.approx(0.01)  # one pair overlaps by 1 cm
+    mask[0, 1] = mask[1, 0] = False  # adjacent links: not counted
+    assert self_penetration_energy(k, r, mask).item() == 0.0
+    mask[:] = True
+    assert torch.autograd.gradcheck(lambda x: self_penetration_energy(x, r, mask), (k,))
+
+
+def test_ibs_penetration_energy_positive_only_on_the_object_side():
+    ibs = torch.tensor(
+        [[[x, y, 0.0] for x in np.linspace(-0.05, 0.05, 11) for y in np.linspace(-0.05, 0.05, 11)]], dtype=D
+    )
+    n = torch.zeros_like(ibs)
+    n[..., 2] = 1.0  # hand side is +z
+    above = torch.tensor([[[0.01, 0.0, 0.02], [0.0, 0.02, 0.005]]], dtype=D)
+    assert ibs_penetration_energy(above, ibs, n).item() == 0.0
+    below = torch.tensor([[[0.01, 0.0, -0.004], [0.0, 0.02, 0.005]]], dtype=D, requires_grad=True)
+    assert ibs_penetration_energy(below, ibs, n).item() == pytest.approx(0.002)  # mean of (0.004, 0)
+    assert torch.autograd.gradcheck(lambda x: ibs_penetration_energy(x, ibs, n), (below,))
+
+
+def test_contact_energy_zero_when_points_coincide_and_gradient():
+    c = torch.tensor([[[0.0, 0, 0], [0.01, 0, 0]]], dtype=D)
+    t = torch.tensor([[[0.0, 0.05, 0]]], dtype=D)
+    assert contact_energy(c.clone(), c, t.clone(), t).item() == pytest.approx(0.0, abs=1e-12)
+    fingers = (c + torch.tensor([0.0, 0.0, 0.003], dtype=D)).requires_grad_(True)
+    thumb = (t + torch.tensor([0.0, 0.0, 0.002], dtype=D)).requires_grad_(True)
+    e = contact_energy(fingers, c, thumb, t)
+    assert e.item() == pytest.approx(80 * 0.003 + 2 * 0.003 + 100 * 0.002)  # unsquared distances
+    assert torch.autograd.gradcheck(lambda f, h: contact_energy(f, c, h, t), (fingers, thumb))
+
+
+def test_weights_are_validated():
+    with pytest.raises(ValueError, match="penetration"):
+        EnergyWeights(penetration=-1.0)
+    with pytest.raises(ValueError):
+        OptimizerConfig(particles=0)
+
+
+@pytest.fixture(scope="module")
+def box_case(box_scene, box_grasps):
+    lab = IBSLabeler(box_scene, "leap")
+    ibs = lab.label(box_grasps["leap"])[0]
+    cloud = lab.scene_points.scene_set(ibs.T_table_ibs[:2, 3])
+    return ibs, cloud, force_closure_score(ibs, cloud).kept_other
+
+
+def _contact_distances(hand: str, grasps, ibs):
+    hm = HandModel(hand, dtype=D)
+    ps = sample_hand_point_sets(hm)
+    poses = hm.forward_kinematics(torch.tensor(grasps.q), torch.tensor(grasps.T_table_wrist))
+    pts = transform_link_points(poses, ps.surface_points, ps.surface_link)[0].numpy()
+    sets = ibs_point_sets(ibs, "table")
+    return {k: np.linalg.norm(sets[k][:, None] - pts[None], axis=-1).min(1) for k in ("other", "thumb")}
+
+
+def test_leap_recovers_the_grasp_from_its_own_ibs(box_scene, box_grasps, box_case):
+    ibs, cloud, kept = box_case
+    res = IBSGraspOptimizer("leap").optimize(prepare_inputs([ibs], [cloud], [kept]), ["box"])
+    g, g0 = res.grasps, box_grasps["leap"]
+    for mode in ("protocol", "strict"):
+        assert evaluate_grasps(box_scene, g, EvalConfig(mode=mode)).records[0].success
+    # the IBS contacts are realized by the hand as closely as by the original grasp
+    d, d0 = _contact_distances("leap", g, ibs), _contact_distances("leap", g0, ibs)
+    for k in ("other", "thumb"):
+        assert np.median(d[k]) < 0.006 and np.median(d[k]) < np.median(d0[k]) + 0.002
+    # the pose is close to the original; the IBS leaves the finger placement along the contact patch
+    # ambiguous, so this is looser than 1 cm (measured: 2.1 cm, 16 deg)
+    dT = invert_transform(g0.T_table_wrist[0]) @ g.T_table_wrist[0]
+    assert np.linalg.norm(dT[:3, 3]) < 0.035
+    assert np.degrees(np.arccos(np.clip((np.trace(dT[:3, :3]) - 1) / 2, -1, 1))) < 25
+    assert res.terms["penetration"][0] < 1e-3 and res.terms["joint"][0] < 1e-3
+    assert np.all(np.isfinite(res.all_energy)) and res.energy[0] == res.all_energy.min()
+
+
+def test_allegro_optimizes_against_the_same_leap_ibs(box_scene, box_case):
+    ibs, cloud, kept = box_case
+    res = IBSGraspOptimizer("allegro", OptimizerConfig(iterations=60)).optimize(
+        prepare_inputs([ibs], [cloud], [kept]), ["box"]
+    )
+    g = res.grasps
+    assert g.hand == "allegro" and g.q.shape == (1, 16) and np.all(np.isfinite(g.T_table_wrist))
+    d = _contact_distances("allegro", g, ibs)
+    assert np.median(d["thumb"]) < 0.02 and np.median(d["other"]) < 0.02
+
+
+def test_degenerate_inputs(box_case):
+    ibs, cloud, kept = box_case
+    no_contacts = SparseIBS(ibs.occupancy, np.zeros(0, np.int64), np.zeros(0, np.int64), ibs.T_table_ibs)
+    inp = prepare_inputs([no_contacts], [cloud])  # documented fallback: surface points stand in
+    assert inp.other.shape == (1, 80, 3) and inp.thumb.shape == (1, 20, 3)
+    res = IBSGraspOptimizer("leap", OptimizerConfig(iterations=4)).optimize(inp)
+    assert np.all(np.isfinite(res.energy))
+    bad = SparseIBS(ibs.occupancy, ibs.other, ibs.thumb, np.full((4, 4), np.nan))
+    with pytest.raises(ValueError, match="NaN"):
+        prepare_inputs([bad], [cloud])
+    with pytest.raises(ValueError, match="surface voxels"):
+        prepare_inputs([SparseIBS(ibs.occupancy[:2], ibs.other, ibs.thumb, ibs.T_table_ibs)], [cloud])
+
+
+def test_batch_of_ibs_and_ablation_switches(box_case):
+    ibs, cloud, kept = box_case
+    inp = prepare_inputs([ibs, ibs], [cloud, cloud], [kept, kept], seed=1)
+    for cfg in (
+        OptimizerConfig(iterations=6, particles=2),
+        OptimizerConfig(iterations=6, decomposition=False),
+        OptimizerConfig(iterations=6, weights=EnergyWeights(penetration=0.0)),
+    ):
+        res = IBSGraspOptimizer("leap", cfg).optimize(inp, ["box", "box"])
+        assert len(res.grasps) == 2 and res.all_energy.shape == (2, cfg.particles)
+        assert ("penetration" in res.terms) == (cfg.weights.penetration > 0)
