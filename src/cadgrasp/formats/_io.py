@@ -82,3 +82,23 @@ def finite_float(value: Any, where: str, lo: float = -math.inf, hi: float = math
     if not lo <= value <= hi:
         raise FormatError(f"{where}: {value} is outside [{lo}, {hi}]")
     return float(value)
+
+
+def read_npz(path: Path, what: str, tag: str, supported: tuple[int, ...], required: tuple[str, ...] = ()) -> dict:
+    """Arrays of a versioned ``.npz`` file (no pickles), checked for format, version and required keys."""
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(f"{what} file {path} does not exist")
+    try:
+        z = np.load(path, allow_pickle=False)
+        fields = {k: z[k] for k in z.files}
+    except Exception as exc:
+        raise FormatError(f"{path}: cannot read as .npz ({exc}); is it corrupt or truncated?") from exc
+    try:
+        version = int(fields.get("version", -1))
+    except (TypeError, ValueError):
+        version = -1
+    check_format({"format": str(fields.get("format", "")), "version": version}, tag, supported, str(path))
+    for k in required:
+        require(fields, k, str(path))
+    return fields

@@ -17,6 +17,7 @@ from cadgrasp.formats._io import (
     finite_array,
     finite_float,
     read_json,
+    read_npz,
     require,
 )
 from cadgrasp.geometry.rotations import check_rotation
@@ -134,21 +135,7 @@ def load_grasps(path: str | Path) -> GraspSet:
     path = Path(path)
     where = str(path)
     if path.suffix == ".npz":
-        if not path.is_file():
-            raise FormatError(f"grasps file {path} does not exist")
-        try:
-            z = np.load(path, allow_pickle=False)
-            fields = {k: z[k] for k in z.files}
-        except Exception as exc:
-            raise FormatError(f"{where}: cannot read as .npz ({exc}); is it corrupt or truncated?") from exc
-        check_format(
-            {"format": str(fields.get("format", "")), "version": int(fields.get("version", -1))},
-            FORMAT,
-            (VERSION,),
-            where,
-        )
-        for k in ("hand", "joint_names", "T_table_wrist", "q"):
-            require(fields, k, where)
+        fields = read_npz(path, "grasps", FORMAT, (VERSION,), ("hand", "joint_names", "T_table_wrist", "q"))
         target = None
         if "target" in fields:
             target = [t if t else None for t in fields["target"].tolist()]

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from cadgrasp.errors import FormatError
-from cadgrasp.formats._io import atomic_write_bytes, check_format, finite_array, read_json, require
+from cadgrasp.formats._io import atomic_write_bytes, finite_array, read_json, read_npz, require
 from cadgrasp.geometry.rotations import check_rotation
 from cadgrasp.structures import DepthView, Observation
 
@@ -47,18 +47,7 @@ def save_view(view: DepthView, path: str | Path) -> None:
 
 def load_view(path: str | Path) -> DepthView:
     path = Path(path)
-    if not path.is_file():
-        raise FormatError(f"view file {path} does not exist")
-    try:
-        z = np.load(path, allow_pickle=False)
-        f = {k: z[k] for k in z.files}
-    except Exception as exc:
-        raise FormatError(f"{path}: cannot read as .npz ({exc}); is it corrupt or truncated?") from exc
-    check_format(
-        {"format": str(f.get("format", "")), "version": int(f.get("version", -1))}, FORMAT, (VERSION,), str(path)
-    )
-    for k in ("depth", "K", "T_table_camera"):
-        require(f, k, str(path))
+    f = read_npz(path, "view", FORMAT, (VERSION,), ("depth", "K", "T_table_camera"))
     return _validated(
         DepthView(
             depth=f["depth"],

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from cadgrasp.errors import FormatError
-from cadgrasp.formats._io import atomic_write_bytes, check_format, require
+from cadgrasp.formats._io import atomic_write_bytes, read_npz
 from cadgrasp.structures import SparseIBS
 
 FORMAT = "cadgrasp.ibs"
@@ -58,18 +58,23 @@ def save_ibs(
 def load_ibs(path: str | Path) -> tuple[list[SparseIBS], np.ndarray | None, list[str]]:
     """The IBS of a file, the (V, N) visibility matrix (or None) and the view names."""
     path = Path(path)
-    if not path.is_file():
-        raise FormatError(f"IBS file {path} does not exist")
-    try:
-        z = np.load(path, allow_pickle=False)
-        f = {k: z[k] for k in z.files}
-    except Exception as exc:
-        raise FormatError(f"{path}: cannot read as .npz ({exc}); is it corrupt or truncated?") from exc
-    check_format(
-        {"format": str(f.get("format", "")), "version": int(f.get("version", -1))}, FORMAT, (VERSION,), str(path)
+    f = read_npz(
+        path,
+        "IBS",
+        FORMAT,
+        (VERSION,),
+        (
+            "T_table_ibs",
+            "occupancy",
+            "occupancy_ptr",
+            "other",
+            "other_ptr",
+            "thumb",
+            "thumb_ptr",
+            "resolution",
+            "extent_m",
+        ),
     )
-    for k in ("T_table_ibs", "occupancy", "occupancy_ptr", "other", "other_ptr", "thumb", "thumb_ptr"):
-        require(f, k, str(path))
     R, e = int(f["resolution"]), float(f["extent_m"])
     n = len(f["T_table_ibs"])
     if R**3 <= int(max(f["occupancy"].max(initial=0), f["other"].max(initial=0), f["thumb"].max(initial=0))):
