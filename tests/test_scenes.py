@@ -57,6 +57,10 @@ def test_split_objects_only(scenes):
         assert not set(sc.meta["object_ids"]) & test_ids  # train scenes never use test objects
     sc = generate_scene(s, "loose", 3, split="test")
     assert set(sc.meta["object_ids"]) <= test_ids
+    r = get_object_set("random_urdfs")
+    for sc in scenes["random_urdfs", "dense"] + scenes["random_urdfs", "random"]:
+        assert set(sc.meta["object_ids"]) <= set(r.ids("train"))
+        assert [f"random_urdfs_{i}" for i in sc.meta["object_ids"]] == [o.name for o in sc.objects]
 
 
 def test_batch_is_resumable_and_identical_to_an_uninterrupted_run(tmp_path):

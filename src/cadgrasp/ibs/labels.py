@@ -172,14 +172,11 @@ class IBSLabeler:
             c, a = palm_axis(self.hand, grasps.T_table_wrist, grasps.q)
             pts = np.zeros((len(grasps), 3))
             for i in range(len(grasps)):
-                k = targets[i] if targets[i] >= 0 else self._nearest_object(c[i])
+                k = targets[i] if targets[i] >= 0 else self.scene_points.nearest_object(c[i])
                 surf = self.scene_points.per_object[k]
                 pts[i] = grasp_point_from_surface(c[i], a[i], surf[: min(len(surf), 1000)])
         targets = [t if t >= 0 else self.scene_points.nearest_object(p) for t, p in zip(targets, pts)]
         return pts, targets
-
-    def _nearest_object(self, p: np.ndarray) -> int:
-        return self.scene_points.nearest_object(p)
 
     def label(self, grasps: GraspSet) -> list[SparseIBS]:
         if not self.scene.objects:

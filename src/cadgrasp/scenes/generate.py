@@ -152,7 +152,9 @@ def generate_scene(
     for attempt in range(cfg.max_attempts):
         n = int(rng.integers(lo, hi + 1))
         ids = sorted(rng.choice(pool, size=n, replace=False).tolist())
-        result = settle(_drop(object_set, ids, rng, cfg, name), cfg)
+        dropped = _drop(object_set, ids, rng, cfg, name)
+        id_of = {o.name: oid for o, oid in zip(dropped.objects, ids)}
+        result = settle(dropped, cfg)
         if not _settled_ok(result, cfg):
             continue
         scene, t = result
@@ -171,7 +173,7 @@ def generate_scene(
             "seed": int(seed),
             "object_set": object_set.name,
             "split": split,
-            "object_ids": [o.name.split("_", 1)[1] if "_" in o.name else o.name for o in scene.objects],
+            "object_ids": [id_of[o.name] for o in scene.objects],
             "attempts": attempt + 1,
             "settle_time_s": t,
         }

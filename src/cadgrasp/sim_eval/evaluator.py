@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, field
 
 import mujoco
 import numpy as np
+import torch
 
 from cadgrasp.errors import CadGraspError
 from cadgrasp.geometry.rotations import matrix_to_quat
@@ -102,7 +103,7 @@ class Evaluator:
         self.spec = get_hand(hand)
         self.scene = scene
         self.world = build_world(scene, self.spec, self.config)
-        self.hand_model = HandModel(self.spec, dtype=__import__("torch").float64)
+        self.hand_model = HandModel(self.spec, dtype=torch.float64)
         self._local = threading.local()
         d = mujoco.MjData(self.world.model)
         mujoco.mj_kinematics(self.world.model, d)
