@@ -272,11 +272,7 @@ class IBSGraspOptimizer:
             inp.T_table_ibs[:, :3, 3].copy(),
         )
         terms = {
-            n: v.reshape(n_ibs, k)
-            .gather(1, best[:, None].cpu() if v.device.type == "cpu" else best[:, None])
-            .squeeze(1)
-            .cpu()
-            .numpy()
+            n: v.reshape(n_ibs, k).gather(1, best[:, None]).squeeze(1).cpu().numpy()
             for n, v in e.items()
             if n != "total"
         }
