@@ -13,7 +13,6 @@ import dataclasses
 import time
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 from cadgrasp.bench.device import device_info
@@ -24,20 +23,12 @@ from cadgrasp.ibs.dataset import grasp_file
 from cadgrasp.optimize import EnergyWeights, IBSGraspOptimizer, OptimizerConfig, prepare_inputs
 from cadgrasp.scenes.render_batch import scene_files
 from cadgrasp.sim_eval import EvalConfig, Evaluator
-from cadgrasp.sim_eval.collision import hand_scene_clearance
 
 
 def _penetration(scene, grasps) -> list[float]:
     """Deepest hand-scene penetration [m] of each grasp at its grasp pose (exact signed distances)."""
     ev = Evaluator(scene, grasps.hand, EvalConfig())
-    lo, hi = ev.hand_model.q_lower.numpy(), ev.hand_model.q_upper.numpy()
-    out = []
-    for i in range(len(grasps)):
-        d = mujoco.MjData(ev.world.model)
-        ev._reset(d, grasps.T_table_wrist[i], np.clip(grasps.q[i], lo, hi))
-        mujoco.mj_kinematics(ev.world.model, d)
-        out.append(max(0.0, -hand_scene_clearance(ev.world, d, distmax=0.01)))
-    return out
+    return [max(0.0, -ev.clearance(grasps.T_table_wrist[i], grasps.q[i])) for i in range(len(grasps))]
 
 
 def _pen_stats(pen: np.ndarray) -> dict:

@@ -87,7 +87,7 @@ def _from_json(obj: dict, where: str) -> GraspSet:
                 spec.q_from_dict({k: finite_float(v, f"{w}.joints.{k}") for k, v in joints.items()}, f"{w}.joints")
             )
         except FormatError:
-            raise
+            raise  # already names the field
         except CadGraspError as exc:
             raise FormatError(f"{w}.joints: {exc}") from None
         scores.append(it.get("score"))

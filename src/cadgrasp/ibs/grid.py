@@ -43,7 +43,7 @@ class IBSGrid:
         lib = torch if isinstance(p, torch.Tensor) else np
         half = self.extent_m / 2
         ijk = lib.floor((p + half) / self.voxel_m)
-        inside = ((p > -half) & (p < half)).all(-1) if lib is np else ((p > -half) & (p < half)).all(-1)
+        inside = ((p > -half) & (p < half)).all(-1)
         ijk = ijk.clip(0, self.resolution - 1)
         return (ijk.astype(np.int64) if lib is np else ijk.long()), inside
 

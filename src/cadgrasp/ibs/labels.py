@@ -158,6 +158,7 @@ class IBSLabeler:
         self.thumb_mask = torch.isin(self.points.surface_link, torch.tensor(thumb_links, device=self.device))
         self.scene_points = ScenePoints(scene, self.cfg.scene_points)
         self.grid_points = self.cfg.grid.centres(self.device)
+        self._grid_np = self.grid_points.double().cpu().numpy()
 
     def grasp_points(self, grasps: GraspSet) -> tuple[np.ndarray, list[int]]:
         """Grasp points (N, 3) (the stored ones, else computed) and target object indices."""
@@ -200,7 +201,7 @@ class IBSLabeler:
             S = to(self.scene_points.scene_set(pts[i][:2]))
             O = to(self.scene_points.per_object[targets[i]])
             H = to(hand_table[i].cpu().double().numpy())
-            z_table = (self.grid_points.double().cpu().numpy() @ T[:3, :3].T + T[:3, 3])[:, 2]
+            z_table = (self._grid_np @ T[:3, :3].T + T[:3, 3])[:, 2]
             occ, other, thumb = ibs_from_point_sets(
                 self.grid_points,
                 torch.as_tensor(z_table, device=self.device),

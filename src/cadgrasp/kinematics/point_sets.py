@@ -82,7 +82,8 @@ class HandPointSets:
         return self.surface_link[self.palmar_mask]
 
 
-def _geom_area(m: mujoco.MjModel, g: int) -> float:
+def geom_area(m: mujoco.MjModel, g: int) -> float:
+    """Surface area [m^2] of a MuJoCo geom (box, capsule, sphere, cylinder, ellipsoid, mesh)."""
     t, s = int(m.geom_type[g]), m.geom_size[g]
     if t == _BOX:
         a, b, c = s
@@ -169,11 +170,6 @@ def sample_geom_surface(m: mujoco.MjModel, g: int, n: int, rng: np.random.Genera
     raise ValueError(f"geom type {t} is not supported for surface sampling")
 
 
-def geom_area(m: mujoco.MjModel, g: int) -> float:
-    """Surface area [m^2] of a MuJoCo geom (box, capsule, sphere, cylinder, ellipsoid, mesh)."""
-    return _geom_area(m, g)
-
-
 def _to_body(m: mujoco.MjModel, g: int, p: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     R = quat_to_matrix(m.geom_quat[g])
     return p @ R.T + m.geom_pos[g], n @ R.T
@@ -215,7 +211,7 @@ def sample_hand_point_sets(model: HandModel, config: PointSetConfig | None = Non
         ]
         if not gids:
             continue
-        areas = np.array([_geom_area(m, g) for g in gids])
+        areas = np.array([geom_area(m, g) for g in gids])
         counts = rng.multinomial(cfg.points_per_link, areas / areas.sum())
         for g, c in zip(gids, counts):
             if c == 0:

@@ -189,14 +189,14 @@ class IBSGraspOptimizer:
         """Nearest IBS point of every hand surface point via one KD-tree per IBS (CPU; None on CUDA)."""
         if self.device.type != "cpu" or hand_surface.shape[0] * hand_surface.shape[1] * inp.surface.shape[1] < 3e7:
             return None  # brute force wins for small batches (and on GPUs)
-        if getattr(inp, "_trees", None) is None:
+        if self._trees is None:
             from scipy.spatial import cKDTree
 
-            inp._trees = [cKDTree(s.numpy()) for s in inp.surface]
+            self._trees = [cKDTree(s.numpy()) for s in inp.surface]
         pts = hand_surface.detach().numpy()
         rep_np = rep.cpu().numpy()
         j = np.empty(pts.shape[:2], dtype=np.int64)
-        for i, tree in enumerate(inp._trees):
+        for i, tree in enumerate(self._trees):
             rows = np.flatnonzero(rep_np == i)
             if len(rows):
                 q = pts[rows].reshape(-1, 3)
@@ -230,6 +230,7 @@ class IBSGraspOptimizer:
         gen = torch.Generator().manual_seed(cfg.seed)
         x = list(self._init(n_ibs, k, gen))  # [t, r6, q]
         self._j = None
+        self._trees = None  # per-IBS KD-trees, built on first use in this run
         n_phase = len(cfg.phase_scales)
         bounds = [round(cfg.iterations * i / n_phase) for i in range(n_phase + 1)]
         for ph, scales in enumerate(cfg.phase_scales):

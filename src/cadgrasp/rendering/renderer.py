@@ -8,7 +8,6 @@ Depth is the z coordinate in the camera frame [m] (0 where nothing is hit); segm
 0 for the table, k + 1 for scene object k and -1 for no hit.
 """
 
-import sys
 import warnings
 
 import mujoco
@@ -177,15 +176,3 @@ class SceneRenderer:
         seg[hit] = self._geom_label[geomid[hit]]
         H, W = self.intr.height, self.intr.width
         return depth.reshape(H, W), seg.reshape(H, W)
-
-
-def gl_available() -> bool:
-    """Whether an offscreen GL context can be created in this process."""
-    try:
-        ctx = mujoco.GLContext(16, 16)
-        ctx.make_current()
-        ctx.free()
-        return True
-    except Exception as exc:  # pragma: no cover - depends on the machine
-        print(f"cadgrasp: GL unavailable: {exc}", file=sys.stderr)
-        return False

@@ -68,12 +68,9 @@ def generate_scenes(
     scenes: dict = dict(old.get("scenes", {})) if old else {}
     t0 = time.perf_counter()
     made = skipped = 0
-    try:
-        from tqdm import tqdm
+    from tqdm import tqdm
 
-        bar = tqdm(range(count), desc=f"{density} scenes", unit="scene", disable=not progress, file=sys.stderr)
-    except ImportError:  # pragma: no cover - tqdm is a dependency
-        bar = range(count)
+    bar = tqdm(range(count), desc=f"{density} scenes", unit="scene", disable=not progress, file=sys.stderr)
     for k in bar:
         name = f"{density}_{k:05d}"
         path = out / f"{name}.json"

@@ -146,6 +146,15 @@ class Evaluator:
                 records = list(ex.map(lambda i: self._trial(wp, i, targets[i]), range(len(grasps))))
         return EvalResult(self.config.mode, self.spec.name, self.scene.name, records, self.config.to_dict())
 
+    def clearance(self, T_table_wrist: np.ndarray, q: np.ndarray, distmax: float = 0.01) -> float:
+        """Smallest hand-scene signed distance [m] (negative = penetration) with the hand at this pose,
+        joints clamped to their limits, objects at their scene poses; capped at ``distmax``."""
+        d = self._data()
+        lo, hi = self.hand_model.q_lower.numpy(), self.hand_model.q_upper.numpy()
+        self._reset(d, np.asarray(T_table_wrist), np.clip(q, lo, hi))
+        mujoco.mj_kinematics(self.world.model, d)
+        return hand_scene_clearance(self.world, d, distmax)
+
     def _reset(self, d: mujoco.MjData, T: np.ndarray, q: np.ndarray) -> None:
         w, m = self.world, self.world.model
         mujoco.mj_resetData(m, d)
