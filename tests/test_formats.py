@@ -153,3 +153,21 @@ def test_saving_is_atomic(tmp_path, box_grasps, monkeypatch):
 def test_scene_object_defaults():
     s = Scene([SceneObject("a", PrimitiveAsset("sphere", (0.03,)), np.zeros(3), np.array([1.0, 0, 0, 0]))])
     assert s.objects[0].mass == 0.1 and s.objects[0].friction == 1.0
+
+
+def test_grasp_extras_roundtrip_and_validation(tmp_path):
+    g = load_grasps("examples/box_grasps.json")
+    n = len(g)
+    g.extras = {"success": np.ones(n, bool), "reason": np.array(["ok"] * n), "depth_m": np.full(n, 0.001)}
+    for suffix in (".npz", ".json"):
+        save_grasps(g, tmp_path / f"g{suffix}")
+        h = load_grasps(tmp_path / f"g{suffix}")
+        assert set(h.extras) == set(g.extras)
+        assert h.extras["success"].dtype == bool and h.extras["reason"][0] == "ok"
+        np.testing.assert_allclose(h.extras["depth_m"], 0.001)
+    g.extras = {"depth_m": np.full(n + 1, 0.001)}
+    with pytest.raises(FormatError, match="extras.depth_m"):
+        save_grasps(g, tmp_path / "bad.npz")
+    g.extras = {"depth_m": np.full(n, np.nan)}
+    with pytest.raises(FormatError, match="NaN"):
+        save_grasps(g, tmp_path / "bad.npz")

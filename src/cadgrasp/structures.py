@@ -85,6 +85,8 @@ class GraspSet:
     point: np.ndarray | None = None
     """(N, 3) optional grasp point [m], table frame: the object surface point best aligned with the
     palm-to-fingertips axis; the origin of the grasp's IBS frame (see ``cadgrasp.ibs.grasp_point``)."""
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
+    """Optional per-grasp columns, each (N,) of bool, int, float or str (e.g. simulation verdicts)."""
 
     def __len__(self) -> int:
         return int(self.T_table_wrist.shape[0])
@@ -99,6 +101,7 @@ class GraspSet:
             None if self.score is None else self.score[idx],
             None if self.target is None else [self.target[i] for i in idx],
             None if self.point is None else self.point[idx],
+            {k: np.asarray(v)[idx] for k, v in self.extras.items()},
         )
 
 
@@ -144,6 +147,8 @@ class Observation:
     labels: np.ndarray | None = None
     """(N,) int16 segmentation per point (0 table, k + 1 object k), None if unknown."""
     source: str = ""
+    pixel_index: np.ndarray | None = None
+    """(N,) int64 flat pixel index (v W + u) of each point in its depth view, None if not from a view."""
 
     @property
     def points_camera(self) -> np.ndarray:

@@ -62,7 +62,23 @@ def validate_grasp_set(g: GraspSet, where: str = "grasps") -> GraspSet:
     point = None if g.point is None else finite_array(g.point, (n, 3), f"{where}.point")
     if point is not None and np.any(np.abs(point) > MAX_TRANSLATION_M):
         raise FormatError(f"{where}.point: looks like millimetres; use metres")
-    return GraspSet(spec.name, spec.joint_names, T, q, score, target, point)
+    return GraspSet(spec.name, spec.joint_names, T, q, score, target, point, _valid_extras(g.extras, n, where))
+
+
+def _valid_extras(extras: dict, n: int, where: str) -> dict[str, np.ndarray]:
+    out = {}
+    for k, v in (extras or {}).items():
+        if not isinstance(k, str) or not k.isidentifier():
+            raise FormatError(f"{where}.extras: column name {k!r} must be an identifier")
+        a = np.asarray(v)
+        if a.shape != (n,):
+            raise FormatError(f"{where}.extras.{k}: expected shape ({n},), got {a.shape}")
+        if a.dtype.kind not in "biufU":
+            raise FormatError(f"{where}.extras.{k}: columns hold bool, int, float or str, got {a.dtype}")
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            raise FormatError(f"{where}.extras.{k}: NaN or infinite values")
+        out[k] = a
+    return out
 
 
 def _from_json(obj: dict, where: str) -> GraspSet:
@@ -75,7 +91,7 @@ def _from_json(obj: dict, where: str) -> GraspSet:
     items = require(obj, "grasps", where)
     if not isinstance(items, list):
         raise FormatError(f"{where}.grasps: expected a list")
-    Ts, qs, scores, targets, points = [], [], [], [], []
+    Ts, qs, scores, targets, points, extras = [], [], [], [], [], []
     for i, it in enumerate(items):
         w = f"{where}.grasps[{i}]"
         Ts.append(finite_array(require(it, "T_table_wrist", w), (4, 4), f"{w}.T_table_wrist"))
@@ -93,6 +109,7 @@ def _from_json(obj: dict, where: str) -> GraspSet:
         scores.append(it.get("score"))
         targets.append(it.get("target"))
         points.append(it.get("point"))
+        extras.append(it.get("extras", {}))
     n = len(items)
     has_score = any(s is not None for s in scores)
     if has_score and any(s is None for s in scores):
@@ -105,8 +122,19 @@ def _from_json(obj: dict, where: str) -> GraspSet:
         np.array(scores, dtype=float) if has_score else None,
         targets if any(t is not None for t in targets) else None,
         None if all(p is None for p in points) else _all_points(points, where),
+        _json_extras(extras, where),
     )
     return validate_grasp_set(g, where)
+
+
+def _json_extras(per_grasp: list, where: str) -> dict[str, np.ndarray]:
+    if not any(per_grasp):
+        return {}
+    keys = set(per_grasp[0]) if isinstance(per_grasp[0], dict) else set()
+    for i, e in enumerate(per_grasp):
+        if not isinstance(e, dict) or set(e) != keys:
+            raise FormatError(f"{where}.grasps[{i}].extras: every grasp needs the same extras columns {sorted(keys)}")
+    return {k: np.array([e[k] for e in per_grasp]) for k in sorted(keys)}
 
 
 def _all_points(points: list, where: str) -> np.ndarray:
@@ -126,6 +154,8 @@ def _to_json(g: GraspSet) -> dict:
             it["target"] = g.target[i]
         if g.point is not None:
             it["point"] = np.round(g.point[i], 9).tolist()
+        if g.extras:
+            it["extras"] = {k: v[i].item() for k, v in g.extras.items()}
         items.append(it)
     return {"format": FORMAT, "version": VERSION, "hand": g.hand, "units": "m, rad", "grasps": items}
 
@@ -147,6 +177,7 @@ def load_grasps(path: str | Path) -> GraspSet:
             fields.get("score"),
             target,
             fields.get("point"),
+            {k[len("extra.") :]: v for k, v in fields.items() if k.startswith("extra.")},
         )
         return validate_grasp_set(g, where)
     return _from_json(read_json(path, "grasps"), where)
@@ -172,6 +203,8 @@ def save_grasps(g: GraspSet, path: str | Path) -> None:
             arrays["target"] = np.array([t or "" for t in g.target])
         if g.point is not None:
             arrays["point"] = g.point
+        for k, v in g.extras.items():
+            arrays[f"extra.{k}"] = v
         np.savez_compressed(buf, **arrays)
         atomic_write_bytes(path, buf.getvalue())
     elif path.suffix == ".json":

@@ -53,7 +53,7 @@ def view_to_observation(view: DepthView, config: CloudConfig | None = None, seed
         lo = pt[fg].min(0) - cfg.crop_margin_m
         hi = pt[fg].max(0) + cfg.crop_margin_m
         keep = np.all((pt >= lo) & (pt <= hi), axis=1)
-        pt, labels = pt[keep], None if labels is None else labels[keep]
+        pt, idx, labels = pt[keep], idx[keep], None if labels is None else labels[keep]
     rng = np.random.default_rng(seed)
     pick = rng.choice(len(pt), size=cfg.n_points, replace=True)
     return Observation(
@@ -61,4 +61,5 @@ def view_to_observation(view: DepthView, config: CloudConfig | None = None, seed
         T_table_camera=view.T_table_camera.copy(),
         labels=None if labels is None else labels[pick],
         source=f"{view.scene}#view{view.view_index}",
+        pixel_index=idx[pick].astype(np.int64),
     )
