@@ -1,6 +1,6 @@
 """cadgrasp: dexterous grasping in clutter (CADGrasp) on MuJoCo and PyTorch.
 
-Subcommands: demo, scenes, ibs, eval, hands, assets, bench. ``cadgrasp <cmd> --help`` for each.
+Subcommands: demo, scenes, synth, ibs, eval, hands, assets, bench. ``cadgrasp <cmd> --help`` for each.
 """
 
 import argparse
@@ -10,14 +10,14 @@ from cadgrasp.errors import CadGraspError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from cadgrasp.cli import assets, bench, demo, evaluate, hands, ibs, scenes
+    from cadgrasp.cli import assets, bench, demo, evaluate, hands, ibs, scenes, synth
 
     p = argparse.ArgumentParser(prog="cadgrasp", description=__doc__.splitlines()[0])
     from cadgrasp import __version__
 
     p.add_argument("--version", action="version", version=f"cadgrasp {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
-    for mod in (demo, scenes, ibs, evaluate, hands, assets, bench):
+    for mod in (demo, scenes, synth, ibs, evaluate, hands, assets, bench):
         mod.add_parser(sub)
     return p
 

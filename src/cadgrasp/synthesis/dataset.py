@@ -1,0 +1,291 @@
+"""``cadgrasp synth``: validated grasps for every object of every scene in a folder, resumable.
+
+Layout: DIR/<scene>.json -> DIR/grasps/<scene>.npz (foundation grasps format: only the validated grasps,
+with their target, grasp ``point`` and verdicts as ``extras``) and DIR/grasps/manifest.json
+(``cadgrasp.grasp_dataset`` v1: hand, object set, request, settings, code version, per-scene counts and
+totals). A scene is done when its grasp file is readable and the manifest lists it; the manifest is
+written after the grasp file, so an interrupted run redoes at most the scene it was in, and every
+random draw is seeded from (seed, scene name, object name, round), so a resumed run writes what an
+uninterrupted one would have.
+
+Per object, rounds of ``batch`` candidates run until ``grasps_per_object`` are validated or
+``max_rounds`` rounds are spent; the first ``grasps_per_object`` validated ones are kept.
+"""
+
+import hashlib
+import json
+import subprocess
+import sys
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cadgrasp.errors import CadGraspError, FormatError
+from cadgrasp.formats import load_grasps, load_scene, save_grasps
+from cadgrasp.formats._io import atomic_write_json, read_json
+from cadgrasp.ibs.grasp_point import grasp_point_from_surface, palm_axis
+from cadgrasp.kinematics.spec import get_hand
+from cadgrasp.scenes.render_batch import scene_files
+from cadgrasp.structures import GraspSet, Scene
+from cadgrasp.synthesis.scene_sdf import build_scene_pieces
+from cadgrasp.synthesis.synthesizer import GraspSynthesizer, SynthConfig
+from cadgrasp.synthesis.validate import REJECTIONS, GraspValidator, ValidationConfig
+
+FORMAT = "cadgrasp.grasp_dataset"
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class SynthRequest:
+    hand: str = "leap"
+    grasps_per_object: int = 8
+    seed: int = 0
+    batch: int = 32
+    """Candidates optimized together per round."""
+    max_rounds: int = 2
+    """Rounds per object at most."""
+    synth: SynthConfig = field(default_factory=SynthConfig)
+    validation: ValidationConfig = field(default_factory=ValidationConfig)
+
+    def __post_init__(self) -> None:
+        if self.grasps_per_object < 1 or self.batch < 1 or self.max_rounds < 1:
+            raise CadGraspError("grasps_per_object, batch and max_rounds must be >= 1")
+        get_hand(self.hand)  # unknown hands fail here, with the list of known ones
+
+    def to_dict(self) -> dict:
+        """JSON-ready (tuples as lists), so it compares equal to a manifest's copy."""
+        return json.loads(json.dumps(asdict(self)))
+
+
+def round_seed(seed: int, scene: str, obj: str, rnd: int) -> int:
+    h = hashlib.sha256(f"{seed}:{scene}:{obj}:{rnd}".encode()).hexdigest()
+    return int(h[:15], 16)
+
+
+def code_version() -> str:
+    from cadgrasp import __version__
+
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=Path(__file__).parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        if rev.returncode == 0 and rev.stdout.strip():
+            return f"{__version__}+g{rev.stdout.strip()}"
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return __version__
+
+
+def synthesize_scene(
+    scene: Scene, synth: GraspSynthesizer, request: SynthRequest, progress=None, eval_workers: int | None = None
+) -> tuple[GraspSet, dict]:
+    """Validated grasps of every object of one scene, and the scene's counts. ``eval_workers`` overrides
+    the simulation thread count (results do not depend on it)."""
+    cfg = request.synth
+    pieces = build_scene_pieces(scene, cfg.object_samples, 0, synth.device, cfg.object_feature_spacing_m)
+    val = request.validation
+    if eval_workers is not None:
+        val = replace(val, protocol=replace(val.protocol, n_workers=eval_workers),
+                      strict=replace(val.strict, n_workers=eval_workers))
+    validator = GraspValidator(scene, request.hand, val)
+    kept: list[GraspSet] = []
+    reasons: Counter = Counter()
+    stats = {"objects": len(scene.objects), "candidates": 0, "simulated": 0, "kept": 0, "strict_success": 0}
+    t_opt = t_sim = 0.0
+    names = scene.object_names()
+    for o, name in enumerate(names):
+        got = 0
+        for rnd in range(request.max_rounds):
+            res = synth.synthesize(scene, o, request.batch, round_seed(request.seed, scene.name, name, rnd), pieces)
+            t_opt += res.seconds
+            t0 = time.perf_counter()
+            v = validator.validate(res.grasps)
+            t_sim += time.perf_counter() - t0
+            stats["candidates"] += request.batch
+            stats["simulated"] += v.simulated
+            reasons.update(r for r in v.reason if r is not None)
+            idx = np.flatnonzero(v.keep)[: request.grasps_per_object - got]
+            if len(idx):
+                g = res.grasps.subset(idx)
+                c, a = palm_axis(synth.hand, g.T_table_wrist, g.q)
+                surface = pieces.surface_points[o]
+                g.point = np.stack([grasp_point_from_surface(c[k], a[k], surface) for k in range(len(g))])
+                g.extras = {
+                    "success_protocol": np.ones(len(idx), bool),
+                    "success_strict": v.strict_success[idx],
+                    "strict_reason": np.array(v.strict_reason)[idx].astype(str),
+                    "lift_height_m": np.nan_to_num(v.lift_height_m[idx]),
+                    "penetration_m": v.penetration_m[idx],
+                    "pregrasp_clearance_m": v.pregrasp_clearance_m[idx],
+                    "energy": res.terms["total"][idx],
+                    "contact_gap_max_m": res.terms["contact_gap_max_m"][idx],
+                    "fingers": (res.contact_mask[idx] * (1 << np.arange(res.contact_mask.shape[1]))).sum(1),
+                    "round": np.full(len(idx), rnd),
+                    "candidate": idx,
+                }
+                kept.append(g)
+                got += len(idx)
+                stats["strict_success"] += int(v.strict_success[idx].sum())
+            if progress is not None:
+                progress(request.batch, len(idx))
+            if got >= request.grasps_per_object:
+                break
+        stats[f"kept_{name}"] = got
+    stats["kept"] = sum(len(g) for g in kept)
+    stats["rejected"] = {r: int(reasons.get(r, 0)) for r in REJECTIONS}
+    stats["optimize_s"], stats["simulate_s"] = round(t_opt, 3), round(t_sim, 3)
+    return _concat(kept, synth), stats
+
+
+def _concat(parts: list[GraspSet], synth: GraspSynthesizer) -> GraspSet:
+    spec = synth.spec
+    if not parts:
+        return GraspSet(spec.name, spec.joint_names, np.zeros((0, 4, 4)), np.zeros((0, spec.num_joints)), np.zeros(0),
+                        [], np.zeros((0, 3)), {})
+    return GraspSet(
+        spec.name,
+        spec.joint_names,
+        np.concatenate([g.T_table_wrist for g in parts]),
+        np.concatenate([g.q for g in parts]),
+        np.concatenate([g.score for g in parts]),
+        [t for g in parts for t in g.target],
+        np.concatenate([g.point for g in parts]),
+        {k: np.concatenate([g.extras[k] for g in parts]) for k in parts[0].extras},
+    )
+
+
+def _load_manifest(path: Path, request: SynthRequest) -> dict:
+    if not path.is_file():
+        return {}
+    m = read_json(path, "grasp dataset manifest")
+    if m.get("format") != FORMAT or m.get("version") != VERSION:
+        raise FormatError(f"{path}: not a {FORMAT} v{VERSION} manifest; move it away or use another folder")
+    if m.get("request") != request.to_dict():
+        old = m.get("request", {})
+        diff = sorted(k for k in set(old) | set(request.to_dict()) if old.get(k) != request.to_dict().get(k))
+        raise CadGraspError(
+            f"{path.parent} holds grasps made with other settings (differing: {', '.join(diff)}); "
+            "rerun with the same settings to resume, or write to another folder with --out"
+        )
+    return m.get("scenes", {})
+
+
+_WORKER: dict = {}
+
+
+def _worker_init(request: SynthRequest, device: str) -> None:
+    torch.set_num_threads(1)  # one process per core beats intra-op threads on these small tensors
+    _WORKER["synth"] = GraspSynthesizer(request.hand, request.synth, device=device)
+    _WORKER["request"] = request
+
+
+def _worker_scene(path: Path) -> tuple[str, GraspSet, dict]:
+    grasps, stats = synthesize_scene(load_scene(path), _WORKER["synth"], _WORKER["request"], eval_workers=1)
+    return path.stem, grasps, stats
+
+
+def synthesize_dataset(
+    folder: str | Path,
+    request: SynthRequest | None = None,
+    device: str = "cpu",
+    out: str | Path | None = None,
+    progress: bool = True,
+    workers: int = 1,
+) -> dict:
+    """Synthesize and validate grasps for every scene of ``folder``; returns the summary (also written
+    to the manifest). ``workers`` > 1 runs scenes in that many processes (one torch thread each)."""
+    folder = Path(folder)
+    request = request or SynthRequest()
+    out_dir = Path(out) if out is not None else folder / "grasps"
+    files = scene_files(folder)
+    manifest_path = out_dir / "manifest.json"
+    done = _load_manifest(manifest_path, request)
+    t0 = time.perf_counter()
+    object_sets = set()
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(files), desc="synth", unit="scene", disable=not progress, file=sys.stderr)
+    todo = []
+    for f in files:
+        scene = load_scene(f)
+        object_sets.add(str(scene.meta.get("object_set", "unknown")))
+        target = out_dir / f"{f.stem}.npz"
+        try:
+            if f.stem in done and target.is_file() and len(load_grasps(target)) == done[f.stem]["kept"]:
+                bar.update(1)
+                continue
+        except FormatError:
+            pass
+        todo.append(f)
+    skipped = len(files) - len(todo)
+    done = {k: v for k, v in done.items() if k in {f.stem for f in files}}
+    totals: Counter = Counter()
+
+    def finish(stem: str, grasps: GraspSet, stats: dict) -> None:
+        save_grasps(grasps, out_dir / f"{stem}.npz")  # the grasp file first, then the manifest lists it
+        done[stem] = stats
+        _write_manifest(manifest_path, request, done, object_sets, device)
+        totals.update(candidates=stats["candidates"], kept=stats["kept"])
+        bar.set_postfix(totals)
+        bar.update(1)
+
+    if workers > 1 and len(todo) > 1:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # no forked torch/OpenMP state
+        with ctx.Pool(min(workers, len(todo)), initializer=_worker_init, initargs=(request, device)) as pool:
+            for stem, grasps, stats in pool.imap_unordered(_worker_scene, todo):
+                finish(stem, grasps, stats)
+    elif todo:
+        synth = GraspSynthesizer(request.hand, request.synth, device=device)
+        for f in todo:
+            finish(f.stem, *synthesize_scene(load_scene(f), synth, request))
+    bar.close()
+    summary = _write_manifest(manifest_path, request, done, object_sets, device)
+    summary.update(scenes_skipped=skipped, wall_s=time.perf_counter() - t0, out=str(out_dir))
+    return summary
+
+
+def _write_manifest(path: Path, request: SynthRequest, scenes: dict, object_sets: set, device: str) -> dict:
+    cand = sum(s["candidates"] for s in scenes.values())
+    kept = sum(s["kept"] for s in scenes.values())
+    rejected = Counter()
+    for s in scenes.values():
+        rejected.update(s["rejected"])
+    opt = sum(s["optimize_s"] for s in scenes.values())
+    sim = sum(s["simulate_s"] for s in scenes.values())
+    totals = {
+        "scenes": len(scenes),
+        "objects": sum(s["objects"] for s in scenes.values()),
+        "candidates": cand,
+        "kept": kept,
+        "strict_success": sum(s["strict_success"] for s in scenes.values()),
+        "success_fraction": kept / cand if cand else 0.0,
+        "rejected": dict(rejected),
+        "optimize_s": round(opt, 2),
+        "simulate_s": round(sim, 2),
+        "validated_per_hour": 3600 * kept / (opt + sim) if opt + sim > 0 else 0.0,
+    }
+    m = {
+        "format": FORMAT,
+        "version": VERSION,
+        "hand": request.hand,
+        "object_sets": sorted(object_sets),
+        "request": request.to_dict(),
+        "code_version": code_version(),
+        "device": device,
+        "torch_threads": torch.get_num_threads(),
+        "totals": totals,
+        "scenes": dict(sorted(scenes.items())),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(path, m)
+    return dict(totals)

@@ -1,0 +1,283 @@
+"""Differentiable signed distances to a scene's complete geometry, for grasp synthesis.
+
+Every object geom in MuJoCo is convex (primitives, and meshes, which collide as their convex hulls), so
+the scene is a union of convex pieces:
+* meshes become polytopes {x : n_k . x <= d_k} (the hull facets, coplanar ones merged, in the geom
+  frame); sdf(x) = max_k (n_k . x - d_k) is exact inside and a lower bound outside (exact in front of
+  a facet);
+* boxes, spheres, capsules and cylinders use their exact analytic SDF; ellipsoids the usual
+  first-order approximation (exact on the surface, sign always right).
+The table is the half-space z <= 0 of the table frame. All lengths are metres, all points table frame.
+
+Penetration queries are culled with each piece's bounding sphere: only (point, piece) pairs with the
+point inside the sphere are evaluated, so the cost follows the number of hand points near objects, not
+points x pieces.
+"""
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+from jaxtyping import Float
+from scipy.spatial import ConvexHull
+from torch import Tensor
+
+from cadgrasp.kinematics.point_sets import geom_area, sample_geom_surface
+from cadgrasp.scenes.mjcf_scene import add_objects, add_table, object_bodies
+from cadgrasp.structures import Scene
+
+_G = mujoco.mjtGeom
+POLYTOPE, SPHERE, CAPSULE, CYLINDER, ELLIPSOID, BOX = range(6)
+
+
+def hull_feature_points(vertices: np.ndarray, spacing_m: float = 0.002, crease_deg: float = 10.0) -> np.ndarray:
+    """Points (P, 3) on the convex hull's vertices and along its crease edges (facet normals differing by
+    more than ``crease_deg``) every ``spacing_m``: where sharp geometry pokes into a neighbour between
+    surface samples."""
+    hull = ConvexHull(vertices)
+    eq = hull.equations
+    out = [vertices[hull.vertices]]
+    cos_max = np.cos(np.radians(crease_deg))
+    seen = set()
+    for s, simplex in enumerate(hull.simplices):
+        for k, nb in enumerate(hull.neighbors[s]):
+            a, b = sorted(int(v) for v in np.delete(simplex, k))
+            if (a, b) in seen or eq[s, :3] @ eq[nb, :3] > cos_max:
+                continue
+            seen.add((a, b))
+            n = int(np.linalg.norm(vertices[b] - vertices[a]) / spacing_m)
+            if n > 1:
+                t = np.arange(1, n)[:, None] / n
+                out.append(vertices[a] + t * (vertices[b] - vertices[a]))
+    return np.concatenate(out)
+
+
+MAX_PLANES = 32
+
+
+def _hull_planes(vertices: np.ndarray, max_planes: int = MAX_PLANES) -> np.ndarray:
+    """(K <= max_planes, 4) facet planes [n, d] (n . x <= d inside) of the convex hull of (V, 3) points.
+
+    Coplanar facets are merged; beyond ``max_planes`` a farthest-point subset of the normals is kept.
+    Dropping half-spaces only grows the polytope, so penetration stays conservative (the cost of every
+    SDF query is linear in K, and curved hulls have a hundred facets or more)."""
+    eq = ConvexHull(vertices).equations  # n . x + c <= 0 inside, n unit
+    planes = np.concatenate([eq[:, :3], -eq[:, 3:]], 1)
+    _, keep = np.unique(np.round(planes, 6), axis=0, return_index=True)
+    planes = planes[np.sort(keep)]
+    if len(planes) <= max_planes:
+        return planes
+    pick = [int(np.argmax(planes[:, 3]))]
+    dist = np.full(len(planes), np.inf)
+    for _ in range(max_planes - 1):
+        dist = np.minimum(dist, np.linalg.norm(planes[:, :3] - planes[pick[-1], :3], axis=1))
+        pick.append(int(np.argmax(dist)))
+    return planes[np.sort(pick)]
+
+
+def _box(p: Tensor, s: Tensor) -> Tensor:
+    q = p.abs() - s
+    return q.clamp_min(0).norm(dim=-1) + q.max(-1).values.clamp_max(0)
+
+
+def _sphere(p: Tensor, s: Tensor) -> Tensor:
+    return p.norm(dim=-1) - s[:, 0]
+
+
+def _capsule(p: Tensor, s: Tensor) -> Tensor:
+    z = torch.maximum(torch.minimum(p[:, 2], s[:, 1]), -s[:, 1])
+    return torch.cat([p[:, :2], (p[:, 2] - z)[:, None]], -1).norm(dim=-1) - s[:, 0]
+
+
+def _cylinder(p: Tensor, s: Tensor) -> Tensor:
+    dd = torch.stack([p[:, :2].norm(dim=-1) - s[:, 0], p[:, 2].abs() - s[:, 1]], -1)
+    return dd.max(-1).values.clamp_max(0) + dd.clamp_min(0).norm(dim=-1)
+
+
+def _ellipsoid(p: Tensor, s: Tensor) -> Tensor:
+    k0 = (p / s).norm(dim=-1)
+    return k0 * (k0 - 1) / (p / s**2).norm(dim=-1).clamp_min(1e-9)
+
+
+_ANALYTIC = {BOX: _box, SPHERE: _sphere, CAPSULE: _capsule, CYLINDER: _cylinder, ELLIPSOID: _ellipsoid}
+
+
+def convex_piece(m: mujoco.MjModel, g: int) -> tuple[int, float, np.ndarray]:
+    """(kind, bounding radius [m] about the geom centre, (K, 4) planes in the geom frame) of geom g."""
+    t, s = m.geom_type[g], m.geom_size[g]
+    planes = np.zeros((1, 4))
+    if t == _G.mjGEOM_BOX:
+        return BOX, float(np.linalg.norm(s)), planes
+    if t == _G.mjGEOM_MESH:
+        mid = m.geom_dataid[g]
+        v = m.mesh_vert[m.mesh_vertadr[mid] : m.mesh_vertadr[mid] + m.mesh_vertnum[mid]].astype(float)
+        return POLYTOPE, float(np.linalg.norm(v, axis=1).max()), _hull_planes(v)
+    if t == _G.mjGEOM_SPHERE:
+        return SPHERE, float(s[0]), planes
+    if t == _G.mjGEOM_CAPSULE:
+        return CAPSULE, float(s[0] + s[1]), planes
+    if t == _G.mjGEOM_CYLINDER:
+        return CYLINDER, float(np.hypot(s[0], s[1])), planes
+    if t == _G.mjGEOM_ELLIPSOID:
+        return ELLIPSOID, float(s.max()), planes
+    raise ValueError(f"geom type {t} is not supported for synthesis")
+
+
+def pad_planes(plane_list: list[np.ndarray]) -> np.ndarray:
+    """Stack (K_i, 4) plane sets to (G, K_max, 4), padding each by repeating its first plane."""
+    k_max = max((len(p) for p in plane_list), default=1)
+    padded = [np.concatenate([p, np.repeat(p[:1], k_max - len(p), 0)]) for p in plane_list]
+    return np.stack(padded) if padded else np.zeros((0, 1, 4))
+
+
+def local_sdf(kind: Tensor, planes: Tensor, size: Tensor, p: Tensor) -> Tensor:
+    """Signed distance [m] of geom-frame points p (M, 3) to convex pieces given per row: kind (M,),
+    planes (M, K, 4) (polytopes), MuJoCo size (M, 3)."""
+    out = torch.zeros(p.shape[0], dtype=p.dtype, device=p.device)
+    poly = (kind == POLYTOPE).nonzero(as_tuple=True)[0]
+    if len(poly):
+        pl = planes[poly]
+        out[poly] = ((pl[..., :3] @ p[poly].unsqueeze(-1)).squeeze(-1) - pl[..., 3]).max(-1).values
+    # each kind on its own rows: torch.where would leak NaN gradients from the other kinds' formulas
+    for k, fn in _ANALYTIC.items():
+        rows = (kind == k).nonzero(as_tuple=True)[0]
+        if len(rows):
+            out[rows] = fn(p[rows], size[rows])
+    return out
+
+
+@dataclass
+class ScenePieces:
+    """The convex pieces of a scene's objects, world (table) frame, as tensors."""
+
+    kind: Tensor  # (G,) long, POLYTOPE .. ELLIPSOID
+    object_index: Tensor  # (G,) long: scene object of each piece
+    centre: Tensor  # (G, 3) geom centre [m]
+    rotation: Tensor  # (G, 3, 3) geom frame in the table frame
+    size: Tensor  # (G, 3) MuJoCo geom size [m]
+    planes: Tensor  # (G, K, 4) geom-frame planes [n, d], n . x <= d inside (polytopes only), padded
+    bound_radius: Tensor  # (G,) radius of a sphere about ``centre`` enclosing the piece [m]
+    surface_points: list[np.ndarray]  # per object (P, 3) area-uniform samples [m]
+    surface_normals: list[np.ndarray]  # per object (P, 3) outward unit normals
+    features: list[np.ndarray]  # per object (V, 3) points on polytope vertices and crease edges [m]
+
+    @property
+    def n_objects(self) -> int:
+        return len(self.surface_points)
+
+
+def build_scene_pieces(
+    scene: Scene,
+    samples_per_object: int = 1000,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    feature_spacing_m: float = 0.004,
+) -> ScenePieces:
+    """Convex pieces and surface samples of every object at its scene pose."""
+    mjs = mujoco.MjSpec()
+    add_table(mjs, scene, 0, 0, [0.02, 1.0])
+    add_objects(mjs, scene, 0, 0, [0.02, 1.0])
+    m = mjs.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    rng = np.random.default_rng(seed)
+    kinds, objs, centres, rots, sizes, plane_list, radii = [], [], [], [], [], [], []
+    pts_per_obj, nrm_per_obj, vert_per_obj = [], [], []
+    for i, body in enumerate(object_bodies(m, scene)):
+        geoms = np.flatnonzero(m.geom_bodyid == body)
+        areas = np.array([geom_area(m, int(g)) for g in geoms])
+        counts = rng.multinomial(samples_per_object, areas / areas.sum())
+        P, N, V = [], [], []
+        for g, c in zip(geoms, counts):
+            g = int(g)
+            R, p = d.geom_xmat[g].reshape(3, 3).copy(), d.geom_xpos[g].copy()
+            s = m.geom_size[g].copy()
+            try:
+                kind, radius, planes = convex_piece(m, g)
+            except ValueError as exc:
+                raise ValueError(f"object {scene.objects[i].name!r}: {exc}") from None
+            if m.geom_type[g] == _G.mjGEOM_BOX:
+                corners = np.array(np.meshgrid(*[[-1, 1]] * 3)).reshape(3, -1).T * s
+                V.append(hull_feature_points(corners, feature_spacing_m) @ R.T + p)
+            elif m.geom_type[g] == _G.mjGEOM_MESH:
+                mid = m.geom_dataid[g]
+                v = m.mesh_vert[m.mesh_vertadr[mid] : m.mesh_vertadr[mid] + m.mesh_vertnum[mid]].astype(float)
+                V.append(hull_feature_points(v, feature_spacing_m) @ R.T + p)
+            kinds.append(kind)
+            objs.append(i)
+            centres.append(p)
+            rots.append(R)
+            sizes.append(s)
+            plane_list.append(planes)
+            radii.append(radius)
+            if c:
+                sp, sn = sample_geom_surface(m, g, int(c), rng)
+                P.append(sp @ R.T + p)
+                N.append(sn @ R.T)
+        pts_per_obj.append(np.concatenate(P) if P else np.zeros((0, 3)))
+        nrm_per_obj.append(np.concatenate(N) if N else np.zeros((0, 3)))
+        vert_per_obj.append(np.concatenate(V) if V else np.zeros((0, 3)))
+    planes = pad_planes(plane_list)
+    f = lambda a, dt=torch.float32: torch.as_tensor(np.asarray(a), dtype=dt, device=device)  # noqa: E731
+    return ScenePieces(
+        kind=f(kinds, torch.long).reshape(-1),
+        object_index=f(objs, torch.long).reshape(-1),
+        centre=f(centres).reshape(-1, 3),
+        rotation=f(rots).reshape(-1, 3, 3),
+        size=f(sizes).reshape(-1, 3),
+        planes=f(planes),
+        bound_radius=f(radii).reshape(-1),
+        surface_points=pts_per_obj,
+        surface_normals=nrm_per_obj,
+        features=vert_per_obj,
+    )
+
+def piece_sdf(pieces: ScenePieces, x: Float[Tensor, "M 3"], g: Tensor) -> Float[Tensor, " M"]:
+    """Signed distance [m] of each point x[i] (table frame) to piece g[i] (negative inside)."""
+    local = (pieces.rotation[g].transpose(1, 2) @ (x - pieces.centre[g]).unsqueeze(-1)).squeeze(-1)
+    return local_sdf(pieces.kind[g], pieces.planes[g], pieces.size[g], local)
+
+
+def scene_penetration(
+    pieces: ScenePieces, points: Float[Tensor, "B N 3"], margin_m: float = 0.0, exclude_table: bool = False
+) -> Float[Tensor, "B N"]:
+    """Penetration depth [m] (>= 0) of each point into the scene grown by ``margin_m``: the sum over
+    the pieces that it is within the margin of of (margin - sdf), plus (margin - z) below z = margin."""
+    B, N, _ = points.shape
+    flat = points.reshape(-1, 3)
+    depth = torch.zeros(B * N, dtype=points.dtype, device=points.device)
+    if len(pieces.kind):
+        with torch.no_grad():
+            near = torch.cdist(flat, pieces.centre) < pieces.bound_radius + margin_m  # (B N, G)
+            i, g = near.nonzero(as_tuple=True)
+        if len(i):
+            d = torch.relu(margin_m - piece_sdf(pieces, flat[i], g))
+            depth = depth.index_add(0, i, d)
+    if not exclude_table:
+        depth = depth + torch.relu(margin_m - flat[:, 2])
+    return depth.reshape(B, N)
+
+
+def object_sdf(
+    pieces: ScenePieces, points: Float[Tensor, "B F 3"], obj: int
+) -> tuple[Float[Tensor, "B F"], Float[Tensor, "B F 3"]]:
+    """Signed distance [m] to one object (the union of its pieces) and the outward unit normal (the
+    SDF gradient, no graph) at each point."""
+    gs = (pieces.object_index == obj).nonzero(as_tuple=True)[0]
+    if len(gs) == 0:
+        raise ValueError(f"object {obj} has no geometry")
+    B, F, _ = points.shape
+    flat = points.reshape(-1, 3)
+    M = flat.shape[0]
+
+    def sdf(x: Tensor) -> Tensor:
+        xx = x.repeat(len(gs), 1)
+        gg = gs.repeat_interleave(M)
+        return piece_sdf(pieces, xx, gg).reshape(len(gs), M).min(0).values
+
+    with torch.enable_grad():
+        xg = flat.detach().requires_grad_(True)
+        n = torch.autograd.grad(sdf(xg).sum(), xg)[0]
+    n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    return sdf(flat).reshape(B, F), n.reshape(B, F, 3)

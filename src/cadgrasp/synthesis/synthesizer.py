@@ -1,0 +1,297 @@
+"""Energy-based grasp synthesis on a scene's complete geometry (known in simulation).
+
+Per target object, a batch of B particles (palm pose + joints, table frame) is optimized with Adam on
+
+    E = w_fc E_fc + w_dis E_dis + w_align E_align + w_pen E_pen + w_spen E_spen + w_joint E_joint
+
+(``energies.py``): the fingertip pads of the thumb and of a random subset of the other fingers are pulled
+onto the target's surface in force closure, facing it, while every hand surface point is pushed out of
+every object and above the table (``scene_sdf.py``), so grasps in clutter do not pass through
+neighbours. Joints are projected onto their limits after every step.
+
+Initialization, from the outside: approach directions spread uniformly over the part of the sphere
+above ``min_elevation_deg``; the palm faces the object's centre (tilted by up to
+``approach_jitter_deg``), rolled uniformly about its normal, ``init_gap_m`` beyond the object's extent
+along that direction and shifted ``init_palm_shift_m`` against the finger direction so that curled
+fingers land on the object; joints at the open pose plus uniform jitter. ``init_oversample`` x B such
+poses are drawn and the B with the least scene penetration are kept (collision-aware start).
+
+Why these choices (measured, see docs/synthesis.md): DexGraspNet's 6,000 Metropolis-annealed steps are
+far beyond a CPU budget; a few hundred Adam steps from collision-aware starts, followed by simulation,
+give more validated grasps per CPU-second. Weights follow DexGraspNet's ratios (1, 100, 100, 10, 1).
+"""
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+
+from cadgrasp.kinematics.hand_model import HandModel, transform_link_points
+from cadgrasp.kinematics.point_sets import sample_hand_point_sets
+from cadgrasp.kinematics.spec import get_hand
+from cadgrasp.optimize.energies import joint_limit_energy, self_penetration_energy
+from cadgrasp.optimize.rot6d import matrix_to_rot6d, rot6d_to_matrix
+from cadgrasp.structures import GraspSet, Scene
+from cadgrasp.synthesis.energies import (
+    contact_distance_energy,
+    force_closure_energy,
+    pad_alignment_energy,
+    penetration_energy,
+)
+from cadgrasp.synthesis.hand_pieces import StaticPoints, build_hand_pieces, hand_collision_points, points_in_hand
+from cadgrasp.synthesis.scene_sdf import ScenePieces, build_scene_pieces, object_sdf, scene_penetration
+
+
+@dataclass(frozen=True)
+class SynthWeights:
+    force_closure: float = 1.0
+    distance: float = 100.0
+    alignment: float = 1.0
+    penetration: float = 100.0
+    """Hand surface points inside objects or below the table."""
+    scene_in_hand: float = 100.0
+    """Object surface points and vertices inside the hand's convex collision pieces."""
+    self_penetration: float = 10.0
+    joint: float = 1.0
+
+    def __post_init__(self) -> None:
+        for k, v in asdict(self).items():
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"synthesis weight {k} must be finite and >= 0, got {v}")
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    iterations: int = 200
+    lr_translation_m: float = 2e-3
+    """Adam step size of the palm translation [m per step]."""
+    lr_rotation: float = 1e-2
+    """Adam step size of the 6-D rotation (unitless, ~rad per step)."""
+    lr_joints: float = 2e-2
+    """Adam step size of the joints [rad per step]."""
+    lr_final_fraction: float = 0.1
+    """Step sizes decay linearly to this fraction at the last iteration."""
+    init_oversample: int = 4
+    init_gap_m: tuple[float, float] = (0.0, 0.03)
+    init_palm_shift_m: float = 0.04
+    approach_jitter_deg: float = 20.0
+    min_elevation_deg: float = 0.0
+    """Approach directions (object -> palm) at least this far above the horizontal [deg]."""
+    joint_jitter_rad: float = 0.15
+    min_other_fingers: int = 2
+    """Each particle uses the thumb and a random subset of at least this many other fingers."""
+    surface_points: int = 600
+    """Hand surface points away from the fingertips (FPS of the collision-surface samples) for the
+    penetration term; the fingertip links keep all their samples."""
+    feature_spacing_m: float = 0.012
+    """Spacing of the points added along the crease edges of the hand's convex pieces [m]..."""
+    tip_feature_spacing_m: float = 0.004
+    """... and on the fingertip links, which touch the objects [m]."""
+    object_samples: int = 600
+    """Surface samples per object for the scene-in-hand term..."""
+    object_feature_spacing_m: float = 0.006
+    """... plus its vertices and points along its crease edges this far apart [m]."""
+    margin_m: float = 0.001
+    """Penetration terms count points closer than this to the other surface [m], so that sharp
+    geometry cannot slip between samples."""
+    torque_scale_m: float = 0.05
+    reach_m: float = 0.2
+    """Scene points this far beyond the target's extent take part in the scene-in-hand term [m]."""
+    weights: SynthWeights = field(default_factory=SynthWeights)
+
+    def __post_init__(self) -> None:
+        if self.iterations < 0 or self.init_oversample < 1 or self.surface_points < 1:
+            raise ValueError("iterations must be >= 0, init_oversample and surface_points >= 1")
+        if not 0 <= self.init_gap_m[0] <= self.init_gap_m[1]:
+            raise ValueError(f"init_gap_m must be an increasing pair of lengths [m], got {self.init_gap_m}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class SynthResult:
+    grasps: GraspSet
+    """B candidates for one target, table frame."""
+    terms: dict[str, np.ndarray]
+    """Per term (B,) final values, plus ``contact_gap_max_m`` (largest |distance| of an active contact)
+    and ``penetration_max_m`` (deepest hand surface point)."""
+    contact_mask: np.ndarray
+    """(B, F) fingers used per particle (thumb first)."""
+    seconds: float
+
+
+def _random_rotations_about(axis: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Frames (n, 3, 3) with z = axis (n, 3) unit and x uniformly rolled about it."""
+    n = len(axis)
+    helper = np.where(np.abs(axis[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(axis, e1)
+    phi = rng.uniform(0, 2 * np.pi, n)[:, None]
+    x = np.cos(phi) * e1 + np.sin(phi) * e2
+    y = np.cross(axis, x)
+    return np.stack([x, y, axis], -1)
+
+
+class GraspSynthesizer:
+    """Synthesizes grasp candidates of one hand on scene objects (see module docstring)."""
+
+    def __init__(self, hand: str, config: SynthConfig | None = None, device: str | torch.device = "cpu") -> None:
+        self.cfg = cfg = config or SynthConfig()
+        self.device = torch.device(device)
+        self.spec = get_hand(hand)
+        self.hand = HandModel(self.spec, device=self.device, dtype=torch.float32)
+        ps = sample_hand_point_sets(self.hand)
+        pts, link = hand_collision_points(
+            self.hand, ps, cfg.surface_points, cfg.feature_spacing_m, cfg.tip_feature_spacing_m
+        )
+        self.surf_pts, self.surf_link = pts.to(self.device), link.to(self.device)
+        self.kp, self.kp_r, self.kp_link = ps.keypoints, ps.keypoint_radius, ps.keypoint_link
+        parent = torch.tensor([lk.parent for lk in self.hand.links], device=self.device)
+        a, b = self.kp_link[:, None], self.kp_link[None, :]
+        self.kp_pairs = ~((a == b) | (parent[a] == b) | (parent[b] == a))
+        self.T_palm_root = torch.linalg.inv(self.hand.T_root_palm)
+        self.hand_pieces = build_hand_pieces(self.hand)
+        self.n_fingers = len(self.spec.fingertips)
+
+    # -- initialization -------------------------------------------------------------------------------
+    def _init(self, pieces: ScenePieces, obj: int, n: int, rng: np.random.Generator):
+        cfg = self.cfg
+        S = pieces.surface_points[obj]
+        c = 0.5 * (S.min(0) + S.max(0))
+        M = n * cfg.init_oversample
+        uz = rng.uniform(np.sin(np.radians(cfg.min_elevation_deg)), 1.0, M)
+        phi = rng.uniform(0, 2 * np.pi, M)
+        u = np.stack([np.sqrt(1 - uz**2) * np.cos(phi), np.sqrt(1 - uz**2) * np.sin(phi), uz], 1)
+        extent = ((S - c) @ u.T).max(0)  # (M,)
+        # palm normal (z, back of the hand) tilted from u by up to the jitter angle
+        tilt = _random_rotations_about(u, rng)
+        ang = np.radians(cfg.approach_jitter_deg) * np.sqrt(rng.uniform(0, 1, M))
+        z = np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * tilt[:, :, 0]
+        R = _random_rotations_about(z / np.linalg.norm(z, axis=1, keepdims=True), rng)
+        gap = rng.uniform(*cfg.init_gap_m, M)
+        p = c + u * (extent + gap)[:, None] - cfg.init_palm_shift_m * R[:, :, 0]
+        lo, hi = self.hand.q_lower.cpu().numpy(), self.hand.q_upper.cpu().numpy()
+        q0 = np.asarray(self.spec.default_open_q)
+        q = np.clip(q0 + rng.uniform(-1, 1, (M, len(q0))) * cfg.joint_jitter_rad, lo, hi)
+        f = lambda a: torch.as_tensor(a, dtype=torch.float32, device=self.device)  # noqa: E731
+        t, R, q = f(p), f(R), f(q)
+        if M > n:  # collision-aware: keep the n starts with the least scene penetration
+            with torch.no_grad():
+                depth = penetration_energy(scene_penetration(pieces, self._surface(t, R, q), cfg.margin_m))
+            noise = f(rng.uniform(0, 1e-6, M))
+            keep = torch.argsort(depth + noise)[:n]
+            t, R, q = t[keep], R[keep], q[keep]
+        mask = np.zeros((n, self.n_fingers), bool)
+        mask[:, 0] = True
+        others = self.n_fingers - 1
+        for i in range(n):
+            k = rng.integers(min(cfg.min_other_fingers, others), others + 1)
+            mask[i, 1 + rng.choice(others, size=k, replace=False)] = True
+        return t, R, q, torch.as_tensor(mask, device=self.device), f(c)
+
+    def _scene_points(self, pieces: ScenePieces, obj: int) -> StaticPoints:
+        """Surface samples and vertices of every object within reach of the target (P, 3) [m]."""
+        S = pieces.surface_points[obj]
+        c = 0.5 * (S.min(0) + S.max(0))
+        reach = np.linalg.norm(S - c, axis=1).max() + self.cfg.reach_m
+        pts = np.concatenate([np.concatenate([p, v]) for p, v in zip(pieces.surface_points, pieces.features)])
+        return StaticPoints(pts[np.linalg.norm(pts - c, axis=1) < reach], self.device)
+
+    def _poses(self, t: torch.Tensor, R: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        T = torch.zeros(t.shape[0], 4, 4, device=self.device)
+        T[:, :3, :3] = R
+        T[:, :3, 3] = t
+        T[:, 3, 3] = 1.0
+        return self.hand.forward_kinematics(q, T @ self.T_palm_root)
+
+    def _surface(self, t: torch.Tensor, R: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        return transform_link_points(self._poses(t, R, q), self.surf_pts, self.surf_link)
+
+    # -- energies -------------------------------------------------------------------------------------
+    def energies(
+        self,
+        t: torch.Tensor,
+        r6: torch.Tensor,
+        q: torch.Tensor,
+        pieces: ScenePieces,
+        obj: int,
+        mask: torch.Tensor,
+        centre: torch.Tensor,
+        scene_points: StaticPoints,
+    ) -> dict[str, torch.Tensor]:
+        """Every term (B,) and the weighted ``total`` for palm poses (t (B, 3), r6 (B, 6)) and joints."""
+        w, cfg = self.cfg.weights, self.cfg
+        poses = self._poses(t, rot6d_to_matrix(r6), q)
+        tips, pad_n = self.hand.fingertips(poses)
+        sdf, obj_n = object_sdf(pieces, tips, obj)
+        surface = transform_link_points(poses, self.surf_pts, self.surf_link)
+        depth = scene_penetration(pieces, surface, cfg.margin_m)
+        in_hand = points_in_hand(self.hand_pieces, poses, scene_points, cfg.margin_m)
+        e = {
+            "force_closure": force_closure_energy(tips, obj_n, centre, mask, cfg.torque_scale_m),
+            "distance": contact_distance_energy(sdf, mask),
+            "alignment": pad_alignment_energy(pad_n, obj_n, mask),
+            "penetration": penetration_energy(depth),
+            "scene_in_hand": penetration_energy(in_hand),
+            "self_penetration": self_penetration_energy(
+                transform_link_points(poses, self.kp, self.kp_link), self.kp_r, self.kp_pairs
+            ),
+            "joint": joint_limit_energy(q, self.hand.q_lower, self.hand.q_upper),
+        }
+        e["total"] = sum(getattr(w, k) * v for k, v in e.items())
+        e["contact_gap_max_m"] = (sdf.abs() * mask).max(-1).values.detach()
+        deepest = torch.maximum(depth.max(-1).values, in_hand.max(-1).values)
+        e["penetration_max_m"] = (deepest - cfg.margin_m).clamp_min(0).detach()
+        return e
+
+    # -- optimization ---------------------------------------------------------------------------------
+    def synthesize(
+        self, scene: Scene, target: int | str, n: int, seed: int = 0, pieces: ScenePieces | None = None
+    ) -> SynthResult:
+        """n candidate grasps of ``scene.objects[target]`` (index or name)."""
+        t0 = time.perf_counter()
+        names = scene.object_names()
+        obj = (names.index(target) if target in names else -1) if isinstance(target, str) else int(target)
+        if not 0 <= obj < len(names):
+            raise ValueError(f"target {target!r} is not an object of scene {scene.name!r} (objects: {names})")
+        if n < 1:
+            raise ValueError(f"n must be >= 1, got {n}")
+        cfg = self.cfg
+        pieces = pieces or build_scene_pieces(scene, cfg.object_samples, 0, self.device, cfg.object_feature_spacing_m)
+        rng = np.random.default_rng(seed)
+        t, R, q, mask, centre = self._init(pieces, obj, n, rng)
+        scene_points = self._scene_points(pieces, obj)
+        params = [t.clone().requires_grad_(True), matrix_to_rot6d(R).requires_grad_(True), q.requires_grad_(True)]
+        lrs = (cfg.lr_translation_m, cfg.lr_rotation, cfg.lr_joints)
+        opt = torch.optim.Adam([{"params": [p], "lr": lr} for p, lr in zip(params, lrs)])
+        steps = max(cfg.iterations, 1)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1 - (1 - cfg.lr_final_fraction) * i / steps)
+        lo, hi = self.hand.q_lower, self.hand.q_upper
+        for _ in range(cfg.iterations):
+            e = self.energies(*params, pieces, obj, mask, centre, scene_points)["total"]
+            opt.zero_grad()
+            torch.nan_to_num(e, nan=0.0, posinf=0.0).sum().backward()
+            for p in params:  # a NaN gradient must not poison the other particles
+                torch.nan_to_num_(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
+            opt.step()
+            sched.step()
+            with torch.no_grad():
+                params[2].copy_(torch.maximum(torch.minimum(params[2], hi), lo))
+        with torch.no_grad():
+            e = self.energies(*params, pieces, obj, mask, centre, scene_points)
+        tp, r6, qq = (p.detach() for p in params)
+        T_palm = torch.eye(4, device=self.device).repeat(n, 1, 1)
+        T_palm[:, :3, :3] = rot6d_to_matrix(r6)
+        T_palm[:, :3, 3] = tp
+        T = (T_palm @ self.T_palm_root).cpu().double().numpy()
+        U, _, Vt = np.linalg.svd(T[:, :3, :3])  # re-orthonormalize float32 rounding
+        T[:, :3, :3] = U @ Vt
+        total = torch.nan_to_num(e["total"], nan=1e10, posinf=1e10).cpu().numpy()
+        grasps = GraspSet(
+            self.spec.name, self.spec.joint_names, T, qq.cpu().double().numpy(), -total, [names[obj]] * n
+        )
+        terms = {k: torch.nan_to_num(v, nan=1e10).detach().cpu().double().numpy() for k, v in e.items()}
+        return SynthResult(grasps, terms, mask.cpu().numpy(), time.perf_counter() - t0)

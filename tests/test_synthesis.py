@@ -1,0 +1,233 @@
+import json
+import shutil
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from cadgrasp.errors import CadGraspError
+from cadgrasp.formats import load_grasps, save_scene
+from cadgrasp.kinematics import HandModel
+from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
+from cadgrasp.structures import PrimitiveAsset, Scene, SceneObject
+from cadgrasp.synthesis.dataset import SynthRequest, synthesize_dataset
+from cadgrasp.synthesis.energies import (
+    contact_distance_energy,
+    force_closure_energy,
+    pad_alignment_energy,
+    penetration_energy,
+)
+from cadgrasp.synthesis.hand_pieces import StaticPoints, build_hand_pieces, points_in_hand
+from cadgrasp.synthesis.scene_sdf import build_scene_pieces, hull_feature_points, object_sdf, scene_penetration
+from cadgrasp.synthesis.synthesizer import GraspSynthesizer, SynthConfig
+
+D = torch.float64
+ONE = np.array([1.0, 0, 0, 0])
+
+
+def _obj(name, kind, size, pos, quat=ONE):
+    return SceneObject(name, PrimitiveAsset(kind, size), np.array(pos, float), np.asarray(quat, float))
+
+
+def test_force_closure_zero_for_antipodal_pair_on_a_sphere():
+    c = torch.zeros(3, dtype=D)
+    x = torch.tensor([[[0.03, 0, 0], [-0.03, 0, 0]]], dtype=D, requires_grad=True)
+    n = x.detach() / 0.03
+    mask = torch.ones(1, 2, dtype=torch.bool)
+    assert force_closure_energy(x, n, c, mask).item() == pytest.approx(0.0, abs=1e-20)
+    same_side = torch.tensor([[[0.03, 0, 0], [0.03, 0.001, 0]]], dtype=D)
+    assert force_closure_energy(same_side, same_side / 0.03, c, mask).item() > 3.0  # two forces add up
+    # an off-centre pair: forces balance, torques do not
+    n2 = torch.tensor([[[1.0, 0, 0], [-1.0, 0, 0]]], dtype=D)
+    x2 = torch.tensor([[[0.03, 0.01, 0], [-0.03, -0.01, 0]]], dtype=D, requires_grad=True)
+    assert force_closure_energy(x2, n2, c, mask).item() > 0.1
+    assert torch.autograd.gradcheck(lambda p: force_closure_energy(p, n2, c, mask), (x2,))
+    # inactive contacts do not count
+    assert force_closure_energy(same_side, same_side / 0.03, c, torch.tensor([[True, False]])).item() == (
+        pytest.approx(1.0)
+    )
+
+
+def test_distance_alignment_and_penetration_energies():
+    sdf = torch.tensor([[0.002, -0.001, 0.05]], dtype=D, requires_grad=True)
+    mask = torch.tensor([[True, True, False]])
+    assert contact_distance_energy(sdf, mask).item() == pytest.approx(0.003)
+    assert torch.autograd.gradcheck(lambda s: contact_distance_energy(s, mask), (sdf,))
+    pad = torch.tensor([[[0, 0, -1.0], [1.0, 0, 0], [0, 0, 1.0]]], dtype=D)
+    obj = torch.tensor([[[0, 0, 1.0], [0, 0, 1.0], [0, 0, 1.0]]], dtype=D)
+    assert pad_alignment_energy(pad, obj, mask).item() == pytest.approx(0.5)  # facing: 0, perpendicular: 0.5
+    assert penetration_energy(torch.tensor([[0.0, 0.001, 0.002]])).item() == pytest.approx(0.003)
+
+
+def _mj_point_distance(m: mujoco.MjModel, d: mujoco.MjData, geom: int, probe: int, x: np.ndarray) -> float:
+    """Reference SDF: MuJoCo's exact distance from geom to a tiny probe sphere at x, plus its radius."""
+    d.geom_xpos[probe] = x  # only the probe moves; everything else keeps its kinematics
+    return mujoco.mj_geomDistance(m, d, geom, probe, 0.1, None) + m.geom_size[probe, 0]
+
+
+def test_scene_sdf_matches_mujoco_distances():
+    objs = [
+        _obj("box", "box", (0.02, 0.03, 0.04), (0, 0, 0.04), (0.92, 0, 0, 0.39)),
+        _obj("ball", "sphere", (0.03,), (0.1, 0, 0.03)),
+        _obj("can", "cylinder", (0.03, 0.05), (0.2, 0, 0.05), (0.7071, 0.7071, 0, 0)),
+        _obj("pill", "capsule", (0.02, 0.03), (0.3, 0, 0.05)),
+    ]
+    scene = Scene(objs)
+    pieces = build_scene_pieces(scene, samples_per_object=200)
+    spec = mujoco.MjSpec()
+    from cadgrasp.scenes.mjcf_scene import add_objects
+
+    add_objects(spec, scene, 1, 1, [0.02, 1.0])
+    probe_body = spec.worldbody.add_body(name="probe", mocap=True)
+    probe_body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[1e-4, 0, 0], contype=0, conaffinity=0)
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    probe = m.ngeom - 1
+    rng = np.random.default_rng(0)
+    for i, o in enumerate(objs):
+        x = o.position + rng.uniform(-0.06, 0.06, (40, 3))
+        mine = object_sdf(pieces, torch.tensor(x, dtype=torch.float32)[None], i)[0][0].numpy()
+        ref = np.array([_mj_point_distance(m, d, i, probe, p) for p in x])
+        np.testing.assert_allclose(mine, ref, atol=2e-4, err_msg=o.name)
+    # penetration: positive exactly inside (centres), zero outside, the table counts
+    pts = torch.tensor([[[0, 0, 0.04], [0.1, 0, 0.03], [0.5, 0.5, 0.1], [0.5, 0.5, -0.01]]])
+    pen = scene_penetration(pieces, pts)[0].numpy()
+    np.testing.assert_allclose(pen, [0.02, 0.03, 0.0, 0.01], atol=1e-6)
+
+
+def test_hull_features_of_a_cube():
+    cube = np.array(np.meshgrid(*[[-1, 1]] * 3)).reshape(3, -1).T * 0.01
+    f = hull_feature_points(cube, spacing_m=0.005)
+    assert len(f) == 8 + 12 * 3  # corners, then 3 points inside each 2 cm edge; face diagonals are no creases
+    on_edge = (np.isclose(np.abs(f), 0.01).sum(1)) >= 2
+    assert on_edge.all()
+
+
+@pytest.mark.parametrize("hand", ["leap", "allegro"])
+def test_points_in_hand_match_mujoco(hand):
+    from cadgrasp.kinematics.mjcf import load_hand_spec
+
+    hm = HandModel(hand, dtype=D)
+    hp = build_hand_pieces(hm)
+    spec = load_hand_spec(hm.spec)
+    body = spec.worldbody.add_body(name="probe", mocap=True)
+    body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[1e-4, 0, 0], contype=0, conaffinity=0)
+    mm = spec.compile()
+    dd = mujoco.MjData(mm)
+    probe = mm.ngeom - 1
+    q = np.random.default_rng(0).uniform(hm.q_lower.numpy(), hm.q_upper.numpy())
+    dd.qpos[:7] = [0, 0, 0, 1, 0, 0, 0]  # the free root at the identity
+    for i, name in enumerate(hm.spec.joint_names):
+        dd.qpos[mm.jnt_qposadr[mm.joint(name).id]] = q[i]
+    mujoco.mj_kinematics(mm, dd)
+    poses = hm.forward_kinematics(torch.tensor(q)[None], torch.eye(4, dtype=D)[None])
+    geoms = [g for g in range(mm.ngeom - 1) if mm.geom_contype[g] or mm.geom_conaffinity[g]]
+    rng = np.random.default_rng(1)
+    # points near the hand's geoms
+    x = np.concatenate([dd.geom_xpos[g] + rng.uniform(-0.02, 0.02, (30, 3)) for g in geoms[::3]])
+    mine = points_in_hand(hp, poses, StaticPoints(x, dtype=D))[0].numpy()
+    ref = np.array([min(_mj_point_distance(mm, dd, g, probe, p) for g in geoms) for p in x])
+    assert np.all(mine[ref < -1e-3] > 0)  # every point MuJoCo finds inside the hand is caught
+    # none outside; curved hulls keep 32 facet planes (a slightly larger polytope, conservative)
+    assert np.all(mine[ref > 2e-3] == 0)
+    deep = ref < -1e-3
+    assert np.all(mine[deep] >= -ref[deep] - 1e-4)  # depth summed over pieces: at least the true depth
+
+
+def test_synthesis_on_a_box_yields_validated_grasps(box_scene):
+    syn = GraspSynthesizer("leap", SynthConfig(iterations=150))
+    res = syn.synthesize(box_scene, "box", 8, seed=0)
+    assert len(res.grasps) == 8 and res.grasps.target == ["box"] * 8
+    assert np.all(np.isfinite(res.terms["total"]))
+    from cadgrasp.synthesis.validate import GraspValidator
+
+    v = GraspValidator(box_scene, "leap").validate(res.grasps)
+    assert v.keep.sum() >= 1
+    kept = res.grasps.subset(np.flatnonzero(v.keep))
+    assert np.all(v.penetration_m[v.keep] < 0.002) and np.all(v.pregrasp_clearance_m[v.keep] > 0.0025)
+    assert all(r.success for r in evaluate_grasps(box_scene, kept, EvalConfig()).records)  # re-evaluation agrees
+
+
+def test_synthesis_rejects_bad_targets(box_scene):
+    syn = GraspSynthesizer("leap", SynthConfig(iterations=1))
+    with pytest.raises(ValueError, match="not an object"):
+        syn.synthesize(box_scene, "mug", 2)
+    with pytest.raises(ValueError, match="n must be"):
+        syn.synthesize(box_scene, 0, 0)
+    with pytest.raises(ValueError):
+        SynthConfig(init_gap_m=(0.05, 0.01))
+    with pytest.raises(CadGraspError, match="unknown"):
+        SynthRequest(hand="shadow")
+    with pytest.raises(CadGraspError):
+        SynthRequest(grasps_per_object=0)
+
+
+def _folder(tmp_path, box_scene):
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    save_scene(box_scene, tmp_path / "box_a.json")
+    ball, can = _obj("ball", "sphere", (0.03,), (0, 0, 0.03)), _obj("can", "cylinder", (0.025, 0.05), (0.15, 0, 0.05))
+    two = Scene([ball, can], name="two")
+    save_scene(two, tmp_path / "two_b.json")
+    return tmp_path
+
+
+TINY = SynthRequest("leap", grasps_per_object=2, seed=3, batch=4, max_rounds=1, synth=SynthConfig(iterations=60))
+
+
+def _content(folder):
+    out = {}
+    for f in sorted((folder / "grasps").glob("*.npz")):
+        g = load_grasps(f)
+        out[f.name] = (g.T_table_wrist, g.q, g.point, g.target, {k: v.tolist() for k, v in g.extras.items()})
+    scenes = json.loads((folder / "grasps" / "manifest.json").read_text())["scenes"]
+    for s in scenes.values():
+        for k in ("optimize_s", "simulate_s"):
+            s.pop(k)
+    return out, scenes
+
+
+def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
+    a = _folder(tmp_path / "a", box_scene)
+    s = synthesize_dataset(a, TINY, progress=False)
+    assert s["scenes"] == 2 and s["candidates"] == 3 * 4 and s["scenes_skipped"] == 0
+    m = json.loads((a / "grasps" / "manifest.json").read_text())
+    assert m["format"] == "cadgrasp.grasp_dataset" and m["hand"] == "leap" and m["code_version"]
+    # interrupted after the first scene, then resumed
+    b = _folder(tmp_path / "b", box_scene)
+    import cadgrasp.synthesis.dataset as ds
+
+    real = ds.synthesize_scene
+    calls = []
+
+    def flaky(scene, *args, **kw):
+        calls.append(scene.name)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(scene, *args, **kw)
+
+    monkeypatch.setattr(ds, "synthesize_scene", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        synthesize_dataset(b, TINY, progress=False)
+    monkeypatch.setattr(ds, "synthesize_scene", real)
+    assert (b / "grasps" / "box_a.npz").is_file() and not (b / "grasps" / "two_b.npz").exists()
+    s2 = synthesize_dataset(b, TINY, progress=False)
+    assert s2["scenes_skipped"] == 1
+    ca, cb = _content(a), _content(b)
+    assert ca[1] == cb[1]
+    for name in ca[0]:
+        for x, y in zip(ca[0][name], cb[0][name]):
+            if isinstance(x, np.ndarray):
+                np.testing.assert_array_equal(x, y)
+            else:
+                assert x == y
+    # other settings in the same folder: a clear error, nothing overwritten
+    with pytest.raises(CadGraspError, match="other settings"):
+        synthesize_dataset(b, SynthRequest("leap", grasps_per_object=3, batch=4, max_rounds=1), progress=False)
+
+
+def test_dataset_errors(tmp_path):
+    with pytest.raises(CadGraspError, match="no scene files"):
+        synthesize_dataset(tmp_path, TINY, progress=False)
+    shutil.rmtree(tmp_path)
