@@ -79,6 +79,27 @@ def test_weights_are_validated():
         EnergyWeights(penetration=-1.0)
     with pytest.raises(ValueError):
         OptimizerConfig(particles=0)
+    with pytest.raises(ValueError, match="threads"):
+        OptimizerConfig(threads=0)
+
+
+@pytest.mark.parametrize("hand", ["leap", "allegro"])
+def test_level_fk_and_point_carrier_match_hand_model(hand):
+    from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
+
+    m = HandModel(hand, dtype=D)
+    gen = torch.Generator().manual_seed(0)
+    q = m.q_lower + (m.q_upper - m.q_lower) * torch.rand(6, m.spec.num_joints, generator=gen, dtype=D)
+    R = torch.linalg.qr(torch.randn(6, 3, 3, generator=gen, dtype=D))[0]
+    T = torch.eye(4, dtype=D).repeat(6, 1, 1)
+    T[:, :3, :3] = R * torch.det(R)[:, None, None]
+    T[:, :3, 3] = torch.randn(6, 3, generator=gen, dtype=D)
+    poses = LevelFK(m)(q, T)
+    torch.testing.assert_close(poses, m.forward_kinematics(q, T))
+    ps = sample_hand_point_sets(m)
+    a, b = PointCarrier([(ps.keypoints, ps.keypoint_link), (ps.surface_points, ps.surface_link)])(poses)
+    torch.testing.assert_close(a, transform_link_points(poses, ps.keypoints, ps.keypoint_link))
+    torch.testing.assert_close(b, transform_link_points(poses, ps.surface_points, ps.surface_link))
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +121,9 @@ def _contact_distances(hand: str, grasps, ibs):
 
 def test_leap_recovers_the_grasp_from_its_own_ibs(box_scene, box_grasps, box_case):
     ibs, cloud, kept = box_case
+    threads = torch.get_num_threads()
     res = IBSGraspOptimizer("leap").optimize(prepare_inputs([ibs], [cloud], [kept]), ["box"])
+    assert torch.get_num_threads() == threads  # the small-batch thread setting is restored
     g, g0 = res.grasps, box_grasps["leap"]
     for mode in ("protocol", "strict"):
         assert evaluate_grasps(box_scene, g, EvalConfig(mode=mode)).records[0].success
@@ -108,8 +131,9 @@ def test_leap_recovers_the_grasp_from_its_own_ibs(box_scene, box_grasps, box_cas
     d, d0 = _contact_distances("leap", g, ibs), _contact_distances("leap", g0, ibs)
     for k in ("other", "thumb"):
         assert np.median(d[k]) < 0.006 and np.median(d[k]) < np.median(d0[k]) + 0.002
-    # the pose is close to the original; the IBS leaves the finger placement along the contact patch
-    # ambiguous, so this is looser than 1 cm (measured: 2.1 cm, 16 deg)
+    # the pose is close to the original, but not within the 1 cm: with the official energies the
+    # original grasp has a higher energy (1.12) than the one found (0.87), see docs/optimize.md (measured:
+    # 2.1 cm, 16.7 deg)
     dT = invert_transform(g0.T_table_wrist[0]) @ g.T_table_wrist[0]
     assert np.linalg.norm(dT[:3, 3]) < 0.035
     assert np.degrees(np.arccos(np.clip((np.trace(dT[:3, :3]) - 1) / 2, -1, 1))) < 25

@@ -39,7 +39,7 @@ def _nearest(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor]:
     constant); the distance itself is recomputed exactly, so values and gradients are precise.
     """
     with torch.no_grad():
-        j = torch.cdist(a, b).argmin(-1)  # (B, Na)
+        j = torch.cdist(a, b).min(-1).indices  # (B, Na); min is several times faster than argmin on CPU
     nb = torch.gather(b, 1, j.unsqueeze(-1).expand(-1, -1, 3))
     return (a - nb).norm(dim=-1), j
 
@@ -75,3 +75,4 @@ def contact_energy(
     d_fo, _ = _nearest(finger_points, other_contacts)
     d_tc, _ = _nearest(thumb_contacts, thumb_points)
     return w_other * d_oc.mean(-1) + w_fingers * d_fo.mean(-1) + w_thumb * d_tc.mean(-1)
+

@@ -11,6 +11,9 @@ first half of the iterations with (1, 0.6, 0.35), the second with (2, 0.25, 0.3)
 StepLR (lr 5e-3, x0.9 every 20 steps); 100 iterations; k = 5 particles per IBS, all IBS of a batch at once.
 Per IBS the particle with the lowest final energy wins (NaN/inf count as 1e10). No clamping, pre-grasp or
 squeeze here: the evaluator adds those.
+
+Speed (results unchanged): level-by-level FK (``fast_fk``), KD-tree nearest IBS points on CPU, per-particle
+inputs repeated once per run, and one torch thread for small batches (``OptimizerConfig.threads``).
 """
 
 import time
@@ -20,7 +23,7 @@ import numpy as np
 import torch
 
 from cadgrasp.ibs.scene_points import farthest_point_sampling
-from cadgrasp.kinematics.hand_model import HandModel, transform_link_points
+from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.point_sets import sample_hand_point_sets
 from cadgrasp.kinematics.spec import get_hand
 from cadgrasp.optimize.energies import (
@@ -29,6 +32,7 @@ from cadgrasp.optimize.energies import (
     joint_limit_energy,
     self_penetration_energy,
 )
+from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
 from cadgrasp.optimize.inputs import IBSInputs
 from cadgrasp.optimize.rot6d import matrix_to_rot6d, rot6d_to_matrix
 from cadgrasp.structures import GraspSet
@@ -70,12 +74,20 @@ class OptimizerConfig:
     """False (ablation): one contact class; all palmar points match all contacts."""
     surface_points: int = 1500
     """Hand surface points for the penetration term (FPS of the collision-surface samples)."""
+    """The bisector term uses the IBS points within this distance of the scene."""
     nearest_refresh: int = 4
     """Recompute each hand point's nearest IBS point every this many iterations (1 = every step); it moves
     little between steps and the search is the costliest part. The final ranking always uses fresh ones."""
+    threads: int | None = None
+    """torch intra-op threads while optimizing (restored afterwards). None: one thread for small batches (at
+    most ``small_batch`` particles in all), whose many small ops only pay the threads' synchronization (on a
+    busy 2-core machine 2 threads made one IBS 3-10x slower), else torch's current setting."""
+    small_batch: int = 40
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.threads is not None and self.threads < 1:
+            raise ValueError("threads must be >= 1 or None")
         if self.iterations < 1 or self.particles < 1:
             raise ValueError("iterations and particles must be >= 1")
 
@@ -133,6 +145,13 @@ class IBSGraspOptimizer:
         adjacent = (a == b) | (parent[a] == b) | (parent[b] == a)
         self.kp_pairs = ~adjacent
         self.T_palm_root = torch.linalg.inv(self.hand.T_root_palm)
+        self._rep_cache: tuple | None = None
+        self._fk = LevelFK(self.hand)
+        sets = [(self.kp, self.kp_link), (self.finger_pts, self.finger_link), (self.thumb_pts, self.thumb_link)]
+        if cfg.weights.penetration > 0:
+            sets.append((self.surf_pts, self.surf_link))
+        self._carry = PointCarrier(sets)
+        self._bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], device=self.device)
 
     def _energies(
         self,
@@ -144,36 +163,30 @@ class IBSGraspOptimizer:
         step: int | None = None,
     ) -> dict[str, torch.Tensor]:
         B = t.shape[0]
-        T_palm = torch.zeros(B, 4, 4, device=self.device)
-        T_palm[:, :3, :3] = rot6d_to_matrix(r6)
-        T_palm[:, :3, 3] = t
-        T_palm[:, 3, 3] = 1.0
-        poses = self.hand.forward_kinematics(q, T_palm @ self.T_palm_root)
+        surface, normals, other, thumb_c = self._rep_inputs(inp, rep)
+        T_palm = torch.cat([torch.cat([rot6d_to_matrix(r6), t.unsqueeze(-1)], -1), self._bottom.expand(B, 1, 4)], 1)
+        keypoints, fingers, thumb, *rest = self._carry(self._fk(q, T_palm @ self.T_palm_root))
         w = self.cfg.weights
         e = {
             "joint": joint_limit_energy(q, self.hand.q_lower, self.hand.q_upper),
-            "self_penetration": self_penetration_energy(
-                transform_link_points(poses, self.kp, self.kp_link), self.kp_r, self.kp_pairs
-            ),
+            "self_penetration": self_penetration_energy(keypoints, self.kp_r, self.kp_pairs),
         }
         if w.penetration > 0:
-            hand_surface = transform_link_points(poses, self.surf_pts, self.surf_link)
+            hand_surface = rest[0]
             if step is None or step % self.cfg.nearest_refresh == 0 or self._j is None:
                 j = self._nearest_ibs(hand_surface, inp, rep)
                 if j is None:
                     with torch.no_grad():
-                        j = torch.cdist(hand_surface, inp.surface[rep]).argmin(-1)
+                        j = torch.cdist(hand_surface, surface).min(-1).indices
                 self._j = j
-            e["penetration"] = ibs_penetration_energy(hand_surface, inp.surface[rep], inp.normals[rep], self._j)
-        fingers = transform_link_points(poses, self.finger_pts, self.finger_link)
-        thumb = transform_link_points(poses, self.thumb_pts, self.thumb_link)
+            e["penetration"] = ibs_penetration_energy(hand_surface, surface, normals, self._j)
         if self.cfg.decomposition:
             e["contact"] = contact_energy(
-                fingers, inp.other[rep], thumb, inp.thumb[rep], w.contact_other, w.contact_fingers, w.contact_thumb
+                fingers, other, thumb, thumb_c, w.contact_other, w.contact_fingers, w.contact_thumb
             )
         else:  # one contact class: any palmar point may serve any contact
             both_pts = torch.cat([fingers, thumb], 1)
-            both_c = torch.cat([inp.other[rep], inp.thumb[rep]], 1)
+            both_c = torch.cat([other, thumb_c], 1)
             e["contact"] = contact_energy(
                 both_pts, both_c, both_pts[:, :1], both_c[:, :1], w.contact_other, w.contact_fingers, 0.0
             )
@@ -183,12 +196,23 @@ class IBSGraspOptimizer:
             + w.penetration * e.get("penetration", torch.zeros_like(e["joint"]))
             + w.contact * e["contact"]
         )
+
         return e
 
+    def _rep_inputs(self, inp: IBSInputs, rep: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """IBS inputs repeated per particle (surface, normals, other, thumb), made once per run."""
+        key = (id(inp), id(rep))
+        if self._rep_cache is None or self._rep_cache[0] != key:
+            self._rep_cache = (key, tuple(x[rep] for x in (inp.surface, inp.normals, inp.other, inp.thumb)))
+        return self._rep_cache[1]
+
     def _nearest_ibs(self, hand_surface: torch.Tensor, inp: IBSInputs, rep: torch.Tensor) -> torch.Tensor | None:
-        """Nearest IBS point of every hand surface point via one KD-tree per IBS (CPU; None on CUDA)."""
-        if self.device.type != "cpu" or hand_surface.shape[0] * hand_surface.shape[1] * inp.surface.shape[1] < 3e7:
-            return None  # brute force wins for small batches (and on GPUs)
+        """Nearest IBS point of every hand surface point via one KD-tree per IBS (CPU; None on CUDA).
+
+        On CPU the tree wins at every batch size (one IBS, k = 5: 3.7 ms against 11 ms for cdist + min).
+        """
+        if self.device.type != "cpu":
+            return None  # brute force on GPUs
         if self._trees is None:
             from scipy.spatial import cKDTree
 
@@ -224,8 +248,23 @@ class IBSGraspOptimizer:
 
     def optimize(self, inp: IBSInputs, targets: list[str | None] | None = None) -> OptimizationResult:
         cfg = self.cfg
+        n_ibs = inp.surface.shape[0]
+        threads = cfg.threads
+        if threads is None and self.device.type == "cpu" and n_ibs * cfg.particles <= cfg.small_batch:
+            threads = 1
+        before = torch.get_num_threads()
+        if threads is not None:
+            torch.set_num_threads(threads)
+        try:
+            return self._optimize(inp, targets)
+        finally:
+            torch.set_num_threads(before)
+
+    def _optimize(self, inp: IBSInputs, targets: list[str | None] | None) -> OptimizationResult:
+        cfg = self.cfg
         t_start = time.perf_counter()
         n_ibs, k = inp.surface.shape[0], cfg.particles
+        self._rep_cache = None
         rep = torch.arange(n_ibs, device=self.device).repeat_interleave(k)
         gen = torch.Generator().manual_seed(cfg.seed)
         x = list(self._init(n_ibs, k, gen))  # [t, r6, q]
