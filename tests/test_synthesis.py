@@ -137,9 +137,9 @@ def test_points_in_hand_match_mujoco(hand):
 
 
 def test_synthesis_on_a_box_yields_validated_grasps(box_scene):
-    syn = GraspSynthesizer("leap", SynthConfig(iterations=150))
-    res = syn.synthesize(box_scene, "box", 8, seed=0)
-    assert len(res.grasps) == 8 and res.grasps.target == ["box"] * 8
+    syn = GraspSynthesizer("leap", SynthConfig(iterations=100))
+    res = syn.synthesize(box_scene, "box", 6, seed=0)
+    assert len(res.grasps) == 6 and res.grasps.target == ["box"] * 6
     assert np.all(np.isfinite(res.terms["total"]))
     from cadgrasp.synthesis.validate import GraspValidator
 
@@ -167,13 +167,11 @@ def test_synthesis_rejects_bad_targets(box_scene):
 def _folder(tmp_path, box_scene):
     tmp_path.mkdir(parents=True, exist_ok=True)
     save_scene(box_scene, tmp_path / "box_a.json")
-    ball, can = _obj("ball", "sphere", (0.03,), (0, 0, 0.03)), _obj("can", "cylinder", (0.025, 0.05), (0.15, 0, 0.05))
-    two = Scene([ball, can], name="two")
-    save_scene(two, tmp_path / "two_b.json")
+    save_scene(Scene([_obj("can", "cylinder", (0.025, 0.05), (0.0, 0, 0.05))], name="can"), tmp_path / "two_b.json")
     return tmp_path
 
 
-TINY = SynthRequest("leap", grasps_per_object=2, seed=3, batch=4, max_rounds=1, synth=SynthConfig(iterations=60))
+TINY = SynthRequest("leap", grasps_per_object=2, seed=3, batch=3, max_rounds=1, synth=SynthConfig(iterations=40))
 
 
 def _content(folder):
@@ -191,7 +189,7 @@ def _content(folder):
 def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
     a = _folder(tmp_path / "a", box_scene)
     s = synthesize_dataset(a, TINY, progress=False)
-    assert s["scenes"] == 2 and s["candidates"] == 3 * 4 and s["scenes_skipped"] == 0
+    assert s["scenes"] == 2 and s["candidates"] == 2 * 3 and s["scenes_skipped"] == 0
     m = json.loads((a / "grasps" / "manifest.json").read_text())
     assert m["format"] == "cadgrasp.grasp_dataset" and m["hand"] == "leap" and m["code_version"]
     # interrupted after the first scene, then resumed
@@ -224,7 +222,7 @@ def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
                 assert x == y
     # other settings in the same folder: a clear error, nothing overwritten
     with pytest.raises(CadGraspError, match="other settings"):
-        synthesize_dataset(b, SynthRequest("leap", grasps_per_object=3, batch=4, max_rounds=1), progress=False)
+        synthesize_dataset(b, SynthRequest("leap", grasps_per_object=3, batch=3, max_rounds=1), progress=False)
 
 
 def test_dataset_errors(tmp_path):

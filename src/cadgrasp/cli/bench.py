@@ -32,6 +32,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     ip.add_argument("--backend", choices=["auto", "kdtree", "torch"], default="auto")
     add_json_flag(ip)
     ip.set_defaults(func=run_ibs)
+    yp = s.add_parser("synth", help="grasp-data synthesis: validated grasps per hour, success fraction")
+    yp.add_argument("--hand", default="leap")
+    yp.add_argument("--scenes", type=int, default=2, help="fresh scenes to generate (ignored with --folder)")
+    yp.add_argument("--folder", default=None, help="use the scenes of this folder instead")
+    yp.add_argument("--objects", default="random_urdfs")
+    yp.add_argument("--density", choices=["dense", "random", "loose"], default="dense")
+    yp.add_argument("--grasps-per-object", type=int, default=8)
+    yp.add_argument("--batch", type=int, default=32)
+    yp.add_argument("--max-rounds", type=int, default=1)
+    yp.add_argument("--iterations", type=int, default=None)
+    yp.add_argument("--workers", type=int, default=2)
+    yp.add_argument("--device", default="cpu")
+    add_json_flag(yp)
+    yp.set_defaults(func=run_synth)
     op = s.add_parser("oracle", help="stage 2 from ground-truth IBS: success, penetration, time, ablations")
     op.add_argument("--hand", default="leap", choices=["leap", "allegro"])
     op.add_argument("--scenes", required=True, help="dataset folder with grasps/<scene>.npz")
@@ -130,4 +144,45 @@ def run_oracle(args: argparse.Namespace) -> int:
             f"penetration mean {p['mean']:.1f} / max {p['max']:.1f} mm ({p['fraction_over_2mm']:.0%} > 2 mm); "
             f"{v['seconds_per_grasp_batched']:.2f} s/grasp batched, {v['seconds_single_ibs']:.2f} s single"
         )
+    return 0
+
+
+def run_synth(args: argparse.Namespace) -> int:
+    from cadgrasp.bench.synth_bench import bench_synth
+    from cadgrasp.cli._common import check_device
+
+    r = bench_synth(
+        args.hand,
+        args.scenes,
+        args.objects,
+        args.density,
+        args.grasps_per_object,
+        args.batch,
+        args.max_rounds,
+        args.iterations,
+        args.workers,
+        check_device(args.device),
+        args.folder,
+    )
+    if args.json:
+        print_json(r)
+        return 0
+    c, d = r["config"], r["device"]
+    print(
+        f"synthesis benchmark: hand {c['hand']}, {c['scenes']} {c['density']} scenes of {c['objects']}, "
+        f"{c['batch']} candidates x {c['max_rounds']} round(s) per object, {c['iterations']} iterations, "
+        f"keep <= {c['grasps_per_object']} per object, {c['workers']} worker processes"
+    )
+    print(f"device: {d['cpu']} ({d['cpu_count']} cores), torch {d['torch']}, mujoco {d['mujoco']}, {d['device']}")
+    rej = ", ".join(f"{k} {v}" for k, v in r["rejected"].items() if v)
+    print(
+        f"  {r['validated']} validated of {r['candidates']} candidates ({r['success_fraction']:.0%}; rejected: {rej}); "
+        f"{r['strict_success']} also pass strict mode; {r['objects_with_a_grasp']}/{r['objects_total']} objects"
+    )
+    print(
+        f"  {r['wall_s']:.0f} s wall -> {r['validated_per_hour']:.0f} validated grasps/hour "
+        f"({r['candidates_per_hour']:.0f} candidates/hour); summed: optimize {r['optimize_s_total']:.0f} s, "
+        f"simulate {r['simulate_s_total']:.0f} s"
+    )
+    print(f"  re-evaluation agreement: {r['reevaluation_agreement']:.1%} of {r['reevaluated']} kept grasps")
     return 0

@@ -99,6 +99,7 @@ def synthesize_scene(
     kept: list[GraspSet] = []
     reasons: Counter = Counter()
     stats = {"objects": len(scene.objects), "candidates": 0, "simulated": 0, "kept": 0, "strict_success": 0}
+    per_object: dict[str, int] = {}
     t_opt = t_sim = 0.0
     names = scene.object_names()
     for o, name in enumerate(names):
@@ -138,8 +139,9 @@ def synthesize_scene(
                 progress(request.batch, len(idx))
             if got >= request.grasps_per_object:
                 break
-        stats[f"kept_{name}"] = got
+        per_object[name] = got
     stats["kept"] = sum(len(g) for g in kept)
+    stats["kept_per_object"] = per_object
     stats["rejected"] = {r: int(reasons.get(r, 0)) for r in REJECTIONS}
     stats["optimize_s"], stats["simulate_s"] = round(t_opt, 3), round(t_sim, 3)
     return _concat(kept, synth), stats
@@ -268,6 +270,7 @@ def _write_manifest(path: Path, request: SynthRequest, scenes: dict, object_sets
         "candidates": cand,
         "kept": kept,
         "strict_success": sum(s["strict_success"] for s in scenes.values()),
+        "objects_with_a_grasp": sum(sum(v > 0 for v in s["kept_per_object"].values()) for s in scenes.values()),
         "success_fraction": kept / cand if cand else 0.0,
         "rejected": dict(rejected),
         "optimize_s": round(opt, 2),

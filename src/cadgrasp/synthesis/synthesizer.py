@@ -54,6 +54,8 @@ class SynthWeights:
     """Object surface points and vertices inside the hand's convex collision pieces."""
     self_penetration: float = 10.0
     joint: float = 1.0
+    approach: float = 100.0
+    """Hand points at the pre-grasp (backed off along palm +z) closer than the clearance to the scene."""
 
     def __post_init__(self) -> None:
         for k, v in asdict(self).items():
@@ -96,6 +98,12 @@ class SynthConfig:
     """Penetration terms count points closer than this to the other surface [m], so that sharp
     geometry cannot slip between samples."""
     torque_scale_m: float = 0.05
+    approach_backoff_m: float = 0.10
+    """The evaluator's pre-grasp back-off (EvalConfig.pregrasp_backoff_m) [m]."""
+    approach_clearance_m: float = 0.003
+    """Clearance the approach term asks for at the pre-grasp (the validation filter wants > 2.5 mm) [m]."""
+    approach_point_stride: int = 4
+    """Every this-many hand point takes part in the approach term (cost)."""
     reach_m: float = 0.2
     """Scene points this far beyond the target's extent take part in the scene-in-hand term [m]."""
     weights: SynthWeights = field(default_factory=SynthWeights)
@@ -243,6 +251,11 @@ class GraspSynthesizer:
         }
         e["total"] = sum(getattr(w, k) * v for k, v in e.items())
         e["contact_gap_max_m"] = (sdf.abs() * mask).max(-1).values.detach()
+        if w.approach > 0:  # the same joints, rigidly backed off: a cheap proxy of the evaluator's pre-grasp
+            z = poses[:, :1, :3, :3] @ self.hand.T_root_palm[:3, 2]  # (B, 1, 3) palm +z of the root frame
+            pre = surface[:, :: cfg.approach_point_stride] + cfg.approach_backoff_m * z
+            e["approach"] = penetration_energy(scene_penetration(pieces, pre, cfg.approach_clearance_m))
+            e["total"] = e["total"] + w.approach * e["approach"]
         deepest = torch.maximum(depth.max(-1).values, in_hand.max(-1).values)
         e["penetration_max_m"] = (deepest - cfg.margin_m).clamp_min(0).detach()
         return e
