@@ -106,9 +106,15 @@ class SynthConfig:
     """Every this-many hand point takes part in the approach term (cost)."""
     reach_m: float = 0.2
     """Scene points this far beyond the target's extent take part in the scene-in-hand term [m]."""
+    threads: int | None = 1
+    """torch intra-op threads while optimizing on the CPU (restored afterwards; None keeps torch's). One
+    thread is the default: the ops are small, results are then bitwise reproducible, and ``cadgrasp
+    synth`` parallelizes over scenes with worker processes instead."""
     weights: SynthWeights = field(default_factory=SynthWeights)
 
     def __post_init__(self) -> None:
+        if self.threads is not None and self.threads < 1:
+            raise ValueError("threads must be >= 1 or None")
         if self.iterations < 0 or self.init_oversample < 1 or self.surface_points < 1:
             raise ValueError("iterations must be >= 0, init_oversample and surface_points >= 1")
         if not 0 <= self.init_gap_m[0] <= self.init_gap_m[1]:
@@ -265,6 +271,17 @@ class GraspSynthesizer:
         self, scene: Scene, target: int | str, n: int, seed: int = 0, pieces: ScenePieces | None = None
     ) -> SynthResult:
         """n candidate grasps of ``scene.objects[target]`` (index or name)."""
+        before = torch.get_num_threads()
+        if self.cfg.threads is not None and self.device.type == "cpu":
+            torch.set_num_threads(self.cfg.threads)
+        try:
+            return self._synthesize(scene, target, n, seed, pieces)
+        finally:
+            torch.set_num_threads(before)
+
+    def _synthesize(
+        self, scene: Scene, target: int | str, n: int, seed: int, pieces: ScenePieces | None
+    ) -> SynthResult:
         t0 = time.perf_counter()
         names = scene.object_names()
         obj = (names.index(target) if target in names else -1) if isinstance(target, str) else int(target)
