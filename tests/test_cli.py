@@ -188,3 +188,22 @@ def test_bench_oracle_smoke(capsys):
     r = json.loads(capsys.readouterr().out)
     assert r["config"]["grasps"] == 1 and set(r["results"]) == {"full"}
     assert 0.0 <= r["results"]["full"]["success_protocol"] <= 1.0 and r["reference_penetration_mm"]["max"] >= 0
+
+
+def test_synth_json_then_eval_confirms(tmp_path, capsys):
+    import shutil
+
+    shutil.copy(BOX_SCENE, tmp_path / "box.json")
+    args = ["synth", str(tmp_path), "--grasps-per-object", "1", "--batch", "3", "--iterations", "60", "--workers", "1"]
+    assert main([*args, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)["grasps"]
+    assert out["scenes"] == 1 and out["candidates"] == 3 and out["kept"] <= 1
+    assert set(out["rejected"]) >= {"penetration", "pregrasp_collision", "not_lifted"}
+    if out["kept"]:
+        grasps = str(tmp_path / "grasps" / "box.npz")
+        assert main(["eval", "--scene", str(tmp_path / "box.json"), "--grasps", grasps, "--json"]) == 0
+        assert json.loads(capsys.readouterr().out)["success_rate"] == 1.0
+    assert main(args) == 0  # resumed: nothing to do
+    assert "1 already done" in capsys.readouterr().out
+    assert main([*args[:3], "2", *args[4:]]) == 2  # other settings in the same folder
+    assert "other settings" in capsys.readouterr().err
