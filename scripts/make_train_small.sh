@@ -4,7 +4,7 @@
 # Usage: scripts/make_train_small.sh [OUT]   (default data/train_small; resumable: rerun after an interruption)
 set -euo pipefail
 OUT=${1:-data/train_small}
-cadgrasp scenes generate --density dense --objects random_urdfs --split train --count 12 --seed 0 --out "$OUT"
+cadgrasp scenes generate --density dense --objects random_urdfs --split train --count 8 --seed 0 --out "$OUT"
 cadgrasp synth "$OUT" --hand leap --grasps-per-object 8 --seed 0 --batch 32 --max-rounds 2 --no-graspness
 # derived labels (deterministic; each step is resumable):
 cadgrasp scenes render "$OUT" --views 8                      # DIR/views/<scene>/view_XXXX.npz
