@@ -197,7 +197,7 @@ def test_synth_json_then_eval_confirms(tmp_path, capsys):
     args = ["synth", str(tmp_path), "--grasps-per-object", "1", "--batch", "3", "--iterations", "60", "--workers", "1"]
     assert main([*args, "--json"]) == 0
     out = json.loads(capsys.readouterr().out)["grasps"]
-    assert out["scenes"] == 1 and out["candidates"] == 3 and out["kept"] <= 1
+    assert out["scenes"] == 1 and out["candidates"] == 3 and out["kept"] <= min(1, out["validated"])
     assert set(out["rejected"]) >= {"penetration", "pregrasp_collision", "not_lifted"}
     if out["kept"]:
         grasps = str(tmp_path / "grasps" / "box.npz")

@@ -191,7 +191,7 @@ def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
     s = synthesize_dataset(a, TINY, progress=False)
     assert s["scenes"] == 2 and s["candidates"] == 2 * 3 and s["scenes_skipped"] == 0
     m = json.loads((a / "grasps" / "manifest.json").read_text())
-    assert m["format"] == "cadgrasp.grasp_dataset" and m["hand"] == "leap" and m["code_version"]
+    assert m["format"] == "cadgrasp.grasp_dataset" and m["hand"] == "leap" and m["code_versions"]
     # interrupted after the first scene, then resumed
     b = _folder(tmp_path / "b", box_scene)
     import cadgrasp.synthesis.dataset as ds
@@ -229,3 +229,23 @@ def test_dataset_errors(tmp_path):
     with pytest.raises(CadGraspError, match="no scene files"):
         synthesize_dataset(tmp_path, TINY, progress=False)
     shutil.rmtree(tmp_path)
+
+
+def test_committed_training_set_is_consistent():
+    from pathlib import Path
+
+    from cadgrasp.formats import load_scene
+
+    root = Path(__file__).parents[1] / "data" / "train_small"
+    m = json.loads((root / "grasps" / "manifest.json").read_text())
+    assert m["format"] == "cadgrasp.grasp_dataset" and m["hand"] == "leap"
+    total = 0
+    for stem, stats in m["scenes"].items():
+        scene = load_scene(root / f"{stem}.json")
+        g = load_grasps(root / "grasps" / f"{stem}.npz")
+        assert len(g) == stats["kept"] == sum(stats["kept_per_object"].values())
+        assert set(g.target) <= set(scene.object_names()) and np.all(np.isfinite(g.point))
+        assert g.extras["success_protocol"].all() and np.all(g.extras["penetration_m"] < 0.002)
+        assert np.all(g.extras["pregrasp_clearance_m"] > 0.0025)
+        total += len(g)
+    assert total == m["totals"]["kept"] == 509

@@ -51,8 +51,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     rej = ", ".join(f"{k} {v}" for k, v in s["rejected"].items() if v)
     print(
-        f"{s['kept']} validated {args.hand} grasps in {s['out']} from {s['candidates']} candidates "
-        f"({s['success_fraction']:.0%}; rejected: {rej or 'none'}); {s['strict_success']} also pass strict mode"
+        f"{s['kept']} {args.hand} grasps kept in {s['out']}; {s['validated']} of {s['candidates']} candidates "
+        f"validated ({s['success_fraction']:.0%}; rejected: {rej or 'none'}); {s['strict_success']} kept ones also "
+        f"pass strict mode"
     )
     print(
         f"  {s['scenes']} scenes ({s['scenes_skipped']} already done), {s['objects']} objects; optimize "

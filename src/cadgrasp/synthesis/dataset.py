@@ -9,7 +9,8 @@ random draw is seeded from (seed, scene name, object name, round), so a resumed 
 uninterrupted one would have.
 
 Per object, rounds of ``batch`` candidates run until ``grasps_per_object`` are validated or
-``max_rounds`` rounds are spent; the first ``grasps_per_object`` validated ones are kept.
+``max_rounds`` rounds are spent; the first ``grasps_per_object`` validated ones are kept (stored). The
+manifest counts candidates, validated (passed every filter) and kept grasps separately.
 """
 
 import hashlib
@@ -142,6 +143,7 @@ def synthesize_scene(
         per_object[name] = got
     stats["kept"] = sum(len(g) for g in kept)
     stats["kept_per_object"] = per_object
+    stats["code_version"] = code_version()
     stats["rejected"] = {r: int(reasons.get(r, 0)) for r in REJECTIONS}
     stats["optimize_s"], stats["simulate_s"] = round(t_opt, 3), round(t_sim, 3)
     return _concat(kept, synth), stats
@@ -264,18 +266,20 @@ def _write_manifest(path: Path, request: SynthRequest, scenes: dict, object_sets
         rejected.update(s["rejected"])
     opt = sum(s["optimize_s"] for s in scenes.values())
     sim = sum(s["simulate_s"] for s in scenes.values())
+    validated = cand - sum(rejected.values())  # every candidate is either rejected (with a reason) or validated
     totals = {
         "scenes": len(scenes),
         "objects": sum(s["objects"] for s in scenes.values()),
         "candidates": cand,
+        "validated": validated,
         "kept": kept,
         "strict_success": sum(s["strict_success"] for s in scenes.values()),
         "objects_with_a_grasp": sum(sum(v > 0 for v in s["kept_per_object"].values()) for s in scenes.values()),
-        "success_fraction": kept / cand if cand else 0.0,
+        "success_fraction": validated / cand if cand else 0.0,
         "rejected": dict(rejected),
         "optimize_s": round(opt, 2),
         "simulate_s": round(sim, 2),
-        "validated_per_hour": 3600 * kept / (opt + sim) if opt + sim > 0 else 0.0,
+        "validated_per_cpu_hour": 3600 * validated / (opt + sim) if opt + sim > 0 else 0.0,
     }
     m = {
         "format": FORMAT,
@@ -283,7 +287,8 @@ def _write_manifest(path: Path, request: SynthRequest, scenes: dict, object_sets
         "hand": request.hand,
         "object_sets": sorted(object_sets),
         "request": request.to_dict(),
-        "code_version": code_version(),
+        "code_versions": sorted({s.get("code_version", "unknown") for s in scenes.values()}),
+        "written_by": code_version(),
         "device": device,
         "torch_threads": torch.get_num_threads(),
         "totals": totals,
