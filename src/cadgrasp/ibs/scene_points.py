@@ -28,6 +28,36 @@ class ScenePointConfig:
     seed: int = 0
 
 
+def static_scene_model(scene: Scene) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    """The scene's table and objects at their scene poses (nothing collides), kinematics computed."""
+    mjs = mujoco.MjSpec()
+    add_table(mjs, scene, 0, 0, [0.02, 1.0])
+    add_objects(mjs, scene, 0, 0, [0.02, 1.0])
+    m = mjs.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    return m, d
+
+
+def sample_geoms(
+    m: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray, n: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """n area-uniform points (n, 3) [m] and outward unit normals on the union of the given geoms, in the
+    world (table) frame; geoms in order, so one generator gives reproducible sets."""
+    if len(geoms) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    areas = np.array([geom_area(m, int(g)) for g in geoms])
+    counts = rng.multinomial(n, areas / areas.sum())
+    P, N = [], []
+    for g, c in zip(geoms, counts):
+        if c:
+            p, nrm = sample_geom_surface(m, int(g), int(c), rng)
+            R = d.geom_xmat[g].reshape(3, 3)
+            P.append(p @ R.T + d.geom_xpos[g])
+            N.append(nrm @ R.T)
+    return np.concatenate(P), np.concatenate(N)
+
+
 def farthest_point_sampling(points: torch.Tensor, k: int, seed: int = 0) -> torch.Tensor:
     """Indices (k,) of k farthest-point samples (start chosen by seed)."""
     n = points.shape[0]
@@ -53,12 +83,7 @@ class ScenePoints:
     def __init__(self, scene: Scene, config: ScenePointConfig | None = None) -> None:
         self.scene = scene
         self.cfg = cfg = config or ScenePointConfig()
-        mjs = mujoco.MjSpec()
-        add_table(mjs, scene, 0, 0, [0.02, 1.0])
-        add_objects(mjs, scene, 0, 0, [0.02, 1.0])
-        m = mjs.compile()
-        d = mujoco.MjData(m)
-        mujoco.mj_kinematics(m, d)
+        m, d = static_scene_model(scene)
         rng = np.random.default_rng(cfg.seed)
         self.object_geoms = [np.flatnonzero(m.geom_bodyid == b) for b in object_bodies(m, scene)]
         self._m, self._d, self._rng = m, d, rng
@@ -76,17 +101,7 @@ class ScenePoints:
     def sample_objects(self, which: list[int], n: int) -> np.ndarray:
         """n area-uniform surface points [m] (table frame) on the union of the given objects."""
         geoms = np.concatenate([self.object_geoms[i] for i in which]) if which else np.zeros(0, int)
-        if len(geoms) == 0:
-            return np.zeros((0, 3))
-        m, d = self._m, self._d
-        areas = np.array([geom_area(m, int(g)) for g in geoms])
-        counts = self._rng.multinomial(n, areas / areas.sum())
-        out = []
-        for g, c in zip(geoms, counts):
-            if c:
-                p, _ = sample_geom_surface(m, int(g), int(c), self._rng)
-                out.append(p @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g])
-        return np.concatenate(out)
+        return sample_geoms(self._m, self._d, geoms, n, self._rng)[0]
 
     def table_grid(self, centre_xy: np.ndarray) -> np.ndarray:
         c = self.cfg

@@ -34,7 +34,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import mujoco
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
@@ -46,10 +45,10 @@ from cadgrasp.formats._io import atomic_write_bytes, read_npz
 from cadgrasp.formats.views import load_view
 from cadgrasp.ibs.dataset import grasp_file
 from cadgrasp.ibs.grasp_point import grasp_point_from_surface, palm_axis
+from cadgrasp.ibs.scene_points import sample_geoms, static_scene_model
 from cadgrasp.kinematics.hand_model import HandModel
-from cadgrasp.kinematics.point_sets import geom_area, sample_geom_surface
 from cadgrasp.rendering.pointcloud import backproject, to_table
-from cadgrasp.scenes.mjcf_scene import add_objects, add_table, object_bodies
+from cadgrasp.scenes.mjcf_scene import object_bodies
 from cadgrasp.scenes.render_batch import scene_files
 from cadgrasp.structures import DepthView, GraspSet, Observation, Scene
 
@@ -129,25 +128,9 @@ def sample_object_surfaces(scene: Scene, n: int, seed: int) -> list[np.ndarray]:
     One generator for the whole scene, objects in scene order (as ``ScenePoints.sample_objects``, without
     its farthest-point scene set, which labels do not need).
     """
-    mjs = mujoco.MjSpec()
-    add_table(mjs, scene, 0, 0, [0.02, 1.0])
-    add_objects(mjs, scene, 0, 0, [0.02, 1.0])
-    m = mjs.compile()
-    d = mujoco.MjData(m)
-    mujoco.mj_kinematics(m, d)
+    m, d = static_scene_model(scene)
     rng = np.random.default_rng(seed)
-    out = []
-    for b in object_bodies(m, scene):
-        geoms = np.flatnonzero(m.geom_bodyid == b)
-        areas = np.array([geom_area(m, int(g)) for g in geoms])
-        counts = rng.multinomial(n, areas / areas.sum())
-        parts = []
-        for g, c in zip(geoms, counts):
-            if c:
-                p, _ = sample_geom_surface(m, int(g), int(c), rng)
-                parts.append(p @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g])
-        out.append(np.concatenate(parts))
-    return out
+    return [sample_geoms(m, d, np.flatnonzero(m.geom_bodyid == b), n, rng)[0] for b in object_bodies(m, scene)]
 
 
 class SceneGraspness:

@@ -23,8 +23,8 @@ from jaxtyping import Float
 from scipy.spatial import ConvexHull
 from torch import Tensor
 
-from cadgrasp.kinematics.point_sets import geom_area, sample_geom_surface
-from cadgrasp.scenes.mjcf_scene import add_objects, add_table, object_bodies
+from cadgrasp.ibs.scene_points import sample_geoms, static_scene_model
+from cadgrasp.scenes.mjcf_scene import object_bodies
 from cadgrasp.structures import Scene
 
 _G = mujoco.mjtGeom
@@ -175,21 +175,15 @@ def build_scene_pieces(
     feature_spacing_m: float = 0.004,
 ) -> ScenePieces:
     """Convex pieces and surface samples of every object at its scene pose."""
-    mjs = mujoco.MjSpec()
-    add_table(mjs, scene, 0, 0, [0.02, 1.0])
-    add_objects(mjs, scene, 0, 0, [0.02, 1.0])
-    m = mjs.compile()
-    d = mujoco.MjData(m)
-    mujoco.mj_kinematics(m, d)
+    m, d = static_scene_model(scene)
     rng = np.random.default_rng(seed)
     kinds, objs, centres, rots, sizes, plane_list, radii = [], [], [], [], [], [], []
     pts_per_obj, nrm_per_obj, vert_per_obj = [], [], []
     for i, body in enumerate(object_bodies(m, scene)):
         geoms = np.flatnonzero(m.geom_bodyid == body)
-        areas = np.array([geom_area(m, int(g)) for g in geoms])
-        counts = rng.multinomial(samples_per_object, areas / areas.sum())
-        P, N, V = [], [], []
-        for g, c in zip(geoms, counts):
+        pts, nrm = sample_geoms(m, d, geoms, samples_per_object, rng)
+        V = []
+        for g in geoms:
             g = int(g)
             R, p = d.geom_xmat[g].reshape(3, 3).copy(), d.geom_xpos[g].copy()
             s = m.geom_size[g].copy()
@@ -211,12 +205,8 @@ def build_scene_pieces(
             sizes.append(s)
             plane_list.append(planes)
             radii.append(radius)
-            if c:
-                sp, sn = sample_geom_surface(m, g, int(c), rng)
-                P.append(sp @ R.T + p)
-                N.append(sn @ R.T)
-        pts_per_obj.append(np.concatenate(P) if P else np.zeros((0, 3)))
-        nrm_per_obj.append(np.concatenate(N) if N else np.zeros((0, 3)))
+        pts_per_obj.append(pts)
+        nrm_per_obj.append(nrm)
         vert_per_obj.append(np.concatenate(V) if V else np.zeros((0, 3)))
     planes = pad_planes(plane_list)
     f = lambda a, dt=torch.float32: torch.as_tensor(np.asarray(a), dtype=dt, device=device)  # noqa: E731
