@@ -249,3 +249,11 @@ def test_committed_training_set_is_consistent():
         assert np.all(g.extras["pregrasp_clearance_m"] > 0.0025)
         total += len(g)
     assert total == m["totals"]["kept"] == 509
+
+
+@pytest.mark.gpu
+def test_synthesis_on_cuda_matches_the_cpu_path(box_scene):
+    res = GraspSynthesizer("leap", SynthConfig(iterations=20), device="cuda").synthesize(box_scene, 0, 4, seed=1)
+    ref = GraspSynthesizer("leap", SynthConfig(iterations=20)).synthesize(box_scene, 0, 4, seed=1)
+    assert np.all(np.isfinite(res.terms["total"]))
+    np.testing.assert_allclose(res.grasps.T_table_wrist[:, :3, 3], ref.grasps.T_table_wrist[:, :3, 3], atol=5e-3)

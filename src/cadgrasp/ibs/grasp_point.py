@@ -17,14 +17,14 @@ from cadgrasp.kinematics.hand_model import HandModel
 def palm_axis(hand: HandModel, T_table_wrist: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Palm centres c (N, 3) and unit palm-to-fingertips axes (N, 3), table frame."""
     with torch.no_grad():
-        Tt = torch.as_tensor(T_table_wrist, dtype=hand.dtype)
-        poses = hand.forward_kinematics(torch.as_tensor(q, dtype=hand.dtype), Tt)
+        Tt = torch.as_tensor(T_table_wrist, dtype=hand.dtype, device=hand.device)
+        poses = hand.forward_kinematics(torch.as_tensor(q, dtype=hand.dtype, device=hand.device), Tt)
         tips, _ = hand.fingertips(poses)
         c = hand.palm_pose(Tt)[:, :3, 3]
         m = 0.5 * (tips[:, 0] + tips[:, 1:].mean(1))
         a = m - c
     a = a / a.norm(dim=-1, keepdim=True)
-    return c.double().numpy(), a.double().numpy()
+    return c.double().cpu().numpy(), a.double().cpu().numpy()
 
 
 def grasp_point_from_surface(c: np.ndarray, axis: np.ndarray, surface: np.ndarray) -> np.ndarray:
