@@ -69,6 +69,13 @@ class HandPointSets:
     keypoint_link: torch.Tensor
     """(K,) long."""
 
+    def keypoint_pairs(self, model: HandModel) -> torch.Tensor:
+        """(K, K) bool: keypoint pairs on different, non-adjacent links (self-penetration is only checked
+        there: a link touches itself and its parent by construction)."""
+        parent = torch.tensor([lk.parent for lk in model.links], device=self.keypoint_link.device)
+        a, b = self.keypoint_link[:, None], self.keypoint_link[None, :]
+        return ~((a == b) | (parent[a] == b) | (parent[b] == a))
+
     @property
     def palmar_points(self) -> torch.Tensor:
         return self.surface_points[self.palmar_mask]

@@ -36,6 +36,7 @@ from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
 from cadgrasp.optimize.inputs import IBSInputs
 from cadgrasp.optimize.rot6d import matrix_to_rot6d, rot6d_to_matrix
 from cadgrasp.structures import GraspSet
+from cadgrasp.threads import torch_threads
 
 
 @dataclass(frozen=True)
@@ -140,10 +141,7 @@ class IBSGraspOptimizer:
         self.thumb_pts, self.thumb_link = ps.surface_points[pal_t], ps.surface_link[pal_t]
         self.finger_pts, self.finger_link = ps.surface_points[pal_f], ps.surface_link[pal_f]
         self.kp, self.kp_r, self.kp_link = ps.keypoints, ps.keypoint_radius, ps.keypoint_link
-        parent = torch.tensor([lk.parent for lk in self.hand.links], device=self.device)
-        a, b = self.kp_link[:, None], self.kp_link[None, :]
-        adjacent = (a == b) | (parent[a] == b) | (parent[b] == a)
-        self.kp_pairs = ~adjacent
+        self.kp_pairs = ps.keypoint_pairs(self.hand)
         self.T_palm_root = torch.linalg.inv(self.hand.T_root_palm)
         self._rep_cache: tuple | None = None
         self._fk = LevelFK(self.hand)
@@ -252,13 +250,8 @@ class IBSGraspOptimizer:
         threads = cfg.threads
         if threads is None and self.device.type == "cpu" and n_ibs * cfg.particles <= cfg.small_batch:
             threads = 1
-        before = torch.get_num_threads()
-        if threads is not None:
-            torch.set_num_threads(threads)
-        try:
+        with torch_threads(threads):
             return self._optimize(inp, targets)
-        finally:
-            torch.set_num_threads(before)
 
     def _optimize(self, inp: IBSInputs, targets: list[str | None] | None) -> OptimizationResult:
         cfg = self.cfg

@@ -41,6 +41,7 @@ from cadgrasp.synthesis.energies import (
 )
 from cadgrasp.synthesis.hand_pieces import StaticPoints, build_hand_pieces, hand_collision_points, points_in_hand
 from cadgrasp.synthesis.scene_sdf import ScenePieces, build_scene_pieces, object_sdf, scene_penetration
+from cadgrasp.threads import torch_threads
 
 
 @dataclass(frozen=True)
@@ -163,9 +164,7 @@ class GraspSynthesizer:
         )
         self.surf_pts, self.surf_link = pts.to(self.device), link.to(self.device)
         self.kp, self.kp_r, self.kp_link = ps.keypoints, ps.keypoint_radius, ps.keypoint_link
-        parent = torch.tensor([lk.parent for lk in self.hand.links], device=self.device)
-        a, b = self.kp_link[:, None], self.kp_link[None, :]
-        self.kp_pairs = ~((a == b) | (parent[a] == b) | (parent[b] == a))
+        self.kp_pairs = ps.keypoint_pairs(self.hand)
         self.T_palm_root = torch.linalg.inv(self.hand.T_root_palm)
         self.hand_pieces = build_hand_pieces(self.hand)
         self.n_fingers = len(self.spec.fingertips)
@@ -271,13 +270,8 @@ class GraspSynthesizer:
         self, scene: Scene, target: int | str, n: int, seed: int = 0, pieces: ScenePieces | None = None
     ) -> SynthResult:
         """n candidate grasps of ``scene.objects[target]`` (index or name)."""
-        before = torch.get_num_threads()
-        if self.cfg.threads is not None and self.device.type == "cpu":
-            torch.set_num_threads(self.cfg.threads)
-        try:
+        with torch_threads(self.cfg.threads if self.device.type == "cpu" else None):
             return self._synthesize(scene, target, n, seed, pieces)
-        finally:
-            torch.set_num_threads(before)
 
     def _synthesize(
         self, scene: Scene, target: int | str, n: int, seed: int, pieces: ScenePieces | None
