@@ -102,7 +102,7 @@ def geom_area(m: mujoco.MjModel, g: int) -> float:
     if t == _CYLINDER:
         return 2 * np.pi * s[0] ** 2 + 4 * np.pi * s[0] * s[1]
     if t == _MESH:
-        v, f = _mesh(m, g)
+        v, f = geom_mesh(m, g)
         return float(0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum())
     if t == _ELLIPSOID:  # Knud Thomsen's approximation (relative error < 1.1 %)
         a, b, c = s**1.6075
@@ -110,7 +110,8 @@ def geom_area(m: mujoco.MjModel, g: int) -> float:
     raise ValueError(f"geom type {t} of geom {m.geom(g).name!r} is not supported for hand point sampling")
 
 
-def _mesh(m: mujoco.MjModel, g: int) -> tuple[np.ndarray, np.ndarray]:
+def geom_mesh(m: mujoco.MjModel, g: int) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) [m, geom frame] and faces (F, 3) of mesh geom g."""
     mid = m.geom_dataid[g]
     va, vn = m.mesh_vertadr[mid], m.mesh_vertnum[mid]
     fa, fn = m.mesh_faceadr[mid], m.mesh_facenum[mid]
@@ -156,7 +157,7 @@ def sample_geom_surface(m: mujoco.MjModel, g: int, n: int, rng: np.random.Genera
             p[~on_side] = r * u + np.sign(u[:, 2:3]) * np.array([0, 0, h])
         return p, nrm
     if t == _MESH:
-        v, f = _mesh(m, g)
+        v, f = geom_mesh(m, g)
         a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
         cr = np.cross(b - a, c - a)
         area = 0.5 * np.linalg.norm(cr, axis=1)

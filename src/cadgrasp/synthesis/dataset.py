@@ -13,6 +13,7 @@ Per object, rounds of ``batch`` candidates run until ``grasps_per_object`` are v
 manifest counts candidates, validated (passed every filter) and kept grasps separately.
 """
 
+import functools
 import hashlib
 import json
 import subprocess
@@ -67,6 +68,7 @@ def round_seed(seed: int, scene: str, obj: str, rnd: int) -> int:
     return int(h[:15], 16)
 
 
+@functools.cache
 def code_version() -> str:
     from cadgrasp import __version__
 
@@ -86,7 +88,7 @@ def code_version() -> str:
 
 
 def synthesize_scene(
-    scene: Scene, synth: GraspSynthesizer, request: SynthRequest, progress=None, eval_workers: int | None = None
+    scene: Scene, synth: GraspSynthesizer, request: SynthRequest, eval_workers: int | None = None
 ) -> tuple[GraspSet, dict]:
     """Validated grasps of every object of one scene, and the scene's counts. ``eval_workers`` overrides
     the simulation thread count (results do not depend on it)."""
@@ -136,8 +138,6 @@ def synthesize_scene(
                 kept.append(g)
                 got += len(idx)
                 stats["strict_success"] += int(v.strict_success[idx].sum())
-            if progress is not None:
-                progress(request.batch, len(idx))
             if got >= request.grasps_per_object:
                 break
         per_object[name] = got

@@ -18,7 +18,7 @@ from cadgrasp.geometry.rotations import quat_to_matrix
 from cadgrasp.ibs.scene_points import farthest_point_sampling
 from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.point_sets import HandPointSets
-from cadgrasp.synthesis.scene_sdf import convex_piece, hull_feature_points, local_sdf, pad_planes
+from cadgrasp.synthesis.scene_sdf import convex_piece, hull_feature_points, local_sdf, pad_planes, polytope_vertices
 
 
 @dataclass
@@ -32,17 +32,24 @@ class HandPieces:
     bound_radius: Tensor  # (G,) [m]
 
 
-def build_hand_pieces(hand: HandModel) -> HandPieces:
+def collision_geoms(hand: HandModel) -> list[tuple[int, int]]:
+    """(geom id, link index) of every collision geom of the hand."""
     m = hand.mj_model
     body_to_link = {lk.body_id: i for i, lk in enumerate(hand.links)}
+    return [
+        (g, body_to_link[int(m.geom_bodyid[g])])
+        for g in range(m.ngeom)
+        if int(m.geom_bodyid[g]) in body_to_link and (m.geom_contype[g] or m.geom_conaffinity[g])
+    ]
+
+
+def build_hand_pieces(hand: HandModel) -> HandPieces:
+    m = hand.mj_model
     rows = []
-    for g in range(m.ngeom):
-        b = int(m.geom_bodyid[g])
-        if b not in body_to_link or not (m.geom_contype[g] or m.geom_conaffinity[g]):
-            continue
+    for g, link in collision_geoms(hand):
         kind, radius, planes = convex_piece(m, g)
         R = quat_to_matrix(m.geom_quat[g])
-        rows.append((body_to_link[b], R, m.geom_pos[g].copy(), kind, planes, m.geom_size[g].copy(), radius))
+        rows.append((link, R, m.geom_pos[g].copy(), kind, planes, m.geom_size[g].copy(), radius))
     link, R, p, kind, planes, size, radius = zip(*rows)
     kw = dict(device=hand.device, dtype=hand.dtype)
     return HandPieces(
@@ -131,21 +138,13 @@ def hand_collision_points(
     rest = np.flatnonzero(~tips)
     pick = rest[farthest_point_sampling(torch.as_tensor(pts[rest], dtype=torch.float32), n_surface).numpy()]
     P, L = [pts[tips], pts[pick]], [link[tips], link[pick]]
-    body_to_link = {lk.body_id: i for i, lk in enumerate(hand.links)}
-    for g in range(m.ngeom):
-        b = int(m.geom_bodyid[g])
-        if b not in body_to_link or not (m.geom_contype[g] or m.geom_conaffinity[g]):
-            continue
-        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
-            v = np.array(np.meshgrid(*[[-1, 1]] * 3)).reshape(3, -1).T * m.geom_size[g]
-        elif m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
-            mid = m.geom_dataid[g]
-            v = m.mesh_vert[m.mesh_vertadr[mid] : m.mesh_vertadr[mid] + m.mesh_vertnum[mid]].astype(float)
-        else:
+    for g, li in collision_geoms(hand):
+        v = polytope_vertices(m, g)
+        if v is None:
             continue  # capsules and spheres have no creases; their surface samples cover them
-        spacing = tip_spacing_m if body_to_link[b] in tip_links else feature_spacing_m
+        spacing = tip_spacing_m if li in tip_links else feature_spacing_m
         f = hull_feature_points(v, spacing) @ quat_to_matrix(m.geom_quat[g]).T + m.geom_pos[g]
         P.append(f)
-        L.append(np.full(len(f), body_to_link[b]))
+        L.append(np.full(len(f), li))
     kw = dict(device=hand.device)
     return torch.tensor(np.concatenate(P), dtype=hand.dtype, **kw), torch.tensor(np.concatenate(L), **kw)

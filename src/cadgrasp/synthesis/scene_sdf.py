@@ -24,6 +24,7 @@ from scipy.spatial import ConvexHull
 from torch import Tensor
 
 from cadgrasp.ibs.scene_points import sample_geoms, static_scene_model
+from cadgrasp.kinematics.point_sets import geom_mesh
 from cadgrasp.scenes.mjcf_scene import object_bodies
 from cadgrasp.structures import Scene
 
@@ -103,6 +104,16 @@ def _ellipsoid(p: Tensor, s: Tensor) -> Tensor:
 _ANALYTIC = {BOX: _box, SPHERE: _sphere, CAPSULE: _capsule, CYLINDER: _cylinder, ELLIPSOID: _ellipsoid}
 
 
+def polytope_vertices(m: mujoco.MjModel, g: int) -> np.ndarray | None:
+    """Vertices (V, 3) [m, geom frame] of a box or mesh geom (whose hull MuJoCo collides); None for the
+    smooth primitives, which have no vertices or creases."""
+    if m.geom_type[g] == _G.mjGEOM_BOX:
+        return np.array(np.meshgrid(*[[-1, 1]] * 3)).reshape(3, -1).T * m.geom_size[g]
+    if m.geom_type[g] == _G.mjGEOM_MESH:
+        return geom_mesh(m, g)[0]
+    return None
+
+
 def convex_piece(m: mujoco.MjModel, g: int) -> tuple[int, float, np.ndarray]:
     """(kind, bounding radius [m] about the geom centre, (K, 4) planes in the geom frame) of geom g."""
     t, s = m.geom_type[g], m.geom_size[g]
@@ -110,8 +121,7 @@ def convex_piece(m: mujoco.MjModel, g: int) -> tuple[int, float, np.ndarray]:
     if t == _G.mjGEOM_BOX:
         return BOX, float(np.linalg.norm(s)), planes
     if t == _G.mjGEOM_MESH:
-        mid = m.geom_dataid[g]
-        v = m.mesh_vert[m.mesh_vertadr[mid] : m.mesh_vertadr[mid] + m.mesh_vertnum[mid]].astype(float)
+        v = geom_mesh(m, g)[0]
         return POLYTOPE, float(np.linalg.norm(v, axis=1).max()), _hull_planes(v)
     if t == _G.mjGEOM_SPHERE:
         return SPHERE, float(s[0]), planes
@@ -191,12 +201,8 @@ def build_scene_pieces(
                 kind, radius, planes = convex_piece(m, g)
             except ValueError as exc:
                 raise ValueError(f"object {scene.objects[i].name!r}: {exc}") from None
-            if m.geom_type[g] == _G.mjGEOM_BOX:
-                corners = np.array(np.meshgrid(*[[-1, 1]] * 3)).reshape(3, -1).T * s
-                V.append(hull_feature_points(corners, feature_spacing_m) @ R.T + p)
-            elif m.geom_type[g] == _G.mjGEOM_MESH:
-                mid = m.geom_dataid[g]
-                v = m.mesh_vert[m.mesh_vertadr[mid] : m.mesh_vertadr[mid] + m.mesh_vertnum[mid]].astype(float)
+            v = polytope_vertices(m, g)
+            if v is not None:
                 V.append(hull_feature_points(v, feature_spacing_m) @ R.T + p)
             kinds.append(kind)
             objs.append(i)

@@ -213,12 +213,16 @@ class GraspSynthesizer:
         pts = np.concatenate([np.concatenate([p, v]) for p, v in zip(pieces.surface_points, pieces.features)])
         return StaticPoints(pts[np.linalg.norm(pts - c, axis=1) < reach], self.device)
 
-    def _poses(self, t: torch.Tensor, R: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
-        T = torch.zeros(t.shape[0], 4, 4, device=self.device)
+    def _root(self, t: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+        """T_table_root (B, 4, 4) for palm poses: translation t (B, 3) [m], rotation R (B, 3, 3)."""
+        T = torch.zeros(t.shape[0], 4, 4, device=self.device, dtype=t.dtype)
         T[:, :3, :3] = R
         T[:, :3, 3] = t
         T[:, 3, 3] = 1.0
-        return self.hand.forward_kinematics(q, T @ self.T_palm_root)
+        return T @ self.T_palm_root
+
+    def _poses(self, t: torch.Tensor, R: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        return self.hand.forward_kinematics(q, self._root(t, R))
 
     def _surface(self, t: torch.Tensor, R: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         return transform_link_points(self._poses(t, R, q), self.surf_pts, self.surf_link)
@@ -307,10 +311,7 @@ class GraspSynthesizer:
         with torch.no_grad():
             e = self.energies(*params, pieces, obj, mask, centre, scene_points)
         tp, r6, qq = (p.detach() for p in params)
-        T_palm = torch.eye(4, device=self.device).repeat(n, 1, 1)
-        T_palm[:, :3, :3] = rot6d_to_matrix(r6)
-        T_palm[:, :3, 3] = tp
-        T = (T_palm @ self.T_palm_root).cpu().double().numpy()
+        T = self._root(tp, rot6d_to_matrix(r6)).cpu().double().numpy()
         U, _, Vt = np.linalg.svd(T[:, :3, :3])  # re-orthonormalize float32 rounding
         T[:, :3, :3] = U @ Vt
         total = torch.nan_to_num(e["total"], nan=1e10, posinf=1e10).cpu().numpy()
