@@ -188,6 +188,9 @@ def test_bench_oracle_smoke(capsys):
     r = json.loads(capsys.readouterr().out)
     assert r["config"]["grasps"] == 1 and set(r["results"]) == {"full"}
     assert 0.0 <= r["results"]["full"]["success_protocol"] <= 1.0 and r["reference_penetration_mm"]["max"] >= 0
+    rec = r["recovery"]
+    assert set(rec) == {"labelled_ibs", "determined_ibs"}
+    assert rec["determined_ibs"]["wrist_cm_median"] >= 0 and 0 <= rec["labelled_ibs"]["fraction_wrist_within_1cm"] <= 1
 
 
 def test_synth_json_then_eval_confirms(tmp_path, capsys):

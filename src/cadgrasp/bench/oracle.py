@@ -6,7 +6,10 @@ optimizer (with ``--hand``, so Allegro runs on LEAP IBS, as the paper's cross-em
 from the IBS alone, and the result is evaluated in protocol and strict mode. Reported: success rates,
 hand-scene penetration at the final grasp pose (exact signed distances), time per grasp, and the same for
 the ablations: one contact class (no thumb / other-finger decomposition), no grasp ranking (k = 1), no
-penetration term.
+penetration term. When the IBS come from grasps of the optimized hand, ``recovery`` also says how far the
+results lie from the thrown-away grasps (wrist, fingertips), from the labelled IBS and from IBS that
+determine the grasps (``cadgrasp.optimize.recovery``): the first measures how much the IBS pins a grasp,
+the second the optimizer's convergence.
 """
 
 import dataclasses
@@ -21,8 +24,10 @@ from cadgrasp.formats import load_grasps, load_scene
 from cadgrasp.ibs import IBSLabeler, force_closure_score
 from cadgrasp.ibs.dataset import grasp_file
 from cadgrasp.optimize import EnergyWeights, IBSGraspOptimizer, OptimizerConfig, prepare_inputs
+from cadgrasp.optimize.recovery import determined_inputs, recovery_errors
 from cadgrasp.scenes.render_batch import scene_files
 from cadgrasp.sim_eval import EvalConfig, Evaluator
+from cadgrasp.structures import GraspSet
 
 
 def _penetration(scene, grasps) -> list[float]:
@@ -41,7 +46,7 @@ def _pen_stats(pen: np.ndarray) -> dict:
 
 
 def _cases(folder: Path, max_grasps: int | None):
-    cases = []  # (scene, ibs, cloud, kept, reference penetration)
+    cases = []  # (scene, ibs, cloud, kept, reference penetration, reference grasp)
     for f in scene_files(folder):
         gf = grasp_file(folder, f.stem)
         if gf is None:
@@ -55,13 +60,24 @@ def _cases(folder: Path, max_grasps: int | None):
         ref = _penetration(scene, grasps)
         for k, ibs in enumerate(lab.label(grasps)):
             cloud = lab.scene_points.scene_set(ibs.T_table_ibs[:2, 3])
-            cases.append((scene, ibs, cloud, force_closure_score(ibs, cloud).kept_other, ref[k]))
+            kept = force_closure_score(ibs, cloud).kept_other
+            cases.append((scene, ibs, cloud, kept, ref[k], grasps.subset([k])))
             if max_grasps and len(cases) >= max_grasps:
                 return cases
     return cases
 
 
-def _run_variant(hand: str, cfg: OptimizerConfig, cases, device: str) -> dict:
+def _evaluate(cases, grasps: GraspSet) -> dict[str, list]:
+    out = {"protocol": [], "strict": [], "penetration_m": []}
+    for i, (scene, *_rest) in enumerate(cases):
+        g = grasps.subset([i])
+        for mode in ("protocol", "strict"):
+            out[mode].append(Evaluator(scene, g.hand, EvalConfig(mode=mode)).evaluate(g).records[0].success)
+        out["penetration_m"].extend(_penetration(scene, g))
+    return out
+
+
+def _run_variant(hand: str, cfg: OptimizerConfig, cases, device: str) -> tuple[dict, GraspSet]:
     opt = IBSGraspOptimizer(hand, cfg, device)
     inp = prepare_inputs([c[1] for c in cases], [c[2] for c in cases], [c[3] for c in cases], device=device)
     targets = [c[1].target for c in cases]
@@ -69,20 +85,36 @@ def _run_variant(hand: str, cfg: OptimizerConfig, cases, device: str) -> dict:
     res = opt.optimize(inp, targets)
     batch_s = time.perf_counter() - t0
     one = opt.optimize(prepare_inputs([cases[0][1]], [cases[0][2]], [cases[0][3]], device=device), targets[:1])
-    out = {"protocol": [], "strict": [], "penetration_m": []}
-    for i, (scene, *_rest) in enumerate(cases):
-        g = res.grasps.subset([i])
-        for mode in ("protocol", "strict"):
-            ev = Evaluator(scene, hand, EvalConfig(mode=mode))
-            out[mode].append(ev.evaluate(g).records[0].success)
-        out["penetration_m"].extend(_penetration(scene, g))
-    return {
+    out = _evaluate(cases, res.grasps)
+    summary = {
         "success_protocol": float(np.mean(out["protocol"])),
         "success_strict": float(np.mean(out["strict"])),
         "penetration_mm": _pen_stats(np.array(out["penetration_m"])),
         "seconds_per_grasp_batched": batch_s / len(cases),
         "seconds_single_ibs": one.seconds,
         "mean_final_energy": float(np.mean(res.energy)),
+    }
+    return summary, res.grasps
+
+
+def _recovery(hand: str, cfg: OptimizerConfig, cases, labelled: GraspSet, device: str) -> dict:
+    refs = [c[5] for c in cases]
+    if refs[0].hand != hand:
+        return {"skipped": f"the IBS come from {refs[0].hand} grasps; recovery compares grasps of one hand"}
+    ref = GraspSet(
+        hand,
+        refs[0].joint_names,
+        np.concatenate([g.T_table_wrist for g in refs]),
+        np.concatenate([g.q for g in refs]),
+    )
+    opt = IBSGraspOptimizer(hand, cfg, device)
+    T_table_ibs = np.stack([c[1].T_table_ibs for c in cases])
+    det = opt.optimize(determined_inputs(opt, ref, T_table_ibs), [c[1].target for c in cases])
+    out = _evaluate(cases, det.grasps)
+    return {
+        "labelled_ibs": recovery_errors(ref, labelled).summary(),
+        "determined_ibs": recovery_errors(ref, det.grasps).summary()
+        | {"success_protocol": float(np.mean(out["protocol"])), "success_strict": float(np.mean(out["strict"]))},
     }
 
 
@@ -94,6 +126,7 @@ def bench_oracle(
     ablations: bool = True,
     max_grasps: int | None = None,
     device: str = "cpu",
+    recovery: bool = True,
 ) -> dict:
     cases = _cases(Path(scenes), max_grasps)
     if not cases:
@@ -107,7 +140,8 @@ def bench_oracle(
         variants["no_decomposition"] = dataclasses.replace(base, decomposition=False)
         variants["no_ranking_k1"] = dataclasses.replace(base, particles=1)
         variants["no_penetration"] = dataclasses.replace(base, weights=EnergyWeights(penetration=0.0))
-    results = {name: _run_variant(hand, cfg, cases, device) for name, cfg in variants.items()}
+    runs = {name: _run_variant(hand, cfg, cases, device) for name, cfg in variants.items()}
+    results = {name: r[0] for name, r in runs.items()}
     return {
         "benchmark": "oracle",
         "config": {
@@ -123,4 +157,5 @@ def bench_oracle(
         "device": device_info(device),
         "reference_penetration_mm": _pen_stats(np.array([c[4] for c in cases])),
         "results": results,
+        "recovery": _recovery(hand, base, cases, runs["full"][1], device) if recovery else None,
     }

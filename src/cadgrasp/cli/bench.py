@@ -53,6 +53,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     op.add_argument("--iterations", type=int, default=100)
     op.add_argument("--max-grasps", type=int, default=None)
     op.add_argument("--no-ablations", action="store_true")
+    op.add_argument(
+        "--no-recovery", action="store_true", help="skip the distances to the thrown-away grasps (one more run)"
+    )
     op.add_argument("--device", default="cpu")
     add_json_flag(op)
     op.set_defaults(func=run_oracle)
@@ -124,7 +127,14 @@ def run_oracle(args: argparse.Namespace) -> int:
     from cadgrasp.bench.oracle import bench_oracle
 
     r = bench_oracle(
-        args.hand, args.scenes, args.particles, args.iterations, not args.no_ablations, args.max_grasps, args.device
+        args.hand,
+        args.scenes,
+        args.particles,
+        args.iterations,
+        not args.no_ablations,
+        args.max_grasps,
+        args.device,
+        recovery=not args.no_recovery,
     )
     if args.json:
         print_json(r)
@@ -144,6 +154,24 @@ def run_oracle(args: argparse.Namespace) -> int:
             f"penetration mean {p['mean']:.1f} / max {p['max']:.1f} mm ({p['fraction_over_2mm']:.0%} > 2 mm); "
             f"{v['seconds_per_grasp_batched']:.2f} s/grasp batched, {v['seconds_single_ibs']:.2f} s single"
         )
+    rec = r["recovery"]
+    if rec and "skipped" in rec:
+        print(f"  recovery: skipped ({rec['skipped']})")
+    elif rec:
+        print(
+            "  recovery of the thrown-away grasps (median wrist error; share within 1 cm; all fingertips within 5 mm):"
+        )
+        for name, v in rec.items():
+            print(
+                f"    from {name:15s} wrist {v['wrist_cm_median']:.2f} cm / {v['wrist_deg_median']:.1f} deg "
+                f"({v['fraction_wrist_within_1cm']:.0%} within 1 cm), fingertips median "
+                f"{v['fingertip_mm_median']:.1f} mm ({v['fraction_all_fingertips_within_5mm']:.0%} all within 5 mm)"
+                + (
+                    f"; success protocol {v['success_protocol']:.0%}, strict {v['success_strict']:.0%}"
+                    if "success_protocol" in v
+                    else ""
+                )
+            )
     return 0
 
 
