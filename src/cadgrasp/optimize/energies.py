@@ -75,4 +75,3 @@ def contact_energy(
     d_fo, _ = _nearest(finger_points, other_contacts)
     d_tc, _ = _nearest(thumb_contacts, thumb_points)
     return w_other * d_oc.mean(-1) + w_fingers * d_fo.mean(-1) + w_thumb * d_tc.mean(-1)
-

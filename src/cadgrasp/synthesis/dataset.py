@@ -96,8 +96,11 @@ def synthesize_scene(
     pieces = build_scene_pieces(scene, cfg.object_samples, 0, synth.device, cfg.object_feature_spacing_m)
     val = request.validation
     if eval_workers is not None:
-        val = replace(val, protocol=replace(val.protocol, n_workers=eval_workers),
-                      strict=replace(val.strict, n_workers=eval_workers))
+        val = replace(
+            val,
+            protocol=replace(val.protocol, n_workers=eval_workers),
+            strict=replace(val.strict, n_workers=eval_workers),
+        )
     validator = GraspValidator(scene, request.hand, val)
     kept: list[GraspSet] = []
     reasons: Counter = Counter()
@@ -152,8 +155,16 @@ def synthesize_scene(
 def _concat(parts: list[GraspSet], synth: GraspSynthesizer) -> GraspSet:
     spec = synth.spec
     if not parts:
-        return GraspSet(spec.name, spec.joint_names, np.zeros((0, 4, 4)), np.zeros((0, spec.num_joints)), np.zeros(0),
-                        [], np.zeros((0, 3)), {})
+        return GraspSet(
+            spec.name,
+            spec.joint_names,
+            np.zeros((0, 4, 4)),
+            np.zeros((0, spec.num_joints)),
+            np.zeros(0),
+            [],
+            np.zeros((0, 3)),
+            {},
+        )
     return GraspSet(
         spec.name,
         spec.joint_names,

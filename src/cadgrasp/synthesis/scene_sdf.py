@@ -229,6 +229,7 @@ def build_scene_pieces(
         features=vert_per_obj,
     )
 
+
 def piece_sdf(pieces: ScenePieces, x: Float[Tensor, "M 3"], g: Tensor) -> Float[Tensor, " M"]:
     """Signed distance [m] of each point x[i] (table frame) to piece g[i] (negative inside)."""
     local = (pieces.rotation[g].transpose(1, 2) @ (x - pieces.centre[g]).unsqueeze(-1)).squeeze(-1)

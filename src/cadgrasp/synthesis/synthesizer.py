@@ -315,8 +315,6 @@ class GraspSynthesizer:
         U, _, Vt = np.linalg.svd(T[:, :3, :3])  # re-orthonormalize float32 rounding
         T[:, :3, :3] = U @ Vt
         total = torch.nan_to_num(e["total"], nan=1e10, posinf=1e10).cpu().numpy()
-        grasps = GraspSet(
-            self.spec.name, self.spec.joint_names, T, qq.cpu().double().numpy(), -total, [names[obj]] * n
-        )
+        grasps = GraspSet(self.spec.name, self.spec.joint_names, T, qq.cpu().double().numpy(), -total, [names[obj]] * n)
         terms = {k: torch.nan_to_num(v, nan=1e10).detach().cpu().double().numpy() for k, v in e.items()}
         return SynthResult(grasps, terms, mask.cpu().numpy(), time.perf_counter() - t0)
