@@ -187,6 +187,7 @@ def test_bench_oracle_smoke(capsys):
     )
     r = json.loads(capsys.readouterr().out)
     assert r["config"]["grasps"] == 1 and set(r["results"]) == {"full"}
+    assert r["config"]["invalid_ibs"] == "0 skipped"  # the box grasps' IBS all pass the force-closure filter
     assert 0.0 <= r["results"]["full"]["success_protocol"] <= 1.0 and r["reference_penetration_mm"]["max"] >= 0
     rec = r["recovery"]
     assert set(rec) == {"labelled_ibs", "determined_ibs"}

@@ -10,6 +10,10 @@ penetration term. When the IBS come from grasps of the optimized hand, ``recover
 results lie from the thrown-away grasps (wrist, fingertips), from the labelled IBS and from IBS that
 determine the grasps (``cadgrasp.optimize.recovery``): the first measures how much the IBS pins a grasp,
 the second the optimizer's convergence.
+
+As the official pipeline, which makes no grasp from an IBS that fails the force-closure filter (fewer
+than ``min_kept`` contact voxels in clusters that pass the friction-cone test), such IBS are skipped and
+counted (``invalid_ibs=True`` optimizes them too).
 """
 
 import dataclasses
@@ -45,8 +49,9 @@ def _pen_stats(pen: np.ndarray) -> dict:
     }
 
 
-def _cases(folder: Path, max_grasps: int | None):
+def _cases(folder: Path, max_grasps: int | None, invalid_ibs: bool) -> tuple[list, int]:
     cases = []  # (scene, ibs, cloud, kept, reference penetration, reference grasp)
+    skipped = 0  # IBS that fail the force-closure filter
     for f in scene_files(folder):
         gf = grasp_file(folder, f.stem)
         if gf is None:
@@ -60,11 +65,14 @@ def _cases(folder: Path, max_grasps: int | None):
         ref = _penetration(scene, grasps)
         for k, ibs in enumerate(lab.label(grasps)):
             cloud = lab.scene_points.scene_set(ibs.T_table_ibs[:2, 3])
-            kept = force_closure_score(ibs, cloud).kept_other
-            cases.append((scene, ibs, cloud, kept, ref[k], grasps.subset([k])))
+            fc = force_closure_score(ibs, cloud)
+            if not (fc.valid or invalid_ibs):
+                skipped += 1
+                continue
+            cases.append((scene, ibs, cloud, fc.kept_other, ref[k], grasps.subset([k])))
             if max_grasps and len(cases) >= max_grasps:
-                return cases
-    return cases
+                return cases, skipped
+    return cases, skipped
 
 
 def _evaluate(cases, grasps: GraspSet) -> dict[str, list]:
@@ -127,11 +135,13 @@ def bench_oracle(
     max_grasps: int | None = None,
     device: str = "cpu",
     recovery: bool = True,
+    invalid_ibs: bool = False,
 ) -> dict:
-    cases = _cases(Path(scenes), max_grasps)
+    cases, skipped = _cases(Path(scenes), max_grasps, invalid_ibs)
     if not cases:
+        why = f" ({skipped} whose IBS fail the force-closure filter; --invalid-ibs includes them)" if skipped else ""
         raise CadGraspError(
-            f"no simulator-confirmed grasps under {scenes}/grasps; make a set with "
+            f"no simulator-confirmed grasps under {scenes}/grasps{why}; make a set with "
             "`python scripts/make_oracle_set.py DIR` (or synthesize one)"
         )
     base = OptimizerConfig(iterations=iterations, particles=particles)
@@ -149,6 +159,7 @@ def bench_oracle(
             "ibs_hand": load_grasps(grasp_file(Path(scenes), cases[0][0].name)).hand,
             "scenes": str(scenes),
             "grasps": len(cases),
+            "invalid_ibs": "included" if invalid_ibs else f"{skipped} skipped",
             "particles": particles,
             "iterations": iterations,
             "device": device,

@@ -53,6 +53,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     op.add_argument("--iterations", type=int, default=100)
     op.add_argument("--max-grasps", type=int, default=None)
     op.add_argument("--no-ablations", action="store_true")
+    op.add_argument("--invalid-ibs", action="store_true", help="also optimize IBS that fail the force-closure filter")
     op.add_argument(
         "--no-recovery", action="store_true", help="skip the distances to the thrown-away grasps (one more run)"
     )
@@ -135,6 +136,7 @@ def run_oracle(args: argparse.Namespace) -> int:
         args.max_grasps,
         args.device,
         recovery=not args.no_recovery,
+        invalid_ibs=args.invalid_ibs,
     )
     if args.json:
         print_json(r)
@@ -142,7 +144,8 @@ def run_oracle(args: argparse.Namespace) -> int:
     c, d = r["config"], r["device"]
     print(
         f"oracle benchmark: hand {c['hand']} on {c['ibs_hand']} IBS, {c['grasps']} grasps from {c['scenes']}, "
-        f"k = {c['particles']}, {c['iterations']} iterations, {c['ibs']}"
+        f"k = {c['particles']}, {c['iterations']} iterations, {c['ibs']}; IBS failing the force-closure "
+        f"filter: {c['invalid_ibs']}"
     )
     print(f"device: {d['cpu']} ({d['cpu_count']} cores), torch {d['torch']}, {c['device']}")
     ref = r["reference_penetration_mm"]
