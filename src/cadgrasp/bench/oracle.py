@@ -18,6 +18,7 @@ counted (``invalid_ibs=True`` optimizes them too).
 
 import dataclasses
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,7 @@ from cadgrasp.optimize import EnergyWeights, IBSGraspOptimizer, OptimizerConfig,
 from cadgrasp.optimize.recovery import determined_inputs, recovery_errors
 from cadgrasp.scenes.render_batch import scene_files
 from cadgrasp.sim_eval import EvalConfig, Evaluator
-from cadgrasp.structures import GraspSet
+from cadgrasp.structures import GraspSet, Scene, SparseIBS
 
 
 def _penetration(scene, grasps) -> list[float]:
@@ -49,8 +50,21 @@ def _pen_stats(pen: np.ndarray) -> dict:
     }
 
 
-def _cases(folder: Path, max_grasps: int | None, invalid_ibs: bool) -> tuple[list, int]:
-    cases = []  # (scene, ibs, cloud, kept, reference penetration, reference grasp)
+@dataclass
+class _Case:
+    scene: Scene
+    ibs: SparseIBS
+    cloud: np.ndarray
+    """(N, 3) complete-scene points near the grasp, table frame [m]."""
+    kept: np.ndarray
+    """Other-finger contact voxels that pass the force-closure filter."""
+    reference_penetration_m: float
+    grasp: GraspSet
+    """The thrown-away grasp (one)."""
+
+
+def _cases(folder: Path, max_grasps: int | None, invalid_ibs: bool) -> tuple[list[_Case], int]:
+    cases = []
     skipped = 0  # IBS that fail the force-closure filter
     for f in scene_files(folder):
         gf = grasp_file(folder, f.stem)
@@ -69,30 +83,34 @@ def _cases(folder: Path, max_grasps: int | None, invalid_ibs: bool) -> tuple[lis
             if not (fc.valid or invalid_ibs):
                 skipped += 1
                 continue
-            cases.append((scene, ibs, cloud, fc.kept_other, ref[k], grasps.subset([k])))
+            cases.append(_Case(scene, ibs, cloud, fc.kept_other, ref[k], grasps.subset([k])))
             if max_grasps and len(cases) >= max_grasps:
                 return cases, skipped
     return cases, skipped
 
 
-def _evaluate(cases, grasps: GraspSet) -> dict[str, list]:
+def _evaluate(cases: list[_Case], grasps: GraspSet) -> dict[str, list]:
     out = {"protocol": [], "strict": [], "penetration_m": []}
-    for i, (scene, *_rest) in enumerate(cases):
+    for i, c in enumerate(cases):
         g = grasps.subset([i])
         for mode in ("protocol", "strict"):
-            out[mode].append(Evaluator(scene, g.hand, EvalConfig(mode=mode)).evaluate(g).records[0].success)
-        out["penetration_m"].extend(_penetration(scene, g))
+            out[mode].append(Evaluator(c.scene, g.hand, EvalConfig(mode=mode)).evaluate(g).records[0].success)
+        out["penetration_m"].extend(_penetration(c.scene, g))
     return out
 
 
-def _run_variant(hand: str, cfg: OptimizerConfig, cases, device: str) -> tuple[dict, GraspSet]:
+def _inputs(cases: list[_Case], device: str):
+    return prepare_inputs([c.ibs for c in cases], [c.cloud for c in cases], [c.kept for c in cases], device=device)
+
+
+def _run_variant(hand: str, cfg: OptimizerConfig, cases: list[_Case], device: str) -> tuple[dict, GraspSet]:
     opt = IBSGraspOptimizer(hand, cfg, device)
-    inp = prepare_inputs([c[1] for c in cases], [c[2] for c in cases], [c[3] for c in cases], device=device)
-    targets = [c[1].target for c in cases]
+    inp = _inputs(cases, device)
+    targets = [c.ibs.target for c in cases]
     t0 = time.perf_counter()
     res = opt.optimize(inp, targets)
     batch_s = time.perf_counter() - t0
-    one = opt.optimize(prepare_inputs([cases[0][1]], [cases[0][2]], [cases[0][3]], device=device), targets[:1])
+    one = opt.optimize(_inputs(cases[:1], device), targets[:1])
     out = _evaluate(cases, res.grasps)
     summary = {
         "success_protocol": float(np.mean(out["protocol"])),
@@ -105,8 +123,8 @@ def _run_variant(hand: str, cfg: OptimizerConfig, cases, device: str) -> tuple[d
     return summary, res.grasps
 
 
-def _recovery(hand: str, cfg: OptimizerConfig, cases, labelled: GraspSet, device: str) -> dict:
-    refs = [c[5] for c in cases]
+def _recovery(hand: str, cfg: OptimizerConfig, cases: list[_Case], labelled: GraspSet, device: str) -> dict:
+    refs = [c.grasp for c in cases]
     if refs[0].hand != hand:
         return {"skipped": f"the IBS come from {refs[0].hand} grasps; recovery compares grasps of one hand"}
     ref = GraspSet(
@@ -116,8 +134,8 @@ def _recovery(hand: str, cfg: OptimizerConfig, cases, labelled: GraspSet, device
         np.concatenate([g.q for g in refs]),
     )
     opt = IBSGraspOptimizer(hand, cfg, device)
-    T_table_ibs = np.stack([c[1].T_table_ibs for c in cases])
-    det = opt.optimize(determined_inputs(opt, ref, T_table_ibs), [c[1].target for c in cases])
+    T_table_ibs = np.stack([c.ibs.T_table_ibs for c in cases])
+    det = opt.optimize(determined_inputs(opt, ref, T_table_ibs), [c.ibs.target for c in cases])
     out = _evaluate(cases, det.grasps)
     return {
         "labelled_ibs": recovery_errors(ref, labelled).summary(),
@@ -156,7 +174,7 @@ def bench_oracle(
         "benchmark": "oracle",
         "config": {
             "hand": hand,
-            "ibs_hand": load_grasps(grasp_file(Path(scenes), cases[0][0].name)).hand,
+            "ibs_hand": load_grasps(grasp_file(Path(scenes), cases[0].scene.name)).hand,
             "scenes": str(scenes),
             "grasps": len(cases),
             "invalid_ibs": "included" if invalid_ibs else f"{skipped} skipped",
@@ -166,7 +184,7 @@ def bench_oracle(
             "ibs": "ground truth (complete scene geometry)",
         },
         "device": device_info(device),
-        "reference_penetration_mm": _pen_stats(np.array([c[4] for c in cases])),
+        "reference_penetration_mm": _pen_stats(np.array([c.reference_penetration_m for c in cases])),
         "results": results,
         "recovery": _recovery(hand, base, cases, runs["full"][1], device) if recovery else None,
     }

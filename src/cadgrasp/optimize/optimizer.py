@@ -124,7 +124,7 @@ class IBSGraspOptimizer:
         self.device = torch.device(device)
         self.spec = get_hand(hand)
         self.hand = HandModel(self.spec, device=self.device, dtype=torch.float32)
-        ps = sample_hand_point_sets(self.hand)
+        self.point_sets = ps = sample_hand_point_sets(self.hand)
         fps = farthest_point_sampling(ps.surface_points.cpu(), cfg.surface_points, cfg.seed).to(self.device)
         self.surf_pts, self.surf_link = ps.surface_points[fps], ps.surface_link[fps]
         # Contact points: palmar points of every finger link but each chain's first (the knuckle), as the

@@ -19,13 +19,13 @@ from cadgrasp.errors import CadGraspError
 from cadgrasp.geometry import invert_transform
 from cadgrasp.ibs.frame import ibs_frame
 from cadgrasp.kinematics.hand_model import HandModel, rotate_link_vectors, transform_link_points
-from cadgrasp.kinematics.point_sets import sample_hand_point_sets
 from cadgrasp.optimize.inputs import IBSInputs
+from cadgrasp.optimize.optimizer import IBSGraspOptimizer
 from cadgrasp.structures import GraspSet
 
 
 def determined_inputs(
-    optimizer,
+    optimizer: IBSGraspOptimizer,
     grasps: GraspSet,
     T_table_ibs: np.ndarray | None = None,
     offset_m: float = 0.003,
@@ -51,8 +51,7 @@ def determined_inputs(
             raise CadGraspError("grasps have no `point`; pass T_table_ibs explicitly")
         T_table_ibs = ibs_frame(grasps.T_table_wrist, grasps.point, optimizer.spec)
     T_table_ibs = np.asarray(T_table_ibs, dtype=np.float64).reshape(len(grasps), 4, 4)
-    hand: HandModel = optimizer.hand
-    ps = sample_hand_point_sets(hand)
+    hand, ps = optimizer.hand, optimizer.point_sets
     T_ibs_wrist = np.stack([invert_transform(T) for T in T_table_ibs]) @ grasps.T_table_wrist
     f32 = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=hand.device)  # noqa: E731
     with torch.no_grad():
