@@ -1,4 +1,4 @@
-"""DexGraspNet 2.0 graspness / objectness labels (cadgrasp.synthesis.graspness)."""
+"""DexGraspNet 2.0 graspness / objectness labels (cadgrasp.data.graspness)."""
 
 import dataclasses
 import shutil
@@ -6,11 +6,7 @@ import shutil
 import numpy as np
 import pytest
 
-from cadgrasp.errors import CadGraspError, FormatError
-from cadgrasp.formats import save_grasps
-from cadgrasp.formats.views import save_view
-from cadgrasp.rendering import CameraIntrinsics, CloudConfig, SceneRenderer, look_at, view_to_observation
-from cadgrasp.synthesis.graspness import (
+from cadgrasp.data.graspness import (
     GraspnessConfig,
     SceneGraspness,
     compute_dataset_graspness,
@@ -20,6 +16,10 @@ from cadgrasp.synthesis.graspness import (
     save_graspness,
     scene_graspness,
 )
+from cadgrasp.errors import CadGraspError, FormatError
+from cadgrasp.formats import save_grasps
+from cadgrasp.formats.views import save_view
+from cadgrasp.rendering import CameraIntrinsics, CloudConfig, SceneRenderer, look_at, view_to_observation
 
 SMALL = CameraIntrinsics().resized(160, 120)
 EYES = ([0.35, -0.2, 0.45], [-0.3, 0.25, 0.4])

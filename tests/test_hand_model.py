@@ -5,7 +5,7 @@ import torch
 
 from cadgrasp.geometry import make_transform, quat_to_matrix
 from cadgrasp.kinematics import HandModel
-from cadgrasp.kinematics.check import fk_max_error
+from cadgrasp.sim_eval.hand_check import fk_max_error
 from conftest import DEVICE, HANDS
 
 

@@ -6,7 +6,7 @@ import pytest
 
 from cadgrasp.errors import CadGraspError, UnknownNameError
 from cadgrasp.kinematics import HandModel, get_hand, list_hands, load_hand_model, register_hand
-from cadgrasp.kinematics.check import check_hand
+from cadgrasp.sim_eval.hand_check import check_hand
 from conftest import HANDS
 
 

@@ -4,9 +4,8 @@ import numpy as np
 import pytest
 
 from cadgrasp.errors import CadGraspError, FormatError, UnknownNameError
+from cadgrasp.formats.meshes import convex_hull_volume, mesh_volume, read_mesh, read_obj_groups, read_ply, write_obj
 from cadgrasp.objects import get_object_set, mesh_parts, split_of
-from cadgrasp.objects.mesh_io import mesh_volume, read_mesh, read_obj_groups, read_ply, write_obj
-from cadgrasp.objects.parts import convex_hull_volume
 from cadgrasp.objects.user_meshes import UserMeshSet
 from cadgrasp.scenes.mjcf_scene import add_objects, add_table, object_bodies
 from cadgrasp.structures import Scene, SceneObject

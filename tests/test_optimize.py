@@ -6,20 +6,19 @@ import torch
 
 from cadgrasp.errors import CadGraspError
 from cadgrasp.geometry import invert_transform
+from cadgrasp.geometry.rot6d import matrix_to_rot6d, rot6d_to_matrix
 from cadgrasp.ibs import IBSLabeler, force_closure_score, ibs_point_sets
 from cadgrasp.kinematics import HandModel, sample_hand_point_sets, transform_link_points
+from cadgrasp.kinematics.energies import joint_limit_energy, self_penetration_energy
 from cadgrasp.optimize import (
     EnergyWeights,
     IBSGraspOptimizer,
     OptimizerConfig,
     contact_energy,
     ibs_penetration_energy,
-    joint_limit_energy,
     prepare_inputs,
-    self_penetration_energy,
 )
 from cadgrasp.optimize.recovery import determined_inputs, recovery_errors
-from cadgrasp.optimize.rot6d import matrix_to_rot6d, rot6d_to_matrix
 from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
 from cadgrasp.structures import SparseIBS
 from conftest import HANDS

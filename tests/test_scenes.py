@@ -3,10 +3,10 @@ import json
 import numpy as np
 import pytest
 
+from cadgrasp.data.generate import generate_scenes
 from cadgrasp.errors import CadGraspError
 from cadgrasp.formats import load_scene
 from cadgrasp.objects import get_object_set
-from cadgrasp.scenes.batch import generate_scenes
 from cadgrasp.scenes.generate import DENSITIES, generate_scene
 from cadgrasp.scenes.validate import scene_report
 

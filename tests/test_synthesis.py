@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import torch
 
+from cadgrasp.data.synth import SynthRequest, synthesize_dataset
 from cadgrasp.errors import CadGraspError
 from cadgrasp.formats import load_grasps, save_scene
 from cadgrasp.kinematics import HandModel
 from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
 from cadgrasp.structures import PrimitiveAsset, Scene, SceneObject
-from cadgrasp.synthesis.dataset import SynthRequest, synthesize_dataset
 from cadgrasp.synthesis.energies import (
     contact_distance_energy,
     force_closure_energy,
@@ -194,7 +194,7 @@ def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
     assert m["format"] == "cadgrasp.grasp_dataset" and m["hand"] == "leap" and m["code_versions"]
     # interrupted after the first scene, then resumed
     b = _folder(tmp_path / "b", box_scene)
-    import cadgrasp.synthesis.dataset as ds
+    import cadgrasp.data.synth as ds
 
     real = ds.synthesize_scene
     calls = []

@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 PRIMITIVE_KINDS = ("box", "cylinder", "sphere", "capsule", "ellipsoid")
+BUILTIN_OBJECT_SETS = ("primitives", "random_urdfs")
+"""Object sets that scene files refer to by set and id (resolved when a model is built)."""
 
 
 @dataclass(frozen=True)
@@ -24,7 +26,8 @@ class PrimitiveAsset:
 class MeshAsset:
     """A mesh object made of one or more convex parts (each one MuJoCo mesh geom).
 
-    ``files`` are absolute paths (resolved against the scene file's folder on load). With
+    ``files`` are absolute paths (resolved against the scene file's folder on load); empty for an object of a
+    built-in set loaded from a scene file, which :func:`cadgrasp.objects.resolve_mesh_asset` looks up by id. With
     ``split_groups`` every ``o``/``g`` group of an OBJ file is its own convex part (as in the
     random_urdfs set); otherwise every file is one part. Vertices are multiplied by ``base_scale``
     (the object set's unit scale, e.g. the URDF's 0.015) and then by the scene object's ``scale``.

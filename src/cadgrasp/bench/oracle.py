@@ -24,13 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from cadgrasp.bench.device import device_info
+from cadgrasp.data.ibs_labels import grasp_file
+from cadgrasp.data.render import scene_files
 from cadgrasp.errors import CadGraspError
 from cadgrasp.formats import load_grasps, load_scene
 from cadgrasp.ibs import IBSLabeler, force_closure_score
-from cadgrasp.ibs.dataset import grasp_file
 from cadgrasp.optimize import EnergyWeights, IBSGraspOptimizer, OptimizerConfig, prepare_inputs
 from cadgrasp.optimize.recovery import determined_inputs, recovery_errors
-from cadgrasp.scenes.render_batch import scene_files
 from cadgrasp.sim_eval import EvalConfig, Evaluator
 from cadgrasp.structures import GraspSet, Scene, SparseIBS
 

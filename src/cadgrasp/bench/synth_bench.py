@@ -11,9 +11,9 @@ import time
 from pathlib import Path
 
 from cadgrasp.bench.device import device_info
+from cadgrasp.data.synth import SynthRequest, synthesize_dataset
 from cadgrasp.formats import load_grasps, load_scene
 from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
-from cadgrasp.synthesis.dataset import SynthRequest, synthesize_dataset
 from cadgrasp.synthesis.synthesizer import SynthConfig
 
 
@@ -36,7 +36,7 @@ def bench_synth(
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(folder) if folder else Path(tmp) / "scenes"
         if folder is None:
-            from cadgrasp.scenes.batch import generate_scenes
+            from cadgrasp.data.generate import generate_scenes
 
             generate_scenes(src, density, objects, scenes, seed=seed, split="train", progress=False)
         t0 = time.perf_counter()

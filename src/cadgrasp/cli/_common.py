@@ -4,6 +4,8 @@ import argparse
 import json
 import sys
 
+from cadgrasp.errors import CadGraspError
+
 
 def add_json_flag(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one machine-readable JSON object")
@@ -17,8 +19,6 @@ def print_json(obj: object) -> None:
 def check_device(device: str) -> str:
     """The torch device string, or a clear error when CUDA is asked for and missing."""
     import torch
-
-    from cadgrasp.errors import CadGraspError
 
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise CadGraspError(f"--device {device}: no CUDA device is available to torch here; use --device cpu")

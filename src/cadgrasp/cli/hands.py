@@ -30,7 +30,7 @@ def run_list(args: argparse.Namespace) -> int:
 
 
 def run_check(args: argparse.Namespace) -> int:
-    from cadgrasp.kinematics.check import check_hand
+    from cadgrasp.sim_eval.hand_check import check_hand
 
     rep = check_hand(args.hand, fk_samples=args.fk_samples)
     if args.json:

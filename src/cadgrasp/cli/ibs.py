@@ -34,7 +34,7 @@ def normalize_argv(argv: list[str]) -> list[str]:
 
 
 def run_compute(args: argparse.Namespace) -> int:
-    from cadgrasp.ibs.dataset import compute_dataset_ibs
+    from cadgrasp.data.ibs_labels import compute_dataset_ibs
 
     s = compute_dataset_ibs(args.dir, args.views, args.device, progress=not args.json)
     if args.json:
@@ -57,13 +57,13 @@ def run_compute(args: argparse.Namespace) -> int:
 def run_show(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from cadgrasp.data.ibs_labels import grasp_file
     from cadgrasp.errors import CadGraspError
     from cadgrasp.formats import load_grasps, load_scene
+    from cadgrasp.formats.ibs import load_ibs
     from cadgrasp.formats.views import load_view
-    from cadgrasp.ibs.dataset import grasp_file
     from cadgrasp.ibs.ranking import force_closure_score
     from cadgrasp.ibs.scene_points import ScenePoints
-    from cadgrasp.ibs.storage import load_ibs
     from cadgrasp.ibs.viz import layers, render_html, render_png
     from cadgrasp.rendering.pointcloud import view_to_observation
 

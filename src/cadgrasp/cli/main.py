@@ -13,7 +13,7 @@ def build_parser() -> argparse.ArgumentParser:
     from cadgrasp.cli import assets, bench, demo, evaluate, hands, ibs, scenes, synth
 
     p = argparse.ArgumentParser(prog="cadgrasp", description=__doc__.splitlines()[0])
-    from cadgrasp import __version__
+    from cadgrasp.version import __version__
 
     p.add_argument("--version", action="version", version=f"cadgrasp {__version__}")
     sub = p.add_subparsers(dest="command", required=True)

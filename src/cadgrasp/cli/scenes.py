@@ -46,7 +46,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_generate(args: argparse.Namespace) -> int:
-    from cadgrasp.scenes.batch import generate_scenes
+    from cadgrasp.data.generate import generate_scenes
 
     m = generate_scenes(args.out, args.density, args.objects, args.count, args.seed, args.split, progress=not args.json)
     summary = {
@@ -67,7 +67,7 @@ def run_generate(args: argparse.Namespace) -> int:
 
 
 def run_render(args: argparse.Namespace) -> int:
-    from cadgrasp.scenes.render_batch import render_scenes
+    from cadgrasp.data.render import render_scenes
 
     s = render_scenes(args.dir, args.views, args.size, args.backend, args.noise, args.seed, progress=not args.json)
     if args.json:
@@ -81,10 +81,10 @@ def run_render(args: argparse.Namespace) -> int:
 
 
 def run_show(args: argparse.Namespace) -> int:
+    from cadgrasp.data.render import view_seed
     from cadgrasp.formats import load_scene
     from cadgrasp.rendering import sample_views
     from cadgrasp.rendering.picture import scene_picture
-    from cadgrasp.scenes.render_batch import view_seed
 
     scene = load_scene(args.scene)
     T = sample_views(args.view + 1, view_seed(scene.name, args.seed))[args.view]

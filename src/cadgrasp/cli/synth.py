@@ -30,7 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from cadgrasp.synthesis.dataset import SynthRequest, synthesize_dataset
+    from cadgrasp.data.synth import SynthRequest, synthesize_dataset
     from cadgrasp.synthesis.synthesizer import SynthConfig
 
     device = check_device(args.device)
@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     out = {"grasps": s}
     views = Path(args.dir) / "views"
     if not args.no_graspness and args.out is None and views.is_dir() and any(views.iterdir()):
-        from cadgrasp.synthesis.graspness import compute_dataset_graspness
+        from cadgrasp.data.graspness import compute_dataset_graspness
 
         out["graspness"] = compute_dataset_graspness(args.dir, progress=not args.json)
     if args.json:

@@ -21,7 +21,7 @@ from cadgrasp.formats._io import (
     require,
 )
 from cadgrasp.geometry.rotations import check_rotation
-from cadgrasp.kinematics.spec import get_hand
+from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.structures import GraspSet
 
 FORMAT = "cadgrasp.grasps"

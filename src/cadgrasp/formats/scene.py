@@ -10,7 +10,7 @@ import numpy as np
 
 from cadgrasp.errors import FormatError
 from cadgrasp.formats._io import atomic_write_json, check_format, finite_array, finite_float, read_json, require
-from cadgrasp.structures import PRIMITIVE_KINDS, MeshAsset, PrimitiveAsset, Scene, SceneObject
+from cadgrasp.structures import BUILTIN_OBJECT_SETS, PRIMITIVE_KINDS, MeshAsset, PrimitiveAsset, Scene, SceneObject
 
 FORMAT = "cadgrasp.scene"
 VERSION = 1
@@ -63,30 +63,24 @@ def _asset_from_dict(a: dict, where: str, base: Path | None) -> PrimitiveAsset |
 
 
 def _set_asset(a: dict, where: str) -> MeshAsset:
-    """A mesh from a built-in object set, stored by id so scene files do not depend on cache paths."""
-    from cadgrasp.errors import CadGraspError
-    from cadgrasp.objects import BUILTIN_SETS, get_object_set
-
+    """A mesh of a built-in object set, stored by id so scene files do not depend on cache paths. It is
+    resolved (and the set fetched) only when a model is built: loading a scene never downloads."""
     name, oid = a["set"], str(require(a, "id", where))
-    if name not in BUILTIN_SETS:
-        raise FormatError(f"{where}.set: unknown object set {name!r}; built-in sets: {list(BUILTIN_SETS)}")
-    try:
-        asset = get_object_set(name).asset(oid)
-    except CadGraspError as exc:
-        raise FormatError(f"{where}: {exc}") from None
-    if not isinstance(asset, MeshAsset):
-        raise FormatError(f"{where}: object set {name!r} does not hold meshes")
-    return asset
+    if name not in BUILTIN_OBJECT_SETS:
+        raise FormatError(f"{where}.set: unknown object set {name!r}; built-in sets: {list(BUILTIN_OBJECT_SETS)}")
+    max_parts = a.get("max_parts")
+    return MeshAsset((), f"{name}/{oid}", max_parts=None if max_parts is None else int(max_parts))
 
 
 def _asset_to_dict(asset: PrimitiveAsset | MeshAsset, base: Path | None) -> dict:
     if isinstance(asset, PrimitiveAsset):
         return {"type": asset.kind, "size": list(asset.size)}
-    from cadgrasp.objects import BUILTIN_SETS
-
-    if asset.asset_id and asset.asset_id.split("/")[0] in BUILTIN_SETS:
+    if asset.asset_id and asset.asset_id.split("/")[0] in BUILTIN_OBJECT_SETS:
         set_name, oid = asset.asset_id.split("/", 1)
-        return {"type": "mesh", "set": set_name, "id": oid}
+        out_ref: dict = {"type": "mesh", "set": set_name, "id": oid}
+        if asset.max_parts is not None:
+            out_ref["max_parts"] = asset.max_parts
+        return out_ref
     files = []
     for f in asset.files:
         p = Path(f)

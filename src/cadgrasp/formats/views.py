@@ -119,7 +119,7 @@ def load_camera_depth(png: str | Path, camera_json: str | Path) -> DepthView:
 
 def load_point_cloud(path: str | Path, T_table_camera: np.ndarray | None = None) -> Observation:
     """A ``.ply`` / ``.npy`` point cloud [m]; table frame unless ``T_table_camera`` is given."""
-    from cadgrasp.objects.mesh_io import read_ply
+    from cadgrasp.formats.meshes import read_ply
 
     path = Path(path)
     if not path.is_file():

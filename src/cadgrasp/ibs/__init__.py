@@ -1,11 +1,11 @@
 """Sparse IBS: canonical frame, voxel grid, labels from hand + scene, encodings, storage and force-closure ranking."""
 
+from cadgrasp.formats.ibs import load_ibs, save_ibs
 from cadgrasp.ibs.encoding import condition_grid, from_network_output, ibs_point_sets, to_network_target, visible
 from cadgrasp.ibs.frame import camera_to_ibs, ibs_frame, ibs_to_table, root_in_ibs, table_to_ibs
 from cadgrasp.ibs.grid import IBSGrid
 from cadgrasp.ibs.labels import IBSLabelConfig, IBSLabeler, ibs_from_point_sets
 from cadgrasp.ibs.ranking import FCConfig, FCScore, force_closure_score, rank_candidates
-from cadgrasp.ibs.storage import load_ibs, save_ibs
 
 __all__ = [
     "FCConfig",

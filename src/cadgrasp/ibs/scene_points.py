@@ -9,12 +9,12 @@ area-uniform samples of the target object.
 
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 import torch
 
-from cadgrasp.kinematics.point_sets import geom_area, sample_geom_surface
-from cadgrasp.scenes.mjcf_scene import add_objects, add_table, object_bodies
+from cadgrasp.geometry.sampling import farthest_point_sampling
+from cadgrasp.scenes.mjcf_scene import object_bodies
+from cadgrasp.scenes.surface import sample_geoms, static_scene_model
 from cadgrasp.structures import Scene
 
 
@@ -26,55 +26,6 @@ class ScenePointConfig:
     table_grid: int = 60
     table_spacing_m: float = 0.01
     seed: int = 0
-
-
-def static_scene_model(scene: Scene) -> tuple[mujoco.MjModel, mujoco.MjData]:
-    """The scene's table and objects at their scene poses (nothing collides), kinematics computed."""
-    mjs = mujoco.MjSpec()
-    add_table(mjs, scene, 0, 0, [0.02, 1.0])
-    add_objects(mjs, scene, 0, 0, [0.02, 1.0])
-    m = mjs.compile()
-    d = mujoco.MjData(m)
-    mujoco.mj_kinematics(m, d)
-    return m, d
-
-
-def sample_geoms(
-    m: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray, n: int, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
-    """n area-uniform points (n, 3) [m] and outward unit normals on the union of the given geoms, in the
-    world (table) frame; geoms in order, so one generator gives reproducible sets."""
-    if len(geoms) == 0:
-        return np.zeros((0, 3)), np.zeros((0, 3))
-    areas = np.array([geom_area(m, int(g)) for g in geoms])
-    counts = rng.multinomial(n, areas / areas.sum())
-    P, N = [], []
-    for g, c in zip(geoms, counts):
-        if c:
-            p, nrm = sample_geom_surface(m, int(g), int(c), rng)
-            R = d.geom_xmat[g].reshape(3, 3)
-            P.append(p @ R.T + d.geom_xpos[g])
-            N.append(nrm @ R.T)
-    return np.concatenate(P), np.concatenate(N)
-
-
-def farthest_point_sampling(points: torch.Tensor, k: int, seed: int = 0) -> torch.Tensor:
-    """Indices (k,) of k farthest-point samples (start chosen by seed)."""
-    n = points.shape[0]
-    if k >= n:
-        return torch.arange(n, device=points.device)
-    g = torch.Generator().manual_seed(seed)
-    idx = torch.empty(k, dtype=torch.long, device=points.device)
-    idx[0] = int(torch.randint(n, (1,), generator=g))
-    pts = points.detach().cpu().numpy().astype(np.float32)
-    dist = np.full(n, np.inf, dtype=np.float32)
-    out = np.empty(k, dtype=np.int64)
-    out[0] = int(idx[0])
-    for i in range(1, k):
-        diff = pts - pts[out[i - 1]]
-        np.minimum(dist, np.einsum("ij,ij->i", diff, diff), out=dist)
-        out[i] = int(np.argmax(dist))
-    return torch.as_tensor(out, device=points.device)
 
 
 class ScenePoints:

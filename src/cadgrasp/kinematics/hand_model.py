@@ -17,7 +17,8 @@ from torch import Tensor
 from cadgrasp.errors import CadGraspError, UnknownNameError
 from cadgrasp.geometry.rotations import axis_angle_to_matrix_torch, quat_to_matrix
 from cadgrasp.kinematics.mjcf import load_hand_model
-from cadgrasp.kinematics.spec import HandSpec, get_hand
+from cadgrasp.kinematics.registry import get_hand
+from cadgrasp.kinematics.spec import HandSpec
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from cadgrasp.assets import ensure_asset
 from cadgrasp.errors import CadGraspError, UnknownNameError
 
 
@@ -114,8 +115,6 @@ class HandSpec:
         """Absolute MJCF path, fetching the pinned asset on first use."""
         if self.asset is None:
             return Path(self.mjcf)
-        from cadgrasp.assets import ensure_asset
-
         return ensure_asset(self.asset) / self.mjcf
 
     def joint_index(self, name: str) -> int:
@@ -136,41 +135,3 @@ class HandSpec:
 
     def q_to_dict(self, q: np.ndarray) -> dict[str, float]:
         return {n: float(v) for n, v in zip(self.joint_names, np.asarray(q).tolist())}
-
-
-_REGISTRY: dict[str, Callable[[], HandSpec]] = {}
-_CACHE: dict[str, HandSpec] = {}
-
-
-def register_hand(name: str, factory: Callable[[], HandSpec], overwrite: bool = False) -> None:
-    """Make ``get_hand(name)`` return ``factory()`` (built lazily, once)."""
-    if name in _REGISTRY and not overwrite:
-        raise CadGraspError(f"hand {name!r} is already registered; pass overwrite=True to replace it")
-    _REGISTRY[name] = factory
-    _CACHE.pop(name, None)
-
-
-def list_hands() -> list[str]:
-    _ensure_builtin()
-    return sorted(_REGISTRY)
-
-
-def get_hand(name: str | HandSpec) -> HandSpec:
-    """The spec of a registered hand; raises UnknownNameError listing the registered ones."""
-    if isinstance(name, HandSpec):
-        return name
-    _ensure_builtin()
-    if name not in _REGISTRY:
-        raise UnknownNameError("hand", name, sorted(_REGISTRY))
-    if name not in _CACHE:
-        spec = _REGISTRY[name]()
-        if spec.name != name:
-            raise CadGraspError(f"hand factory registered as {name!r} built a spec named {spec.name!r}")
-        _CACHE[name] = spec
-    return _CACHE[name]
-
-
-def _ensure_builtin() -> None:
-    from cadgrasp.kinematics.hands import register_builtin
-
-    register_builtin()

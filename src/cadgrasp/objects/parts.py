@@ -2,16 +2,17 @@
 
 import functools
 
-import mujoco
 import numpy as np
 
 from cadgrasp.errors import FormatError
-from cadgrasp.objects.mesh_io import Mesh, mesh_volume, read_mesh, read_obj_groups
+from cadgrasp.formats.meshes import Mesh, mesh_volume, read_mesh, read_obj_groups
+from cadgrasp.objects.registry import resolve_mesh_asset
 from cadgrasp.structures import MeshAsset
 
 
 @functools.lru_cache(maxsize=256)
 def _parts_cached(asset: MeshAsset) -> tuple[Mesh, ...]:
+    asset = resolve_mesh_asset(asset)
     parts: list[Mesh] = []
     for f in asset.files:
         if asset.split_groups and f.lower().endswith(".obj"):
@@ -34,22 +35,3 @@ def _parts_cached(asset: MeshAsset) -> tuple[Mesh, ...]:
 def mesh_parts(asset: MeshAsset) -> list[Mesh]:
     """The asset's convex parts (vertices in metres at ``base_scale``, before the scene object's scale)."""
     return list(_parts_cached(asset))
-
-
-def convex_hull_volume(V: np.ndarray, F: np.ndarray) -> float:
-    """Volume [m^3] of the convex hull of a mesh, computed by MuJoCo's own hull (no SciPy needed)."""
-    spec = mujoco.MjSpec()
-    spec.add_mesh(
-        name="m",
-        uservert=V.ravel().tolist(),
-        userface=F.ravel().tolist(),
-        inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_CONVEX,
-    )
-    body = spec.worldbody.add_body(name="b")
-    body.add_freejoint()
-    body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="m", density=1.0)
-    try:
-        m = spec.compile()
-    except Exception as exc:
-        raise FormatError(f"MuJoCo cannot build a convex hull of this mesh: {exc}") from exc
-    return float(m.body_mass[1])

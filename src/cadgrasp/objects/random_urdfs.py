@@ -18,8 +18,8 @@ import numpy as np
 from cadgrasp.assets import ensure_asset
 from cadgrasp.errors import UnknownNameError
 from cadgrasp.formats._io import atomic_write_json
+from cadgrasp.formats.meshes import read_obj_groups
 from cadgrasp.objects.base import ObjectSet
-from cadgrasp.objects.mesh_io import read_obj_groups
 from cadgrasp.structures import MeshAsset
 
 ASSET = "objects/random_urdfs"

@@ -14,9 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from cadgrasp.errors import CadGraspError, FormatError, UnknownNameError
+from cadgrasp.formats.meshes import convex_hull_volume, mesh_volume, read_mesh, write_obj
 from cadgrasp.objects.base import ObjectSet
-from cadgrasp.objects.mesh_io import mesh_volume, read_mesh, write_obj
-from cadgrasp.objects.parts import convex_hull_volume
 from cadgrasp.structures import MeshAsset
 
 SUFFIXES = (".obj", ".stl", ".ply")

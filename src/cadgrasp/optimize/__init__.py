@@ -1,11 +1,6 @@
 """Stage 2: IBS-constrained grasp-pose optimization (energies, batched AdamW, ranking by final energy)."""
 
-from cadgrasp.optimize.energies import (
-    contact_energy,
-    ibs_penetration_energy,
-    joint_limit_energy,
-    self_penetration_energy,
-)
+from cadgrasp.optimize.energies import contact_energy, ibs_penetration_energy
 from cadgrasp.optimize.inputs import IBSInputs, prepare_inputs
 from cadgrasp.optimize.optimizer import EnergyWeights, IBSGraspOptimizer, OptimizationResult, OptimizerConfig
 
@@ -17,7 +12,5 @@ __all__ = [
     "OptimizerConfig",
     "contact_energy",
     "ibs_penetration_energy",
-    "joint_limit_energy",
     "prepare_inputs",
-    "self_penetration_energy",
 ]

@@ -22,19 +22,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from cadgrasp.ibs.scene_points import farthest_point_sampling
+from cadgrasp.geometry.rot6d import matrix_to_rot6d, rot6d_to_matrix
+from cadgrasp.geometry.sampling import euler_zyx_to_matrix_torch, farthest_point_sampling
+from cadgrasp.kinematics.energies import joint_limit_energy, self_penetration_energy
 from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.point_sets import sample_hand_point_sets
-from cadgrasp.kinematics.spec import get_hand
-from cadgrasp.optimize.energies import (
-    contact_energy,
-    ibs_penetration_energy,
-    joint_limit_energy,
-    self_penetration_energy,
-)
+from cadgrasp.kinematics.registry import get_hand
+from cadgrasp.optimize.energies import contact_energy, ibs_penetration_energy
 from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
 from cadgrasp.optimize.inputs import IBSInputs
-from cadgrasp.optimize.rot6d import matrix_to_rot6d, rot6d_to_matrix
 from cadgrasp.structures import GraspSet
 from cadgrasp.threads import torch_threads
 
@@ -104,16 +100,6 @@ class OptimizationResult:
     all_energy: np.ndarray
     """(I, k) final energies of every particle."""
     seconds: float
-
-
-def _euler_zyx(a: torch.Tensor) -> torch.Tensor:
-    """Rz(a2) Ry(a1) Rx(a0) for angles (B, 3) [rad]."""
-    cx, cy, cz = torch.cos(a).unbind(-1)
-    sx, sy, sz = torch.sin(a).unbind(-1)
-    Rx = torch.stack([torch.ones_like(cx), 0 * cx, 0 * cx, 0 * cx, cx, -sx, 0 * cx, sx, cx], -1).reshape(-1, 3, 3)
-    Ry = torch.stack([cy, 0 * cy, sy, 0 * cy, torch.ones_like(cy), 0 * cy, -sy, 0 * cy, cy], -1).reshape(-1, 3, 3)
-    Rz = torch.stack([cz, -sz, 0 * cz, sz, cz, 0 * cz, 0 * cz, 0 * cz, torch.ones_like(cz)], -1).reshape(-1, 3, 3)
-    return Rz @ Ry @ Rx
 
 
 class IBSGraspOptimizer:
@@ -238,7 +224,7 @@ class IBSGraspOptimizer:
             .mul(np.deg2rad(cfg.init_rot_sigma_deg))
             .clamp(-np.deg2rad(cfg.init_rot_clip_deg), np.deg2rad(cfg.init_rot_clip_deg))
         )
-        R = _euler_zyx(da)  # perturbation about the IBS origin, left-multiplied
+        R = euler_zyx_to_matrix_torch(da)  # perturbation about the IBS origin, left-multiplied
         t0 = torch.tensor([0.0, 0.0, cfg.init_distance_m]).expand(B, 3)
         t = (R @ t0.unsqueeze(-1)).squeeze(-1) + dt
         q = self.hand.default_q(B).cpu()

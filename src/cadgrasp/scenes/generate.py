@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 
 from cadgrasp.errors import CadGraspError, SimulationError
+from cadgrasp.geometry.sampling import random_quat
 from cadgrasp.objects.base import ObjectSet
 from cadgrasp.scenes.mjcf_scene import add_objects, add_table, object_bodies, set_object_masses
 from cadgrasp.structures import PrimitiveAsset, Scene, SceneObject
@@ -56,12 +57,6 @@ def _bounding_radius(obj: SceneObject) -> float:
         return float(r) * obj.scale
     V = np.concatenate([v for v, _ in mesh_parts(obj.asset)]) * obj.scale
     return float(np.linalg.norm(V - V.mean(0), axis=1).max())
-
-
-def _random_quat(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
 
 
 def settle(scene: Scene, cfg: SceneGenConfig) -> tuple[Scene, float] | None:
@@ -110,7 +105,7 @@ def _drop(object_set: ObjectSet, ids: list[str], rng: np.random.Generator, cfg: 
     objs, placed = [], []  # placed: (xy, z, r)
     for oid in ids:
         o = SceneObject(
-            f"{object_set.name}_{oid}", object_set.asset(oid), np.zeros(3), _random_quat(rng), mass=cfg.object_mass
+            f"{object_set.name}_{oid}", object_set.asset(oid), np.zeros(3), random_quat(rng), mass=cfg.object_mass
         )
         r = _bounding_radius(o)
         xy = rng.uniform(-cfg.workspace_half_m, cfg.workspace_half_m, 2)

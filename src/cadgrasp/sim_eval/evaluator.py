@@ -18,7 +18,7 @@ import torch
 from cadgrasp.errors import CadGraspError
 from cadgrasp.geometry.rotations import matrix_to_quat
 from cadgrasp.kinematics.hand_model import HandModel
-from cadgrasp.kinematics.spec import get_hand
+from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.sim_eval.collision import hand_scene_clearance
 from cadgrasp.sim_eval.config import EvalConfig
 from cadgrasp.sim_eval.waypoints import Waypoints, compute_waypoints

@@ -15,7 +15,7 @@ from jaxtyping import Float
 from torch import Tensor
 
 from cadgrasp.geometry.rotations import quat_to_matrix
-from cadgrasp.ibs.scene_points import farthest_point_sampling
+from cadgrasp.geometry.sampling import farthest_point_sampling
 from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.point_sets import HandPointSets
 from cadgrasp.synthesis.scene_sdf import convex_piece, hull_feature_points, local_sdf, pad_planes, polytope_vertices

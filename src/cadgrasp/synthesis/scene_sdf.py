@@ -23,9 +23,9 @@ from jaxtyping import Float
 from scipy.spatial import ConvexHull
 from torch import Tensor
 
-from cadgrasp.ibs.scene_points import sample_geoms, static_scene_model
 from cadgrasp.kinematics.point_sets import geom_mesh
 from cadgrasp.scenes.mjcf_scene import object_bodies
+from cadgrasp.scenes.surface import sample_geoms, static_scene_model
 from cadgrasp.structures import Scene
 
 _G = mujoco.mjtGeom

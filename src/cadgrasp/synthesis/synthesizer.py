@@ -27,11 +27,11 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
+from cadgrasp.geometry.rot6d import matrix_to_rot6d, rot6d_to_matrix
+from cadgrasp.kinematics.energies import joint_limit_energy, self_penetration_energy
 from cadgrasp.kinematics.hand_model import HandModel, transform_link_points
 from cadgrasp.kinematics.point_sets import sample_hand_point_sets
-from cadgrasp.kinematics.spec import get_hand
-from cadgrasp.optimize.energies import joint_limit_energy, self_penetration_energy
-from cadgrasp.optimize.rot6d import matrix_to_rot6d, rot6d_to_matrix
+from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.structures import GraspSet, Scene
 from cadgrasp.synthesis.energies import (
     contact_distance_energy,

@@ -28,7 +28,6 @@ Label files ``DIR/graspness/<scene>/view_XXXX.npz`` (format ``cadgrasp.graspness
 """
 
 import hashlib
-import io
 import sys
 import time
 from dataclasses import dataclass
@@ -39,21 +38,19 @@ import torch
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
+from cadgrasp.data.ibs_labels import grasp_file
+from cadgrasp.data.render import scene_files
 from cadgrasp.errors import CadGraspError, FormatError
 from cadgrasp.formats import load_grasps, load_scene
-from cadgrasp.formats._io import atomic_write_bytes, read_npz
+from cadgrasp.formats.graspness import GraspnessLabel, load_graspness, save_graspness
 from cadgrasp.formats.views import load_view
-from cadgrasp.ibs.dataset import grasp_file
 from cadgrasp.ibs.grasp_point import grasp_point_from_surface, palm_axis
-from cadgrasp.ibs.scene_points import sample_geoms, static_scene_model
 from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.rendering.pointcloud import backproject, to_table
 from cadgrasp.scenes.mjcf_scene import object_bodies
-from cadgrasp.scenes.render_batch import scene_files
+from cadgrasp.scenes.surface import sample_geoms, static_scene_model
 from cadgrasp.structures import DepthView, GraspSet, Observation, Scene
 
-FORMAT = "cadgrasp.graspness"
-VERSION = 1
 POSITIVE_THRESHOLD = 0.01
 """Graspness above which an object pixel counts as graspable in the summary (the official candidate threshold)."""
 
@@ -74,38 +71,6 @@ class GraspnessConfig:
     def __post_init__(self) -> None:
         if self.surface_points < 1 or self.decay_per_m <= 0 or self.transfer_radius_m <= 0 or self.chunk < 1:
             raise CadGraspError(f"invalid graspness config {self}")
-
-
-@dataclass
-class GraspnessLabel:
-    """Per-pixel labels of one view, with what they were computed from."""
-
-    graspness: np.ndarray
-    """(H, W) float32 g >= 0."""
-    objectness: np.ndarray
-    """(H, W) bool, the view's segmentation > 0."""
-    num_grasps: int
-    surface_seed: int
-    surface_points: int = 1000
-    decay_per_m: float = 150.0
-    transfer_radius_m: float = 0.015
-    grasps_sha256: str = ""
-    view_sha256: str = ""
-    scene_sha256: str = ""
-    scene: str = ""
-    view: str = ""
-
-    def matches(self, cfg: GraspnessConfig, grasps_sha256: str, view_sha256: str, scene_sha256: str) -> bool:
-        """Whether this label was computed with ``cfg`` from these grasp, view and scene files."""
-        return (
-            self.grasps_sha256 == grasps_sha256
-            and self.view_sha256 == view_sha256
-            and self.scene_sha256 == scene_sha256
-            and self.surface_seed == cfg.seed
-            and self.surface_points == cfg.surface_points
-            and self.decay_per_m == cfg.decay_per_m
-            and self.transfer_radius_m == cfg.transfer_radius_m
-        )
 
 
 def object_graspness(
@@ -233,79 +198,19 @@ def scene_graspness(
     return out
 
 
-def save_graspness(path: str | Path, label: GraspnessLabel) -> None:
-    if label.graspness.shape != label.objectness.shape or label.graspness.ndim != 2:
-        raise FormatError(
-            f"graspness {label.graspness.shape} and objectness {label.objectness.shape} must be one (H, W) shape"
-        )
-    arrays = {
-        "format": np.array(FORMAT),
-        "version": np.array(VERSION),
-        "graspness": label.graspness.astype(np.float32),
-        "objectness": label.objectness.astype(bool),
-        "num_grasps": np.array(int(label.num_grasps)),
-        "surface_seed": np.array(int(label.surface_seed)),
-        "surface_points": np.array(int(label.surface_points)),
-        "decay_per_m": np.array(float(label.decay_per_m)),
-        "transfer_radius_m": np.array(float(label.transfer_radius_m)),
-        "grasps_sha256": np.array(label.grasps_sha256),
-        "view_sha256": np.array(label.view_sha256),
-        "scene_sha256": np.array(label.scene_sha256),
-        "scene": np.array(label.scene),
-        "view": np.array(label.view),
-    }
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
-    atomic_write_bytes(Path(path), buf.getvalue())
-
-
-_FIELDS = (
-    "graspness",
-    "objectness",
-    "num_grasps",
-    "surface_seed",
-    "surface_points",
-    "decay_per_m",
-    "transfer_radius_m",
-    "grasps_sha256",
-    "view_sha256",
-    "scene_sha256",
-    "scene",
-    "view",
-)
-
-
-def load_graspness(path: str | Path) -> GraspnessLabel:
-    path = Path(path)
-    f = read_npz(path, "graspness label", FORMAT, (VERSION,), _FIELDS)
-    fix = "delete it and rerun compute_dataset_graspness (it recomputes missing labels)"
-    g, o = f["graspness"], f["objectness"]
-    if g.ndim != 2 or g.shape != o.shape or g.dtype.kind != "f" or o.dtype != bool:
-        raise FormatError(
-            f"{path}: expected float (H, W) graspness and bool objectness of the same shape, got "
-            f"{g.dtype} {g.shape} and {o.dtype} {o.shape}; {fix}"
-        )
-    if not np.all(np.isfinite(g)) or (g < 0).any():
-        raise FormatError(f"{path}: graspness has negative, NaN or infinite pixels; {fix}")
-    if (g[~o] != 0).any():
-        raise FormatError(f"{path}: non-object pixels have graspness > 0; {fix}")
-    try:
-        return GraspnessLabel(
-            g.astype(np.float32),
-            o,
-            int(f["num_grasps"]),
-            int(f["surface_seed"]),
-            int(f["surface_points"]),
-            float(f["decay_per_m"]),
-            float(f["transfer_radius_m"]),
-            str(f["grasps_sha256"]),
-            str(f["view_sha256"]),
-            str(f["scene_sha256"]),
-            str(f["scene"]),
-            str(f["view"]),
-        )
-    except (TypeError, ValueError) as exc:
-        raise FormatError(f"{path}: malformed scalar field ({exc}); {fix}") from exc
+def label_matches(
+    label: GraspnessLabel, cfg: GraspnessConfig, grasps_sha256: str, view_sha256: str, scene_sha256: str
+) -> bool:
+    """Whether ``label`` was computed with ``cfg`` from these grasp, view and scene files."""
+    return (
+        label.grasps_sha256 == grasps_sha256
+        and label.view_sha256 == view_sha256
+        and label.scene_sha256 == scene_sha256
+        and label.surface_seed == cfg.seed
+        and label.surface_points == cfg.surface_points
+        and label.decay_per_m == cfg.decay_per_m
+        and label.transfer_radius_m == cfg.transfer_radius_m
+    )
 
 
 def labels_for_observation(obs: Observation, label: GraspnessLabel) -> tuple[np.ndarray, np.ndarray]:
@@ -377,7 +282,7 @@ def compute_dataset_graspness(folder: str | Path, progress: bool = True, config:
                     old = load_graspness(out)
                 except FormatError:
                     old = None
-                if old is not None and old.matches(cfg, g_sha, v_sha, s_sha):
+                if old is not None and label_matches(old, cfg, g_sha, v_sha, s_sha):
                     stats["views_skipped"] += 1
                     object_px += int(old.objectness.sum())
                     positive_px += int((old.graspness > POSITIVE_THRESHOLD).sum())

@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from cadgrasp.data.render import scene_files
 from cadgrasp.errors import CadGraspError, FormatError
 from cadgrasp.formats import load_grasps, load_scene, save_grasps
 from cadgrasp.formats._io import atomic_write_json, read_json
 from cadgrasp.ibs.grasp_point import grasp_point_from_surface, palm_axis
-from cadgrasp.kinematics.spec import get_hand
-from cadgrasp.scenes.render_batch import scene_files
+from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.structures import GraspSet, Scene
 from cadgrasp.synthesis.scene_sdf import build_scene_pieces
 from cadgrasp.synthesis.synthesizer import GraspSynthesizer, SynthConfig
@@ -70,7 +70,7 @@ def round_seed(seed: int, scene: str, obj: str, rnd: int) -> int:
 
 @functools.cache
 def code_version() -> str:
-    from cadgrasp import __version__
+    from cadgrasp.version import __version__
 
     try:
         rev = subprocess.run(

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cadgrasp import __version__
 from cadgrasp.errors import CadGraspError, FormatError
 from cadgrasp.formats import load_scene, save_scene
 from cadgrasp.formats._io import atomic_write_json, read_json
 from cadgrasp.objects import get_object_set
 from cadgrasp.scenes.generate import DENSITIES, GENERATOR_VERSION, SceneGenConfig, generate_scene
+from cadgrasp.version import __version__
 
 MANIFEST = "manifest.json"
 

@@ -6,6 +6,7 @@ Every reader returns vertices (V, 3) float64 and triangles (T, 3) int64, polygon
 import struct
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from cadgrasp.errors import FormatError
@@ -222,3 +223,22 @@ def mesh_volume(V: np.ndarray, F: np.ndarray) -> float:
     """Signed volume by the divergence theorem (positive for outward-oriented closed meshes)."""
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def convex_hull_volume(V: np.ndarray, F: np.ndarray) -> float:
+    """Volume [m^3] of the convex hull of a mesh, computed by MuJoCo's own hull (no SciPy needed)."""
+    spec = mujoco.MjSpec()
+    spec.add_mesh(
+        name="m",
+        uservert=V.ravel().tolist(),
+        userface=F.ravel().tolist(),
+        inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_CONVEX,
+    )
+    body = spec.worldbody.add_body(name="b")
+    body.add_freejoint()
+    body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="m", density=1.0)
+    try:
+        m = spec.compile()
+    except Exception as exc:
+        raise FormatError(f"MuJoCo cannot build a convex hull of this mesh: {exc}") from exc
+    return float(m.body_mass[1])

@@ -11,14 +11,14 @@ from pathlib import Path
 
 import numpy as np
 
+from cadgrasp.data.render import scene_files
 from cadgrasp.errors import CadGraspError, FormatError
 from cadgrasp.formats import load_grasps, load_scene
+from cadgrasp.formats.ibs import load_ibs, save_ibs
 from cadgrasp.formats.views import load_view
 from cadgrasp.ibs.encoding import visible
 from cadgrasp.ibs.labels import IBSLabelConfig, IBSLabeler
-from cadgrasp.ibs.storage import load_ibs, save_ibs
 from cadgrasp.rendering.pointcloud import CloudConfig, view_to_observation
-from cadgrasp.scenes.render_batch import scene_files
 
 
 def grasp_file(folder: Path, stem: str) -> Path | None:

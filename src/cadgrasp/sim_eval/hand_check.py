@@ -13,7 +13,10 @@ from cadgrasp.geometry.rotations import quat_to_matrix
 from cadgrasp.geometry.transforms import make_transform
 from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.mjcf import load_hand_model
-from cadgrasp.kinematics.spec import get_hand
+from cadgrasp.kinematics.registry import get_hand
+from cadgrasp.sim_eval.config import EvalConfig
+from cadgrasp.sim_eval.world import build_world
+from cadgrasp.structures import Scene
 
 
 def fk_max_error(hand: str, n: int = 64, seed: int = 0) -> tuple[float, float]:
@@ -48,10 +51,6 @@ def fk_max_error(hand: str, n: int = 64, seed: int = 0) -> tuple[float, float]:
 
 def check_hand(hand: str, sim_seconds: float = 1.0, fk_samples: int = 64) -> dict:
     """Compile the hand, simulate it floating in the evaluator world, compare FK; returns a report."""
-    from cadgrasp.sim_eval.config import EvalConfig
-    from cadgrasp.sim_eval.world import build_world
-    from cadgrasp.structures import Scene
-
     spec = get_hand(hand)
     problems: list[str] = []
     t0 = time.perf_counter()
