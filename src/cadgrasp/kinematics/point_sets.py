@@ -77,14 +77,6 @@ class HandPointSets:
         return ~((a == b) | (parent[a] == b) | (parent[b] == a))
 
     @property
-    def palmar_points(self) -> torch.Tensor:
-        return self.surface_points[self.palmar_mask]
-
-    @property
-    def palmar_normals(self) -> torch.Tensor:
-        return self.surface_normals[self.palmar_mask]
-
-    @property
     def palmar_link(self) -> torch.Tensor:
         return self.surface_link[self.palmar_mask]
 

@@ -106,11 +106,6 @@ class HandSpec:
     def T_root_palm_np(self) -> np.ndarray:
         return np.asarray(self.T_root_palm, dtype=np.float64)
 
-    @property
-    def approach_axis_root(self) -> np.ndarray:
-        """Unit approach direction (palm -z: from the palm towards the object) in the root frame."""
-        return -self.T_root_palm_np[:3, 2]
-
     def mjcf_path(self) -> Path:
         """Absolute MJCF path, fetching the pinned asset on first use."""
         if self.asset is None:

@@ -36,11 +36,3 @@ class ObjectSet(ABC):
             raise CadGraspError(f"unknown split {split!r}; use one of {SPLITS}")
         ids = self.all_ids()
         return ids if split == "all" else [i for i in ids if split_of(self.name, i) == split]
-
-    def describe(self) -> dict:
-        return {
-            "name": self.name,
-            "count": len(self.all_ids()),
-            "train": len(self.ids("train")),
-            "test": len(self.ids("test")),
-        }

@@ -39,13 +39,6 @@ class CameraIntrinsics:
             width, height, self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5
         )
 
-    @staticmethod
-    def from_K(K: np.ndarray, width: int, height: int) -> "CameraIntrinsics":
-        K = np.asarray(K, dtype=float)
-        if K.shape != (3, 3) or not np.all(np.isfinite(K)):
-            raise CadGraspError(f"K must be a finite 3x3 matrix, got {K}")
-        return CameraIntrinsics(int(width), int(height), float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
-
     def pixel_rays(self) -> np.ndarray:
         """(H, W, 3) unnormalized ray directions (x, y, 1) in the camera frame."""
         u, v = np.meshgrid(np.arange(self.width), np.arange(self.height))
