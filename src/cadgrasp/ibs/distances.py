@@ -10,6 +10,8 @@ import torch
 from jaxtyping import Float
 from torch import Tensor
 
+from cadgrasp.errors import ConfigError, InputError
+
 BACKENDS = ("auto", "kdtree", "torch")
 
 
@@ -18,9 +20,9 @@ class PointSet:
 
     def __init__(self, points: Float[Tensor, "P 3"], backend: str = "auto", chunk: int = 4096) -> None:
         if backend not in BACKENDS:
-            raise ValueError(f"unknown nearest-neighbour backend {backend!r}; use one of {BACKENDS}")
+            raise ConfigError("PointSet", "backend", backend, f"use one of {BACKENDS}")
         if points.shape[0] == 0:
-            raise ValueError("nearest neighbours: the point set is empty")
+            raise InputError("nearest neighbours: the point set is empty; pass at least one point")
         self.points = points
         self.chunk = chunk
         self.backend = ("torch" if points.is_cuda else "kdtree") if backend == "auto" else backend

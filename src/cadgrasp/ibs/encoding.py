@@ -11,6 +11,7 @@ IBS frame), points strictly inside the cube.
 
 import numpy as np
 
+from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.frame import ibs_to_table, table_to_ibs
 from cadgrasp.ibs.grid import IBSGrid
 from cadgrasp.structures import SparseIBS
@@ -35,7 +36,7 @@ def from_network_output(x: np.ndarray, T_table_ibs: np.ndarray, grid: IBSGrid | 
     x = np.asarray(x)
     R = x.shape[-1]
     if x.shape != (2, R, R, R):
-        raise ValueError(f"expected a (2, R, R, R) IBS tensor, got shape {x.shape}")
+        raise InputError(f"expected a (2, R, R, R) IBS tensor, got shape {tuple(x.shape)}")
     g = grid or IBSGrid(R)
     c0, c1 = x[0].reshape(-1), x[1].reshape(-1)
     return SparseIBS(
@@ -66,7 +67,7 @@ def ibs_point_sets(ibs: SparseIBS, frame: str = "ibs") -> dict[str, np.ndarray]:
     if frame == "table":
         out = {k: ibs_to_table(v, ibs.T_table_ibs) for k, v in out.items()}
     elif frame != "ibs":
-        raise ValueError(f"frame must be 'ibs' or 'table', got {frame!r}")
+        raise ConfigError("ibs_points", "frame", frame, "use 'ibs' or 'table'")
     return out
 
 

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from cadgrasp.errors import ConfigError
+
 
 @dataclass(frozen=True)
 class IBSGrid:
@@ -19,10 +21,14 @@ class IBSGrid:
     """Edge length of the cube [m]; 0.2 m / 40 = 5 mm voxels (the paper's ablation: 2.5 / 5 / 10 mm)."""
 
     def __post_init__(self) -> None:
-        if self.resolution < 2 or self.extent_m <= 0:
-            raise ValueError(f"invalid IBS grid {self}")
-        if self.resolution**3 > np.iinfo(np.uint32).max:
-            raise ValueError("resolution too large")
+        if isinstance(self.resolution, bool) or not isinstance(self.resolution, (int, np.integer)):
+            raise ConfigError("IBSGrid", "resolution", self.resolution, "must be an integer number of voxels per axis")
+        # uint32 flat voxel indices in the IBS files bound R^3
+        r_max = int(np.iinfo(np.uint32).max ** (1 / 3))
+        if not 2 <= self.resolution <= r_max:
+            raise ConfigError("IBSGrid", "resolution", self.resolution, f"must be in [2, {r_max}] (default 40)")
+        if not np.isfinite(self.extent_m) or self.extent_m <= 0:
+            raise ConfigError("IBSGrid", "extent_m", self.extent_m, "must be a positive length [m] (default 0.2)")
 
     @property
     def voxel_m(self) -> float:

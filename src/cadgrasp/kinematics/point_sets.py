@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 import torch
 
+from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.geometry.rotations import quat_to_matrix
 from cadgrasp.kinematics.hand_model import HandModel
 
@@ -43,9 +44,9 @@ class PointSetConfig:
 
     def __post_init__(self) -> None:
         if self.points_per_link < 1:
-            raise ValueError(f"points_per_link must be >= 1, got {self.points_per_link}")
+            raise ConfigError("PointSetConfig", "points_per_link", self.points_per_link, "must be an integer >= 1")
         if not 0 < self.palmar_angle_deg <= 180:
-            raise ValueError(f"palmar_angle_deg must be in (0, 180], got {self.palmar_angle_deg}")
+            raise ConfigError("PointSetConfig", "palmar_angle_deg", self.palmar_angle_deg, "must be in (0, 180] [deg]")
 
 
 @dataclass
@@ -99,7 +100,10 @@ def geom_area(m: mujoco.MjModel, g: int) -> float:
     if t == _ELLIPSOID:  # Knud Thomsen's approximation (relative error < 1.1 %)
         a, b, c = s**1.6075
         return float(4 * np.pi * ((a * b + a * c + b * c) / 3) ** (1 / 1.6075))
-    raise ValueError(f"geom type {t} of geom {m.geom(g).name!r} is not supported for hand point sampling")
+    raise InputError(
+        f"geom type {t} of geom {m.geom(g).name!r} is not supported for hand point sampling; "
+        "use a box, sphere, capsule, cylinder, ellipsoid or mesh geom"
+    )
 
 
 def geom_mesh(m: mujoco.MjModel, g: int) -> tuple[np.ndarray, np.ndarray]:
@@ -167,7 +171,10 @@ def sample_geom_surface(m: mujoco.MjModel, g: int, n: int, rng: np.random.Genera
         p = u * s
         nrm = p / s**2
         return p, nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
-    raise ValueError(f"geom type {t} is not supported for surface sampling")
+    raise InputError(
+        f"geom type {t} is not supported for surface sampling; use a box, sphere, capsule, cylinder, "
+        "ellipsoid or mesh geom"
+    )
 
 
 def _to_body(m: mujoco.MjModel, g: int, p: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cadgrasp.errors import CadGraspError
+from cadgrasp.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -25,8 +25,12 @@ class CameraIntrinsics:
     cy: float = 239.5
 
     def __post_init__(self) -> None:
-        if self.width < 1 or self.height < 1 or self.fx <= 0 or self.fy <= 0:
-            raise CadGraspError(f"invalid camera intrinsics {self}")
+        for k in ("width", "height"):
+            if getattr(self, k) < 1:
+                raise ConfigError("CameraIntrinsics", k, getattr(self, k), "must be >= 1 [px]")
+        for k in ("fx", "fy"):
+            if not getattr(self, k) > 0:
+                raise ConfigError("CameraIntrinsics", k, getattr(self, k), "must be a positive focal length [px]")
 
     @property
     def K(self) -> np.ndarray:

@@ -4,7 +4,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cadgrasp.errors import CadGraspError
+from cadgrasp.errors import CadGraspError, ConfigError
 from cadgrasp.structures import DepthView, Observation
 
 
@@ -16,8 +16,10 @@ class CloudConfig:
     """The workspace box is the table-frame bounding box of the foreground points grown by this [m]."""
 
     def __post_init__(self) -> None:
-        if self.n_points < 1 or self.crop_margin_m < 0:
-            raise CadGraspError(f"invalid cloud config {self}")
+        if self.n_points < 1:
+            raise ConfigError("CloudConfig", "n_points", self.n_points, "must be an integer >= 1")
+        if not self.crop_margin_m >= 0:
+            raise ConfigError("CloudConfig", "crop_margin_m", self.crop_margin_m, "must be >= 0 [m]")
 
 
 def backproject(view: DepthView) -> tuple[np.ndarray, np.ndarray]:

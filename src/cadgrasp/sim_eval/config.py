@@ -2,6 +2,8 @@
 
 from dataclasses import asdict, dataclass
 
+from cadgrasp.errors import ConfigError
+
 MODES = ("protocol", "strict")
 
 
@@ -50,15 +52,17 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+            raise ConfigError("EvalConfig", "mode", self.mode, f"use one of {MODES}")
         for k in ("control_hz", "lift_m", "success_height_m", "hand_friction", "solref_timeconst"):
             if getattr(self, k) <= 0:
-                raise ValueError(f"{k} must be positive, got {getattr(self, k)}")
+                raise ConfigError("EvalConfig", k, getattr(self, k), "must be > 0")
         for k in ("substeps", "steps_cover", "steps_close", "steps_squeeze", "steps_lift"):
             if getattr(self, k) < 1:
-                raise ValueError(f"{k} must be >= 1, got {getattr(self, k)}")
+                raise ConfigError("EvalConfig", k, getattr(self, k), "must be an integer >= 1")
         if self.object_mass is not None and self.object_mass <= 0:
-            raise ValueError(f"object_mass must be positive or None, got {self.object_mass}")
+            raise ConfigError(
+                "EvalConfig", "object_mass", self.object_mass, "must be > 0 [kg], or None to keep the scene's masses"
+            )
 
     @property
     def timestep(self) -> float:

@@ -10,6 +10,7 @@ then checked in the simulator).
 import numpy as np
 import torch
 
+from cadgrasp.errors import InputError
 from cadgrasp.geometry.rotations import quat_to_matrix
 from cadgrasp.kinematics import HandModel, sample_hand_point_sets, transform_link_points
 from cadgrasp.structures import GraspSet, PrimitiveAsset, SceneObject
@@ -25,13 +26,13 @@ def design_top_grasp(
 ) -> GraspSet:
     """One grasp of an upright box (its local z axis vertical), in the table frame."""
     if not isinstance(box.asset, PrimitiveAsset) or box.asset.kind != "box":
-        raise ValueError("design_top_grasp needs a box")
+        raise InputError("design_top_grasp needs a box object; pick a scene object whose asset is a box")
     torch.manual_seed(seed)
     dt = torch.float64
     half = torch.tensor(box.asset.size, dtype=dt) * box.scale
     R_box = quat_to_matrix(box.quat_wxyz)
     if abs(R_box[2, 2]) < 0.99:
-        raise ValueError("design_top_grasp needs an upright box (local z vertical)")
+        raise InputError("design_top_grasp needs an upright box (local z vertical); rotate it about z only")
     hm = HandModel(hand, dtype=dt)
     pts = sample_hand_point_sets(hm)
     T_table_box = np.eye(4)

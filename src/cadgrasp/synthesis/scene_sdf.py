@@ -23,6 +23,7 @@ from jaxtyping import Float
 from scipy.spatial import ConvexHull
 from torch import Tensor
 
+from cadgrasp.errors import InputError
 from cadgrasp.kinematics.point_sets import geom_mesh
 from cadgrasp.scenes.mjcf_scene import object_bodies
 from cadgrasp.scenes.surface import sample_geoms, static_scene_model
@@ -131,7 +132,7 @@ def convex_piece(m: mujoco.MjModel, g: int) -> tuple[int, float, np.ndarray]:
         return CYLINDER, float(np.hypot(s[0], s[1])), planes
     if t == _G.mjGEOM_ELLIPSOID:
         return ELLIPSOID, float(s.max()), planes
-    raise ValueError(f"geom type {t} is not supported for synthesis")
+    raise InputError(f"geom type {t} is not supported for synthesis; use a primitive or mesh object")
 
 
 def pad_planes(plane_list: list[np.ndarray]) -> np.ndarray:
@@ -199,8 +200,8 @@ def build_scene_pieces(
             s = m.geom_size[g].copy()
             try:
                 kind, radius, planes = convex_piece(m, g)
-            except ValueError as exc:
-                raise ValueError(f"object {scene.objects[i].name!r}: {exc}") from None
+            except InputError as exc:
+                raise InputError(f"object {scene.objects[i].name!r}: {exc}") from None
             v = polytope_vertices(m, g)
             if v is not None:
                 V.append(hull_feature_points(v, feature_spacing_m) @ R.T + p)
@@ -263,7 +264,7 @@ def object_sdf(
     SDF gradient, no graph) at each point."""
     gs = (pieces.object_index == obj).nonzero(as_tuple=True)[0]
     if len(gs) == 0:
-        raise ValueError(f"object {obj} has no geometry")
+        raise InputError(f"object {obj} has no geometry; check its asset in the scene file")
     B, F, _ = points.shape
     flat = points.reshape(-1, 3)
     M = flat.shape[0]

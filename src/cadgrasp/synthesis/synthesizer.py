@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
+from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.geometry.rot6d import matrix_to_rot6d, rot6d_to_matrix
 from cadgrasp.kinematics.energies import joint_limit_energy, self_penetration_energy
 from cadgrasp.kinematics.hand_model import HandModel, transform_link_points
@@ -61,7 +62,7 @@ class SynthWeights:
     def __post_init__(self) -> None:
         for k, v in asdict(self).items():
             if not np.isfinite(v) or v < 0:
-                raise ValueError(f"synthesis weight {k} must be finite and >= 0, got {v}")
+                raise ConfigError("SynthWeights", k, v, "must be finite and >= 0")
 
 
 @dataclass(frozen=True)
@@ -115,11 +116,14 @@ class SynthConfig:
 
     def __post_init__(self) -> None:
         if self.threads is not None and self.threads < 1:
-            raise ValueError("threads must be >= 1 or None")
-        if self.iterations < 0 or self.init_oversample < 1 or self.surface_points < 1:
-            raise ValueError("iterations must be >= 0, init_oversample and surface_points >= 1")
+            raise ConfigError("SynthConfig", "threads", self.threads, "must be an integer >= 1, or None")
+        if self.iterations < 0:
+            raise ConfigError("SynthConfig", "iterations", self.iterations, "must be an integer >= 0")
+        for k in ("init_oversample", "surface_points"):
+            if getattr(self, k) < 1:
+                raise ConfigError("SynthConfig", k, getattr(self, k), "must be an integer >= 1")
         if not 0 <= self.init_gap_m[0] <= self.init_gap_m[1]:
-            raise ValueError(f"init_gap_m must be an increasing pair of lengths [m], got {self.init_gap_m}")
+            raise ConfigError("SynthConfig", "init_gap_m", self.init_gap_m, "must be an increasing pair of lengths [m]")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -284,9 +288,9 @@ class GraspSynthesizer:
         names = scene.object_names()
         obj = (names.index(target) if target in names else -1) if isinstance(target, str) else int(target)
         if not 0 <= obj < len(names):
-            raise ValueError(f"target {target!r} is not an object of scene {scene.name!r} (objects: {names})")
+            raise InputError(f"target {target!r} is not an object of scene {scene.name!r}; use one of {names}")
         if n < 1:
-            raise ValueError(f"n must be >= 1, got {n}")
+            raise ConfigError("synthesize", "n", n, "n must be >= 1 grasps")
         cfg = self.cfg
         pieces = pieces or build_scene_pieces(scene, cfg.object_samples, 0, self.device, cfg.object_feature_spacing_m)
         rng = np.random.default_rng(seed)
