@@ -81,3 +81,72 @@ def test_register_a_user_hand_from_an_mjcf_path(box_scene):
     assert hm.link_names == HandModel("allegro").link_names
     with pytest.raises(CadGraspError, match="already registered"):
         register_hand("my_allegro", lambda: base)
+
+
+def test_hands_check_fails_weak_servo_gains():
+    """Gains 100x too weak cannot settle the check's joint step: tracking error becomes a problem."""
+    spec = get_hand("leap")
+    weak = dataclasses.replace(spec, gains=dataclasses.replace(spec.gains, kp=spec.gains.kp / 100))
+    rep = check_hand(weak, sim_seconds=1.0, fk_samples=4)
+    assert not rep["ok"]
+    assert rep["sim_joint_tracking_error_rad"] > rep["max_tracking_error_rad"]
+    assert any("off its target" in p and "servo gains" in p for p in rep["problems"]), rep["problems"]
+    assert not any("drifted" in p for p in rep["problems"])
+
+
+def _fake_entry_points(monkeypatch, tmp_path, module_text: str, value: str):
+    """Make the registry see one ``cadgrasp.hands`` entry point backed by a module written to tmp_path."""
+    from importlib.metadata import EntryPoint
+
+    from cadgrasp.kinematics import registry
+
+    (tmp_path / "my_hand_plugin.py").write_text(module_text)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    ep = EntryPoint(name="plugin", value=value, group=registry.ENTRY_POINT_GROUP)
+    monkeypatch.setattr(registry, "entry_points", lambda group: [ep] if group == registry.ENTRY_POINT_GROUP else [])
+    monkeypatch.setattr(registry, "_ENTRY_POINTS_LOADED", False)
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    monkeypatch.setattr(registry, "_CACHE", dict(registry._CACHE))
+    monkeypatch.setattr(registry, "_FROM_ENTRY_POINT", {})
+    monkeypatch.delitem(__import__("sys").modules, "my_hand_plugin", raising=False)
+    return registry
+
+
+PLUGIN = """
+import dataclasses
+from cadgrasp.kinematics import get_hand, register_hand
+
+def make():
+    return dataclasses.replace(get_hand("leap"), name="ep_leap")
+
+def make_wrong():
+    return 42
+"""
+
+
+def test_entry_point_callable_registers_a_hand_lazily(monkeypatch, tmp_path):
+    registry = _fake_entry_points(monkeypatch, tmp_path, PLUGIN, "my_hand_plugin:make")
+    assert "ep_leap" not in registry._REGISTRY  # nothing loaded before the first lookup
+    assert get_hand("ep_leap").name == "ep_leap"
+    assert "ep_leap" in list_hands()
+    registry.load_entry_points(force=True)  # a reload replaces its own hand instead of failing
+    assert get_hand("ep_leap").num_joints == 16
+
+
+def test_entry_point_module_registers_on_import(monkeypatch, tmp_path):
+    text = (
+        PLUGIN
+        + '\nregister_hand("ep_module_leap", lambda: dataclasses.replace(get_hand("leap"), name="ep_module_leap"))\n'
+    )
+    _fake_entry_points(monkeypatch, tmp_path, text, "my_hand_plugin")
+    assert "ep_module_leap" in list_hands()
+    assert get_hand("ep_module_leap").joint_names == get_hand("leap").joint_names
+
+
+def test_broken_entry_point_names_the_plugin(monkeypatch, tmp_path):
+    _fake_entry_points(monkeypatch, tmp_path, PLUGIN, "my_hand_plugin:make_wrong")
+    with pytest.raises(CadGraspError, match="my_hand_plugin:make_wrong.*expected a HandSpec"):
+        get_hand("nonexistent_hand")
+    _fake_entry_points(monkeypatch, tmp_path, PLUGIN, "my_hand_plugin:missing")
+    with pytest.raises(CadGraspError, match="cannot be imported"):
+        list_hands()

@@ -14,12 +14,21 @@ from cadgrasp.geometry.transforms import make_transform
 from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.mjcf import load_hand_model
 from cadgrasp.kinematics.registry import get_hand
+from cadgrasp.kinematics.spec import HandSpec
 from cadgrasp.sim_eval.config import EvalConfig
 from cadgrasp.sim_eval.world import build_world
 from cadgrasp.structures import Scene
 
+MAX_TRACKING_ERROR_RAD = 0.01
+"""Largest joint error [rad] allowed 0.5 s after the check's step (halfway to mid-range). Built-in hands
+measure 7.8e-7 (LEAP) and 1.2e-8 (Allegro); a hand 0.6 degrees off after half a second would close on
+objects late and weak in the evaluator. Gains scaled down 100x measure 0.4-1.1 rad."""
+MAX_ROOT_DRIFT_M = 1e-3
+"""Largest root displacement [m] from the welded mocap target. Built-in hands: 1.1e-8 m (LEAP), 1.3e-9 m (Allegro); 1 mm of
+drift with a still target means the weld or the root's free joint does not hold the hand."""
 
-def fk_max_error(hand: str, n: int = 64, seed: int = 0) -> tuple[float, float]:
+
+def fk_max_error(hand: str | HandSpec, n: int = 64, seed: int = 0) -> tuple[float, float]:
     """Max link position error [m] and rotation-matrix entry error of torch FK vs ``mj_kinematics``,
     over n random joint vectors within the limits and random root poses (float64)."""
     hm = HandModel(hand, dtype=torch.float64)
@@ -49,8 +58,9 @@ def fk_max_error(hand: str, n: int = 64, seed: int = 0) -> tuple[float, float]:
     return perr, rerr
 
 
-def check_hand(hand: str, sim_seconds: float = 1.0, fk_samples: int = 64) -> dict:
-    """Compile the hand, simulate it floating in the evaluator world, compare FK; returns a report."""
+def check_hand(hand: str | HandSpec, sim_seconds: float = 1.0, fk_samples: int = 64) -> dict:
+    """Compile the hand, simulate it floating in the evaluator world (hold the open pose, then a joint step),
+    compare FK; returns a report whose ``problems`` list every failed check (``ok`` when empty)."""
     spec = get_hand(hand)
     problems: list[str] = []
     t0 = time.perf_counter()
@@ -70,10 +80,12 @@ def check_hand(hand: str, sim_seconds: float = 1.0, fk_samples: int = 64) -> dic
     for name in spec.thumb_links + spec.finger_links + spec.palm_links:
         if name not in hm.link_names:
             problems.append(f"link group member {name!r} is not a body of the MJCF")
-    fk_pos, fk_rot = fk_max_error(spec.name, n=fk_samples)
+    fk_pos, fk_rot = fk_max_error(spec, n=fk_samples)
     if fk_pos > 1e-5:
         problems.append(f"FK disagrees with MuJoCo by {fk_pos:.2e} m")
-    # Simulate: hand floating (welded to a still mocap target) in the evaluator world, holding its open pose.
+    # Simulate: hand floating (welded to a still mocap target) in the evaluator world. The hand has gravity
+    # compensation, so holding the open pose alone loads the servos with nothing: the second half steps every
+    # joint halfway from the open pose towards its mid-range, which a servo with usable gains settles.
     world = build_world(Scene([], name="empty"), spec, EvalConfig())
     wm = world.model
     d = mujoco.MjData(wm)
@@ -81,9 +93,13 @@ def check_hand(hand: str, sim_seconds: float = 1.0, fk_samples: int = 64) -> dic
     a = world.hand_root_qpos_adr
     d.qpos[a : a + 3] = [0, 0, 0.5]
     d.qpos[world.hand_joint_qpos_adr] = q0
-    d.ctrl[world.hand_actuators] = q0
-    nstep = int(round(sim_seconds / wm.opt.timestep))
-    mujoco.mj_step(wm, d, nstep)
+    q_step = q0 + 0.5 * ((lo + hi) / 2 - q0)
+    nstep = int(round(sim_seconds / 2 / wm.opt.timestep))
+    drift = 0.0
+    for target in (q0, q_step):
+        d.ctrl[world.hand_actuators] = target
+        mujoco.mj_step(wm, d, nstep)
+        drift = max(drift, float(np.linalg.norm(d.qpos[a : a + 3] - [0, 0, 0.5])))
     warnings = {
         mujoco.mjtWarning(i).name: int(d.warning[i].number) for i in range(len(d.warning)) if d.warning[i].number
     }
@@ -91,8 +107,19 @@ def check_hand(hand: str, sim_seconds: float = 1.0, fk_samples: int = 64) -> dic
         problems.append(f"MuJoCo warnings during simulation: {warnings}")
     if not np.all(np.isfinite(d.qpos)):
         problems.append("simulation produced NaN")
-    track = float(np.abs(d.qpos[world.hand_joint_qpos_adr] - q0).max())
-    drift = float(np.linalg.norm(d.qpos[a : a + 3] - [0, 0, 0.5]))
+    err = np.abs(d.qpos[world.hand_joint_qpos_adr] - q_step)
+    track = float(err.max())
+    if not track <= MAX_TRACKING_ERROR_RAD:
+        problems.append(
+            f"joint {spec.joint_names[int(np.nanargmax(err))]!r} is {track:.3g} rad off its target "
+            f"{sim_seconds / 2:g} s after a step (limit {MAX_TRACKING_ERROR_RAD} rad): the servo gains "
+            f"(kp {spec.gains.kp}, kv {spec.gains.kv}, effort {spec.gains.effort}) are too weak or unstable"
+        )
+    if not drift <= MAX_ROOT_DRIFT_M:
+        problems.append(
+            f"the root drifted {drift:.3g} m from its welded target (limit {MAX_ROOT_DRIFT_M} m): check the root "
+            "body's free joint and the hand's masses"
+        )
     return {
         "hand": spec.name,
         "ok": not problems,
@@ -109,8 +136,11 @@ def check_hand(hand: str, sim_seconds: float = 1.0, fk_samples: int = 64) -> dic
         "fk_max_error_m": fk_pos,
         "fk_max_rotation_error": fk_rot,
         "fk_samples": fk_samples,
-        "sim_seconds": nstep * wm.opt.timestep,
+        "sim_seconds": 2 * nstep * wm.opt.timestep,
+        "sim_step_rad": float(np.abs(q_step - q0).max()),
         "sim_warnings": warnings,
         "sim_joint_tracking_error_rad": track,
         "sim_root_drift_m": drift,
+        "max_tracking_error_rad": MAX_TRACKING_ERROR_RAD,
+        "max_root_drift_m": MAX_ROOT_DRIFT_M,
     }
