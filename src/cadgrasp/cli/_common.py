@@ -1,14 +1,60 @@
-"""Helpers shared by subcommands."""
+"""Helpers shared by subcommands: the parser class, flag validators, JSON output, one-line errors, progress bars.
+
+One meaning per flag name: ``--hand`` is always a registered hand (:func:`hand_name`), ``--device`` always a
+torch device that exists here (:func:`device_name`), ``--json`` always "print one JSON object instead of text".
+"""
 
 import argparse
 import json
 import sys
+from collections.abc import Callable
 
 from cadgrasp.errors import CadGraspError
 
+ProgressFn = Callable[[int, int, str], None]
+"""What library jobs are handed to report progress: ``progress(n_done, n_total, note)``; ``n_done`` is the
+absolute count of finished items (skipped ones included), ``note`` a short status ("" for none)."""
+
+
+class CliParser(argparse.ArgumentParser):
+    """ArgumentParser whose usage errors are one line: ``cadgrasp <cmd>: error: ... (see cadgrasp <cmd> --help)``.
+
+    Subparsers inherit the class (argparse builds them with ``type(parent)``)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
+
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        ns, rest = super().parse_known_args(args, namespace)
+        # The deepest subparser finishes first, so ``_prog`` names the full command ("cadgrasp hands check").
+        if not hasattr(ns, "_prog"):
+            ns._prog = self.prog
+        return ns, rest
+
+
+def one_line(message: object) -> str:
+    """A message folded to a single line (whitespace runs, newlines included, become one space)."""
+    return " ".join(str(message).split())
+
+
+def input_error_message(exc: BaseException) -> str | None:
+    """The one-line message for an exception caused by the user's input, or None for a bug (traceback)."""
+    if isinstance(exc, CadGraspError):
+        return one_line(exc)
+    if isinstance(exc, (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)):
+        what = {
+            FileNotFoundError: "no such file or folder",
+            IsADirectoryError: "is a folder, a file is expected",
+            NotADirectoryError: "a path component is not a folder",
+            PermissionError: "permission denied",
+        }[type(exc)]
+        path = exc.filename if exc.filename is not None else one_line(exc)
+        return f"cannot read {path}: {what}; check the path"
+    return None
+
 
 def add_json_flag(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--json", action="store_true", help="print one machine-readable JSON object")
+    p.add_argument("--json", action="store_true", help="print one machine-readable JSON object instead of text")
 
 
 def print_json(obj: object) -> None:
@@ -16,12 +62,109 @@ def print_json(obj: object) -> None:
     sys.stdout.write("\n")
 
 
+def hand_name(s: str) -> str:
+    """argparse type of ``--hand``: any registered hand (built-in or added with ``register_hand``)."""
+    from cadgrasp.kinematics import list_hands
+
+    hands = list_hands()
+    if s not in hands:
+        raise argparse.ArgumentTypeError(
+            f"unknown hand {s!r}; registered hands: {', '.join(hands)} "
+            "(a new hand is added with cadgrasp.kinematics.register_hand)"
+        )
+    return s
+
+
+def device_name(s: str) -> str:
+    """argparse type of ``--device``: ``cpu`` or ``cuda[:N]`` with that CUDA device present."""
+    try:
+        return check_device(s)
+    except CadGraspError as exc:
+        raise argparse.ArgumentTypeError(str(exc).split(": ", 1)[-1]) from None
+
+
 def check_device(device: str) -> str:
     """The torch device string, or a clear error when CUDA is asked for and missing."""
+    ok = device == "cpu" or device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit())
+    if not ok:
+        raise CadGraspError(f"--device {device}: use cpu, cuda or cuda:N")
     import torch
 
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise CadGraspError(f"--device {device}: no CUDA device is available to torch here; use --device cpu")
-    if not (device == "cpu" or device.startswith("cuda")):
-        raise CadGraspError(f"--device {device!r}: use cpu or cuda[:N]")
+    if device.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise CadGraspError(f"--device {device}: no CUDA device is available to torch here; use --device cpu")
+        if ":" in device and int(device[5:]) >= torch.cuda.device_count():
+            raise CadGraspError(
+                f"--device {device}: only {torch.cuda.device_count()} CUDA device(s) here; use cuda:0 .. "
+                f"cuda:{torch.cuda.device_count() - 1}"
+            )
     return device
+
+
+def int_at_least(lo: int) -> Callable[[str], int]:
+    """argparse type: an integer >= ``lo`` (for flags that are not config fields)."""
+
+    def parse(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {s!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {v}")
+        return v
+
+    parse.__name__ = f"integer >= {lo}"
+    return parse
+
+
+def float_above(lo: float) -> Callable[[str], float]:
+    """argparse type: a finite number > ``lo``."""
+
+    def parse(s: str) -> float:
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
+        if not v > lo or v == float("inf"):
+            raise argparse.ArgumentTypeError(f"must be a finite number > {lo}, got {s}")
+        return v
+
+    return parse
+
+
+class ProgressBar:
+    """A tqdm bar on stderr driven through the :data:`ProgressFn` signature, so library jobs never import tqdm.
+
+    ``bar(n_done, n_total, note)`` sets the bar to ``n_done`` of ``n_total`` (the total may change while the
+    job learns it) with ``note`` shown after the counts. Use as a context manager to close it."""
+
+    def __init__(self, total: int, desc: str, *, enabled: bool = True, unit: str = "it") -> None:
+        from tqdm import tqdm
+
+        self._bar = tqdm(total=total, desc=desc, unit=unit, disable=not enabled, file=sys.stderr, dynamic_ncols=True)
+
+    def __call__(self, n_done: int, n_total: int, note: str = "") -> None:
+        if n_total != self._bar.total:
+            self._bar.total = n_total
+        self._bar.n = n_done
+        if note:
+            self._bar.set_postfix_str(note, refresh=False)
+        self._bar.refresh()
+
+    def close(self) -> None:
+        self._bar.close()
+
+    def __enter__(self) -> "ProgressBar":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def progress_bar(total: int, desc: str, *, enabled: bool = True, unit: str = "it") -> ProgressBar:
+    """A progress callback for library jobs: ``progress(n_done: int, n_total: int, note: str) -> None``.
+
+    Example: ``with progress_bar(0, "synth", enabled=not args.json, unit="scene") as bar:
+    synthesize_dataset(..., progress=bar)``; the job calls ``progress(i, n, "")`` after each item. With
+    ``enabled=False`` (``--json``) nothing is printed."""
+    return ProgressBar(total, desc, enabled=enabled, unit=unit)

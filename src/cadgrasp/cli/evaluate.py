@@ -2,22 +2,26 @@
 
 import argparse
 
-from cadgrasp.cli._common import add_json_flag, print_json
+from cadgrasp.cli._common import add_json_flag, int_at_least, print_json
+from cadgrasp.cli._config_args import add_config_arguments, config_from_args
 from cadgrasp.formats import load_grasps, load_scene
 from cadgrasp.sim_eval import EvalConfig, EvalResult, evaluate_grasps
+from cadgrasp.sim_eval.config import MODES
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate grasps in a scene (lift protocol, MuJoCo)", description=__doc__)
-    p.add_argument("--scene", required=True, help="scene.json")
-    p.add_argument("--grasps", required=True, help="grasps .json or .npz")
-    p.add_argument(
-        "--mode",
-        choices=["protocol", "strict"],
-        default="protocol",
-        help="protocol: as published (lenient); strict: target lifted, objects collide, gravity on",
+    p.add_argument("--scene", required=True, help="the scene file (scene.json) the grasps were made for")
+    p.add_argument("--grasps", required=True, help="grasp file (.json or .npz) of a registered hand")
+    add_config_arguments(
+        p,
+        EvalConfig,
+        include=["mode", "n_workers"],
+        rename={"n_workers": "workers"},
+        choices={"mode": MODES},
+        # NOTE: EvalConfig accepts any n_workers; 0 or less would fail deep inside the thread pool.
+        types_={"n_workers": int_at_least(1)},
     )
-    p.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     add_json_flag(p)
     p.set_defaults(func=run)
 
@@ -37,9 +41,10 @@ def format_result(res: EvalResult) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    cfg = config_from_args(EvalConfig, args)
     scene = load_scene(args.scene)
     grasps = load_grasps(args.grasps)
-    res = evaluate_grasps(scene, grasps, EvalConfig(mode=args.mode, n_workers=args.workers))
+    res = evaluate_grasps(scene, grasps, cfg)
     if args.json:
         print_json(res.to_dict())
     else:

@@ -1,20 +1,40 @@
 """``cadgrasp hands list|check``: the registered hands and a smoke check of each."""
 
 import argparse
+import inspect
 
-from cadgrasp.cli._common import add_json_flag, print_json
+from cadgrasp.cli._common import add_json_flag, float_above, hand_name, int_at_least, print_json
 from cadgrasp.kinematics import get_hand, list_hands
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from cadgrasp.sim_eval.hand_check import check_hand
+
+    # The check's own signature holds the defaults (it has no config dataclass).
+    defaults = {k: v.default for k, v in inspect.signature(check_hand).parameters.items()}
     p = sub.add_parser("hands", help="list or check the registered hands", description=__doc__)
-    hs = p.add_subparsers(dest="hands_command", required=True)
-    lp = hs.add_parser("list", help="list the registered hands")
+    hs = p.add_subparsers(dest="hands_command", required=True, metavar="{list,check}")
+    lp = hs.add_parser("list", help="list the registered hands", description="The registered hands.")
     add_json_flag(lp)
     lp.set_defaults(func=run_list)
-    cp = hs.add_parser("check", help="compile, simulate and FK-check a hand")
-    cp.add_argument("--hand", required=True)
-    cp.add_argument("--fk-samples", type=int, default=64)
+    cp = hs.add_parser(
+        "check",
+        help="compile, simulate and FK-check a hand",
+        description="Compile the hand's MJCF, simulate it floating for a while and compare our FK with MuJoCo's.",
+    )
+    cp.add_argument("--hand", type=hand_name, required=True, help="a registered hand (cadgrasp hands list)")
+    cp.add_argument(
+        "--fk-samples",
+        type=int_at_least(1),
+        default=defaults["fk_samples"],
+        help="random joint configurations for the FK comparison (default: %(default)s)",
+    )
+    cp.add_argument(
+        "--sim-seconds",
+        type=float_above(0.0),
+        default=defaults["sim_seconds"],
+        help="simulated time holding the open pose [s] (default: %(default)s)",
+    )
     add_json_flag(cp)
     cp.set_defaults(func=run_check)
 
@@ -32,7 +52,7 @@ def run_list(args: argparse.Namespace) -> int:
 def run_check(args: argparse.Namespace) -> int:
     from cadgrasp.sim_eval.hand_check import check_hand
 
-    rep = check_hand(args.hand, fk_samples=args.fk_samples)
+    rep = check_hand(args.hand, sim_seconds=args.sim_seconds, fk_samples=args.fk_samples)
     if args.json:
         print_json(rep)
     else:
