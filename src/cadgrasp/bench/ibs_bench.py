@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from cadgrasp.bench.device import device_info
+from cadgrasp.data.generate import scene_name, scene_seed
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
 from cadgrasp.formats import load_grasps, load_scene
 from cadgrasp.ibs.grid import IBSGrid
@@ -20,7 +21,8 @@ from cadgrasp.structures import GraspSet
 
 
 def bench_ibs(n: int = 20, device: str = "cpu", resolution: int = 40, backend: str = "auto") -> dict:
-    scene = generate_scene(get_object_set("primitives"), "dense", 0)
+    name = scene_name("dense", 0)  # the first scene `scenes generate --density dense --seed 0` makes
+    scene = generate_scene(get_object_set("primitives"), "dense", scene_seed(0, name), name=name)
     g = load_grasps(BOX_GRASPS["leap"])
     box = load_scene(BOX_SCENE).objects[0]
     T = np.repeat(g.T_table_wrist, n, 0)

@@ -3,8 +3,10 @@
 import time
 
 from cadgrasp.bench.device import device_info
+from cadgrasp.data.generate import scene_name, scene_seed
+from cadgrasp.data.render import view_pose
 from cadgrasp.objects import get_object_set
-from cadgrasp.rendering import CameraIntrinsics, CloudConfig, SceneRenderer, sample_views, view_to_observation
+from cadgrasp.rendering import CameraIntrinsics, CloudConfig, SceneRenderer, view_to_observation
 from cadgrasp.scenes.generate import generate_scene
 
 
@@ -19,7 +21,8 @@ def bench_scenes(
 ) -> dict:
     s = get_object_set(objects)
     t0 = time.perf_counter()
-    scenes = [generate_scene(s, density, seed) for seed in range(count)]
+    names = [scene_name(density, k) for k in range(count)]  # the scenes `scenes generate --seed 0` makes
+    scenes = [generate_scene(s, density, scene_seed(0, n), name=n) for n in names]
     gen_s = time.perf_counter() - t0
     intr = CameraIntrinsics().resized(*size)
     render_s = cloud_s = 0.0
@@ -28,8 +31,9 @@ def bench_scenes(
     for k, sc in enumerate(scenes[: max(1, min(count, 3))]):
         r = SceneRenderer(sc, intr, backend=backend)
         used = r.backend
-        r.render(sample_views(1, seed=999)[0])  # warm-up (GL context, ray buffers)
-        for T in sample_views(views, seed=k):
+        r.render(view_pose(names[k], views, 0))  # warm-up (GL context, ray buffers), a view not timed
+        for i in range(views):
+            T = view_pose(names[k], i, 0)
             t = time.perf_counter()
             v = r.render(T)
             render_s += time.perf_counter() - t

@@ -1,20 +1,24 @@
 """Grasp-data synthesis throughput: validated grasps per hour of wall time on this machine.
 
-Generates ``scenes`` fresh scenes (or uses a folder), runs the full ``cadgrasp synth`` job (optimize,
-simulate, filter; ``workers`` processes) into a temporary folder, and reports validated grasps per hour,
+Generates ``scenes`` fresh scenes (or copies a dataset folder's scene files), runs the full ``cadgrasp
+synth`` job (optimize, simulate, filter; ``workers`` processes) in a temporary dataset folder, and reports validated grasps per hour,
 the fraction of candidates kept, why the others were rejected, where the time went, and the agreement
 of a second, independent evaluation of every kept grasp.
 """
 
+import shutil
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from cadgrasp.bench.device import device_info
+from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.data.synth import SynthRequest, synthesize_dataset
 from cadgrasp.formats import load_grasps, load_scene
 from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
-from cadgrasp.synthesis.synthesizer import SynthConfig
+
+_D = SynthRequest()
 
 
 def bench_synth(
@@ -22,31 +26,36 @@ def bench_synth(
     scenes: int = 2,
     objects: str = "random_urdfs",
     density: str = "dense",
-    grasps_per_object: int = 8,
-    batch: int = 32,
-    max_rounds: int = 1,
+    grasps_per_object: int = _D.grasps_per_object,
+    batch: int = _D.batch,
+    max_rounds: int = _D.max_rounds,
     iterations: int | None = None,
     workers: int = 2,
     device: str = "cpu",
     folder: str | None = None,
     seed: int = 0,
 ) -> dict:
-    synth = SynthConfig() if iterations is None else SynthConfig(iterations=iterations)
-    req = SynthRequest(hand, grasps_per_object, seed, batch, max_rounds, synth)
+    """Synthesis throughput; the request defaults are :class:`SynthRequest`'s (``iterations`` None: its own)."""
+    synth = _D.synth if iterations is None else replace(_D.synth, iterations=iterations)
+    req = SynthRequest(hand, grasps_per_object, seed, batch, max_rounds, synth, _D.validation)
     with tempfile.TemporaryDirectory() as tmp:
-        src = Path(folder) if folder else Path(tmp) / "scenes"
+        data = DatasetLayout(Path(tmp) / "dataset")
         if folder is None:
             from cadgrasp.data.generate import generate_scenes
 
-            generate_scenes(src, density, objects, scenes, seed=seed, split="train", progress=False)
+            generate_scenes(data.root, density, objects, scenes, seed=seed, split="train")
+        else:  # the scene files only: the folder's own grasps and manifests stay untouched
+            data.root.mkdir(parents=True)
+            for f in DatasetLayout(Path(folder)).scene_files():
+                shutil.copy(f, data.root / f.name)
         t0 = time.perf_counter()
-        s = synthesize_dataset(src, req, device, out=Path(tmp) / "grasps", progress=False, workers=workers)
+        s = synthesize_dataset(data.root, req, device, workers=workers)
         wall = time.perf_counter() - t0
         agree = total = 0
-        for f in sorted((Path(tmp) / "grasps").glob("*.npz")):
-            g = load_grasps(f)
+        for name in data.scene_names():
+            g = load_grasps(data.grasps(name))
             if len(g):
-                recs = evaluate_grasps(load_scene(src / f"{f.stem}.json"), g, EvalConfig()).records
+                recs = evaluate_grasps(load_scene(data.scene(name)), g, EvalConfig()).records
                 agree += sum(r.success for r in recs)
                 total += len(recs)
     return {

@@ -1,28 +1,40 @@
 """``cadgrasp ibs DIR`` computes sparse IBS labels for every stored grasp; ``cadgrasp ibs show`` draws one.
 
-Dataset layout: DIR/<scene>.json, DIR/grasps/<scene>.npz, DIR/views/<scene>/view_XXXX.npz -> DIR/ibs/<scene>.npz.
+DIR is the dataset folder (``docs/formats.md``): DIR/<scene>.json, DIR/grasps/<scene>.npz and
+DIR/views/<scene>/view_XXXX.npz -> DIR/ibs/<scene>.npz, with the job's manifest and config in DIR/ibs/.
 """
 
 import argparse
 import sys
 
-from cadgrasp.cli._common import add_json_flag, print_json
+from cadgrasp.cli._common import add_json_flag, print_json, progress_bar
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from cadgrasp.data.ibs_labels import IBSDatasetConfig
+
+    d = IBSDatasetConfig()
     p = sub.add_parser("ibs", help="sparse IBS labels (compute, show)", description=__doc__)
     s = p.add_subparsers(dest="ibs_command", required=True)
     c = s.add_parser("compute", help="labels for every grasp of every scene in DIR (resumable)")
-    c.add_argument("dir")
-    c.add_argument("--views", default=None, help="'all' or a comma list of view indices: store visibility flags")
-    c.add_argument("--device", default="cpu")
+    c.add_argument("dir", help="the dataset folder (scenes and DIR/grasps/)")
+    c.add_argument(
+        "--views", default=d.views, help="'all' or a comma list of view indices: store visibility flags (default none)"
+    )
+    res = d.labels.grid.resolution
+    c.add_argument("--resolution", type=int, default=res, help=f"IBS grid voxels per axis (default {res})")
+    c.add_argument("--seed", type=int, default=d.seed, help=f"seed of the view clouds (default {d.seed})")
+    c.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    c.add_argument(
+        "--overwrite", action="store_true", help="recompute every scene even if DIR/ibs was made with other options"
+    )
     add_json_flag(c)
     c.set_defaults(func=run_compute)
     w = s.add_parser("show", help="picture of one IBS with the scene cloud and the hand (.png or .html)")
-    w.add_argument("dir")
+    w.add_argument("dir", help="the dataset folder")
     w.add_argument("--scene", default=None, help="scene file stem (default: the first with IBS)")
-    w.add_argument("--grasp", type=int, default=0)
-    w.add_argument("--out", required=True)
+    w.add_argument("--grasp", type=int, default=0, help="grasp index in the scene's IBS file (default 0)")
+    w.add_argument("--out", required=True, help="picture file, .png or .html")
     w.set_defaults(func=run_show)
 
 
@@ -34,14 +46,18 @@ def normalize_argv(argv: list[str]) -> list[str]:
 
 
 def run_compute(args: argparse.Namespace) -> int:
-    from cadgrasp.data.ibs_labels import compute_dataset_ibs
+    from cadgrasp.cli._common import check_device
+    from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
 
-    s = compute_dataset_ibs(args.dir, args.views, args.device, progress=not args.json)
+    device = check_device(args.device)
+    cfg = IBSDatasetConfig(views=args.views, seed=args.seed).with_resolution(args.resolution)
+    with progress_bar(0, "IBS", enabled=not args.json, unit="scene") as bar:
+        s = compute_dataset_ibs(args.dir, cfg, device, progress=bar, overwrite=args.overwrite)
     if args.json:
         print_json(s)
         return 0
     print(
-        f"IBS labels in {args.dir}/ibs: {s['ibs_written']} written, {s['scenes_skipped']} scenes already done, "
+        f"IBS labels in {s['out']}: {s['ibs_written']} written, {s['scenes_skipped']} scenes already done, "
         f"{s['scenes_without_grasps']} scenes without grasps; {s['wall_s']:.1f} s"
         + (f", {s['labels_per_second']:.2f} labels/s on {s['device']}" if s["labels_per_second"] else "")
     )
@@ -57,7 +73,7 @@ def run_compute(args: argparse.Namespace) -> int:
 def run_show(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from cadgrasp.data.ibs_labels import grasp_file
+    from cadgrasp.data.layout import DatasetLayout
     from cadgrasp.errors import CadGraspError
     from cadgrasp.formats import load_grasps, load_scene
     from cadgrasp.formats.ibs import load_ibs
@@ -67,19 +83,19 @@ def run_show(args: argparse.Namespace) -> int:
     from cadgrasp.ibs.viz import layers, render_html, render_png
     from cadgrasp.rendering.pointcloud import view_to_observation
 
-    folder = Path(args.dir)
-    files = sorted((folder / "ibs").glob("*.npz"))
+    layout = DatasetLayout(Path(args.dir))
+    files = layout.list_ibs()
     if not files:
-        raise CadGraspError(f"{folder}/ibs holds no IBS files; run `cadgrasp ibs {folder}` first")
-    f = folder / "ibs" / f"{args.scene}.npz" if args.scene else files[0]
+        raise CadGraspError(f"{layout.ibs_dir} holds no IBS files; run `cadgrasp ibs {layout.root}` first")
+    f = layout.ibs(args.scene) if args.scene else files[0]
     items, _, _ = load_ibs(f)
     if not 0 <= args.grasp < len(items):
         raise CadGraspError(f"--grasp {args.grasp} out of range: {f.name} holds {len(items)} IBS")
     ibs = items[args.grasp]
-    scene = load_scene(folder / f"{f.stem}.json")
-    gf = grasp_file(folder, f.stem)
+    scene = load_scene(layout.scene(f.stem))
+    gf = layout.find_grasps(f.stem)
     grasps = load_grasps(gf) if gf else None
-    vfiles = sorted((folder / "views" / f.stem).glob("view_*.npz"))
+    vfiles = layout.list_views(f.stem)
     if vfiles:
         cloud, what = view_to_observation(load_view(vfiles[0])).points_table, f"cloud of {vfiles[0].name}"
     else:

@@ -1,31 +1,54 @@
-"""Generate many scenes into a folder: resumable, atomic, with a manifest.
+"""Job ``generate``: many scenes into a dataset folder (resumable, atomic; :mod:`cadgrasp.data.jobs`).
 
-Layout: ``<out>/<density>_<index:05d>.json`` (one scene file each, written atomically, so a file
-that exists is complete) and ``<out>/manifest.json`` (the request, every scene's object ids and
-counts, code version). Scene ``k`` uses the seed ``SeedSequence([seed, density, k])``, so a
-resumed or partial run produces exactly the files an uninterrupted one would.
+Output ``<root>/<density>_<index:05d>.json`` (one scene file each) and the job's ``manifest.json`` and
+``config.json`` at the root. Scene ``<density>_<k>`` uses the seed ``derive_seed(seed, scene name)``
+(:mod:`cadgrasp.seeds`), so it does not depend on ``count`` and a resumed or extended run writes exactly
+the files an uninterrupted one would. A larger ``count`` with the same config extends the set.
 """
 
-import hashlib
-import sys
-import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
-from cadgrasp.errors import CadGraspError, FormatError
-from cadgrasp.formats import load_scene, save_scene
-from cadgrasp.formats._io import atomic_write_json, read_json
+from cadgrasp.data.jobs import JobRunner, Progress
+from cadgrasp.data.layout import DatasetLayout
+from cadgrasp.errors import CadGraspError, ConfigError
+from cadgrasp.formats import save_scene
 from cadgrasp.objects import get_object_set
 from cadgrasp.scenes.generate import DENSITIES, GENERATOR_VERSION, SceneGenConfig, generate_scene
-from cadgrasp.version import __version__
+from cadgrasp.seeds import derive_seed
 
-MANIFEST = "manifest.json"
+JOB_VERSION = 2
+"""2: per-scene seeds from :func:`cadgrasp.seeds.derive_seed` (1 hashed ``SeedSequence([seed, density, k])``)."""
 
 
-def scene_seed(seed: int, density: str, index: int) -> int:
-    code = int(hashlib.sha256(density.encode()).hexdigest()[:8], 16)
-    return int(np.random.SeedSequence([seed, code, index]).generate_state(1, dtype=np.uint64)[0] % (2**63))
+@dataclass(frozen=True)
+class GenerateConfig:
+    density: str = "dense"
+    """One of ``dense``, ``random``, ``loose`` (objects per scene, see ``docs/scenes.md``)."""
+    objects: str = "primitives"
+    """Object set: ``primitives``, ``random_urdfs`` or a folder of meshes (stored as the set's name)."""
+    seed: int = 0
+    """Run seed; scene ``name`` draws from ``derive_seed(seed, name)``."""
+    split: str = "train"
+    """Object split the scenes draw from: ``train``, ``test`` or ``all``."""
+    generator_version: int = GENERATOR_VERSION
+    """Version of the scene generator (:data:`cadgrasp.scenes.generate.GENERATOR_VERSION`)."""
+    scene: SceneGenConfig = field(default_factory=SceneGenConfig)
+    """Drop-and-settle settings."""
+
+    def __post_init__(self) -> None:
+        if self.density not in DENSITIES:
+            raise ConfigError("GenerateConfig", "density", self.density, f"use one of {list(DENSITIES)}")
+        if self.split not in ("train", "test", "all"):
+            raise ConfigError("GenerateConfig", "split", self.split, "use train, test or all")
+
+
+def scene_name(density: str, index: int) -> str:
+    return f"{density}_{index:05d}"
+
+
+def scene_seed(seed: int, name: str) -> int:
+    return derive_seed(seed, name)
 
 
 def generate_scenes(
@@ -36,76 +59,31 @@ def generate_scenes(
     seed: int = 0,
     split: str = "train",
     config: SceneGenConfig | None = None,
-    progress: bool = True,
+    progress: Progress | None = None,
+    overwrite: bool = False,
 ) -> dict:
-    """Generate ``count`` scenes (skipping complete ones already there); returns the manifest."""
-    if density not in DENSITIES:
-        raise CadGraspError(f"unknown density {density!r}; use one of {list(DENSITIES)}")
-    if count < 1:
-        raise CadGraspError(f"--count must be >= 1, got {count}")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    """Generate scenes 0..count-1 (skipping complete ones already there); returns the job summary."""
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise CadGraspError(f"--count must be an integer >= 1, got {count!r}")
     object_set = get_object_set(objects)
-    cfg = config or SceneGenConfig()
-    request = {
-        "density": density,
-        "objects": object_set.name,
-        "seed": seed,
-        "split": split,
-        "generator_version": GENERATOR_VERSION,
-    }
-    manifest_path = out / MANIFEST
-    old = read_json(manifest_path, "manifest") if manifest_path.is_file() else None
-    if (
-        old is not None
-        and {k: old["request"].get(k) for k in request} != request
-        and any(s.startswith(density) for s in old.get("scenes", {}))
-    ):
-        raise CadGraspError(
-            f"{out} already holds {density} scenes generated with {old['request']}; "
-            f"use another --out folder or the same options to resume"
-        )
-    scenes: dict = dict(old.get("scenes", {})) if old else {}
-    t0 = time.perf_counter()
-    made = skipped = 0
-    from tqdm import tqdm
+    cfg = GenerateConfig(density, object_set.name, seed, split, scene=config or SceneGenConfig())
+    layout = DatasetLayout(Path(out))
+    layout.root.mkdir(parents=True, exist_ok=True)
+    names = [scene_name(density, k) for k in range(count)]
+    runner = JobRunner(layout, "generate", JOB_VERSION, cfg, names, overwrite=overwrite, progress=progress)
 
-    bar = tqdm(range(count), desc=f"{density} scenes", unit="scene", disable=not progress, file=sys.stderr)
-    for k in bar:
-        name = f"{density}_{k:05d}"
-        path = out / f"{name}.json"
-        if path.is_file():
-            try:
-                sc = load_scene(path)
-                scenes[name] = {"file": path.name, "objects": len(sc.objects), "object_ids": sc.meta.get("object_ids")}
-                skipped += 1
-                continue
-            except FormatError:
-                pass  # unreadable: regenerate
-        sc = generate_scene(object_set, density, scene_seed(seed, density, k), split, name=name, config=cfg)
+    def work(name: str) -> tuple[list[Path], dict]:
+        sc = generate_scene(object_set, density, scene_seed(seed, name), split, name=name, config=cfg.scene)
+        path = layout.scene(name)
         save_scene(sc, path)
-        scenes[name] = {"file": path.name, "objects": len(sc.objects), "object_ids": sc.meta["object_ids"]}
-        made += 1
-        if made % 20 == 0:
-            _write_manifest(manifest_path, request, scenes, cfg)
-    manifest = _write_manifest(manifest_path, request, scenes, cfg)
-    manifest["this_run"] = {"generated": made, "skipped": skipped, "wall_s": time.perf_counter() - t0}
-    return manifest
+        return [path], {"objects": len(sc.objects), "object_ids": list(sc.meta["object_ids"])}
 
-
-def _write_manifest(path: Path, request: dict, scenes: dict, cfg: SceneGenConfig) -> dict:
-    from dataclasses import asdict
-
-    counts = [v["objects"] for v in scenes.values()]
-    manifest = {
-        "format": "cadgrasp.scene_set",
-        "version": 1,
-        "cadgrasp_version": __version__,
-        "request": request,
-        "config": asdict(cfg),
-        "n_scenes": len(scenes),
+    runner.run(work)
+    every = {s: e["stats"] for s, e in runner.manifest["scenes"].items()}  # an extended set counts whole
+    counts = [v["objects"] for v in every.values()]
+    summary = {
+        "n_scenes": len(every),
         "object_count_histogram": {str(c): counts.count(c) for c in sorted(set(counts))},
-        "scenes": dict(sorted(scenes.items())),
     }
-    atomic_write_json(path, manifest)
-    return manifest
+    s = runner.finish(summary)
+    return {**s, "out": str(layout.root), "generated": s["scenes_done"], "skipped": s["scenes_skipped"]}

@@ -14,7 +14,8 @@ Rule, per scene:
 
 The network regresses log(g + 1e-3); that transform is the training code's business, labels store g.
 
-Label files ``DIR/graspness/<scene>/view_XXXX.npz`` (format ``cadgrasp.graspness`` v1), one per view file:
+Label files ``<root>/graspness/<scene>/view_XXXX.npz`` (job ``graspness``, :mod:`cadgrasp.data.jobs`;
+format ``cadgrasp.graspness`` v1), one per view file:
 
 | array | meaning |
 |---|---|
@@ -27,9 +28,6 @@ Label files ``DIR/graspness/<scene>/view_XXXX.npz`` (format ``cadgrasp.graspness
 | ``scene``, ``view`` | scene file stem (or scene name), view file name |
 """
 
-import hashlib
-import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,11 +36,11 @@ import torch
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
-from cadgrasp.data.ibs_labels import grasp_file
-from cadgrasp.data.render import scene_files
-from cadgrasp.errors import CadGraspError, FormatError
+from cadgrasp.data.jobs import JobRunner, Progress, file_sha256
+from cadgrasp.data.layout import DatasetLayout
+from cadgrasp.errors import CadGraspError
 from cadgrasp.formats import load_grasps, load_scene
-from cadgrasp.formats.graspness import GraspnessLabel, load_graspness, save_graspness
+from cadgrasp.formats.graspness import GraspnessLabel, save_graspness
 from cadgrasp.formats.views import load_view
 from cadgrasp.ibs.grasp_point import grasp_point_from_surface, palm_axis
 from cadgrasp.kinematics.hand_model import HandModel
@@ -192,25 +190,10 @@ def scene_graspness(
                 sg.cfg.decay_per_m,
                 sg.cfg.transfer_radius_m,
                 scene=scene.name,
-                view=f"view_{v.view_index:04d}.npz",
+                view=DatasetLayout.view_name(v.view_index),
             )
         )
     return out
-
-
-def label_matches(
-    label: GraspnessLabel, cfg: GraspnessConfig, grasps_sha256: str, view_sha256: str, scene_sha256: str
-) -> bool:
-    """Whether ``label`` was computed with ``cfg`` from these grasp, view and scene files."""
-    return (
-        label.grasps_sha256 == grasps_sha256
-        and label.view_sha256 == view_sha256
-        and label.scene_sha256 == scene_sha256
-        and label.surface_seed == cfg.seed
-        and label.surface_points == cfg.surface_points
-        and label.decay_per_m == cfg.decay_per_m
-        and label.transfer_radius_m == cfg.transfer_radius_m
-    )
 
 
 def labels_for_observation(obs: Observation, label: GraspnessLabel) -> tuple[np.ndarray, np.ndarray]:
@@ -237,87 +220,86 @@ def labels_for_observation(obs: Observation, label: GraspnessLabel) -> tuple[np.
     return g, o
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+JOB_VERSION = 1
 
 
-def compute_dataset_graspness(folder: str | Path, progress: bool = True, config: GraspnessConfig | None = None) -> dict:
-    """Label every view ``DIR/views/<scene>/view_*.npz`` into ``DIR/graspness/<scene>/``, resumably.
+def compute_dataset_graspness(
+    folder: str | Path,
+    progress: Progress | None = None,
+    config: GraspnessConfig | None = None,
+    overwrite: bool = False,
+) -> dict:
+    """Label every view ``views/<scene>/view_XXXX.npz`` of the dataset into ``graspness/<scene>/``, resumably.
 
-    A view is skipped when its label file is readable and was computed with the same config from the
-    same grasp-file and view-file bytes (sha256). Scenes without a grasp file get all-zero graspness.
+    The job runner (:mod:`cadgrasp.data.jobs`) redoes a scene when its scene, grasp or view files changed
+    (sha256) and refuses a folder labelled with another config. Scenes without a grasp file get all-zero
+    graspness; scenes without views are recorded with no labels (and redone once they have views).
     """
-    folder = Path(folder)
+    layout = DatasetLayout(Path(folder))
     cfg = config or GraspnessConfig()
-    files = scene_files(folder)
-    t0 = time.perf_counter()
-    stats = {
-        "scenes": len(files),
-        "scenes_without_grasps": 0,
-        "scenes_without_views": 0,
-        "views_labelled": 0,
-        "views_skipped": 0,
-        "grasps_used": 0,
-    }
-    object_px = positive_px = 0
-    from tqdm import tqdm
-
-    for f in tqdm(files, desc="graspness", unit="scene", disable=not progress, file=sys.stderr):
-        vfiles = sorted((folder / "views" / f.stem).glob("view_*.npz"))
-        if not vfiles:
-            stats["scenes_without_views"] += 1
-            continue
-        gf = grasp_file(folder, f.stem)
-        if gf is None:
-            stats["scenes_without_grasps"] += 1
-        g_sha = _sha256(gf) if gf is not None else ""
-        s_sha = _sha256(f)
-        out_dir = folder / "graspness" / f.stem
-        sg = None
-        for vf in vfiles:
-            out = out_dir / vf.name
-            v_sha = _sha256(vf)
-            if out.is_file():
-                try:
-                    old = load_graspness(out)
-                except FormatError:
-                    old = None
-                if old is not None and label_matches(old, cfg, g_sha, v_sha, s_sha):
-                    stats["views_skipped"] += 1
-                    object_px += int(old.objectness.sum())
-                    positive_px += int((old.graspness > POSITIVE_THRESHOLD).sum())
-                    continue
-            if sg is None:  # scene samples and grasp points only when some view needs them
-                grasps = load_grasps(gf) if gf is not None else None
-                sg = SceneGraspness(load_scene(f), grasps, cfg)
-                stats["grasps_used"] += sg.num_grasps
-            g, o = sg.label_view(load_view(vf))
-            save_graspness(
-                out,
-                GraspnessLabel(
-                    g,
-                    o,
-                    sg.num_grasps,
-                    cfg.seed,
-                    cfg.surface_points,
-                    cfg.decay_per_m,
-                    cfg.transfer_radius_m,
-                    g_sha,
-                    v_sha,
-                    s_sha,
-                    f.stem,
-                    vf.name,
-                ),
-            )
-            stats["views_labelled"] += 1
-            object_px += int(o.sum())
-            positive_px += int((g > POSITIVE_THRESHOLD).sum())
-    if stats["scenes_without_views"] == len(files):
+    names = layout.scene_names()
+    if not any(layout.list_views(s) for s in names):
         raise CadGraspError(
-            f"no scene in {folder} has views (expected {folder}/views/<scene>/view_XXXX.npz); "
+            f"no scene in {layout.root} has views (expected {layout.view(names[0], 0)} and so on); "
             "render them with `cadgrasp scenes render`"
         )
-    summary: dict = dict(stats)
-    summary["object_pixel_fraction_graspable"] = positive_px / object_px if object_px else None
-    summary["wall_s"] = time.perf_counter() - t0
-    return summary
+
+    def inputs(scene: str) -> list[Path]:
+        gf = layout.find_grasps(scene)
+        return [layout.scene(scene), *([gf] if gf is not None else []), *layout.list_views(scene)]
+
+    runner = JobRunner(layout, "graspness", JOB_VERSION, cfg, names, inputs, overwrite=overwrite, progress=progress)
+
+    def work(name: str) -> tuple[list[Path], dict]:
+        vfiles = layout.list_views(name)
+        gf = layout.find_grasps(name)
+        stats = {"views": len(vfiles), "has_grasps": gf is not None, "grasps": 0, "object_px": 0, "positive_px": 0}
+        if not vfiles:
+            return [], stats
+        g_sha = file_sha256(gf) if gf is not None else ""
+        s_sha = file_sha256(layout.scene(name))
+        sg = SceneGraspness(load_scene(layout.scene(name)), load_grasps(gf) if gf is not None else None, cfg)
+        stats["grasps"] = sg.num_grasps
+        out = []
+        for vf in vfiles:
+            g, o = sg.label_view(load_view(vf))
+            k = layout.view_index(vf)
+            label = GraspnessLabel(
+                g,
+                o,
+                sg.num_grasps,
+                cfg.seed,
+                cfg.surface_points,
+                cfg.decay_per_m,
+                cfg.transfer_radius_m,
+                g_sha,
+                file_sha256(vf),
+                s_sha,
+                name,
+                vf.name,
+            )
+            p = layout.graspness(name, k)
+            save_graspness(p, label)
+            out.append(p)
+            stats["object_px"] += int(o.sum())
+            stats["positive_px"] += int((g > POSITIVE_THRESHOLD).sum())
+        return out, stats
+
+    runner.run(work)
+    st = runner.stats()
+    object_px = sum(v["object_px"] for v in st.values())
+    positive_px = sum(v["positive_px"] for v in st.values())
+    s = runner.finish(
+        {
+            "scenes": len(names),
+            "scenes_without_grasps": sum(not v["has_grasps"] for v in st.values()),
+            "scenes_without_views": sum(v["views"] == 0 for v in st.values()),
+            "grasps_used": sum(v["grasps"] for v in st.values()),
+            "object_pixel_fraction_graspable": positive_px / object_px if object_px else None,
+        }
+    )
+    done, skipped = set(runner.todo), set(runner.skipped)
+    s["views_labelled"] = sum(v["views"] for k, v in st.items() if k in done)
+    s["views_skipped"] = sum(v["views"] for k, v in st.items() if k in skipped)
+    s["out"] = str(layout.graspness_dir)
+    return s

@@ -1,23 +1,19 @@
-"""``cadgrasp synth``: validated grasps for every object of every scene in a folder, resumable.
+"""Job ``synth``: validated grasps for every object of every scene of a dataset folder (resumable).
 
-Layout: DIR/<scene>.json -> DIR/grasps/<scene>.npz (foundation grasps format: only the validated grasps,
-with their target, grasp ``point`` and verdicts as ``extras``) and DIR/grasps/manifest.json
-(``cadgrasp.grasp_dataset`` v1: hand, object set, request, settings, code version, per-scene counts and
-totals). A scene is done when its grasp file is readable and the manifest lists it; the manifest is
-written after the grasp file, so an interrupted run redoes at most the scene it was in, and every
-random draw is seeded from (seed, scene name, object name, round), so a resumed run writes what an
-uninterrupted one would have.
+Output ``<root>/grasps/<scene>.npz`` (foundation grasps format: only the validated grasps, with their target,
+grasp ``point`` and verdicts as ``extras``) and the job's ``grasps/manifest.json`` (``cadgrasp.job``: config
+hash, per-scene input/output hashes and counts, and the totals as ``summary``) and ``grasps/config.json``
+(the resolved :class:`SynthRequest`). The job runner (:mod:`cadgrasp.data.jobs`) skips finished scenes and
+refuses a folder made with other settings. Round ``r`` of object ``o`` of scene ``s`` is seeded with
+``derive_seed(seed, s, o, r)`` (:mod:`cadgrasp.seeds`), so a resumed run writes what an uninterrupted one
+would have, whatever scenes it was given.
 
 Per object, rounds of ``batch`` candidates run until ``grasps_per_object`` are validated or
 ``max_rounds`` rounds are spent; the first ``grasps_per_object`` validated ones are kept (stored). The
 manifest counts candidates, validated (passed every filter) and kept grasps separately.
 """
 
-import functools
-import hashlib
 import json
-import subprocess
-import sys
 import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field, replace
@@ -26,19 +22,20 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cadgrasp.data.render import scene_files
-from cadgrasp.errors import CadGraspError, FormatError
-from cadgrasp.formats import load_grasps, load_scene, save_grasps
-from cadgrasp.formats._io import atomic_write_json, read_json
+from cadgrasp.data.jobs import JobRunner, Progress, code_version
+from cadgrasp.data.layout import DatasetLayout
+from cadgrasp.errors import CadGraspError
+from cadgrasp.formats import load_scene, save_grasps
 from cadgrasp.ibs.grasp_point import grasp_point_from_surface, palm_axis
 from cadgrasp.kinematics.registry import get_hand
+from cadgrasp.seeds import derive_seed
 from cadgrasp.structures import GraspSet, Scene
 from cadgrasp.synthesis.scene_sdf import build_scene_pieces
 from cadgrasp.synthesis.synthesizer import GraspSynthesizer, SynthConfig
 from cadgrasp.synthesis.validate import REJECTIONS, GraspValidator, ValidationConfig
 
-FORMAT = "cadgrasp.grasp_dataset"
-VERSION = 1
+JOB_VERSION = 1
+"""Bump when the same request would give other grasps (the seed rule of version 1 is today's)."""
 
 
 @dataclass(frozen=True)
@@ -64,27 +61,8 @@ class SynthRequest:
 
 
 def round_seed(seed: int, scene: str, obj: str, rnd: int) -> int:
-    h = hashlib.sha256(f"{seed}:{scene}:{obj}:{rnd}".encode()).hexdigest()
-    return int(h[:15], 16)
-
-
-@functools.cache
-def code_version() -> str:
-    from cadgrasp.version import __version__
-
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            cwd=Path(__file__).parent,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-        if rev.returncode == 0 and rev.stdout.strip():
-            return f"{__version__}+g{rev.stdout.strip()}"
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return __version__
+    """Seed of one synthesis round: the stream (seed, scene, object, round)."""
+    return derive_seed(seed, scene, obj, rnd)
 
 
 def synthesize_scene(
@@ -177,22 +155,6 @@ def _concat(parts: list[GraspSet], synth: GraspSynthesizer) -> GraspSet:
     )
 
 
-def _load_manifest(path: Path, request: SynthRequest) -> dict:
-    if not path.is_file():
-        return {}
-    m = read_json(path, "grasp dataset manifest")
-    if m.get("format") != FORMAT or m.get("version") != VERSION:
-        raise FormatError(f"{path}: not a {FORMAT} v{VERSION} manifest; move it away or use another folder")
-    if m.get("request") != request.to_dict():
-        old = m.get("request", {})
-        diff = sorted(k for k in set(old) | set(request.to_dict()) if old.get(k) != request.to_dict().get(k))
-        raise CadGraspError(
-            f"{path.parent} holds grasps made with other settings (differing: {', '.join(diff)}); "
-            "rerun with the same settings to resume, or write to another folder with --out"
-        )
-    return m.get("scenes", {})
-
-
 _WORKER: dict = {}
 
 
@@ -211,47 +173,33 @@ def synthesize_dataset(
     folder: str | Path,
     request: SynthRequest | None = None,
     device: str = "cpu",
-    out: str | Path | None = None,
-    progress: bool = True,
+    progress: Progress | None = None,
     workers: int = 1,
+    overwrite: bool = False,
 ) -> dict:
-    """Synthesize and validate grasps for every scene of ``folder``; returns the summary (also written
-    to the manifest). ``workers`` > 1 runs scenes in that many processes (one torch thread each)."""
-    folder = Path(folder)
+    """Synthesize and validate grasps for every scene of the dataset ``folder`` into its ``grasps/``;
+    returns the totals (also the manifest's summary). ``workers`` > 1 runs scenes in that many processes
+    (one torch thread each). The device is recorded, not hashed: it changes speed, not the request."""
+    layout = DatasetLayout(Path(folder))
     request = request or SynthRequest()
-    out_dir = Path(out) if out is not None else folder / "grasps"
-    files = scene_files(folder)
-    manifest_path = out_dir / "manifest.json"
-    done = _load_manifest(manifest_path, request)
-    t0 = time.perf_counter()
-    object_sets = set()
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(files), desc="synth", unit="scene", disable=not progress, file=sys.stderr)
-    todo = []
-    for f in files:
-        scene = load_scene(f)
-        object_sets.add(str(scene.meta.get("object_set", "unknown")))
-        target = out_dir / f"{f.stem}.npz"
-        try:
-            if f.stem in done and target.is_file() and len(load_grasps(target)) == done[f.stem]["kept"]:
-                bar.update(1)
-                continue
-        except FormatError:
-            pass
-        todo.append(f)
-    skipped = len(files) - len(todo)
-    done = {k: v for k, v in done.items() if k in {f.stem for f in files}}
-    totals: Counter = Counter()
+    names = layout.scene_names()
+    runner = JobRunner(
+        layout,
+        "synth",
+        JOB_VERSION,
+        request,
+        names,
+        inputs=lambda s: [layout.scene(s)],
+        overwrite=overwrite,
+        progress=progress,
+    )
 
     def finish(stem: str, grasps: GraspSet, stats: dict) -> None:
-        save_grasps(grasps, out_dir / f"{stem}.npz")  # the grasp file first, then the manifest lists it
-        done[stem] = stats
-        _write_manifest(manifest_path, request, done, object_sets, device)
-        totals.update(candidates=stats["candidates"], kept=stats["kept"])
-        bar.set_postfix(totals)
-        bar.update(1)
+        path = layout.grasps(stem)
+        save_grasps(grasps, path)  # the grasp file first, then the manifest lists it
+        runner.record(stem, [path], stats)
 
+    todo = [layout.scene(s) for s in runner.todo]
     if workers > 1 and len(todo) > 1:
         import multiprocessing as mp
 
@@ -263,22 +211,24 @@ def synthesize_dataset(
         synth = GraspSynthesizer(request.hand, request.synth, device=device)
         for f in todo:
             finish(f.stem, *synthesize_scene(load_scene(f), synth, request))
-    bar.close()
-    summary = _write_manifest(manifest_path, request, done, object_sets, device)
-    summary.update(scenes_skipped=skipped, wall_s=time.perf_counter() - t0, out=str(out_dir))
-    return summary
+    runner.manifest["device"] = device
+    runner.manifest["torch_threads"] = torch.get_num_threads()
+    summary = runner.finish(synth_totals(runner.stats(), request.hand))
+    return {**summary, "out": str(layout.grasps_dir)}
 
 
-def _write_manifest(path: Path, request: SynthRequest, scenes: dict, object_sets: set, device: str) -> dict:
+def synth_totals(scenes: dict[str, dict], hand: str) -> dict:
+    """The job's totals over per-scene stats (as :func:`synthesize_scene` returns them)."""
     cand = sum(s["candidates"] for s in scenes.values())
     kept = sum(s["kept"] for s in scenes.values())
-    rejected = Counter()
+    rejected: Counter = Counter()
     for s in scenes.values():
         rejected.update(s["rejected"])
     opt = sum(s["optimize_s"] for s in scenes.values())
     sim = sum(s["simulate_s"] for s in scenes.values())
     validated = cand - sum(rejected.values())  # every candidate is either rejected (with a reason) or validated
-    totals = {
+    return {
+        "hand": hand,
         "scenes": len(scenes),
         "objects": sum(s["objects"] for s in scenes.values()),
         "candidates": cand,
@@ -291,20 +241,5 @@ def _write_manifest(path: Path, request: SynthRequest, scenes: dict, object_sets
         "optimize_s": round(opt, 2),
         "simulate_s": round(sim, 2),
         "validated_per_cpu_hour": 3600 * validated / (opt + sim) if opt + sim > 0 else 0.0,
-    }
-    m = {
-        "format": FORMAT,
-        "version": VERSION,
-        "hand": request.hand,
-        "object_sets": sorted(object_sets),
-        "request": request.to_dict(),
         "code_versions": sorted({s.get("code_version", "unknown") for s in scenes.values()}),
-        "written_by": code_version(),
-        "device": device,
-        "torch_threads": torch.get_num_threads(),
-        "totals": totals,
-        "scenes": dict(sorted(scenes.items())),
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(path, m)
-    return dict(totals)

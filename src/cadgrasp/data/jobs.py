@@ -1,0 +1,179 @@
+"""The resumable job runner behind every long data job (generate, render, synth, graspness, ibs).
+
+The unit of work is one scene. A job has a name, a code version (bumped when the same config would give
+other outputs) and a config dataclass. Its folder (:class:`DatasetLayout.job_dir`) holds
+
+- ``config.json``: the resolved config (reload it with :func:`cadgrasp.formats.manifest.load_job_config`);
+- ``manifest.json``: the config's sha256, and per finished scene its status, the sha256 of every input file
+  it read and of every output file it wrote, and its stats.
+
+**The rule for stale outputs (the same for every job): refuse.** If the folder's manifest was written with
+another config hash, the job stops before doing anything with an error naming the differing fields; rerun
+with the same options to resume, pass ``overwrite=True`` (``--overwrite``) to recompute every scene, or use
+a new dataset folder. Within one config, a scene is redone when any of its outputs is missing or changed
+or any of its inputs changed (a re-rendered view, new grasps), so derived labels never outlive what they
+were made from.
+
+Outputs are written atomically by the format modules before the manifest lists them, so an interrupted job
+redoes at most the scenes it was in, and because every random stream is seeded from (seed, scene, ...)
+(:mod:`cadgrasp.seeds`) the resumed job writes the bytes an uninterrupted one would have.
+Library code reports progress only through the optional ``progress(done, total, note)`` callback.
+"""
+
+import functools
+import hashlib
+import subprocess
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+from cadgrasp.data.layout import DatasetLayout
+from cadgrasp.errors import CadGraspError
+from cadgrasp.formats.manifest import (
+    config_diff,
+    config_sha256,
+    load_job_manifest,
+    new_manifest,
+    save_job_config,
+    save_job_manifest,
+)
+
+Progress = Callable[[int, int, str], None]
+"""``progress(scenes_done, scenes_total, note)``, called once at the start and after every scene (the note
+names the scene just done); the CLI passes :func:`cadgrasp.cli._common.progress_bar`."""
+
+
+@functools.cache
+def code_version() -> str:
+    """The package version, plus the git revision when run from a checkout (recorded, never hashed)."""
+    from cadgrasp.version import __version__
+
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=Path(__file__).parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        if rev.returncode == 0 and rev.stdout.strip():
+            return f"{__version__}+g{rev.stdout.strip()}"
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return __version__
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+class JobRunner:
+    """Bookkeeping of one job over a list of scenes: what is done, what to do, and the manifest."""
+
+    def __init__(
+        self,
+        layout: DatasetLayout,
+        job: str,
+        job_version: int,
+        config: Any,
+        scenes: list[str],
+        inputs: Callable[[str], Iterable[Path]] | None = None,
+        overwrite: bool = False,
+        progress: Progress | None = None,
+        flush_s: float = 1.0,
+    ) -> None:
+        self.layout, self.job, self.job_version, self.config = layout, job, job_version, config
+        self.scenes = list(scenes)
+        self._inputs = inputs or (lambda scene: ())
+        self._progress = progress
+        self._flush_s, self._last_flush = flush_s, 0.0
+        self.t0 = time.perf_counter()
+        self.manifest_path = layout.manifest(job)
+        sha = config_sha256(job, job_version, config)
+        fresh = new_manifest(job, job_version, config, code_version())
+        if self.manifest_path.is_file() and not overwrite:
+            old = load_job_manifest(self.manifest_path, job)
+            if old["config_sha256"] != sha:
+                diff = config_diff(
+                    {"job_version": old["job_version"], **old["config"]},
+                    {"job_version": job_version, **fresh["config"]},
+                )
+                raise CadGraspError(
+                    f"{layout.job_dir(job)} holds {job} outputs made with another config (differing: "
+                    f"{', '.join(diff) or 'code version'}); rerun with the same options to resume, pass "
+                    "--overwrite to recompute them, or write to a new dataset folder"
+                )
+            fresh["scenes"] = old["scenes"]
+        self.manifest = fresh
+        self.manifest_path.parent.mkdir(parents=True, exist_ok=True)
+        save_job_config(layout.config(job), job, job_version, config)
+        self.todo: list[str] = []
+        self.skipped: list[str] = []
+        for s in self.scenes:
+            (self.skipped if self._is_done(s) else self.todo).append(s)
+        self.done_count = len(self.skipped)
+        self._report()
+
+    # ----------------------------------------------------------------------------------------------
+    def _hashes(self, paths: Iterable[Path]) -> dict[str, str]:
+        return {self.layout.relative(p): file_sha256(p) for p in paths}
+
+    def _is_done(self, scene: str) -> bool:
+        entry = self.manifest["scenes"].get(scene)
+        if entry is None:
+            return False
+        root = self.layout.root
+        for rel, sha in entry["outputs"].items():
+            p = root / rel
+            if not p.is_file() or file_sha256(p) != sha:
+                return False
+        return self._hashes(self._inputs(scene)) == entry["inputs"]
+
+    def _report(self, note: str = "") -> None:
+        if self._progress is not None:
+            self._progress(self.done_count, len(self.scenes), note)
+
+    def record(self, scene: str, outputs: Iterable[Path], stats: dict | None = None) -> None:
+        """Mark ``scene`` done with the files it wrote (already on disk) and its stats."""
+        self.manifest["scenes"][scene] = {
+            "status": "done",
+            "inputs": self._hashes(self._inputs(scene)),
+            "outputs": self._hashes(outputs),
+            "stats": stats or {},
+        }
+        self.done_count += 1
+        now = time.perf_counter()
+        if now - self._last_flush >= self._flush_s:
+            self._flush()
+            self._last_flush = now
+        self._report(scene)
+
+    def stats(self) -> dict[str, dict]:
+        """Stats of the requested scenes that are done (this run or an earlier one)."""
+        return {s: self.manifest["scenes"][s]["stats"] for s in self.scenes if s in self.manifest["scenes"]}
+
+    def _flush(self) -> None:
+        self.manifest["scenes"] = dict(sorted(self.manifest["scenes"].items()))
+        save_job_manifest(self.manifest_path, self.manifest)
+
+    def finish(self, summary: dict) -> dict:
+        """Write the manifest with the job's ``summary``; returns the summary plus this run's counts."""
+        self.manifest["summary"] = summary
+        self.manifest["written_by"] = code_version()
+        self._flush()
+        return {
+            **summary,
+            "scenes_done": len(self.todo),
+            "scenes_skipped": len(self.skipped),
+            "wall_s": time.perf_counter() - self.t0,
+        }
+
+    def run(self, work: Callable[[str], tuple[list[Path], dict]]) -> None:
+        """Run ``work(scene) -> (outputs, stats)`` for every scene still to do, in order."""
+        for s in self.todo:
+            self.record(s, *work(s))

@@ -1,0 +1,135 @@
+"""The dataset folder: the one place that knows its folder and file names (see ``docs/formats.md``).
+
+::
+
+    <root>/
+      <scene>.json                  scene files (cadgrasp.scene)            job generate
+      manifest.json, config.json    generate's job manifest and resolved config
+      grasps/<scene>.npz            validated grasps (cadgrasp.grasps; .json accepted for hand-made ones)
+      grasps/manifest.json, config.json                                     job synth
+      views/<scene>/view_XXXX.npz   rendered depth views (cadgrasp.view)
+      views/manifest.json, config.json                                      job render
+      graspness/<scene>/view_XXXX.npz  graspness labels (cadgrasp.graspness), one per view file
+      graspness/manifest.json, config.json                                  job graspness
+      ibs/<scene>.npz               sparse IBS labels of every grasp (cadgrasp.ibs_set)
+      ibs/manifest.json, config.json                                        job ibs
+
+A dataset holds the grasps of one hand (the hand is stored in each grasp file and in synth's config).
+"""
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from cadgrasp.errors import CadGraspError
+
+MANIFEST = "manifest.json"
+CONFIG = "config.json"
+RESERVED = frozenset({MANIFEST, CONFIG})
+"""File names at the root that are not scenes."""
+
+JOB_DIRS = {"generate": "", "synth": "grasps", "render": "views", "graspness": "graspness", "ibs": "ibs"}
+"""Each job's output folder, relative to the root; its manifest and config live there."""
+
+_VIEW = re.compile(r"^view_(\d{4,})\.npz$")
+
+
+@dataclass(frozen=True)
+class DatasetLayout:
+    """Paths of one dataset folder. Pure path arithmetic, except the ``find_``/``list_`` methods that look."""
+
+    root: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))
+
+    # scenes ---------------------------------------------------------------------------------------
+    def scene(self, scene: str) -> Path:
+        return self.root / f"{scene}.json"
+
+    def scene_files(self) -> list[Path]:
+        """Every scene file, sorted; a clear error when there is none."""
+        files = sorted(p for p in self.root.glob("*.json") if p.name not in RESERVED)
+        if not files:
+            raise CadGraspError(
+                f"{self.root} holds no scene files (<scene>.json); generate some with `cadgrasp scenes generate`"
+            )
+        return files
+
+    def scene_names(self) -> list[str]:
+        return [p.stem for p in self.scene_files()]
+
+    # grasps ---------------------------------------------------------------------------------------
+    @property
+    def grasps_dir(self) -> Path:
+        return self.root / JOB_DIRS["synth"]
+
+    def grasps(self, scene: str) -> Path:
+        """Where synthesis writes a scene's grasps."""
+        return self.grasps_dir / f"{scene}.npz"
+
+    def find_grasps(self, scene: str) -> Path | None:
+        """The scene's grasp file (``.npz``, else a hand-written ``.json``), or None."""
+        for p in (self.grasps(scene), self.grasps_dir / f"{scene}.json"):
+            if p.is_file():
+                return p
+        return None
+
+    # views ----------------------------------------------------------------------------------------
+    @property
+    def views_dir(self) -> Path:
+        return self.root / JOB_DIRS["render"]
+
+    @staticmethod
+    def view_name(index: int) -> str:
+        return f"view_{index:04d}.npz"
+
+    @staticmethod
+    def view_index(path: Path) -> int:
+        """The view index in a view (or graspness) file name ``view_XXXX.npz``."""
+        m = _VIEW.match(Path(path).name)
+        if m is None:
+            raise CadGraspError(f"{path}: not a view file name (expected view_XXXX.npz)")
+        return int(m.group(1))
+
+    def view(self, scene: str, index: int) -> Path:
+        return self.views_dir / scene / self.view_name(index)
+
+    def list_views(self, scene: str) -> list[Path]:
+        """The scene's view files, by view index."""
+        d = self.views_dir / scene
+        return sorted((p for p in d.glob("view_*.npz") if _VIEW.match(p.name)), key=self.view_index)
+
+    # labels ---------------------------------------------------------------------------------------
+    @property
+    def graspness_dir(self) -> Path:
+        return self.root / JOB_DIRS["graspness"]
+
+    def graspness(self, scene: str, index: int) -> Path:
+        return self.graspness_dir / scene / self.view_name(index)
+
+    @property
+    def ibs_dir(self) -> Path:
+        return self.root / JOB_DIRS["ibs"]
+
+    def ibs(self, scene: str) -> Path:
+        return self.ibs_dir / f"{scene}.npz"
+
+    def list_ibs(self) -> list[Path]:
+        return sorted(self.ibs_dir.glob("*.npz"))
+
+    # jobs -----------------------------------------------------------------------------------------
+    def job_dir(self, job: str) -> Path:
+        if job not in JOB_DIRS:
+            raise CadGraspError(f"unknown job {job!r}; jobs: {', '.join(JOB_DIRS)}")
+        return self.root / JOB_DIRS[job]
+
+    def manifest(self, job: str) -> Path:
+        return self.job_dir(job) / MANIFEST
+
+    def config(self, job: str) -> Path:
+        return self.job_dir(job) / CONFIG
+
+    def relative(self, path: Path) -> str:
+        """``path`` relative to the root, with forward slashes (as manifests store it)."""
+        return Path(path).relative_to(self.root).as_posix()
