@@ -4,23 +4,26 @@ import numpy as np
 import pytest
 import torch
 
-from cadgrasp.errors import CadGraspError
+from cadgrasp.errors import CadGraspError, ConfigError, InputError
 from cadgrasp.geometry import invert_transform
 from cadgrasp.geometry.rot6d import matrix_to_rot6d, rot6d_to_matrix
-from cadgrasp.ibs import IBSLabeler, force_closure_score, ibs_point_sets
+from cadgrasp.ibs import IBSLabeler, ibs_point_sets
 from cadgrasp.kinematics import HandModel, sample_hand_point_sets, transform_link_points
 from cadgrasp.kinematics.energies import joint_limit_energy, self_penetration_energy
 from cadgrasp.optimize import (
     EnergyWeights,
     IBSGraspOptimizer,
+    InputConfig,
     OptimizerConfig,
     contact_energy,
     ibs_penetration_energy,
     prepare_inputs,
 )
 from cadgrasp.optimize.recovery import determined_inputs, recovery_errors
+from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
-from cadgrasp.structures import SparseIBS
+from cadgrasp.stage1 import OracleStage1
+from cadgrasp.structures import IBSCandidate, SparseIBS
 from conftest import HANDS
 
 D = torch.float64
@@ -79,12 +82,14 @@ def test_contact_energy_zero_when_points_coincide_and_gradient():
 
 
 def test_weights_are_validated():
-    with pytest.raises(ValueError, match="penetration"):
+    with pytest.raises(ConfigError, match="penetration"):
         EnergyWeights(penetration=-1.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ConfigError, match="particles"):
         OptimizerConfig(particles=0)
-    with pytest.raises(ValueError, match="threads"):
+    with pytest.raises(ConfigError, match="threads"):
         OptimizerConfig(threads=0)
+    with pytest.raises(ConfigError, match="n_thumb"):
+        InputConfig(n_thumb=0)
 
 
 @pytest.mark.parametrize("hand", ["leap", "allegro"])
@@ -108,10 +113,13 @@ def test_level_fk_and_point_carrier_match_hand_model(hand):
 
 @pytest.fixture(scope="module")
 def box_case(box_scene, box_grasps):
-    lab = IBSLabeler(box_scene, "leap")
-    ibs = lab.label(box_grasps["leap"])[0]
-    cloud = lab.scene_points.scene_set(ibs.T_table_ibs[:2, 3])
-    return ibs, cloud, force_closure_score(ibs, cloud).kept_other
+    """The bundled LEAP box grasp's ground-truth IBS, ranked against the complete-scene cloud."""
+    cands = OracleStage1(box_scene, box_grasps["leap"], "complete").propose(None)
+    return GraspPipeline("leap", None, PipelineConfig(optimizer=OptimizerConfig(iterations=1))).rank(cands)[0]
+
+
+def _pipeline(hand: str, cfg: OptimizerConfig | None = None) -> GraspPipeline:
+    return GraspPipeline(hand, None, PipelineConfig(optimizer=cfg or OptimizerConfig()))
 
 
 def _contact_distances(hand: str, grasps, ibs):
@@ -124,9 +132,13 @@ def _contact_distances(hand: str, grasps, ibs):
 
 
 def test_leap_recovers_the_grasp_from_its_own_ibs(box_scene, box_grasps, box_case):
-    ibs, cloud, kept = box_case
+    ibs = box_case.ibs
+    assert box_case.valid and len(box_case.kept_other) >= 10
     threads = torch.get_num_threads()
-    res = IBSGraspOptimizer("leap").optimize(prepare_inputs([ibs], [cloud], [kept]), ["box"])
+    pipe = _pipeline("leap")
+    ranked = pipe.optimize([box_case])
+    res = pipe.optimizer.optimize(prepare_inputs([box_case]), ["box"])  # the pipeline's stage 2, unwrapped
+    assert ranked.energy[0] == res.energy[0] and ranked.candidate_index.tolist() == [0]
     assert torch.get_num_threads() == threads  # the small-batch thread setting is restored
     g, g0 = res.grasps, box_grasps["leap"]
     for mode in ("protocol", "strict"):
@@ -146,33 +158,38 @@ def test_leap_recovers_the_grasp_from_its_own_ibs(box_scene, box_grasps, box_cas
 
 
 def test_allegro_optimizes_against_the_same_leap_ibs(box_scene, box_case):
-    ibs, cloud, kept = box_case
-    res = IBSGraspOptimizer("allegro", OptimizerConfig(iterations=60)).optimize(
-        prepare_inputs([ibs], [cloud], [kept]), ["box"]
-    )
-    g = res.grasps
+    ibs = box_case.ibs
+    g = _pipeline("allegro", OptimizerConfig(iterations=60)).optimize([box_case]).grasps
     assert g.hand == "allegro" and g.q.shape == (1, 16) and np.all(np.isfinite(g.T_table_wrist))
     d = _contact_distances("allegro", g, ibs)
     assert np.median(d["thumb"]) < 0.02 and np.median(d["other"]) < 0.02
 
 
 def test_degenerate_inputs(box_case):
-    ibs, cloud, kept = box_case
+    ibs, cloud = box_case.ibs, box_case.cloud
     no_contacts = SparseIBS(ibs.occupancy, np.zeros(0, np.int64), np.zeros(0, np.int64), ibs.T_table_ibs)
-    inp = prepare_inputs([no_contacts], [cloud])  # documented fallback: surface points stand in
+    inp = prepare_inputs([IBSCandidate(no_contacts, cloud, "complete")])  # documented fallback: surface points
     assert inp.other.shape == (1, 80, 3) and inp.thumb.shape == (1, 20, 3)
     res = IBSGraspOptimizer("leap", OptimizerConfig(iterations=4)).optimize(inp)
     assert np.all(np.isfinite(res.energy))
     bad = SparseIBS(ibs.occupancy, ibs.other, ibs.thumb, np.full((4, 4), np.nan))
-    with pytest.raises(ValueError, match="NaN"):
-        prepare_inputs([bad], [cloud])
-    with pytest.raises(ValueError, match="surface voxels"):
-        prepare_inputs([SparseIBS(ibs.occupancy[:2], ibs.other, ibs.thumb, ibs.T_table_ibs)], [cloud])
+    with pytest.raises(InputError, match="NaN"):
+        prepare_inputs([IBSCandidate(bad, cloud, "complete")])
+    with pytest.raises(InputError, match="surface voxels"):
+        prepare_inputs([IBSCandidate(SparseIBS(ibs.occupancy[:2], ibs.other, ibs.thumb, ibs.T_table_ibs), cloud)])
+    with pytest.raises(InputError, match="no IBS candidate"):
+        prepare_inputs([])
+    with pytest.raises(InputError, match="cloud_source"):
+        IBSCandidate(ibs, cloud, "partial")
+    # an invalid candidate is skipped by default (the official pipeline), optimized on request
+    invalid = GraspPipeline("leap", None, PipelineConfig(optimizer=OptimizerConfig(iterations=2))).optimize(
+        [IBSCandidate(no_contacts, cloud, "complete")]
+    )
+    assert len(invalid) == 0 and invalid.skipped.tolist() == [0] and invalid.candidates[0].valid is False
 
 
 def test_batch_of_ibs_and_ablation_switches(box_case):
-    ibs, cloud, kept = box_case
-    inp = prepare_inputs([ibs, ibs], [cloud, cloud], [kept, kept], seed=1)
+    inp = prepare_inputs([box_case, box_case], InputConfig(seed=1))
     for cfg in (
         OptimizerConfig(iterations=6, particles=2),
         OptimizerConfig(iterations=6, decomposition=False),

@@ -1,0 +1,105 @@
+"""The inference chain, in one place: stage 1 -> IBS ranking -> stage 2.
+
+``GraspPipeline(hand, stage1, config).run(observation)`` asks stage 1 for IBS candidates, scores each
+against its own cloud by force closure (``cadgrasp.ibs.ranking``; the official pipeline makes no grasp from
+an IBS that fails the filter, ``PipelineConfig.skip_invalid``), builds stage 2's inputs from the candidates
+(``cadgrasp.optimize.prepare_inputs``) and optimizes every kept candidate in one batch. The result is a
+``RankedGrasps``: grasps in the table frame, best (lowest final energy) first, each with the candidate it
+came from and the seconds each stage took. ``rank`` and ``optimize`` are the two halves, for callers that
+batch candidates of several scenes (the oracle benchmark).
+"""
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cadgrasp.errors import ConfigError, InputError
+from cadgrasp.ibs.ranking import FCConfig, score_candidate
+from cadgrasp.optimize.inputs import InputConfig, prepare_inputs
+from cadgrasp.optimize.optimizer import IBSGraspOptimizer, OptimizerConfig
+from cadgrasp.stage1.base import Stage1
+from cadgrasp.structures import GraspSet, IBSCandidate, Observation, RankedGrasps
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Settings of the IBS ranking and stage 2."""
+
+    optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
+    """Stage-2 optimizer (iterations, particles, energy weights, ablation switches)."""
+    inputs: InputConfig = field(default_factory=InputConfig)
+    """How many IBS points stage 2 samples per candidate, and their seed."""
+    force_closure: FCConfig = field(default_factory=FCConfig)
+    """The force-closure filter of the IBS ranking."""
+    skip_invalid: bool = True
+    """Make no grasp from a candidate that fails the force-closure filter (the official pipeline)."""
+    device: str = "cpu"
+    """Torch device of stage 2 (``cpu`` or ``cuda[:N]``)."""
+
+    def __post_init__(self) -> None:
+        if not (self.device == "cpu" or self.device.startswith("cuda")):
+            raise ConfigError("PipelineConfig", "device", self.device, "use cpu or cuda[:N]")
+
+
+class GraspPipeline:
+    """Stage 1 -> IBS ranking -> stage 2 for one hand (see the module docstring)."""
+
+    def __init__(self, hand: str, stage1: Stage1 | None = None, config: PipelineConfig | None = None) -> None:
+        self.cfg = config or PipelineConfig()
+        self.stage1 = stage1
+        self.optimizer = IBSGraspOptimizer(hand, self.cfg.optimizer, self.cfg.device)
+
+    @property
+    def hand(self) -> str:
+        return self.optimizer.spec.name
+
+    def rank(self, candidates: list[IBSCandidate]) -> list[IBSCandidate]:
+        """The candidates with their force-closure fields filled (ranked ones are kept as they are), in order."""
+        return [c if c.ranked else score_candidate(c, self.cfg.force_closure) for c in candidates]
+
+    def optimize(self, candidates: list[IBSCandidate], timings: dict[str, float] | None = None) -> RankedGrasps:
+        """Stage 2 on the candidates (ranked first if they are not), one batch; see ``RankedGrasps``."""
+        timings = dict(timings or {})
+        t0 = time.perf_counter()
+        ranked = self.rank(candidates)
+        if any(not c.ranked for c in candidates):
+            timings["ibs_ranking"] = timings.get("ibs_ranking", 0.0) + time.perf_counter() - t0
+        keep = [i for i, c in enumerate(ranked) if c.valid or not self.cfg.skip_invalid]
+        skipped = np.array([i for i in range(len(ranked)) if i not in set(keep)], dtype=np.int64)
+        if not keep:
+            return self._empty(ranked, skipped, timings)
+        sel = [ranked[i] for i in keep]
+        t0 = time.perf_counter()
+        inp = prepare_inputs(sel, self.cfg.inputs, self.cfg.device)
+        timings["inputs"] = time.perf_counter() - t0
+        res = self.optimizer.optimize(inp, [c.ibs.target for c in sel])
+        timings["optimization"] = res.seconds
+        order = np.argsort(res.energy, kind="stable")
+        return RankedGrasps(
+            grasps=res.grasps.subset(order),
+            energy=res.energy[order],
+            candidate_index=np.asarray(keep, dtype=np.int64)[order],
+            terms={k: v[order] for k, v in res.terms.items()},
+            timings=timings,
+            skipped=skipped,
+            candidates=ranked,
+        )
+
+    def run(self, observation: Observation | None) -> RankedGrasps:
+        """Stage 1 on one observation, then ``optimize``."""
+        if self.stage1 is None:
+            raise InputError("this GraspPipeline has no stage 1; pass one, or call optimize(candidates)")
+        t0 = time.perf_counter()
+        candidates = self.stage1.propose(observation)
+        timings = {"stage1": time.perf_counter() - t0}
+        t0 = time.perf_counter()
+        ranked = self.rank(candidates)
+        timings["ibs_ranking"] = time.perf_counter() - t0
+        return self.optimize(ranked, timings)
+
+    def _empty(self, ranked: list[IBSCandidate], skipped: np.ndarray, timings: dict[str, float]) -> RankedGrasps:
+        spec = self.optimizer.spec
+        grasps = GraspSet(spec.name, spec.joint_names, np.zeros((0, 4, 4)), np.zeros((0, spec.num_joints)), np.zeros(0))
+        grasps.target, grasps.point = [], np.zeros((0, 3))
+        return RankedGrasps(grasps, np.zeros(0), np.zeros(0, np.int64), {}, timings, skipped, ranked)

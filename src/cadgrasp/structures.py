@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cadgrasp.errors import InputError
+
 PRIMITIVE_KINDS = ("box", "cylinder", "sphere", "capsule", "ellipsoid")
 BUILTIN_OBJECT_SETS = ("primitives", "random_urdfs")
 """Object sets that scene files refer to by set and id (resolved when a model is built)."""
@@ -157,7 +159,10 @@ class Observation:
     def points_camera(self) -> np.ndarray:
         """(N, 3) points in the camera frame (needs ``T_table_camera``)."""
         if self.T_table_camera is None:
-            raise ValueError("this observation has no camera pose")
+            raise InputError(
+                "this observation has no camera pose (T_table_camera is None); use points_table, or build the "
+                "Observation with the camera pose"
+            )
         T = np.linalg.inv(self.T_table_camera)
         return (self.points_table @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
 
@@ -186,3 +191,116 @@ class SparseIBS:
     grasp_index: int = -1
     target: str | None = None
     scene: str | None = None
+
+
+IBS_CLOUD_SOURCES = ("observed", "complete")
+"""Where an IBS candidate's point cloud comes from: a camera's single view, or the complete scene geometry
+(known only in simulation: an oracle option)."""
+
+
+@dataclass
+class WristPoseCandidates:
+    """K wrist-pose candidates of stage 1 (the first half of the paper's stage 1), one IBS frame each.
+
+    Each candidate is an IBS frame: origin at the grasp point, rotation that of the palm frame
+    (``cadgrasp.ibs.frame``), both expressed in ``frame``.
+    """
+
+    rotation: np.ndarray
+    """(K, 3, 3) R_frame_ibs: the IBS (palm) frame's rotation in ``frame``."""
+    point: np.ndarray
+    """(K, 3) grasp point [m] in ``frame`` (the IBS frame's origin)."""
+    score: np.ndarray
+    """(K,) higher is better (the oracle gives every ground-truth candidate 1)."""
+    seed_index: np.ndarray
+    """(K,) int64: which seed made each candidate (stage 1's sampled seed; the oracle: the grasp's index)."""
+    frame: str = "table"
+    """Frame of ``rotation`` and ``point``: ``table`` (z up, table top at z = 0) or ``camera`` (OpenCV)."""
+
+    def __post_init__(self) -> None:
+        K = len(self.point)
+        shapes = {
+            "rotation": (self.rotation, (K, 3, 3)),
+            "point": (self.point, (K, 3)),
+            "score": (self.score, (K,)),
+            "seed_index": (self.seed_index, (K,)),
+        }
+        for name, (a, shape) in shapes.items():
+            if np.shape(a) != shape:
+                raise InputError(f"WristPoseCandidates.{name} has shape {np.shape(a)}; expected {shape}")
+        if self.frame not in ("table", "camera"):
+            raise InputError(f"WristPoseCandidates.frame = {self.frame!r}; use 'table' or 'camera'")
+
+    def __len__(self) -> int:
+        return int(len(self.point))
+
+    def T_frame_ibs(self) -> np.ndarray:
+        """(K, 4, 4) the IBS frames in ``frame``."""
+        T = np.tile(np.eye(4), (len(self), 1, 1))
+        T[:, :3, :3] = self.rotation
+        T[:, :3, 3] = self.point
+        return T
+
+
+@dataclass
+class IBSCandidate:
+    """One sparse IBS proposed by stage 1, with the point cloud stage 2 reads it against.
+
+    The cloud gives the IBS normals their hand side, feeds the force-closure filter and so decides the
+    kept contacts; at inference it is the camera's single-view cloud (``cloud_source = "observed"``); the
+    complete scene geometry (``"complete"``) is an oracle option. The force-closure fields are filled by the
+    IBS ranking (``cadgrasp.ibs.ranking.score_candidate``); None before it.
+    """
+
+    ibs: SparseIBS
+    cloud: np.ndarray
+    """(N, 3) [m] table frame: the points the IBS was made from (table points included)."""
+    cloud_source: str = "observed"
+    """One of ``IBS_CLOUD_SOURCES``."""
+    kept_other: np.ndarray | None = None
+    """(C,) int64 flat voxel indices of the other-finger contacts in clusters that pass the force-closure
+    test (a subset of ``ibs.other``); None before ranking."""
+    kept_thumb: np.ndarray | None = None
+    """(D,) int64 flat voxel indices of the thumb contacts used (all of ``ibs.thumb``); None before ranking."""
+    fc_score: float | None = None
+    """Force-closure score Q in [-1, 1] (-inf when invalid); None before ranking."""
+    valid: bool | None = None
+    """Passes the force-closure filter (the official pipeline makes no grasp from an invalid IBS)."""
+    wrist_index: int = -1
+    """Index of the wrist-pose candidate it came from (-1: unknown)."""
+
+    def __post_init__(self) -> None:
+        if self.cloud_source not in IBS_CLOUD_SOURCES:
+            raise InputError(f"IBSCandidate.cloud_source = {self.cloud_source!r}; use one of {IBS_CLOUD_SOURCES}")
+        self.cloud = np.asarray(self.cloud, dtype=np.float64).reshape(-1, 3)
+
+    @property
+    def ranked(self) -> bool:
+        return self.valid is not None
+
+
+@dataclass
+class RankedGrasps:
+    """Stage 2's output for a batch of IBS candidates: one grasp per optimized candidate, best first."""
+
+    grasps: GraspSet
+    """(G grasps) table frame, sorted by ``energy`` (lowest first); ``grasps.score`` = -energy."""
+    energy: np.ndarray
+    """(G,) final stage-2 energy of each grasp (its residual; lower is better)."""
+    candidate_index: np.ndarray
+    """(G,) int64: the index, in the candidate list given to stage 2, of the IBS each grasp came from."""
+    terms: dict[str, np.ndarray] = field(default_factory=dict)
+    """Per energy term, (G,) for each grasp."""
+    timings: dict[str, float] = field(default_factory=dict)
+    """Seconds per stage, e.g. ``stage1``, ``ibs_ranking``, ``inputs``, ``optimization``."""
+    skipped: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    """(S,) int64 candidate indices not optimized (they failed the force-closure filter)."""
+    candidates: list[IBSCandidate] = field(default_factory=list)
+    """The candidates given to stage 2, ranked (force-closure fields filled); ``candidate_index`` points here."""
+
+    def __len__(self) -> int:
+        return len(self.grasps)
+
+    def in_candidate_order(self) -> GraspSet:
+        """The grasps sorted by ``candidate_index`` (the order the candidates were given in)."""
+        return self.grasps.subset(np.argsort(self.candidate_index, kind="stable"))

@@ -1,23 +1,32 @@
 """Oracle benchmark of stage 2: ground-truth IBS of held-out successful grasps -> optimize -> simulate.
 
 For every grasp of ``DIR/grasps/<scene>.npz`` that the evaluator confirms (protocol mode), its IBS is
-computed from the complete scene geometry (with the grasp's own hand), the grasp is thrown away, the
-optimizer (with ``--hand``, so Allegro runs on LEAP IBS, as the paper's cross-embodiment setting) starts
-from the IBS alone, and the result is evaluated in protocol and strict mode. Reported: success rates,
-hand-scene penetration at the final grasp pose (exact signed distances), time per grasp, and the same for
-the ablations: one contact class (no thumb / other-finger decomposition), no grasp ranking (k = 1), no
-penetration term. When the IBS come from grasps of the optimized hand, ``recovery`` also says how far the
-results lie from the thrown-away grasps (wrist, fingertips), from the labelled IBS and from IBS that
-determine the grasps (``cadgrasp.optimize.recovery``): the first measures how much the IBS pins a grasp,
-the second the optimizer's convergence.
+computed from the complete scene geometry (with the grasp's own hand; ``cadgrasp.stage1.OracleStage1``),
+the grasp is thrown away, the pipeline (``cadgrasp.pipeline``, with ``--hand``, so Allegro runs on LEAP IBS,
+as the paper's cross-embodiment setting) starts from the IBS alone, and the result is evaluated in protocol
+and strict mode. Each IBS is run twice, on the same grasps, once per ``ibs_source``, the cloud stage 2 reads
+the IBS against (normals, force-closure filter, penetration constraints):
 
-As the official pipeline, which makes no grasp from an IBS that fails the force-closure filter (fewer
-than ``min_kept`` contact voxels in clusters that pass the friction-cone test), such IBS are skipped and
-counted (``invalid_ibs=True`` optimizes them too).
+* ``complete``: the complete-scene point set the labels were made from (an oracle option; no camera has it);
+* ``observed``: the single view's partial cloud of one fixed, seeded view per scene (``oracle_view``: the
+  first of 16 seeded poses in which every target of the scene's grasps covers >= 200 px at 640 x 480).
+
+Reported per source: success rates, hand-scene penetration at the final grasp pose (exact signed
+distances), time per grasp, and the same for the ablations: ``no_decomposition`` (one contact class: no
+thumb / other-finger decomposition), ``no_ranking_k1`` (k = 1), ``no_penetration`` (no penetration term).
+When the IBS come from grasps of the optimized hand, ``recovery`` also says how far the results lie from the
+thrown-away grasps (wrist, fingertips), from the labelled IBS and from IBS that determine the grasps
+(``cadgrasp.optimize.recovery``): the first measures how much the IBS pins a grasp, the second the
+optimizer's convergence.
+
+As the official pipeline, which makes no grasp from an IBS that fails the force-closure filter (fewer than
+``min_kept`` contact voxels in clusters that pass the friction-cone test), grasps whose IBS fails it with
+the complete-scene cloud are skipped and counted (``config.invalid_ibs``; ``include_invalid_ibs=True``
+optimizes them too). The observed source runs on the same grasps; ``invalid_ibs_among_grasps`` says how
+many of them its own filter would have rejected (they fall back to all other-finger contacts).
 """
 
 import dataclasses
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,13 +35,17 @@ import numpy as np
 from cadgrasp.bench.device import device_info
 from cadgrasp.data.ibs_labels import grasp_file
 from cadgrasp.data.render import scene_files
-from cadgrasp.errors import CadGraspError
+from cadgrasp.errors import CadGraspError, ConfigError
 from cadgrasp.formats import load_grasps, load_scene
-from cadgrasp.ibs import IBSLabeler, force_closure_score
-from cadgrasp.optimize import EnergyWeights, IBSGraspOptimizer, OptimizerConfig, prepare_inputs
+from cadgrasp.optimize import EnergyWeights, OptimizerConfig
 from cadgrasp.optimize.recovery import determined_inputs, recovery_errors
+from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.sim_eval import EvalConfig, Evaluator
-from cadgrasp.structures import GraspSet, Scene, SparseIBS
+from cadgrasp.stage1 import OracleStage1, OracleViewConfig, oracle_view
+from cadgrasp.structures import IBS_CLOUD_SOURCES, GraspSet, IBSCandidate, Scene
+
+ABLATIONS = ("no_decomposition", "no_ranking_k1", "no_penetration")
+"""JSON names of the ablations (the docs use the same names)."""
 
 
 def _penetration(scene, grasps) -> list[float]:
@@ -53,19 +66,19 @@ def _pen_stats(pen: np.ndarray) -> dict:
 @dataclass
 class _Case:
     scene: Scene
-    ibs: SparseIBS
-    cloud: np.ndarray
-    """(N, 3) complete-scene points near the grasp, table frame [m]."""
-    kept: np.ndarray
-    """Other-finger contact voxels that pass the force-closure filter."""
+    candidates: dict[str, IBSCandidate]
+    """Per ibs source, the ranked candidate of the grasp's ground-truth IBS."""
     reference_penetration_m: float
     grasp: GraspSet
     """The thrown-away grasp (one)."""
 
 
-def _cases(folder: Path, max_grasps: int | None, invalid_ibs: bool) -> tuple[list[_Case], int]:
-    cases = []
-    skipped = 0  # IBS that fail the force-closure filter
+def _cases(
+    folder: Path, sources: tuple[str, ...], max_grasps: int | None, include_invalid: bool, ranker: GraspPipeline
+) -> tuple[list[_Case], int, dict[str, dict]]:
+    """The selected grasps, the count skipped by the filter, and per scene the observed view chosen."""
+    cases, views = [], {}
+    skipped = 0  # IBS that fail the force-closure filter (complete-scene cloud)
     for f in scene_files(folder):
         gf = grasp_file(folder, f.stem)
         if gf is None:
@@ -75,18 +88,22 @@ def _cases(folder: Path, max_grasps: int | None, invalid_ibs: bool) -> tuple[lis
         grasps = grasps.subset(np.flatnonzero(ok))
         if not len(grasps):
             continue
-        lab = IBSLabeler(scene, grasps.hand)
+        stage1 = OracleStage1(scene, grasps, "complete")
         ref = _penetration(scene, grasps)
-        for k, ibs in enumerate(lab.label(grasps)):
-            cloud = lab.scene_points.scene_set(ibs.T_table_ibs[:2, 3])
-            fc = force_closure_score(ibs, cloud)
-            if not (fc.valid or invalid_ibs):
+        per_source = {"complete": ranker.rank(stage1.candidates("complete"))}
+        if "observed" in sources:
+            view = oracle_view(scene, sorted({ibs.target for ibs in stage1.labels}), OracleViewConfig())
+            views[scene.name] = {"try_index": view.try_index, "target_pixels": view.target_pixels}
+            per_source["observed"] = ranker.rank(stage1.candidates("observed", view.observation))
+        for k in range(len(grasps)):
+            if not (per_source["complete"][k].valid or include_invalid):
                 skipped += 1
                 continue
-            cases.append(_Case(scene, ibs, cloud, fc.kept_other, ref[k], grasps.subset([k])))
+            cands = {s: per_source[s][k] for s in sources}
+            cases.append(_Case(scene, cands, ref[k], grasps.subset([k])))
             if max_grasps and len(cases) >= max_grasps:
-                return cases, skipped
-    return cases, skipped
+                return cases, skipped, views
+    return cases, skipped, views
 
 
 def _evaluate(cases: list[_Case], grasps: GraspSet) -> dict[str, list]:
@@ -99,48 +116,42 @@ def _evaluate(cases: list[_Case], grasps: GraspSet) -> dict[str, list]:
     return out
 
 
-def _inputs(cases: list[_Case], device: str):
-    return prepare_inputs([c.ibs for c in cases], [c.cloud for c in cases], [c.kept for c in cases], device=device)
-
-
-def _run_variant(hand: str, cfg: OptimizerConfig, cases: list[_Case], device: str) -> tuple[dict, GraspSet]:
-    opt = IBSGraspOptimizer(hand, cfg, device)
-    inp = _inputs(cases, device)
-    targets = [c.ibs.target for c in cases]
-    t0 = time.perf_counter()
-    res = opt.optimize(inp, targets)
-    batch_s = time.perf_counter() - t0
-    one = opt.optimize(_inputs(cases[:1], device), targets[:1])
-    out = _evaluate(cases, res.grasps)
+def _run_variant(hand: str, cfg: PipelineConfig, cases: list[_Case], source: str) -> tuple[dict, GraspSet]:
+    pipe = GraspPipeline(hand, None, cfg)
+    cands = [c.candidates[source] for c in cases]
+    res = pipe.optimize(cands)
+    one = pipe.optimize(cands[:1])
+    grasps = res.in_candidate_order()
+    out = _evaluate(cases, grasps)
     summary = {
         "success_protocol": float(np.mean(out["protocol"])),
         "success_strict": float(np.mean(out["strict"])),
         "penetration_mm": _pen_stats(np.array(out["penetration_m"])),
-        "seconds_per_grasp_batched": batch_s / len(cases),
-        "seconds_single_ibs": one.seconds,
+        "seconds_per_grasp_batched": res.timings["optimization"] / len(cases),
+        "seconds_single_ibs": one.timings["optimization"],
         "mean_final_energy": float(np.mean(res.energy)),
     }
-    return summary, res.grasps
+    return summary, grasps
 
 
-def _recovery(hand: str, cfg: OptimizerConfig, cases: list[_Case], labelled: GraspSet, device: str) -> dict:
+def _reference(hand: str, cases: list[_Case]) -> GraspSet:
     refs = [c.grasp for c in cases]
-    if refs[0].hand != hand:
-        return {"skipped": f"the IBS come from {refs[0].hand} grasps; recovery compares grasps of one hand"}
-    ref = GraspSet(
+    return GraspSet(
         hand,
         refs[0].joint_names,
         np.concatenate([g.T_table_wrist for g in refs]),
         np.concatenate([g.q for g in refs]),
     )
-    opt = IBSGraspOptimizer(hand, cfg, device)
-    T_table_ibs = np.stack([c.ibs.T_table_ibs for c in cases])
-    det = opt.optimize(determined_inputs(opt, ref, T_table_ibs), [c.ibs.target for c in cases])
+
+
+def _determined(hand: str, cfg: PipelineConfig, cases: list[_Case], ref: GraspSet) -> dict:
+    opt = GraspPipeline(hand, None, cfg).optimizer
+    T_table_ibs = np.stack([c.candidates["complete"].ibs.T_table_ibs for c in cases])
+    det = opt.optimize(determined_inputs(opt, ref, T_table_ibs), [c.candidates["complete"].ibs.target for c in cases])
     out = _evaluate(cases, det.grasps)
-    return {
-        "labelled_ibs": recovery_errors(ref, labelled).summary(),
-        "determined_ibs": recovery_errors(ref, det.grasps).summary()
-        | {"success_protocol": float(np.mean(out["protocol"])), "success_strict": float(np.mean(out["strict"]))},
+    return recovery_errors(ref, det.grasps).summary() | {
+        "success_protocol": float(np.mean(out["protocol"])),
+        "success_strict": float(np.mean(out["strict"])),
     }
 
 
@@ -153,38 +164,70 @@ def bench_oracle(
     max_grasps: int | None = None,
     device: str = "cpu",
     recovery: bool = True,
-    invalid_ibs: bool = False,
+    include_invalid_ibs: bool = False,
+    ibs_sources: tuple[str, ...] = IBS_CLOUD_SOURCES,
 ) -> dict:
-    cases, skipped = _cases(Path(scenes), max_grasps, invalid_ibs)
+    sources = tuple(s for s in ("complete", "observed") if s in ibs_sources)
+    bad = [s for s in ibs_sources if s not in IBS_CLOUD_SOURCES]
+    if bad or not sources:
+        raise ConfigError("bench_oracle", "ibs_sources", list(ibs_sources), f"use some of {list(IBS_CLOUD_SOURCES)}")
+    base = PipelineConfig(OptimizerConfig(iterations=iterations, particles=particles), device=device)
+    ranker = GraspPipeline(hand, None, dataclasses.replace(base, skip_invalid=False))
+    cases, skipped, views = _cases(Path(scenes), sources, max_grasps, include_invalid_ibs, ranker)
     if not cases:
         why = f" ({skipped} whose IBS fail the force-closure filter; --invalid-ibs includes them)" if skipped else ""
         raise CadGraspError(
             f"no simulator-confirmed grasps under {scenes}/grasps{why}; make a set with "
             "`python scripts/make_oracle_set.py DIR` (or synthesize one)"
         )
-    base = OptimizerConfig(iterations=iterations, particles=particles)
-    variants = {"full": base}
+    # the grasps were selected above; every variant and source runs on all of them
+    full = dataclasses.replace(base, skip_invalid=False)
+    variants = {"full": full}
     if ablations:
-        variants["no_decomposition"] = dataclasses.replace(base, decomposition=False)
-        variants["no_ranking_k1"] = dataclasses.replace(base, particles=1)
-        variants["no_penetration"] = dataclasses.replace(base, weights=EnergyWeights(penetration=0.0))
-    runs = {name: _run_variant(hand, cfg, cases, device) for name, cfg in variants.items()}
-    results = {name: r[0] for name, r in runs.items()}
+        o = full.optimizer
+        variants["no_decomposition"] = dataclasses.replace(full, optimizer=dataclasses.replace(o, decomposition=False))
+        variants["no_ranking_k1"] = dataclasses.replace(full, optimizer=dataclasses.replace(o, particles=1))
+        variants["no_penetration"] = dataclasses.replace(
+            full, optimizer=dataclasses.replace(o, weights=EnergyWeights(penetration=0.0))
+        )
+    per_source, full_grasps = {}, {}
+    for source in sources:
+        runs = {name: _run_variant(hand, cfg, cases, source) for name, cfg in variants.items()}
+        full_grasps[source] = runs["full"][1]
+        per_source[source] = {
+            "invalid_ibs_among_grasps": int(sum(not c.candidates[source].valid for c in cases)),
+            "results": {name: r[0] for name, r in runs.items()},
+        }
+        if source == "observed":
+            per_source[source]["views"] = views
+    rec = None
+    if recovery:
+        if cases[0].grasp.hand != hand:
+            rec = {"skipped": f"the IBS come from {cases[0].grasp.hand} grasps; recovery compares grasps of one hand"}
+        else:
+            ref = _reference(hand, cases)
+            rec = {
+                "labelled_ibs": {s: recovery_errors(ref, g).summary() for s, g in full_grasps.items()},
+                "determined_ibs": _determined(hand, full, cases, ref),
+            }
     return {
         "benchmark": "oracle",
         "config": {
             "hand": hand,
-            "ibs_hand": load_grasps(grasp_file(Path(scenes), cases[0].scene.name)).hand,
+            "ibs_hand": cases[0].grasp.hand,
             "scenes": str(scenes),
             "grasps": len(cases),
-            "invalid_ibs": "included" if invalid_ibs else f"{skipped} skipped",
+            "invalid_ibs": skipped,
+            "include_invalid_ibs": include_invalid_ibs,
             "particles": particles,
             "iterations": iterations,
             "device": device,
-            "ibs": "ground truth (complete scene geometry)",
+            "ibs": "ground truth (labelled from the complete scene geometry)",
+            "ibs_sources": list(sources),
+            "observed_view": dataclasses.asdict(OracleViewConfig()) if "observed" in sources else None,
         },
         "device": device_info(device),
         "reference_penetration_mm": _pen_stats(np.array([c.reference_penetration_m for c in cases])),
-        "results": results,
-        "recovery": _recovery(hand, base, cases, runs["full"][1], device) if recovery else None,
+        "ibs_source": per_source,
+        "recovery": rec,
     }

@@ -2,14 +2,14 @@
 
 import argparse
 
-from cadgrasp.cli._common import add_json_flag, print_json
+from cadgrasp.cli._common import add_json_flag, check_device, hand_name, print_json
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks (print configuration and device)", description=__doc__)
     s = p.add_subparsers(dest="bench_command", required=True)
     ep = s.add_parser("eval", help="evaluator throughput in grasp trials per hour")
-    ep.add_argument("--hand", default="leap", choices=["leap", "allegro"])
+    ep.add_argument("--hand", default="leap", type=hand_name, help="any registered hand (default: leap)")
     ep.add_argument("--objects", type=int, default=10)
     ep.add_argument("--trials", type=int, default=40)
     ep.add_argument("--workers", type=int, default=None)
@@ -33,7 +33,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_json_flag(ip)
     ip.set_defaults(func=run_ibs)
     yp = s.add_parser("synth", help="grasp-data synthesis: validated grasps per hour, success fraction")
-    yp.add_argument("--hand", default="leap")
+    yp.add_argument("--hand", default="leap", type=hand_name, help="any registered hand (default: leap)")
     yp.add_argument("--scenes", type=int, default=2, help="fresh scenes to generate (ignored with --folder)")
     yp.add_argument("--folder", default=None, help="use the scenes of this folder instead")
     yp.add_argument("--objects", default="random_urdfs")
@@ -47,17 +47,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_json_flag(yp)
     yp.set_defaults(func=run_synth)
     op = s.add_parser("oracle", help="stage 2 from ground-truth IBS: success, penetration, time, ablations")
-    op.add_argument("--hand", default="leap", choices=["leap", "allegro"])
+    op.add_argument(
+        "--hand", default="leap", type=hand_name, help="any registered hand, optimized on the IBS (default: leap)"
+    )
     op.add_argument("--scenes", required=True, help="dataset folder with grasps/<scene>.npz")
-    op.add_argument("--particles", type=int, default=5)
-    op.add_argument("--iterations", type=int, default=100)
-    op.add_argument("--max-grasps", type=int, default=None)
-    op.add_argument("--no-ablations", action="store_true")
+    op.add_argument("--particles", type=int, default=5, help="k particles per IBS (default: 5)")
+    op.add_argument("--iterations", type=int, default=100, help="optimizer iterations (default: 100)")
+    op.add_argument("--max-grasps", type=int, default=None, help="use at most this many grasps (default: all)")
+    op.add_argument("--no-ablations", action="store_true", help="run only the full variant")
     op.add_argument("--invalid-ibs", action="store_true", help="also optimize IBS that fail the force-closure filter")
+    op.add_argument(
+        "--ibs-source",
+        choices=["both", "complete", "observed"],
+        default="both",
+        help="cloud stage 2 reads the IBS against: the complete scene (oracle), one observed view, or both "
+        "on the same grasps (default: both)",
+    )
     op.add_argument(
         "--no-recovery", action="store_true", help="skip the distances to the thrown-away grasps (one more run)"
     )
-    op.add_argument("--device", default="cpu")
+    op.add_argument("--device", default="cpu", help="torch device, cpu or cuda[:N] (default: cpu)")
     add_json_flag(op)
     op.set_defaults(func=run_oracle)
 
@@ -134,29 +143,36 @@ def run_oracle(args: argparse.Namespace) -> int:
         args.iterations,
         not args.no_ablations,
         args.max_grasps,
-        args.device,
+        check_device(args.device),
         recovery=not args.no_recovery,
-        invalid_ibs=args.invalid_ibs,
+        include_invalid_ibs=args.invalid_ibs,
+        ibs_sources=("complete", "observed") if args.ibs_source == "both" else (args.ibs_source,),
     )
     if args.json:
         print_json(r)
         return 0
     c, d = r["config"], r["device"]
+    invalid = "included" if c["include_invalid_ibs"] else f"{c['invalid_ibs']} skipped"
     print(
         f"oracle benchmark: hand {c['hand']} on {c['ibs_hand']} IBS, {c['grasps']} grasps from {c['scenes']}, "
         f"k = {c['particles']}, {c['iterations']} iterations, {c['ibs']}; IBS failing the force-closure "
-        f"filter: {c['invalid_ibs']}"
+        f"filter: {invalid}"
     )
     print(f"device: {d['cpu']} ({d['cpu_count']} cores), torch {d['torch']}, {c['device']}")
     ref = r["reference_penetration_mm"]
     print(f"  the original grasps penetrate mean {ref['mean']:.1f} / max {ref['max']:.1f} mm")
-    for name, v in r["results"].items():
-        p = v["penetration_mm"]
+    for source, block in r["ibs_source"].items():
         print(
-            f"  {name:17s} success protocol {v['success_protocol']:.0%}, strict {v['success_strict']:.0%}; "
-            f"penetration mean {p['mean']:.1f} / max {p['max']:.1f} mm ({p['fraction_over_2mm']:.0%} > 2 mm); "
-            f"{v['seconds_per_grasp_batched']:.2f} s/grasp batched, {v['seconds_single_ibs']:.2f} s single"
+            f"  ibs_source {source} ({block['invalid_ibs_among_grasps']} of the grasps' IBS fail its "
+            "force-closure filter):"
         )
+        for name, v in block["results"].items():
+            p = v["penetration_mm"]
+            print(
+                f"    {name:17s} success protocol {v['success_protocol']:.0%}, strict {v['success_strict']:.0%}; "
+                f"penetration mean {p['mean']:.1f} / max {p['max']:.1f} mm ({p['fraction_over_2mm']:.0%} > 2 mm); "
+                f"{v['seconds_per_grasp_batched']:.2f} s/grasp batched, {v['seconds_single_ibs']:.2f} s single"
+            )
     rec = r["recovery"]
     if rec and "skipped" in rec:
         print(f"  recovery: skipped ({rec['skipped']})")
@@ -164,9 +180,12 @@ def run_oracle(args: argparse.Namespace) -> int:
         print(
             "  recovery of the thrown-away grasps (median wrist error; share within 1 cm; all fingertips within 5 mm):"
         )
-        for name, v in rec.items():
+        rows = {f"labelled_ibs {s}": v for s, v in rec["labelled_ibs"].items()} | {
+            "determined_ibs": rec["determined_ibs"]
+        }
+        for name, v in rows.items():
             print(
-                f"    from {name:15s} wrist {v['wrist_cm_median']:.2f} cm / {v['wrist_deg_median']:.1f} deg "
+                f"    from {name:22s} wrist {v['wrist_cm_median']:.2f} cm / {v['wrist_deg_median']:.1f} deg "
                 f"({v['fraction_wrist_within_1cm']:.0%} within 1 cm), fingertips median "
                 f"{v['fingertip_mm_median']:.1f} mm ({v['fraction_all_fingertips_within_5mm']:.0%} all within 5 mm)"
                 + (
@@ -180,7 +199,6 @@ def run_oracle(args: argparse.Namespace) -> int:
 
 def run_synth(args: argparse.Namespace) -> int:
     from cadgrasp.bench.synth_bench import bench_synth
-    from cadgrasp.cli._common import check_device
 
     r = bench_synth(
         args.hand,

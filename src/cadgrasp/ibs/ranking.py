@@ -21,15 +21,17 @@ instead of by a consistent-tangent-plane pass flipped to mean +z (no Open3D; the
 hand at inference, and the rule also holds for contacts on the sides of an object).
 """
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from cadgrasp.errors import InputError
 from cadgrasp.ibs.encoding import grid_of, ibs_point_sets
 from cadgrasp.ibs.frame import table_to_ibs
-from cadgrasp.structures import SparseIBS
+from cadgrasp.structures import IBSCandidate, SparseIBS
 
 
 @dataclass(frozen=True)
@@ -138,3 +140,20 @@ def rank_candidates(
     scores = [force_closure_score(c, scene_points_table, config) for c in candidates]
     order = sorted(range(len(candidates)), key=lambda i: -scores[i].score if scores[i].valid else np.inf)
     return order, scores
+
+
+def score_candidate(candidate: IBSCandidate, config: FCConfig | None = None) -> IBSCandidate:
+    """The candidate with its force-closure fields filled, scored against its own cloud."""
+    if not len(candidate.cloud):
+        raise InputError(
+            "IBS candidate has an empty cloud: the force-closure filter orients normals against it; pass the "
+            "observation's points (table frame)"
+        )
+    fc = force_closure_score(candidate.ibs, candidate.cloud, config)
+    return dataclasses.replace(
+        candidate,
+        kept_other=fc.kept_other,
+        kept_thumb=np.asarray(candidate.ibs.thumb, dtype=np.int64).copy(),
+        fc_score=float(fc.score),
+        valid=bool(fc.valid),
+    )

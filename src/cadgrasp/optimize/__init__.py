@@ -1,13 +1,14 @@
 """Stage 2: IBS-constrained grasp-pose optimization (energies, batched AdamW, ranking by final energy)."""
 
 from cadgrasp.optimize.energies import contact_energy, ibs_penetration_energy
-from cadgrasp.optimize.inputs import IBSInputs, prepare_inputs
+from cadgrasp.optimize.inputs import IBSInputs, InputConfig, prepare_inputs
 from cadgrasp.optimize.optimizer import EnergyWeights, IBSGraspOptimizer, OptimizationResult, OptimizerConfig
 
 __all__ = [
     "EnergyWeights",
     "IBSGraspOptimizer",
     "IBSInputs",
+    "InputConfig",
     "OptimizationResult",
     "OptimizerConfig",
     "contact_energy",

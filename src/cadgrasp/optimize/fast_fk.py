@@ -11,6 +11,7 @@ it); only the op count differs.
 import torch
 from torch import Tensor
 
+from cadgrasp.errors import InputError
 from cadgrasp.kinematics.hand_model import HandModel
 
 
@@ -25,7 +26,9 @@ class LevelFK:
         for i, lk in enumerate(links):  # parents come first
             depth[i] = 0 if lk.parent < 0 else depth[lk.parent] + 1
         if sum(lk.parent < 0 for lk in links) != 1 or links[0].parent >= 0:
-            raise ValueError("expected exactly one root link, first")
+            raise InputError(
+                f"hand {model.spec.name!r}: expected exactly one root link, listed first; fix the hand spec"
+            )
         self.num_links = L
         self.levels: list[tuple[Tensor, Tensor]] = []  # per depth >= 1: (link indices, parent positions in order)
         order = [0]

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from cadgrasp.errors import ConfigError
 from cadgrasp.geometry.rot6d import matrix_to_rot6d, rot6d_to_matrix
 from cadgrasp.geometry.sampling import euler_zyx_to_matrix_torch, farthest_point_sampling
 from cadgrasp.kinematics.energies import joint_limit_energy, self_penetration_energy
@@ -48,7 +49,7 @@ class EnergyWeights:
     def __post_init__(self) -> None:
         for k, v in self.__dict__.items():
             if not np.isfinite(v) or v < 0:
-                raise ValueError(f"energy weight {k} must be finite and >= 0, got {v}")
+                raise ConfigError("EnergyWeights", k, v, "must be finite and >= 0")
 
 
 @dataclass(frozen=True)
@@ -71,7 +72,6 @@ class OptimizerConfig:
     """False (ablation): one contact class; all palmar points match all contacts."""
     surface_points: int = 1500
     """Hand surface points for the penetration term (FPS of the collision-surface samples)."""
-    """The bisector term uses the IBS points within this distance of the scene."""
     nearest_refresh: int = 4
     """Recompute each hand point's nearest IBS point every this many iterations (1 = every step); it moves
     little between steps and the search is the costliest part. The final ranking always uses fresh ones."""
@@ -84,9 +84,12 @@ class OptimizerConfig:
 
     def __post_init__(self) -> None:
         if self.threads is not None and self.threads < 1:
-            raise ValueError("threads must be >= 1 or None")
-        if self.iterations < 1 or self.particles < 1:
-            raise ValueError("iterations and particles must be >= 1")
+            raise ConfigError("OptimizerConfig", "threads", self.threads, "must be >= 1 or None")
+        for name in ("iterations", "particles", "lr_step", "surface_points", "nearest_refresh"):
+            if getattr(self, name) < 1:
+                raise ConfigError("OptimizerConfig", name, getattr(self, name), "must be >= 1")
+        if not self.lr > 0:
+            raise ConfigError("OptimizerConfig", "lr", self.lr, "must be > 0")
 
 
 @dataclass

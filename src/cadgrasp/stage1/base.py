@@ -1,0 +1,25 @@
+"""The stage-1 interface: from what a camera sees to IBS candidates for stage 2.
+
+The paper's stage 1 first proposes wrist poses (``WristPoseCandidates``: an IBS frame per candidate) and
+then predicts a sparse IBS in each frame; both halves end in ``IBSCandidate`` objects, each carrying the
+point cloud it was made from (the observation's, table frame). The IBS ranking (force closure) and stage
+2 run on those candidates (``cadgrasp.pipeline``), whichever stage 1 made them: the oracle
+(``OracleStage1``, ground truth from simulation) today, the learned model next.
+"""
+
+from typing import Protocol, runtime_checkable
+
+from cadgrasp.structures import IBSCandidate, Observation
+
+
+@runtime_checkable
+class Stage1(Protocol):
+    """Anything that turns an observation into IBS candidates."""
+
+    def propose(self, observation: Observation | None) -> list[IBSCandidate]:
+        """IBS candidates (unranked: force-closure fields None) for one single-view observation.
+
+        ``observation`` may be None only for a stage 1 that does not need one (the oracle with the
+        complete-scene cloud).
+        """
+        ...
