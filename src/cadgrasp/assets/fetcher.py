@@ -56,8 +56,10 @@ def is_fetched(name: str) -> bool:
     """
     d = asset_dir(name)
     try:
-        manifest = json.loads((d / MANIFEST_FILE).read_text())
-    except (OSError, json.JSONDecodeError):
+        manifest = json.loads((d / MANIFEST_FILE).read_bytes())
+    except (OSError, ValueError):  # missing, unreadable, not UTF-8 or not JSON: fetch again
+        return False
+    if not isinstance(manifest, dict):
         return False
     asset = ASSETS[name]
     if manifest.get("manifest_version") != MANIFEST_VERSION or manifest.get("requirement") != asset.requirement:

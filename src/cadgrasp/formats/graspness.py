@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from cadgrasp.errors import FormatError
-from cadgrasp.formats._io import atomic_write_bytes, read_npz
+from cadgrasp.formats._io import atomic_write_bytes, read_npz, reading, scalar
 
 FORMAT = "cadgrasp.graspness"
 VERSION = 1
@@ -90,20 +90,19 @@ def load_graspness(path: str | Path) -> GraspnessLabel:
         raise FormatError(f"{path}: graspness has negative, NaN or infinite pixels; {fix}")
     if (g[~o] != 0).any():
         raise FormatError(f"{path}: non-object pixels have graspness > 0; {fix}")
-    try:
+    w = f"{path} ({fix})"
+    with reading(path, fix):
         return GraspnessLabel(
             g.astype(np.float32),
             o,
-            int(f["num_grasps"]),
-            int(f["surface_seed"]),
-            int(f["surface_points"]),
-            float(f["decay_per_m"]),
-            float(f["transfer_radius_m"]),
-            str(f["grasps_sha256"]),
-            str(f["view_sha256"]),
-            str(f["scene_sha256"]),
-            str(f["scene"]),
-            str(f["view"]),
+            scalar(f, "num_grasps", int, w),
+            scalar(f, "surface_seed", int, w),
+            scalar(f, "surface_points", int, w),
+            scalar(f, "decay_per_m", float, w),
+            scalar(f, "transfer_radius_m", float, w),
+            scalar(f, "grasps_sha256", str, w),
+            scalar(f, "view_sha256", str, w),
+            scalar(f, "scene_sha256", str, w),
+            scalar(f, "scene", str, w),
+            scalar(f, "view", str, w),
         )
-    except (TypeError, ValueError) as exc:
-        raise FormatError(f"{path}: malformed scalar field ({exc}); {fix}") from exc

@@ -11,6 +11,7 @@ import numpy as np
 
 from cadgrasp.errors import CadGraspError, FormatError
 from cadgrasp.formats._io import (
+    array_field,
     atomic_write_bytes,
     atomic_write_json,
     check_format,
@@ -18,7 +19,9 @@ from cadgrasp.formats._io import (
     finite_float,
     read_json,
     read_npz,
+    reading,
     require,
+    scalar,
 )
 from cadgrasp.geometry.rotations import check_rotation
 from cadgrasp.kinematics.registry import get_hand
@@ -94,6 +97,12 @@ def _from_json(obj: dict, where: str) -> GraspSet:
     Ts, qs, scores, targets, points, extras = [], [], [], [], [], []
     for i, it in enumerate(items):
         w = f"{where}.grasps[{i}]"
+        if not isinstance(it, dict):
+            raise FormatError(f"{w}: expected an object with 'T_table_wrist' and 'joints'")
+        if it.get("score") is not None:
+            finite_float(it["score"], f"{w}.score")
+        if it.get("target") is not None and not isinstance(it["target"], str):
+            raise FormatError(f"{w}.target: expected an object name (string), got {it['target']!r}")
         Ts.append(finite_array(require(it, "T_table_wrist", w), (4, 4), f"{w}.T_table_wrist"))
         joints = require(it, "joints", w)
         if not isinstance(joints, dict):
@@ -140,7 +149,7 @@ def _json_extras(per_grasp: list, where: str) -> dict[str, np.ndarray]:
 def _all_points(points: list, where: str) -> np.ndarray:
     if any(p is None for p in points):
         raise FormatError(f"{where}: either every grasp has a 'point' or none does")
-    return np.array(points, dtype=float).reshape(len(points), 3)
+    return np.stack([finite_array(p, (3,), f"{where}.grasps[{i}].point") for i, p in enumerate(points)])
 
 
 def _to_json(g: GraspSet) -> dict:
@@ -164,23 +173,31 @@ def load_grasps(path: str | Path) -> GraspSet:
     """Load ``.json`` or ``.npz`` grasps, validated, joints in the hand's order."""
     path = Path(path)
     where = str(path)
+    fix = "regenerate it (cadgrasp synth) or fix it against docs/formats.md (cadgrasp.grasps v1)"
     if path.suffix == ".npz":
         fields = read_npz(path, "grasps", FORMAT, (VERSION,), ("hand", "joint_names", "T_table_wrist", "q"))
-        target = None
-        if "target" in fields:
-            target = [t if t else None for t in fields["target"].tolist()]
-        g = GraspSet(
-            str(fields["hand"]),
-            tuple(str(s) for s in fields["joint_names"].tolist()),
-            fields["T_table_wrist"],
-            fields["q"],
-            fields.get("score"),
-            target,
-            fields.get("point"),
-            {k[len("extra.") :]: v for k, v in fields.items() if k.startswith("extra.")},
-        )
-        return validate_grasp_set(g, where)
-    return _from_json(read_json(path, "grasps"), where)
+        with reading(path, fix):
+            return validate_grasp_set(_from_npz(fields, where), where)
+    obj = read_json(path, "grasps")
+    with reading(path, fix):
+        return _from_json(obj, where)
+
+
+def _from_npz(fields: dict, where: str) -> GraspSet:
+    target = None
+    if "target" in fields:
+        target = [t if t else None for t in array_field(fields, "target", "U", (None,), where).tolist()]
+    names = array_field(fields, "joint_names", "U", (None,), where)
+    return GraspSet(
+        scalar(fields, "hand", str, where),
+        tuple(str(s) for s in names.tolist()),
+        array_field(fields, "T_table_wrist", "iuf", (None, 4, 4), where),
+        array_field(fields, "q", "iuf", (None, len(names)), where),
+        array_field(fields, "score", "iuf", (None,), where) if "score" in fields else None,
+        target,
+        array_field(fields, "point", "iuf", (None, 3), where) if "point" in fields else None,
+        {k[len("extra.") :]: v for k, v in fields.items() if k.startswith("extra.")},
+    )
 
 
 def save_grasps(g: GraspSet, path: str | Path) -> None:

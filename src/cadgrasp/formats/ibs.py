@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from cadgrasp.errors import FormatError
-from cadgrasp.formats._io import atomic_write_bytes, read_npz
+from cadgrasp.formats._io import array_field, atomic_write_bytes, read_npz, reading, scalar
 from cadgrasp.structures import SparseIBS
 
 FORMAT = "cadgrasp.ibs"
@@ -75,25 +75,43 @@ def load_ibs(path: str | Path) -> tuple[list[SparseIBS], np.ndarray | None, list
             "extent_m",
         ),
     )
-    R, e = int(f["resolution"]), float(f["extent_m"])
-    n = len(f["T_table_ibs"])
-    if R**3 <= int(max(f["occupancy"].max(initial=0), f["other"].max(initial=0), f["thumb"].max(initial=0))):
-        raise FormatError(f"{path}: voxel index out of range for a {R}^3 grid; the file is corrupt")
-    items = []
-    for i in range(n):
-        sl = {
-            k: f[k][f[f"{k}_ptr"][i] : f[f"{k}_ptr"][i + 1]].astype(np.int64) for k in ("occupancy", "other", "thumb")
-        }
-        items.append(
-            SparseIBS(
-                T_table_ibs=f["T_table_ibs"][i],
-                resolution=R,
-                extent_m=e,
-                grasp_index=int(f["grasp_index"][i]),
-                target=str(f["target"][i]) or None,
-                scene=str(f["scene"]) or None,
-                **sl,
-            )
+    with reading(path, _FIX):
+        return _from_fields(f, f"{path} ({_FIX})")
+
+
+_FIX = "delete it and rerun cadgrasp ibs (it recomputes missing label files)"
+
+
+def _from_fields(f: dict, w: str) -> tuple[list[SparseIBS], np.ndarray | None, list[str]]:
+    R, e = scalar(f, "resolution", int, w), scalar(f, "extent_m", float, w)
+    if R < 2 or e <= 0:
+        raise FormatError(f"{w}: invalid grid (resolution {R}, extent_m {e})")
+    T = array_field(f, "T_table_ibs", "f", (None, 4, 4), w)
+    n = len(T)
+    grasp_index = array_field(f, "grasp_index", "iu", (n,), w) if "grasp_index" in f else np.arange(n)
+    target = array_field(f, "target", "U", (n,), w) if "target" in f else np.full(n, "")
+    scene = scalar(f, "scene", str, w, "") or None
+    sets = {}
+    for k in ("occupancy", "other", "thumb"):
+        data = array_field(f, k, "iu", (None,), w)
+        ptr = array_field(f, f"{k}_ptr", "iu", (n + 1,), w).astype(np.int64)
+        if ptr[0] != 0 or ptr[-1] != len(data) or np.any(np.diff(ptr) < 0):
+            raise FormatError(f"{w}: {k}_ptr is not a valid CSR pointer into {len(data)} voxel indices")
+        if len(data) and (int(data.min()) < 0 or int(data.max()) >= R**3):
+            raise FormatError(f"{w}: voxel index out of range for a {R}^3 grid; the file is corrupt")
+        sets[k] = (data, ptr)
+    items = [
+        SparseIBS(
+            T_table_ibs=T[i],
+            resolution=R,
+            extent_m=e,
+            grasp_index=int(grasp_index[i]),
+            target=str(target[i]) or None,
+            scene=scene,
+            **{k: data[ptr[i] : ptr[i + 1]].astype(np.int64) for k, (data, ptr) in sets.items()},
         )
-    vis = f.get("visible")
-    return items, vis, [str(v) for v in f.get("views", [])]
+        for i in range(n)
+    ]
+    views = [str(v) for v in array_field(f, "views", "U", (None,), w)] if "views" in f else []
+    vis = array_field(f, "visible", "b", (len(views), n), w) if "visible" in f else None
+    return items, vis, views

@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 
 from cadgrasp.errors import FormatError
+from cadgrasp.formats._io import reading
 
 Mesh = tuple[np.ndarray, np.ndarray]
 
@@ -18,9 +19,34 @@ def _fan(poly: list[int]) -> list[tuple[int, int, int]]:
     return [(poly[0], poly[i], poly[i + 1]) for i in range(1, len(poly) - 1)]
 
 
+_FIX = "re-export the mesh (OBJ, STL or PLY, metres) from your CAD or mesh tool"
+
+
+def _existing(path: str | Path) -> Path:
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(f"mesh file {path} does not exist")
+    return path
+
+
+def _checked(path: Path, V: np.ndarray, F: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Finite vertices, faces that index existing vertices: what every caller assumes of a mesh."""
+    V = np.asarray(V, dtype=np.float64).reshape(-1, 3)
+    if not np.all(np.isfinite(V)):
+        raise FormatError(f"{path}: {int((~np.isfinite(V)).any(1).sum())} vertices are NaN or infinite; {_FIX}")
+    if F is not None and len(F) and (F.min() < 0 or F.max() >= len(V)):
+        raise FormatError(f"{path}: a face references a vertex that does not exist; {_FIX}")
+    return V, F
+
+
 def read_obj_groups(path: str | Path) -> list[tuple[str, Mesh]]:
     """An OBJ file's ``o``/``g`` groups, each as its own mesh with its own vertex list."""
-    path = Path(path)
+    path = _existing(path)
+    with reading(path, _FIX):
+        return _read_obj_groups(path)
+
+
+def _read_obj_groups(path: Path) -> list[tuple[str, Mesh]]:
     verts: list[list[float]] = []
     groups: list[tuple[str, list[tuple[int, int, int]]]] = [("default", [])]
     try:
@@ -34,6 +60,8 @@ def read_obj_groups(path: str | Path) -> list[tuple[str, Mesh]]:
         tag = parts[0]
         try:
             if tag == "v":
+                if len(parts) < 4:
+                    raise FormatError("a vertex needs x y z")
                 verts.append([float(x) for x in parts[1:4]])
             elif tag in ("o", "g"):
                 groups.append((" ".join(parts[1:]) or f"group{len(groups)}", []))
@@ -45,7 +73,7 @@ def read_obj_groups(path: str | Path) -> list[tuple[str, Mesh]]:
                 groups[-1][1].extend(_fan(idx))
         except (ValueError, IndexError) as exc:
             raise FormatError(f"{path}:{ln}: cannot parse {line.strip()!r}") from exc
-    V = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+    V, _ = _checked(path, np.asarray(verts, dtype=np.float64).reshape(-1, 3), None)
     out = []
     for name, faces in groups:
         if not faces:
@@ -60,7 +88,15 @@ def read_obj_groups(path: str | Path) -> list[tuple[str, Mesh]]:
     return out
 
 
-def read_stl(path: Path) -> Mesh:
+def read_stl(path: str | Path) -> Mesh:
+    """STL (binary or ascii): vertices (V, 3) merged by position and triangles (T, 3)."""
+    path = _existing(path)
+    with reading(path, _FIX):
+        V, F = _read_stl(path)
+    return _checked(path, V, F)
+
+
+def _read_stl(path: Path) -> Mesh:
     data = path.read_bytes()
     if len(data) >= 84:
         (n,) = struct.unpack("<I", data[80:84])
@@ -102,7 +138,13 @@ _PLY_TYPES = {
 
 def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
     """PLY (ascii or binary little/big endian): vertices (V, 3) and triangles (T, 3) or None."""
-    path = Path(path)
+    path = _existing(path)
+    with reading(path, _FIX):
+        V, F = _read_ply(path)
+    return _checked(path, V, F)
+
+
+def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     data = path.read_bytes()
     end = data.find(b"end_header")
     if not data.startswith(b"ply") or end < 0:
@@ -117,9 +159,13 @@ def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
         if p[0] == "format":
             fmt = p[1]
         elif p[0] == "element":
+            if int(p[2]) < 0:
+                raise FormatError(f"{path}: negative PLY element count {p[2]}; {_FIX}")
             elements.append([p[1], int(p[2]), []])
         elif p[0] == "property" and elements:
             elements[-1][2].append(p[1:])
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise FormatError(f"{path}: unknown PLY format {fmt!r}; {_FIX}")
     endian = "<" if fmt == "binary_little_endian" else ">"
     V = F = None
     if fmt == "ascii":
@@ -179,7 +225,9 @@ def _ply_assign(name, props, rows, V, F):
         ix = [names.index(a) for a in ("x", "y", "z")]
         V = np.array([[r[i] for i in ix] for r in rows], dtype=np.float64).reshape(-1, 3)
     elif name == "face":
-        li = next(i for i, pr in enumerate(props) if pr[0] == "list")
+        li = next((i for i, pr in enumerate(props) if pr[0] == "list"), None)
+        if li is None:
+            raise FormatError("PLY face element has no vertex index list")
         F = np.array([t for r in rows for t in _fan([int(x) for x in r[li]])], dtype=np.int64).reshape(-1, 3)
     return V, F
 

@@ -9,7 +9,15 @@ from pathlib import Path
 import numpy as np
 
 from cadgrasp.errors import FormatError
-from cadgrasp.formats._io import atomic_write_json, check_format, finite_array, finite_float, read_json, require
+from cadgrasp.formats._io import (
+    atomic_write_json,
+    check_format,
+    finite_array,
+    finite_float,
+    read_json,
+    reading,
+    require,
+)
 from cadgrasp.structures import BUILTIN_OBJECT_SETS, PRIMITIVE_KINDS, MeshAsset, PrimitiveAsset, Scene, SceneObject
 
 FORMAT = "cadgrasp.scene"
@@ -106,6 +114,8 @@ def scene_from_dict(obj: dict, base: Path | None = None, where: str = "scene") -
     """Validate and convert a scene dict; ``base`` resolves relative mesh paths."""
     check_format(obj, FORMAT, (VERSION,), where)
     table = obj.get("table", {"type": "plane", "z": 0.0})
+    if not isinstance(table, dict):
+        raise FormatError(f"{where}.table: expected an object like {{'type': 'plane', 'z': 0.0}}")
     if table.get("type", "plane") != "plane":
         raise FormatError(f"{where}.table.type: only 'plane' is supported")
     if finite_float(table.get("z", 0.0), f"{where}.table.z") != 0.0:
@@ -126,6 +136,8 @@ def scene_from_dict(obj: dict, base: Path | None = None, where: str = "scene") -
         w = f"{where}.objects[{i}] ({name!r})"
         asset = _asset_from_dict(require(o, "asset", w), f"{w}.asset", base)
         pose = require(o, "pose", w)
+        if not isinstance(pose, dict):
+            raise FormatError(f"{w}.pose: expected an object with 'position' and 'quat_wxyz'")
         pos = finite_array(require(pose, "position", f"{w}.pose"), (3,), f"{w}.pose.position")
         if np.any(np.abs(pos[:2]) > 5.0) or not -0.5 <= pos[2] <= 5.0:
             raise FormatError(_mm_hint(f"{w}.pose.position", pos.tolist()))
@@ -138,7 +150,10 @@ def scene_from_dict(obj: dict, base: Path | None = None, where: str = "scene") -
         mass = finite_float(o.get("mass", 0.1), f"{w}.mass", 1e-4, 100.0)
         friction = finite_float(o.get("friction", 1.0), f"{w}.friction", 0.0, 10.0)
         objects.append(SceneObject(name, asset, pos, quat / np.linalg.norm(quat), scale, mass, friction))
-    return Scene(objects, table_friction, str(obj.get("name", "scene")), dict(obj.get("meta", {})))
+    meta = obj.get("meta", {})
+    if not isinstance(meta, dict):
+        raise FormatError(f"{where}.meta: expected an object, got {type(meta).__name__}")
+    return Scene(objects, table_friction, str(obj.get("name", "scene")), dict(meta))
 
 
 def scene_to_dict(scene: Scene, base: Path | None = None) -> dict:
@@ -165,7 +180,9 @@ def scene_to_dict(scene: Scene, base: Path | None = None) -> dict:
 
 def load_scene(path: str | Path) -> Scene:
     path = Path(path)
-    return scene_from_dict(read_json(path, "scene"), base=path.parent.resolve(), where=str(path))
+    obj = read_json(path, "scene")
+    with reading(path, "fix the file against docs/formats.md (cadgrasp.scene v1) or regenerate it"):
+        return scene_from_dict(obj, base=path.parent.resolve(), where=str(path))
 
 
 def save_scene(scene: Scene, path: str | Path) -> None:

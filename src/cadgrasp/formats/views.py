@@ -17,7 +17,16 @@ from pathlib import Path
 import numpy as np
 
 from cadgrasp.errors import FormatError
-from cadgrasp.formats._io import atomic_write_bytes, finite_array, read_json, read_npz, require
+from cadgrasp.formats._io import (
+    array_field,
+    atomic_write_bytes,
+    finite_array,
+    read_json,
+    read_npz,
+    reading,
+    require,
+    scalar,
+)
 from cadgrasp.geometry.rotations import check_rotation
 from cadgrasp.structures import DepthView, Observation
 
@@ -47,20 +56,23 @@ def save_view(view: DepthView, path: str | Path) -> None:
 
 def load_view(path: str | Path) -> DepthView:
     path = Path(path)
+    w = str(path)
     f = read_npz(path, "view", FORMAT, (VERSION,), ("depth", "K", "T_table_camera"))
-    return _validated(
-        DepthView(
-            depth=f["depth"],
-            K=f["K"],
-            T_table_camera=f["T_table_camera"],
-            segmentation=f.get("segmentation"),
-            scene=str(f["scene"]) or None,
-            view_index=int(f["view_index"]),
-            backend=str(f["backend"]),
-            noise=bool(f["noise"]),
-        ),
-        str(path),
-    )
+    with reading(path, "delete it and rerun cadgrasp render (it renders missing views)"):
+        seg = array_field(f, "segmentation", "iu", (None, None), w) if "segmentation" in f else None
+        return _validated(
+            DepthView(
+                depth=array_field(f, "depth", "f", (None, None), w),
+                K=f["K"],
+                T_table_camera=f["T_table_camera"],
+                segmentation=seg,
+                scene=scalar(f, "scene", str, w, "") or None,
+                view_index=scalar(f, "view_index", int, w, 0),
+                backend=scalar(f, "backend", str, w, "unknown"),
+                noise=scalar(f, "noise", bool, w, False),
+            ),
+            w,
+        )
 
 
 def _validated(view: DepthView, where: str) -> DepthView:
