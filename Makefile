@@ -3,6 +3,7 @@
 check: lint test          ## what CI runs after installing
 lint:
 	ruff check src tests scripts
+	lint-imports
 	ruff format --check src tests scripts
 test:
 	python -m pytest
