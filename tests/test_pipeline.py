@@ -1,0 +1,99 @@
+"""End to end on the bundled box: OracleStage1 -> GraspPipeline -> evaluate, observed and complete clouds."""
+
+import numpy as np
+import pytest
+
+from cadgrasp.errors import ConfigError, InputError
+from cadgrasp.optimize import OptimizerConfig
+from cadgrasp.pipeline import GraspPipeline, PipelineConfig
+from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
+from cadgrasp.stage1 import OracleStage1, OracleViewConfig, Stage1, oracle_view
+from cadgrasp.structures import RankedGrasps, WristPoseCandidates
+
+FAST = OracleViewConfig(width=320, height=240)
+
+
+@pytest.fixture(scope="module")
+def view(box_scene):
+    return oracle_view(box_scene, ["box"], FAST)
+
+
+@pytest.fixture(scope="module")
+def stage1(box_scene, box_grasps):
+    return OracleStage1(box_scene, box_grasps["leap"], "observed")
+
+
+def test_oracle_view_sees_the_target_and_is_seeded(box_scene, view):
+    assert view.target_pixels["box"] >= FAST.min_target_pixels
+    obs = view.observation
+    assert obs.points_table.shape == (FAST.cloud.n_points, 3) and obs.T_table_camera is not None
+    on_box = obs.labels == 1  # label k + 1 is scene object k
+    assert 0.01 < on_box.mean() < 0.9
+    again = oracle_view(box_scene, ["box"], FAST)
+    np.testing.assert_array_equal(again.observation.points_table, obs.points_table)
+    with pytest.raises(InputError, match="not objects"):
+        oracle_view(box_scene, ["mug"], FAST)
+
+
+def test_the_partial_cloud_sees_only_one_side(box_scene, stage1, view):
+    """The observed cloud is what one camera sees: the box's far side is missing, unlike the complete set."""
+    obs_c = stage1.candidates("observed", view.observation)[0]
+    full_c = stage1.candidates("complete")[0]
+    assert obs_c.cloud_source == "observed" and full_c.cloud_source == "complete"
+    box = box_scene.objects[0].position
+    cam = view.observation.T_table_camera[:3, 3]
+    away = box[:2] - cam[:2]
+    away /= np.linalg.norm(away)
+
+    def far_side(cloud):
+        p = cloud[cloud[:, 2] > 0.01]  # above the table
+        return np.mean((p[:, :2] - box[:2]) @ away > 0.015)
+
+    assert far_side(obs_c.cloud) < 0.5 * far_side(full_c.cloud)
+
+
+def test_pipeline_end_to_end_on_both_sources(box_scene, box_grasps, stage1, view):
+    assert isinstance(stage1, Stage1)
+    wp = stage1.wrist_poses()
+    assert isinstance(wp, WristPoseCandidates) and wp.frame == "table" and wp.rotation.shape == (1, 3, 3)
+    np.testing.assert_allclose(wp.T_frame_ibs()[0], stage1.labels[0].T_table_ibs)
+    pipe = GraspPipeline("leap", stage1, PipelineConfig(optimizer=OptimizerConfig(iterations=60)))
+    out = {}
+    for source in ("observed", "complete"):
+        stage1.cloud_source = source
+        res = pipe.run(view.observation if source == "observed" else None)
+        assert isinstance(res, RankedGrasps) and len(res) == 1 and res.candidate_index.tolist() == [0]
+        assert set(res.timings) == {"stage1", "ibs_ranking", "inputs", "optimization"}
+        assert all(t >= 0 for t in res.timings.values())
+        cand = res.candidates[0]
+        assert cand.cloud_source == source and cand.valid and cand.fc_score > 0.7
+        assert set(cand.kept_other) <= set(cand.ibs.other) and len(cand.kept_thumb) == len(cand.ibs.thumb)
+        assert res.grasps.score[0] == -res.energy[0]
+        out[source] = res
+        for mode in ("protocol", "strict"):
+            assert evaluate_grasps(box_scene, res.grasps, EvalConfig(mode=mode)).records[0].success, (source, mode)
+    stage1.cloud_source = "observed"
+    # both runs read the same ground-truth IBS; only the cloud differs
+    a, b = (out[s].candidates[0].ibs for s in ("observed", "complete"))
+    np.testing.assert_array_equal(a.occupancy, b.occupancy)
+
+
+def test_ranked_grasps_are_sorted_and_map_back(box_scene, box_grasps, stage1, view):
+    cands = stage1.candidates("observed", view.observation)
+    pipe = GraspPipeline("leap", None, PipelineConfig(optimizer=OptimizerConfig(iterations=3, particles=2)))
+    res = pipe.optimize(cands * 3)  # three copies: one batch, different random draws per copy
+    assert np.all(np.diff(res.energy) >= 0) and sorted(res.candidate_index.tolist()) == [0, 1, 2]
+    back = res.in_candidate_order()
+    i = int(np.flatnonzero(res.candidate_index == 2)[0])
+    np.testing.assert_array_equal(back.T_table_wrist[2], res.grasps.T_table_wrist[i])
+
+
+def test_bad_stage1_inputs(box_scene, box_grasps, stage1):
+    with pytest.raises(InputError, match="Observation"):
+        stage1.candidates("observed", None)
+    with pytest.raises(ConfigError, match="cloud_source"):
+        OracleStage1(box_scene, box_grasps["leap"], "lidar")
+    with pytest.raises(InputError, match="no stage 1"):
+        GraspPipeline("leap", None, PipelineConfig(optimizer=OptimizerConfig(iterations=1))).run(None)
+    with pytest.raises(ConfigError, match="device"):
+        PipelineConfig(device="tpu")
