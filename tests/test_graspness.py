@@ -141,7 +141,7 @@ def test_dataset_labels_are_resumable(tmp_path, box_scene, box_grasps, box_views
     grasps = dataclasses.replace(box_grasps["leap"], point=box_graspness.grasp_points.copy())
     save_grasps(grasps, tmp_path / "grasps" / "box_scene.npz")
 
-    s1 = compute_dataset_graspness(tmp_path, progress=False)
+    s1 = compute_dataset_graspness(tmp_path)
     assert (s1["views_labelled"], s1["views_skipped"], s1["scenes_without_grasps"]) == (4, 0, 1)
     assert s1["grasps_used"] == 1 and 0 < s1["object_pixel_fraction_graspable"] < 1
     lab = load_graspness(tmp_path / "graspness" / "box_scene" / "view_0000.npz")
@@ -149,14 +149,14 @@ def test_dataset_labels_are_resumable(tmp_path, box_scene, box_grasps, box_views
     np.testing.assert_allclose(lab.graspness, ref)  # stored points give the computed points' labels
     assert (load_graspness(tmp_path / "graspness" / "no_grasps" / "view_0000.npz").graspness == 0).all()
 
-    s2 = compute_dataset_graspness(tmp_path, progress=False)
+    s2 = compute_dataset_graspness(tmp_path)
     assert (s2["views_labelled"], s2["views_skipped"]) == (0, 4)
     assert s2["object_pixel_fraction_graspable"] == pytest.approx(s1["object_pixel_fraction_graspable"])
 
     save_grasps(grasps.subset([0, 0]), tmp_path / "grasps" / "box_scene.npz")  # new grasp file content
     (tmp_path / "graspness" / "no_grasps" / "view_0001.npz").write_bytes(b"junk")
-    s3 = compute_dataset_graspness(tmp_path, progress=False)
-    assert (s3["views_labelled"], s3["views_skipped"]) == (3, 1)
+    s3 = compute_dataset_graspness(tmp_path)
+    assert (s3["views_labelled"], s3["views_skipped"]) == (4, 0)  # both scenes redone: new grasps, a bad label
     lab2 = load_graspness(tmp_path / "graspness" / "box_scene" / "view_0000.npz")
     assert lab2.num_grasps == 2
     np.testing.assert_allclose(lab2.graspness, 2 * lab.graspness, rtol=1e-6)
@@ -167,4 +167,4 @@ def test_dataset_without_views_is_an_error(tmp_path):
 
     shutil.copy(BOX_SCENE, tmp_path / "box_scene.json")
     with pytest.raises(CadGraspError, match="cadgrasp scenes render"):
-        compute_dataset_graspness(tmp_path, progress=False)
+        compute_dataset_graspness(tmp_path)

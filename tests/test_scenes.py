@@ -65,19 +65,20 @@ def test_split_objects_only(scenes):
 
 def test_batch_is_resumable_and_identical_to_an_uninterrupted_run(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
-    generate_scenes(a, "random", "primitives", 2, seed=3, progress=False)
-    m = generate_scenes(a, "random", "primitives", 3, seed=3, progress=False)  # resumed
-    assert m["this_run"] == {**m["this_run"], "generated": 1, "skipped": 2}
-    generate_scenes(b, "random", "primitives", 3, seed=3, progress=False)
+    generate_scenes(a, "random", "primitives", 2, seed=3)
+    m = generate_scenes(a, "random", "primitives", 3, seed=3)  # resumed and extended
+    assert (m["generated"], m["skipped"]) == (1, 2)
+    generate_scenes(b, "random", "primitives", 3, seed=3)
     for k in range(3):
         fa, fb = a / f"random_{k:05d}.json", b / f"random_{k:05d}.json"
         assert fa.read_text() == fb.read_text()
     manifest = json.loads((a / "manifest.json").read_text())
-    assert manifest["n_scenes"] == 3 and set(manifest["scenes"]) == {f"random_{k:05d}" for k in range(3)}
+    assert manifest["format"] == "cadgrasp.job" and manifest["job"] == "generate"
+    assert manifest["summary"]["n_scenes"] == 3 and set(manifest["scenes"]) == {f"random_{k:05d}" for k in range(3)}
     assert not list(a.glob("*.tmp")) and not list(a.glob(".*"))
     assert load_scene(a / "random_00001.json").meta["density"] == "random"
-    with pytest.raises(CadGraspError, match="already holds"):
-        generate_scenes(a, "random", "primitives", 3, seed=4, progress=False)
+    with pytest.raises(CadGraspError, match="another config .*differing: seed"):
+        generate_scenes(a, "random", "primitives", 3, seed=4)
 
 
 def test_bad_requests_fail_clearly(tmp_path):
@@ -85,3 +86,5 @@ def test_bad_requests_fail_clearly(tmp_path):
         generate_scene(get_object_set("primitives"), "cluttered", 0)
     with pytest.raises(CadGraspError, match="count"):
         generate_scenes(tmp_path, "dense", "primitives", 0)
+    with pytest.raises(CadGraspError, match="GenerateConfig.split"):
+        generate_scenes(tmp_path, "dense", "primitives", 1, split="validation")

@@ -6,9 +6,12 @@ import numpy as np
 import pytest
 import torch
 
+from cadgrasp.data.jobs import file_sha256
+from cadgrasp.data.synth import JOB_VERSION as SYNTH_JOB_VERSION
 from cadgrasp.data.synth import SynthRequest, synthesize_dataset
 from cadgrasp.errors import CadGraspError
 from cadgrasp.formats import load_grasps, save_scene
+from cadgrasp.formats.manifest import config_sha256
 from cadgrasp.kinematics import HandModel
 from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
 from cadgrasp.structures import PrimitiveAsset, Scene, SceneObject
@@ -182,16 +185,17 @@ def _content(folder):
     scenes = json.loads((folder / "grasps" / "manifest.json").read_text())["scenes"]
     for s in scenes.values():
         for k in ("optimize_s", "simulate_s"):
-            s.pop(k)
+            s["stats"].pop(k)
     return out, scenes
 
 
 def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
     a = _folder(tmp_path / "a", box_scene)
-    s = synthesize_dataset(a, TINY, progress=False)
+    s = synthesize_dataset(a, TINY)
     assert s["scenes"] == 2 and s["candidates"] == 2 * 3 and s["scenes_skipped"] == 0
     m = json.loads((a / "grasps" / "manifest.json").read_text())
-    assert m["format"] == "cadgrasp.grasp_dataset" and m["hand"] == "leap" and m["code_versions"]
+    assert m["format"] == "cadgrasp.job" and m["job"] == "synth" and m["config"]["hand"] == "leap"
+    assert m["summary"]["code_versions"] and (a / "grasps" / "config.json").is_file()
     # interrupted after the first scene, then resumed
     b = _folder(tmp_path / "b", box_scene)
     import cadgrasp.data.synth as ds
@@ -207,10 +211,10 @@ def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
 
     monkeypatch.setattr(ds, "synthesize_scene", flaky)
     with pytest.raises(KeyboardInterrupt):
-        synthesize_dataset(b, TINY, progress=False)
+        synthesize_dataset(b, TINY)
     monkeypatch.setattr(ds, "synthesize_scene", real)
     assert (b / "grasps" / "box_a.npz").is_file() and not (b / "grasps" / "two_b.npz").exists()
-    s2 = synthesize_dataset(b, TINY, progress=False)
+    s2 = synthesize_dataset(b, TINY)
     assert s2["scenes_skipped"] == 1
     ca, cb = _content(a), _content(b)
     assert ca[1] == cb[1]
@@ -221,13 +225,13 @@ def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
             else:
                 assert x == y
     # other settings in the same folder: a clear error, nothing overwritten
-    with pytest.raises(CadGraspError, match="other settings"):
-        synthesize_dataset(b, SynthRequest("leap", grasps_per_object=3, batch=3, max_rounds=1), progress=False)
+    with pytest.raises(CadGraspError, match="another config .*grasps_per_object.*--overwrite"):
+        synthesize_dataset(b, SynthRequest("leap", grasps_per_object=3, batch=3, max_rounds=1))
 
 
 def test_dataset_errors(tmp_path):
     with pytest.raises(CadGraspError, match="no scene files"):
-        synthesize_dataset(tmp_path, TINY, progress=False)
+        synthesize_dataset(tmp_path, TINY)
     shutil.rmtree(tmp_path)
 
 
@@ -238,9 +242,13 @@ def test_committed_training_set_is_consistent():
 
     root = Path(__file__).parents[1] / "data" / "train_small"
     m = json.loads((root / "grasps" / "manifest.json").read_text())
-    assert m["format"] == "cadgrasp.grasp_dataset" and m["hand"] == "leap"
+    assert m["format"] == "cadgrasp.job" and m["config"]["hand"] == "leap"
+    # the migrated manifest resumes under today's code: its config hash is today's default request's
+    assert m["config_sha256"] == config_sha256("synth", SYNTH_JOB_VERSION, SynthRequest())
     total = 0
-    for stem, stats in m["scenes"].items():
+    for stem, entry in m["scenes"].items():
+        stats = entry["stats"]
+        assert entry["outputs"] == {f"grasps/{stem}.npz": file_sha256(root / "grasps" / f"{stem}.npz")}
         scene = load_scene(root / f"{stem}.json")
         g = load_grasps(root / "grasps" / f"{stem}.npz")
         assert len(g) == stats["kept"] == sum(stats["kept_per_object"].values())
@@ -248,7 +256,7 @@ def test_committed_training_set_is_consistent():
         assert g.extras["success_protocol"].all() and np.all(g.extras["penetration_m"] < 0.002)
         assert np.all(g.extras["pregrasp_clearance_m"] > 0.0025)
         total += len(g)
-    assert total == m["totals"]["kept"] == 509
+    assert total == m["summary"]["kept"] == 509
 
 
 @pytest.mark.gpu

@@ -21,7 +21,7 @@ SEED_BITS = 60
 """Bits of a derived seed (15 hex digits): fits int64 and numpy's SeedSequence."""
 
 
-def derive_seed(seed: int, *keys: str | int) -> int:
+def derive_seed(seed: int | np.integer, *keys: str | int | np.integer) -> int:
     """The seed (0 <= s < 2**60) of the stream named by ``keys`` under the run's ``seed``."""
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise ConfigError("seed", "seed", seed, "must be an integer")
@@ -36,6 +36,6 @@ def derive_seed(seed: int, *keys: str | int) -> int:
     return int(hashlib.sha256(":".join(parts).encode()).hexdigest()[: SEED_BITS // 4], 16)
 
 
-def rng(seed: int, *keys: str | int) -> np.random.Generator:
+def rng(seed: int | np.integer, *keys: str | int | np.integer) -> np.random.Generator:
     """A fresh numpy generator for the stream ``(seed, *keys)``."""
     return np.random.default_rng(derive_seed(seed, *keys))

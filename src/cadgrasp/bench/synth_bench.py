@@ -1,9 +1,9 @@
 """Grasp-data synthesis throughput: validated grasps per hour of wall time on this machine.
 
 Generates ``scenes`` fresh scenes (or copies a dataset folder's scene files), runs the full ``cadgrasp
-synth`` job (optimize, simulate, filter; ``workers`` processes) in a temporary dataset folder, and reports validated grasps per hour,
-the fraction of candidates kept, why the others were rejected, where the time went, and the agreement
-of a second, independent evaluation of every kept grasp.
+synth`` job (optimize, simulate, filter; ``workers`` processes) in a temporary dataset folder, and reports
+validated grasps per hour, the fraction of candidates kept, why the others were rejected, where the time
+went, and the agreement of a second, independent evaluation of every kept grasp.
 """
 
 import shutil

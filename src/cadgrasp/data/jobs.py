@@ -135,7 +135,7 @@ class JobRunner:
         return self._hashes(self._inputs(scene)) == entry["inputs"]
 
     def _report(self, note: str = "") -> None:
-        if self._progress is not None:
+        if self._progress:  # None (or False from old callers): no progress
             self._progress(self.done_count, len(self.scenes), note)
 
     def record(self, scene: str, outputs: Iterable[Path], stats: dict | None = None) -> None:
@@ -149,7 +149,7 @@ class JobRunner:
         self.done_count += 1
         now = time.perf_counter()
         if now - self._last_flush >= self._flush_s:
-            self._flush()
+            self.flush()
             self._last_flush = now
         self._report(scene)
 
@@ -157,7 +157,8 @@ class JobRunner:
         """Stats of the requested scenes that are done (this run or an earlier one)."""
         return {s: self.manifest["scenes"][s]["stats"] for s in self.scenes if s in self.manifest["scenes"]}
 
-    def _flush(self) -> None:
+    def flush(self) -> None:
+        """Write the manifest now (``record`` writes it at most every ``flush_s`` seconds)."""
         self.manifest["scenes"] = dict(sorted(self.manifest["scenes"].items()))
         save_job_manifest(self.manifest_path, self.manifest)
 
@@ -165,7 +166,7 @@ class JobRunner:
         """Write the manifest with the job's ``summary``; returns the summary plus this run's counts."""
         self.manifest["summary"] = summary
         self.manifest["written_by"] = code_version()
-        self._flush()
+        self.flush()
         return {
             **summary,
             "scenes_done": len(self.todo),
@@ -175,5 +176,8 @@ class JobRunner:
 
     def run(self, work: Callable[[str], tuple[list[Path], dict]]) -> None:
         """Run ``work(scene) -> (outputs, stats)`` for every scene still to do, in order."""
-        for s in self.todo:
-            self.record(s, *work(s))
+        try:
+            for s in self.todo:
+                self.record(s, *work(s))
+        finally:  # an interrupted run keeps every scene it finished
+            self.flush()

@@ -200,17 +200,20 @@ def synthesize_dataset(
         runner.record(stem, [path], stats)
 
     todo = [layout.scene(s) for s in runner.todo]
-    if workers > 1 and len(todo) > 1:
-        import multiprocessing as mp
+    try:
+        if workers > 1 and len(todo) > 1:
+            import multiprocessing as mp
 
-        ctx = mp.get_context("spawn")  # no forked torch/OpenMP state
-        with ctx.Pool(min(workers, len(todo)), initializer=_worker_init, initargs=(request, device)) as pool:
-            for stem, grasps, stats in pool.imap_unordered(_worker_scene, todo):
-                finish(stem, grasps, stats)
-    elif todo:
-        synth = GraspSynthesizer(request.hand, request.synth, device=device)
-        for f in todo:
-            finish(f.stem, *synthesize_scene(load_scene(f), synth, request))
+            ctx = mp.get_context("spawn")  # no forked torch/OpenMP state
+            with ctx.Pool(min(workers, len(todo)), initializer=_worker_init, initargs=(request, device)) as pool:
+                for stem, grasps, stats in pool.imap_unordered(_worker_scene, todo):
+                    finish(stem, grasps, stats)
+        elif todo:
+            synth = GraspSynthesizer(request.hand, request.synth, device=device)
+            for f in todo:
+                finish(f.stem, *synthesize_scene(load_scene(f), synth, request))
+    finally:  # an interrupted run keeps every scene it finished
+        runner.flush()
     runner.manifest["device"] = device
     runner.manifest["torch_threads"] = torch.get_num_threads()
     summary = runner.finish(synth_totals(runner.stats(), request.hand))

@@ -1,0 +1,163 @@
+"""The job runner: resume after an interruption, refuse stale outputs, config.json, progress, seed rule."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+import cadgrasp.data.jobs as jobs
+from cadgrasp.data.generate import GenerateConfig, generate_scenes
+from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
+from cadgrasp.data.layout import DatasetLayout
+from cadgrasp.data.render import RenderConfig, render_scenes, view_pose
+from cadgrasp.errors import CadGraspError, FormatError
+from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
+from cadgrasp.formats.ibs import load_ibs
+from cadgrasp.formats.manifest import config_sha256, load_job_config
+from cadgrasp.formats.views import load_view
+from cadgrasp.scenes.generate import SceneGenConfig
+
+RENDER = RenderConfig(views=2, size=(32, 24), backend="raycast")
+
+
+def _interrupt_after(monkeypatch, n: int) -> None:
+    """Make the runner raise KeyboardInterrupt once ``n`` scenes were recorded in this run."""
+    real = jobs.JobRunner.record
+    count = {"n": 0}
+
+    def record(self, *a, **kw):
+        if count["n"] == n:
+            raise KeyboardInterrupt
+        count["n"] += 1
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(jobs.JobRunner, "record", record)
+
+
+def _files(root):
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*.npz"))} | {
+        p.name: p.read_bytes() for p in sorted(root.glob("*.json")) if p.name not in ("manifest.json", "config.json")
+    }
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    root = tmp_path_factory.mktemp("full")
+    generate_scenes(root, "loose", "primitives", 2, seed=5)
+    render_scenes(root, RENDER)
+    return root
+
+
+def test_interrupted_generate_and_render_resume_byte_identical(tmp_path, monkeypatch, uninterrupted):
+    root = tmp_path / "resumed"
+    _interrupt_after(monkeypatch, 1)
+    with pytest.raises(KeyboardInterrupt):
+        generate_scenes(root, "loose", "primitives", 2, seed=5)
+    # stopped between writing scene 1 and recording it: the manifest lists scene 0 only, scene 1 is redone
+    assert list(json.loads((root / "manifest.json").read_text())["scenes"]) == ["loose_00000"]
+    monkeypatch.undo()
+    s = generate_scenes(root, "loose", "primitives", 2, seed=5)
+    assert (s["generated"], s["skipped"]) == (1, 1)
+
+    _interrupt_after(monkeypatch, 1)
+    with pytest.raises(KeyboardInterrupt):
+        render_scenes(root, RENDER)
+    monkeypatch.undo()
+    r = render_scenes(root, RENDER)
+    assert (r["views_written"], r["views_skipped"]) == (2, 2)
+    got, want = _files(root), _files(uninterrupted)
+    assert sorted(got) == sorted(want) and len(want) == 2 + 4
+    assert all(got[k] == want[k] for k in want)  # byte-identical
+    assert not list(root.rglob("*.tmp"))
+
+
+def test_other_config_is_refused_and_overwrite_recomputes(tmp_path, uninterrupted):
+    root = tmp_path / "d"
+    shutil.copytree(uninterrupted, root)
+    with pytest.raises(CadGraspError, match=r"differing: seed.*--overwrite"):
+        generate_scenes(root, "loose", "primitives", 2, seed=6)
+    with pytest.raises(CadGraspError, match=r"differing: size.*--overwrite"):
+        render_scenes(root, RenderConfig(views=2, size=(40, 30), backend="raycast"))
+    r = render_scenes(root, RenderConfig(views=2, size=(40, 30), backend="raycast"), overwrite=True)
+    assert r["views_written"] == 4 and load_view(DatasetLayout(root).view("loose_00000", 1)).depth.shape == (30, 40)
+    cfg = load_job_config(DatasetLayout(root).config("render"), RenderConfig)
+    assert cfg == RenderConfig(views=2, size=(40, 30), backend="raycast")
+    g = load_job_config(DatasetLayout(root).config("generate"), GenerateConfig)
+    assert g == GenerateConfig("loose", "primitives", 5, "train", scene=SceneGenConfig())
+    m = json.loads(DatasetLayout(root).manifest("render").read_text())
+    assert m["config_sha256"] == config_sha256("render", 2, cfg) and m["scenes"]["loose_00000"]["status"] == "done"
+
+
+def test_changed_or_missing_outputs_and_inputs_are_redone(tmp_path, uninterrupted):
+    root = tmp_path / "d"
+    shutil.copytree(uninterrupted, root)
+    lay = DatasetLayout(root)
+    lay.view("loose_00001", 0).write_bytes(b"junk")  # a corrupted output
+    r = render_scenes(root, RENDER)
+    assert (r["views_written"], r["views_skipped"]) == (2, 2)
+    assert lay.view("loose_00001", 0).read_bytes() == DatasetLayout(uninterrupted).view("loose_00001", 0).read_bytes()
+    scene = json.loads(lay.scene("loose_00000").read_text())
+    scene["name"] = "edited"
+    lay.scene("loose_00000").write_text(json.dumps(scene))  # a changed input
+    assert render_scenes(root, RENDER)["scenes_done"] == 1
+
+
+def test_progress_callback_and_old_manifests(tmp_path, uninterrupted):
+    calls = []
+    render_scenes(uninterrupted, RENDER, progress=lambda done, total, note: calls.append((done, total, note)))
+    assert calls == [(2, 2, "")]  # everything up to date: one call at the start
+    root = tmp_path / "old"
+    root.mkdir()
+    shutil.copy(BOX_SCENE, root / "box.json")
+    (root / "manifest.json").write_text(json.dumps({"format": "cadgrasp.scene_set", "version": 1}))
+    with pytest.raises(FormatError, match="cadgrasp.data.migrate"):
+        generate_scenes(root, "loose", "primitives", 1)
+
+
+def test_a_view_depends_only_on_seed_scene_and_index():
+    a = view_pose("dense_00003", 3, seed=0)
+    assert np.array_equal(a, view_pose("dense_00003", 3, seed=0))
+    assert not np.allclose(a, view_pose("dense_00003", 2, seed=0))
+    assert not np.allclose(a, view_pose("dense_00004", 3, seed=0))
+    assert not np.allclose(a, view_pose("dense_00003", 3, seed=1))
+
+
+@pytest.fixture(scope="module")
+def ibs_folder(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ibs")
+    shutil.copy(BOX_SCENE, root / "box.json")
+    (root / "grasps").mkdir()
+    shutil.copy(BOX_GRASPS["leap"], root / "grasps" / "box.json")
+    render_scenes(root, RenderConfig(views=4, size=(64, 48), backend="raycast"))
+    return root
+
+
+def test_ibs_labels_are_not_reused_after_a_grid_change(tmp_path, ibs_folder):
+    root = tmp_path / "d"
+    shutil.copytree(ibs_folder, root)
+    coarse = IBSDatasetConfig().with_resolution(12)
+    s = compute_dataset_ibs(root, coarse)
+    assert s["ibs_written"] == 1 and s["resolution"] == 12
+    assert compute_dataset_ibs(root, coarse)["scenes_skipped"] == 1
+    fine = IBSDatasetConfig().with_resolution(16)
+    with pytest.raises(CadGraspError, match=r"labels\.grid\.resolution.*--overwrite"):
+        compute_dataset_ibs(root, fine)
+    s = compute_dataset_ibs(root, fine, overwrite=True)
+    assert s["ibs_written"] == 1 and s["scenes_skipped"] == 0
+    (item,), _, _ = load_ibs(DatasetLayout(root).ibs("box"))
+    assert item.resolution == 16
+
+
+def test_ibs_visibility_of_a_view_does_not_depend_on_the_selection(tmp_path, ibs_folder):
+    a, b = tmp_path / "a", tmp_path / "b"
+    shutil.copytree(ibs_folder, a)
+    shutil.copytree(ibs_folder, b)
+    cfg = IBSDatasetConfig().with_resolution(12)
+    compute_dataset_ibs(a, IBSDatasetConfig(cfg.labels, views="all"))
+    compute_dataset_ibs(b, IBSDatasetConfig(cfg.labels, views="3,0"))
+    _, vis_a, names_a = load_ibs(DatasetLayout(a).ibs("box"))
+    _, vis_b, names_b = load_ibs(DatasetLayout(b).ibs("box"))
+    assert names_a == [f"view_{k:04d}.npz" for k in range(4)] and names_b == ["view_0000.npz", "view_0003.npz"]
+    np.testing.assert_array_equal(vis_b, vis_a[[0, 3]])
+    assert IBSDatasetConfig(views="3, 0,3").views == "0,3"
