@@ -1,12 +1,16 @@
 #!/usr/bin/env bash
-# The small LEAP training set committed under data/train_small (scenes, validated grasps, manifests), and
+# The small LEAP training set committed under data/train_small (scenes, validated grasps, job manifests), and
 # the views, graspness and IBS labels that are regenerated from it (not committed: tens of MB).
 # Usage: scripts/make_train_small.sh [OUT]   (default data/train_small; resumable: rerun after an interruption)
+# The committed scenes were made by generate job version 1 (the seed rule before cadgrasp.seeds), so the
+# generate step runs only for a new folder: a fresh OUT gets today's scenes (and therefore other grasps).
 set -euo pipefail
 OUT=${1:-data/train_small}
-cadgrasp scenes generate --density dense --objects random_urdfs --split train --count 8 --seed 0 --out "$OUT"
+if [ ! -f "$OUT/manifest.json" ]; then
+  cadgrasp scenes generate --density dense --objects random_urdfs --split train --count 8 --seed 0 --out "$OUT"
+fi
 cadgrasp synth "$OUT" --hand leap --grasps-per-object 8 --seed 0 --batch 32 --max-rounds 2 --no-graspness
 # derived labels (deterministic; each step is resumable):
-cadgrasp scenes render "$OUT" --views 8                      # DIR/views/<scene>/view_XXXX.npz
+cadgrasp scenes render "$OUT" --views 8                      # OUT/views/<scene>/view_XXXX.npz
 cadgrasp synth "$OUT" --hand leap --grasps-per-object 8 --seed 0 --batch 32 --max-rounds 2   # grasps done: graspness only
-cadgrasp ibs "$OUT" --views all                              # DIR/ibs/<scene>.npz
+cadgrasp ibs "$OUT" --views all                              # OUT/ibs/<scene>.npz

@@ -11,13 +11,12 @@ from cadgrasp.data.graspness import (
     SceneGraspness,
     compute_dataset_graspness,
     labels_for_observation,
-    load_graspness,
     object_graspness,
-    save_graspness,
     scene_graspness,
 )
 from cadgrasp.errors import CadGraspError, FormatError
 from cadgrasp.formats import save_grasps
+from cadgrasp.formats.graspness import load_graspness, save_graspness
 from cadgrasp.formats.views import save_view
 from cadgrasp.rendering import CameraIntrinsics, CloudConfig, SceneRenderer, look_at, view_to_observation
 
