@@ -136,7 +136,9 @@ def build_config(cls: type[C], kwargs: dict[str, Any], *, source: str | None = N
     owner = f"{source}: {cls.__name__}" if source else cls.__name__
     try:
         return dataclasses.replace(base, **kwargs) if base is not None else cls(**kwargs)
-    except CadGraspError:
+    except CadGraspError as exc:
+        if source and not str(exc).startswith(source):  # say which file held the rejected value
+            exc.args = (f"{source}: {exc}",)
         raise
     except ValueError as exc:  # a config not yet converted to ConfigError: name the first field it mentions
         named = [f.name for f in dataclasses.fields(cls) if f.name in str(exc)] or ["?"]

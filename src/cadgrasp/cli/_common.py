@@ -31,6 +31,13 @@ class CliParser(argparse.ArgumentParser):
             ns._prog = self.prog
         return ns, rest
 
+    def parse_args(self, args=None, namespace=None):  # type: ignore[override]
+        ns, rest = self.parse_known_args(args, namespace)
+        if rest:  # report it against the subcommand that was given, whose --help lists its flags
+            sub = CliParser(prog=getattr(ns, "_prog", self.prog))
+            sub.error(f"unrecognized arguments: {' '.join(rest)}")
+        return ns
+
 
 def one_line(message: object) -> str:
     """A message folded to a single line (whitespace runs, newlines included, become one space)."""

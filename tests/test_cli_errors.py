@@ -1,0 +1,258 @@
+"""Every command against a table of bad inputs: exit code 2, one stderr line naming the culprit, no traceback.
+
+Rows of commands whose CLI module is not converted yet are strict xfails: when a conversion makes one pass,
+pytest reports XPASS as a failure, the signal to delete its mark. Each row must fail before any heavy work.
+"""
+
+import dataclasses
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from cadgrasp.cli.main import main
+from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
+
+
+def todo(module: str):
+    return pytest.mark.xfail(strict=True, reason=f"cli/{module}.py not converted yet")
+
+
+NO_CUDA = pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is present: --device cuda is valid here")
+
+
+@pytest.fixture(scope="module")
+def paths(tmp_path_factory) -> dict[str, str]:
+    """Bad inputs on disk: an empty folder, truncated and garbage files, datasets holding them."""
+    d = tmp_path_factory.mktemp("bad")
+    (d / "empty").mkdir()
+    text = BOX_SCENE.read_text()
+    (d / "trunc.json").write_text(text[: len(text) // 2])
+    (d / "garbage.npz").write_bytes(np.random.default_rng(0).bytes(300))
+    (d / "wrong.npz").write_bytes(b"")
+    np.savez(d / "wrong.npz", foo=np.zeros(3))  # a valid npz that is no grasp file
+    # A dataset whose scene is truncated.
+    (d / "ds_trunc").mkdir()
+    (d / "ds_trunc" / "box.json").write_text(text[: len(text) // 2])
+    # A dataset with a good scene, a garbage grasp file and a garbage IBS file.
+    (d / "ds_garbage" / "grasps").mkdir(parents=True)
+    (d / "ds_garbage" / "ibs").mkdir()
+    shutil.copy(BOX_SCENE, d / "ds_garbage" / "box.json")
+    shutil.copy(d / "garbage.npz", d / "ds_garbage" / "grasps" / "box.npz")
+    shutil.copy(d / "garbage.npz", d / "ds_garbage" / "ibs" / "box.npz")
+    p = {k.name.split(".")[0]: str(k) for k in d.iterdir()}
+    p.update(missing=str(d / "missing.json"), scene=str(BOX_SCENE), grasps=str(BOX_GRASPS["leap"]), root=str(d))
+    return p
+
+
+# (id, argv with {placeholders} from `paths`, fragments the one error line must contain, marks)
+ROWS = [
+    # top level
+    ("unknown-command", ["frobnicate"], ["invalid choice: 'frobnicate'"], ()),
+    (
+        "unknown-flag",
+        ["hands", "list", "--frobnicate"],
+        ["cadgrasp hands list: error: unrecognized", "--frobnicate"],
+        (),
+    ),
+    ("no-command", [], ["required: COMMAND"], ()),
+    # eval
+    ("eval-missing-scene", ["eval", "--scene", "{missing}", "--grasps", "{grasps}"], ["{missing}"], ()),
+    ("eval-missing-grasps", ["eval", "--scene", "{scene}", "--grasps", "{missing}"], ["{missing}"], ()),
+    ("eval-truncated-scene", ["eval", "--scene", "{trunc}", "--grasps", "{grasps}"], ["{trunc}"], ()),
+    ("eval-garbage-npz", ["eval", "--scene", "{scene}", "--grasps", "{garbage}"], ["{garbage}"], ()),
+    ("eval-wrong-npz", ["eval", "--scene", "{scene}", "--grasps", "{wrong}"], ["{wrong}"], ()),
+    ("eval-folder-as-scene", ["eval", "--scene", "{empty}", "--grasps", "{grasps}"], ["{empty}"], ()),
+    ("eval-workers-0", ["eval", "--scene", "{scene}", "--grasps", "{grasps}", "--workers", "0"], ["--workers"], ()),
+    ("eval-mode", ["eval", "--scene", "{scene}", "--grasps", "{grasps}", "--mode", "easy"], ["--mode", "easy"], ()),
+    ("eval-unknown-flag", ["eval", "--scene", "{scene}", "--grasps", "{grasps}", "--hnad", "x"], ["--hnad"], ()),
+    # hands
+    ("hands-check-unknown-hand", ["hands", "check", "--hand", "shadow"], ["--hand", "shadow", "registered"], ()),
+    ("hands-check-fk-samples-0", ["hands", "check", "--hand", "leap", "--fk-samples", "0"], ["--fk-samples"], ()),
+    ("hands-check-sim-seconds", ["hands", "check", "--hand", "leap", "--sim-seconds", "-1"], ["--sim-seconds"], ()),
+    ("hands-unknown-subcommand", ["hands", "grip"], ["invalid choice: 'grip'"], ()),
+    # assets
+    ("assets-fetch-unknown", ["assets", "fetch", "hands/shadow"], ["hands/shadow", "hands/leap"], ()),
+    (
+        "assets-fetch-missing-wheel",
+        ["assets", "fetch", "hands/leap", "--force", "--wheel", "{missing}"],
+        ["{missing}"],
+        (),
+    ),
+    # demo
+    ("demo-unknown-hand", ["demo", "--hand", "shadow"], ["--hand", "shadow", "registered hands"], ()),
+    ("demo-unknown-flag", ["demo", "--hnad", "leap"], ["--hnad"], ()),
+    # scenes
+    (
+        "scenes-generate-count-0",
+        ["scenes", "generate", "--density", "loose", "--count", "0", "--out", "{root}/gen0"],
+        ["--count"],
+        (todo("scenes"),),
+    ),
+    (
+        "scenes-generate-density",
+        ["scenes", "generate", "--density", "packed", "--count", "1", "--out", "{root}/gen1"],
+        ["--density", "packed"],
+        (),
+    ),
+    (
+        "scenes-generate-objects-missing",
+        ["scenes", "generate", "--density", "loose", "--count", "1", "--objects", "{missing}", "--out", "{root}/g2"],
+        ["{missing}"],
+        (todo("scenes"),),  # a library progress bar prints first
+    ),
+    ("scenes-render-empty", ["scenes", "render", "{empty}", "--views", "1"], ["{empty}"], (todo("scenes"),)),
+    ("scenes-render-missing", ["scenes", "render", "{missing}", "--views", "1"], ["{missing}"], (todo("scenes"),)),
+    ("scenes-render-truncated", ["scenes", "render", "{ds_trunc}", "--views", "1"], ["box.json"], (todo("scenes"),)),
+    ("scenes-render-views-0", ["scenes", "render", "{ds_garbage}", "--views", "0"], ["--views"], (todo("scenes"),)),
+    ("scenes-render-size", ["scenes", "render", "{ds_garbage}", "--size", "64"], ["--size", "640x480"], ()),
+    ("scenes-show-missing", ["scenes", "show", "{missing}", "--out", "{root}/s.png"], ["{missing}"], ()),
+    ("scenes-show-truncated", ["scenes", "show", "{trunc}", "--out", "{root}/s.png"], ["{trunc}"], ()),
+    (
+        "scenes-show-view",
+        ["scenes", "show", "{scene}", "--view", "-1", "--out", "{root}/s.png"],
+        ["--view"],
+        (todo("scenes"),),
+    ),
+    # synth
+    ("synth-empty", ["synth", "{empty}"], ["{empty}"], (todo("synth"),)),
+    ("synth-missing", ["synth", "{missing}"], ["{missing}"], (todo("synth"),)),
+    (
+        "synth-unknown-hand",
+        ["synth", "{ds_garbage}", "--hand", "shadow"],
+        ["--hand", "registered hands"],
+        (todo("synth"),),
+    ),
+    pytest.param(
+        "synth-cuda", ["synth", "{ds_garbage}", "--device", "cuda"], ["--device", "cuda", "cpu"], (), marks=NO_CUDA
+    ),
+    (
+        "synth-grasps-0",
+        ["synth", "{ds_garbage}", "--grasps-per-object", "0"],
+        ["--grasps-per-object"],
+        (todo("synth"),),
+    ),
+    # ibs
+    ("ibs-empty", ["ibs", "{empty}"], ["{empty}"], (todo("ibs"),)),
+    ("ibs-missing", ["ibs", "{missing}"], ["{missing}"], (todo("ibs"),)),
+    ("ibs-garbage-grasps", ["ibs", "{ds_garbage}"], ["box.npz"], (todo("ibs"),)),
+    pytest.param("ibs-cuda", ["ibs", "{empty}", "--device", "cuda"], ["--device", "cuda", "cpu"], (), marks=NO_CUDA),
+    ("ibs-show-empty", ["ibs", "show", "{empty}", "--out", "{root}/i.png"], ["{empty}"], ()),
+    ("ibs-show-garbage", ["ibs", "show", "{ds_garbage}", "--out", "{root}/i.png"], ["box.npz"], ()),
+    (
+        "ibs-show-grasp",
+        ["ibs", "show", "{ds_garbage}", "--grasp", "-1", "--out", "{root}/i.png"],
+        ["--grasp"],
+        (todo("ibs"),),
+    ),
+    # bench
+    (
+        "bench-eval-unknown-hand",
+        ["bench", "eval", "--hand", "shadow"],
+        ["--hand", "registered hands"],
+        (),
+    ),
+    ("bench-eval-trials-0", ["bench", "eval", "--trials", "0"], ["--trials"], (todo("bench"),)),
+    ("bench-scenes-size", ["bench", "scenes", "--size", "64"], ["--size"], (todo("bench"),)),
+    ("bench-scenes-count-0", ["bench", "scenes", "--count", "0"], ["--count"], (todo("bench"),)),
+    ("bench-ibs-resolution-1", ["bench", "ibs", "--resolution", "1"], ["--resolution"], (todo("bench"),)),
+    pytest.param(
+        "bench-ibs-cuda",
+        ["bench", "ibs", "--device", "cuda"],
+        ["--device", "cuda", "cpu"],
+        (todo("bench"),),
+        marks=NO_CUDA,
+    ),
+    ("bench-synth-empty", ["bench", "synth", "{empty}"], ["{empty}", "scene"], (todo("bench"),)),
+    pytest.param(
+        "bench-synth-cuda",
+        ["bench", "synth", "--device", "cuda"],
+        ["--device", "cuda", "cpu"],
+        (),
+        marks=NO_CUDA,
+    ),
+    ("bench-oracle-empty", ["bench", "oracle", "{empty}"], ["{empty}", "scene"], (todo("bench"),)),
+    (
+        "bench-oracle-unknown-hand",
+        ["bench", "oracle", "{ds_garbage}", "--hand", "shadow"],
+        ["registered hands"],
+        (),
+    ),
+    pytest.param(
+        "bench-oracle-cuda",
+        ["bench", "oracle", "{ds_garbage}", "--device", "cuda"],
+        ["--device", "cuda"],
+        (todo("bench"),),
+        marks=NO_CUDA,
+    ),
+    (
+        "bench-oracle-particles-0",
+        ["bench", "oracle", "{ds_garbage}", "--particles", "0"],
+        ["--particles"],
+        (todo("bench"),),
+    ),
+]
+
+
+def _param(row):
+    if isinstance(row, type(pytest.param())):  # pytest.param(id, argv, fragments, marks, marks=...)
+        rid, argv, fragments, marks = row.values
+        return pytest.param(argv, fragments, id=rid, marks=[*row.marks, *marks])
+    rid, argv, fragments, marks = row
+    return pytest.param(argv, fragments, id=rid, marks=list(marks))
+
+
+@pytest.mark.parametrize("argv, fragments", [_param(r) for r in ROWS])
+def test_bad_input_is_one_line_and_exit_2(paths, capsys, argv, fragments):
+    argv = [a.format(**paths) for a in argv]
+    code = main(argv)  # an exception escaping here is a traceback for the user: the row fails
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert "Traceback" not in err
+    assert code == 2, f"exit code {code}; stderr: {err}"
+    assert len(lines) == 1, f"expected one stderr line, got {len(lines)}:\n{err}"
+    assert lines[0].startswith("cadgrasp"), lines[0]
+    for frag in fragments:
+        assert frag.format(**paths) in lines[0], f"{frag.format(**paths)!r} not in {lines[0]!r}"
+
+
+def test_usage_errors_name_the_subcommand(capsys):
+    assert main(["hands", "check", "--hand", "shadow"]) == 2
+    line = capsys.readouterr().err.strip()
+    assert line.startswith("cadgrasp hands check: error: argument --hand: unknown hand 'shadow'")
+    assert line.endswith("(see cadgrasp hands check --help)")
+
+
+def test_help_and_version_exit_0(capsys):
+    assert main(["--version"]) == 0
+    assert "cadgrasp" in capsys.readouterr().out
+    assert main(["eval", "--help"]) == 0
+    assert "(default: protocol)" in capsys.readouterr().out
+
+
+def test_a_bug_still_shows_its_traceback(monkeypatch):
+    import cadgrasp.cli.hands as hands
+
+    def boom(args):
+        raise RuntimeError("a bug, not bad input")
+
+    monkeypatch.setattr(hands, "run_list", boom)
+    with pytest.raises(RuntimeError, match="a bug"):
+        main(["hands", "list"])
+
+
+def test_hand_accepts_any_registered_hand(capsys):
+    from cadgrasp.cli.main import build_parser
+    from cadgrasp.kinematics import get_hand, register_hand
+    from cadgrasp.kinematics.registry import _CACHE, _REGISTRY
+
+    register_hand("leap_copy_cli", lambda: dataclasses.replace(get_hand("leap"), name="leap_copy_cli"))
+    try:
+        # No fixed choices: a hand registered after import parses; an unknown name lists it among the valid ones.
+        assert build_parser().parse_args(["hands", "check", "--hand", "leap_copy_cli"]).hand == "leap_copy_cli"
+        assert main(["hands", "check", "--hand", "nope"]) == 2
+        assert "leap_copy_cli" in capsys.readouterr().err
+    finally:
+        _REGISTRY.pop("leap_copy_cli", None)
+        _CACHE.pop("leap_copy_cli", None)
