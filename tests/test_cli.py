@@ -2,6 +2,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from cadgrasp.cli.main import main
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
 
@@ -54,6 +56,26 @@ def test_assets_list(capsys):
     assert main(["assets", "list", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert {a["name"] for a in out["assets"]} == {"hands/leap", "hands/allegro", "objects/random_urdfs"}
+
+
+def test_assets_fetch_json_of_cached_assets(capsys):
+    from cadgrasp.assets import is_fetched
+
+    if not is_fetched("hands/leap"):
+        pytest.skip("hands/leap not in the cache (fetching would need the network)")
+    assert main(["assets", "fetch", "hands/leap", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert list(out["fetched"]) == ["hands/leap"] and out["fetched"]["hands/leap"].startswith(out["cache_root"])
+
+
+def test_eval_flags_come_from_eval_config(capsys):
+    from cadgrasp.sim_eval import EvalConfig
+
+    args = ["eval", "--scene", str(BOX_SCENE), "--grasps", str(BOX_GRASPS["leap"]), "--workers", "1", "--json"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["mode"] == EvalConfig().mode  # the default is the dataclass's, not re-declared by the CLI
+    assert out["config"]["n_workers"] == 1
 
 
 def test_bench_eval_runs_and_reports_configuration(capsys):
