@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from cadgrasp.errors import ConfigError, InputError
+from cadgrasp.ibs import FCConfig
 from cadgrasp.optimize import OptimizerConfig
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
@@ -97,3 +98,5 @@ def test_bad_stage1_inputs(box_scene, box_grasps, stage1):
         GraspPipeline("leap", None, PipelineConfig(optimizer=OptimizerConfig(iterations=1))).run(None)
     with pytest.raises(ConfigError, match="device"):
         PipelineConfig(device="tpu")
+    with pytest.raises(ConfigError, match="mu"):
+        FCConfig(mu=-1.0)

@@ -100,6 +100,13 @@ class GraspPipeline:
 
     def _empty(self, ranked: list[IBSCandidate], skipped: np.ndarray, timings: dict[str, float]) -> RankedGrasps:
         spec = self.optimizer.spec
-        grasps = GraspSet(spec.name, spec.joint_names, np.zeros((0, 4, 4)), np.zeros((0, spec.num_joints)), np.zeros(0))
-        grasps.target, grasps.point = [], np.zeros((0, 3))
+        grasps = GraspSet(
+            spec.name,
+            spec.joint_names,
+            np.zeros((0, 4, 4)),
+            np.zeros((0, spec.num_joints)),
+            score=np.zeros(0),
+            target=[],
+            point=np.zeros((0, 3)),
+        )
         return RankedGrasps(grasps, np.zeros(0), np.zeros(0, np.int64), {}, timings, skipped, ranked)

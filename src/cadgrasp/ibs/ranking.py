@@ -28,7 +28,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from cadgrasp.errors import InputError
+from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.encoding import grid_of, ibs_point_sets
 from cadgrasp.ibs.frame import table_to_ibs
 from cadgrasp.structures import IBSCandidate, SparseIBS
@@ -45,6 +45,15 @@ class FCConfig:
     """Kept (passing-cluster) contact voxels needed (official release: >= 10)."""
     min_cluster: int = 1
     """Clusters smaller than this are ignored (official DBSCAN min_samples = 1)."""
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.mu) and self.mu >= 0):
+            raise ConfigError("FCConfig", "mu", self.mu, "must be a finite friction coefficient >= 0")
+        if not self.normal_radius > 0:
+            raise ConfigError("FCConfig", "normal_radius", self.normal_radius, "must be > 0 [voxels]")
+        for name in ("min_set", "min_kept", "min_cluster"):
+            if getattr(self, name) < 0:
+                raise ConfigError("FCConfig", name, getattr(self, name), "must be >= 0")
 
     @property
     def cos_cone(self) -> float:
