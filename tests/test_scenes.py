@@ -77,7 +77,7 @@ def test_batch_is_resumable_and_identical_to_an_uninterrupted_run(tmp_path):
     assert manifest["summary"]["n_scenes"] == 3 and set(manifest["scenes"]) == {f"random_{k:05d}" for k in range(3)}
     assert not list(a.glob("*.tmp")) and not list(a.glob(".*"))
     assert load_scene(a / "random_00001.json").meta["density"] == "random"
-    with pytest.raises(CadGraspError, match="another config .*differing: seed"):
+    with pytest.raises(CadGraspError, match="other settings .*differing: seed"):
         generate_scenes(a, "random", "primitives", 3, seed=4)
 
 

@@ -225,7 +225,7 @@ def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
             else:
                 assert x == y
     # other settings in the same folder: a clear error, nothing overwritten
-    with pytest.raises(CadGraspError, match="another config .*grasps_per_object.*--overwrite"):
+    with pytest.raises(CadGraspError, match="other settings .*grasps_per_object.*--overwrite"):
         synthesize_dataset(b, SynthRequest("leap", grasps_per_object=3, batch=3, max_rounds=1))
 
 

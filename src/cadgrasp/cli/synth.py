@@ -48,6 +48,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import os
     from dataclasses import replace
+    from pathlib import Path
 
     from cadgrasp.data.layout import DatasetLayout
     from cadgrasp.data.synth import SynthRequest, synthesize_dataset
@@ -67,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     with progress_bar(0, "synth", enabled=not args.json, unit="scene") as bar:
         s = synthesize_dataset(args.dir, req, device=device, progress=bar, workers=workers, overwrite=args.overwrite)
     out = {"grasps": s}
-    layout = DatasetLayout(args.dir)
+    layout = DatasetLayout(Path(args.dir))
     if not args.no_graspness and any(layout.list_views(n) for n in layout.scene_names()):
         from cadgrasp.data.graspness import compute_dataset_graspness
 

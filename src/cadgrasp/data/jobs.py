@@ -104,7 +104,7 @@ class JobRunner:
                     {"job_version": job_version, **fresh["config"]},
                 )
                 raise CadGraspError(
-                    f"{layout.job_dir(job)} holds {job} outputs made with another config (differing: "
+                    f"{layout.job_dir(job)} holds {job} outputs made with other settings (differing: "
                     f"{', '.join(diff) or 'code version'}); rerun with the same options to resume, pass "
                     "--overwrite to recompute them, or write to a new dataset folder"
                 )
