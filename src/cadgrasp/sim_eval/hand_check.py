@@ -22,10 +22,10 @@ from cadgrasp.structures import Scene
 MAX_TRACKING_ERROR_RAD = 0.01
 """Largest joint error [rad] allowed 0.5 s after the check's step (halfway to mid-range). Built-in hands
 measure 7.8e-7 (LEAP) and 1.2e-8 (Allegro); a hand 0.6 degrees off after half a second would close on
-objects late and weak in the evaluator. Gains scaled down 100x measure 0.4-1.1 rad."""
+objects late and weak in the evaluator. Gains scaled down 100x measure 0.4-1.7 rad."""
 MAX_ROOT_DRIFT_M = 1e-3
-"""Largest root displacement [m] from the welded mocap target. Built-in hands: 1.1e-8 m (LEAP), 1.3e-9 m (Allegro); 1 mm of
-drift with a still target means the weld or the root's free joint does not hold the hand."""
+"""Largest root displacement [m] from the welded mocap target. Built-in hands: 1.1e-8 m (LEAP), 1.3e-9 m
+(Allegro); 1 mm of drift with a still target means the weld or the root's free joint does not hold the hand."""
 
 
 def fk_max_error(hand: str | HandSpec, n: int = 64, seed: int = 0) -> tuple[float, float]:
