@@ -8,6 +8,7 @@ import argparse
 import json
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 from cadgrasp.errors import CadGraspError
 
@@ -60,8 +61,11 @@ def input_error_message(exc: BaseException) -> str | None:
     return None
 
 
+JSON_HELP = "print one machine-readable JSON object instead of text"
+
+
 def add_json_flag(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--json", action="store_true", help="print one machine-readable JSON object instead of text")
+    p.add_argument("--json", action="store_true", help=JSON_HELP)
 
 
 def print_json(obj: object) -> None:
@@ -87,7 +91,8 @@ def device_name(s: str) -> str:
     try:
         return check_device(s)
     except CadGraspError as exc:
-        raise argparse.ArgumentTypeError(str(exc).split(": ", 1)[-1]) from None
+        # argparse prefixes "argument --device: "; keep the value ("cuda: no CUDA device ...").
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--device ")) from None
 
 
 def check_device(device: str) -> str:
@@ -143,14 +148,27 @@ class ProgressBar:
     """A tqdm bar on stderr driven through the :data:`ProgressFn` signature, so library jobs never import tqdm.
 
     ``bar(n_done, n_total, note)`` sets the bar to ``n_done`` of ``n_total`` (the total may change while the
-    job learns it) with ``note`` shown after the counts. Use as a context manager to close it."""
+    job learns it) with ``note`` shown after the counts. Use as a context manager to close it.
+
+    The bar is drawn only on a terminal (a log file gets no carriage-return noise) and only from the job's
+    first report on, so an input error found before the job starts is the only thing on stderr; a job that
+    fails mid-way clears its bar, leaving the one error line."""
 
     def __init__(self, total: int, desc: str, *, enabled: bool = True, unit: str = "it") -> None:
+        self._total, self._desc, self._unit = total, desc, unit
+        self._enabled = enabled and _isatty(sys.stderr)
+        self._bar = None
+
+    def _start(self, total: int):
         from tqdm import tqdm
 
-        self._bar = tqdm(total=total, desc=desc, unit=unit, disable=not enabled, file=sys.stderr, dynamic_ncols=True)
+        return tqdm(total=total, desc=self._desc, unit=self._unit, file=sys.stderr, dynamic_ncols=True)
 
     def __call__(self, n_done: int, n_total: int, note: str = "") -> None:
+        if not self._enabled:
+            return
+        if self._bar is None:
+            self._bar = self._start(n_total)
         if n_total != self._bar.total:
             self._bar.total = n_total
         self._bar.n = n_done
@@ -158,14 +176,25 @@ class ProgressBar:
             self._bar.set_postfix_str(note, refresh=False)
         self._bar.refresh()
 
-    def close(self) -> None:
-        self._bar.close()
+    def close(self, *, failed: bool = False) -> None:
+        if self._bar is not None:
+            if failed:
+                self._bar.leave = False  # tqdm then erases the line
+            self._bar.close()
+            self._bar = None
 
     def __enter__(self) -> "ProgressBar":
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        self.close(failed=exc_type is not None)
+
+
+def _isatty(stream: object) -> bool:
+    try:
+        return bool(stream.isatty())  # type: ignore[attr-defined]
+    except (AttributeError, ValueError):  # no isatty, or a closed stream
+        return False
 
 
 def progress_bar(total: int, desc: str, *, enabled: bool = True, unit: str = "it") -> ProgressBar:
@@ -173,5 +202,25 @@ def progress_bar(total: int, desc: str, *, enabled: bool = True, unit: str = "it
 
     Example: ``with progress_bar(0, "synth", enabled=not args.json, unit="scene") as bar:
     synthesize_dataset(..., progress=bar)``; the job calls ``progress(i, n, "")`` after each item. With
-    ``enabled=False`` (``--json``) nothing is printed."""
+    ``enabled=False`` (``--json``) or stderr not a terminal nothing is printed."""
     return ProgressBar(total, desc, enabled=enabled, unit=unit)
+
+
+def dataset_folder(path: str | Path) -> Path:
+    """The dataset folder ``path`` of a command that reads its scenes, or an error saying what the folder
+    should hold and which command makes it (the CLI checks this before any work starts)."""
+    from cadgrasp.data.layout import RESERVED
+
+    root = Path(path)
+    make = f"`cadgrasp scenes generate {path} --density dense --count N`"
+    if not root.exists():
+        raise CadGraspError(
+            f"{path}: no such dataset folder; a dataset folder holds scene files <scene>.json, made by {make}"
+        )
+    if not root.is_dir():
+        raise CadGraspError(
+            f"{path}: is a file, a dataset folder is expected (scene files <scene>.json, made by {make})"
+        )
+    if not any(p.name not in RESERVED for p in root.glob("*.json")):
+        raise CadGraspError(f"{path}: the folder holds no scene files <scene>.json; make them with {make}")
+    return root

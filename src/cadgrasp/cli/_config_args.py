@@ -52,6 +52,7 @@ def add_config_arguments(
     types_: dict[str, Callable[[str], Any]] | None = None,
     defaults: Any = None,
     group: str | None = None,
+    helps: dict[str, str] | None = None,
 ) -> dict[str, str]:
     """Add one flag per selected field of the dataclass ``cls``; returns ``{field name: flag}``.
 
@@ -60,12 +61,18 @@ def add_config_arguments(
     as positional arguments. choices: allowed values of ``str`` fields that are not ``Literal``. types_: argparse
     type per field, over :data:`NAMED_TYPES`. defaults: the instance whose values the help shows (default
     ``cls()``'s, i.e. the dataclass defaults). group: title of an argument group to put the flags in.
+    helps: help text of fields that have no attribute docstring (the docstring wins when there is one).
     """
     if not dataclasses.is_dataclass(cls):
         raise TypeError(f"{cls!r} is not a dataclass")
     fields = [f for f in dataclasses.fields(cls) if f.init]
     names = {f.name for f in fields}
-    for what, sel in (("include", include or ()), ("exclude", exclude), ("rename", rename or {})):
+    for what, sel in (
+        ("include", include or ()),
+        ("exclude", exclude),
+        ("rename", rename or {}),
+        ("helps", helps or {}),
+    ):
         unknown = sorted(set(sel) - names)
         if unknown:
             raise TypeError(f"add_config_arguments({cls.__name__}, {what}=...): no fields {unknown}")
@@ -81,7 +88,7 @@ def add_config_arguments(
         default = _default_of(f, defaults)
         kw = _argument_kwargs(hints[f.name], f.name, choices.get(f.name), types_.get(f.name))
         shown = "required" if default is dataclasses.MISSING else f"default: {_show(default)}"
-        doc = docs.get(f.name, "").replace("%", "%%")
+        doc = (docs.get(f.name) or (helps or {}).get(f.name, "")).replace("%", "%%")
         kw["help"] = f"{doc} ({shown})" if doc else f"({shown})"
         if f.name in positional:
             kw.pop("metavar", None)

@@ -1,58 +1,84 @@
-"""``cadgrasp ibs DIR`` computes sparse IBS labels for every stored grasp; ``cadgrasp ibs show`` draws one.
+"""``cadgrasp ibs DIR`` computes sparse IBS labels for every stored grasp; ``cadgrasp ibs DIR show`` draws one.
 
 DIR is the dataset folder (``docs/formats.md``): DIR/<scene>.json, DIR/grasps/<scene>.npz and
-DIR/views/<scene>/view_XXXX.npz -> DIR/ibs/<scene>.npz, with the job's manifest and config in DIR/ibs/.
+DIR/views/<scene>/view_XXXX.npz -> DIR/ibs/<scene>.npz, with the job's manifest and resolved config in
+DIR/ibs/. ``--scene`` is a scene name (the file stem inside DIR, e.g. dense_00001), as in every dataset
+command. The labelling flags go before ``show``; the picture's flags after it.
 """
 
 import argparse
-import sys
 
-from cadgrasp.cli._common import add_json_flag, print_json, progress_bar
+from cadgrasp.cli._common import (
+    JSON_HELP,
+    add_json_flag,
+    dataset_folder,
+    device_name,
+    int_at_least,
+    print_json,
+    progress_bar,
+)
+from cadgrasp.cli._config_args import add_config_arguments, config_from_args
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    # Only the config dataclasses are needed to build the flags; the job is imported when it runs.
     from cadgrasp.data.ibs_labels import IBSDatasetConfig
+    from cadgrasp.ibs.grid import IBSGrid
 
-    d = IBSDatasetConfig()
-    p = sub.add_parser("ibs", help="sparse IBS labels (compute, show)", description=__doc__)
-    s = p.add_subparsers(dest="ibs_command", required=True)
-    c = s.add_parser("compute", help="labels for every grasp of every scene in DIR (resumable)")
-    c.add_argument("dir", help="the dataset folder (scenes and DIR/grasps/)")
-    c.add_argument(
-        "--views", default=d.views, help="'all' or a comma list of view indices: store visibility flags (default none)"
+    p = sub.add_parser(
+        "ibs", help="sparse IBS labels of a dataset (resumable); `ibs DIR show` draws one", description=__doc__
     )
-    res = d.labels.grid.resolution
-    c.add_argument("--resolution", type=int, default=res, help=f"IBS grid voxels per axis (default {res})")
-    c.add_argument("--seed", type=int, default=d.seed, help=f"seed of the view clouds (default {d.seed})")
-    c.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
-    c.add_argument(
-        "--overwrite", action="store_true", help="recompute every scene even if DIR/ibs was made with other options"
+    p.add_argument("dir", metavar="DIR", help="the dataset folder (scene files and DIR/grasps/ from `cadgrasp synth`)")
+    add_config_arguments(p, IBSDatasetConfig, include=["views", "seed"])
+    add_config_arguments(
+        p, IBSGrid, include=["resolution"], helps={"resolution": "IBS grid voxels per axis"}, defaults=_grid()
     )
-    add_json_flag(c)
-    c.set_defaults(func=run_compute)
-    w = s.add_parser("show", help="picture of one IBS with the scene cloud and the hand (.png or .html)")
-    w.add_argument("dir", help="the dataset folder")
-    w.add_argument("--scene", default=None, help="scene file stem (default: the first with IBS)")
-    w.add_argument("--grasp", type=int, default=0, help="grasp index in the scene's IBS file (default 0)")
-    w.add_argument("--out", required=True, help="picture file, .png or .html")
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu or cuda[:N] for the labelling (default: cpu)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="recompute every scene even if DIR/ibs was made with other settings (default: refuse)",
+    )
+    add_json_flag(p)
+    p.set_defaults(func=run_compute)
+    s = p.add_subparsers(dest="ibs_command", required=False, metavar="[show]")
+    w = s.add_parser(
+        "show", help="picture of one IBS with the scene cloud and the hand (.png or .html)", description=__doc__
+    )
+    w.add_argument("--scene", default=None, help="scene name, a file stem in DIR (default: the first with IBS)")
+    w.add_argument("--grasp", type=int_at_least(0), default=0, help="grasp index in the scene's IBS file (default: 0)")
+    w.add_argument("--out", required=True, help="picture file, .png or .html (required)")
+    # SUPPRESS: `ibs DIR --json show` keeps the --json given before `show` (a subparser default would reset it).
+    w.add_argument("--json", action="store_true", default=argparse.SUPPRESS, help=JSON_HELP)
     w.set_defaults(func=run_show)
 
 
-def normalize_argv(argv: list[str]) -> list[str]:
-    """``cadgrasp ibs DIR ...`` is short for ``cadgrasp ibs compute DIR ...``."""
-    if len(argv) >= 2 and argv[0] == "ibs" and argv[1] not in ("compute", "show", "-h", "--help"):
-        return ["ibs", "compute", *argv[1:]]
-    return argv
+def _grid():
+    # The grid the IBS job uses by default (IBSDatasetConfig().labels.grid), whose resolution the help shows.
+    from cadgrasp.data.ibs_labels import IBSDatasetConfig
+
+    return IBSDatasetConfig().labels.grid
+
+
+def config_from(args: argparse.Namespace):
+    """The resolved :class:`~cadgrasp.data.ibs_labels.IBSDatasetConfig` from the flags given."""
+    from dataclasses import replace
+
+    from cadgrasp.data.ibs_labels import IBSDatasetConfig
+    from cadgrasp.ibs.grid import IBSGrid
+
+    d = IBSDatasetConfig()
+    grid = config_from_args(IBSGrid, args, base=d.labels.grid)
+    return config_from_args(IBSDatasetConfig, args, labels=replace(d.labels, grid=grid))
 
 
 def run_compute(args: argparse.Namespace) -> int:
-    from cadgrasp.cli._common import check_device
-    from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
+    from cadgrasp.data.ibs_labels import compute_dataset_ibs
 
-    device = check_device(args.device)
-    cfg = IBSDatasetConfig(views=args.views, seed=args.seed).with_resolution(args.resolution)
+    cfg = config_from(args)
+    folder = dataset_folder(args.dir)
     with progress_bar(0, "IBS", enabled=not args.json, unit="scene") as bar:
-        s = compute_dataset_ibs(args.dir, cfg, device, progress=bar, overwrite=args.overwrite)
+        s = compute_dataset_ibs(folder, cfg, args.device, progress=bar, overwrite=args.overwrite)
     if args.json:
         print_json(s)
         return 0
@@ -71,8 +97,6 @@ def run_compute(args: argparse.Namespace) -> int:
 
 
 def run_show(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from cadgrasp.data.layout import DatasetLayout
     from cadgrasp.errors import CadGraspError
     from cadgrasp.formats import load_grasps, load_scene
@@ -83,14 +107,20 @@ def run_show(args: argparse.Namespace) -> int:
     from cadgrasp.ibs.viz import layers, render_html, render_png
     from cadgrasp.rendering.pointcloud import view_to_observation
 
-    layout = DatasetLayout(Path(args.dir))
+    layout = DatasetLayout(dataset_folder(args.dir))
     files = layout.list_ibs()
     if not files:
-        raise CadGraspError(f"{layout.ibs_dir} holds no IBS files; run `cadgrasp ibs {layout.root}` first")
-    f = layout.ibs(args.scene) if args.scene else files[0]
+        raise CadGraspError(f"{layout.ibs_dir} holds no IBS files; make them with `cadgrasp ibs {layout.root}`")
+    if args.scene is None:
+        f = files[0]
+    else:
+        f = layout.ibs(args.scene)
+        if not f.is_file():
+            names = ", ".join(p.stem for p in files[:5]) + (", ..." if len(files) > 5 else "")
+            raise CadGraspError(f"--scene {args.scene}: {f} does not exist; scenes with IBS: {names}")
     items, _, _ = load_ibs(f)
-    if not 0 <= args.grasp < len(items):
-        raise CadGraspError(f"--grasp {args.grasp} out of range: {f.name} holds {len(items)} IBS")
+    if args.grasp >= len(items):
+        raise CadGraspError(f"--grasp {args.grasp} out of range: {f.name} holds {len(items)} IBS (0..{len(items) - 1})")
     ibs = items[args.grasp]
     scene = load_scene(layout.scene(f.stem))
     gf = layout.find_grasps(f.stem)
@@ -107,5 +137,19 @@ def run_show(args: argparse.Namespace) -> int:
     )
     lay = layers(ibs, cloud, grasps, ibs.grasp_index if ibs.grasp_index >= 0 else 0)
     out = render_html(lay, args.out, title) if args.out.endswith(".html") else render_png(lay, args.out, title=title)
-    print(out, file=sys.stdout)
+    if args.json:
+        print_json(
+            {
+                "out": str(out),
+                "scene": f.stem,
+                "grasp": args.grasp,
+                "occupied_voxels": len(ibs.occupancy),
+                "other_voxels": len(ibs.other),
+                "thumb_voxels": len(ibs.thumb),
+                "force_closure_score": float(fc.score),
+                "cloud": what,
+            }
+        )
+    else:
+        print(out)
     return 0

@@ -6,15 +6,34 @@ the fix), 130 interrupted.
 """
 
 import argparse
+import importlib
 import sys
 
 from cadgrasp.cli._common import CliParser, input_error_message
 
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("cadgrasp.cli.demo", "bundled example: evaluate, IBS, optimize from the IBS, evaluate, pictures"),
+    "scenes": ("cadgrasp.cli.scenes", "generate, render and show cluttered scenes"),
+    "synth": ("cadgrasp.cli.synth", "grasp-data synthesis: validated grasps and graspness labels"),
+    "ibs": ("cadgrasp.cli.ibs", "sparse IBS labels of a dataset (resumable); `ibs DIR show` draws one"),
+    "eval": ("cadgrasp.cli.evaluate", "evaluate grasps in a scene (lift protocol, MuJoCo)"),
+    "hands": ("cadgrasp.cli.hands", "list or check the registered hands"),
+    "assets": ("cadgrasp.cli.assets", "fetch or list pinned third-party assets"),
+    "bench": ("cadgrasp.cli.bench", "benchmarks (print configuration and device)"),
+}
+"""Subcommand -> (module with ``add_parser(sub)``, one-line help for ``cadgrasp --help``). The help is
+repeated here so that ``cadgrasp --help`` imports no subcommand (tests check it matches the module's)."""
 
-def build_parser() -> argparse.ArgumentParser:
-    from cadgrasp.cli import assets, bench, demo, evaluate, hands, ibs, scenes, synth
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser of every command (``argv`` None), or of the command named in ``argv`` only.
+
+    Building one command's flags imports its module and the config dataclasses it reads (torch, mujoco);
+    the other commands get a stub that only lists them, so ``cadgrasp --help`` and ``cadgrasp CMD ...``
+    pay for one command's imports at most."""
     from cadgrasp.version import __version__
 
+    chosen = None if argv is None else next((a for a in argv if not a.startswith("-")), "")
     # Subparsers are built with the parent's class, so every level reports usage errors in one line.
     p = CliParser(
         prog="cadgrasp",
@@ -23,26 +42,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"cadgrasp {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for mod in (demo, scenes, synth, ibs, evaluate, hands, assets, bench):
-        mod.add_parser(sub)
+    for name, (module, help_line) in COMMANDS.items():
+        if chosen is None or name == chosen:
+            importlib.import_module(module).add_parser(sub)
+        else:
+            sub.add_parser(name, help=help_line)
     return p
-
-
-def _legacy_argv(argv: list[str]) -> list[str]:
-    # NOTE: transitional. cli/ibs.py still spells `cadgrasp ibs DIR` by rewriting argv; once it takes the
-    # dataset as its positional argument (with `show` as an optional subcommand after it) it drops
-    # `normalize_argv` and this becomes a no-op.
-    from cadgrasp.cli import ibs
-
-    normalize = getattr(ibs, "normalize_argv", None)
-    return normalize(argv) if normalize is not None else argv
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command; returns the exit code (usage errors included: argparse's exit is caught)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        args = build_parser().parse_args(_legacy_argv(argv))
+        args = build_parser(argv).parse_args(argv)
     except SystemExit as exc:  # --help, --version (0) and one-line usage errors (2)
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     prog = getattr(args, "_prog", "cadgrasp")

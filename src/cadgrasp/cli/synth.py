@@ -1,85 +1,113 @@
 """``cadgrasp synth DIR``: synthesize, simulate and keep grasps for every object of every scene in DIR.
 
 DIR is the dataset folder (``docs/formats.md``): writes DIR/grasps/<scene>.npz (validated grasps with their
-grasp point and verdicts) with the job's manifest and config, then graspness labels
-DIR/graspness/<scene>/view_XXXX.npz for the scenes' rendered views (if any). Every later job (``cadgrasp
-ibs DIR``, ``bench oracle``) finds the grasps there. Resumable: rerun the same command after an interruption.
+grasp point and verdicts) with the job's manifest and resolved config (DIR/grasps/config.json), then
+graspness labels DIR/graspness/<scene>/view_XXXX.npz for the scenes' rendered views (if any). Every later
+job (``cadgrasp ibs DIR``, ``bench oracle``) finds the grasps there. Resumable: rerun the same command after
+an interruption. ``--preset quick`` is a smoke run (one short round per object); flags override a preset.
 """
 
 import argparse
 
-from cadgrasp.cli._common import add_json_flag, check_device, print_json, progress_bar
+from cadgrasp.cli._common import add_json_flag, dataset_folder, device_name, int_at_least, print_json, progress_bar
+from cadgrasp.cli._config_args import add_config_arguments, add_preset_argument, config_from_args
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from cadgrasp.data.synth import SynthRequest
+    # Only the config dataclasses are needed to build the flags; the job is imported when it runs.
+    from cadgrasp.data.synth import SYNTH_PRESETS, SynthRequest
+    from cadgrasp.synthesis.synthesizer import SynthConfig
 
-    d = SynthRequest()
     p = sub.add_parser("synth", help="grasp-data synthesis: validated grasps and graspness labels", description=__doc__)
-    p.add_argument("dir", help="the dataset folder (scene files from `cadgrasp scenes generate`)")
-    p.add_argument("--hand", default=d.hand, help=f"a registered hand (default {d.hand})")
-    p.add_argument(
-        "--grasps-per-object",
-        type=int,
-        default=d.grasps_per_object,
-        help=f"validated grasps kept per object (default {d.grasps_per_object})",
+    p.add_argument("dir", metavar="DIR", help="the dataset folder (scene files from `cadgrasp scenes generate DIR`)")
+    add_preset_argument(
+        p,
+        SYNTH_PRESETS,
+        default="default",
+        help="named synthesis request (cadgrasp.data.synth.SYNTH_PRESETS): " + _preset_help(SYNTH_PRESETS),
     )
-    p.add_argument("--seed", type=int, default=d.seed, help=f"run seed (default {d.seed})")
-    p.add_argument("--batch", type=int, default=d.batch, help=f"candidates optimized per round (default {d.batch})")
+    add_config_arguments(
+        p,
+        SynthRequest,
+        exclude=["synth", "validation"],
+        types_={k: int_at_least(1) for k in ("grasps_per_object", "batch", "max_rounds")},
+    )
+    add_config_arguments(p, SynthConfig, include=["iterations"], helps={"iterations": "optimizer steps per round"})
     p.add_argument(
-        "--max-rounds", type=int, default=d.max_rounds, help=f"rounds per object at most (default {d.max_rounds})"
+        "--device",
+        type=device_name,
+        default="cpu",
+        help="cpu or cuda[:N] for the optimization; simulation runs on the CPU (default: cpu)",
     )
     p.add_argument(
-        "--iterations",
-        type=int,
-        default=d.synth.iterations,
-        help=f"optimizer steps per round (default {d.synth.iterations})",
+        "--workers",
+        type=int_at_least(1),
+        default=None,
+        help="processes, one scene each (default: every core on cpu, 1 on cuda)",
     )
-    p.add_argument("--device", default="cpu", help="cpu or cuda (optimization; simulation runs on the CPU)")
-    p.add_argument("--workers", type=int, default=None, help="processes, one scene each (default: all cores on cpu)")
-    p.add_argument("--no-graspness", action="store_true", help="skip graspness labels for rendered views")
+    p.add_argument("--no-graspness", action="store_true", help="skip graspness labels of rendered views (default: off)")
     p.add_argument(
-        "--overwrite", action="store_true", help="recompute every scene even if DIR/grasps was made with other options"
+        "--overwrite",
+        action="store_true",
+        help="recompute every scene even if DIR/grasps was made with other settings (default: refuse)",
     )
     add_json_flag(p)
     p.set_defaults(func=run)
 
 
+def _preset_help(presets: dict) -> str:
+    """Each preset as its differences from the dataclass defaults: ``quick = batch 8, ...``."""
+    from cadgrasp.configs import config_to_dict
+
+    def flat(d: dict, pre: str = "") -> dict:
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{pre}{k}.") if isinstance(v, dict) else {pre + k: v})
+        return out
+
+    parts = []
+    for name, cfg in presets.items():
+        base, mine = flat(config_to_dict(type(cfg)())), flat(config_to_dict(cfg))
+        diff = [f"{k.split('.')[-1].replace('_', '-')} {v}" for k, v in mine.items() if base.get(k) != v]
+        parts.append(f"{name} = {', '.join(diff) or 'the defaults below'}")
+    return "; ".join(parts)
+
+
+def request_from_args(args: argparse.Namespace):
+    """The resolved :class:`~cadgrasp.data.synth.SynthRequest`: the preset, then the flags given."""
+    from cadgrasp.data.synth import SYNTH_PRESETS, SynthRequest
+    from cadgrasp.synthesis.synthesizer import SynthConfig
+
+    base = SYNTH_PRESETS[args.preset]
+    synth = config_from_args(SynthConfig, args, base=base.synth)
+    return config_from_args(SynthRequest, args, base=base, synth=synth)
+
+
 def run(args: argparse.Namespace) -> int:
     import os
-    from dataclasses import replace
-    from pathlib import Path
 
     from cadgrasp.data.layout import DatasetLayout
-    from cadgrasp.data.synth import SynthRequest, synthesize_dataset
+    from cadgrasp.data.synth import synthesize_dataset
 
-    device = check_device(args.device)
-    d = SynthRequest()
-    req = SynthRequest(
-        args.hand,
-        args.grasps_per_object,
-        args.seed,
-        args.batch,
-        args.max_rounds,
-        replace(d.synth, iterations=args.iterations),
-        d.validation,
-    )
+    req = request_from_args(args)
+    folder = dataset_folder(args.dir)
+    device = args.device
     workers = args.workers or (os.cpu_count() or 1 if device == "cpu" else 1)
     with progress_bar(0, "synth", enabled=not args.json, unit="scene") as bar:
-        s = synthesize_dataset(args.dir, req, device=device, progress=bar, workers=workers, overwrite=args.overwrite)
+        s = synthesize_dataset(folder, req, device=device, progress=bar, workers=workers, overwrite=args.overwrite)
     out = {"grasps": s}
-    layout = DatasetLayout(Path(args.dir))
+    layout = DatasetLayout(folder)
     if not args.no_graspness and any(layout.list_views(n) for n in layout.scene_names()):
         from cadgrasp.data.graspness import compute_dataset_graspness
 
         with progress_bar(0, "graspness", enabled=not args.json, unit="scene") as bar:
-            out["graspness"] = compute_dataset_graspness(args.dir, progress=bar, overwrite=args.overwrite)
+            out["graspness"] = compute_dataset_graspness(folder, progress=bar, overwrite=args.overwrite)
     if args.json:
         print_json(out)
         return 0
     rej = ", ".join(f"{k} {v}" for k, v in s["rejected"].items() if v)
     print(
-        f"{s['kept']} {args.hand} grasps kept in {s['out']}; {s['validated']} of {s['candidates']} candidates "
+        f"{s['kept']} {req.hand} grasps kept in {s['out']}; {s['validated']} of {s['candidates']} candidates "
         f"validated ({s['success_fraction']:.0%}; rejected: {rej or 'none'}); {s['strict_success']} kept ones also "
         f"pass strict mode"
     )

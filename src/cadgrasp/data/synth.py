@@ -24,7 +24,7 @@ import torch
 
 from cadgrasp.data.jobs import JobRunner, Progress, code_version
 from cadgrasp.data.layout import DatasetLayout
-from cadgrasp.errors import CadGraspError
+from cadgrasp.errors import ConfigError
 from cadgrasp.formats import load_scene, save_grasps
 from cadgrasp.ibs.grasp_point import grasp_point_from_surface, palm_axis
 from cadgrasp.kinematics.registry import get_hand
@@ -41,23 +41,38 @@ JOB_VERSION = 1
 @dataclass(frozen=True)
 class SynthRequest:
     hand: str = "leap"
+    """A registered hand (:func:`cadgrasp.kinematics.list_hands`); a dataset holds one hand's grasps."""
     grasps_per_object: int = 8
+    """Validated grasps kept per object (rounds stop once this many passed every filter)."""
     seed: int = 0
+    """Run seed; round r of object o of scene s draws from ``derive_seed(seed, s, o, r)``."""
     batch: int = 32
     """Candidates optimized together per round."""
     max_rounds: int = 2
     """Rounds per object at most."""
     synth: SynthConfig = field(default_factory=SynthConfig)
+    """The optimizer (energies, step sizes, ``iterations`` per round)."""
     validation: ValidationConfig = field(default_factory=ValidationConfig)
+    """The filters a candidate passes to be kept (penetration, pre-grasp clearance, simulated lift)."""
 
     def __post_init__(self) -> None:
-        if self.grasps_per_object < 1 or self.batch < 1 or self.max_rounds < 1:
-            raise CadGraspError("grasps_per_object, batch and max_rounds must be >= 1")
+        for name in ("grasps_per_object", "batch", "max_rounds"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError("SynthRequest", name, v, "must be an integer >= 1")
         get_hand(self.hand)  # unknown hands fail here, with the list of known ones
 
     def to_dict(self) -> dict:
         """JSON-ready (tuples as lists), so it compares equal to a manifest's copy."""
         return json.loads(json.dumps(asdict(self)))
+
+
+SYNTH_PRESETS = {
+    "default": SynthRequest(),
+    "quick": SynthRequest(grasps_per_object=1, batch=8, max_rounds=1, synth=replace(SynthConfig(), iterations=60)),
+}
+"""Named requests of ``cadgrasp synth --preset``: ``default`` (the dataset settings) and ``quick`` (a smoke run:
+one round of 8 short candidates per object, minutes instead of hours; its grasps are fewer and looser)."""
 
 
 def round_seed(seed: int, scene: str, obj: str, rnd: int) -> int:
