@@ -265,3 +265,100 @@ def test_synthesis_on_cuda_matches_the_cpu_path(box_scene):
     ref = GraspSynthesizer("leap", SynthConfig(iterations=20)).synthesize(box_scene, 0, 4, seed=1)
     assert np.all(np.isfinite(res.terms["total"]))
     np.testing.assert_allclose(res.grasps.T_table_wrist[:, :3, 3], ref.grasps.T_table_wrist[:, :3, 3], atol=5e-3)
+
+
+# -- issue 12: touching contacts, exact gaps, robustness -------------------------------------------------------
+
+
+def _opened_box_grasp(box_scene, box_grasps, opening_rad):
+    """The bundled LEAP box grasp with the index finger opened by ``opening_rad`` at MCP and PIP."""
+    g = box_grasps["leap"].subset([0])
+    g.target = ["box"]
+    q = g.q.copy()
+    names = list(g.joint_names)
+    for j in ("if_mcp", "if_pip"):
+        q[0, names.index(j)] -= opening_rad
+    g.q = q
+    return g
+
+
+FINGERS = np.array([[True, True, True, False]])  # thumb, index, middle
+
+
+def test_contact_phase_closes_an_open_finger_onto_the_box(box_scene, box_grasps):
+    from cadgrasp.synthesis.contact import ContactModel
+
+    cm = ContactModel(box_scene, "leap")
+    g = _opened_box_grasp(box_scene, box_grasps, 0.15)
+    before = cm.gaps(g, FINGERS)[0]
+    assert 0.003 < before[1] < 0.02  # the index finger starts millimetres away
+    assert before[0] < -0.002  # and the bundled grasp's thumb is > 2 mm inside the box
+    q, after = cm.close(g, FINGERS)
+    assert np.all(after[0, :3] <= 0.002) and np.all(after[0, :3] >= -0.002), after
+    assert np.isnan(after[0, 3])  # the ring finger is not active ...
+    np.testing.assert_array_equal(q[0, 8:12], g.q[0, 8:12])  # ... and does not move
+    g.q = q
+    np.testing.assert_allclose(cm.gaps(g, FINGERS), after)  # the reported gaps are those of the returned joints
+
+
+def _box_distance(x, half, centre):
+    """Exact signed distance [m] of points (n, 3) to an axis-aligned box."""
+    q = np.abs(x - centre) - half
+    return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)
+
+
+def test_contact_gaps_match_a_dense_surface_reference(box_scene, box_grasps):
+    from cadgrasp.scenes.surface import sample_geoms
+    from cadgrasp.synthesis.contact import ContactModel
+
+    cm = ContactModel(box_scene, "leap")
+    box = box_scene.objects[0]
+    half = np.array(box.asset.size) * box.scale
+    for opening in (0.1, 0.3):
+        g = _opened_box_grasp(box_scene, box_grasps, opening)
+        gaps = cm.gaps(g)[0]
+        cm._place(g.T_table_wrist[0], np.clip(g.q[0], cm.q_lower, cm.q_upper))
+        for f, geoms in enumerate(cm.tip_geoms):
+            pts, _ = sample_geoms(cm.model, cm.data, geoms, 20000, np.random.default_rng(f))
+            ref = _box_distance(pts, half, box.position).min()  # sampled: never below the true distance
+            if ref > 0:  # apart: the densest sample is within ~1 mm of the nearest point
+                assert gaps[f] - 1e-4 <= ref <= gaps[f] + 1e-3, (opening, f, gaps[f], ref)
+            else:  # penetrating: the deepest sample is at most the true depth
+                assert gaps[f] <= ref + 1e-4 and gaps[f] < 0
+
+
+def test_validator_rejects_a_grasp_that_does_not_touch(box_scene, box_grasps):
+    from cadgrasp.synthesis.validate import REJECTIONS, GraspValidator, RobustnessConfig, ValidationConfig
+
+    far = _opened_box_grasp(box_scene, box_grasps, 0.3)
+    val = GraspValidator(box_scene, "leap", ValidationConfig(robustness=RobustnessConfig(n=0, k=0)))
+    v = val.validate(far, np.array([[False, True, True, False]]))  # the index finger is > 2 mm away
+    assert v.reason == ["contact_gap"] and "contact_gap" in REJECTIONS and not v.keep[0]
+    assert v.contact_gap_m[0, 1] > 0.002 and v.simulated == 0
+    # with the thumb active: the bundled grasp's thumb is 2.7 mm inside the box (the first test that fails)
+    v = val.validate(far, FINGERS)
+    assert v.reason == ["contact_penetration"]
+
+
+def test_perturbation_draw_is_deterministic_and_bounded(box_scene, box_grasps):
+    from cadgrasp.synthesis.validate import GraspValidator, RobustnessConfig, ValidationConfig, perturb_wrists
+
+    cfg = RobustnessConfig(n=200)
+    T0 = box_grasps["leap"].T_table_wrist[0]
+    Ts = perturb_wrists(T0, 200, np.random.default_rng(5), cfg)
+    np.testing.assert_array_equal(Ts, perturb_wrists(T0, 200, np.random.default_rng(5), cfg))
+    off = np.linalg.norm(Ts[:, :3, 3] - T0[:3, 3], axis=1)
+    assert off.max() <= 0.002 + 1e-12 and off.max() > 0.0015
+    R = np.einsum("nji,jk->nik", Ts[:, :3, :3], T0[:3, :3])  # R_i^T R_0: the applied rotation
+    ang = np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    assert ang.max() <= 2.0 + 1e-9 and ang.max() > 1.5
+    np.testing.assert_allclose(
+        Ts[:, :3, :3] @ Ts[:, :3, :3].transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape), atol=1e-12
+    )
+    # the validator's stream is named by (seed, scene, target, "perturb", round, candidate)
+    val = GraspValidator(box_scene, "leap", ValidationConfig(robustness=RobustnessConfig(n=4)))
+    g = box_grasps["leap"]
+    a, b = val.perturbations(g, 0, seed=1, round=0), val.perturbations(g, 0, seed=1, round=0)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, val.perturbations(g, 0, seed=2, round=0))
+    assert not np.allclose(a, val.perturbations(g, 0, seed=1, round=1))

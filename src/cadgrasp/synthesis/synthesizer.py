@@ -7,7 +7,9 @@ Per target object, a batch of B particles (palm pose + joints, table frame) is o
 (``energies.py``): the fingertip pads of the thumb and of a random subset of the other fingers are pulled
 onto the target's surface in force closure, facing it, while every hand surface point is pushed out of
 every object and above the table (``scene_sdf.py``), so grasps in clutter do not pass through
-neighbours. Joints are projected onto their limits after every step.
+neighbours. Joints are projected onto their limits after every step. Then the contact phase
+(``contact.py``, ``SynthConfig.contact``) closes each active finger along its own joints until its distal
+link touches the target (exact MuJoCo distance), so the stored pose touches.
 
 Initialization, from the outside: approach directions spread uniformly over the part of the sphere
 above ``min_elevation_deg``; the palm faces the object's centre (tilted by up to
@@ -34,6 +36,7 @@ from cadgrasp.kinematics.hand_model import HandModel, transform_link_points
 from cadgrasp.kinematics.point_sets import sample_hand_point_sets
 from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.structures import GraspSet, Scene
+from cadgrasp.synthesis.contact import ContactConfig, ContactModel
 from cadgrasp.synthesis.energies import (
     contact_distance_energy,
     force_closure_energy,
@@ -113,6 +116,9 @@ class SynthConfig:
     thread is the default: the ops are small, results are then bitwise reproducible, and ``cadgrasp
     synth`` parallelizes over scenes with worker processes instead."""
     weights: SynthWeights = field(default_factory=SynthWeights)
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    """The contact phase after the optimization: each active finger closed along its joints until its
+    distal link touches the target (exact MuJoCo distance, ``contact.py``)."""
 
     def __post_init__(self) -> None:
         if self.threads is not None and self.threads < 1:
@@ -134,11 +140,15 @@ class SynthResult:
     grasps: GraspSet
     """B candidates for one target, table frame."""
     terms: dict[str, np.ndarray]
-    """Per term (B,) final values, plus ``contact_gap_max_m`` (largest |distance| of an active contact)
-    and ``penetration_max_m`` (deepest hand surface point)."""
+    """Per term (B,) values at the optimized pose (before the contact phase), plus ``contact_gap_max_m``
+    (largest |distance| of an active contact: exact, after the contact phase, when it ran) and
+    ``penetration_max_m`` (deepest hand surface point)."""
     contact_mask: np.ndarray
     """(B, F) fingers used per particle (thumb first)."""
     seconds: float
+    contact_gap_m: np.ndarray | None = None
+    """(B, F) exact signed distance of each active finger's distal link to the target after the contact
+    phase, nan for inactive fingers (negative = penetration) [m]; None when the phase is off."""
 
 
 def _random_rotations_about(axis: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -172,6 +182,13 @@ class GraspSynthesizer:
         self.T_palm_root = torch.linalg.inv(self.hand.T_root_palm)
         self.hand_pieces = build_hand_pieces(self.hand)
         self.n_fingers = len(self.spec.fingertips)
+        self._contact: ContactModel | None = None
+
+    def contact_model(self, scene: Scene) -> ContactModel:
+        """The exact-distance model of ``scene`` (compiled once per scene object, then reused)."""
+        if self._contact is None or self._contact.scene is not scene:
+            self._contact = ContactModel(scene, self.spec.name, self.cfg.contact)
+        return self._contact
 
     # -- initialization -------------------------------------------------------------------------------
     def _init(self, pieces: ScenePieces, obj: int, n: int, rng: np.random.Generator):
@@ -321,4 +338,8 @@ class GraspSynthesizer:
         total = torch.nan_to_num(e["total"], nan=1e10, posinf=1e10).cpu().numpy()
         grasps = GraspSet(self.spec.name, self.spec.joint_names, T, qq.cpu().double().numpy(), -total, [names[obj]] * n)
         terms = {k: torch.nan_to_num(v, nan=1e10).detach().cpu().double().numpy() for k, v in e.items()}
-        return SynthResult(grasps, terms, mask.cpu().numpy(), time.perf_counter() - t0)
+        mask_np, gaps = mask.cpu().numpy(), None
+        if cfg.contact.enabled:
+            grasps.q, gaps = self.contact_model(scene).close(grasps, mask_np)
+            terms["contact_gap_max_m"] = np.nanmax(np.abs(gaps), axis=1)
+        return SynthResult(grasps, terms, mask_np, time.perf_counter() - t0, gaps)

@@ -1,0 +1,200 @@
+"""Exact fingertip-object gaps, and closing the active fingers until they touch.
+
+The synthesizer's energies measure contact on sampled, conservative geometry (``scene_sdf.py``), and the
+candidates it returns leave the active fingertips a median 12.8 mm from the object (``data/train_small``,
+issue 12): the evaluator's squeeze closes that gap, so the stored pose does not touch and its IBS often has
+no contacts. This module measures the gap exactly and closes it:
+
+* :class:`ContactModel` is the evaluation world of one scene and hand (``sim_eval.world``: the same
+  geoms the evaluator collides) used statically: the hand is placed at a pose, kinematics computed, and
+  ``mujoco.mj_geomDistance`` gives the signed distance [m] (negative = penetration) between every
+  collision geom of a finger's distal link and every geom of the target object;
+* :meth:`ContactModel.gaps` reports that distance per grasp and active finger;
+* :meth:`ContactModel.close` moves each active finger along its own joints only (wrist and other fingers
+  fixed) until its distal link sits ``target_gap_m`` from the target: Gauss-Newton on the exact distance
+  with a finite-difference gradient over the finger's joints, damped, each step capped and clamped to the
+  joint limits. A finger that cannot reach keeps its best pose; validation rejects the grasp.
+
+Why a per-finger line search rather than a final optimizer phase with a high distance weight: measured
+in docs/synthesis.md (the optimizer's distance is on sampled, inflated geometry and trades off against
+the penetration terms, so it stalls millimetres away; the exact search does not).
+"""
+
+from dataclasses import asdict, dataclass
+
+import mujoco
+import numpy as np
+
+from cadgrasp.errors import ConfigError
+from cadgrasp.geometry.rotations import matrix_to_quat
+from cadgrasp.kinematics.registry import get_hand
+from cadgrasp.sim_eval import EvalConfig
+from cadgrasp.sim_eval.world import HAND_PREFIX, build_world
+from cadgrasp.structures import GraspSet, Scene
+
+
+@dataclass(frozen=True)
+class ContactConfig:
+    enabled: bool = True
+    """Close the active fingers onto the target after the optimization (False: store the optimizer's
+    joints as they are, the behaviour before issue 12)."""
+    target_gap_m: float = 0.0005
+    """Distance the search aims at between a finger's distal link and the target [m]: just off the
+    surface, so float noise cannot push it past the penetration filter."""
+    tolerance_m: float = 0.0005
+    """A finger is done when its distance is within this of the target gap [m]."""
+    iterations: int = 12
+    """Gauss-Newton steps per grasp at most (each: every unfinished active finger once)."""
+    max_step_rad: float = 0.25
+    """Largest change of one joint per step [rad]: the distance is only locally linear in the joints."""
+    damping: float = 1e-4
+    """Added to |grad d|^2 [m^2 / rad^2] in the step -err grad / (|grad|^2 + damping), so a finger whose
+    distance barely depends on its joints (out of reach) takes small steps instead of huge ones."""
+    fd_step_rad: float = 1e-4
+    """Finite-difference step of the distance gradient [rad]."""
+    distmax_m: float = 0.2
+    """Distances are exact up to this [m] (mj_geomDistance's cap); farther fingers report it."""
+
+    def __post_init__(self) -> None:
+        for k in ("tolerance_m", "max_step_rad", "damping", "fd_step_rad", "distmax_m"):
+            if not np.isfinite(getattr(self, k)) or getattr(self, k) <= 0:
+                raise ConfigError("ContactConfig", k, getattr(self, k), "must be finite and > 0")
+        if self.iterations < 0:
+            raise ConfigError("ContactConfig", "iterations", self.iterations, "must be an integer >= 0")
+        if not 0 <= self.target_gap_m < 0.002:
+            raise ConfigError(
+                "ContactConfig", "target_gap_m", self.target_gap_m, "must be in [0, 0.002) m (the validation gap)"
+            )
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def fingers_from_bits(bits: np.ndarray, n_fingers: int) -> np.ndarray:
+    """(N, F) bool active fingers from the grasp files' ``fingers`` bit masks (N,) (thumb = bit 0)."""
+    return (np.asarray(bits, dtype=np.int64)[:, None] >> np.arange(n_fingers)) & 1 == 1
+
+
+class ContactModel:
+    """Exact distances between the fingers' distal links and the objects of one scene (see module doc)."""
+
+    def __init__(self, scene: Scene, hand: str, config: ContactConfig | None = None) -> None:
+        self.cfg = config or ContactConfig()
+        self.scene = scene
+        self.spec = spec = get_hand(hand)
+        self.world = w = build_world(scene, spec, EvalConfig())
+        m = self.model = w.model
+        self.data = mujoco.MjData(m)
+        self.tip_geoms = [np.flatnonzero(m.geom_bodyid == m.body(HAND_PREFIX + t.body).id) for t in spec.fingertips]
+        index = {n: i for i, n in enumerate(spec.joint_names)}
+        # per finger, the spec indices of the joints on its chain (hinges of the chain's bodies)
+        self.finger_joints: list[np.ndarray] = []
+        for chain in spec.finger_chains:
+            js = []
+            for link in chain:
+                b = m.body(HAND_PREFIX + link).id
+                for j in range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b]):
+                    name = m.joint(j).name.removeprefix(HAND_PREFIX)
+                    if name in index:
+                        js.append(index[name])
+            self.finger_joints.append(np.array(js, dtype=int))
+        lo, hi = m.jnt_range[[m.joint(HAND_PREFIX + n).id for n in spec.joint_names]].T
+        self.q_lower, self.q_upper = lo.copy(), hi.copy()
+
+    @property
+    def n_fingers(self) -> int:
+        return len(self.tip_geoms)
+
+    def _target_geoms(self, target: str) -> np.ndarray:
+        return self.world.object_geoms[self.world.object_names.index(target)]
+
+    def _place(self, T_table_wrist: np.ndarray, q: np.ndarray) -> None:
+        w, d = self.world, self.data
+        a = w.hand_root_qpos_adr
+        d.qpos[a : a + 3] = T_table_wrist[:3, 3]
+        d.qpos[a + 3 : a + 7] = matrix_to_quat(T_table_wrist[:3, :3])
+        d.qpos[w.hand_joint_qpos_adr] = q
+        mujoco.mj_kinematics(self.model, d)
+
+    def _finger_distance(self, f: int, target_geoms: np.ndarray) -> float:
+        """Signed distance [m] of finger f's distal geoms to the target at the placed configuration."""
+        m, d, best = self.model, self.data, self.cfg.distmax_m
+        for g in self.tip_geoms[f]:
+            for h in target_geoms:
+                best = min(best, mujoco.mj_geomDistance(m, d, int(g), int(h), best, None))
+        return float(best)
+
+    def finger_gaps(self, T_table_wrist: np.ndarray, q: np.ndarray, target: str) -> np.ndarray:
+        """(F,) signed distance [m] of every finger's distal link to ``target`` (negative = penetration),
+        hand at this wrist pose with joints ``q`` (J,) clamped to their limits; capped at ``distmax_m``."""
+        self._place(np.asarray(T_table_wrist, float), np.clip(q, self.q_lower, self.q_upper))
+        tg = self._target_geoms(target)
+        return np.array([self._finger_distance(f, tg) for f in range(self.n_fingers)])
+
+    def gaps(self, grasps: GraspSet, fingers: np.ndarray | None = None) -> np.ndarray:
+        """(N, F) signed distance [m] from each active finger's distal collision geoms to the grasp's target
+        (negative = penetration), nan for inactive fingers. ``fingers`` (N, F) bool; None: the grasps'
+        ``extras['fingers']`` bit masks, or every finger when the grasps have none."""
+        active = self.active(grasps, fingers)
+        out = np.full(active.shape, np.nan)
+        for i in range(len(grasps)):
+            g = self.finger_gaps(grasps.T_table_wrist[i], grasps.q[i], grasps.target[i])
+            out[i, active[i]] = g[active[i]]
+        return out
+
+    def active(self, grasps: GraspSet, fingers: np.ndarray | None) -> np.ndarray:
+        """(N, F) bool active fingers (see :meth:`gaps`)."""
+        n, F = len(grasps), self.n_fingers
+        if fingers is None:
+            bits = (grasps.extras or {}).get("fingers")
+            return fingers_from_bits(bits, F) if bits is not None else np.ones((n, F), bool)
+        fingers = np.asarray(fingers, dtype=bool)
+        if fingers.shape != (n, F):
+            raise ConfigError("ContactModel", "fingers", fingers.shape, f"must be (N, F) = ({n}, {F}) bool")
+        return fingers
+
+    def close(self, grasps: GraspSet, fingers: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Joints (N, J) with every active finger closed (or opened) onto the target, and their gaps (N, F)
+        as :meth:`gaps` reports them. The wrist poses and the inactive fingers do not move."""
+        active = self.active(grasps, fingers)
+        q_out = np.clip(np.array(grasps.q, dtype=float), self.q_lower, self.q_upper)
+        gaps = np.full(active.shape, np.nan)
+        for i in range(len(grasps)):
+            q_out[i], g = self._close_one(grasps.T_table_wrist[i], q_out[i], grasps.target[i], active[i])
+            gaps[i, active[i]] = g[active[i]]
+        return q_out, gaps
+
+    def _close_one(self, T: np.ndarray, q: np.ndarray, target: str, active: np.ndarray):
+        cfg, tg = self.cfg, self._target_geoms(target)
+        T = np.asarray(T, float)
+        q = q.copy()
+
+        def dist(f: int, qq: np.ndarray) -> float:
+            self._place(T, qq)
+            return self._finger_distance(f, tg)
+
+        for f in map(int, np.flatnonzero(active)):
+            js = self.finger_joints[f]
+            for _ in range(cfg.iterations):
+                d0 = dist(f, q)
+                err = d0 - cfg.target_gap_m
+                if abs(err) <= cfg.tolerance_m:
+                    break
+                grad = np.zeros(len(js))
+                for k, j in enumerate(js):
+                    qq = q.copy()
+                    qq[j] += cfg.fd_step_rad if qq[j] + cfg.fd_step_rad <= self.q_upper[j] else -cfg.fd_step_rad
+                    grad[k] = (dist(f, qq) - d0) / (qq[j] - q[j])
+                step = np.clip(-err * grad / (grad @ grad + cfg.damping), -cfg.max_step_rad, cfg.max_step_rad)
+                q_new = q.copy()
+                q_new[js] = np.clip(q[js] + step, self.q_lower[js], self.q_upper[js])
+                # backtrack: a step past the surface into deep penetration is halved until it helps
+                for _ in range(4):
+                    if abs(dist(f, q_new) - cfg.target_gap_m) < abs(err):
+                        break
+                    q_new[js] = 0.5 * (q_new[js] + q[js])
+                else:
+                    break
+                q = q_new
+        self._place(T, q)
+        return q, np.array([self._finger_distance(f, tg) for f in range(self.n_fingers)])
