@@ -1,0 +1,129 @@
+"""Shared parts of the training datasets: dataset checks, the in-memory file cache, seeded streams, augmentation.
+
+Frames: ``table`` (z up, table top at z = 0), ``camera`` (OpenCV: x right, y down, z forward, of the view's
+``T_table_camera``) and ``camera'`` (the *augmented* camera frame: the camera frame turned by ``R_aug`` about
+its optical axis z). Every sample states its frame; with augmentation off ``camera'`` is ``camera``.
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cadgrasp.data.layout import DatasetLayout
+from cadgrasp.errors import CadGraspError, ConfigError
+from cadgrasp.formats.graspness import GraspnessLabel, load_graspness
+from cadgrasp.formats.views import load_view
+from cadgrasp.rendering.pointcloud import CloudConfig, view_to_observation
+from cadgrasp.seeds import derive_seed
+from cadgrasp.structures import DepthView, Observation
+
+RENDER_FIX = "render them with `cadgrasp scenes render DIR`"
+GRASPNESS_FIX = "label them with `cadgrasp synth DIR` (it runs the graspness job after synthesis)"
+GRASPS_FIX = "make them with `cadgrasp synth DIR`"
+IBS_FIX = "make them with `cadgrasp ibs DIR`"
+
+
+class DatasetError(CadGraspError):
+    """A dataset folder lacks what a training dataset reads (views, labels, grasps); the message names the command."""
+
+
+@dataclass(frozen=True)
+class ViewItem:
+    """One view of one scene: the unit every dataset indexes."""
+
+    scene: str
+    """Scene file stem."""
+    view: int
+    """View index (``views/<scene>/view_XXXX.npz``)."""
+
+
+def view_items(layout: DatasetLayout, scenes: tuple[str, ...] | None) -> list[ViewItem]:
+    """Every (scene, view) of the folder (or of ``scenes``), sorted by scene then view; errors name the fix."""
+    names = layout.scene_names()
+    if scenes is not None:
+        missing = [s for s in scenes if s not in names]
+        if missing:
+            raise DatasetError(
+                f"{layout.root} has no scene file for {', '.join(missing)}; scenes there: {', '.join(names[:8])}"
+                + (" ..." if len(names) > 8 else "")
+            )
+        names = [s for s in names if s in set(scenes)]
+    items = [ViewItem(s, layout.view_index(p)) for s in names for p in layout.list_views(s)]
+    if not items:
+        raise DatasetError(
+            f"no scene of {layout.root} has views (expected {layout.view(names[0], 0)} and so on); {RENDER_FIX}"
+        )
+    return items
+
+
+def require_files(paths: list[Path], what: str, fix: str) -> None:
+    """A clear error when some of ``paths`` are missing, naming how many, the first one and the fix."""
+    missing = [p for p in paths if not p.is_file()]
+    if missing:
+        raise DatasetError(f"{len(missing)} of {len(paths)} {what} are missing (first: {missing[0]}); {fix}")
+
+
+class FileCache:
+    """Loads views and graspness labels, keeping them in memory when ``enabled`` (one cache per worker process)."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self._store: dict[tuple[str, Path], object] = {}
+
+    def get(self, kind: str, path: Path, load):
+        key = (kind, path)
+        if key in self._store:
+            return self._store[key]
+        obj = load(path)
+        if self.enabled:
+            self._store[key] = obj
+        return obj
+
+    def view(self, path: Path) -> DepthView:
+        return self.get("view", path, load_view)
+
+    def graspness(self, path: Path) -> GraspnessLabel:
+        return self.get("graspness", path, load_graspness)
+
+
+def stream(seed: int, item: ViewItem, purpose: str, epoch: int) -> np.random.Generator:
+    """The generator of one random stream of one sample: ``(seed, scene, purpose, view, epoch)``."""
+    return np.random.default_rng(derive_seed(seed, item.scene, purpose, item.view, epoch))
+
+
+def sample_cloud(view: DepthView, n_points: int, crop_margin_m: float, seed: int) -> Observation:
+    """``n_points`` pixels of the view drawn with replacement (as the official loader) after the workspace crop."""
+    return view_to_observation(view, CloudConfig(n_points, crop_margin_m), seed=seed)
+
+
+def rotation_about_z(theta: float) -> np.ndarray:
+    """(3, 3) rotation by ``theta`` [rad] about z."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def augmentation(rng: np.random.Generator, enabled: bool, max_angle_rad: float) -> np.ndarray:
+    """``R_aug`` (3, 3): camera' <- camera, an angle uniform in [-max, max] about the optical axis (identity when off).
+
+    The angle is drawn even when augmentation is off, so switching it does not shift the later draws.
+    """
+    theta = rng.uniform(-max_angle_rad, max_angle_rad)
+    return rotation_about_z(theta) if enabled else np.eye(3)
+
+
+def check_common(owner: str, n_points: int, crop_margin_m: float, max_angle_rad: float, seed: int) -> None:
+    if isinstance(n_points, bool) or not isinstance(n_points, int) or n_points < 1:
+        raise ConfigError(owner, "n_points", n_points, "must be an integer >= 1 (points per sample)")
+    if not crop_margin_m >= 0:
+        raise ConfigError(owner, "crop_margin_m", crop_margin_m, "must be >= 0 [m]")
+    if not 0 <= max_angle_rad <= np.pi:
+        raise ConfigError(owner, "max_angle_rad", max_angle_rad, "must be in [0, pi] [rad]")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ConfigError(owner, "seed", seed, "must be an integer")
+
+
+def homogeneous(R: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    return T
