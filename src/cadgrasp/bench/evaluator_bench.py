@@ -7,14 +7,47 @@ computation and the pre-grasp collision check.
 """
 
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from cadgrasp.bench.device import device_info
+from cadgrasp.errors import ConfigError
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
 from cadgrasp.formats import load_grasps, load_scene
 from cadgrasp.sim_eval import EvalConfig, Evaluator
 from cadgrasp.structures import GraspSet, Scene, SceneObject
+
+
+@dataclass(frozen=True)
+class EvalBenchConfig:
+    """Settings of ``cadgrasp bench eval``."""
+
+    hand: str = "leap"
+    """Hand whose bundled box grasp is simulated (a hand with a grasp in cadgrasp.examples.BOX_GRASPS)."""
+    num_objects: int = 10
+    """Boxes in the ring scene (each trial grasps one; all are simulated)."""
+    trials: int = 40
+    """Timed grasp trials (after one untimed warm-up trial)."""
+    ring_radius_m: float = 0.25
+    """Radius of the ring of boxes [m]."""
+    evaluator: EvalConfig = field(default_factory=EvalConfig)
+    """The evaluator (mode, worker threads, protocol)."""
+
+    def __post_init__(self) -> None:
+        for name in ("num_objects", "trials"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError("EvalBenchConfig", name, v, "must be an integer >= 1")
+        if self.hand not in BOX_GRASPS:
+            raise ConfigError(
+                "EvalBenchConfig",
+                "hand",
+                self.hand,
+                f"needs a bundled box grasp; hands with one: {', '.join(BOX_GRASPS)}",
+            )
+        if not self.ring_radius_m > 0:
+            raise ConfigError("EvalBenchConfig", "ring_radius_m", self.ring_radius_m, "must be a positive length [m]")
 
 
 def ring_scene(n_objects: int, radius: float = 0.25) -> tuple[Scene, np.ndarray]:
@@ -28,16 +61,15 @@ def ring_scene(n_objects: int, radius: float = 0.25) -> tuple[Scene, np.ndarray]
     return Scene(objs, name=f"ring{n_objects}"), np.array(offsets)
 
 
-def bench_evaluator(
-    hand: str = "leap", n_objects: int = 10, trials: int = 40, workers: int | None = None, mode: str = "protocol"
-) -> dict:
-    scene, offsets = ring_scene(n_objects)
+def bench_evaluator(config: EvalBenchConfig | None = None) -> dict:
+    c = config or EvalBenchConfig()
+    hand, n_objects, trials, cfg = c.hand, c.num_objects, c.trials, c.evaluator
+    scene, offsets = ring_scene(n_objects, c.ring_radius_m)
     g = load_grasps(BOX_GRASPS[hand])
     k = np.arange(trials) % n_objects
     T = np.repeat(g.T_table_wrist[:1], trials, 0)
     T[:, :3, 3] += offsets[k]
     grasps = GraspSet(g.hand, g.joint_names, T, np.repeat(g.q[:1], trials, 0), None, [f"box{i}" for i in k])
-    cfg = EvalConfig(mode=mode, n_workers=workers)
     t0 = time.perf_counter()
     ev = Evaluator(scene, hand, cfg)
     build_s = time.perf_counter() - t0
@@ -50,9 +82,10 @@ def bench_evaluator(
         "benchmark": "evaluator",
         "config": {
             "hand": hand,
-            "n_objects": n_objects,
+            "num_objects": n_objects,
+            "ring_radius_m": c.ring_radius_m,
             "trials": trials,
-            "mode": mode,
+            "mode": cfg.mode,
             "workers": cfg.n_workers or device_info()["cpu_count"],
             "timestep_s": cfg.timestep,
             "control_steps": cfg.steps_cover + cfg.steps_close + cfg.steps_squeeze + cfg.steps_lift,

@@ -1,11 +1,12 @@
 """Oracle benchmark of stage 2: ground-truth IBS of held-out successful grasps -> optimize -> simulate.
 
-For every grasp of ``DIR/grasps/<scene>.npz`` that the evaluator confirms (protocol mode), its IBS is
-computed from the complete scene geometry (with the grasp's own hand; ``cadgrasp.stage1.OracleStage1``),
-the grasp is thrown away, the pipeline (``cadgrasp.pipeline``, with ``--hand``, so Allegro runs on LEAP IBS,
-as the paper's cross-embodiment setting) starts from the IBS alone, and the result is evaluated in protocol
-and strict mode. Each IBS is run twice, on the same grasps, once per ``ibs_source``, the cloud stage 2 reads
-the IBS against (normals, force-closure filter, penetration constraints):
+For every grasp of ``DIR/grasps/<scene>.npz`` (``DatasetLayout.find_grasps``) that the evaluator confirms
+(protocol mode), its IBS is computed from the complete scene geometry (with the grasp's own hand;
+``cadgrasp.stage1.OracleStage1``), the grasp is thrown away, the pipeline (``cadgrasp.pipeline``, with
+``--hand``, so Allegro runs on LEAP IBS, as the paper's cross-embodiment setting) starts from the IBS alone,
+and the result is evaluated in protocol and strict mode. Each IBS is run twice, on the same grasps, once per
+``ibs_source``, the cloud stage 2 reads the IBS against (normals, force-closure filter, penetration
+constraints):
 
 * ``complete``: the complete-scene point set the labels were made from (an oracle option; no camera has it);
 * ``observed``: the single view's partial cloud of one fixed, seeded view per scene (``oracle_view``: the
@@ -27,17 +28,18 @@ many of them its own filter would have rejected (they fall back to all other-fin
 """
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
 from cadgrasp.bench.device import device_info
-from cadgrasp.data.ibs_labels import grasp_file
-from cadgrasp.data.render import scene_files
+from cadgrasp.bench.inputs import MAKE_GRASPS, dataset_layout
+from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError, ConfigError
 from cadgrasp.formats import load_grasps, load_scene
-from cadgrasp.optimize import EnergyWeights, OptimizerConfig
+from cadgrasp.optimize import EnergyWeights
 from cadgrasp.optimize.recovery import determined_inputs, recovery_errors
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.sim_eval import EvalConfig, Evaluator
@@ -46,6 +48,39 @@ from cadgrasp.structures import IBS_CLOUD_SOURCES, GraspSet, IBSCandidate, Scene
 
 ABLATIONS = ("no_decomposition", "no_ranking_k1", "no_penetration")
 """JSON names of the ablations (the docs use the same names)."""
+
+
+@dataclass(frozen=True)
+class OracleBenchConfig:
+    """Settings of ``cadgrasp bench oracle``."""
+
+    hand: str = "leap"
+    """Hand optimized on the IBS (any registered hand; the IBS come from the dataset's grasps)."""
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+    """Stage 2 (optimizer iterations and particles, device); the bench sets ``skip_invalid`` itself."""
+    ibs_source: Literal["both", "complete", "observed"] = "both"
+    """Cloud stage 2 reads the IBS against: the complete scene (oracle), one observed view, or both on the
+    same grasps."""
+    max_grasps: int | None = None
+    """Use at most this many grasps (None: all)."""
+    ablations: bool = True
+    """Also run the ablations (no_decomposition, no_ranking_k1, no_penetration)."""
+    recovery: bool = True
+    """Also measure the distances to the thrown-away grasps (one more optimizer run)."""
+    include_invalid_ibs: bool = False
+    """Also optimize IBS that fail the force-closure filter (the official pipeline skips them)."""
+    view: OracleViewConfig = field(default_factory=OracleViewConfig)
+    """The observed view of each scene."""
+
+    def __post_init__(self) -> None:
+        if self.ibs_source not in ("both", *IBS_CLOUD_SOURCES):
+            raise ConfigError("OracleBenchConfig", "ibs_source", self.ibs_source, "use both, complete or observed")
+        if self.max_grasps is not None and (isinstance(self.max_grasps, bool) or self.max_grasps < 1):
+            raise ConfigError("OracleBenchConfig", "max_grasps", self.max_grasps, "must be an integer >= 1, or None")
+
+    @property
+    def sources(self) -> tuple[str, ...]:
+        return ("complete", "observed") if self.ibs_source == "both" else (self.ibs_source,)
 
 
 def _penetration(scene, grasps) -> list[float]:
@@ -74,13 +109,14 @@ class _Case:
 
 
 def _cases(
-    folder: Path, sources: tuple[str, ...], max_grasps: int | None, include_invalid: bool, ranker: GraspPipeline
+    layout: DatasetLayout, c: OracleBenchConfig, ranker: GraspPipeline
 ) -> tuple[list[_Case], int, dict[str, dict]]:
     """The selected grasps, the count skipped by the filter, and per scene the observed view chosen."""
+    sources, max_grasps, include_invalid = c.sources, c.max_grasps, c.include_invalid_ibs
     cases, views = [], {}
     skipped = 0  # IBS that fail the force-closure filter (complete-scene cloud)
-    for f in scene_files(folder):
-        gf = grasp_file(folder, f.stem)
+    for f in layout.scene_files():
+        gf = layout.find_grasps(f.stem)
         if gf is None:
             continue
         scene, grasps = load_scene(f), load_grasps(gf)
@@ -92,7 +128,7 @@ def _cases(
         ref = _penetration(scene, grasps)
         per_source = {"complete": ranker.rank(stage1.candidates("complete"))}
         if "observed" in sources:
-            view = oracle_view(scene, sorted({ibs.target for ibs in stage1.labels}), OracleViewConfig())
+            view = oracle_view(scene, sorted({ibs.target for ibs in stage1.labels}), c.view)
             views[scene.name] = {"try_index": view.try_index, "target_pixels": view.target_pixels}
             per_source["observed"] = ranker.rank(stage1.candidates("observed", view.observation))
         for k in range(len(grasps)):
@@ -155,35 +191,23 @@ def _determined(hand: str, cfg: PipelineConfig, cases: list[_Case], ref: GraspSe
     }
 
 
-def bench_oracle(
-    hand: str,
-    scenes: str | Path,
-    particles: int = 5,
-    iterations: int = 100,
-    ablations: bool = True,
-    max_grasps: int | None = None,
-    device: str = "cpu",
-    recovery: bool = True,
-    include_invalid_ibs: bool = False,
-    ibs_sources: tuple[str, ...] = IBS_CLOUD_SOURCES,
-) -> dict:
-    sources = tuple(s for s in ("complete", "observed") if s in ibs_sources)
-    bad = [s for s in ibs_sources if s not in IBS_CLOUD_SOURCES]
-    if bad or not sources:
-        raise ConfigError("bench_oracle", "ibs_sources", list(ibs_sources), f"use some of {list(IBS_CLOUD_SOURCES)}")
-    base = PipelineConfig(OptimizerConfig(iterations=iterations, particles=particles), device=device)
+def bench_oracle(dataset: str | Path | DatasetLayout, config: OracleBenchConfig | None = None) -> dict:
+    """Stage 2 from the ground-truth IBS of the dataset's simulator-confirmed grasps (module docstring)."""
+    c = config or OracleBenchConfig()
+    layout = dataset if isinstance(dataset, DatasetLayout) else dataset_layout(dataset, grasps=True)
+    hand, sources, device = c.hand, c.sources, c.pipeline.device
+    base = c.pipeline
     ranker = GraspPipeline(hand, None, dataclasses.replace(base, skip_invalid=False))
-    cases, skipped, views = _cases(Path(scenes), sources, max_grasps, include_invalid_ibs, ranker)
+    cases, skipped, views = _cases(layout, c, ranker)
     if not cases:
         why = f" ({skipped} whose IBS fail the force-closure filter; --invalid-ibs includes them)" if skipped else ""
         raise CadGraspError(
-            f"no simulator-confirmed grasps under {scenes}/grasps{why}; make a set with "
-            "`python scripts/make_oracle_set.py DIR` (or synthesize one)"
+            f"no simulator-confirmed grasps under {layout.grasps_dir}{why}; make a set with {MAKE_GRASPS}"
         )
     # the grasps were selected above; every variant and source runs on all of them
     full = dataclasses.replace(base, skip_invalid=False)
     variants = {"full": full}
-    if ablations:
+    if c.ablations:
         o = full.optimizer
         variants["no_decomposition"] = dataclasses.replace(full, optimizer=dataclasses.replace(o, decomposition=False))
         variants["no_ranking_k1"] = dataclasses.replace(full, optimizer=dataclasses.replace(o, particles=1))
@@ -201,7 +225,7 @@ def bench_oracle(
         if source == "observed":
             per_source[source]["views"] = views
     rec = None
-    if recovery:
+    if c.recovery:
         if cases[0].grasp.hand != hand:
             rec = {"skipped": f"the IBS come from {cases[0].grasp.hand} grasps; recovery compares grasps of one hand"}
         else:
@@ -215,16 +239,16 @@ def bench_oracle(
         "config": {
             "hand": hand,
             "ibs_hand": cases[0].grasp.hand,
-            "scenes": str(scenes),
+            "dataset": str(layout.root),
             "grasps": len(cases),
             "invalid_ibs": skipped,
-            "include_invalid_ibs": include_invalid_ibs,
-            "particles": particles,
-            "iterations": iterations,
+            "include_invalid_ibs": c.include_invalid_ibs,
+            "particles": base.optimizer.particles,
+            "iterations": base.optimizer.iterations,
             "device": device,
             "ibs": "ground truth (labelled from the complete scene geometry)",
             "ibs_sources": list(sources),
-            "observed_view": dataclasses.asdict(OracleViewConfig()) if "observed" in sources else None,
+            "observed_view": dataclasses.asdict(c.view) if "observed" in sources else None,
         },
         "device": device_info(device),
         "reference_penetration_mm": _pen_stats(np.array([c.reference_penetration_m for c in cases])),

@@ -1,89 +1,133 @@
-"""``cadgrasp bench eval``: measured throughput; prints configuration and device."""
+"""``cadgrasp bench eval|scenes|ibs|synth|oracle``: measured speed and quality; every report prints its
+configuration and device.
+
+Each benchmark's settings are a config dataclass next to it (``cadgrasp.bench.*``: ``EvalBenchConfig``,
+``ScenesBenchConfig``, ``IBSBenchConfig``, ``SynthBenchConfig``, ``OracleBenchConfig``), nesting the configs of
+the jobs it measures (``EvalConfig``, ``GenerateConfig``, ``RenderConfig``, ``IBSLabelConfig``/``IBSGrid``,
+``SynthRequest``/``SynthConfig``, ``PipelineConfig``/``OptimizerConfig``); the flags are generated from them,
+so a benchmark measures the job with the job's own defaults.
+"""
 
 import argparse
+from pathlib import Path
 
-from cadgrasp.cli._common import add_json_flag, check_device, hand_name, print_json
+from cadgrasp.cli._common import add_json_flag, int_at_least, print_json
+from cadgrasp.cli._config_args import add_config_arguments, config_from_args
+
+DATASET_HELP = "the dataset folder: scene files <scene>.json"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from cadgrasp.bench.evaluator_bench import EvalBenchConfig
+    from cadgrasp.bench.ibs_bench import NN_BACKENDS, IBSBenchConfig
+    from cadgrasp.bench.oracle import OracleBenchConfig
+    from cadgrasp.bench.scenes_bench import ScenesBenchConfig
+    from cadgrasp.bench.synth_bench import SynthBenchConfig
+    from cadgrasp.data.generate import GenerateConfig
+    from cadgrasp.data.render import RenderConfig
+    from cadgrasp.data.synth import SynthRequest
+    from cadgrasp.ibs.grid import IBSGrid
+    from cadgrasp.ibs.labels import IBSLabelConfig
+    from cadgrasp.optimize import OptimizerConfig
+    from cadgrasp.pipeline import PipelineConfig
+    from cadgrasp.rendering import CloudConfig
+    from cadgrasp.scenes.generate import DENSITIES
+    from cadgrasp.sim_eval import EvalConfig
+    from cadgrasp.sim_eval.config import MODES
+    from cadgrasp.synthesis.synthesizer import SynthConfig
+
     p = sub.add_parser("bench", help="benchmarks (print configuration and device)", description=__doc__)
     s = p.add_subparsers(dest="bench_command", required=True)
+    density = {"density": DENSITIES}
+    backends = {"backend": ("auto", "gl", "raycast")}
+
     ep = s.add_parser("eval", help="evaluator throughput in grasp trials per hour")
-    ep.add_argument("--hand", default="leap", type=hand_name, help="any registered hand (default: leap)")
-    ep.add_argument("--objects", type=int, default=10)
-    ep.add_argument("--trials", type=int, default=40)
-    ep.add_argument("--workers", type=int, default=None)
-    ep.add_argument("--mode", choices=["protocol", "strict"], default="protocol")
+    add_config_arguments(ep, EvalBenchConfig, exclude=["evaluator"])
+    add_config_arguments(
+        ep,
+        EvalConfig,
+        include=["mode", "n_workers"],
+        rename={"n_workers": "workers"},
+        choices={"mode": MODES},
+        types_={"n_workers": int_at_least(1)},
+    )
     add_json_flag(ep)
     ep.set_defaults(func=run_eval)
+
+    d = ScenesBenchConfig()
     sp = s.add_parser("scenes", help="scene generation (scenes/min) and rendering + point clouds (views/s)")
-    sp.add_argument("--objects", default="random_urdfs")
-    sp.add_argument("--density", choices=["dense", "random", "loose"], default="dense")
-    sp.add_argument("--count", type=int, default=10)
-    sp.add_argument("--views", type=int, default=20, help="views per scene, for up to 3 scenes")
-    sp.add_argument("--size", default="640x480")
-    sp.add_argument("--backend", choices=["auto", "gl", "raycast"], default="auto")
+    add_config_arguments(sp, ScenesBenchConfig, include=["count", "rendered_scenes"])
+    add_config_arguments(
+        sp, GenerateConfig, include=["objects", "density", "seed"], choices=density, defaults=d.generate
+    )
+    add_config_arguments(sp, RenderConfig, include=["views", "size", "backend"], choices=backends, defaults=d.render)
+    add_config_arguments(sp, CloudConfig, include=["n_points"], rename={"n_points": "points"}, defaults=d.cloud)
     add_json_flag(sp)
     sp.set_defaults(func=run_scenes)
+
     ip = s.add_parser("ibs", help="IBS labels per second (40^3 grid by default)")
-    ip.add_argument("--grasps", type=int, default=20)
-    ip.add_argument("--device", default="cpu")
-    ip.add_argument("--resolution", type=int, default=40)
-    ip.add_argument("--backend", choices=["auto", "kdtree", "torch"], default="auto")
+    add_config_arguments(ip, IBSBenchConfig, exclude=["labels"], choices=density)
+    add_config_arguments(ip, IBSGrid, include=["resolution", "extent_m"])
+    add_config_arguments(ip, IBSLabelConfig, include=["nn_backend", "refine"], choices={"nn_backend": NN_BACKENDS})
     add_json_flag(ip)
     ip.set_defaults(func=run_ibs)
+
+    d = SynthBenchConfig()
     yp = s.add_parser("synth", help="grasp-data synthesis: validated grasps per hour, success fraction")
-    yp.add_argument("--hand", default="leap", type=hand_name, help="any registered hand (default: leap)")
-    yp.add_argument("--scenes", type=int, default=2, help="fresh scenes to generate (ignored with --folder)")
-    yp.add_argument("--folder", default=None, help="use the scenes of this folder instead")
-    yp.add_argument("--objects", default="random_urdfs")
-    yp.add_argument("--density", choices=["dense", "random", "loose"], default="dense")
-    yp.add_argument("--grasps-per-object", type=int, default=8)
-    yp.add_argument("--batch", type=int, default=32)
-    yp.add_argument("--max-rounds", type=int, default=1)
-    yp.add_argument("--iterations", type=int, default=None)
-    yp.add_argument("--workers", type=int, default=2)
-    yp.add_argument("--device", default="cpu")
+    yp.add_argument(
+        "dir",
+        nargs="?",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help=f"{DATASET_HELP}, whose scenes are used instead of fresh ones (default: none, fresh scenes)",
+    )
+    add_config_arguments(yp, SynthRequest, include=["hand", "grasps_per_object", "batch", "max_rounds", "seed"])
+    add_config_arguments(yp, SynthConfig, include=["iterations"])
+    add_config_arguments(yp, SynthBenchConfig, include=["num_scenes", "workers", "device"])
+    add_config_arguments(
+        yp,
+        GenerateConfig,
+        include=["objects", "density", "seed"],
+        rename={"seed": "scene_seed"},
+        choices=density,
+        defaults=d.generate,
+    )
     add_json_flag(yp)
     yp.set_defaults(func=run_synth)
+
     op = s.add_parser("oracle", help="stage 2 from ground-truth IBS: success, penetration, time, ablations")
-    op.add_argument(
-        "--hand", default="leap", type=hand_name, help="any registered hand, optimized on the IBS (default: leap)"
+    op.add_argument("dir", type=Path, metavar="DIR", help=f"{DATASET_HELP} and grasps/<scene>.npz (required)")
+    add_config_arguments(
+        op, OracleBenchConfig, exclude=["pipeline", "view"], rename={"include_invalid_ibs": "invalid_ibs"}
     )
-    op.add_argument("--scenes", required=True, help="dataset folder with grasps/<scene>.npz")
-    op.add_argument("--particles", type=int, default=5, help="k particles per IBS (default: 5)")
-    op.add_argument("--iterations", type=int, default=100, help="optimizer iterations (default: 100)")
-    op.add_argument("--max-grasps", type=int, default=None, help="use at most this many grasps (default: all)")
-    op.add_argument("--no-ablations", action="store_true", help="run only the full variant")
-    op.add_argument("--invalid-ibs", action="store_true", help="also optimize IBS that fail the force-closure filter")
-    op.add_argument(
-        "--ibs-source",
-        choices=["both", "complete", "observed"],
-        default="both",
-        help="cloud stage 2 reads the IBS against: the complete scene (oracle), one observed view, or both "
-        "on the same grasps (default: both)",
-    )
-    op.add_argument(
-        "--no-recovery", action="store_true", help="skip the distances to the thrown-away grasps (one more run)"
-    )
-    op.add_argument("--device", default="cpu", help="torch device, cpu or cuda[:N] (default: cpu)")
+    add_config_arguments(op, OptimizerConfig, include=["iterations", "particles"])
+    add_config_arguments(op, PipelineConfig, include=["device"])
     add_json_flag(op)
     op.set_defaults(func=run_oracle)
 
 
-def run_eval(args: argparse.Namespace) -> int:
-    from cadgrasp.bench.evaluator_bench import bench_evaluator
+def _device_line(d: dict, *keys: str) -> str:
+    extra = "".join(f", {k} {d[k]}" for k in keys)
+    gpu = f", {d['gpu']}" if "gpu" in d else ""
+    return f"device: {d['cpu']} ({d['cpu_count']} cores){gpu}{extra}, torch device {d['device']}"
 
-    r = bench_evaluator(args.hand, args.objects, args.trials, args.workers, args.mode)
+
+def run_eval(args: argparse.Namespace) -> int:
+    from cadgrasp.bench.evaluator_bench import EvalBenchConfig, bench_evaluator
+    from cadgrasp.sim_eval import EvalConfig
+
+    cfg = config_from_args(EvalBenchConfig, args, evaluator=config_from_args(EvalConfig, args))
+    r = bench_evaluator(cfg)
     if args.json:
         print_json(r)
         return 0
     c, d = r["config"], r["device"]
     print(
-        f"evaluator benchmark: hand {c['hand']}, {c['n_objects']} objects, {c['trials']} trials, mode {c['mode']}, "
+        f"evaluator benchmark: hand {c['hand']}, {c['num_objects']} objects, {c['trials']} trials, mode {c['mode']}, "
         f"{c['workers']} worker threads, dt {c['timestep_s'] * 1000:.2f} ms, {c['control_steps']} control steps"
     )
-    print(f"device: {d['cpu']} ({d['cpu_count']} cores), mujoco {d['mujoco']}, torch {d['torch']}")
+    print(_device_line(d, "mujoco", "torch"))
     print(
         f"  {r['s_per_trial'] * 1000:.1f} ms per trial -> {r['trials_per_hour']:.0f} trials/hour "
         f"(fully simulated {r['fully_simulated_fraction']:.0%}, success {r['success_rate']:.0%})"
@@ -92,19 +136,30 @@ def run_eval(args: argparse.Namespace) -> int:
 
 
 def run_scenes(args: argparse.Namespace) -> int:
-    from cadgrasp.bench.scenes_bench import bench_scenes
-    from cadgrasp.cli.scenes import _size
+    from cadgrasp.bench.scenes_bench import ScenesBenchConfig, bench_scenes
+    from cadgrasp.data.generate import GenerateConfig
+    from cadgrasp.data.render import RenderConfig
+    from cadgrasp.rendering import CloudConfig
 
-    r = bench_scenes(args.objects, args.density, args.count, args.views, _size(args.size), args.backend)
+    d = ScenesBenchConfig()
+    cfg = config_from_args(
+        ScenesBenchConfig,
+        args,
+        generate=config_from_args(GenerateConfig, args, base=d.generate),
+        render=config_from_args(RenderConfig, args, base=d.render),
+        cloud=config_from_args(CloudConfig, args, base=d.cloud),
+    )
+    r = bench_scenes(cfg)
     if args.json:
         print_json(r)
         return 0
     c, d = r["config"], r["device"]
     print(
-        f"scenes benchmark: {c['scenes']} {c['density']} scenes of {c['objects']}; {c['views']} views "
-        f"{c['size'][0]}x{c['size'][1]}, backend {c['backend']}, {c['n_points']} points per cloud"
+        f"scenes benchmark: {c['scenes']} {c['density']} scenes of {c['objects']} (seed {c['seed']}); "
+        f"{c['views']} views {c['size'][0]}x{c['size'][1]} of {c['rendered_scenes']} of them, backend "
+        f"{c['backend']}, {c['n_points']} points per cloud"
     )
-    print(f"device: {d['cpu']} ({d['cpu_count']} cores), mujoco {d['mujoco']}")
+    print(_device_line(d, "mujoco"))
     print(f"  generation + settling: {r['scenes_per_minute']:.1f} scenes/min ({r['mean_objects']:.1f} objects each)")
     print(
         f"  render + point cloud:  {r['views_per_second']:.1f} views/s "
@@ -114,18 +169,21 @@ def run_scenes(args: argparse.Namespace) -> int:
 
 
 def run_ibs(args: argparse.Namespace) -> int:
-    from cadgrasp.bench.ibs_bench import bench_ibs
+    from cadgrasp.bench.ibs_bench import IBSBenchConfig, bench_ibs
+    from cadgrasp.ibs.grid import IBSGrid
+    from cadgrasp.ibs.labels import IBSLabelConfig
 
-    r = bench_ibs(args.grasps, args.device, args.resolution, args.backend)
+    labels = config_from_args(IBSLabelConfig, args, grid=config_from_args(IBSGrid, args))
+    r = bench_ibs(config_from_args(IBSBenchConfig, args, labels=labels))
     if args.json:
         print_json(r)
         return 0
     c, d = r["config"], r["device"]
     print(
-        f"IBS benchmark: {c['grasps']} LEAP grasps in a {c['scene_objects']}-object scene, {c['resolution']}^3 grid "
-        f"({c['voxel_mm']:.1f} mm), nearest neighbours {c['nn_backend']}, device {c['device']}"
+        f"IBS benchmark: {c['grasps']} LEAP grasps in a {c['scene_objects']}-object {c['density']} {c['objects']} "
+        f"scene, {c['resolution']}^3 grid ({c['voxel_mm']:.1f} mm), nearest neighbours {c['nn_backend']}"
     )
-    print(f"device: {d['cpu']} ({d['cpu_count']} cores){', ' + d['gpu'] if 'gpu' in d else ''}, torch {d['torch']}")
+    print(_device_line(d, "torch"))
     print(
         f"  {r['labels_per_second']:.2f} labels/s ({r['ms_per_label']:.0f} ms each; setup {r['setup_s']:.1f} s "
         f"per scene); mean surface voxels {r['mean_occupied_voxels']:.0f}"
@@ -134,31 +192,25 @@ def run_ibs(args: argparse.Namespace) -> int:
 
 
 def run_oracle(args: argparse.Namespace) -> int:
-    from cadgrasp.bench.oracle import bench_oracle
+    from cadgrasp.bench.inputs import dataset_layout
+    from cadgrasp.bench.oracle import OracleBenchConfig, bench_oracle
+    from cadgrasp.optimize import OptimizerConfig
+    from cadgrasp.pipeline import PipelineConfig
 
-    r = bench_oracle(
-        args.hand,
-        args.scenes,
-        args.particles,
-        args.iterations,
-        not args.no_ablations,
-        args.max_grasps,
-        check_device(args.device),
-        recovery=not args.no_recovery,
-        include_invalid_ibs=args.invalid_ibs,
-        ibs_sources=("complete", "observed") if args.ibs_source == "both" else (args.ibs_source,),
-    )
+    pipeline = config_from_args(PipelineConfig, args, optimizer=config_from_args(OptimizerConfig, args))
+    cfg = config_from_args(OracleBenchConfig, args, pipeline=pipeline)
+    r = bench_oracle(dataset_layout(args.dir, grasps=True), cfg)
     if args.json:
         print_json(r)
         return 0
     c, d = r["config"], r["device"]
     invalid = "included" if c["include_invalid_ibs"] else f"{c['invalid_ibs']} skipped"
     print(
-        f"oracle benchmark: hand {c['hand']} on {c['ibs_hand']} IBS, {c['grasps']} grasps from {c['scenes']}, "
+        f"oracle benchmark: hand {c['hand']} on {c['ibs_hand']} IBS, {c['grasps']} grasps from {c['dataset']}, "
         f"k = {c['particles']}, {c['iterations']} iterations, {c['ibs']}; IBS failing the force-closure "
         f"filter: {invalid}"
     )
-    print(f"device: {d['cpu']} ({d['cpu_count']} cores), torch {d['torch']}, {c['device']}")
+    print(_device_line(d, "torch"))
     ref = r["reference_penetration_mm"]
     print(f"  the original grasps penetrate mean {ref['mean']:.1f} / max {ref['max']:.1f} mm")
     for source, block in r["ibs_source"].items():
@@ -198,31 +250,28 @@ def run_oracle(args: argparse.Namespace) -> int:
 
 
 def run_synth(args: argparse.Namespace) -> int:
-    from cadgrasp.bench.synth_bench import bench_synth
+    from cadgrasp.bench.inputs import dataset_layout
+    from cadgrasp.bench.synth_bench import SynthBenchConfig, bench_synth
+    from cadgrasp.data.generate import GenerateConfig
+    from cadgrasp.data.synth import SynthRequest
+    from cadgrasp.synthesis.synthesizer import SynthConfig
 
-    r = bench_synth(
-        args.hand,
-        args.scenes,
-        args.objects,
-        args.density,
-        args.grasps_per_object,
-        args.batch,
-        args.max_rounds,
-        args.iterations,
-        args.workers,
-        check_device(args.device),
-        args.folder,
-    )
+    request = config_from_args(SynthRequest, args, synth=config_from_args(SynthConfig, args))
+    generate = config_from_args(GenerateConfig, args, base=SynthBenchConfig().generate)
+    cfg = config_from_args(SynthBenchConfig, args, request=request, generate=generate)
+    folder = None if args.dir is None else dataset_layout(args.dir).root  # checked before any work
+    r = bench_synth(cfg, folder)
     if args.json:
         print_json(r)
         return 0
     c, d = r["config"], r["device"]
+    source = f"the scenes of {c['dataset']}" if c["dataset"] else f"{c['density']} scenes of {c['objects']}"
     print(
-        f"synthesis benchmark: hand {c['hand']}, {c['scenes']} {c['density']} scenes of {c['objects']}, "
+        f"synthesis benchmark: hand {c['hand']}, {c['scenes']} {source}, "
         f"{c['batch']} candidates x {c['max_rounds']} round(s) per object, {c['iterations']} iterations, "
         f"keep <= {c['grasps_per_object']} per object, {c['workers']} worker processes"
     )
-    print(f"device: {d['cpu']} ({d['cpu_count']} cores), torch {d['torch']}, mujoco {d['mujoco']}, {d['device']}")
+    print(_device_line(d, "torch", "mujoco"))
     rej = ", ".join(f"{k} {v}" for k, v in r["rejected"].items() if v)
     print(
         f"  {r['validated']} validated of {r['candidates']} candidates ({r['success_fraction']:.0%}; rejected: {rej}); "
