@@ -1,12 +1,14 @@
+import shutil
 import struct
 
 import numpy as np
 import pytest
 
-from cadgrasp.errors import CadGraspError, FormatError, UnknownNameError
+from cadgrasp.errors import CadGraspError, ConfigError, FormatError, UnknownNameError
+from cadgrasp.formats import load_scene, save_scene
 from cadgrasp.formats.meshes import convex_hull_volume, mesh_volume, read_mesh, read_obj_groups, read_ply, write_obj
-from cadgrasp.objects import get_object_set, mesh_parts, split_of
-from cadgrasp.objects.user_meshes import UserMeshSet
+from cadgrasp.objects import get_object_set, mesh_parts, resolve_mesh_asset, split_of, user_meshes
+from cadgrasp.objects.user_meshes import PrepareConfig, UserMeshSet
 from cadgrasp.scenes.mjcf_scene import add_objects, add_table, object_bodies
 from cadgrasp.structures import Scene, SceneObject
 
@@ -133,27 +135,178 @@ def test_mesh_readers_roundtrip(tmp_path):
         read_mesh(tmp_path / "c.dae")
 
 
-def test_user_meshes_convex_millimetres_and_decomposition(tmp_path):
-    V, F = _cube()
-    write_obj(tmp_path / "cube.obj", [(V, F)])
-    s = UserMeshSet(tmp_path)
-    a = s.asset("cube")
-    assert len(mesh_parts(a)) == 1  # convex: used as is
-    assert (tmp_path / ".cadgrasp_convex" / "cube.json").is_file()
-    mm = tmp_path / "mm"
-    mm.mkdir()
-    write_obj(mm / "cube_mm.obj", [(V * 1000, F)])
-    with pytest.raises(FormatError, match="millimetres"):
-        UserMeshSet(mm).asset("cube_mm")
-    L = tmp_path / "L"
-    L.mkdir()
-    write_obj(L / "ell.obj", [_l_prism()])
+def _box(half=(0.02, 0.03, 0.04)):
+    V, F = _cube(1.0)
+    return V * np.asarray(half), F
+
+
+def _stl_bytes(V, F):
+    data = b"\0" * 80 + struct.pack("<I", len(F))
+    for t in V[F].astype(np.float32):
+        data += struct.pack("<3f", 0, 0, 0) + t.tobytes() + b"\0\0"
+    return data
+
+
+@pytest.fixture
+def home(tmp_path, monkeypatch):
+    """A private cache (CADGRASP_HOME) so that tests see exactly what they prepare."""
+    h = tmp_path / "home"
+    monkeypatch.setenv("CADGRASP_HOME", str(h))
+    return h
+
+
+def _folder(root, n, name="meshes"):
+    d = root / name
+    d.mkdir()
+    for k in range(n):
+        write_obj(d / f"box{k:02d}.obj", [_box((0.02 + 0.001 * k, 0.03, 0.04))])
+    return d
+
+
+def test_user_folder_uses_every_mesh_and_splits_follow_content(tmp_path, home):
+    d = _folder(tmp_path, 12)
+    s = UserMeshSet(d)
+    assert s.ids(None) == s.all_ids() and len(s.all_ids()) == 12  # no split asked: all meshes
+    train, test = set(s.ids("train")), set(s.ids("test"))
+    assert not train & test and train | test == set(s.all_ids())
+    # independent of the folder's name and stable as the set grows
+    renamed = tmp_path / "other name"
+    shutil.copytree(d, renamed)
+    write_obj(renamed / "extra.obj", [_box((0.05, 0.03, 0.04))])
+    s2 = UserMeshSet(renamed)
+    assert set(s2.ids("test")) - {"extra"} == test and set(s2.ids("train")) - {"extra"} == train
+    assert get_object_set("primitives").default_split == "train" and s.default_split == "all"
+
+
+def test_a_density_refused_for_too_few_objects_names_the_fix(tmp_path, home):
+    from cadgrasp.data.generate import GenerateConfig, generate_scenes
+
+    assert GenerateConfig().split is None
+    small = _folder(tmp_path, 3, "small")
+    with pytest.raises(CadGraspError, match="--density loose"):
+        generate_scenes(tmp_path / "out", "dense", str(small), 1)
+    big = _folder(tmp_path, 12, "big")
+    with pytest.raises(CadGraspError, match="--split all"):
+        generate_scenes(tmp_path / "out2", "dense", str(big), 1, split="test")
+    assert not (home / "objects").exists()  # refused before any preparation
+
+
+def test_prepare_checks_every_file_first_and_names_each_problem(tmp_path, home):
+    d = tmp_path / "bad"
+    d.mkdir()
+    write_obj(d / "good.obj", [_box()])
+    write_obj(d / "cm.obj", [_box((2.0, 3.0, 4.0))])  # a 8 cm box in centimetres
+    write_obj(d / "mm.obj", [_box((20.0, 30.0, 40.0))])
+    text = (d / "good.obj").read_text()
+    (d / "cut.obj").write_text(text[: text.rindex("f ") + 4])  # cut inside the last face
+    (d / "empty.stl").write_bytes(b"")
+    with pytest.raises(FormatError) as err:
+        UserMeshSet(d).prepare()
+    msg = str(err.value)
+    assert "5 of 5" not in msg and "4 of 5 meshes" in msg
+    assert "cm.obj" in msg and "centimetres" in msg and "by 0.01 " in msg
+    assert "mm.obj" in msg and "millimetres" in msg and "by 0.001 " in msg
+    assert "cut.obj" in msg and "truncated" in msg
+    assert "empty.stl" in msg and "empty file" in msg
+    assert not (home / "objects").exists()  # nothing prepared before every file passed
+    # a file cut between whole faces reads as an open surface ending mid-line: truncated, not "open"
+    lines = text.rstrip("\n").split("\n")
+    (d / "cut.obj").write_text("\n".join(lines[:-2]))
+    with pytest.raises(FormatError, match="truncated"):
+        UserMeshSet(d).prepare(["cut"])
+    # the unit factor the message gives works
+    s = UserMeshSet(d, PrepareConfig(unit_scale=0.01))
+    meta = s.prepare(["cm"])["cm"]
+    assert meta["unit_scale"] == 0.01 and meta["extent_m"] == pytest.approx([0.04, 0.06, 0.08])
+    assert s.asset("cm").base_scale == 0.01
+
+
+def test_prepare_caches_by_content_under_cadgrasp_home_not_the_folder(tmp_path, home, monkeypatch):
+    d = tmp_path / "mine"
+    d.mkdir()
+    write_obj(d / "box.obj", [_box()])
+    (d / "box.mtl").write_text("newmtl m\nKd 1 0 0\n")  # a material file is ignored
+    V, F = _box((0.03, 0.03, 0.05))
+    (d / "tall.stl").write_bytes(_stl_bytes(V, F))
+    write_obj(d / "open.obj", [(V, F[:-2])])  # two triangles missing: not watertight
+    before = sorted(p.name for p in d.iterdir())
+    calls = []
+    s = UserMeshSet(d)
+    metas = s.prepare(progress=lambda n, total, note: calls.append((n, total, note)))
+    assert [c[:2] for c in calls] == [(0, 3), (1, 3), (2, 3), (3, 3)]
+    assert sorted(p.name for p in d.iterdir()) == before  # nothing written inside the user's folder
+    for m in metas.values():
+        assert (home / "objects" / "user" / m["sha256"] / "parts.obj").is_file()
+        assert (home / "objects" / "user" / m["sha256"] / "meta.json").is_file()
+    assert metas["box"]["method"] == "whole" and metas["box"]["hull_ratio"] == pytest.approx(1.0)
+    assert metas["box"]["parts"] == 1 and metas["box"]["watertight"]
+    assert metas["open"]["method"] == "hull" and not metas["open"]["watertight"]
+    assert "open surface" in metas["open"]["warnings"][0]
+    assert len(mesh_parts(s.asset("tall"))) == 1
+    assert abs(mesh_volume(*mesh_parts(s.asset("tall"))[0])) == pytest.approx(0.06 * 0.06 * 0.1, rel=1e-6)
+    # second prepare, even of a copy under another name: a cache hit, nothing prepared again
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    shutil.copy(d / "box.obj", copy / "renamed.obj")
+
+    def boom(*a, **k):
+        raise AssertionError("prepared again")
+
+    monkeypatch.setattr(user_meshes, "prepare_checked", boom)
+    calls.clear()
+    again = UserMeshSet(copy).prepare(progress=lambda n, total, note: calls.append((n, total, note)))
+    assert again["renamed"]["sha256"] == metas["box"]["sha256"] and calls == [(1, 1, "1 cached, 0 to prepare")]
+    # other decomposition settings are another cache key: prepared again
+    with pytest.raises(AssertionError, match="prepared again"):
+        UserMeshSet(copy, PrepareConfig(max_parts=3)).prepare()
+
+
+def test_non_convex_mesh_is_decomposed_within_the_part_cap_or_falls_back_to_its_hull(tmp_path, home):
+    d = tmp_path / "L"
+    d.mkdir()
+    write_obj(d / "ell.obj", [_l_prism()])
+    over = UserMeshSet(d, PrepareConfig(time_budget_s=0.01)).prepare()["ell"]
+    assert over["method"] == "hull_fallback" and "time budget" in over["fallback_reason"] and over["parts"] == 1
+    assert over["hull_ratio"] == pytest.approx(0.0039 / 0.00515, rel=1e-3)
     pytest.importorskip("coacd")
-    parts = mesh_parts(UserMeshSet(L).asset("ell"))
-    assert len(parts) >= 2
+    meta = UserMeshSet(d, PrepareConfig(max_parts=4)).prepare()["ell"]
+    assert meta["method"] == "coacd" and 2 <= meta["parts"] <= 4
+    parts = mesh_parts(UserMeshSet(d, PrepareConfig(max_parts=4)).asset("ell"))
+    assert len(parts) == meta["parts"]
     assert sum(abs(mesh_volume(V, F)) for V, F in parts) == pytest.approx(abs(mesh_volume(*_l_prism())), rel=0.1)
     with pytest.raises(CadGraspError, match="does not exist"):
         UserMeshSet(tmp_path / "missing")
+    with pytest.raises(ConfigError, match="max_parts"):
+        PrepareConfig(max_parts=0)
+
+
+def test_moved_scene_folder_still_loads_and_builds_a_model(tmp_path, home):
+    import mujoco
+
+    d = _folder(tmp_path, 2)
+    s = UserMeshSet(d)
+    scene = Scene(
+        [
+            SceneObject(oid, s.asset(oid), np.array([0.1 * k, 0, 0.05]), np.array([1.0, 0, 0, 0]))
+            for k, oid in enumerate(s.all_ids())
+        ]
+    )
+    save_scene(scene, tmp_path / "scenes" / "s.json")
+    text = (tmp_path / "scenes" / "s.json").read_text()
+    assert str(home) not in text and '"set": "user"' in text and s.sha256("box00") in text
+    shutil.move(tmp_path / "scenes", tmp_path / "moved")
+    loaded = load_scene(tmp_path / "moved" / "s.json")
+    assert loaded.objects[0].asset.files == () and loaded.objects[0].asset.sha256 == s.sha256("box00")
+    mjs = mujoco.MjSpec()
+    add_table(mjs, loaded, 1, 1, [0.02, 1.0])
+    add_objects(mjs, loaded, 1, 1, [0.02, 1.0])
+    m = mjs.compile()
+    assert [int((m.geom_bodyid == b).sum()) for b in object_bodies(m, loaded)] == [1, 1]
+    # on another machine (empty cache) the error says how to prepare the objects again
+    shutil.rmtree(home)
+    other = load_scene(tmp_path / "moved" / "s.json")  # loading needs nothing
+    with pytest.raises(FormatError, match="--objects <mesh folder>"):
+        resolve_mesh_asset(other.objects[0].asset)
 
 
 def _l_prism():

@@ -42,6 +42,9 @@ class MeshAsset:
     max_parts: int | None = None
     """Keep at most this many parts (the largest by volume)."""
     base_scale: float = 1.0
+    sha256: str | None = None
+    """Content hash of a user mesh file (``asset_id`` ``user/<stem>``): scene files store it instead of paths, and
+    :func:`cadgrasp.objects.resolve_mesh_asset` finds the prepared parts in the cache by it."""
 
 
 @dataclass

@@ -6,6 +6,7 @@ Output ``<root>/<density>_<index:05d>.json`` (one scene file each) and the job's
 the files an uninterrupted one would. A larger ``count`` with the same config extends the set.
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -13,6 +14,7 @@ from cadgrasp.data.jobs import JobRunner, Progress
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError, ConfigError
 from cadgrasp.formats import save_scene
+from cadgrasp.formats._io import atomic_write_json
 from cadgrasp.objects import get_object_set
 from cadgrasp.scenes.generate import DENSITIES, GENERATOR_VERSION, SceneGenConfig, generate_scene
 from cadgrasp.seeds import derive_seed
@@ -29,8 +31,10 @@ class GenerateConfig:
     """Object set: ``primitives``, ``random_urdfs`` or a folder of meshes (stored as the set's name)."""
     seed: int = 0
     """Run seed; scene ``name`` draws from ``derive_seed(seed, name)``."""
-    split: str = "train"
-    """Object split the scenes draw from: ``train``, ``test`` or ``all``."""
+    split: str | None = None
+    """Object split the scenes draw from: ``train``, ``test`` or ``all``; None: the object set's default
+    (``ObjectSet.default_split``: ``all`` for a folder of the user's meshes, ``train`` for the built-in sets).
+    The job's stored config holds the resolved split."""
     generator_version: int = GENERATOR_VERSION
     """Version of the scene generator (:data:`cadgrasp.scenes.generate.GENERATOR_VERSION`)."""
     scene: SceneGenConfig = field(default_factory=SceneGenConfig)
@@ -39,7 +43,7 @@ class GenerateConfig:
     def __post_init__(self) -> None:
         if self.density not in DENSITIES:
             raise ConfigError("GenerateConfig", "density", self.density, f"use one of {list(DENSITIES)}")
-        if self.split not in ("train", "test", "all"):
+        if self.split not in (None, "train", "test", "all"):
             raise ConfigError("GenerateConfig", "split", self.split, "use train, test or all")
 
 
@@ -57,20 +61,28 @@ def generate_scenes(
     objects: str,
     count: int,
     seed: int = 0,
-    split: str = "train",
+    split: str | None = None,
     config: SceneGenConfig | None = None,
     progress: Progress | None = None,
     overwrite: bool = False,
+    prepare_progress: Callable[[int, int, str], None] | None = None,
 ) -> dict:
-    """Generate scenes 0..count-1 (skipping complete ones already there); returns the job summary."""
+    """Generate scenes 0..count-1 (skipping complete ones already there); returns the job summary. A folder of
+    meshes is checked and prepared whole first (``prepare_progress(n_done, n_total, note)`` per mesh), and its
+    per-object metadata written to ``<out>/objects.json``."""
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise CadGraspError(f"--count must be an integer >= 1, got {count!r}")
     object_set = get_object_set(objects)
+    split = object_set.resolve_split(split)
+    pool = object_set.require(split, DENSITIES["dense" if density == "random" else density][1], density)
     cfg = GenerateConfig(density, object_set.name, seed, split, scene=config or SceneGenConfig())
     layout = DatasetLayout(Path(out))
     layout.root.mkdir(parents=True, exist_ok=True)
     names = [scene_name(density, k) for k in range(count)]
     runner = JobRunner(layout, "generate", JOB_VERSION, cfg, names, overwrite=overwrite, progress=progress)
+    if hasattr(object_set, "prepare"):  # user meshes: every check and decomposition before the first scene
+        metas = object_set.prepare(pool, progress=prepare_progress)
+        atomic_write_json(layout.root / "objects.json", {**object_set.report_header(), "objects": metas})
 
     def work(name: str) -> tuple[list[Path], dict]:
         sc = generate_scene(object_set, density, scene_seed(seed, name), split, name=name, config=cfg.scene)

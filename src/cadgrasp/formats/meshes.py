@@ -26,7 +26,19 @@ def _existing(path: str | Path) -> Path:
     path = Path(path)
     if not path.is_file():
         raise FormatError(f"mesh file {path} does not exist")
+    if path.stat().st_size == 0:
+        raise FormatError(f"{path}: empty file (0 bytes); was the download or export interrupted? {_FIX}")
     return path
+
+
+def ends_mid_line(path: str | Path) -> bool:
+    """True when a text file's last line has no newline: with an open surface, the mark of a file cut short."""
+    with open(path, "rb") as f:
+        f.seek(0, 2)
+        if f.tell() == 0:
+            return False
+        f.seek(-1, 2)
+        return f.read(1) not in (b"\n", b"\r")
 
 
 def _checked(path: Path, V: np.ndarray, F: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
@@ -49,6 +61,7 @@ def read_obj_groups(path: str | Path) -> list[tuple[str, Mesh]]:
 def _read_obj_groups(path: Path) -> list[tuple[str, Mesh]]:
     verts: list[list[float]] = []
     groups: list[tuple[str, list[tuple[int, int, int]]]] = [("default", [])]
+    forward: list[tuple[int, int]] = []  # (line, largest index) of faces naming a vertex not yet read
     try:
         lines = path.read_text(errors="replace").splitlines()
     except OSError as exc:
@@ -58,33 +71,56 @@ def _read_obj_groups(path: Path) -> list[tuple[str, Mesh]]:
         if not parts:
             continue
         tag = parts[0]
+        last = ln == len(lines)
         try:
             if tag == "v":
                 if len(parts) < 4:
-                    raise FormatError("a vertex needs x y z")
+                    raise FormatError(
+                        f"{path}:{ln}: vertex {line.strip()!r} has fewer than 3 coordinates"
+                        + ("; the file is truncated (cut in its last line)" if last else "")
+                    )
                 verts.append([float(x) for x in parts[1:4]])
             elif tag in ("o", "g"):
                 groups.append((" ".join(parts[1:]) or f"group{len(groups)}", []))
             elif tag == "f":
+                if len(parts) < 4:
+                    raise FormatError(
+                        f"{path}:{ln}: face {line.strip()!r} has fewer than 3 vertices"
+                        + ("; the file is truncated (cut in its face section)" if last else "")
+                    )
                 idx = []
                 for tok in parts[1:]:
                     i = int(tok.split("/")[0])
                     idx.append(i - 1 if i > 0 else len(verts) + i)
+                if max(idx) >= len(verts):
+                    forward.append((ln, max(idx)))
                 groups[-1][1].extend(_fan(idx))
+        except FormatError:
+            raise
         except (ValueError, IndexError) as exc:
             raise FormatError(f"{path}:{ln}: cannot parse {line.strip()!r}") from exc
     V, _ = _checked(path, np.asarray(verts, dtype=np.float64).reshape(-1, 3), None)
+    bad = [(ln, i) for ln, i in forward if i >= len(V)]
+    if bad:
+        raise FormatError(
+            f"{path}:{bad[0][0]}: a face references vertex {bad[0][1] + 1} but the file has only {len(V)} vertices "
+            f"({len(bad)} such faces); the file is truncated or corrupt; {_FIX}"
+        )
     out = []
     for name, faces in groups:
         if not faces:
             continue
         F = np.asarray(faces, dtype=np.int64)
-        if F.min() < 0 or F.max() >= len(V):
-            raise FormatError(f"{path}: group {name!r} references a vertex that does not exist")
+        if F.min() < 0:
+            raise FormatError(f"{path}: group {name!r} references a vertex that does not exist (negative index)")
         used, inv = np.unique(F, return_inverse=True)
         out.append((name, (V[used], inv.reshape(-1, 3))))
     if not out:
-        raise FormatError(f"{path}: no faces found")
+        if not len(V):
+            raise FormatError(f"{path}: no vertices and no faces: the file is empty or not an OBJ mesh; {_FIX}")
+        raise FormatError(
+            f"{path}: {len(V)} vertices but no faces (a point cloud, or a file cut before its face section); {_FIX}"
+        )
     return out
 
 
@@ -98,20 +134,30 @@ def read_stl(path: str | Path) -> Mesh:
 
 def _read_stl(path: Path) -> Mesh:
     data = path.read_bytes()
-    if len(data) >= 84:
+    ascii_like = data[:5].lower() == b"solid" and b"facet" in data[:4096]
+    if len(data) >= 84 and not ascii_like:
         (n,) = struct.unpack("<I", data[80:84])
-        if 84 + 50 * n == len(data):  # binary
-            rec = np.frombuffer(data[84:], dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]))
-            tri = rec["v"].astype(np.float64).reshape(-1, 3)
-            V, inv = np.unique(tri, axis=0, return_inverse=True)
-            return V, inv.reshape(-1, 3)
-    verts = [
-        [float(x) for x in ln.split()[1:4]]
-        for ln in data.decode(errors="replace").splitlines()
-        if ln.strip().startswith("vertex")
-    ]
-    if not verts or len(verts) % 3:
-        raise FormatError(f"{path}: not a valid STL file")
+        have = (len(data) - 84) // 50
+        if have < n:
+            raise FormatError(
+                f"{path}: truncated binary STL: the header declares {n} triangles, the file holds {have} complete "
+                f"ones{' and ends mid-record' if (len(data) - 84) % 50 else ''}; {_FIX}"
+            )
+        # trailing bytes after the declared triangles (some exporters pad) are ignored
+        rec = np.frombuffer(
+            data[84 : 84 + 50 * n], dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
+        )
+        if not n:
+            raise FormatError(f"{path}: binary STL with 0 triangles (an empty mesh); {_FIX}")
+        tri = rec["v"].astype(np.float64).reshape(-1, 3)
+        V, inv = np.unique(tri, axis=0, return_inverse=True)
+        return V, inv.reshape(-1, 3)
+    text = data.decode(errors="replace")
+    verts = [[float(x) for x in ln.split()[1:4]] for ln in text.splitlines() if ln.strip().startswith("vertex")]
+    if not verts:
+        raise FormatError(f"{path}: STL file with no triangles (empty, or not an STL file); {_FIX}")
+    if len(verts) % 3 or "endsolid" not in text[-4096:]:
+        raise FormatError(f"{path}: truncated ascii STL (no closing 'endsolid', or a facet cut short); {_FIX}")
     V, inv = np.unique(np.asarray(verts), axis=0, return_inverse=True)
     return V, inv.reshape(-1, 3)
 
@@ -173,11 +219,15 @@ def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
         pos = 0
         for name, count, props in elements:
             rows = []
-            for _ in range(count):
+            for r in range(count):
+                if pos >= len(tokens):
+                    raise FormatError(_ply_cut(path, name, count, r))
                 row = []
                 for prop in props:
                     if prop[0] == "list":
                         k = int(tokens[pos])
+                        if pos + 1 + k > len(tokens):
+                            raise FormatError(_ply_cut(path, name, count, r))
                         row.append([float(t) for t in tokens[pos + 1 : pos + 1 + k]])
                         pos += 1 + k
                     else:
@@ -190,6 +240,8 @@ def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
         for name, count, props in elements:
             if all(pr[0] != "list" for pr in props):
                 dt = np.dtype([(pr[1], endian + _PLY_TYPES[pr[0]]) for pr in props])
+                if off + dt.itemsize * count > len(body):
+                    raise FormatError(_ply_cut(path, name, count, (len(body) - off) // dt.itemsize))
                 arr = np.frombuffer(body, dtype=dt, count=count, offset=off)
                 off += dt.itemsize * count
                 rows = [[r[pr[1]] for pr in props] for r in arr] if name != "vertex" else None
@@ -197,7 +249,9 @@ def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
                     V = np.stack([arr[a].astype(np.float64) for a in ("x", "y", "z")], 1)
                 continue
             rows = []
-            for _ in range(count):
+            for r in range(count):
+                if off >= len(body):
+                    raise FormatError(_ply_cut(path, name, count, r))
                 row = []
                 for pr in props:
                     if pr[0] == "list":
@@ -215,6 +269,10 @@ def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     if V is None:
         raise FormatError(f"{path}: PLY file has no vertex element with x, y, z")
     return V, F
+
+
+def _ply_cut(path: Path, name: str, count: int, done: int) -> str:
+    return f"{path}: truncated PLY: the header declares {count} {name} records, the file ends after {done}; {_FIX}"
 
 
 def _ply_assign(name, props, rows, V, F):
@@ -290,3 +348,40 @@ def convex_hull_volume(V: np.ndarray, F: np.ndarray) -> float:
     except Exception as exc:
         raise FormatError(f"MuJoCo cannot build a convex hull of this mesh: {exc}") from exc
     return float(m.body_mass[1])
+
+
+def weld(V: np.ndarray, F: np.ndarray, tol: float = 1e-9) -> Mesh:
+    """Vertices merged by position (within ``tol`` of the mesh's extent), faces re-indexed; degenerate faces
+    (two equal corners) dropped. Exporters duplicate positions at texture seams, which would read as holes."""
+    scale = max(float(np.ptp(V, axis=0).max()), 1e-12)
+    key = np.round((V - V.min(0)) / (scale * tol)).astype(np.int64)
+    _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    F2 = inv.reshape(-1)[F]
+    ok = (F2[:, 0] != F2[:, 1]) & (F2[:, 1] != F2[:, 2]) & (F2[:, 0] != F2[:, 2])
+    return V[first], F2[ok]
+
+
+def boundary_edges(V: np.ndarray, F: np.ndarray) -> int:
+    """Edges not shared by exactly two faces after welding: 0 for a closed (watertight) surface."""
+    _, F = weld(V, F)
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    return int((counts != 2).sum())
+
+
+def convex_hull(V: np.ndarray) -> Mesh:
+    """The convex hull as a triangle mesh with outward faces (vertices (H, 3), triangles (T, 3))."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        hull = ConvexHull(np.asarray(V, dtype=np.float64))
+    except (QhullError, ValueError) as exc:
+        raise FormatError(f"the mesh is flat or degenerate: no convex hull ({exc.__class__.__name__}); {_FIX}") from exc
+    used, inv = np.unique(hull.simplices, return_inverse=True)
+    Vh, Fh = V[used], inv.reshape(-1, 3)
+    # qhull's simplices are not consistently oriented: flip those whose normal points inwards
+    c = Vh.mean(0)
+    n = np.cross(Vh[Fh[:, 1]] - Vh[Fh[:, 0]], Vh[Fh[:, 2]] - Vh[Fh[:, 0]])
+    inward = np.einsum("ij,ij->i", n, Vh[Fh[:, 0]] - c) < 0
+    Fh[inward] = Fh[inward][:, [0, 2, 1]]
+    return Vh, Fh

@@ -70,19 +70,47 @@ def _asset_from_dict(a: dict, where: str, base: Path | None) -> PrimitiveAsset |
     return PrimitiveAsset(kind, tuple(float(s) for s in size))
 
 
+USER_SET = "user"
+"""Set kind of the user's own meshes: stored by object id and content hash, found in the prepared-object cache."""
+
+
 def _set_asset(a: dict, where: str) -> MeshAsset:
-    """A mesh of a built-in object set, stored by id so scene files do not depend on cache paths. It is
-    resolved (and the set fetched) only when a model is built: loading a scene never downloads."""
+    """A mesh of an object set, stored by id so scene files do not depend on cache paths (they can be moved
+    and shared). It is resolved only when a model is built (:func:`cadgrasp.objects.resolve_mesh_asset`):
+    loading a scene never downloads or prepares anything. A user mesh also stores its content hash."""
     name, oid = a["set"], str(require(a, "id", where))
-    if name not in BUILTIN_OBJECT_SETS:
-        raise FormatError(f"{where}.set: unknown object set {name!r}; built-in sets: {list(BUILTIN_OBJECT_SETS)}")
     max_parts = a.get("max_parts")
-    return MeshAsset((), f"{name}/{oid}", max_parts=None if max_parts is None else int(max_parts))
+    max_parts = None if max_parts is None else int(max_parts)
+    if name == USER_SET:
+        sha = require(a, "sha256", where)
+        if not isinstance(sha, str) or len(sha) != 64 or any(c not in "0123456789abcdef" for c in sha):
+            raise FormatError(f"{where}.sha256: expected the 64 hex digits of the mesh file's sha256, got {sha!r}")
+        return MeshAsset(
+            (),
+            f"{USER_SET}/{oid}",
+            split_groups=True,
+            max_parts=max_parts,
+            base_scale=finite_float(a.get("base_scale", 1.0), f"{where}.base_scale", 1e-6, 1e3),
+            sha256=sha,
+        )
+    if name not in BUILTIN_OBJECT_SETS:
+        raise FormatError(
+            f"{where}.set: unknown object set {name!r}; use a built-in set {list(BUILTIN_OBJECT_SETS)} or "
+            f"{USER_SET!r} (with 'sha256')"
+        )
+    return MeshAsset((), f"{name}/{oid}", max_parts=max_parts)
 
 
 def _asset_to_dict(asset: PrimitiveAsset | MeshAsset, base: Path | None) -> dict:
     if isinstance(asset, PrimitiveAsset):
         return {"type": asset.kind, "size": list(asset.size)}
+    if asset.sha256 is not None and asset.asset_id:
+        ref: dict = {"type": "mesh", "set": USER_SET, "id": asset.asset_id.split("/", 1)[-1], "sha256": asset.sha256}
+        if asset.max_parts is not None:
+            ref["max_parts"] = asset.max_parts
+        if asset.base_scale != 1.0:
+            ref["base_scale"] = asset.base_scale
+        return ref
     if asset.asset_id and asset.asset_id.split("/")[0] in BUILTIN_OBJECT_SETS:
         set_name, oid = asset.asset_id.split("/", 1)
         out_ref: dict = {"type": "mesh", "set": set_name, "id": oid}

@@ -7,7 +7,7 @@ from cadgrasp.errors import FormatError, UnknownNameError
 from cadgrasp.objects.base import ObjectSet
 from cadgrasp.objects.primitives import PrimitiveSet
 from cadgrasp.objects.random_urdfs import RandomUrdfSet
-from cadgrasp.objects.user_meshes import UserMeshSet
+from cadgrasp.objects.user_meshes import UserMeshSet, prepared_asset
 from cadgrasp.structures import BUILTIN_OBJECT_SETS, MeshAsset
 
 BUILTIN_SETS = BUILTIN_OBJECT_SETS
@@ -26,9 +26,12 @@ def get_object_set(spec: str) -> ObjectSet:
 
 def resolve_mesh_asset(asset: MeshAsset) -> MeshAsset:
     """The asset with its mesh files: a reference by set and id (as scene files store built-in set objects)
-    is looked up in its set here, when a model is built, so that loading a scene file never fetches assets."""
+    is looked up in its set here, when a model is built, so that loading a scene file never fetches assets; a user
+    mesh (stored by content hash) is found among the prepared objects of the cache."""
     if asset.files:
         return asset
+    if asset.sha256 is not None:
+        return prepared_asset(asset)
     if not asset.asset_id or "/" not in asset.asset_id:
         raise FormatError(f"mesh asset {asset} has neither files nor a '<set>/<id>' reference")
     set_name, oid = asset.asset_id.split("/", 1)
