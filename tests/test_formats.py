@@ -1,4 +1,5 @@
 import json
+import struct
 
 import numpy as np
 import pytest
@@ -171,3 +172,88 @@ def test_grasp_extras_roundtrip_and_validation(tmp_path):
     g.extras = {"depth_m": np.full(n, np.nan)}
     with pytest.raises(FormatError, match="NaN"):
         save_grasps(g, tmp_path / "bad.npz")
+
+
+def _tetra_obj():
+    return "v 0 0 0\nv 0.03 0 0\nv 0 0.03 0\nv 0 0 0.03\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
+
+
+@pytest.mark.parametrize(
+    "name, content, message",
+    [
+        ("e.obj", b"", "empty file"),
+        ("e.stl", b"", "empty file"),
+        ("c.obj", _tetra_obj()[:-4].encode(), "truncated"),  # cut inside the last face
+        ("i.obj", _tetra_obj().replace("f 2 3 4", "f 2 3 9").encode(), "only 4 vertices"),
+        ("p.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "no faces"),
+        ("n.obj", b"# nothing\n", "no vertices and no faces"),
+        ("b.stl", b"\0" * 80 + struct.pack("<I", 12) + b"\0" * (50 * 5 + 20), "truncated binary STL"),
+        ("a.stl", b"solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n", "truncated ascii STL"),
+        (
+            "t.ply",
+            b"ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+            b"element face 4\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n"
+            b"3 0 2 1\n3 0 1 3\n",
+            "truncated PLY: the header declares 4 face records, the file ends after 2",
+        ),
+    ],
+)
+def test_mesh_readers_name_truncated_and_empty_files(tmp_path, name, content, message):
+    from cadgrasp.formats.meshes import read_mesh
+
+    (tmp_path / name).write_bytes(content)
+    with pytest.raises(FormatError, match=message):
+        read_mesh(tmp_path / name)
+
+
+def test_mesh_checks_open_surfaces_and_hulls(tmp_path):
+    from cadgrasp.formats.meshes import boundary_edges, convex_hull, ends_mid_line, mesh_volume, read_mesh
+
+    (tmp_path / "t.obj").write_text(_tetra_obj())
+    V, F = read_mesh(tmp_path / "t.obj")
+    assert boundary_edges(V, F) == 0 and boundary_edges(V, F[:-1]) == 3
+    # duplicated positions (texture seams) are welded, not holes
+    V2 = np.concatenate([V, V[:1]])
+    F2 = F.copy()
+    F2[0, 0] = len(V)
+    assert boundary_edges(V2, F2) == 0
+    Vh, Fh = convex_hull(np.concatenate([V, [[0.005, 0.005, 0.005]]]))
+    assert mesh_volume(Vh, Fh) == pytest.approx(0.03**3 / 6) and len(Vh) == 4
+    assert not ends_mid_line(tmp_path / "t.obj")
+    (tmp_path / "u.obj").write_text(_tetra_obj().rstrip("\n"))
+    assert ends_mid_line(tmp_path / "u.obj")
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027, 0o002])
+def test_written_files_follow_the_umask(tmp_path, box_scene, umask):
+    import os
+
+    old = os.umask(umask)
+    try:
+        save_scene(box_scene, tmp_path / "s.json")
+        (tmp_path / "plain").write_text("x")
+    finally:
+        os.umask(old)
+    mode = (tmp_path / "s.json").stat().st_mode & 0o777
+    assert mode == 0o666 & ~umask == (tmp_path / "plain").stat().st_mode & 0o777
+
+
+def test_user_mesh_reference_roundtrip_and_validation(tmp_path):
+    sha = "ab" * 32
+    d = _scene_dict()
+    d["objects"][0]["asset"] = {"type": "mesh", "set": "user", "id": "mug", "sha256": sha, "base_scale": 0.01}
+    s = load_scene(_write(tmp_path, d))
+    a = s.objects[0].asset
+    assert a.files == () and a.sha256 == sha and a.asset_id == "user/mug" and a.base_scale == 0.01
+    save_scene(s, tmp_path / "again.json")
+    assert json.loads((tmp_path / "again.json").read_text())["objects"][0]["asset"] == d["objects"][0]["asset"]
+    d["objects"][0]["asset"]["sha256"] = "/home/me/.cache/x.obj"
+    with pytest.raises(FormatError, match="64 hex digits"):
+        load_scene(_write(tmp_path, d))
+    del d["objects"][0]["asset"]["sha256"]
+    with pytest.raises(FormatError, match="missing field 'sha256'"):
+        load_scene(_write(tmp_path, d))
+    # an old scene file with an absolute path into a prepared cache still loads
+    (tmp_path / "parts.obj").write_text(_tetra_obj())
+    d["objects"][0]["asset"] = {"type": "mesh", "files": [str(tmp_path / "parts.obj")], "id": "old/a"}
+    assert load_scene(_write(tmp_path, d, "old.json")).objects[0].asset.files == (str(tmp_path / "parts.obj"),)
