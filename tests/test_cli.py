@@ -96,6 +96,7 @@ def test_scenes_generate_render_show(tmp_path, capsys):
             [
                 "scenes",
                 "generate",
+                str(out),
                 "--density",
                 "loose",
                 "--objects",
@@ -104,8 +105,6 @@ def test_scenes_generate_render_show(tmp_path, capsys):
                 "2",
                 "--seed",
                 "1",
-                "--out",
-                str(out),
                 "--json",
             ]
         )
@@ -167,17 +166,24 @@ def test_ibs_compute_and_show(tmp_path, capsys):
     shutil.copy(BOX_GRASPS["leap"], d / "grasps" / "box.json")
     assert main(["scenes", "render", str(d), "--views", "1", "--size", "64x48", "--backend", "raycast", "--json"]) == 0
     capsys.readouterr()
-    assert main(["ibs", str(d), "--views", "all", "--json"]) == 0  # short form of `ibs compute`
+    assert main(["ibs", str(d), "--views", "all", "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["ibs_written"] == 1 and s["with_thumb_and_other_contact"] == 1.0 and s["visible_fraction"] == 1.0
-    assert main(["ibs", "compute", str(d), "--views", "all", "--json"]) == 0
+    assert json.loads((d / "ibs" / "config.json").read_text())["config"]["views"] == "all"  # resolved config beside
+    assert main(["ibs", str(d), "--views", "all", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["scenes_skipped"] == 1
     for out in ("ibs.png", "ibs.html"):
-        assert main(["ibs", "show", str(d), "--out", str(tmp_path / out)]) == 0
+        assert main(["ibs", str(d), "show", "--scene", "box", "--out", str(tmp_path / out)]) == 0
         assert (tmp_path / out).stat().st_size > 1000
+    capsys.readouterr()
+    assert main(["ibs", str(d), "--json", "show", "--out", str(tmp_path / "j.png")]) == 0  # --json before show
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["scene"] == "box" and shown["grasp"] == 0 and shown["thumb_voxels"] > 0
     html = (tmp_path / "ibs.html").read_text()
     assert "<script>" in html and "http" not in html.split("<script>")[1]  # self-contained
-    assert main(["ibs", "show", str(tmp_path), "--out", str(tmp_path / "x.png")]) == 2
+    assert main(["ibs", str(tmp_path), "show", "--out", str(tmp_path / "x.png")]) == 2
+    assert main(["ibs", str(d), "--resolution", "20"]) == 2  # other settings: refused, not silently stale
+    assert "other settings" in capsys.readouterr().err
 
 
 def test_bench_ibs(capsys):
@@ -220,10 +226,12 @@ def test_synth_json_then_eval_confirms(tmp_path, capsys):
     import shutil
 
     shutil.copy(BOX_SCENE, tmp_path / "box.json")
-    args = ["synth", str(tmp_path), "--grasps-per-object", "1", "--batch", "3", "--iterations", "60", "--workers", "1"]
+    args = ["synth", str(tmp_path), "--grasps-per-object", "1", "--preset", "quick", "--batch", "3", "--workers", "1"]
     assert main([*args, "--json"]) == 0
     out = json.loads(capsys.readouterr().out)["grasps"]
     assert out["scenes"] == 1 and out["candidates"] == 3 and out["kept"] <= min(1, out["validated"])
+    cfg = json.loads((tmp_path / "grasps" / "config.json").read_text())["config"]  # the preset under the flags
+    assert (cfg["batch"], cfg["max_rounds"], cfg["synth"]["iterations"], cfg["hand"]) == (3, 1, 60, "leap")
     assert set(out["rejected"]) >= {"penetration", "pregrasp_collision", "not_lifted"}
     if out["kept"]:
         grasps = str(tmp_path / "grasps" / "box.npz")
@@ -233,3 +241,67 @@ def test_synth_json_then_eval_confirms(tmp_path, capsys):
     assert "1 already done" in capsys.readouterr().out
     assert main([*args[:3], "2", *args[4:]]) == 2  # other settings in the same folder
     assert "other settings" in capsys.readouterr().err
+
+
+def test_help_does_not_import_the_library():
+    code = (
+        "import sys, contextlib, io\n"
+        "from cadgrasp.cli.main import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()) as out:\n"
+        "    assert main(['--help']) == 0\n"
+        "assert 'synth' in out.getvalue() and 'ibs' in out.getvalue()\n"
+        "heavy = ('torch', 'mujoco', 'cadgrasp.data.synth', 'cadgrasp.cli.bench')\n"
+        "heavy = sorted(m for m in heavy if m in sys.modules)\n"
+        "assert not heavy, heavy\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+def test_command_table_help_matches_the_modules():
+    import argparse
+
+    from cadgrasp.cli.main import COMMANDS, build_parser
+
+    for name, (_, help_line) in COMMANDS.items():
+        root = build_parser([name])
+        sub = next(a for a in root._actions if isinstance(a, argparse._SubParsersAction))
+        listed = {c.dest: c.help for c in sub._choices_actions}
+        assert listed[name] == help_line, f"{name}: main.COMMANDS says {help_line!r}, the module {listed[name]!r}"
+
+
+@pytest.mark.parametrize("command", ["scenes", "synth", "ibs"])
+def test_every_flag_has_help_with_its_default(command):
+    import argparse
+
+    from cadgrasp.cli.main import build_parser
+
+    def walk(p: argparse.ArgumentParser, path: str):
+        for a in p._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for name, sp in a.choices.items():
+                    yield from walk(sp, f"{path} {name}")
+            else:
+                yield path, a
+
+    n = 0
+    for path, a in walk(build_parser([command]), "cadgrasp"):
+        if not path.startswith(f"cadgrasp {command}") or a.dest == "help" or not a.option_strings:
+            continue
+        n += 1
+        assert a.help, f"{path} {a.option_strings} has no help"
+        if a.dest != "json":
+            assert "default" in a.help or "required" in a.help, f"{path} {a.option_strings}: no default shown"
+    assert n >= 5
+
+
+def test_synth_flags_come_from_the_request():
+    from cadgrasp.cli.main import build_parser
+    from cadgrasp.cli.synth import request_from_args
+    from cadgrasp.data.synth import SYNTH_PRESETS, SynthRequest
+
+    parse = build_parser(["synth"]).parse_args
+    assert request_from_args(parse(["synth", "D"])) == SynthRequest()
+    assert request_from_args(parse(["synth", "D", "--preset", "quick"])) == SYNTH_PRESETS["quick"]
+    r = request_from_args(parse(["synth", "D", "--preset", "quick", "--iterations", "7", "--seed", "3"]))
+    assert (r.synth.iterations, r.seed, r.batch) == (7, 3, SYNTH_PRESETS["quick"].batch)

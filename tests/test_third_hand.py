@@ -68,8 +68,8 @@ def test_eval_a_grasp_file_of_the_hand(capsys, tmp_path):
 
 
 def test_synth_on_a_box(capsys, dataset):
-    argv = ["synth", str(dataset), "--hand", HAND, "--grasps-per-object", "2", "--batch", "8"]
-    rc, rep = _run(capsys, [*argv, "--max-rounds", "1", "--iterations", "30", "--no-graspness", "--json"])
+    argv = ["synth", str(dataset), "--hand", HAND, "--preset", "quick", "--grasps-per-object", "2"]
+    rc, rep = _run(capsys, [*argv, "--iterations", "30", "--no-graspness", "--json"])
     assert rc == 0, rep
     g = load_grasps(dataset / "grasps" / "scene_0000.npz")
     assert g.hand == HAND and g.q.shape[1] == 16 and np.all(np.isfinite(g.T_table_wrist))
@@ -82,7 +82,7 @@ def test_render_then_ibs(capsys, dataset):
         pytest.fail("synth kept no grasp of the box for the third hand; the IBS step has nothing to label")
     rc, _ = _run(capsys, ["scenes", "render", str(dataset), "--views", "1", "--size", "160x120", "--json"])
     assert rc == 0
-    rc, rep = _run(capsys, ["ibs", "compute", str(dataset), "--views", "all", "--resolution", "20", "--json"])
+    rc, rep = _run(capsys, ["ibs", str(dataset), "--views", "all", "--resolution", "20", "--json"])
     assert rc == 0, rep
     assert (dataset / "ibs" / "scene_0000.npz").is_file()
 

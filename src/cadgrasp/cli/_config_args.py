@@ -20,7 +20,7 @@ import dataclasses
 import re
 import types
 import typing
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Collection, Iterable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -48,7 +48,7 @@ def add_config_arguments(
     rename: dict[str, str] | None = None,
     prefix: str = "",
     positional: Iterable[str] = (),
-    choices: dict[str, Sequence[Any]] | None = None,
+    choices: dict[str, Collection[Any]] | None = None,
     types_: dict[str, Callable[[str], Any]] | None = None,
     defaults: Any = None,
     group: str | None = None,
@@ -178,7 +178,7 @@ def _show(v: Any) -> str:
     return str(v)
 
 
-def _argument_kwargs(tp: Any, name: str, choices: Sequence[Any] | None, override: Callable | None) -> dict:
+def _argument_kwargs(tp: Any, name: str, choices: Collection[Any] | None, override: Callable | None) -> dict:
     """add_argument keyword arguments (type, choices, nargs, action) for one annotation."""
     origin, targs = typing.get_origin(tp), typing.get_args(tp)
     optional = False
