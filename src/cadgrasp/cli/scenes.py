@@ -66,9 +66,22 @@ def run_generate(args: argparse.Namespace) -> int:
     from cadgrasp.data.generate import GenerateConfig, generate_scenes
 
     cfg = config_from_args(GenerateConfig, args)
-    with progress_bar(args.count, f"{cfg.density} scenes", enabled=not args.json, unit="scene") as bar:
+    quiet = args.json
+    # The mesh bar shows only for a folder of the user's meshes (prepared before the first scene).
+    with (
+        progress_bar(args.count, f"{cfg.density} scenes", enabled=not quiet, unit="scene") as bar,
+        progress_bar(0, "preparing meshes", enabled=not quiet, unit="mesh") as mesh_bar,
+    ):
         summary = generate_scenes(
-            args.dir, cfg.density, cfg.objects, args.count, cfg.seed, cfg.split, progress=bar, overwrite=args.overwrite
+            args.dir,
+            cfg.density,
+            cfg.objects,
+            args.count,
+            cfg.seed,
+            cfg.split,
+            progress=bar,
+            overwrite=args.overwrite,
+            prepare_progress=mesh_bar,
         )
     if args.json:
         print_json(summary)
