@@ -7,7 +7,7 @@
 set -euo pipefail
 OUT=${1:-data/train_small}
 if [ ! -f "$OUT/manifest.json" ]; then
-  cadgrasp scenes generate --density dense --objects random_urdfs --split train --count 8 --seed 0 --out "$OUT"
+  cadgrasp scenes generate "$OUT" --density dense --objects random_urdfs --split train --count 8 --seed 0
 fi
 cadgrasp synth "$OUT" --hand leap --grasps-per-object 8 --seed 0 --batch 32 --max-rounds 2 --no-graspness
 # derived labels (deterministic; each step is resumable):
