@@ -261,23 +261,31 @@ def test_prepare_caches_by_content_under_cadgrasp_home_not_the_folder(tmp_path, 
         UserMeshSet(copy, PrepareConfig(max_parts=3)).prepare()
 
 
-def test_non_convex_mesh_is_decomposed_within_the_part_cap_or_falls_back_to_its_hull(tmp_path, home):
+def test_non_convex_mesh_over_its_time_budget_falls_back_to_its_hull(tmp_path, home):
     d = tmp_path / "L"
     d.mkdir()
     write_obj(d / "ell.obj", [_l_prism()])
     over = UserMeshSet(d, PrepareConfig(time_budget_s=0.01)).prepare()["ell"]
     assert over["method"] == "hull_fallback" and "time budget" in over["fallback_reason"] and over["parts"] == 1
     assert over["hull_ratio"] == pytest.approx(0.0039 / 0.00515, rel=1e-3)
+    with pytest.raises(CadGraspError, match="does not exist"):
+        UserMeshSet(tmp_path / "missing")
+    with pytest.raises(ConfigError, match="max_parts"):
+        PrepareConfig(max_parts=0)
+
+
+@pytest.mark.slow
+def test_non_convex_mesh_is_decomposed_by_coacd_within_the_part_cap(tmp_path, home):
+    """About 20 s on 2 shared cores (CoACD on an L-shaped prism)."""
     pytest.importorskip("coacd")
+    d = tmp_path / "L"
+    d.mkdir()
+    write_obj(d / "ell.obj", [_l_prism()])
     meta = UserMeshSet(d, PrepareConfig(max_parts=4)).prepare()["ell"]
     assert meta["method"] == "coacd" and 2 <= meta["parts"] <= 4
     parts = mesh_parts(UserMeshSet(d, PrepareConfig(max_parts=4)).asset("ell"))
     assert len(parts) == meta["parts"]
     assert sum(abs(mesh_volume(V, F)) for V, F in parts) == pytest.approx(abs(mesh_volume(*_l_prism())), rel=0.1)
-    with pytest.raises(CadGraspError, match="does not exist"):
-        UserMeshSet(tmp_path / "missing")
-    with pytest.raises(ConfigError, match="max_parts"):
-        PrepareConfig(max_parts=0)
 
 
 def test_moved_scene_folder_still_loads_and_builds_a_model(tmp_path, home):

@@ -1,19 +1,29 @@
-"""CoACD run in a child process (it is native code that can crash on broken meshes, and must be stoppable
-when it exceeds its time budget). Imports nothing heavy so that the child starts quickly."""
+"""CoACD in a child process: ``python -m cadgrasp.objects._coacd_worker IN.npz OUT.npz``.
+
+A separate interpreter (not a multiprocessing child) because CoACD is native code that can crash on broken
+meshes, must be stoppable when it exceeds its time budget, and must not re-run the caller's ``__main__`` (as
+multiprocessing's spawn does). Imports only numpy and coacd, so it starts quickly."""
+
+import sys
 
 import numpy as np
 
 
-def run(conn, V: np.ndarray, F: np.ndarray, threshold: float, max_parts: int, seed: int) -> None:
-    """Send the convex parts ``[(V_k (n, 3) float64, F_k (m, 3) int64), ...]`` or an error text through ``conn``."""
-    try:
-        import coacd
+def main(src: str, dst: str) -> None:
+    import coacd
 
-        coacd.set_log_level("error")
-        mesh = coacd.Mesh(np.asarray(V, np.float64), np.asarray(F, np.int32))
-        parts = coacd.run_coacd(mesh, threshold=threshold, max_convex_hull=max_parts, seed=seed)
-        conn.send([(np.asarray(v, np.float64), np.asarray(f, np.int64)) for v, f in parts])
-    except Exception as exc:  # noqa: BLE001  (reported to the parent, which falls back to the hull)
-        conn.send(f"{type(exc).__name__}: {exc}")
-    finally:
-        conn.close()
+    z = np.load(src)
+    coacd.set_log_level("error")
+    mesh = coacd.Mesh(np.asarray(z["V"], np.float64), np.asarray(z["F"], np.int32))
+    parts = coacd.run_coacd(
+        mesh, threshold=float(z["threshold"]), max_convex_hull=int(z["max_parts"]), seed=int(z["seed"])
+    )
+    out = {}
+    for k, (v, f) in enumerate(parts):
+        out[f"V{k}"] = np.asarray(v, np.float64)
+        out[f"F{k}"] = np.asarray(f, np.int64)
+    np.savez(dst, n=len(parts), **out)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], sys.argv[2])

@@ -22,7 +22,9 @@ Scene files refer to a prepared object as ``{"set": "user", "id": <stem>, "sha25
 
 import hashlib
 import json
-import multiprocessing
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -174,28 +176,19 @@ def _decompose(V: np.ndarray, F: np.ndarray, cfg: PrepareConfig) -> tuple[list |
 
     if importlib.util.find_spec("coacd") is None:
         return None, "CoACD is not installed (`pip install 'cadgrasp[meshes]'`)"
-    from cadgrasp.objects import _coacd_worker
-
-    ctx = multiprocessing.get_context("spawn")
-    recv, send = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_coacd_worker.run, args=(send, V, F, cfg.threshold, cfg.max_parts, 0), daemon=True)
-    proc.start()
-    send.close()
-    try:
-        if not recv.poll(cfg.time_budget_s):
-            return None, f"CoACD exceeded the time budget of {cfg.time_budget_s:g} s"
+    with tempfile.TemporaryDirectory(prefix="cadgrasp_coacd_") as tmp:
+        src, dst = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
+        np.savez(src, V=V, F=F, threshold=cfg.threshold, max_parts=cfg.max_parts, seed=0)
+        cmd = [sys.executable, "-m", "cadgrasp.objects._coacd_worker", str(src), str(dst)]
         try:
-            out = recv.recv()
-        except EOFError:
-            return None, "CoACD crashed (is the mesh a manifold surface?)"
-        if isinstance(out, str):
-            return None, f"CoACD failed ({out})"
-        return out, None
-    finally:
-        if proc.is_alive():
-            proc.terminate()
-        proc.join(5)
-        recv.close()
+            run = subprocess.run(cmd, capture_output=True, text=True, timeout=cfg.time_budget_s)
+        except subprocess.TimeoutExpired:
+            return None, f"CoACD exceeded the time budget of {cfg.time_budget_s:g} s"
+        if run.returncode != 0 or not dst.is_file():
+            tail = (run.stderr.strip().splitlines() or [f"exit status {run.returncode}"])[-1]
+            return None, f"CoACD failed or crashed ({tail}); is the mesh a manifold surface?"
+        z = np.load(dst)
+        return [(z[f"V{k}"], z[f"F{k}"]) for k in range(int(z["n"]))], None
 
 
 def prepare_checked(m: CheckedMesh, cfg: PrepareConfig) -> dict:
