@@ -11,62 +11,68 @@ No trained model is involved.
 """
 
 import argparse
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
-from cadgrasp.cli._common import add_json_flag, check_device, hand_name, print_json
+from cadgrasp.cli._common import add_json_flag, print_json
+from cadgrasp.cli._config_args import add_config_arguments, config_from_args
 from cadgrasp.cli.evaluate import format_result
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
 from cadgrasp.formats import load_grasps, load_scene, save_grasps
+from cadgrasp.optimize import OptimizerConfig
+from cadgrasp.pipeline import PipelineConfig
 from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Settings of ``cadgrasp demo``."""
+
+    hand: str = "leap"
+    """Hand optimized against the (LEAP) ground-truth IBS (any registered hand)."""
+    ibs_source: Literal["observed", "complete"] = "observed"
+    """Cloud the IBS is read against: one rendered view, or the complete scene (an oracle option)."""
+    out: Path = Path("cadgrasp_demo")
+    """Folder for the pictures and the optimized grasp."""
+    pipeline: PipelineConfig = field(default_factory=lambda: PipelineConfig(skip_invalid=False))
+    """Stage 2 (optimizer, device); the demo optimizes its one IBS even if it fails the force-closure filter."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo", help="bundled example: evaluate, IBS, optimize from the IBS, evaluate, pictures", description=__doc__
     )
-    p.add_argument(
-        "--hand",
-        type=hand_name,
-        default="leap",
-        help="any registered hand, optimized against the (LEAP) ground-truth IBS (default: leap)",
-    )
-    p.add_argument(
-        "--ibs-source",
-        choices=["observed", "complete"],
-        default="observed",
-        help="cloud the IBS is read against: one rendered view, or the complete scene (oracle) (default: observed)",
-    )
-    p.add_argument("--device", default="cpu", help="torch device of stage 2, cpu or cuda[:N] (default: cpu)")
-    p.add_argument(
-        "--out", default="cadgrasp_demo", help="folder for pictures and the optimized grasp (default: cadgrasp_demo)"
-    )
+    add_config_arguments(p, DemoConfig, exclude=["pipeline"])
+    add_config_arguments(p, OptimizerConfig, include=["iterations", "particles"])
+    add_config_arguments(p, PipelineConfig, include=["device"], defaults=DemoConfig().pipeline)
     add_json_flag(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from cadgrasp.ibs.viz import layers, render_html, render_png
-    from cadgrasp.pipeline import GraspPipeline, PipelineConfig
+    from cadgrasp.pipeline import GraspPipeline
     from cadgrasp.stage1 import OracleStage1, oracle_view
 
-    device = check_device(args.device)
+    base = DemoConfig().pipeline
+    pipeline = config_from_args(PipelineConfig, args, base=base, optimizer=config_from_args(OptimizerConfig, args))
+    cfg = config_from_args(DemoConfig, args, pipeline=pipeline)
     scene = load_scene(BOX_SCENE)
     designed = load_grasps(BOX_GRASPS["leap"])
     before = [evaluate_grasps(scene, designed, EvalConfig(mode=m)) for m in ("protocol", "strict")]
-    observation = oracle_view(scene, ["box"]).observation if args.ibs_source == "observed" else None
-    pipe = GraspPipeline(
-        args.hand, OracleStage1(scene, designed, args.ibs_source), PipelineConfig(skip_invalid=False, device=device)
-    )
+    observation = oracle_view(scene, ["box"]).observation if cfg.ibs_source == "observed" else None
+    pipe = GraspPipeline(cfg.hand, OracleStage1(scene, designed, cfg.ibs_source), cfg.pipeline)
     res = pipe.run(observation)
     cand = res.candidates[0]
     ibs, cloud = cand.ibs, cand.cloud
     after = [evaluate_grasps(scene, res.grasps, EvalConfig(mode=m)) for m in ("protocol", "strict")]
-    out = Path(args.out)
+    out = cfg.out
     out.mkdir(parents=True, exist_ok=True)
-    save_grasps(res.grasps, out / f"optimized_{args.hand}.json")
+    save_grasps(res.grasps, out / f"optimized_{cfg.hand}.json")
     title = (
-        f"ground-truth IBS of the bundled LEAP box grasp (Q = {cand.fc_score:.2f}, {args.ibs_source} cloud) and "
-        f"the {args.hand} hand optimized from it"
+        f"ground-truth IBS of the bundled LEAP box grasp (Q = {cand.fc_score:.2f}, {cfg.ibs_source} cloud) and "
+        f"the {cfg.hand} hand optimized from it"
     )
     lay = layers(ibs, cloud, res.grasps)
     pics = [
@@ -83,12 +89,20 @@ def run(args: argparse.Namespace) -> int:
                     "thumb_voxels": len(ibs.thumb),
                     "force_closure_score": cand.fc_score,
                     "force_closure_valid": cand.valid,
-                    "ibs_source": args.ibs_source,
+                    "ibs_source": cfg.ibs_source,
                 },
                 "optimized": [r.to_dict() for r in after],
                 "optimization_s": res.timings["optimization"],
                 "timings_s": res.timings,
                 "energy": float(res.energy[0]),
+                "config": {
+                    "hand": cfg.hand,
+                    "ibs_source": cfg.ibs_source,
+                    "out": str(cfg.out),
+                    "iterations": cfg.pipeline.optimizer.iterations,
+                    "particles": cfg.pipeline.optimizer.particles,
+                    "device": cfg.pipeline.device,
+                },
                 "files": pics,
             }
         )
@@ -100,14 +114,14 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"2) its ground-truth sparse IBS: {len(ibs.occupancy)} surface voxels, {len(ibs.other)} other-finger "
         f"and {len(ibs.thumb)} thumb contact voxels; force-closure score Q = {cand.fc_score:.2f} against the "
-        f"{args.ibs_source} cloud"
+        f"{cfg.ibs_source} cloud"
     )
     print(
-        f"3) {args.hand} grasp optimized from the IBS alone: energy {res.energy[0]:.3f}, "
+        f"3) {cfg.hand} grasp optimized from the IBS alone: energy {res.energy[0]:.3f}, "
         f"{res.timings['optimization']:.1f} s"
     )
     print("4) the optimized grasp:")
     for r in after:
         print(format_result(r))
-    print(f"5) wrote {out / f'optimized_{args.hand}.json'}, {pics[0]}, {pics[1]}")
+    print(f"5) wrote {out / f'optimized_{cfg.hand}.json'}, {pics[0]}, {pics[1]}")
     return 0

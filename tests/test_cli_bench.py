@@ -1,0 +1,157 @@
+"""`cadgrasp bench ...` and `cadgrasp demo`: smoke runs with tiny settings, and the help shows every default.
+
+Defaults come from the config dataclasses only: the help of each flag shows the dataclass default, and a run
+without the flag reports the dataclass value.
+"""
+
+import argparse
+import json
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from cadgrasp.cli.main import build_parser, main
+
+BOXES = Path(__file__).resolve().parents[1] / "examples" / "oracle_boxes"
+BENCHES = ("eval", "scenes", "ibs", "synth", "oracle")
+
+
+def _subparser(*path: str) -> argparse.ArgumentParser:
+    p = build_parser()
+    for name in path:
+        sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+        p = sub.choices[name]
+    return p
+
+
+@pytest.mark.parametrize("command", [("bench", b) for b in BENCHES] + [("demo",)], ids=" ".join)
+def test_every_flag_has_help_with_its_default(command):
+    p = _subparser(*command)
+    flags = [a for a in p._actions if a.option_strings and not isinstance(a, argparse._HelpAction)]
+    assert any("--json" in a.option_strings for a in flags), f"{' '.join(command)} has no --json"
+    for a in flags:
+        if a.option_strings == ["--json"]:
+            continue
+        assert a.help and re.search(r"\((default: [^)]+|required)\)$", a.help), f"{a.option_strings}: {a.help!r}"
+    for a in p._actions:  # positionals say what they hold
+        if not a.option_strings and not isinstance(a, argparse._SubParsersAction):
+            assert a.help and "default" in a.help or "required" in a.help, a.help
+
+
+def _help(command: tuple[str, ...], flag: str) -> str:
+    p = _subparser(*command)
+    return next(a.help for a in p._actions if flag in a.option_strings)
+
+
+def test_bench_defaults_are_the_jobs_defaults():
+    from cadgrasp.data.synth import SynthRequest
+    from cadgrasp.ibs.grid import IBSGrid
+    from cadgrasp.optimize import OptimizerConfig
+
+    # `bench synth` measures the `cadgrasp synth` job: the same rounds and iterations, shown in the help
+    synth = ("bench", "synth")
+    assert _help(synth, "--max-rounds").endswith(f"(default: {SynthRequest().max_rounds})")
+    assert _help(synth, "--iterations").endswith(f"(default: {SynthRequest().synth.iterations})")
+    assert SynthRequest().max_rounds == 2 and SynthRequest().synth.iterations is not None
+    flags = {f for a in _subparser(*synth)._actions for f in a.option_strings}
+    assert "--scenes" not in flags and "--num-scenes" in flags and "--folder" not in flags
+    assert _help(("bench", "ibs"), "--resolution").endswith(f"(default: {IBSGrid().resolution})")
+    oracle = ("bench", "oracle")
+    assert _help(oracle, "--particles").endswith(f"(default: {OptimizerConfig().particles})")
+    assert _help(oracle, "--iterations").endswith(f"(default: {OptimizerConfig().iterations})")
+    assert "--num-objects" in {f for a in _subparser("bench", "eval")._actions for f in a.option_strings}
+
+
+def test_bench_eval_tiny(capsys):
+    assert main(["bench", "eval", "--trials", "2", "--num-objects", "2", "--workers", "1", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    c = r["config"]
+    assert c["num_objects"] == 2 and c["trials"] == 2 and c["workers"] == 1 and c["mode"] == "protocol"
+    assert isinstance(r["trials_per_hour"], float) and r["trials_per_hour"] > 0 and r["device"]["cpu_count"] >= 1
+    assert main(["bench", "eval", "--trials", "1", "--num-objects", "1", "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "evaluator benchmark: hand leap, 1 objects, 1 trials" in out and "device:" in out
+
+
+def test_bench_oracle_on_the_bundled_boxes(capsys):
+    argv = ["bench", "oracle", str(BOXES), "--max-grasps", "2", "--iterations", "4", "--no-ablations"]
+    assert main([*argv, "--no-recovery", "--ibs-source", "complete", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    c = r["config"]
+    assert c["grasps"] == 2 and c["iterations"] == 4 and c["particles"] == 5 and c["dataset"] == str(BOXES)
+    assert c["invalid_ibs"] == 0 and c["include_invalid_ibs"] is False  # numbers stay numbers
+    assert c["ibs_sources"] == ["complete"] and set(r["ibs_source"]) == {"complete"}
+    full = r["ibs_source"]["complete"]["results"]
+    assert set(full) == {"full"} and 0.0 <= full["full"]["success_protocol"] <= 1.0
+    assert full["full"]["penetration_mm"]["max"] >= 0 and r["reference_penetration_mm"]["max"] >= 0
+    assert r["recovery"] is None
+    assert r["device"]["device"] == "cpu"
+
+
+def test_bench_oracle_text_names_configuration_and_device(capsys):
+    argv = ["bench", "oracle", str(BOXES), "--max-grasps", "1", "--iterations", "2", "--particles", "1"]
+    assert main([*argv, "--no-ablations", "--no-recovery", "--ibs-source", "complete"]) == 0
+    out = capsys.readouterr().out
+    assert "oracle benchmark: hand leap on leap IBS, 1 grasps" in out and "k = 1, 2 iterations" in out
+    assert "device:" in out and "ibs_source complete" in out
+
+
+def test_bench_oracle_refuses_a_folder_without_grasps(tmp_path, capsys):
+    from cadgrasp.examples import BOX_SCENE
+
+    shutil.copy(BOX_SCENE, tmp_path / "box.json")
+    assert main(["bench", "oracle", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert str(tmp_path) in err and "grasps/<scene>.npz" in err and "cadgrasp synth" in err
+    assert len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["bench", "synth", "{empty}"], "holds no scene files"),
+        (["bench", "synth", "{missing}"], "no such folder"),
+        (["bench", "synth", "--num-scenes", "0"], "--num-scenes 0"),
+        (["bench", "synth", "--max-rounds", "0"], "max_rounds"),
+        (["bench", "oracle", "{missing}"], "no such folder"),
+        (["bench", "oracle", "{empty}", "--max-grasps", "0"], "--max-grasps 0"),
+        (["bench", "oracle", "{empty}", "--ibs-source", "both2"], "--ibs-source"),
+        (["bench", "ibs", "--grasps", "0"], "--grasps 0"),
+        (["bench", "ibs", "--extent-m", "0"], "--extent-m"),
+        (["bench", "scenes", "--size", "4x4"], "--size 4x4"),
+        (["bench", "scenes", "--views", "0"], "--views 0"),
+        (["bench", "scenes", "--objects", "{missing}", "--count", "1"], "{missing}"),
+        (["bench", "eval", "--hand", "leap", "--num-objects", "0"], "--num-objects 0"),
+        (["bench", "eval", "--workers", "0"], "--workers"),
+        (["demo", "--particles", "0"], "--particles 0"),
+        (["demo", "--ibs-source", "both"], "--ibs-source"),
+    ],
+)
+def test_bad_bench_input_is_one_line(tmp_path, capsys, argv, fragment):
+    (tmp_path / "empty").mkdir()
+    paths = {"empty": str(tmp_path / "empty"), "missing": str(tmp_path / "missing")}
+    argv = [a.format(**paths) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert "Traceback" not in err and len(lines) == 1, err
+    assert lines[0].startswith("cadgrasp") and fragment.format(**paths) in lines[0], lines[0]
+
+
+def test_demo_json(capsys, tmp_path):
+    assert main(["demo", "--json", "--out", str(tmp_path), "--iterations", "20", "--particles", "2"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [r["mode"] for r in out["designed"]] == ["protocol", "strict"]
+    assert out["config"] == {
+        "hand": "leap",
+        "ibs_source": "observed",
+        "out": str(tmp_path),
+        "iterations": 20,
+        "particles": 2,
+        "device": "cpu",
+    }
+    assert isinstance(out["ibs"]["surface_voxels"], int) and isinstance(out["energy"], float)
+    assert out["ibs"]["thumb_voxels"] > 0 and out["ibs"]["force_closure_score"] > 0.7
+    assert (tmp_path / "optimized_leap.json").is_file() and (tmp_path / "ibs_optimized.png").is_file()
