@@ -72,6 +72,7 @@ def generate_scenes(
     per-object metadata written to ``<out>/objects.json``."""
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise CadGraspError(f"--count must be an integer >= 1, got {count!r}")
+    GenerateConfig(density, objects, seed, split)  # a bad request fails before any object is read
     object_set = get_object_set(objects)
     split = object_set.resolve_split(split)
     pool = object_set.require(split, DENSITIES["dense" if density == "random" else density][1], density)
