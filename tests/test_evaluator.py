@@ -6,6 +6,8 @@ from cadgrasp.errors import CadGraspError
 from cadgrasp.kinematics import HandModel, sample_hand_point_sets, transform_link_points
 from cadgrasp.sim_eval import EvalConfig, Evaluator, compute_waypoints, evaluate_grasps
 from cadgrasp.sim_eval.collision import hand_scene_clearance
+from cadgrasp.sim_eval.hold import check_hold, hand_parts_touching, object_in_hand
+from cadgrasp.sim_eval.waypoints import FingertipMove, solve_fingertip_moves
 from cadgrasp.structures import GraspSet, PrimitiveAsset, Scene, SceneObject
 from conftest import HANDS
 
@@ -25,6 +27,10 @@ def test_hand_designed_box_grasp_succeeds(box_scene, box_grasps, hand, mode):
     assert rec.reason is None and res.mode == mode and rec.mode == mode
     assert rec.lift_height_m["box"] > 0.1  # rose with the hand, not just nudged
     assert rec.contacts_after_squeeze > 0
+    assert rec.lifted_objects == ["box"] and rec.target_lifted and rec.held and rec.held_objects == ["box"]
+    assert len(rec.hold_parts["box"]) >= 2 and "thumb" in rec.hold_parts["box"]
+    assert rec.hold_speed_m_s["box"] < 0.005 and rec.hold_slip_m["box"] < 0.002
+    assert rec.open_ok and len(rec.squeeze_along_m) == 4
 
 
 def test_hand_far_from_every_object_fails(box_scene, box_grasps):
@@ -75,7 +81,7 @@ def test_strict_mode_needs_the_target_lifted(box_grasps):
     assert strict_ok.success, strict_ok
     g_bottom = _shifted(box_grasps["leap"], [0, 0, 0.04], target="bottom")
     wrong = evaluate_grasps(scene, g_bottom, EvalConfig(mode="strict")).records[0]
-    assert not wrong.success and wrong.reason == "wrong_object" and wrong.lifted == ["box"]
+    assert not wrong.success and wrong.reason == "wrong_object" and wrong.lifted_objects == ["box"]
     protocol = evaluate_grasps(scene, g_bottom, EvalConfig(mode="protocol")).records[0]
     assert protocol.success  # any object counts in protocol mode
 
@@ -154,3 +160,120 @@ def test_an_unstable_simulation_is_reported_as_such(box_scene, box_grasps):
     # a 100 ms physics step cannot hold the stiff contacts: MuJoCo diverges and resets
     rec = evaluate_grasps(box_scene, box_grasps["leap"], EvalConfig(control_hz=10.0, substeps=1)).records[0]
     assert not rec.success and rec.reason == "unstable"
+
+
+def _two_boxes():
+    """The bundled box plus a second one 30 cm away (out of the hand's reach)."""
+    box = PrimitiveAsset("box", (0.025, 0.025, 0.05))
+    return Scene(
+        [
+            SceneObject("box", box, np.array([0, 0, 0.05]), np.array([1.0, 0, 0, 0])),
+            SceneObject("other", box, np.array([0.3, 0, 0.05]), np.array([1.0, 0, 0, 0])),
+        ]
+    )
+
+
+def test_lifting_another_object_than_the_target(box_grasps):
+    """The grasp lifts 'box' but names 'other' as its target: protocol success, strict wrong_object."""
+    g = _shifted(box_grasps["leap"], [0, 0, 0], target="other")
+    p = evaluate_grasps(_two_boxes(), g, EvalConfig(mode="protocol")).records[0]
+    assert p.success and p.reason is None  # the official rule: any object
+    assert p.lifted_objects == ["box"] and not p.target_lifted and p.held_objects == ["box"]
+    assert not p.held  # the target is named, and it is not the one held
+    s = evaluate_grasps(_two_boxes(), g, EvalConfig(mode="strict")).records[0]
+    assert not s.success and s.reason == "wrong_object" and not s.target_lifted and not s.held
+    # without a target, protocol mode infers the nearest object and counts any held object
+    g_none = GraspSet("leap", g.joint_names, g.T_table_wrist, g.q, None, None)
+    n = evaluate_grasps(_two_boxes(), g_none).records[0]
+    assert n.target == "box" and n.target_inferred and n.held and n.target_lifted
+
+
+def test_an_airborne_object_is_not_held(box_scene):
+    """A state built by hand: the box flung upwards, 15 cm up, the hand 30 cm away."""
+    import mujoco
+
+    ev = Evaluator(box_scene, "leap")
+    w, m = ev.world, ev.world.model
+    d = mujoco.MjData(m)
+    T = np.eye(4)
+    T[:3, 3] = [0.3, 0.0, 0.3]
+    ev._reset(d, T, np.asarray(ev.spec.default_open_q))
+    a = w.object_qpos_adr[0]
+    d.qpos[a + 2] = 0.05 + 0.15
+    mujoco.mj_forward(m, d)
+    start = object_in_hand(w, d, 0)
+    d.qvel[w.object_dof_adr[0] + 2] = 1.0  # 1 m/s upwards: knocked up
+    mujoco.mj_forward(m, d)
+    c = check_hold(w, d, 0, start, float(ev.object_z0[0]))
+    assert c.parts == () and c.speed_m_s == pytest.approx(1.0, rel=1e-6) and c.rise_m == pytest.approx(0.15)
+    assert not c.held(ev.config) and not c.fell(ev.config)  # up, but nothing holds it
+    # the same box at rest there would still lack the hand contacts
+    d.qvel[:] = 0.0
+    mujoco.mj_forward(m, d)
+    c = check_hold(w, d, 0, start, float(ev.object_z0[0]))
+    assert c.speed_m_s < 1e-9 and not c.held(ev.config)
+    # and the measured parts come from real contacts: the grasp state after the squeeze has them
+    assert hand_parts_touching(w, d, 0) == ()
+
+
+def test_an_object_that_falls_during_the_hold_slipped(box_scene, box_grasps):
+    """The bundled grasp on a 0.3 kg box: still 15 cm up when the lift ends, out of the hand after the hold.
+    Protocol keeps the official verdict (lifted = success) and reports it is not held."""
+    heavy = {"object_mass": 0.3}
+    p = evaluate_grasps(box_scene, box_grasps["leap"], EvalConfig(**heavy)).records[0]
+    assert p.success and p.target_lifted and p.lift_height_m["box"] > 0.1
+    assert not p.held and p.hold_slip_m["box"] > 0.05 and p.hold_parts["box"] == []
+    s = evaluate_grasps(box_scene, box_grasps["leap"], EvalConfig(mode="strict", **heavy)).records[0]
+    assert not s.success and s.reason == "slipped" and s.target_lifted and not s.held
+
+
+def test_without_a_hold_the_held_check_runs_at_the_end_of_the_lift(box_scene, box_grasps):
+    """hold_s = 0 checks the state the lift ends in: nothing could slip yet, and the box still lags
+    the stopping hand by centimetres per second (why the default holds 0.5 s before judging)."""
+    rec = evaluate_grasps(box_scene, box_grasps["leap"], EvalConfig(hold_s=0.0)).records[0]
+    held = evaluate_grasps(box_scene, box_grasps["leap"]).records[0]
+    assert rec.success and rec.hold_slip_m["box"] == 0.0 and len(rec.hold_parts["box"]) >= 2
+    assert rec.hold_speed_m_s["box"] > 10 * held.hold_speed_m_s["box"]
+
+
+def test_the_fingertip_check_flags_a_finger_moving_the_wrong_way():
+    """LEAP at its lower joint limits (fingers hyper-extended) asked to open 2.5 cm: the clamped
+    solve moves the fingertips inward, against the request, and the check says so."""
+    hm = HandModel("leap", dtype=torch.float64)
+    q = hm.q_lower.numpy()[None]
+    q_open, move = solve_fingertip_moves(hm, q, -0.025, parallel_to_palm=False)
+    assert np.all(move.ratio[0] < 0) and np.all(move.along_m[0] < 0)  # every tip went the wrong way
+    assert not np.any(move.ok(0.5, 1.5))
+    # the achieved displacement agrees with forward kinematics of the returned joints
+    eye = torch.eye(4, dtype=torch.float64)[None]
+    p0 = hm.fingertips(hm.forward_kinematics(torch.as_tensor(q), eye))[0]
+    p1 = hm.fingertips(hm.forward_kinematics(torch.as_tensor(q_open), eye))[0]
+    np.testing.assert_allclose(move.achieved_m, (p1 - p0).numpy(), atol=1e-12)
+    # the same solve from the open pre-shape is fine: every tip moves 2.5 cm outward
+    _, ok_move = solve_fingertip_moves(hm, np.array([hm.spec.default_open_q]), -0.025, parallel_to_palm=False)
+    assert np.all(ok_move.ok(0.5, 1.5)) and np.allclose(ok_move.along_m, 0.025, atol=1e-4)
+    # a request reversed for one finger only flags that finger
+    req = ok_move.requested_m.copy()
+    req[0, 1] *= -1
+    assert FingertipMove(req, ok_move.achieved_m).ok(0.5, 1.5).tolist() == [[True, False, True, True]]
+    # overshoot: twice the request
+    assert not np.any(FingertipMove(ok_move.requested_m, 2 * ok_move.achieved_m).ok(0.5, 1.5))
+
+
+def test_the_squeeze_check_is_reported_per_grasp(box_scene, box_grasps):
+    """The bundled LEAP grasp: the thumb's squeeze target moves only 13 mm of the 30 mm asked
+    (its pad normal points mostly along palm z, which the squeeze removes); reported, verdict unchanged."""
+    rec = evaluate_grasps(box_scene, box_grasps["leap"]).records[0]
+    assert rec.success and not rec.squeeze_ok
+    assert rec.squeeze_along_m[0] < 0.015 and all(abs(a - 0.03) < 1e-4 for a in rec.squeeze_along_m[1:])
+    assert rec.squeeze_error_m[0] > 0.01
+
+
+def test_hold_settings_are_validated():
+    from cadgrasp.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="hold_s"):
+        EvalConfig(hold_s=-1.0)
+    with pytest.raises(ConfigError, match="fingertip_ratio"):
+        EvalConfig(fingertip_ratio_min=1.2)
+    assert EvalConfig().steps_hold == 30

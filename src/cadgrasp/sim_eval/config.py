@@ -12,7 +12,7 @@ class EvalConfig:
     mode: str = "protocol"
     """``protocol``: as published (objects do not collide with each other, object gravity off and
     velocities zeroed until the squeeze is done, any object lifted counts). ``strict``: objects
-    collide, gravity always on, the grasp's target object must be lifted."""
+    collide, gravity always on, the grasp's target object must be lifted and held."""
     control_hz: float = 60.0
     """Waypoint interpolation rate [Hz] (the original's env_hz)."""
     substeps: int = 8
@@ -35,7 +35,27 @@ class EvalConfig:
     lift_along_approach_max_deg: float = 60.0
     """Lift back along the approach axis when it is within this angle of gravity, else straight up."""
     success_height_m: float = 0.03
-    """An object must end this much above its start [m]."""
+    """An object must end the lift this much above its start [m] to count as lifted."""
+    hold_s: float = 0.5
+    """Hold at the lifted pose after the lift [s] (wrist still, fingers at the squeeze targets;
+    rounded to whole control steps, 30 at 60 Hz). Not part of the original protocol: it lets an
+    object that is only flung or balanced fall (free fall drops 1.2 m in 0.5 s) or settle before
+    the held check. 0 judges ``held`` at the end of the lift."""
+    held_min_parts: int = 2
+    """A held object touches at least this many distinct hand parts (palm / thumb / fingers, from
+    the hand spec's link groups) at the end of the hold."""
+    held_max_speed_m_s: float = 0.02
+    """A held object's velocity relative to the hand (its body origin against the hand root's
+    rigid motion) is below this at the end of the hold [m/s]."""
+    held_max_slip_m: float = 0.01
+    """A held object moves at most this in the hand root frame during the hold [m] (it did not
+    fall or slide out), and is still ``success_height_m`` above its start at the end."""
+    fingertip_ratio_min: float = 0.5
+    """The opening / squeeze solve is flagged (``open_ok`` / ``squeeze_ok`` False) when a fingertip
+    moves less than this fraction of the request along the requested direction (negative: the
+    wrong way). Reported only; the verdict does not use it."""
+    fingertip_ratio_max: float = 1.5
+    """... or more than this fraction of it."""
     pregrasp_clearance_m: float = 0.0
     """Minimum hand-scene distance at the pre-grasp [m] (protocol: 0, touching is allowed)."""
     hand_friction: float = 0.6
@@ -56,13 +76,30 @@ class EvalConfig:
         for k in ("control_hz", "lift_m", "success_height_m", "hand_friction", "solref_timeconst"):
             if getattr(self, k) <= 0:
                 raise ConfigError("EvalConfig", k, getattr(self, k), "must be > 0")
-        for k in ("substeps", "steps_cover", "steps_close", "steps_squeeze", "steps_lift"):
+        for k in ("hold_s", "held_max_slip_m"):
+            if getattr(self, k) < 0:
+                raise ConfigError("EvalConfig", k, getattr(self, k), "must be >= 0")
+        if self.held_max_speed_m_s <= 0:
+            raise ConfigError("EvalConfig", "held_max_speed_m_s", self.held_max_speed_m_s, "must be > 0 [m/s]")
+        if not 0 <= self.fingertip_ratio_min < 1 < self.fingertip_ratio_max:
+            raise ConfigError(
+                "EvalConfig",
+                "fingertip_ratio_min/max",
+                (self.fingertip_ratio_min, self.fingertip_ratio_max),
+                "need 0 <= fingertip_ratio_min < 1 < fingertip_ratio_max",
+            )
+        for k in ("substeps", "steps_cover", "steps_close", "steps_squeeze", "steps_lift", "held_min_parts"):
             if getattr(self, k) < 1:
                 raise ConfigError("EvalConfig", k, getattr(self, k), "must be an integer >= 1")
         if self.object_mass is not None and self.object_mass <= 0:
             raise ConfigError(
                 "EvalConfig", "object_mass", self.object_mass, "must be > 0 [kg], or None to keep the scene's masses"
             )
+
+    @property
+    def steps_hold(self) -> int:
+        """Control steps of the hold (``hold_s`` rounded to the control rate)."""
+        return round(self.hold_s * self.control_hz)
 
     @property
     def timestep(self) -> float:

@@ -1,8 +1,10 @@
 """Run grasps through the lift protocol in MuJoCo. The only place that decides success.
 
 Per grasp: the pre-grasp must be collision-free (analytic check), then the hand is driven
-pre-grasp -> cover -> grasp -> squeeze -> lift at ``control_hz``, and success means an object
-ends ``success_height_m`` above its start (protocol: any object; strict: the target).
+pre-grasp -> cover -> grasp -> squeeze -> lift -> hold at ``control_hz``. An object is *lifted*
+when it ends the lift ``success_height_m`` above its start, *held* when at the end of the hold
+it is still up, at rest in the hand and touches >= 2 hand parts (``sim_eval.hold``).
+Protocol success (as published): any object lifted. Strict success: the target lifted and held.
 Trials are independent (fresh MjData state each), so results do not depend on threading.
 """
 
@@ -21,11 +23,18 @@ from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.sim_eval.collision import hand_scene_clearance
 from cadgrasp.sim_eval.config import EvalConfig
+from cadgrasp.sim_eval.hold import HoldCheck, check_hold, object_in_hand
 from cadgrasp.sim_eval.waypoints import Waypoints, compute_waypoints
 from cadgrasp.sim_eval.world import EvalWorld, build_world
 from cadgrasp.structures import GraspSet, Scene
 
-REASONS = ("pregrasp_collision", "unstable", "not_lifted", "dropped", "wrong_object")
+REASONS = ("pregrasp_collision", "unstable", "not_lifted", "dropped", "wrong_object", "slipped", "not_held")
+"""Failure reasons, first that applies: ``pregrasp_collision``; ``unstable`` (the simulation diverged);
+``not_lifted`` (the judged object never rose 1 cm); ``dropped`` (it rose >= 1 cm in the lift but ended
+it below ``success_height_m``); ``wrong_object`` (strict: another object was lifted, the target not);
+``slipped`` (strict: the target was lifted but fell or slid out of the hand during the hold);
+``not_held`` (strict: lifted and still up, but touching < ``held_min_parts`` hand parts or moving
+relative to the hand). Protocol failures are only the first four."""
 _INSTABILITY_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQACC,
     mujoco.mjtWarning.mjWARN_BADQVEL,
@@ -46,10 +55,37 @@ class GraspRecord:
     """Smallest hand-scene distance at the pre-grasp, capped at 0.01 m."""
     lift_height_m: dict[str, float] = field(default_factory=dict)
     """Final z minus initial z of every object [m]."""
-    lifted: list[str] = field(default_factory=list)
+    target_inferred: bool = False
+    """The grasp file gave no target; ``target`` is the object nearest the palm centre."""
+    lifted_objects: list[str] = field(default_factory=list)
+    """Objects that ended the lift more than ``success_height_m`` above their start."""
+    target_lifted: bool = False
+    held_objects: list[str] = field(default_factory=list)
+    """Lifted objects that are held at the end of the hold (``sim_eval.hold``)."""
+    held: bool = False
+    """The target is held; with an inferred target in protocol mode, any lifted object is held."""
+    hold_parts: dict[str, list[str]] = field(default_factory=dict)
+    """Per lifted object, the hand parts (palm / thumb / fingers) touching it at the end of the hold."""
+    hold_speed_m_s: dict[str, float] = field(default_factory=dict)
+    """Per lifted object, its speed relative to the hand at the end of the hold [m/s]."""
+    hold_slip_m: dict[str, float] = field(default_factory=dict)
+    """Per lifted object, how far it moved in the hand root frame during the hold [m]."""
     contacts_after_squeeze: int = 0
     """Hand-object contacts at the end of the squeeze."""
     contacts_after_lift: int = 0
+    open_along_m: list[float] = field(default_factory=list)
+    """Per fingertip (thumb first), how far the pre-grasp opening solve moved it along the requested
+    (outward) direction [m]; the request is ``pregrasp_open_m``."""
+    open_ok: bool = True
+    """Every fingertip's opening is within ``fingertip_ratio_min/max`` of the request."""
+    squeeze_along_m: list[float] = field(default_factory=list)
+    """Per fingertip, how far the squeeze solve moved its target along the requested (inward,
+    parallel to the palm) direction [m]; the request is ``squeeze_m``. Negative: the wrong way."""
+    squeeze_error_m: list[float] = field(default_factory=list)
+    """Per fingertip, distance between the solved and the requested squeeze target [m]."""
+    squeeze_ok: bool = True
+    """Every fingertip's squeeze is within ``fingertip_ratio_min/max`` of the request (reported only:
+    the verdict does not use it)."""
 
 
 @dataclass
@@ -138,12 +174,13 @@ class Evaluator:
             raise CadGraspError(f"grasps are for hand {grasps.hand!r}, evaluator is for {self.spec.name!r}")
         wp = compute_waypoints(self.hand_model, grasps.T_table_wrist, grasps.q, self.config)
         targets = [self._target_of(grasps, i, wp) for i in range(len(grasps))]
+        given = [grasps.target is not None and grasps.target[i] is not None for i in range(len(grasps))]
         workers = self.config.n_workers or os.cpu_count() or 1
         if workers == 1 or len(grasps) <= 1:
-            records = [self._trial(wp, i, targets[i]) for i in range(len(grasps))]
+            records = [self._trial(wp, i, targets[i], given[i]) for i in range(len(grasps))]
         else:
             with ThreadPoolExecutor(max_workers=workers) as ex:
-                records = list(ex.map(lambda i: self._trial(wp, i, targets[i]), range(len(grasps))))
+                records = list(ex.map(lambda i: self._trial(wp, i, targets[i], given[i]), range(len(grasps))))
         return EvalResult(self.config.mode, self.spec.name, self.scene.name, records, self.config.to_dict())
 
     def clearance(self, T_table_wrist: np.ndarray, q: np.ndarray, distmax: float = 0.01) -> float:
@@ -164,14 +201,20 @@ class Evaluator:
         d.mocap_quat[w.mocap_id] = matrix_to_quat(T[:3, :3])
         d.ctrl[w.hand_actuators] = q
 
-    def _trial(self, wp: Waypoints, i: int, target: str | None) -> GraspRecord:
+    def _trial(self, wp: Waypoints, i: int, target: str | None, target_given: bool = True) -> GraspRecord:
         cfg, w, m = self.config, self.world, self.world.model
         d = self._data()
         names = w.object_names
         self._reset(d, wp.T_pre[i], wp.q_pre[i])
         mujoco.mj_kinematics(m, d)
         clearance = hand_scene_clearance(w, d)
-        rec = GraspRecord(i, False, None, cfg.mode, target, clearance)
+        rec = GraspRecord(i, False, None, cfg.mode, target, clearance, target_inferred=not target_given)
+        lo, hi = cfg.fingertip_ratio_min, cfg.fingertip_ratio_max
+        rec.open_along_m = wp.open_move.along_m[i].tolist()
+        rec.open_ok = bool(np.all(wp.open_move.ok(lo, hi)[i]))
+        rec.squeeze_along_m = wp.squeeze_move.along_m[i].tolist()
+        rec.squeeze_error_m = wp.squeeze_move.error_m[i].tolist()
+        rec.squeeze_ok = bool(np.all(wp.squeeze_move.ok(lo, hi)[i]))
         if clearance < cfg.pregrasp_clearance_m:
             rec.reason = "pregrasp_collision"
             return rec
@@ -209,26 +252,70 @@ class Evaluator:
             if k == 2:
                 rec.contacts_after_squeeze = _count_hand_object_contacts(w, d)
         rec.contacts_after_lift = _count_hand_object_contacts(w, d)
-        if not np.all(np.isfinite(d.qpos)) or any(d.warning[w].number > 0 for w in _INSTABILITY_WARNINGS):
+        if self._diverged(d):
             rec.reason = "unstable"
             return rec
         rise = d.xpos[ob, 2] - z0
         rec.lift_height_m = {nm: float(r) for nm, r in zip(names, rise)}
-        rec.lifted = [nm for nm, r in zip(names, rise) if r > cfg.success_height_m]
+        rec.lifted_objects = [nm for nm, r in zip(names, rise) if r > cfg.success_height_m]
+        rec.target_lifted = target in rec.lifted_objects
+        checks = self._hold(d, wp.T_lift[i], wp.q_squeeze[i], rec) if rec.lifted_objects else {}
+        if protocol and rec.target_inferred:
+            rec.held = bool(rec.held_objects)
+        else:
+            rec.held = target in rec.held_objects
         if protocol:
-            rec.success = bool(rec.lifted)
+            rec.success = bool(rec.lifted_objects)
             watched = int(np.argmax(max_rise)) if len(ob) else None
         else:
-            rec.success = target in rec.lifted
+            rec.success = rec.target_lifted and rec.held
             watched = names.index(target) if target is not None else None
         if not rec.success:
-            if not protocol and rec.lifted:
-                rec.reason = "wrong_object"
-            elif watched is not None and max_rise[watched] > _DROP_RISE_M:
-                rec.reason = "dropped"
+            if protocol or not rec.target_lifted:
+                if not protocol and rec.lifted_objects:
+                    rec.reason = "wrong_object"
+                elif watched is not None and max_rise[watched] > _DROP_RISE_M:
+                    rec.reason = "dropped"
+                else:
+                    rec.reason = "not_lifted"
+            elif checks is None:
+                rec.reason = "unstable"
+            elif checks[target].fell(cfg):
+                rec.reason = "slipped"
             else:
-                rec.reason = "not_lifted"
+                rec.reason = "not_held"
         return rec
+
+    def _diverged(self, d: mujoco.MjData) -> bool:
+        return not np.all(np.isfinite(d.qpos)) or any(d.warning[k].number > 0 for k in _INSTABILITY_WARNINGS)
+
+    def _hold(
+        self, d: mujoco.MjData, T_lift: np.ndarray, q: np.ndarray, rec: GraspRecord
+    ) -> dict[str, HoldCheck] | None:
+        """Hold at the lifted pose, then run the held check on every lifted object and fill the
+        record's hold fields. Returns the checks by name, or None when the simulation diverged
+        during the hold (then nothing is held)."""
+        cfg, w, m = self.config, self.world, self.world.model
+        names = w.object_names
+        idx = [names.index(nm) for nm in rec.lifted_objects]
+        mujoco.mj_forward(m, d)  # poses of the current state (mj_step leaves them one step behind)
+        start = {o: object_in_hand(w, d, o) for o in idx}
+        d.mocap_pos[w.mocap_id] = T_lift[:3, 3]
+        d.ctrl[w.hand_actuators] = q
+        for _ in range(cfg.steps_hold):
+            mujoco.mj_step(m, d, cfg.substeps)
+        if self._diverged(d):
+            return None
+        mujoco.mj_forward(m, d)  # contacts and velocities of the final state
+        checks = {}
+        for o in idx:
+            c = checks[names[o]] = check_hold(w, d, o, start[o], float(self.object_z0[o]))
+            rec.hold_parts[names[o]] = list(c.parts)
+            rec.hold_speed_m_s[names[o]] = c.speed_m_s
+            rec.hold_slip_m[names[o]] = c.slip_m
+            if c.held(cfg):
+                rec.held_objects.append(names[o])
+        return checks
 
 
 def evaluate_grasps(scene: Scene, grasps: GraspSet, config: EvalConfig | None = None) -> EvalResult:

@@ -8,8 +8,23 @@
 * lift: ``lift_m`` back along palm +z if the approach axis (palm -z) is within
   ``lift_along_approach_max_deg`` of gravity, else straight up in the table frame.
 
-The fingertip moves are solved by a width mapper: damped least squares on the fingertip
-positions (finite-difference Jacobian of the torch FK), clamped to the joint limits each step.
+Fingertip moves (the width mapper, :func:`solve_fingertip_moves`)
+-----------------------------------------------------------------
+* **Which point**: each fingertip's pad point (``HandSpec.fingertips[k].point`` in its distal body),
+  moved along that body's inward pad normal (``.normal``), both taken at the grasp joints. The
+  original moves the distal link *origin*; the pad point is where the finger touches the object.
+* **Frame**: the hand root frame (the wrist pose does not enter). ``parallel_to_palm`` removes the
+  normal's palm-z component and renormalises (the original's ``keep_z`` for the squeeze).
+* **Solve**: 20 damped-least-squares steps ``dq = J^T (J J^T + lambda I)^-1 err`` on the stacked
+  fingertip positions (3F rows), ``lambda = 1e-4 m^2`` (a few mm of damping: a singular finger moves
+  little instead of jumping), ``J`` by forward finite differences of the torch FK (``1e-6`` rad),
+  joints clamped to their limits after every step. The original uses 20 plain gradient steps.
+* **Check**: the solve is not trusted blindly. :class:`FingertipMove` keeps, per fingertip, the
+  requested and the achieved displacement at the solved joints; :meth:`FingertipMove.ok` flags a
+  fingertip whose displacement projected on the requested direction is outside
+  ``[ratio_min, ratio_max]`` of the request (negative: moved the wrong way; small: stuck at a joint
+  limit or singular; large: overshoot). The evaluator reports it per grasp and does not change
+  the verdict because of it.
 """
 
 from dataclasses import dataclass
@@ -31,14 +46,61 @@ class Waypoints:
     q_pre: np.ndarray  # (N, J)
     q_grasp: np.ndarray  # (N, J) clamped to the joint limits
     q_squeeze: np.ndarray  # (N, J)
+    open_move: "FingertipMove"
+    """How the pre-grasp opening solve q_grasp -> q_pre moved each fingertip."""
+    squeeze_move: "FingertipMove"
+    """How the squeeze solve q_grasp -> q_squeeze moved each fingertip."""
+
+
+@dataclass
+class FingertipMove:
+    """Requested vs. achieved fingertip displacements of one width-mapper solve, hand root frame.
+
+    F fingertips in ``HandSpec.fingertips`` order (thumb first)."""
+
+    requested_m: np.ndarray
+    """(N, F, 3) requested displacement of each pad point [m]."""
+    achieved_m: np.ndarray
+    """(N, F, 3) displacement at the solved (clamped) joints [m]."""
+
+    @property
+    def along_m(self) -> np.ndarray:
+        """(N, F) achieved displacement projected on the requested direction [m] (negative = wrong way)."""
+        n = self.requested_m / np.linalg.norm(self.requested_m, axis=-1, keepdims=True).clip(1e-12)
+        return np.sum(self.achieved_m * n, axis=-1)
+
+    @property
+    def ratio(self) -> np.ndarray:
+        """(N, F) ``along_m`` over the requested length (1 = exactly as asked)."""
+        return self.along_m / np.linalg.norm(self.requested_m, axis=-1).clip(1e-12)
+
+    @property
+    def error_m(self) -> np.ndarray:
+        """(N, F) distance between the achieved and the requested pad position [m]."""
+        return np.linalg.norm(self.achieved_m - self.requested_m, axis=-1)
+
+    def ok(self, ratio_min: float, ratio_max: float) -> np.ndarray:
+        """(N, F) bool: the fingertip moved between ``ratio_min`` and ``ratio_max`` of the request."""
+        r = self.ratio
+        return (r >= ratio_min) & (r <= ratio_max)
 
 
 def move_fingertips(
     model: HandModel, q: np.ndarray, delta_m: float, parallel_to_palm: bool, iters: int = 20, damping: float = 1e-4
 ) -> np.ndarray:
-    """Joint angles (N, J) whose fingertips sit ``delta_m`` along their inward normals.
+    """Joint angles (N, J) whose fingertips sit ``delta_m`` along their inward normals (see
+    :func:`solve_fingertip_moves`, which also returns how far they actually moved)."""
+    return solve_fingertip_moves(model, q, delta_m, parallel_to_palm, iters, damping)[0]
 
-    Negative ``delta_m`` opens the hand. Solved in the root frame, so the wrist pose is irrelevant.
+
+def solve_fingertip_moves(
+    model: HandModel, q: np.ndarray, delta_m: float, parallel_to_palm: bool, iters: int = 20, damping: float = 1e-4
+) -> tuple[np.ndarray, FingertipMove]:
+    """Joint angles (N, J) whose fingertip pad points sit ``delta_m`` [m] along their inward normals,
+    and the :class:`FingertipMove` (requested vs. achieved) of the solve. See the module docstring.
+
+    ``q`` (N, J) is clamped to the joint limits first. Negative ``delta_m`` opens the hand.
+    ``damping`` [m^2] is the DLS lambda; ``iters`` the number of steps.
     """
     dt = torch.float64
     lo, hi = model.q_lower.to(dt), model.q_upper.to(dt)
@@ -67,14 +129,16 @@ def move_fingertips(
             A = Jac @ Jac.transpose(1, 2) + damping * torch.eye(Jac.shape[1], dtype=dt)
             dq = (Jac.transpose(1, 2) @ torch.linalg.solve(A, err.unsqueeze(-1))).squeeze(-1)
             qt = (qt + dq).clamp(lo, hi)
-    return qt.numpy()
+        p_end = tips_normals(qt)[0]
+    move = FingertipMove((target.reshape(n, -1, 3) - p0).numpy(), (p_end - p0).numpy())
+    return qt.numpy(), move
 
 
 def compute_waypoints(model: HandModel, T_table_wrist: np.ndarray, q: np.ndarray, cfg: EvalConfig) -> Waypoints:
     lo, hi = model.q_lower.double().numpy(), model.q_upper.double().numpy()
     q_grasp = np.clip(q, lo, hi)
-    q_pre = move_fingertips(model, q_grasp, -cfg.pregrasp_open_m, parallel_to_palm=False)
-    q_squeeze = move_fingertips(model, q_grasp, cfg.squeeze_m, parallel_to_palm=True)
+    q_pre, open_move = solve_fingertip_moves(model, q_grasp, -cfg.pregrasp_open_m, parallel_to_palm=False)
+    q_squeeze, squeeze_move = solve_fingertip_moves(model, q_grasp, cfg.squeeze_m, parallel_to_palm=True)
     R_root_palm = model.spec.T_root_palm_np[:3, :3]
     z_palm = T_table_wrist[:, :3, :3] @ R_root_palm[:, 2]  # (N, 3) palm +z in the table frame
     T_pre = T_table_wrist.copy()
@@ -84,4 +148,4 @@ def compute_waypoints(model: HandModel, T_table_wrist: np.ndarray, q: np.ndarray
     lift_dir = np.where(along[:, None], z_palm, np.array([0.0, 0.0, 1.0]))
     T_lift = T_table_wrist.copy()
     T_lift[:, :3, 3] += cfg.lift_m * lift_dir
-    return Waypoints(T_pre, T_table_wrist.copy(), T_lift, q_pre, q_grasp, q_squeeze)
+    return Waypoints(T_pre, T_table_wrist.copy(), T_lift, q_pre, q_grasp, q_squeeze, open_move, squeeze_move)

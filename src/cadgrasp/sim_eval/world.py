@@ -23,6 +23,10 @@ from cadgrasp.sim_eval.config import EvalConfig
 from cadgrasp.structures import Scene
 
 HAND_PREFIX = "hand/"
+HAND_PARTS = ("palm", "thumb", "fingers")
+"""The hand parts of the held check: a body belongs to the part whose ``HandSpec`` link group
+(``palm_links``, ``thumb_links``, ``finger_links``) lists it; a body no group lists counts as
+palm (mounts and covers are rigid with the wrist). All non-thumb fingers form one part."""
 
 
 @dataclass
@@ -45,6 +49,9 @@ class EvalWorld:
     """Per object, its geom ids."""
     table_geom: int
     hand_geoms: np.ndarray
+    geom_part: np.ndarray
+    """(ngeom,) index into HAND_PARTS of every hand geom, -1 for every other geom."""
+    hand_root_body: int
     hand_root_qpos_adr: int
     hand_root_dof_adr: int
     hand_joint_qpos_adr: np.ndarray
@@ -135,6 +142,12 @@ def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
     if root_j < 0 or m.jnt_type[root_j] != mujoco.mjtJoint.mjJNT_FREE:
         raise SimulationError(f"hand {hand.name!r}: root body {hand.root_body!r} must have a free joint")
     hand_bodies = {b for b in range(m.nbody) if m.body(b).name.startswith(HAND_PREFIX)}
+    hand_geoms = np.flatnonzero(np.isin(m.geom_bodyid, list(hand_bodies)))
+    part_of_link = {n: 0 for n in hand.palm_links} | {n: 1 for n in hand.thumb_links}
+    part_of_link |= {n: 2 for n in hand.finger_links}
+    geom_part = np.full(m.ngeom, -1, dtype=int)
+    for gi in hand_geoms:
+        geom_part[gi] = part_of_link.get(m.body(m.geom_bodyid[gi]).name[len(HAND_PREFIX) :], 0)
     jq = np.array([m.jnt_qposadr[m.joint(HAND_PREFIX + n).id] for n in hand.joint_names], dtype=int)
     act_of_joint = {int(m.actuator_trnid[a, 0]): a for a in range(m.nu)}
     acts = []
@@ -154,7 +167,9 @@ def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
         object_mass=np.array(masses),
         object_geoms=[np.flatnonzero(m.geom_bodyid == b) for b in ob],
         table_geom=m.geom("table").id,
-        hand_geoms=np.flatnonzero(np.isin(m.geom_bodyid, list(hand_bodies))),
+        hand_geoms=hand_geoms,
+        geom_part=geom_part,
+        hand_root_body=int(root),
         hand_root_qpos_adr=int(m.jnt_qposadr[root_j]),
         hand_root_dof_adr=int(m.jnt_dofadr[root_j]),
         hand_joint_qpos_adr=jq,
