@@ -16,6 +16,7 @@ from cadgrasp.data.datasets import (
     ViewCloudConfig,
     ViewCloudDataset,
 )
+from cadgrasp.data.datasets._common import crop_view, sample_cloud
 from cadgrasp.data.graspness import compute_dataset_graspness
 from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
 from cadgrasp.data.layout import DatasetLayout
@@ -29,7 +30,7 @@ from cadgrasp.formats.views import load_view
 from cadgrasp.geometry.transforms import invert_transform
 from cadgrasp.ibs.encoding import ibs_point_sets, to_network_target
 from cadgrasp.ibs.labels import IBSLabeler
-from cadgrasp.rendering.pointcloud import backproject
+from cadgrasp.rendering.pointcloud import CloudConfig, backproject, view_to_observation
 
 N = 2000
 
@@ -88,6 +89,14 @@ def test_view_cloud_shapes_labels_and_frames(root):
     T = s["T_camera_table"].numpy().astype(np.float64)
     pt = ref[pix] @ view.T_table_camera[:3, :3].T + view.T_table_camera[:3, 3]
     assert np.allclose(pt @ T[:3, :3].T + T[:3, 3], s["points"].numpy(), atol=1e-5)
+
+
+def test_cached_crop_draws_the_clouds_of_view_to_observation(root):
+    view = load_view(DatasetLayout(root).view("box_scene", 0))
+    a = view_to_observation(view, CloudConfig(N, 0.2), seed=7)
+    b = sample_cloud(crop_view(view, 0.2), N, seed=7)
+    assert np.array_equal(a.points_table, b.points_table) and np.array_equal(a.pixel_index, b.pixel_index)
+    assert np.array_equal(a.labels, b.labels)
 
 
 def test_samples_are_deterministic_and_epochs_differ(root):

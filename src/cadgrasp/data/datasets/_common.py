@@ -5,6 +5,8 @@ Frames: ``table`` (z up, table top at z = 0), ``camera`` (OpenCV: x right, y dow
 its optical axis z). Every sample states its frame; with augmentation off ``camera'`` is ``camera``.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,7 +16,7 @@ from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError, ConfigError
 from cadgrasp.formats.graspness import GraspnessLabel, load_graspness
 from cadgrasp.formats.views import load_view
-from cadgrasp.rendering.pointcloud import CloudConfig, view_to_observation
+from cadgrasp.rendering.pointcloud import backproject, to_table
 from cadgrasp.seeds import derive_seed
 from cadgrasp.structures import DepthView, Observation
 
@@ -83,6 +85,13 @@ class FileCache:
     def view(self, path: Path) -> DepthView:
         return self.get("view", path, load_view)
 
+    def cropped(self, path: Path, crop_margin_m: float) -> CroppedView:
+        """The view's cropped cloud; cached (when enabled) in place of the view, which is then not needed."""
+        return self.get(f"cropped@{crop_margin_m!r}", path, lambda p: crop_view(self.view_uncached(p), crop_margin_m))
+
+    def view_uncached(self, path: Path) -> DepthView:
+        return self._store.get(("view", path)) or load_view(path)
+
     def graspness(self, path: Path) -> GraspnessLabel:
         return self.get("graspness", path, load_graspness)
 
@@ -92,9 +101,51 @@ def stream(seed: int, item: ViewItem, purpose: str, epoch: int) -> np.random.Gen
     return np.random.default_rng(derive_seed(seed, item.scene, purpose, item.view, epoch))
 
 
-def sample_cloud(view: DepthView, n_points: int, crop_margin_m: float, seed: int) -> Observation:
-    """``n_points`` pixels of the view drawn with replacement (as the official loader) after the workspace crop."""
-    return view_to_observation(view, CloudConfig(n_points, crop_margin_m), seed=seed)
+@dataclass
+class CroppedView:
+    """A view's back-projected pixels after the workspace crop: the deterministic part of every cloud of it."""
+
+    points_table: np.ndarray
+    """(M, 3) float32 [m], table frame."""
+    pixel_index: np.ndarray
+    """(M,) int64 flat pixel index."""
+    segment: np.ndarray
+    """(M,) int16 segmentation (0 table, k + 1 object k)."""
+    T_table_camera: np.ndarray
+    source: str
+
+
+def crop_view(view: DepthView, crop_margin_m: float) -> CroppedView:
+    """What :func:`cadgrasp.rendering.view_to_observation` does before it resamples (tested equal to it)."""
+    if view.segmentation is None:
+        raise DatasetError(
+            f"view {view.view_index} of {view.scene} has no segmentation (a real camera?); training views must be "
+            f"rendered: {RENDER_FIX}"
+        )
+    pc, idx = backproject(view)
+    if len(pc) == 0:
+        raise DatasetError(f"view {view.view_index} of {view.scene}: the depth image has no valid pixel; {RENDER_FIX}")
+    pt = to_table(pc, view.T_table_camera)
+    seg = view.segmentation.reshape(-1)[idx].astype(np.int16)
+    fg = seg > 0
+    if fg.any():
+        lo, hi = pt[fg].min(0) - crop_margin_m, pt[fg].max(0) + crop_margin_m
+        keep = np.all((pt >= lo) & (pt <= hi), axis=1)
+        pt, idx, seg = pt[keep], idx[keep], seg[keep]
+    return CroppedView(pt, idx, seg, view.T_table_camera.copy(), f"{view.scene}#view{view.view_index}")
+
+
+def sample_cloud(cropped: CroppedView, n_points: int, seed: int) -> Observation:
+    """``n_points`` of the cropped pixels drawn with replacement (as the official loader and ``view_to_observation``
+    with the same seed)."""
+    pick = np.random.default_rng(seed).choice(len(cropped.points_table), size=n_points, replace=True)
+    return Observation(
+        points_table=cropped.points_table[pick].astype(np.float32),
+        T_table_camera=cropped.T_table_camera,
+        labels=cropped.segment[pick],
+        source=cropped.source,
+        pixel_index=cropped.pixel_index[pick].astype(np.int64),
+    )
 
 
 def rotation_about_z(theta: float) -> np.ndarray:

@@ -16,8 +16,6 @@ from torch.utils.data import Dataset
 
 from cadgrasp.data.datasets._common import (
     GRASPNESS_FIX,
-    RENDER_FIX,
-    DatasetError,
     FileCache,
     ViewItem,
     augmentation,
@@ -110,21 +108,12 @@ class ViewCloudDataset(Dataset):
     def sample_arrays(self, index: int, epoch: int) -> tuple[dict[str, np.ndarray], dict]:
         """The sample as numpy arrays, and the unaugmented camera-frame context the grasp dataset builds on."""
         item = self.items[index]
-        view = self.cache.view(self.layout.view(item.scene, item.view))
-        if view.segmentation is None:
-            raise DatasetError(
-                f"{self.layout.view(item.scene, item.view)} has no segmentation (a real camera?); training views "
-                f"must be rendered: {RENDER_FIX}"
-            )
-        obs = sample_cloud(
-            view,
-            self.cfg.n_points,
-            self.cfg.crop_margin_m,
-            int(stream(self.cfg.seed, item, "cloud", epoch).integers(2**62)),
-        )
+        path = self.layout.view(item.scene, item.view)
+        cropped = self.cache.cropped(path, self.cfg.crop_margin_m)
+        obs = sample_cloud(cropped, self.cfg.n_points, int(stream(self.cfg.seed, item, "cloud", epoch).integers(2**62)))
         R_aug = augmentation(stream(self.cfg.seed, item, "augment", epoch), self.cfg.augment, self.cfg.max_angle_rad)
         points_camera = obs.points_camera.astype(np.float64)  # (N, 3) unaugmented camera frame
-        T_camera_table = invert_transform(view.T_table_camera)
+        T_camera_table = invert_transform(cropped.T_table_camera)
         segment = np.asarray(obs.labels, dtype=np.int64)
         out = {
             "points": (points_camera @ R_aug.T).astype(np.float32),
@@ -143,7 +132,6 @@ class ViewCloudDataset(Dataset):
             out["objectness"] = o.astype(np.int64)
         ctx = {
             "item": item,
-            "view": view,
             "points_camera": points_camera,
             "R_aug": R_aug,
             "T_camera_table": T_camera_table,

@@ -142,9 +142,9 @@ class IBSGridDataset(Dataset):
         name = self.layout.view_name(v.view)
         if vis is not None and name in names and self.cfg.visibility_radius_m == 0.01:
             return np.flatnonzero(vis[names.index(name)])
-        view = self.cache.view(self.layout.view(v.scene, v.view))
+        cropped = self.cache.cropped(self.layout.view(v.scene, v.view), self.cfg.crop_margin_m)
         seed = derive_seed(self.cfg.seed, v.scene, "cloud", v.view)
-        cloud = sample_cloud(view, self.cfg.visibility_points, self.cfg.crop_margin_m, seed).points_table
+        cloud = sample_cloud(cropped, self.cfg.visibility_points, seed).points_table
         p = np.stack([it.T_table_ibs[:3, 3] for it in ibs])
         d, _ = cKDTree(cloud).query(p)
         return np.flatnonzero(d < self.cfg.visibility_radius_m)
@@ -164,11 +164,11 @@ class IBSGridDataset(Dataset):
         M = self.cfg.ibs_per_item
         rng = stream(self.cfg.seed, item, "ibs", epoch)
         pick = cand[rng.choice(len(cand), size=M, replace=len(cand) < M)]
-        view = self.cache.view(self.layout.view(item.scene, item.view))
+        cropped = self.cache.cropped(self.layout.view(item.scene, item.view), self.cfg.crop_margin_m)
         cloud_seed = int(stream(self.cfg.seed, item, "ibs_cloud", epoch).integers(2**62))
-        points_table = sample_cloud(view, self.cfg.n_points, self.cfg.crop_margin_m, cloud_seed).points_table
+        points_table = sample_cloud(cropped, self.cfg.n_points, cloud_seed).points_table
         ibs = self.scene_ibs(item.scene)
-        T_camera_table = invert_transform(view.T_table_camera)
+        T_camera_table = invert_transform(cropped.T_table_camera)
         target, cond, T_ti = [], [], []
         for i in pick:
             it = ibs[i]
