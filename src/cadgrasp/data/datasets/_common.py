@@ -132,7 +132,10 @@ def crop_view(view: DepthView, crop_margin_m: float) -> CroppedView:
         lo, hi = pt[fg].min(0) - crop_margin_m, pt[fg].max(0) + crop_margin_m
         keep = np.all((pt >= lo) & (pt <= hi), axis=1)
         pt, idx, seg = pt[keep], idx[keep], seg[keep]
-    return CroppedView(pt, idx, seg, view.T_table_camera.copy(), f"{view.scene}#view{view.view_index}")
+    # float32 halves the cache; the samples are float32 anyway (same values as view_to_observation's)
+    return CroppedView(
+        pt.astype(np.float32), idx, seg, view.T_table_camera.copy(), f"{view.scene}#view{view.view_index}"
+    )
 
 
 def sample_cloud(cropped: CroppedView, n_points: int, seed: int) -> Observation:
