@@ -90,7 +90,7 @@ def test_render_then_ibs(capsys, dataset):
 def test_bench_oracle(capsys, dataset):
     if not (dataset / "ibs" / "scene_0000.npz").is_file():
         pytest.fail("needs the IBS labels of test_render_then_ibs, which failed")
-    argv = ["bench", "oracle", "--hand", HAND, "--scenes", str(dataset), "--particles", "2", "--iterations", "10"]
+    argv = ["bench", "oracle", str(dataset), "--hand", HAND, "--particles", "2", "--iterations", "10"]
     rc, rep = _run(capsys, [*argv, "--max-grasps", "2", "--no-ablations", "--no-recovery", "--invalid-ibs", "--json"])
     assert rc == 0, rep
     # two grasps of one box: their IBS may fail the force-closure filter at this coarse grid, so
