@@ -24,6 +24,7 @@ from cadgrasp.synthesis.energies import (
 from cadgrasp.synthesis.hand_pieces import StaticPoints, build_hand_pieces, points_in_hand
 from cadgrasp.synthesis.scene_sdf import build_scene_pieces, hull_feature_points, object_sdf, scene_penetration
 from cadgrasp.synthesis.synthesizer import GraspSynthesizer, SynthConfig
+from cadgrasp.synthesis.validate import RobustnessConfig, ValidationConfig
 
 D = torch.float64
 ONE = np.array([1.0, 0, 0, 0])
@@ -146,10 +147,16 @@ def test_synthesis_on_a_box_yields_validated_grasps(box_scene):
     assert np.all(np.isfinite(res.terms["total"]))
     from cadgrasp.synthesis.validate import GraspValidator
 
-    v = GraspValidator(box_scene, "leap").validate(res.grasps)
+    # the contact phase: every active finger ends within 2 mm of the box, none deeper than 2 mm
+    active = res.contact_gap_m[res.contact_mask]
+    assert np.all(np.isnan(res.contact_gap_m[~res.contact_mask])) and np.all(np.abs(active) <= 0.002)
+    two = ValidationConfig(robustness=RobustnessConfig(n=2, k=2))  # the default n = 4 doubles this test's time
+    v = GraspValidator(box_scene, "leap", two).validate(res.grasps, res.contact_mask, seed=0, round=0)
     assert v.keep.sum() >= 1
     kept = res.grasps.subset(np.flatnonzero(v.keep))
     assert np.all(v.penetration_m[v.keep] < 0.002) and np.all(v.pregrasp_clearance_m[v.keep] > 0.0025)
+    assert np.all(v.strict_success[v.keep]) and np.all(v.robust[v.keep])
+    assert np.all(v.perturb_success_strict[v.keep] == 2) and np.all(v.perturb_success_protocol[v.keep] <= 2)
     assert all(r.success for r in evaluate_grasps(box_scene, kept, EvalConfig()).records)  # re-evaluation agrees
 
 
@@ -174,7 +181,15 @@ def _folder(tmp_path, box_scene):
     return tmp_path
 
 
-TINY = SynthRequest("leap", grasps_per_object=2, seed=3, batch=3, max_rounds=1, synth=SynthConfig(iterations=40))
+TINY = SynthRequest(
+    "leap",
+    grasps_per_object=2,
+    seed=3,
+    batch=3,
+    max_rounds=1,
+    synth=SynthConfig(iterations=40),
+    validation=ValidationConfig(robustness=RobustnessConfig(n=1, k=1)),  # one perturbed copy: seconds, not minutes
+)
 
 
 def _content(folder):
@@ -243,8 +258,10 @@ def test_committed_training_set_is_consistent():
     root = Path(__file__).parents[1] / "data" / "train_small"
     m = json.loads((root / "grasps" / "manifest.json").read_text())
     assert m["format"] == "cadgrasp.job" and m["config"]["hand"] == "leap"
-    # the migrated manifest resumes under today's code: its config hash is today's default request's
-    assert m["config_sha256"] == config_sha256("synth", SYNTH_JOB_VERSION, SynthRequest())
+    # made before the contact phase and the strict / robustness filters (issue 12): today's default request
+    # differs, so a resume there is refused rather than mixing grasps of two pipelines
+    assert "contact" not in m["config"]["synth"]
+    assert m["config_sha256"] != config_sha256("synth", SYNTH_JOB_VERSION, SynthRequest())
     total = 0
     for stem, entry in m["scenes"].items():
         stats = entry["stats"]

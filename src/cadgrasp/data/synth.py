@@ -98,6 +98,8 @@ def synthesize_scene(
     kept: list[GraspSet] = []
     reasons: Counter = Counter()
     stats = {"objects": len(scene.objects), "candidates": 0, "simulated": 0, "kept": 0, "strict_success": 0}
+    stats["robust"] = 0
+    gaps_mm: list[float] = []  # kept grasps' largest |gap| of an active finger [mm]
     per_object: dict[str, int] = {}
     t_opt = t_sim = 0.0
     names = scene.object_names()
@@ -107,7 +109,7 @@ def synthesize_scene(
             res = synth.synthesize(scene, o, request.batch, round_seed(request.seed, scene.name, name, rnd), pieces)
             t_opt += res.seconds
             t0 = time.perf_counter()
-            v = validator.validate(res.grasps)
+            v = validator.validate(res.grasps, res.contact_mask, request.seed, rnd)
             t_sim += time.perf_counter() - t0
             stats["candidates"] += request.batch
             stats["simulated"] += v.simulated
@@ -126,7 +128,11 @@ def synthesize_scene(
                     "penetration_m": v.penetration_m[idx],
                     "pregrasp_clearance_m": v.pregrasp_clearance_m[idx],
                     "energy": res.terms["total"][idx],
-                    "contact_gap_max_m": res.terms["contact_gap_max_m"][idx],
+                    "contact_gap_max_m": np.nanmax(np.abs(v.contact_gap_m[idx]), axis=1),
+                    "contact_gap_min_m": np.nanmin(v.contact_gap_m[idx], axis=1),
+                    "perturb_success_protocol": v.perturb_success_protocol[idx],
+                    "perturb_success_strict": v.perturb_success_strict[idx],
+                    "robust": v.robust[idx],
                     "fingers": (res.contact_mask[idx] * (1 << np.arange(res.contact_mask.shape[1]))).sum(1),
                     "round": np.full(len(idx), rnd),
                     "candidate": idx,
@@ -134,11 +140,14 @@ def synthesize_scene(
                 kept.append(g)
                 got += len(idx)
                 stats["strict_success"] += int(v.strict_success[idx].sum())
+                stats["robust"] += int(v.robust[idx].sum())
+                gaps_mm.extend(np.round(1000 * g.extras["contact_gap_max_m"], 3).tolist())
             if got >= request.grasps_per_object:
                 break
         per_object[name] = got
     stats["kept"] = sum(len(g) for g in kept)
     stats["kept_per_object"] = per_object
+    stats["contact_gap_max_mm"] = gaps_mm
     stats["code_version"] = code_version()
     stats["rejected"] = {r: int(reasons.get(r, 0)) for r in REJECTIONS}
     stats["optimize_s"], stats["simulate_s"] = round(t_opt, 3), round(t_sim, 3)
@@ -253,6 +262,8 @@ def synth_totals(scenes: dict[str, dict], hand: str) -> dict:
         "validated": validated,
         "kept": kept,
         "strict_success": sum(s["strict_success"] for s in scenes.values()),
+        "robust": sum(s.get("robust", 0) for s in scenes.values()),
+        "contact_gap_mm": _median_p90([x for s in scenes.values() for x in s.get("contact_gap_max_mm", [])]),
         "objects_with_a_grasp": sum(sum(v > 0 for v in s["kept_per_object"].values()) for s in scenes.values()),
         "success_fraction": validated / cand if cand else 0.0,
         "rejected": dict(rejected),
@@ -261,3 +272,10 @@ def synth_totals(scenes: dict[str, dict], hand: str) -> dict:
         "validated_per_cpu_hour": 3600 * validated / (opt + sim) if opt + sim > 0 else 0.0,
         "code_versions": sorted({s.get("code_version", "unknown") for s in scenes.values()}),
     }
+
+
+def _median_p90(values: list[float]) -> dict:
+    """Median and 90th percentile of the kept grasps' contact gaps [mm] (None when there are none)."""
+    if not values:
+        return {"median": None, "p90": None}
+    return {"median": float(np.median(values)), "p90": float(np.percentile(values, 90))}

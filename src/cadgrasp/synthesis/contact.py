@@ -52,11 +52,15 @@ class ContactConfig:
     distance barely depends on its joints (out of reach) takes small steps instead of huge ones."""
     fd_step_rad: float = 1e-4
     """Finite-difference step of the distance gradient [rad]."""
+    chain_penetration_max_m: float = 0.001
+    """A step is refused when it pushes any link of the finger deeper than this into an object or the
+    table [m] (or deeper than it already was): a finger whose middle phalanx would have to enter the
+    target, or a neighbour, to touch stays open, and validation rejects the grasp."""
     distmax_m: float = 0.2
     """Distances are exact up to this [m] (mj_geomDistance's cap); farther fingers report it."""
 
     def __post_init__(self) -> None:
-        for k in ("tolerance_m", "max_step_rad", "damping", "fd_step_rad", "distmax_m"):
+        for k in ("tolerance_m", "max_step_rad", "chain_penetration_max_m", "damping", "fd_step_rad", "distmax_m"):
             if not np.isfinite(getattr(self, k)) or getattr(self, k) <= 0:
                 raise ConfigError("ContactConfig", k, getattr(self, k), "must be finite and > 0")
         if self.iterations < 0:
@@ -98,6 +102,12 @@ class ContactModel:
                     if name in index:
                         js.append(index[name])
             self.finger_joints.append(np.array(js, dtype=int))
+        # per finger, every geom of its chain (for the no-penetration guard of the search)
+        self.chain_geoms = [
+            np.flatnonzero(np.isin(m.geom_bodyid, [m.body(HAND_PREFIX + b).id for b in chain]))
+            for chain in spec.finger_chains
+        ]
+        self.scene_geoms = np.concatenate([*w.object_geoms, [w.table_geom]]).astype(int)
         lo, hi = m.jnt_range[[m.joint(HAND_PREFIX + n).id for n in spec.joint_names]].T
         self.q_lower, self.q_upper = lo.copy(), hi.copy()
 
@@ -122,6 +132,18 @@ class ContactModel:
         for g in self.tip_geoms[f]:
             for h in target_geoms:
                 best = min(best, mujoco.mj_geomDistance(m, d, int(g), int(h), best, None))
+        return float(best)
+
+    def _chain_clearance(self, f: int) -> float:
+        """Smallest signed distance [m] of finger f's chain geoms to any object or the table (placed
+        configuration), capped at 1 cm; a bounding-sphere test skips pairs surely farther."""
+        m, d, best = self.model, self.data, 0.01
+        a, b = self.chain_geoms[f], self.scene_geoms
+        gap = np.linalg.norm(d.geom_xpos[a][:, None] - d.geom_xpos[b][None], axis=-1)
+        gap -= m.geom_rbound[a][:, None] + m.geom_rbound[b][None]
+        gap[:, m.geom_rbound[b] == 0] = -1  # the table plane has no bounding sphere
+        for i, j in zip(*np.nonzero(gap < best)):
+            best = min(best, mujoco.mj_geomDistance(m, d, int(a[i]), int(b[j]), best, None))
         return float(best)
 
     def finger_gaps(self, T_table_wrist: np.ndarray, q: np.ndarray, target: str) -> np.ndarray:
@@ -188,9 +210,12 @@ class ContactModel:
                 step = np.clip(-err * grad / (grad @ grad + cfg.damping), -cfg.max_step_rad, cfg.max_step_rad)
                 q_new = q.copy()
                 q_new[js] = np.clip(q[js] + step, self.q_lower[js], self.q_upper[js])
-                # backtrack: a step past the surface into deep penetration is halved until it helps
+                # backtrack: a step is halved until it brings the distal link closer to the target gap
+                # without pushing the finger's chain deeper into the scene than allowed (or than it was)
+                self._place(T, q)
+                floor = min(-cfg.chain_penetration_max_m, self._chain_clearance(f))
                 for _ in range(4):
-                    if abs(dist(f, q_new) - cfg.target_gap_m) < abs(err):
+                    if abs(dist(f, q_new) - cfg.target_gap_m) < abs(err) and self._chain_clearance(f) >= floor:
                         break
                     q_new[js] = 0.5 * (q_new[js] + q[js])
                 else:
