@@ -2,10 +2,22 @@
 
 from cadgrasp.sim_eval.config import EvalConfig
 from cadgrasp.sim_eval.evaluator import REASONS, EvalResult, Evaluator, GraspRecord, evaluate_grasps
-from cadgrasp.sim_eval.waypoints import Waypoints, compute_waypoints, move_fingertips
-from cadgrasp.sim_eval.world import EvalWorld, build_world
+from cadgrasp.sim_eval.hold import HoldCheck, check_hold
+from cadgrasp.sim_eval.waypoints import (
+    FingertipMove,
+    Waypoints,
+    compute_waypoints,
+    move_fingertips,
+    solve_fingertip_moves,
+)
+from cadgrasp.sim_eval.world import HAND_PARTS, EvalWorld, build_world
 
 __all__ = [
+    "HAND_PARTS",
+    "FingertipMove",
+    "HoldCheck",
+    "check_hold",
+    "solve_fingertip_moves",
     "REASONS",
     "EvalConfig",
     "EvalResult",
