@@ -79,9 +79,9 @@ def test_eval_flags_come_from_eval_config(capsys):
 
 
 def test_bench_eval_runs_and_reports_configuration(capsys):
-    assert main(["bench", "eval", "--trials", "2", "--objects", "3", "--workers", "1", "--json"]) == 0
+    assert main(["bench", "eval", "--trials", "2", "--num-objects", "3", "--workers", "1", "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
-    assert r["config"]["n_objects"] == 3 and r["device"]["cpu_count"] >= 1 and r["trials_per_hour"] > 0
+    assert r["config"]["num_objects"] == 3 and r["device"]["cpu_count"] >= 1 and r["trials_per_hour"] > 0
 
 
 def test_console_script_is_installed():
@@ -201,7 +201,6 @@ def test_bench_oracle_smoke(capsys):
             [
                 "bench",
                 "oracle",
-                "--scenes",
                 str(data),
                 "--max-grasps",
                 "1",
@@ -214,12 +213,15 @@ def test_bench_oracle_smoke(capsys):
         == 0
     )
     r = json.loads(capsys.readouterr().out)
-    assert r["config"]["grasps"] == 1 and set(r["results"]) == {"full"}
-    assert r["config"]["invalid_ibs"] == "0 skipped"  # the box grasps' IBS all pass the force-closure filter
-    assert 0.0 <= r["results"]["full"]["success_protocol"] <= 1.0 and r["reference_penetration_mm"]["max"] >= 0
+    assert r["config"]["grasps"] == 1 and r["config"]["invalid_ibs"] == 0  # the box grasps' IBS pass the filter
+    for source in ("complete", "observed"):
+        res = r["ibs_source"][source]["results"]
+        assert set(res) == {"full"} and 0.0 <= res["full"]["success_protocol"] <= 1.0
+    assert r["reference_penetration_mm"]["max"] >= 0
     rec = r["recovery"]
     assert set(rec) == {"labelled_ibs", "determined_ibs"}
-    assert rec["determined_ibs"]["wrist_cm_median"] >= 0 and 0 <= rec["labelled_ibs"]["fraction_wrist_within_1cm"] <= 1
+    assert rec["determined_ibs"]["wrist_cm_median"] >= 0
+    assert 0 <= rec["labelled_ibs"]["complete"]["fraction_wrist_within_1cm"] <= 1
 
 
 def test_synth_json_then_eval_confirms(tmp_path, capsys):

@@ -15,10 +15,6 @@ from cadgrasp.cli.main import main
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
 
 
-def todo(module: str):
-    return pytest.mark.xfail(strict=True, reason=f"cli/{module}.py not converted yet")
-
-
 NO_CUDA = pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is present: --device cuda is valid here")
 
 
@@ -143,18 +139,18 @@ ROWS = [
         ["--hand", "registered hands"],
         (),
     ),
-    ("bench-eval-trials-0", ["bench", "eval", "--trials", "0"], ["--trials"], (todo("bench"),)),
-    ("bench-scenes-size", ["bench", "scenes", "--size", "64"], ["--size"], (todo("bench"),)),
-    ("bench-scenes-count-0", ["bench", "scenes", "--count", "0"], ["--count"], (todo("bench"),)),
-    ("bench-ibs-resolution-1", ["bench", "ibs", "--resolution", "1"], ["--resolution"], (todo("bench"),)),
+    ("bench-eval-trials-0", ["bench", "eval", "--trials", "0"], ["--trials"], ()),
+    ("bench-scenes-size", ["bench", "scenes", "--size", "64"], ["--size"], ()),
+    ("bench-scenes-count-0", ["bench", "scenes", "--count", "0"], ["--count"], ()),
+    ("bench-ibs-resolution-1", ["bench", "ibs", "--resolution", "1"], ["--resolution"], ()),
     pytest.param(
         "bench-ibs-cuda",
         ["bench", "ibs", "--device", "cuda"],
         ["--device", "cuda", "cpu"],
-        (todo("bench"),),
+        (),
         marks=NO_CUDA,
     ),
-    ("bench-synth-empty", ["bench", "synth", "{empty}"], ["{empty}", "scene"], (todo("bench"),)),
+    ("bench-synth-empty", ["bench", "synth", "{empty}"], ["{empty}", "scene"], ()),
     pytest.param(
         "bench-synth-cuda",
         ["bench", "synth", "--device", "cuda"],
@@ -162,7 +158,7 @@ ROWS = [
         (),
         marks=NO_CUDA,
     ),
-    ("bench-oracle-empty", ["bench", "oracle", "{empty}"], ["{empty}", "scene"], (todo("bench"),)),
+    ("bench-oracle-empty", ["bench", "oracle", "{empty}"], ["{empty}", "scene"], ()),
     (
         "bench-oracle-unknown-hand",
         ["bench", "oracle", "{ds_garbage}", "--hand", "shadow"],
@@ -173,14 +169,14 @@ ROWS = [
         "bench-oracle-cuda",
         ["bench", "oracle", "{ds_garbage}", "--device", "cuda"],
         ["--device", "cuda"],
-        (todo("bench"),),
+        (),
         marks=NO_CUDA,
     ),
     (
         "bench-oracle-particles-0",
         ["bench", "oracle", "{ds_garbage}", "--particles", "0"],
         ["--particles"],
-        (todo("bench"),),
+        (),
     ),
 ]
 
