@@ -14,7 +14,6 @@ import torch
 from cadgrasp.cli.main import main
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
 
-
 NO_CUDA = pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is present: --device cuda is valid here")
 
 

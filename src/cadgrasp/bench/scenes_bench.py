@@ -42,9 +42,7 @@ def bench_scenes(config: ScenesBenchConfig | None = None) -> dict:
     split = s.resolve_split(gen.split)  # None: the set's default, as `scenes generate` resolves it
     t0 = time.perf_counter()
     names = [scene_name(gen.density, k) for k in range(c.count)]  # the scenes `scenes generate` makes
-    scenes = [
-        generate_scene(s, gen.density, scene_seed(gen.seed, n), split, name=n, config=gen.scene) for n in names
-    ]
+    scenes = [generate_scene(s, gen.density, scene_seed(gen.seed, n), split, name=n, config=gen.scene) for n in names]
     gen_s = time.perf_counter() - t0
     intr = CameraIntrinsics().resized(*rcfg.size)
     render_s = cloud_s = 0.0
