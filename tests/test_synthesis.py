@@ -379,3 +379,37 @@ def test_perturbation_draw_is_deterministic_and_bounded(box_scene, box_grasps):
     np.testing.assert_array_equal(a, b)
     assert not np.allclose(a, val.perturbations(g, 0, seed=2, round=0))
     assert not np.allclose(a, val.perturbations(g, 0, seed=1, round=1))
+
+
+def test_final_phase_pulls_the_pads_onto_the_surface(box_scene):
+    from cadgrasp.synthesis.contact import ContactConfig
+    from cadgrasp.synthesis.synthesizer import FinalPhase
+
+    off = ContactConfig(enabled=False)  # the optimizer's own end pose
+    base = SynthConfig(iterations=40, contact=off)
+    a = GraspSynthesizer("leap", base).synthesize(box_scene, "box", 6, seed=3)
+    cfg = SynthConfig(iterations=40, contact=off, final=FinalPhase(iterations=20))
+    b = GraspSynthesizer("leap", cfg).synthesize(box_scene, "box", 6, seed=3)
+    np.testing.assert_array_equal(a.contact_mask, b.contact_mask)  # same starts, same contacts
+    # the pads end nearer the box (sampled distance of the active pads, summed) without going deeper
+    assert b.terms["distance"].mean() < 0.7 * a.terms["distance"].mean(), (a.terms["distance"], b.terms["distance"])
+    assert b.terms["penetration_max_m"].max() <= max(a.terms["penetration_max_m"].max(), 0.001) + 5e-4
+    with pytest.raises(CadGraspError, match="iterations"):
+        FinalPhase(iterations=-1)
+
+
+def test_contact_selection_activates_the_touching_fingers(box_scene, box_grasps):
+    from cadgrasp.synthesis.contact import ContactConfig, ContactModel
+
+    g = _opened_box_grasp(box_scene, box_grasps, 0.15)
+    cm = ContactModel(box_scene, "leap", ContactConfig(select=True))
+    thumb_ring = np.array([[True, False, False, True]])
+    q, gaps, active = cm.close_and_select(g, thumb_ring)
+    touching = np.abs(cm.finger_gaps(g.T_table_wrist[0], q[0], "box")) <= 0.0015
+    # every finger was closed: the index and middle fingers that were not active now touch and are active
+    assert active[0, 0] and active[0, 1:].sum() >= 2 and np.array_equal(active[0], touching), (active, gaps)
+    assert np.all(np.abs(gaps[0, active[0]]) <= 0.0015) and np.all(np.isnan(gaps[0, ~active[0]]))
+    g.q = q
+    np.testing.assert_allclose(cm.gaps(g, active), gaps)
+    with pytest.raises(CadGraspError, match="select_gap_m"):
+        ContactConfig(select_gap_m=0.003)

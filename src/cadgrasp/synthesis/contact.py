@@ -56,6 +56,16 @@ class ContactConfig:
     """A step is refused when it pushes any link of the finger deeper than this into an object or the
     table [m] (or deeper than it already was): a finger whose middle phalanx would have to enter the
     target, or a neighbour, to touch stays open, and validation rejects the grasp."""
+    select: bool = False
+    """Choose the active fingers after closing: every finger (active or not) is closed onto the target,
+    and the active set becomes the fingers that touch (within ``select_gap_m``), when that set holds
+    the thumb and at least ``min_other_fingers`` others (else the optimizer's set stays, and validation
+    rejects the grasp). A finger that did not reach and was not active keeps its optimized joints."""
+    select_gap_m: float = 0.0015
+    """A finger touches when its distal link is at most this far from the target [m] (and no deeper
+    inside it): below the validation's 2 mm, so a selected finger passes it."""
+    min_other_fingers: int = 2
+    """Fingers besides the thumb a selected set needs (issue 12: thumb + at least two others)."""
     distmax_m: float = 0.2
     """Distances are exact up to this [m] (mj_geomDistance's cap); farther fingers report it."""
 
@@ -65,6 +75,10 @@ class ContactConfig:
                 raise ConfigError("ContactConfig", k, getattr(self, k), "must be finite and > 0")
         if self.iterations < 0:
             raise ConfigError("ContactConfig", "iterations", self.iterations, "must be an integer >= 0")
+        if not self.target_gap_m < self.select_gap_m <= 0.002:
+            raise ConfigError("ContactConfig", "select_gap_m", self.select_gap_m, "must be in (target_gap_m, 0.002] m")
+        if self.min_other_fingers < 1:
+            raise ConfigError("ContactConfig", "min_other_fingers", self.min_other_fingers, "must be an integer >= 1")
         if not 0 <= self.target_gap_m < 0.002:
             raise ConfigError(
                 "ContactConfig", "target_gap_m", self.target_gap_m, "must be in [0, 0.002) m (the validation gap)"
@@ -185,6 +199,26 @@ class ContactModel:
             q_out[i], g = self._close_one(grasps.T_table_wrist[i], q_out[i], grasps.target[i], active[i])
             gaps[i, active[i]] = g[active[i]]
         return q_out, gaps
+
+    def close_and_select(self, grasps: GraspSet, fingers: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Joints (N, J), gaps (N, F) and active fingers (N, F) bool after closing every finger onto the
+        target and choosing the touching ones (``ContactConfig.select``; thumb = finger 0). Gaps are
+        reported for the returned active fingers, nan elsewhere."""
+        cfg, active = self.cfg, self.active(grasps, fingers)
+        q0 = np.clip(np.array(grasps.q, dtype=float), self.q_lower, self.q_upper)
+        q_out, gaps = q0.copy(), np.full(active.shape, np.nan)
+        out = active.copy()
+        every = np.ones(self.n_fingers, bool)
+        for i in range(len(grasps)):
+            q, g = self._close_one(grasps.T_table_wrist[i], q0[i], grasps.target[i], every)
+            touch = (g <= cfg.select_gap_m) & (g >= -cfg.chain_penetration_max_m)
+            if touch[0] and touch[1:].sum() >= cfg.min_other_fingers:
+                out[i] = touch
+            for f in np.flatnonzero(~out[i] & ~touch):  # not used and not touching: as optimized
+                q[self.finger_joints[f]] = q0[i, self.finger_joints[f]]
+            q_out[i] = q
+            gaps[i, out[i]] = self.finger_gaps(grasps.T_table_wrist[i], q, grasps.target[i])[out[i]]
+        return q_out, gaps, out
 
     def _close_one(self, T: np.ndarray, q: np.ndarray, target: str, active: np.ndarray):
         cfg, tg = self.cfg, self._target_geoms(target)

@@ -24,7 +24,7 @@ give more validated grasps per CPU-second. Weights follow DexGraspNet's ratios (
 """
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import torch
@@ -66,6 +66,39 @@ class SynthWeights:
         for k, v in asdict(self).items():
             if not np.isfinite(v) or v < 0:
                 raise ConfigError("SynthWeights", k, v, "must be finite and >= 0")
+
+
+@dataclass(frozen=True)
+class FinalPhase:
+    """A last optimizer phase that pulls the active pads onto the surface before the contact phase.
+
+    The main phase's weights (1 : 100 : 100) leave the active fingertips a median 40 mm from the object
+    (docs/synthesis.md): the distance term trades off against force closure and penetration. This phase
+    continues from the optimized pose with a fresh Adam, the distance (and pad alignment) weight raised
+    and the penetration weights raised with it (measured on a box: the distance weight alone x10 drove the
+    fingers 2-4 mm into it), so the fingers end on the surface, not in it; force closure keeps its weight
+    and matters less here: the grasp's shape was found by the main phase."""
+
+    iterations: int = 0
+    """Extra steps after ``SynthConfig.iterations`` (0: off)."""
+    distance: float = 1000.0
+    """Weight of the contact-distance term in this phase (main phase: ``SynthWeights.distance``)."""
+    alignment: float = 10.0
+    """Weight of the pad-alignment term in this phase."""
+    force_closure: float = 1.0
+    """Weight of the force-closure term in this phase."""
+    penetration: float = 1000.0
+    """Weight of the penetration, scene-in-hand and approach terms in this phase."""
+    lr_scale: float = 0.5
+    """Step sizes of this phase relative to the main phase's initial ones (decayed linearly as there)."""
+
+    def __post_init__(self) -> None:
+        if self.iterations < 0:
+            raise ConfigError("FinalPhase", "iterations", self.iterations, "must be an integer >= 0")
+        for k in ("distance", "alignment", "force_closure", "penetration", "lr_scale"):
+            v = getattr(self, k)
+            if not np.isfinite(v) or v < 0:
+                raise ConfigError("FinalPhase", k, v, "must be finite and >= 0")
 
 
 @dataclass(frozen=True)
@@ -116,6 +149,8 @@ class SynthConfig:
     thread is the default: the ops are small, results are then bitwise reproducible, and ``cadgrasp
     synth`` parallelizes over scenes with worker processes instead."""
     weights: SynthWeights = field(default_factory=SynthWeights)
+    final: FinalPhase = field(default_factory=FinalPhase)
+    """The optimizer's last phase: contact distance weighted high (``FinalPhase``)."""
     contact: ContactConfig = field(default_factory=ContactConfig)
     """The contact phase after the optimization: each active finger closed along its joints until its
     distal link touches the target (exact MuJoCo distance, ``contact.py``)."""
@@ -259,9 +294,11 @@ class GraspSynthesizer:
         mask: torch.Tensor,
         centre: torch.Tensor,
         scene_points: StaticPoints,
+        weights: SynthWeights | None = None,
     ) -> dict[str, torch.Tensor]:
-        """Every term (B,) and the weighted ``total`` for palm poses (t (B, 3), r6 (B, 6)) and joints."""
-        w, cfg = self.cfg.weights, self.cfg
+        """Every term (B,) and the weighted ``total`` for palm poses (t (B, 3), r6 (B, 6)) and joints
+        (``weights``: None = ``SynthConfig.weights``)."""
+        w, cfg = weights or self.cfg.weights, self.cfg
         poses = self._poses(t, rot6d_to_matrix(r6), q)
         tips, pad_n = self.hand.fingertips(poses)
         sdf, obj_n = object_sdf(pieces, tips, obj)
@@ -291,6 +328,27 @@ class GraspSynthesizer:
         return e
 
     # -- optimization ---------------------------------------------------------------------------------
+    def _descend(
+        self, params: list[torch.Tensor], args: tuple, iterations: int, lrs: tuple, weights: SynthWeights
+    ) -> None:
+        """``iterations`` Adam steps on ``params`` [t, r6, q] in place (step sizes ``lrs``, decayed
+        linearly to ``lr_final_fraction``), joints projected onto their limits after every step."""
+        cfg = self.cfg
+        opt = torch.optim.Adam([{"params": [p], "lr": lr} for p, lr in zip(params, lrs)])
+        steps = max(iterations, 1)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1 - (1 - cfg.lr_final_fraction) * i / steps)
+        lo, hi = self.hand.q_lower, self.hand.q_upper
+        for _ in range(iterations):
+            e = self.energies(*params, *args, weights=weights)["total"]
+            opt.zero_grad()
+            torch.nan_to_num(e, nan=0.0, posinf=0.0).sum().backward()
+            for p in params:  # a NaN gradient must not poison the other particles
+                torch.nan_to_num_(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
+            opt.step()
+            sched.step()
+            with torch.no_grad():
+                params[2].copy_(torch.maximum(torch.minimum(params[2], hi), lo))
+
     def synthesize(
         self, scene: Scene, target: int | str, n: int, seed: int = 0, pieces: ScenePieces | None = None
     ) -> SynthResult:
@@ -314,21 +372,17 @@ class GraspSynthesizer:
         t, R, q, mask, centre = self._init(pieces, obj, n, rng)
         scene_points = self._scene_points(pieces, obj)
         params = [t.clone().requires_grad_(True), matrix_to_rot6d(R).requires_grad_(True), q.requires_grad_(True)]
+        args = (pieces, obj, mask, centre, scene_points)
         lrs = (cfg.lr_translation_m, cfg.lr_rotation, cfg.lr_joints)
-        opt = torch.optim.Adam([{"params": [p], "lr": lr} for p, lr in zip(params, lrs)])
-        steps = max(cfg.iterations, 1)
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1 - (1 - cfg.lr_final_fraction) * i / steps)
-        lo, hi = self.hand.q_lower, self.hand.q_upper
-        for _ in range(cfg.iterations):
-            e = self.energies(*params, pieces, obj, mask, centre, scene_points)["total"]
-            opt.zero_grad()
-            torch.nan_to_num(e, nan=0.0, posinf=0.0).sum().backward()
-            for p in params:  # a NaN gradient must not poison the other particles
-                torch.nan_to_num_(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
-            opt.step()
-            sched.step()
-            with torch.no_grad():
-                params[2].copy_(torch.maximum(torch.minimum(params[2], hi), lo))
+        self._descend(params, args, cfg.iterations, lrs, cfg.weights)
+        fp = cfg.final
+        if fp.iterations > 0:
+            pen = dict(penetration=fp.penetration, scene_in_hand=fp.penetration, approach=fp.penetration)
+            w = replace(
+                cfg.weights, distance=fp.distance, alignment=fp.alignment, force_closure=fp.force_closure, **pen
+            )
+            params = [p.detach().clone().requires_grad_(True) for p in params]
+            self._descend(params, args, fp.iterations, tuple(fp.lr_scale * lr for lr in lrs), w)
         with torch.no_grad():
             e = self.energies(*params, pieces, obj, mask, centre, scene_points)
         tp, r6, qq = (p.detach() for p in params)
@@ -339,7 +393,10 @@ class GraspSynthesizer:
         grasps = GraspSet(self.spec.name, self.spec.joint_names, T, qq.cpu().double().numpy(), -total, [names[obj]] * n)
         terms = {k: torch.nan_to_num(v, nan=1e10).detach().cpu().double().numpy() for k, v in e.items()}
         mask_np, gaps = mask.cpu().numpy(), None
-        if cfg.contact.enabled:
+        if cfg.contact.enabled and cfg.contact.select:
+            grasps.q, gaps, mask_np = self.contact_model(scene).close_and_select(grasps, mask_np)
+            terms["contact_gap_max_m"] = np.nanmax(np.abs(gaps), axis=1)
+        elif cfg.contact.enabled:
             grasps.q, gaps = self.contact_model(scene).close(grasps, mask_np)
             terms["contact_gap_max_m"] = np.nanmax(np.abs(gaps), axis=1)
         return SynthResult(grasps, terms, mask_np, time.perf_counter() - t0, gaps)
