@@ -33,7 +33,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--sim-seconds",
         type=float_above(0.0),
         default=defaults["sim_seconds"],
-        help="simulated time holding the open pose [s] (default: %(default)s)",
+        help="simulated time: half holding the open pose, half after a joint step [s] (default: %(default)s)",
     )
     add_json_flag(cp)
     cp.set_defaults(func=run_check)

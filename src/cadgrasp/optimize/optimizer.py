@@ -55,6 +55,7 @@ class EnergyWeights:
 @dataclass(frozen=True)
 class OptimizerConfig:
     iterations: int = 100
+    """Gradient steps per IBS (the official 100), split into the two phases below."""
     lr: float = 5e-3
     lr_step: int = 20
     lr_decay: float = 0.9
