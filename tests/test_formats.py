@@ -135,7 +135,7 @@ def test_corrupt_npz(tmp_path):
 
 
 def test_saving_is_atomic(tmp_path, box_grasps, monkeypatch):
-    import cadgrasp.formats._io as io_mod
+    import cadgrasp.atomic as io_mod
 
     target = tmp_path / "g.json"
     save_grasps(box_grasps["leap"], target)

@@ -15,13 +15,13 @@ import hashlib
 import inspect
 import json
 import os
-import tempfile
 import textwrap
 import types
 import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
+from cadgrasp.atomic import atomic_write_json
 from cadgrasp.errors import CadGraspError, ConfigError, FormatError
 
 C = TypeVar("C")
@@ -80,18 +80,9 @@ def config_hash(cfg: Any) -> str:
 
 
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:
-    """Write JSON through a temporary file in the same folder and an atomic rename: readers never see half."""
+    """Write JSON atomically (``cadgrasp.atomic``): readers never see half a file; returns the path."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(obj, fh, indent=2, sort_keys=False)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_json(path, obj)
     return path
 
 
