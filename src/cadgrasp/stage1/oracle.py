@@ -13,7 +13,6 @@ requested target object covers at least ``min_target_pixels`` pixels, else the p
 visible target is seen most.
 """
 
-import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,6 +20,7 @@ import numpy as np
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.labels import IBSLabelConfig, IBSLabeler
 from cadgrasp.rendering import CameraIntrinsics, CloudConfig, SceneRenderer, sample_views, view_to_observation
+from cadgrasp.seeds import derive_seed
 from cadgrasp.structures import (
     IBS_CLOUD_SOURCES,
     DepthView,
@@ -61,7 +61,7 @@ class OracleViewConfig:
 
 
 def _view_seed(scene_name: str, seed: int) -> int:
-    return int(hashlib.sha256(f"oracle-view:{scene_name}:{seed}".encode()).hexdigest()[:12], 16)
+    return derive_seed(seed, scene_name, "oracle-view")
 
 
 @dataclass
