@@ -9,7 +9,7 @@ import pytest
 import cadgrasp.data.jobs as jobs
 from cadgrasp.data.generate import GenerateConfig, generate_scenes
 from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
-from cadgrasp.data.layout import DatasetLayout
+from cadgrasp.data.layout import RESERVED, DatasetLayout
 from cadgrasp.data.render import RenderConfig, render_scenes, view_pose
 from cadgrasp.errors import CadGraspError, FormatError
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
@@ -37,7 +37,7 @@ def _interrupt_after(monkeypatch, n: int) -> None:
 
 def _files(root):
     return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*.npz"))} | {
-        p.name: p.read_bytes() for p in sorted(root.glob("*.json")) if p.name not in ("manifest.json", "config.json")
+        p.name: p.read_bytes() for p in sorted(root.glob("*.json")) if p.name not in RESERVED
     }
 
 
@@ -55,7 +55,7 @@ def test_interrupted_generate_and_render_resume_byte_identical(tmp_path, monkeyp
     with pytest.raises(KeyboardInterrupt):
         generate_scenes(root, "loose", "primitives", 2, seed=5)
     # stopped between writing scene 1 and recording it: the manifest lists scene 0 only, scene 1 is redone
-    assert list(json.loads((root / "manifest.json").read_text())["scenes"]) == ["loose_00000"]
+    assert list(json.loads((root / "generate-loose.manifest.json").read_text())["scenes"]) == ["loose_00000"]
     monkeypatch.undo()
     s = generate_scenes(root, "loose", "primitives", 2, seed=5)
     assert (s["generated"], s["skipped"]) == (1, 1)
@@ -83,7 +83,7 @@ def test_other_config_is_refused_and_overwrite_recomputes(tmp_path, uninterrupte
     assert r["views_written"] == 4 and load_view(DatasetLayout(root).view("loose_00000", 1)).depth.shape == (30, 40)
     cfg = load_job_config(DatasetLayout(root).config("render"), RenderConfig)
     assert cfg == RenderConfig(views=2, size=(40, 30), backend="raycast")
-    g = load_job_config(DatasetLayout(root).config("generate"), GenerateConfig)
+    g = load_job_config(DatasetLayout(root).config("generate-loose"), GenerateConfig)
     assert g == GenerateConfig("loose", "primitives", 5, "train", scene=SceneGenConfig())
     m = json.loads(DatasetLayout(root).manifest("render").read_text())
     assert m["config_sha256"] == config_sha256("render", 2, cfg) and m["scenes"]["loose_00000"]["status"] == "done"

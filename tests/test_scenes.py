@@ -72,8 +72,8 @@ def test_batch_is_resumable_and_identical_to_an_uninterrupted_run(tmp_path):
     for k in range(3):
         fa, fb = a / f"random_{k:05d}.json", b / f"random_{k:05d}.json"
         assert fa.read_text() == fb.read_text()
-    manifest = json.loads((a / "manifest.json").read_text())
-    assert manifest["format"] == "cadgrasp.job" and manifest["job"] == "generate"
+    manifest = json.loads((a / "generate-random.manifest.json").read_text())
+    assert manifest["format"] == "cadgrasp.job" and manifest["job"] == "generate-random"
     assert manifest["summary"]["n_scenes"] == 3 and set(manifest["scenes"]) == {f"random_{k:05d}" for k in range(3)}
     assert not list(a.glob("*.tmp")) and not list(a.glob(".*"))
     assert load_scene(a / "random_00001.json").meta["density"] == "random"

@@ -1,9 +1,14 @@
-"""Job ``generate``: many scenes into a dataset folder (resumable, atomic; :mod:`cadgrasp.data.jobs`).
+"""Jobs ``generate-<density>``: many scenes into a dataset folder (resumable, atomic; :mod:`cadgrasp.data.jobs`).
 
-Output ``<root>/<density>_<index:05d>.json`` (one scene file each) and the job's ``manifest.json`` and
-``config.json`` at the root. Scene ``<density>_<k>`` uses the seed ``derive_seed(seed, scene name)``
-(:mod:`cadgrasp.seeds`), so it does not depend on ``count`` and a resumed or extended run writes exactly
-the files an uninterrupted one would. A larger ``count`` with the same config extends the set.
+Output ``<root>/<density>_<index:05d>.json`` (one scene file each) and, per density, the job's
+``generate-<density>.manifest.json`` and ``generate-<density>.config.json`` at the root. Each density is its
+own job with its own config hash, so dense, random and loose scenes share one folder (every later job reads
+all of them) and a second run of one density with other settings is refused.
+
+``count`` is not part of the hashed config: scene ``<density>_<k>`` uses the seed
+``derive_seed(seed, scene name)`` (:mod:`cadgrasp.seeds`), so it is fixed by (seed, density, k) alone, a
+resumed or extended run writes exactly the files an uninterrupted one would, and a larger ``count`` with the
+same settings adds scenes ``count_before .. count-1`` and leaves the earlier ones untouched.
 """
 
 from collections.abc import Callable
@@ -11,8 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cadgrasp.data.jobs import JobRunner, Progress
-from cadgrasp.data.layout import DatasetLayout
-from cadgrasp.errors import CadGraspError, ConfigError
+from cadgrasp.data.layout import LEGACY_GENERATE, DatasetLayout, generate_job
+from cadgrasp.errors import CadGraspError, ConfigError, FormatError
 from cadgrasp.formats import save_scene
 from cadgrasp.formats._io import atomic_write_json
 from cadgrasp.objects import get_object_set
@@ -78,9 +83,15 @@ def generate_scenes(
     pool = object_set.require(split, DENSITIES["dense" if density == "random" else density][1], density)
     cfg = GenerateConfig(density, object_set.name, seed, split, scene=config or SceneGenConfig())
     layout = DatasetLayout(Path(out))
+    if layout.manifest(LEGACY_GENERATE).is_file():
+        raise FormatError(
+            f"{layout.manifest(LEGACY_GENERATE)} is the single generate manifest of an older cadgrasp; migrate the "
+            f"folder to per-density generate jobs with `python -m cadgrasp.data.migrate {layout.root}`"
+        )
     layout.root.mkdir(parents=True, exist_ok=True)
     names = [scene_name(density, k) for k in range(count)]
-    runner = JobRunner(layout, "generate", JOB_VERSION, cfg, names, overwrite=overwrite, progress=progress)
+    job = generate_job(density)
+    runner = JobRunner(layout, job, JOB_VERSION, cfg, names, overwrite=overwrite, progress=progress)
     if hasattr(object_set, "prepare"):  # user meshes: every check and decomposition before the first scene
         metas = object_set.prepare(pool, progress=prepare_progress)
         atomic_write_json(layout.root / "objects.json", {**object_set.report_header(), "objects": metas})

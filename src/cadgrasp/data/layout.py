@@ -3,8 +3,9 @@
 ::
 
     <root>/
-      <scene>.json                  scene files (cadgrasp.scene)            job generate
-      manifest.json, config.json    generate's job manifest and resolved config
+      <scene>.json                  scene files (cadgrasp.scene)            jobs generate-<density>
+      generate-<density>.manifest.json, generate-<density>.config.json
+                                    one generate job per density (dense, random, loose) in one folder
       grasps/<scene>.npz            validated grasps (cadgrasp.grasps; .json accepted for hand-made ones)
       grasps/manifest.json, config.json                                     job synth
       views/<scene>/view_XXXX.npz   rendered depth views (cadgrasp.view)
@@ -25,11 +26,43 @@ from cadgrasp.errors import CadGraspError
 
 MANIFEST = "manifest.json"
 CONFIG = "config.json"
-RESERVED = frozenset({MANIFEST, CONFIG})
+DENSITY_NAMES = ("dense", "random", "loose")
+"""The scene densities (the keys of :data:`cadgrasp.scenes.generate.DENSITIES`, repeated here so that the
+layout imports no simulator; a test checks they agree)."""
+GENERATE_JOBS = {f"generate-{d}": d for d in DENSITY_NAMES}
+"""Generate job name -> density. Each density is its own resumable job in the dataset folder (its own
+config hash), so loose, random and dense scenes share one folder; scene names carry the density."""
+LEGACY_GENERATE = "generate"
+"""The single generate job of folders made before per-density jobs (root ``manifest.json``); refused with
+the migration command (:mod:`cadgrasp.data.migrate`)."""
+OBJECTS_REPORT = "objects.json"
+"""Per-object metadata of a folder of the user's meshes, written by generate at the root."""
+RESERVED = frozenset(
+    {MANIFEST, CONFIG, OBJECTS_REPORT}
+    | {f"{job}.{MANIFEST}" for job in GENERATE_JOBS}
+    | {f"{job}.{CONFIG}" for job in GENERATE_JOBS}
+)
 """File names at the root that are not scenes."""
 
-JOB_DIRS = {"generate": "", "synth": "grasps", "render": "views", "graspness": "graspness", "ibs": "ibs"}
-"""Each job's output folder, relative to the root; its manifest and config live there."""
+JOB_DIRS = {
+    LEGACY_GENERATE: "",
+    **{job: "" for job in GENERATE_JOBS},
+    "synth": "grasps",
+    "render": "views",
+    "graspness": "graspness",
+    "ibs": "ibs",
+}
+"""Each job's output folder, relative to the root; its manifest and config live there (the generate jobs,
+at the root, prefix theirs with the job name)."""
+
+
+def generate_job(density: str) -> str:
+    """The generate job of one density (``generate-dense``, ...)."""
+    job = f"generate-{density}"
+    if job not in GENERATE_JOBS:
+        raise CadGraspError(f"unknown density {density!r}; densities: {', '.join(DENSITY_NAMES)}")
+    return job
+
 
 _VIEW = re.compile(r"^view_(\d{4,})\.npz$")
 
@@ -125,10 +158,14 @@ class DatasetLayout:
         return self.root / JOB_DIRS[job]
 
     def manifest(self, job: str) -> Path:
-        return self.job_dir(job) / MANIFEST
+        return self.job_dir(job) / (f"{job}.{MANIFEST}" if job in GENERATE_JOBS else MANIFEST)
 
     def config(self, job: str) -> Path:
-        return self.job_dir(job) / CONFIG
+        return self.job_dir(job) / (f"{job}.{CONFIG}" if job in GENERATE_JOBS else CONFIG)
+
+    def generate_jobs(self) -> list[str]:
+        """The generate jobs whose manifest is in the folder (in :data:`DENSITY_NAMES` order)."""
+        return [job for job in GENERATE_JOBS if self.manifest(job).is_file()]
 
     def relative(self, path: Path) -> str:
         """``path`` relative to the root, with forward slashes (as manifests store it)."""
