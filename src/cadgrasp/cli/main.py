@@ -1,6 +1,6 @@
 """cadgrasp: dexterous grasping in clutter (CADGrasp) on MuJoCo and PyTorch.
 
-Subcommands: demo, scenes, synth, ibs, eval, hands, assets, bench. ``cadgrasp <cmd> --help`` for each.
+Subcommands: demo, scenes, synth, data, ibs, eval, hands, assets, bench. ``cadgrasp <cmd> --help`` for each.
 Exit codes: 0 done, 1 a check found problems, 2 bad input (one line on stderr naming the flag or file and
 the fix), 130 interrupted.
 """
@@ -15,6 +15,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("cadgrasp.cli.demo", "bundled example: evaluate, IBS, optimize from the IBS, evaluate, pictures"),
     "scenes": ("cadgrasp.cli.scenes", "generate, render and show cluttered scenes"),
     "synth": ("cadgrasp.cli.synth", "grasp-data synthesis: validated grasps and graspness labels"),
+    "data": ("cadgrasp.cli.data", "dataset folders: `data info DIR` reports what one holds"),
     "ibs": ("cadgrasp.cli.ibs", "sparse IBS labels of a dataset (resumable); `ibs DIR show` draws one"),
     "eval": ("cadgrasp.cli.evaluate", "evaluate grasps in a scene (lift protocol, MuJoCo)"),
     "hands": ("cadgrasp.cli.hands", "list or check the registered hands"),

@@ -1,0 +1,38 @@
+"""``cadgrasp data info DIR``: what a dataset folder holds, read from its files (``docs/data.md``).
+
+Scenes per density, distinct objects, grasps and hand, the object split, the kept grasps' contact gaps and
+held / target-lifted / robust fractions (from the grasp files' columns), and the share of stored IBS labels
+that pass the force-closure filter against their complete scene. A value the files do not hold is
+reported as none, with a note saying why.
+"""
+
+import argparse
+
+from cadgrasp.cli._common import add_json_flag, dataset_folder, print_json
+from cadgrasp.cli._config_args import add_config_arguments, config_from_args
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from cadgrasp.data.info import InfoConfig
+
+    p = sub.add_parser("data", help="dataset folders: `data info DIR` reports what one holds", description=__doc__)
+    s = p.add_subparsers(dest="data_command", required=True, metavar="{info}")
+    i = s.add_parser(
+        "info", help="counts, split, contact gaps and label fractions of a dataset folder", description=__doc__
+    )
+    i.add_argument("dir", metavar="DIR", help="the dataset folder (scene files from `cadgrasp scenes generate DIR`)")
+    add_config_arguments(i, InfoConfig, include=["ibs"])
+    add_json_flag(i)
+    i.set_defaults(func=run_info)
+
+
+def run_info(args: argparse.Namespace) -> int:
+    from cadgrasp.data.info import InfoConfig, dataset_info, info_table
+
+    cfg = config_from_args(InfoConfig, args)
+    report = dataset_info(dataset_folder(args.dir), cfg)
+    if args.json:
+        print_json(report)
+    else:
+        print(info_table(report))
+    return 0

@@ -1,0 +1,250 @@
+"""What a dataset folder holds, read from its files (``cadgrasp data info DIR``; see ``docs/data.md``).
+
+Everything is read, nothing is recomputed except the force-closure check of stored IBS labels:
+
+- scenes and objects from the scene files (``<root>/<scene>.json``): density per scene from the scene's
+  ``meta.density`` (else its name prefix ``<density>_``); an object is identified by its object set and id
+  (``meta.object_set``/``meta.object_ids`` of generated scenes, else the mesh asset's ``<set>/<id>``, else
+  the object's name within its scene);
+- ``split`` from the generate jobs' resolved configs (``generate-<density>.config.json``), else the scenes'
+  ``meta.split``;
+- grasps, ``hand`` and the per-grasp verdicts from the grasp files' ``extras`` columns (written by
+  :mod:`cadgrasp.data.synth`): ``contact_gap_max_m`` (per grasp, the largest |gap| of an active finger to the
+  target, exact MuJoCo distance), ``held``, ``target_lifted`` (strict evaluation) and ``robust`` (wrist
+  perturbation). A fraction is taken over the grasps whose file has the column; files without it are named in
+  ``notes`` and a value no file holds is None (never guessed);
+- ``ibs_valid_fraction``: the share of stored IBS labels (``ibs/<scene>.npz``) that pass the force-closure
+  filter (:func:`cadgrasp.ibs.ranking.force_closure_score`, default :class:`FCConfig`) read against the
+  complete-scene point set the labels were made from: ``ScenePoints(scene, labels.scene_points)
+  .scene_set(grasp point xy)`` with the IBS job's stored ``IBSLabelConfig`` (the rule of
+  ``cadgrasp.stage1.OracleStage1`` and ``bench oracle``'s ``complete`` source). None without IBS labels.
+"""
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cadgrasp.data.layout import DENSITY_NAMES, DatasetLayout
+from cadgrasp.errors import CadGraspError, ConfigError
+from cadgrasp.ibs.ranking import FCConfig
+
+INFO_KEYS = (
+    "scenes",
+    "objects",
+    "grasps",
+    "split",
+    "hand",
+    "densities",
+    "contact_gap_mm",
+    "held_fraction",
+    "target_fraction",
+    "robust_fraction",
+    "ibs_valid_fraction",
+)
+"""The keys every report has (more follow: counts behind each fraction, ``notes``)."""
+
+FRACTION_COLUMNS = {"held_fraction": "held", "target_fraction": "target_lifted", "robust_fraction": "robust"}
+"""Report key -> the grasp files' extras column it is the mean of."""
+GAP_COLUMN = "contact_gap_max_m"
+
+
+@dataclass(frozen=True)
+class InfoConfig:
+    ibs: bool = True
+    """Score every stored IBS label with the force-closure filter against its complete scene (about a second
+    per scene with labels); --no-ibs reports ``ibs_valid_fraction`` as None."""
+    fc: FCConfig = field(default_factory=FCConfig)
+    """The force-closure filter's settings (the defaults are the ones stage 2 and ``bench oracle`` use)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.ibs, bool):
+            raise ConfigError("InfoConfig", "ibs", self.ibs, "must be true or false")
+
+
+def _density(name: str, meta: dict) -> str:
+    d = meta.get("density")
+    if isinstance(d, str):
+        return d
+    prefix = name.split("_", 1)[0]
+    return prefix if prefix in DENSITY_NAMES else "other"
+
+
+def _object_keys(scene) -> list[str]:
+    meta = scene.meta or {}
+    ids = meta.get("object_ids")
+    if isinstance(ids, list) and len(ids) == len(scene.objects) and meta.get("object_set"):
+        return [f"{meta['object_set']}/{i}" for i in ids]
+    # a mesh of an object set is known by its ``<set>/<id>``; a hand-written object only by its scene
+    return [getattr(o.asset, "asset_id", None) or f"{scene.name}/{o.name}" for o in scene.objects]
+
+
+def _median_p90_mm(values_m: list[np.ndarray]) -> dict:
+    v = np.concatenate(values_m) if values_m else np.zeros(0)
+    v = v[np.isfinite(v)]
+    if not len(v):
+        return {"median": None, "p90": None}
+    return {"median": round(float(np.median(v)) * 1000, 3), "p90": round(float(np.percentile(v, 90)) * 1000, 3)}
+
+
+def _generate_splits(layout: DatasetLayout, notes: list[str]) -> dict[str, str]:
+    from cadgrasp.data.generate import GenerateConfig
+    from cadgrasp.formats.manifest import load_job_config
+
+    out = {}
+    for job in layout.generate_jobs():
+        try:
+            out[job] = load_job_config(layout.config(job), GenerateConfig).split
+        except (CadGraspError, OSError) as exc:
+            notes.append(f"{layout.config(job).name} unreadable ({exc}); split taken from the scene files")
+    return out
+
+
+def _ibs_valid(layout: DatasetLayout, cfg: InfoConfig, scenes: dict, notes: list[str]) -> tuple[float | None, dict]:
+    """(fraction of stored IBS passing the force-closure filter, counts); see the module docstring."""
+    files = layout.list_ibs()
+    counts = {"ibs": 0, "ibs_valid": 0, "ibs_files": len(files)}
+    if not files:
+        notes.append(f"ibs_valid_fraction: no IBS labels in {layout.ibs_dir} (make them with `cadgrasp ibs DIR`)")
+        return None, counts
+    if not cfg.ibs:
+        notes.append("ibs_valid_fraction: not computed (--no-ibs)")
+        return None, counts
+    from cadgrasp.data.ibs_labels import IBSDatasetConfig
+    from cadgrasp.formats.ibs import load_ibs
+    from cadgrasp.formats.manifest import load_job_config
+    from cadgrasp.ibs.ranking import force_closure_score
+    from cadgrasp.ibs.scene_points import ScenePoints
+
+    if layout.config("ibs").is_file():
+        labels = load_job_config(layout.config("ibs"), IBSDatasetConfig).labels
+    else:
+        labels = IBSDatasetConfig().labels
+        notes.append(f"{layout.config('ibs')} missing: IBS scored against the default complete-scene point set")
+    for f in files:
+        if f.stem not in scenes:
+            notes.append(f"{f.name}: no scene file {f.stem}.json; its IBS are not counted")
+            continue
+        items, _, _ = load_ibs(f)
+        if not items:
+            continue
+        points = ScenePoints(scenes[f.stem], labels.scene_points)
+        for ibs in items:
+            counts["ibs"] += 1
+            fc = force_closure_score(ibs, points.scene_set(ibs.T_table_ibs[:2, 3]), cfg.fc)
+            counts["ibs_valid"] += bool(fc.valid)
+    return (counts["ibs_valid"] / counts["ibs"] if counts["ibs"] else None), counts
+
+
+def dataset_info(root: str | Path, config: InfoConfig | None = None) -> dict:
+    """The report of the dataset folder ``root`` (keys :data:`INFO_KEYS`, then counts and ``notes``)."""
+    from cadgrasp.formats import load_grasps, load_scene
+
+    cfg = config or InfoConfig()
+    t0 = time.perf_counter()
+    layout = DatasetLayout(Path(root))
+    notes: list[str] = []
+    scenes = {p.stem: load_scene(p) for p in layout.scene_files()}
+    densities: Counter = Counter()
+    objects: set[str] = set()
+    scene_splits: set[str] = set()
+    for name, sc in scenes.items():
+        densities[_density(name, sc.meta or {})] += 1
+        objects.update(_object_keys(sc))
+        if isinstance((sc.meta or {}).get("split"), str):
+            scene_splits.add(sc.meta["split"])
+
+    job_splits = _generate_splits(layout, notes)
+    splits = sorted(set(job_splits.values()) | scene_splits) if job_splits else sorted(scene_splits)
+    if not splits:
+        split = None
+        notes.append("split: no generate config and no scene records its split (hand-made scenes)")
+    elif len(splits) == 1:
+        split = splits[0]
+    else:
+        split = splits
+        notes.append(f"split: the scenes draw from several object splits {splits}")
+
+    hands: set[str] = set()
+    n_grasps, scenes_with_grasps = 0, 0
+    gaps: list[np.ndarray] = []
+    cols: dict[str, list[np.ndarray]] = {c: [] for c in FRACTION_COLUMNS.values()}
+    lacking: dict[str, list[str]] = {c: [] for c in (GAP_COLUMN, *FRACTION_COLUMNS.values())}
+    for name in scenes:
+        gf = layout.find_grasps(name)
+        if gf is None:
+            continue
+        g = load_grasps(gf)
+        scenes_with_grasps += 1
+        hands.add(g.hand)
+        n_grasps += len(g)
+        ex = g.extras or {}
+        for c in lacking:
+            if c not in ex:
+                if len(g):
+                    lacking[c].append(gf.name)
+            elif c == GAP_COLUMN:
+                gaps.append(np.asarray(ex[c], float))
+            else:
+                cols[c].append(np.asarray(ex[c]).astype(bool))
+    for c, files in lacking.items():
+        if files:
+            shown = ", ".join(files[:3]) + (f" and {len(files) - 3} more" if len(files) > 3 else "")
+            notes.append(
+                f"{c}: not stored in {len(files)} grasp file(s) ({shown}; written before the column existed)"
+                + ("; the value is over the other files" if (gaps if c == GAP_COLUMN else cols[c]) else "")
+            )
+    if not n_grasps:
+        notes.append(f"no grasps in {layout.grasps_dir} (make them with `cadgrasp synth DIR`)")
+    if len(hands) > 1:
+        notes.append(f"hand: grasp files of several hands {sorted(hands)}; a dataset should hold one")
+
+    report: dict = {
+        "scenes": len(scenes),
+        "objects": len(objects),
+        "grasps": n_grasps,
+        "split": split,
+        "hand": (sorted(hands)[0] if len(hands) == 1 else sorted(hands)) if hands else None,
+        "densities": {d: densities[d] for d in (*DENSITY_NAMES, *sorted(set(densities) - set(DENSITY_NAMES)))},
+        "contact_gap_mm": _median_p90_mm(gaps),
+    }
+    counted = {}
+    for key, c in FRACTION_COLUMNS.items():
+        v = np.concatenate(cols[c]) if cols[c] else np.zeros(0, bool)
+        report[key] = float(v.mean()) if len(v) else None
+        counted[c] = int(len(v))
+    ibs_frac, ibs_counts = _ibs_valid(layout, cfg, scenes, notes)
+    report["ibs_valid_fraction"] = ibs_frac
+    report["object_instances"] = sum(len(sc.objects) for sc in scenes.values())
+    report["scenes_with_grasps"] = scenes_with_grasps
+    report["grasps_counted"] = {GAP_COLUMN: int(sum(len(x) for x in gaps)), **counted}
+    report.update(ibs_counts)
+    report["generate_jobs"] = sorted(job_splits)
+    report["root"] = str(layout.root)
+    report["wall_s"] = round(time.perf_counter() - t0, 3)
+    report["notes"] = notes
+    return report
+
+
+def info_table(report: dict) -> str:
+    """The report as a short two-column table (what ``cadgrasp data info`` prints without ``--json``)."""
+
+    def show(v: object) -> str:
+        if v is None:
+            return "-"
+        if isinstance(v, float):
+            return f"{v:.3f}"
+        if isinstance(v, dict):
+            return ", ".join(f"{k} {show(x)}" for k, x in v.items())
+        if isinstance(v, list):
+            return ", ".join(map(str, v))
+        return str(v)
+
+    rows = [(k, show(report[k])) for k in INFO_KEYS]
+    rows.append(("ibs", f"{report['ibs_valid']} valid of {report['ibs']}"))
+    w = max(len(k) for k, _ in rows)
+    lines = [f"{report['root']}"] + [f"  {k.ljust(w)}  {v}" for k, v in rows]
+    lines += [f"  note: {n}" for n in report["notes"]]
+    return "\n".join(lines)
