@@ -3,7 +3,7 @@
 ``generate DIR`` and ``render DIR`` take the dataset folder (``docs/formats.md``) as their positional
 argument; ``show SCENE.json`` takes one scene file. Flags and defaults come from the jobs' configs
 (GenerateConfig, RenderConfig in cadgrasp.data); each job writes its resolved config beside its outputs
-(``DIR/config.json``, ``DIR/views/config.json``).
+(``DIR/generate-<density>.config.json``, one generate job per density, and ``DIR/views/config.json``).
 """
 
 import argparse
