@@ -6,7 +6,7 @@
 # generate step runs only for a new folder: a fresh OUT gets today's scenes (and therefore other grasps).
 set -euo pipefail
 OUT=${1:-data/train_small}
-if [ ! -f "$OUT/manifest.json" ]; then
+if [ ! -f "$OUT/generate-dense.manifest.json" ]; then
   cadgrasp scenes generate "$OUT" --density dense --objects random_urdfs --split train --count 8 --seed 0
 fi
 cadgrasp synth "$OUT" --hand leap --grasps-per-object 8 --seed 0 --batch 32 --max-rounds 2 --no-graspness

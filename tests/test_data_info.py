@@ -3,7 +3,6 @@
 import json
 import shutil
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -13,7 +12,6 @@ from cadgrasp.data.generate import GenerateConfig, generate_scenes
 from cadgrasp.data.info import INFO_KEYS, InfoConfig, dataset_info
 from cadgrasp.data.layout import DENSITY_NAMES, GENERATE_JOBS, RESERVED, DatasetLayout
 from cadgrasp.data.render import RenderConfig, render_scenes
-from cadgrasp.data.synth import _strict_target_lifted
 from cadgrasp.errors import CadGraspError
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
 from cadgrasp.formats import load_grasps, load_scene, save_grasps
@@ -159,11 +157,3 @@ def test_ibs_valid_fraction_uses_the_complete_scene_rule(tmp_path):
     assert info["ibs"] == len(valid) == 2
     assert info["ibs_valid"] == sum(valid) and info["ibs_valid_fraction"] == sum(valid) / 2
     assert dataset_info(root, InfoConfig(ibs=False))["ibs_valid_fraction"] is None
-
-
-def test_synth_target_lifted_column_follows_the_strict_reasons():
-    v = SimpleNamespace(
-        strict_success=np.array([True, False, False, False, False]),
-        strict_reason=["", "slipped", "not_held", "wrong_object", "not_lifted"],
-    )
-    assert _strict_target_lifted(v).tolist() == [True, True, True, False, False]

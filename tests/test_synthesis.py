@@ -156,6 +156,7 @@ def test_synthesis_on_a_box_yields_validated_grasps(box_scene):
     kept = res.grasps.subset(np.flatnonzero(v.keep))
     assert np.all(v.penetration_m[v.keep] < 0.002) and np.all(v.pregrasp_clearance_m[v.keep] > 0.0025)
     assert np.all(v.strict_success[v.keep]) and np.all(v.robust[v.keep])
+    assert np.all(v.strict_held[v.keep]) and np.all(v.strict_target_lifted[v.keep])  # the evaluator's own fields
     assert np.all(v.perturb_success_strict[v.keep] == 2) and np.all(v.perturb_success_protocol[v.keep] <= 2)
     assert all(r.success for r in evaluate_grasps(box_scene, kept, EvalConfig()).records)  # re-evaluation agrees
 

@@ -133,8 +133,8 @@ def synthesize_scene(
                     "perturb_success_protocol": v.perturb_success_protocol[idx],
                     "perturb_success_strict": v.perturb_success_strict[idx],
                     "robust": v.robust[idx],
-                    "held": v.strict_success[idx],
-                    "target_lifted": _strict_target_lifted(v)[idx],
+                    "held": v.strict_held[idx],
+                    "target_lifted": v.strict_target_lifted[idx],
                     "fingers": (res.contact_mask[idx] * (1 << np.arange(res.contact_mask.shape[1]))).sum(1),
                     "round": np.full(len(idx), rnd),
                     "candidate": idx,
@@ -154,17 +154,6 @@ def synthesize_scene(
     stats["rejected"] = {r: int(reasons.get(r, 0)) for r in REJECTIONS}
     stats["optimize_s"], stats["simulate_s"] = round(t_opt, 3), round(t_sim, 3)
     return _concat(kept, synth), stats
-
-
-_LIFTED_NOT_HELD = ("slipped", "not_held")
-"""Strict-mode reasons of a target that ended the lift raised but was not held (``sim_eval.evaluator``)."""
-
-
-def _strict_target_lifted(v) -> np.ndarray:
-    """(N,) bool: the strict evaluation lifted the target. In strict mode success is "target lifted and held",
-    so the stored ``held`` column is the strict verdict and the target was lifted when it succeeded or failed
-    only in the hold (``slipped``, ``not_held``); a hold that diverged (``unstable``) counts as not lifted."""
-    return np.asarray(v.strict_success, bool) | np.isin(np.asarray(v.strict_reason, str), _LIFTED_NOT_HELD)
 
 
 def _concat(parts: list[GraspSet], synth: GraspSynthesizer) -> GraspSet:

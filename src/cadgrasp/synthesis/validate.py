@@ -107,6 +107,10 @@ class Validation:
     """(N,) bool strict-mode verdict (False when not simulated in strict mode)."""
     strict_reason: list[str]
     """Per candidate, the strict-mode failure reason ("" on success or when not simulated)."""
+    strict_held: np.ndarray
+    """(N,) bool: the strict evaluation ended with the target held (the evaluator's ``held``)."""
+    strict_target_lifted: np.ndarray
+    """(N,) bool: the strict evaluation lifted the target (the evaluator's ``target_lifted``)."""
     perturb_success_protocol: np.ndarray
     """(N,) int perturbed copies that succeed in protocol mode (-1 when not tested)."""
     perturb_success_strict: np.ndarray
@@ -139,8 +143,9 @@ def perturb_wrists(T_table_wrist: np.ndarray, n: int, rng: np.random.Generator, 
 
 
 def _held(rec) -> bool:
-    """Strict success, and held where the evaluator reports it (issue 12, item 1)."""
-    return bool(rec.success) and bool(getattr(rec, "held", True))
+    """Strict success with the target held (strict mode requires both; checked again so a config that
+    relaxes the evaluator's rule cannot keep a grasp that is not held)."""
+    return bool(rec.success) and bool(rec.held)
 
 
 class GraspValidator:
@@ -191,9 +196,11 @@ class GraspValidator:
                 elif rec.pregrasp_clearance_m <= cfg.pregrasp_clearance_min_m:
                     reason[i] = "pregrasp_clearance"
         strict_ok, strict_reason = np.zeros(n, bool), [""] * n
+        strict_held, strict_lifted = np.zeros(n, bool), np.zeros(n, bool)
         passed = [i for i in range(n) if reason[i] is None]
         if passed:
             for i, rec in zip(passed, self.strict.evaluate(grasps.subset(passed)).records):
+                strict_held[i], strict_lifted[i] = bool(rec.held), bool(rec.target_lifted)
                 strict_ok[i] = _held(rec)
                 strict_reason[i] = "" if strict_ok[i] else (rec.reason or "not_held")
                 if cfg.require_strict and not strict_ok[i]:
@@ -218,4 +225,19 @@ class GraspValidator:
                 if not robust[i]:
                     reason[i] = "not_robust"
         keep = np.array([r is None for r in reason], dtype=bool)
-        return Validation(keep, reason, gap, pen, pre, lift, strict_ok, strict_reason, n_p, n_s, robust, len(todo))
+        return Validation(
+            keep,
+            reason,
+            gap,
+            pen,
+            pre,
+            lift,
+            strict_ok,
+            strict_reason,
+            strict_held,
+            strict_lifted,
+            n_p,
+            n_s,
+            robust,
+            len(todo),
+        )
