@@ -7,6 +7,7 @@ the fix), 130 interrupted.
 
 import argparse
 import importlib
+import os
 import sys
 
 from cadgrasp.cli._common import CliParser, input_error_message
@@ -64,6 +65,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `cadgrasp ... | head`: the reader left; exit quietly, as Unix tools do
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except Exception as exc:
         msg = input_error_message(exc)
         if msg is None:  # a bug, not bad input: keep the traceback
