@@ -17,20 +17,34 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cadgrasp.errors import CadGraspError
+from cadgrasp.data.render import RenderConfig
+from cadgrasp.errors import CadGraspError, FormatError
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
 from cadgrasp.formats._io import read_json, read_npz
 from cadgrasp.formats.graspness import FORMAT as GRASPNESS_FORMAT
 from cadgrasp.formats.graspness import GraspnessLabel, load_graspness, save_graspness
 from cadgrasp.formats.grasps import load_grasps, save_grasps
 from cadgrasp.formats.ibs import load_ibs, save_ibs
+from cadgrasp.formats.manifest import (
+    load_job_config,
+    load_job_manifest,
+    new_manifest,
+    save_job_config,
+    save_job_manifest,
+)
 from cadgrasp.formats.meshes import read_mesh, read_obj_groups, read_ply, read_stl, write_obj
 from cadgrasp.formats.scene import load_scene, save_scene
 from cadgrasp.formats.views import load_view, save_view
 from cadgrasp.structures import DepthView, SparseIBS
 
+# derandomize: CI runs the same examples every time, so a failure is reproducible and never flaky. To explore
+# new examples, run this file with derandomize=False and a larger max_examples, and add what it finds as a
+# regression test (as test_an_infinite_npz_version_is_a_format_error).
 FUZZ = settings(
-    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+    max_examples=40,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
 
 # --- valid files, written by the formats' own writers ------------------------------------------------------
@@ -127,6 +141,11 @@ def valid(tmp_path_factory) -> dict[str, Path]:
     (d / "mesh_ascii.stl").write_bytes(_stl_ascii(V, F))
     (d / "mesh_ascii.ply").write_bytes(_ply(V, F, binary=False))
     (d / "mesh_bin.ply").write_bytes(_ply(V, F, binary=True))
+    render = RenderConfig()
+    save_job_config(d / "config.json", "render", 2, render)
+    man = new_manifest("render", 2, render, "test")
+    man["scenes"]["box"] = {"status": "done", "inputs": {"box.json": "0" * 64}, "outputs": {}}
+    save_job_manifest(d / "manifest.json", man)
     for p in d.iterdir():
         out[p.name] = p
     return out
@@ -171,8 +190,19 @@ def _check_mesh(p):
         read_stl(p)
 
 
+def _check_job_config(p):
+    assert isinstance(load_job_config(p, RenderConfig), RenderConfig)
+
+
+def _check_manifest(p):
+    m = load_job_manifest(p, "render")
+    assert isinstance(m["scenes"], dict)
+
+
 READERS = {
     "scene.json": _check_scene,
+    "config.json": _check_job_config,
+    "manifest.json": _check_manifest,
     "grasps.json": _check_grasps,
     "grasps.npz": _check_grasps,
     "view_0003.npz": _check_view,
@@ -194,6 +224,16 @@ def _only_own_errors(check, path: Path) -> None:
         check(path)
     except CadGraspError as exc:
         assert str(exc)  # a message, not a bare class
+
+
+def test_an_infinite_npz_version_is_a_format_error(valid, tmp_path):
+    """Regression: hypothesis found ``int(inf)``'s OverflowError escaping ``read_npz``."""
+    with np.load(valid["grasps.npz"]) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["version"] = np.array(np.inf)
+    np.savez(tmp_path / "g.npz", **arrays)
+    with pytest.raises(FormatError):
+        load_grasps(tmp_path / "g.npz")
 
 
 def test_valid_files_read(valid):

@@ -100,7 +100,7 @@ def read_npz(path: Path, what: str, tag: str, supported: tuple[int, ...], requir
         raise FormatError(f"{path}: cannot read as .npz ({exc}); is it corrupt or truncated?") from exc
     try:
         version = int(fields.get("version", -1))
-    except (TypeError, ValueError):
+    except MALFORMED:  # a NaN or infinite version is an OverflowError, a string one a ValueError
         version = -1
     fmt = fields.get("format", "")
     fmt = str(fmt) if isinstance(fmt, np.ndarray) and fmt.dtype.kind == "U" and fmt.ndim == 0 else repr(fmt)

@@ -8,12 +8,11 @@ and no whitespace; the config hash is the sha256 of the canonical form of ``{"jo
 import dataclasses
 import hashlib
 import json
-import types
-import typing
 from pathlib import Path
 from typing import Any
 
-from cadgrasp.errors import FormatError
+from cadgrasp import configs
+from cadgrasp.errors import CadGraspError, FormatError
 from cadgrasp.formats._io import atomic_write_json, check_format, read_json, require
 
 MANIFEST_FORMAT = "cadgrasp.job"
@@ -22,10 +21,10 @@ VERSION = 1
 
 
 def config_to_dict(config: Any) -> dict:
-    """JSON-ready dict of a config dataclass (tuples become lists)."""
+    """JSON-ready dict of a config dataclass (``cadgrasp.configs.config_to_dict``: tuples become lists)."""
     if not dataclasses.is_dataclass(config) or isinstance(config, type):
         raise FormatError(f"a job config must be a dataclass instance, got {type(config).__name__}")
-    return json.loads(json.dumps(dataclasses.asdict(config)))
+    return configs.config_to_dict(config)
 
 
 def canonical_json(obj: Any) -> str:
@@ -38,37 +37,15 @@ def config_sha256(job: str, job_version: int, config: Any) -> str:
 
 
 def config_from_dict(cls: type, data: Any, where: str = "config") -> Any:
-    """Rebuild a config dataclass from its dict; unknown or mistyped fields raise :class:`FormatError`."""
-    if not isinstance(data, dict):
-        raise FormatError(f"{where}: expected an object for {cls.__name__}, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise FormatError(f"{where}: unknown fields {unknown} for {cls.__name__}; was it written by another version?")
-    kwargs = {k: _value(hints[k], v, f"{where}.{k}") for k, v in data.items()}
+    """Rebuild a config dataclass from its dict through ``cadgrasp.configs.config_from_dict`` (nested
+    dataclasses, tuples, type checks, ``__post_init__``); a stored config it rejects is a :class:`FormatError`
+    of the file."""
     try:
-        return cls(**kwargs)
-    except (TypeError, ValueError) as exc:
-        raise FormatError(f"{where}: invalid {cls.__name__} ({exc})") from exc
-
-
-def _value(tp: Any, v: Any, where: str) -> Any:
-    if dataclasses.is_dataclass(tp):
-        return config_from_dict(tp, v, where)
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        for arg in typing.get_args(tp):
-            if v is None and arg is type(None):
-                return None
-            if dataclasses.is_dataclass(arg) and isinstance(v, dict):
-                return config_from_dict(arg, v, where)
-        return v
-    if origin is tuple and isinstance(v, list):
-        args = typing.get_args(tp)
-        inner = args[0] if args and (len(args) == 2 and args[1] is Ellipsis) else None
-        return tuple(_value(inner, x, where) if inner is not None else x for x in v)
-    return v
+        return configs.config_from_dict(cls, data, source=where)
+    except CadGraspError as exc:
+        if isinstance(exc, FormatError):
+            raise
+        raise FormatError(f"{exc}; was it written by another version? rerun the job with --overwrite") from exc
 
 
 def config_diff(old: Any, new: Any, prefix: str = "") -> list[str]:
