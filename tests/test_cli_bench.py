@@ -90,6 +90,15 @@ def test_bench_oracle_on_the_bundled_boxes(capsys):
     assert r["device"]["device"] == "cpu"
 
 
+def test_bench_oracle_observed_only_with_recovery(capsys):
+    """Regression: recovery read the complete source's candidates, which --ibs-source observed does not make."""
+    argv = ["bench", "oracle", str(BOXES), "--max-grasps", "1", "--iterations", "2", "--particles", "1"]
+    assert main([*argv, "--no-ablations", "--ibs-source", "observed", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert set(r["ibs_source"]) == {"observed"} and set(r["recovery"]["labelled_ibs"]) == {"observed"}
+    assert r["recovery"]["determined_ibs"]["wrist_cm_median"] >= 0
+
+
 def test_bench_oracle_text_names_configuration_and_device(capsys):
     argv = ["bench", "oracle", str(BOXES), "--max-grasps", "1", "--iterations", "2", "--particles", "1"]
     assert main([*argv, "--no-ablations", "--no-recovery", "--ibs-source", "complete"]) == 0

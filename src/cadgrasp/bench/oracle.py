@@ -182,8 +182,10 @@ def _reference(hand: str, cases: list[_Case]) -> GraspSet:
 
 def _determined(hand: str, cfg: PipelineConfig, cases: list[_Case], ref: GraspSet) -> dict:
     opt = GraspPipeline(hand, None, cfg).optimizer
-    T_table_ibs = np.stack([c.candidates["complete"].ibs.T_table_ibs for c in cases])
-    det = opt.optimize(determined_inputs(opt, ref, T_table_ibs), [c.candidates["complete"].ibs.target for c in cases])
+    # The labelled IBS (frame, target) is the same whichever cloud a source attaches; take any source's.
+    ibs = [next(iter(c.candidates.values())).ibs for c in cases]
+    T_table_ibs = np.stack([i.T_table_ibs for i in ibs])
+    det = opt.optimize(determined_inputs(opt, ref, T_table_ibs), [i.target for i in ibs])
     out = _evaluate(cases, det.grasps)
     return recovery_errors(ref, det.grasps).summary() | {
         "success_protocol": float(np.mean(out["protocol"])),
