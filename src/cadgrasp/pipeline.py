@@ -66,7 +66,7 @@ class GraspPipeline:
         if any(not c.ranked for c in candidates):
             timings["ibs_ranking"] = timings.get("ibs_ranking", 0.0) + time.perf_counter() - t0
         keep = [i for i, c in enumerate(ranked) if c.valid or not self.cfg.skip_invalid]
-        skipped = np.array([i for i in range(len(ranked)) if i not in set(keep)], dtype=np.int64)
+        skipped = np.setdiff1d(np.arange(len(ranked)), keep).astype(np.int64)
         if not keep:
             return self._empty(ranked, skipped, timings)
         sel = [ranked[i] for i in keep]

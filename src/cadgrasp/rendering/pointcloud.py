@@ -38,24 +38,33 @@ def to_table(points_camera: np.ndarray, T_table_camera: np.ndarray) -> np.ndarra
     return points_camera @ T_table_camera[:3, :3].T + T_table_camera[:3, 3]
 
 
-def view_to_observation(view: DepthView, config: CloudConfig | None = None, seed: int = 0) -> Observation:
-    """Back-project, crop to the workspace around the foreground, and resample to ``n_points``.
+def workspace_points(view: DepthView, crop_margin_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Table-frame points (M, 3) [m] of the view's valid pixels inside the original's workspace crop, their
+    flat pixel indices (M,) and segment labels (M,) int16 (None without segmentation); M = 0 when the depth
+    image has no valid pixel.
 
-    Without segmentation (real cameras) every point above the table plane (z > 5 mm) counts as
-    foreground.
+    The workspace is the table-frame bounding box of the foreground grown by ``crop_margin_m``; without
+    segmentation (real cameras) every point above the table plane (z > 5 mm) counts as foreground.
     """
-    cfg = config or CloudConfig()
     pc, idx = backproject(view)
-    if len(pc) == 0:
-        raise CadGraspError(f"view {view.view_index} of {view.scene}: the depth image has no valid pixel")
     pt = to_table(pc, view.T_table_camera)
     labels = None if view.segmentation is None else view.segmentation.reshape(-1)[idx].astype(np.int16)
     fg = labels > 0 if labels is not None else pt[:, 2] > 0.005
     if fg.any():
-        lo = pt[fg].min(0) - cfg.crop_margin_m
-        hi = pt[fg].max(0) + cfg.crop_margin_m
+        lo = pt[fg].min(0) - crop_margin_m
+        hi = pt[fg].max(0) + crop_margin_m
         keep = np.all((pt >= lo) & (pt <= hi), axis=1)
         pt, idx, labels = pt[keep], idx[keep], None if labels is None else labels[keep]
+    return pt, idx, labels
+
+
+def view_to_observation(view: DepthView, config: CloudConfig | None = None, seed: int = 0) -> Observation:
+    """Back-project, crop to the workspace around the foreground (:func:`workspace_points`), and resample to
+    ``n_points``."""
+    cfg = config or CloudConfig()
+    pt, idx, labels = workspace_points(view, cfg.crop_margin_m)
+    if len(pt) == 0:
+        raise CadGraspError(f"view {view.view_index} of {view.scene}: the depth image has no valid pixel")
     rng = np.random.default_rng(seed)
     pick = rng.choice(len(pt), size=cfg.n_points, replace=True)
     return Observation(

@@ -16,7 +16,7 @@ from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError, ConfigError
 from cadgrasp.formats.graspness import GraspnessLabel, load_graspness
 from cadgrasp.formats.views import load_view
-from cadgrasp.rendering.pointcloud import backproject, to_table
+from cadgrasp.rendering.pointcloud import workspace_points
 from cadgrasp.seeds import derive_seed
 from cadgrasp.structures import DepthView, Observation
 
@@ -116,22 +116,16 @@ class CroppedView:
 
 
 def crop_view(view: DepthView, crop_margin_m: float) -> CroppedView:
-    """What :func:`cadgrasp.rendering.view_to_observation` does before it resamples (tested equal to it)."""
+    """The view's workspace points (:func:`cadgrasp.rendering.pointcloud.workspace_points`, as
+    :func:`cadgrasp.rendering.view_to_observation` crops them), kept for resampling."""
     if view.segmentation is None:
         raise DatasetError(
             f"view {view.view_index} of {view.scene} has no segmentation (a real camera?); training views must be "
             f"rendered: {RENDER_FIX}"
         )
-    pc, idx = backproject(view)
-    if len(pc) == 0:
+    pt, idx, seg = workspace_points(view, crop_margin_m)
+    if len(pt) == 0:
         raise DatasetError(f"view {view.view_index} of {view.scene}: the depth image has no valid pixel; {RENDER_FIX}")
-    pt = to_table(pc, view.T_table_camera)
-    seg = view.segmentation.reshape(-1)[idx].astype(np.int16)
-    fg = seg > 0
-    if fg.any():
-        lo, hi = pt[fg].min(0) - crop_margin_m, pt[fg].max(0) + crop_margin_m
-        keep = np.all((pt >= lo) & (pt <= hi), axis=1)
-        pt, idx, seg = pt[keep], idx[keep], seg[keep]
     # float32 halves the cache; the samples are float32 anyway (same values as view_to_observation's)
     return CroppedView(
         pt.astype(np.float32), idx, seg, view.T_table_camera.copy(), f"{view.scene}#view{view.view_index}"
