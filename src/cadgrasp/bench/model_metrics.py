@@ -55,8 +55,8 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float(ra @ rb / den) if den > 0 else float("nan")
 
 
-def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
-    """(..., ) geodesic angle [deg] between rotations R_a (..., 3, 3) and R_b (..., 3, 3)."""
+def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray | float:
+    """(...,) geodesic angle [deg] between rotations R_a (..., 3, 3) and R_b (..., 3, 3) (a float for one pair)."""
     c = (np.einsum("...ij,...ij->...", R_a, R_b) - 1.0) / 2.0
     return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
 
