@@ -66,6 +66,10 @@ def test_round_trip_fp32_is_bit_identical(tmp_path):
     assert isinstance(back, ToyNet) and not back.training and back.config == ToyConfig(width=8)
     assert state_dicts_equal(m.state_dict(), back.state_dict())
     assert torch.equal(m(x), back(x))
+    # Equal weights, equal bytes (and checksum): safetensors' metadata map has no fixed order, so it holds one key.
+    for i in range(8):
+        m.save_pretrained(tmp_path / f"again{i}", extra={"steps": 3, "note": "toy"})
+        assert (tmp_path / f"again{i}" / "model.safetensors").read_bytes() == (out / "model.safetensors").read_bytes()
     # The base class dispatches on the folder's kind; a path to config.json works too.
     assert isinstance(PretrainedModel.from_pretrained(out / "config.json"), ToyNet)
 

@@ -1,6 +1,6 @@
 """cadgrasp: dexterous grasping in clutter (CADGrasp) on MuJoCo and PyTorch.
 
-Subcommands: demo, scenes, synth, data, ibs, eval, hands, assets, bench. ``cadgrasp <cmd> --help`` for each.
+Subcommands: demo, scenes, synth, data, ibs, train, eval, hands, assets, bench. ``cadgrasp <cmd> --help`` for each.
 Exit codes: 0 done, 1 a check found problems, 2 bad input (one line on stderr naming the flag or file and
 the fix), 130 interrupted.
 """
@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "synth": ("cadgrasp.cli.synth", "grasp-data synthesis: validated grasps and graspness labels"),
     "data": ("cadgrasp.cli.data", "dataset folders: `data info DIR` reports what one holds"),
     "ibs": ("cadgrasp.cli.ibs", "sparse IBS labels of a dataset (resumable); `ibs DIR show` draws one"),
+    "train": ("cadgrasp.cli.train", "train a stage-1 model (scene, wrist, ibs) on a dataset folder; resumable"),
     "eval": ("cadgrasp.cli.evaluate", "evaluate grasps in a scene (lift protocol, MuJoCo)"),
     "hands": ("cadgrasp.cli.hands", "list or check the registered hands"),
     "assets": ("cadgrasp.cli.assets", "fetch or list pinned third-party assets"),

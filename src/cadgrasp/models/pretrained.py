@@ -134,7 +134,9 @@ class PretrainedModel(nn.Module):
                 t = cast
             # A clone per key: safetensors refuses tensors that share storage (tied weights, views).
             tensors[key] = t.contiguous().clone()
-        data = save_safetensors_bytes(tensors, metadata={"format": "pt", "kind": kind})
+        # One metadata key only: safetensors writes its metadata map in no fixed order, and equal weights must
+        # give equal bytes (and checksums).
+        data = save_safetensors_bytes(tensors, metadata={"format": "pt"})
         out = Path(dir)
         atomic_write_bytes(out / WEIGHTS_FILE, data)
         atomic_write_json(

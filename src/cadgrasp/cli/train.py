@@ -1,0 +1,81 @@
+"""``cadgrasp train TASK DATA --preset NAME --out RUN``: train a stage-1 model on a dataset folder.
+
+TASK is ``scene`` (scene network: objectness, graspness, features), ``wrist`` (wrist-pose diffusion) or
+``ibs`` (IBS occupancy diffusion); DATA a dataset folder with the labels the task reads (``docs/data.md``).
+Presets: ``ci`` (seconds), ``cpu`` (the shipped default weights), ``gpu``. RUN gets ``metrics.jsonl``,
+``loss.png``, ``checkpoint/`` and the final ``model.safetensors`` + ``config.json``. Ctrl-C writes a
+checkpoint and stops; the same command with ``--resume`` continues it and ends with the same weights as an
+uninterrupted run. A RUN folder made with other settings is refused unless ``--overwrite``.
+"""
+
+import argparse
+import sys
+
+from cadgrasp.cli._common import add_json_flag, dataset_folder, device_name, int_at_least, print_json, progress_bar
+
+HELP = "train a stage-1 model (scene, wrist, ibs) on a dataset folder; resumable"
+
+
+def task_name(s: str) -> str:
+    """argparse type of TASK: a registered training task (checked without importing it)."""
+    from cadgrasp.training import TASKS
+
+    if s not in TASKS:
+        raise argparse.ArgumentTypeError(f"unknown training task {s!r}; tasks: {', '.join(TASKS)}")
+    return s
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help=HELP, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("task", metavar="TASK", type=task_name, help="scene, wrist or ibs")
+    p.add_argument("data", metavar="DATA", help="the dataset folder to train on (e.g. data/train)")
+    p.add_argument("--preset", required=True, help="named training preset of the task: ci, cpu or gpu (required)")
+    p.add_argument("--out", required=True, metavar="RUN", help="run folder for the model, logs and checkpoints")
+    p.add_argument("--steps", type=int_at_least(1), default=None, help="optimizer steps (default: the preset's)")
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu or cuda[:N] (default: cpu)")
+    p.add_argument("--resume", action="store_true", help="continue the run in RUN from its checkpoint")
+    p.add_argument("--overwrite", action="store_true", help="discard a run RUN holds and start over (default: refuse)")
+    add_json_flag(p)
+    p.set_defaults(func=run_train)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from cadgrasp.training import TrainingInterrupted, get_task, train
+
+    folder = dataset_folder(args.data)
+    task = get_task(args.task)
+    if args.preset not in task.presets:
+        from cadgrasp.errors import UnknownNameError
+
+        raise UnknownNameError(f"--preset of task {args.task}", args.preset, list(task.presets))
+    try:
+        with progress_bar(0, f"train {args.task}", enabled=not args.json, unit="step") as bar:
+            s = train(
+                task,
+                folder,
+                args.preset,
+                args.out,
+                steps=args.steps,
+                device=args.device,
+                resume=args.resume,
+                overwrite=args.overwrite,
+                progress=bar,
+            )
+    except TrainingInterrupted as exc:
+        print(f"{args._prog}: {exc}", file=sys.stderr)
+        return 130
+    if args.json:
+        print_json(s)
+        return 0
+    rate = f", {s['samples_per_s']:.1f} samples/s" if s["samples_per_s"] else ""
+    print(
+        f"trained {s['task']} (preset {s['preset']}) for {s['steps']} steps on {s['device']}: "
+        f"{s['wall_s']:.1f} s{rate}; loss {_num(s['first_loss'])} -> {_num(s['final_loss'])}"
+    )
+    print(f"  model: {s['model']} (load with PretrainedModel.from_pretrained({s['out']!r}))")
+    print(f"  metrics: {s['metrics']}; curve: {s['loss_png']}")
+    return 0
+
+
+def _num(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.4g}"

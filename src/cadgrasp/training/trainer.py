@@ -1,0 +1,590 @@
+"""The generic training loop of every stage-1 model: :func:`train`.
+
+A run folder ``RUN`` (``--out``) holds
+
+- ``run.json``: the resolved settings (task, preset, model / dataset / training configs after overrides, data
+  folder, scenes) and their sha256. A folder made with other settings is refused unless ``overwrite``;
+- ``metrics.jsonl`` (:mod:`cadgrasp.training.metrics_log`) and ``loss.png`` (:mod:`cadgrasp.training.plot`);
+- ``checkpoint/``: ``model.safetensors`` + ``config.json`` (the weights as they would be saved now, loadable
+  with ``from_pretrained``) and ``trainer_state.pt`` (raw weights, optimizer, scheduler, EMA, step, RNG
+  states, data-loader position, log accumulators), every ``checkpoint_every`` steps, at the end and on Ctrl-C;
+- ``model.safetensors`` + ``config.json``: the final model (the EMA weights when the preset has EMA), with
+  the run's facts under ``extra``.
+
+**Determinism.** Weight init, each epoch's sample order (``derive_seed(seed, "order", epoch)``), the data
+workers and torch's global generator (dropout, diffusion noise drawn in ``task.loss``) are seeded from the
+preset's seed; datasets with ``set_epoch`` get the epoch before it starts. The checkpoint stores every
+generator's state and the position inside the epoch, so a resumed run (``resume=True``) makes the same
+steps, bit for bit on CPU, as one that was never stopped.
+
+The optimizer is AdamW; the learning rate warms up linearly, then follows a cosine to ``lr_min``.
+Gradient entries that are NaN or inf are zeroed before the norm clip (as the official code does), and the
+steps where that happened are counted in the log.
+"""
+
+import contextlib
+import functools
+import io
+import math
+import random
+import shutil
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from cadgrasp.configs import build_config, config_hash, config_to_dict
+from cadgrasp.errors import CadGraspError, FormatError, InputError, UnknownNameError
+from cadgrasp.models.pretrained import PretrainedModel
+from cadgrasp.seeds import derive_seed
+from cadgrasp.training.metrics_log import MetricsLog, read_metrics, truncate_after
+from cadgrasp.training.plot import plot_loss_curves
+from cadgrasp.training.presets import TrainPreset, TrainTask
+
+RUN_FORMAT = "cadgrasp.train_run"
+RUN_VERSION = 1
+STATE_FILE = "trainer_state.pt"
+RUN_FILES = ("run.json", "metrics.jsonl", "loss.png", "model.safetensors", "config.json", "checkpoint")
+"""What a run folder holds; ``overwrite`` removes these and nothing else."""
+
+Progress = Callable[[int, int, str], None]
+"""``progress(step, steps, note)`` after every step (the CLI passes :func:`cadgrasp.cli._common.progress_bar`)."""
+
+__all__ = ["TrainPreset", "TrainTask", "TrainingInterrupted", "resolve_preset", "train"]
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped a run after its checkpoint was written; rerun the same command with ``--resume``."""
+
+    def __init__(self, step: int, steps: int, checkpoint: Path) -> None:
+        self.step, self.steps, self.checkpoint = step, steps, checkpoint
+        super().__init__(
+            f"interrupted at step {step} of {steps}; checkpoint in {checkpoint}; continue with the same command "
+            "and --resume"
+        )
+
+
+# ----------------------------------------------------------------------------------------------------
+# Settings
+def resolve_preset(
+    task: TrainTask, preset_name: str, steps: int | None = None, overrides: dict[str, Any] | None = None
+) -> tuple[Any, Any, TrainPreset]:
+    """The (model config, dataset config, TrainPreset) of ``task``'s preset, with ``steps`` and ``overrides``.
+
+    ``overrides`` keys: ``"model.<field>"``, ``"data.<field>"``, or a TrainPreset field (``"lr"`` or
+    ``"train.lr"``); each config is rebuilt through its dataclass, so every value is validated."""
+    if preset_name not in task.presets:
+        raise UnknownNameError(f"preset of training task {task.name!r}", preset_name, list(task.presets))
+    model_cfg, data_cfg, preset = task.presets[preset_name]
+    groups: dict[str, dict[str, Any]] = {"model": {}, "data": {}, "train": {}}
+    for key, value in (overrides or {}).items():
+        head, _, field = key.partition(".")
+        if not field:
+            head, field = "train", key
+        if head not in groups:
+            raise InputError(f"override {key!r}: prefix must be model., data. or train. (or a TrainPreset field)")
+        groups[head][field] = value
+    if steps is not None:
+        groups["train"]["steps"] = steps
+    out = []
+    for name, cfg in (("model", model_cfg), ("data", data_cfg), ("train", preset)):
+        kw = groups[name]
+        if kw:
+            fields = set(config_to_dict(cfg))
+            bad = sorted(set(kw) - fields)
+            if bad:
+                raise InputError(
+                    f"override {name}.{bad[0]}: {type(cfg).__name__} has no such field; "
+                    f"fields: {', '.join(sorted(fields))}"
+                )
+            cfg = build_config(type(cfg), kw, base=cfg)
+        out.append(cfg)
+    return out[0], out[1], out[2]
+
+
+class WarmupCosine:
+    """LR factor at step s: linear warmup to 1 over ``warmup`` steps, then a cosine to ``min_ratio`` at ``steps``.
+
+    A class (not a lambda) so that LambdaLR's state dict holds its fields and a checkpoint restores them."""
+
+    def __init__(self, warmup: int, steps: int, min_ratio: float) -> None:
+        self.warmup, self.steps, self.min_ratio = min(warmup, steps), steps, min_ratio
+
+    def __call__(self, s: int) -> float:
+        if s < self.warmup:
+            return (s + 1) / self.warmup
+        span = max(1, self.steps - self.warmup - 1)
+        p = min(1.0, (s - self.warmup) / span)
+        return self.min_ratio + (1 - self.min_ratio) * 0.5 * (1 + math.cos(math.pi * p))
+
+
+def epoch_batches(n: int, batch_size: int, seed: int, epoch: int) -> list[list[int]]:
+    """The batches of sample indices of ``epoch``: a seeded permutation cut into full batches (the remainder
+    is dropped so every step sees ``batch_size`` samples; a set smaller than a batch is one batch)."""
+    g = torch.Generator().manual_seed(derive_seed(seed, "order", epoch))
+    perm = torch.randperm(n, generator=g).tolist()
+    if n < batch_size:
+        return [perm]
+    return [perm[i : i + batch_size] for i in range(0, n - batch_size + 1, batch_size)]
+
+
+def dataset_scenes(dataset: Any) -> list[str] | None:
+    """The scene names a dataset draws from (its ``items[i].scene`` or ``scenes``), or None if it does not say."""
+    items = getattr(dataset, "items", None)
+    if isinstance(items, list | tuple) and items and hasattr(items[0], "scene"):
+        return sorted({str(i.scene) for i in items})
+    scenes = getattr(dataset, "scenes", None)
+    if isinstance(scenes, list | tuple) and all(isinstance(s, str) for s in scenes):
+        return sorted(set(scenes))
+    return None
+
+
+# ----------------------------------------------------------------------------------------------------
+# State that a checkpoint carries
+class EMA:
+    """Exponential moving average of a model's state dict, kept apart from the model.
+
+    The decay is ``min(decay, (1 + n) / (10 + n))`` after n updates: without that warmup a 0.999 average of
+    a short run would still be mostly the random init it started from."""
+
+    def __init__(self, model: torch.nn.Module, decay: float) -> None:
+        self.decay = decay
+        self.updates = 0
+        self.shadow = {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        self.updates += 1
+        d = min(self.decay, (1 + self.updates) / (10 + self.updates))
+        for k, v in model.state_dict().items():
+            s = self.shadow[k]
+            if s.is_floating_point():
+                s.lerp_(v.detach(), 1.0 - d)
+            else:  # counters (BatchNorm's num_batches_tracked): the live value
+                s.copy_(v)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"decay": self.decay, "updates": self.updates, "shadow": self.shadow}
+
+    def load_state_dict(self, st: dict[str, Any]) -> None:
+        self.decay, self.updates = st["decay"], st["updates"]
+        for k, v in st["shadow"].items():
+            self.shadow[k].copy_(v)
+
+
+def _rng_state(device: torch.device) -> dict[str, Any]:
+    # numpy's legacy global stream too: a task or library that still draws from it stays reproducible.
+    kind, keys, pos, has_gauss, cached = np.random.get_state()  # noqa: NPY002
+    st = {
+        "torch": torch.get_rng_state(),
+        "numpy": {
+            "kind": kind,
+            "keys": torch.from_numpy(keys.astype(np.int64)),
+            "pos": int(pos),
+            "has_gauss": int(has_gauss),
+            "cached": float(cached),
+        },
+        "python": random.getstate(),
+    }
+    if device.type == "cuda":
+        st["cuda"] = torch.cuda.get_rng_state_all()
+    return st
+
+
+def _set_rng_state(st: dict[str, Any], device: torch.device) -> None:
+    torch.set_rng_state(st["torch"])
+    n = st["numpy"]
+    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached"]))  # noqa: NPY002
+    random.setstate(st["python"])
+    if device.type == "cuda" and "cuda" in st:
+        torch.cuda.set_rng_state_all(st["cuda"])
+
+
+def _seed_all(seed: int, purpose: str) -> None:
+    torch.manual_seed(derive_seed(seed, purpose, "torch"))
+    np.random.seed(derive_seed(seed, purpose, "numpy") % 2**32)  # noqa: NPY002
+    random.seed(derive_seed(seed, purpose, "python"))
+
+
+def _worker_init(seed: int, epoch: int, worker_id: int) -> None:
+    # Ctrl-C is for the training process: it finishes the step and checkpoints, so workers must not die first.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    np.random.seed(derive_seed(seed, "worker", epoch, worker_id) % 2**32)  # noqa: NPY002
+    random.seed(derive_seed(seed, "worker", epoch, worker_id))
+
+
+@contextlib.contextmanager
+def _stop_on_sigint() -> Iterator[dict[str, bool]]:
+    """``flag["stop"]`` turns True on the first Ctrl-C (the loop then checkpoints and stops); a second
+    Ctrl-C interrupts at once. Outside the main thread signals cannot be caught: Ctrl-C then acts as usual."""
+    flag = {"stop": False}
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if flag["stop"]:
+            raise KeyboardInterrupt
+        flag["stop"] = True
+
+    old = signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, old if old is not None else signal.SIG_DFL)
+
+
+@contextlib.contextmanager
+def _weights(model: torch.nn.Module, state: dict[str, torch.Tensor] | None) -> Iterator[None]:
+    """Temporarily load ``state`` (the EMA weights) into ``model``; None: the model as it is."""
+    if state is None:
+        yield
+        return
+    live = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    model.load_state_dict(state)
+    try:
+        yield
+    finally:
+        model.load_state_dict(live)
+
+
+@dataclass
+class _Log:
+    """Sums since the last metrics line (checkpointed, so a resumed run writes the same lines)."""
+
+    sums: dict[str, float]
+    steps: int = 0
+    samples: int = 0
+    nonfinite: int = 0
+    t0: float = 0.0
+
+    def state(self) -> dict[str, Any]:
+        return {"sums": dict(self.sums), "steps": self.steps, "samples": self.samples, "nonfinite": self.nonfinite}
+
+
+# ----------------------------------------------------------------------------------------------------
+# The run folder
+def _check_run_folder(out: Path, settings: dict, sha: str, resume: bool, overwrite: bool) -> None:
+    from cadgrasp.formats.manifest import config_diff
+
+    if out.exists() and not out.is_dir():
+        raise CadGraspError(f"--out {out}: is a file; give a folder for the run")
+    run_json = out / "run.json"
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if not run_json.is_file():
+        raise CadGraspError(
+            f"--out {out}: the folder is not empty and holds no training run (no run.json); pick a new --out folder"
+        )
+    old = _read_run_json(run_json)
+    if overwrite:
+        for name in RUN_FILES:
+            p = out / name
+            if p.is_dir():
+                shutil.rmtree(p)
+            else:
+                p.unlink(missing_ok=True)
+        return
+    if old["settings_sha256"] != sha:
+        diff = config_diff(old["settings"], settings)
+        raise CadGraspError(
+            f"--out {out} holds a run made with other settings (differing: {', '.join(diff) or 'code version'}); "
+            "rerun with its settings to continue it, pass --overwrite to start over, or pick a new --out folder"
+        )
+    if not resume:
+        state = out / "checkpoint" / STATE_FILE
+        where = "a finished run" if (out / "config.json").is_file() else "a run in progress"
+        if not state.is_file():
+            where = "a run that wrote no checkpoint yet"
+        raise CadGraspError(
+            f"--out {out} holds {where} with these settings; pass --resume to continue it or --overwrite to start over"
+        )
+
+
+def _read_run_json(path: Path) -> dict[str, Any]:
+    import json
+
+    try:
+        meta = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise FormatError(f"{path}: not valid JSON ({exc}); pass --overwrite to start the run over") from None
+    if not isinstance(meta, dict) or meta.get("format") != RUN_FORMAT or meta.get("version") != RUN_VERSION:
+        raise FormatError(
+            f"{path}: not a version-{RUN_VERSION} {RUN_FORMAT} file; pass --overwrite to start the run over"
+        )
+    return meta
+
+
+def _load_state(path: Path) -> dict[str, Any]:
+    try:
+        return torch.load(io.BytesIO(path.read_bytes()), map_location="cpu", weights_only=True)
+    except Exception as exc:  # a torn or foreign file: the message says how to go on
+        raise FormatError(
+            f"{path}: cannot read the checkpoint ({type(exc).__name__}: {exc}); pass --overwrite to start over"
+        ) from None
+
+
+# ----------------------------------------------------------------------------------------------------
+def train(
+    task: TrainTask,
+    data_dir: str | Path,
+    preset_name: str,
+    out_dir: str | Path,
+    steps: int | None = None,
+    device: str | torch.device = "cpu",
+    resume: bool = False,
+    overwrite: bool = False,
+    overrides: dict[str, Any] | None = None,
+    scenes: tuple[str, ...] | None = None,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Train ``task``'s model on the dataset folder ``data_dir`` with preset ``preset_name`` into ``out_dir``.
+
+    ``steps`` replaces the preset's step count; ``overrides`` as :func:`resolve_preset`; ``scenes`` limits
+    the dataset to those scene names. ``resume`` continues from ``out_dir/checkpoint`` (a folder without one
+    starts from step 0); ``overwrite`` discards a run made there before. Ctrl-C writes a checkpoint and raises
+    :class:`TrainingInterrupted`. Returns a JSON-able summary (steps, wall time, samples/s, losses, files)."""
+    from cadgrasp.data.jobs import code_version
+
+    dev = torch.device(device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise CadGraspError(f"device {device}: no CUDA device is available to torch here; use cpu")
+    model_cfg, data_cfg, preset = resolve_preset(task, preset_name, steps, overrides)
+    data_dir, out = Path(data_dir).resolve(), Path(out_dir)
+    settings = {
+        "task": task.name,
+        "preset": preset_name,
+        "model": config_to_dict(model_cfg),
+        "data": config_to_dict(data_cfg),
+        "train": config_to_dict(preset),
+        "data_dir": str(data_dir),
+        "scenes": list(scenes) if scenes is not None else None,
+    }
+    sha = config_hash(settings)
+    _check_run_folder(out, settings, sha, resume, overwrite)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_dir, state_path = out / "checkpoint", out / "checkpoint" / STATE_FILE
+    from cadgrasp.atomic import atomic_write_json
+
+    atomic_write_json(
+        out / "run.json",
+        {
+            "format": RUN_FORMAT,
+            "version": RUN_VERSION,
+            "settings_sha256": sha,
+            "settings": settings,
+            "device": str(dev),
+            "cadgrasp_version": code_version(),
+        },
+    )
+
+    seed = preset.seed
+    _seed_all(seed, "init")
+    model = task.build_model(model_cfg)
+    if not isinstance(model, PretrainedModel):
+        raise CadGraspError(f"task {task.name}: build_model returned a {type(model).__name__}, not a PretrainedModel")
+    model.to(dev)
+    dataset = task.build_dataset(data_dir, data_cfg, tuple(scenes) if scenes is not None else None)
+    n = len(dataset)
+    if n == 0:
+        raise CadGraspError(f"{data_dir}: the {task.name} dataset holds no samples; check the folder's labels")
+    params = [p for p in model.parameters() if p.requires_grad]
+    if not params:
+        raise CadGraspError(f"task {task.name}: the model has no trainable parameters")
+    optimizer = torch.optim.AdamW(params, lr=preset.lr, weight_decay=preset.weight_decay)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, WarmupCosine(preset.warmup_steps, preset.steps, preset.lr_min / preset.lr)
+    )
+    ema = EMA(model, preset.ema_decay) if preset.ema_decay is not None else None
+    log = MetricsLog(out / "metrics.jsonl")
+    acc = _Log(sums={})
+    step, epoch, batch_i, elapsed, samples_total = 0, 0, 0, 0.0, 0
+    _seed_all(seed, "train")
+    resumed_from = None
+    if resume and state_path.is_file():
+        st = _load_state(state_path)
+        model.load_state_dict(st["model"])
+        optimizer.load_state_dict(st["optimizer"])
+        scheduler.load_state_dict(st["scheduler"])
+        if ema is not None:
+            ema.load_state_dict(st["ema"])
+        step, epoch, batch_i = st["step"], st["epoch"], st["batch"]
+        elapsed, samples_total = st["elapsed_s"], st["samples_total"]
+        acc = _Log(
+            sums=st["log"]["sums"],
+            steps=st["log"]["steps"],
+            samples=st["log"]["samples"],
+            nonfinite=st["log"]["nonfinite"],
+        )
+        _set_rng_state(st["rng"], dev)
+        resumed_from = step
+    truncate_after(log.path, step)
+
+    def checkpoint() -> None:
+        st = {
+            "step": step,
+            "epoch": epoch,
+            "batch": batch_i,
+            "elapsed_s": elapsed,
+            "samples_total": samples_total,
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "ema": ema.state_dict() if ema is not None else None,
+            "rng": _rng_state(dev),
+            "log": acc.state(),
+        }
+        buf = io.BytesIO()
+        torch.save(st, buf)
+        with _weights(model, ema.shadow if ema is not None else None):
+            model.save_pretrained(ckpt_dir, extra={"step": step, "of_steps": preset.steps, "task": task.name})
+        from cadgrasp.atomic import atomic_write_bytes
+
+        atomic_write_bytes(state_path, buf.getvalue())
+        plot_loss_curves(read_metrics(log.path), out / "loss.png", title=f"{task.name} / {preset_name}")
+
+    bf16 = preset.precision == "bf16"
+    loader_gen = torch.Generator()
+    it, batches = None, []
+    last_ckpt = step if resumed_from is not None else -1
+    first_loss = None
+    t_run = time.perf_counter()
+    with _stop_on_sigint() as flag:
+        acc.t0 = time.perf_counter()
+        while step < preset.steps and not flag["stop"]:
+            t_step = time.perf_counter()
+            if it is None:
+                batches = epoch_batches(n, preset.batch_size, seed, epoch)
+                if hasattr(dataset, "set_epoch"):
+                    dataset.set_epoch(epoch)
+                loader_gen.manual_seed(derive_seed(seed, "loader", epoch))
+                it = iter(
+                    DataLoader(
+                        dataset,
+                        batch_sampler=batches[batch_i:],
+                        collate_fn=task.collate,
+                        num_workers=preset.num_workers,
+                        worker_init_fn=functools.partial(_worker_init, seed, epoch) if preset.num_workers else None,
+                        generator=loader_gen,  # its own: the loader must not draw from the global generator
+                        pin_memory=dev.type == "cuda",
+                    )
+                )
+            try:
+                batch = next(it)
+            except RuntimeError:
+                if flag["stop"]:  # a worker hit by the same Ctrl-C
+                    break
+                raise
+            bs = len(batches[batch_i])
+            batch = {k: v.to(dev, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+            model.train()
+            with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=bf16):
+                terms = task.loss(model, batch)
+            loss = terms.get("loss") if isinstance(terms, dict) else None
+            if not isinstance(loss, torch.Tensor) or loss.ndim != 0:
+                raise CadGraspError(f"task {task.name}: loss() must return a dict whose 'loss' is a scalar tensor")
+            lr = optimizer.param_groups[0]["lr"]
+            optimizer.zero_grad(set_to_none=True)
+            loss.float().backward()
+            bad = False
+            for p in params:
+                if p.grad is not None and not torch.isfinite(p.grad).all():
+                    p.grad.nan_to_num_(nan=0.0, posinf=0.0, neginf=0.0)
+                    bad = True
+            if preset.grad_clip > 0:
+                gnorm = float(torch.nn.utils.clip_grad_norm_(params, preset.grad_clip))
+            else:
+                gnorm = float(
+                    torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in params if p.grad is not None]))
+                )
+            optimizer.step()
+            scheduler.step()
+            if ema is not None:
+                ema.update(model)
+            step += 1
+            samples_total += bs
+            batch_i += 1
+            if batch_i >= len(batches):
+                epoch, batch_i, it = epoch + 1, 0, None
+            values = {
+                k: float(v.detach().float()) if isinstance(v, torch.Tensor) else float(v) for k, v in terms.items()
+            }
+            if first_loss is None:
+                first_loss = values["loss"]
+            for k, v in values.items():
+                acc.sums[k] = acc.sums.get(k, 0.0) + v
+            acc.sums["grad_norm"] = acc.sums.get("grad_norm", 0.0) + gnorm
+            acc.sums["lr"] = acc.sums.get("lr", 0.0) + lr
+            acc.steps += 1
+            acc.samples += bs
+            acc.nonfinite += int(bad)
+            elapsed += time.perf_counter() - t_step
+            if step % preset.log_every == 0 or step == preset.steps:
+                now = time.perf_counter()
+                row = {"step": step, "epoch": epoch}
+                row["lr"] = acc.sums.pop("lr") / acc.steps
+                row |= {k: v / acc.steps for k, v in acc.sums.items()}
+                row["nonfinite_grad_steps"] = acc.nonfinite
+                row["samples_per_s"] = acc.samples / max(now - acc.t0, 1e-9)
+                row["elapsed_s"] = elapsed
+                log.append(row)
+                acc = _Log(sums={}, t0=now)
+            if progress is not None:
+                progress(step, preset.steps, f"loss {values['loss']:.4g} lr {lr:.2e}")
+            if step % preset.checkpoint_every == 0 or step == preset.steps:
+                checkpoint()
+                last_ckpt = step
+        if flag["stop"] and step < preset.steps:
+            if last_ckpt != step:
+                checkpoint()
+            raise TrainingInterrupted(step, preset.steps, ckpt_dir)
+    wall = time.perf_counter() - t_run
+    rows = read_metrics(log.path)
+    summary = {
+        "task": task.name,
+        "preset": preset_name,
+        "out": str(out),
+        "model": str(out / "model.safetensors"),
+        "metrics": str(log.path),
+        "loss_png": str(out / "loss.png"),
+        "steps": preset.steps,
+        "steps_this_run": preset.steps - (resumed_from or 0),
+        "resumed_from": resumed_from,
+        "wall_s": elapsed,
+        "wall_s_this_run": wall,
+        "samples_per_s": samples_total / elapsed if elapsed > 0 else None,
+        "batch_size": preset.batch_size,
+        "device": str(dev),
+        "first_loss": rows[0].get("loss") if rows else first_loss,
+        "final_loss": rows[-1].get("loss") if rows else None,
+        "dataset_items": n,
+    }
+    scenes_used = dataset_scenes(dataset)
+    extra = {
+        "task": task.name,
+        "preset": preset_name,
+        "steps": preset.steps,
+        "wall_s": elapsed,
+        "samples_per_s": summary["samples_per_s"],
+        "device": str(dev),
+        "data_dir": str(data_dir),
+        "dataset_items": n,
+        "dataset_scenes": scenes_used,
+        "final_loss": summary["final_loss"],
+        "train": config_to_dict(preset),
+        "data": config_to_dict(data_cfg),
+        "settings_sha256": sha,
+        "cadgrasp_version": code_version(),
+    }
+    with _weights(model, ema.shadow if ema is not None else None):
+        model.save_pretrained(out, extra=extra)
+    plot_loss_curves(rows, out / "loss.png", title=f"{task.name} / {preset_name}")
+    summary["dataset_scenes"] = len(scenes_used) if scenes_used is not None else None
+    return summary
