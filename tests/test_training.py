@@ -338,3 +338,25 @@ def test_cli_refuses_bad_input_with_exit_2(toy_cli, tmp_path, capsys, args, mess
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "run").exists()
+
+
+def test_cli_help_lists_the_flags(capsys):
+    assert main(["train", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert all(
+        f in out for f in ("--preset", "--out", "--steps", "--device", "--resume", "--overwrite", "TASK", "DATA")
+    )
+
+
+@pytest.mark.gpu
+def test_train_on_cuda_with_bf16_and_resume(tmp_path):
+    kw = {"device": "cuda", "overrides": {"precision": "bf16"}}
+    with pytest.raises(TrainingInterrupted):
+        _run(tmp_path, "run", ToyTask(steps=30, sigint_at=12), **kw)
+    s = _run(tmp_path, "run", ToyTask(steps=30), resume=True, **kw)
+    assert s["resumed_from"] == 12 and s["device"] == "cuda" and s["final_loss"] < s["first_loss"]
+    m = PretrainedModel.from_pretrained(tmp_path / "run", device="cuda")
+    assert next(m.parameters()).device.type == "cuda"
+    ds = ToyDataset(ToyDataConfig())
+    with torch.no_grad():
+        assert torch.isfinite(m(ds.x.cuda())).all()

@@ -46,7 +46,7 @@ CONFIG_FILE = "config.json"
 KIND_MODULES: dict[str, str] = {
     "scene_net": "cadgrasp.models.scene_net",
     "wrist_diffusion": "cadgrasp.models.wrist_diffusion",
-    "ibs_diffusion": "cadgrasp.models.ibs_unet",
+    "ibs_diffusion": "cadgrasp.models.ibs_diffusion",
 }
 """Kind -> the module defining it, imported on first use so that loading a folder by its kind works without
 importing every model first (as ``cli.main.COMMANDS``). The model modules import this one, never the reverse
@@ -278,6 +278,11 @@ def model_class(kind: str, where: Path | None = None) -> type[PretrainedModel]:
     if kind not in PretrainedModel._registry and kind in KIND_MODULES:
         importlib.import_module(KIND_MODULES[kind])
     klass = PretrainedModel._registry.get(kind)
+    if klass is None and kind in KIND_MODULES:
+        raise CadGraspError(
+            f"{KIND_MODULES[kind]} defines no PretrainedModel subclass with kind {kind!r}; this install of "
+            f"cadgrasp ({__version__}) cannot build {kind} models"
+        )
     if klass is None:
         known = sorted(set(KIND_MODULES) | set(PretrainedModel._registry))
         if where is not None:
