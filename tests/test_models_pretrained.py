@@ -9,7 +9,7 @@ from torch import nn
 
 from cadgrasp.errors import ConfigError, FormatError, InputError, UnknownNameError
 from cadgrasp.models import MissingWeightsError, PretrainedModel, default_weights_dir, load_default
-from cadgrasp.models.pretrained import state_dicts_equal
+from cadgrasp.models.pretrained import convert_pretrained, state_dicts_equal
 
 
 @dataclass(frozen=True)
@@ -213,3 +213,19 @@ def test_default_weights(tmp_path):
         ToyNet.from_pretrained("default")
     with pytest.raises(UnknownNameError, match="unknown model kind 'nope'.*scene_net"):
         load_default("nope")
+
+
+def test_convert_to_fp16_for_shipping_keeps_extra_and_records_the_source(tmp_path):
+    m = _trained_toy()
+    m.save_pretrained(tmp_path / "run", extra={"steps": 9})
+    src_sha = json.loads((tmp_path / "run" / "config.json").read_text())["sha256"]
+    convert_pretrained(tmp_path / "run", tmp_path / "ship", extra={"card": "MODEL_CARD.md"})
+    meta = json.loads((tmp_path / "ship" / "config.json").read_text())
+    assert meta["dtype"] == "float16" and meta["extra"] == {
+        "steps": 9,
+        "converted_from_sha256": src_sha,
+        "card": "MODEL_CARD.md",
+    }
+    back = ToyNet.from_pretrained(tmp_path / "ship")
+    x = torch.randn(4, 3)
+    assert torch.allclose(back(x), m(x), atol=1e-2) and back.net[0].weight.dtype == torch.float32

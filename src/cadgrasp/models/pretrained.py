@@ -327,6 +327,19 @@ def load_default(kind: str, device: str | torch.device = "cpu") -> PretrainedMod
     return PretrainedModel.from_pretrained(default_weights_dir(kind), device)
 
 
+def convert_pretrained(
+    src: str | Path, dst: str | Path, dtype: torch.dtype = torch.float16, extra: dict | None = None
+) -> Path:
+    """Re-save the model folder ``src`` as ``dst`` with its floating tensors stored as ``dtype`` (fp16 for
+    shipped weights), keeping its ``extra`` (updated with ``extra``) and recording the source's checksum.
+
+    Example: ``convert_pretrained("runs/scene_cpu", default_weights_dir("scene_net"))``."""
+    meta = read_model_config(src)
+    model = PretrainedModel.from_pretrained(src)
+    info = {**meta["extra"], "converted_from_sha256": meta["sha256"], **(extra or {})}
+    return model.save_pretrained(dst, dtype=dtype, extra=info)
+
+
 def state_dicts_equal(a: Mapping[str, torch.Tensor], b: Mapping[str, torch.Tensor]) -> bool:
     """Whether two state dicts hold the same keys, dtypes and bit-identical values."""
     if set(a) != set(b):

@@ -513,8 +513,11 @@ def train(
             batch_i += 1
             if batch_i >= len(batches):
                 epoch, batch_i, it = epoch + 1, 0, None
+            # Scalars only: a task may return tensors for its own use; they are not logged.
             values = {
-                k: float(v.detach().float()) if isinstance(v, torch.Tensor) else float(v) for k, v in terms.items()
+                k: float(v.detach().float()) if isinstance(v, torch.Tensor) else float(v)
+                for k, v in terms.items()
+                if (isinstance(v, torch.Tensor) and v.numel() == 1) or isinstance(v, int | float)
             }
             if first_loss is None:
                 first_loss = values["loss"]
