@@ -225,6 +225,19 @@ def test_run_folder_rules(tmp_path):
     assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
 
 
+def test_a_failed_start_leaves_no_run_behind(tmp_path):
+    class NoData(ToyTask):
+        def build_dataset(self, data_dir, cfg, split_scenes):
+            raise CadGraspError("no labels here")
+
+    with pytest.raises(CadGraspError, match="no labels here"):
+        _run(tmp_path, "run", NoData(steps=4))
+    assert not (tmp_path / "run" / "run.json").exists()
+    assert _run(tmp_path, "run", ToyTask(steps=4))["steps_this_run"] == 4  # no --resume or --overwrite needed
+    with pytest.raises(CadGraspError, match="pass --resume"):
+        _run(tmp_path, "run", ToyTask(steps=4))
+
+
 def test_bad_overrides_presets_and_tasks(tmp_path):
     with pytest.raises(UnknownNameError, match="unknown preset of training task 'toy' 'gpu'; available: ci"):
         train(ToyTask(), tmp_path, "gpu", tmp_path / "r")

@@ -25,6 +25,7 @@ steps where that happened are counted in the log.
 import contextlib
 import functools
 import io
+import json
 import math
 import random
 import shutil
@@ -40,6 +41,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from cadgrasp.atomic import atomic_write_bytes, atomic_write_json
 from cadgrasp.configs import build_config, config_hash, config_to_dict
 from cadgrasp.errors import CadGraspError, FormatError, InputError, UnknownNameError
 from cadgrasp.models.pretrained import PretrainedModel
@@ -298,19 +300,15 @@ def _check_run_folder(out: Path, settings: dict, sha: str, resume: bool, overwri
             f"--out {out} holds a run made with other settings (differing: {', '.join(diff) or 'code version'}); "
             "rerun with its settings to continue it, pass --overwrite to start over, or pick a new --out folder"
         )
-    if not resume:
-        state = out / "checkpoint" / STATE_FILE
+    # Same settings: continue only when asked (a run with no checkpoint yet has nothing to lose: start over).
+    if not resume and (out / "checkpoint" / STATE_FILE).is_file():
         where = "a finished run" if (out / "config.json").is_file() else "a run in progress"
-        if not state.is_file():
-            where = "a run that wrote no checkpoint yet"
         raise CadGraspError(
             f"--out {out} holds {where} with these settings; pass --resume to continue it or --overwrite to start over"
         )
 
 
 def _read_run_json(path: Path) -> dict[str, Any]:
-    import json
-
     try:
         meta = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -369,21 +367,7 @@ def train(
     }
     sha = config_hash(settings)
     _check_run_folder(out, settings, sha, resume, overwrite)
-    out.mkdir(parents=True, exist_ok=True)
     ckpt_dir, state_path = out / "checkpoint", out / "checkpoint" / STATE_FILE
-    from cadgrasp.atomic import atomic_write_json
-
-    atomic_write_json(
-        out / "run.json",
-        {
-            "format": RUN_FORMAT,
-            "version": RUN_VERSION,
-            "settings_sha256": sha,
-            "settings": settings,
-            "device": str(dev),
-            "cadgrasp_version": code_version(),
-        },
-    )
 
     seed = preset.seed
     _seed_all(seed, "init")
@@ -398,6 +382,18 @@ def train(
     params = [p for p in model.parameters() if p.requires_grad]
     if not params:
         raise CadGraspError(f"task {task.name}: the model has no trainable parameters")
+    # Only now, with model and data built, does the folder become a run (a bad dataset leaves it as it was).
+    atomic_write_json(
+        out / "run.json",
+        {
+            "format": RUN_FORMAT,
+            "version": RUN_VERSION,
+            "settings_sha256": sha,
+            "settings": settings,
+            "device": str(dev),
+            "cadgrasp_version": code_version(),
+        },
+    )
     optimizer = torch.optim.AdamW(params, lr=preset.lr, weight_decay=preset.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, WarmupCosine(preset.warmup_steps, preset.steps, preset.lr_min / preset.lr)
@@ -445,8 +441,6 @@ def train(
         torch.save(st, buf)
         with _weights(model, ema.shadow if ema is not None else None):
             model.save_pretrained(ckpt_dir, extra={"step": step, "of_steps": preset.steps, "task": task.name})
-        from cadgrasp.atomic import atomic_write_bytes
-
         atomic_write_bytes(state_path, buf.getvalue())
         plot_loss_curves(read_metrics(log.path), out / "loss.png", title=f"{task.name} / {preset_name}")
 
