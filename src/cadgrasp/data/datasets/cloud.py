@@ -74,6 +74,7 @@ class ViewCloudDataset(Dataset):
     ``graspness``          (N,)           float32 log(g + eps) (only with ``labels``)
     ``segment``            (N,)           int64   0 table, k + 1 scene object k
     ``pixel_index``        (N,)           int64   flat pixel index v W + u in the view
+    ``image_hw``           (2,)           int64   the view's image height H and width W [px]
     ``T_camera_table``     (4, 4)         float32 table -> camera' (includes R_aug)
     ``R_aug``              (3, 3)         float32 camera' <- camera (identity without augmentation)
     ``item``               ()             int64   dataset index; ``view``: view index
@@ -120,6 +121,7 @@ class ViewCloudDataset(Dataset):
             "objectness": (segment > 0).astype(np.int64),
             "segment": segment,
             "pixel_index": obs.pixel_index.astype(np.int64),
+            "image_hw": np.array(self.cache.get("image_hw", path, _image_hw), dtype=np.int64),
             "T_camera_table": (homogeneous(R_aug) @ T_camera_table).astype(np.float32),
             "R_aug": R_aug.astype(np.float32),
             "item": np.array(index, dtype=np.int64),
@@ -137,3 +139,9 @@ class ViewCloudDataset(Dataset):
             "T_camera_table": T_camera_table,
         }
         return out, ctx
+
+
+def _image_hw(path: Path) -> tuple[int, int]:
+    """(H, W) of a view file's depth image (the crop cache keeps no image; reading one array is cheap)."""
+    with np.load(path) as f:
+        return tuple(int(n) for n in f["depth"].shape)

@@ -1,0 +1,122 @@
+"""Training task ``scene``: the scene network (:class:`cadgrasp.models.scene_net.SceneNet`) on
+:class:`cadgrasp.data.datasets.ViewCloudDataset` views, with DexGraspNet 2.0's objectness + graspness losses.
+
+    cadgrasp train scene DATA --preset ci|cpu|gpu --out RUN
+
+Presets (model config, dataset config, training settings):
+
+* ``ci``: a 4-channel, 2-level network on 2,000-point clouds, 6 steps of 2 views: seconds on CPU.
+* ``cpu`` (the shipped default weights): width 16, 4 levels, 128-d features, 20,000-point clouds, batch 4,
+  2,000 steps; sized to take under an hour on 2 CPU cores (measured step time in the module's tests notes).
+* ``gpu``: width 32 (MinkUNet14D's stem), 512-d features (official), 40,000 points (official), batch 8 (official),
+  bf16 autocast, 4 loader workers.
+
+All use the official optimiser settings where they apply: lr 1e-3 (Adam in the official code; AdamW here with no
+weight decay, which is Adam), cosine decay, grad-norm clip 10.
+
+``has_graspness`` (the official per-view flag, 1 when the view's graspness file exists) is 1 for views whose
+label was made from at least one grasp: a scene without a grasp file gets an all-zero label, which says
+"unknown", not "nothing graspable", so its graspness term is dropped (its objectness still trains).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from cadgrasp.data.datasets import ViewCloudConfig, ViewCloudDataset
+from cadgrasp.errors import InputError
+from cadgrasp.models.scene_net import SceneNet, SceneNetConfig
+from cadgrasp.training.presets import TrainPreset
+
+BATCH_KEYS = ("points", "pixel_index", "image_hw", "objectness", "graspness", "has_graspness")
+"""What a batch of the scene task holds (each stacked along a new first axis)."""
+
+
+class SceneViewDataset(ViewCloudDataset):
+    """:class:`ViewCloudDataset` samples plus ``has_graspness`` () float32: 1 when the view's label holds grasps."""
+
+    def sample(self, index: int, epoch: int = 0) -> dict[str, torch.Tensor]:
+        out = super().sample(index, epoch)
+        if self.cfg.labels:
+            item = self.items[index]
+            label = self.cache.graspness(self.layout.graspness(item.scene, item.view))
+            out["has_graspness"] = torch.tensor(float(label.num_grasps > 0))
+        return out
+
+
+class SceneTask:
+    """The ``scene`` training task (:class:`cadgrasp.training.TrainTask`)."""
+
+    name = "scene"
+    presets: dict[str, tuple[SceneNetConfig, ViewCloudConfig, TrainPreset]] = {
+        "ci": (
+            SceneNetConfig(width=4, depth=2, feature_dim=8),
+            ViewCloudConfig(n_points=2000),
+            TrainPreset(
+                steps=6, batch_size=2, lr=1e-3, weight_decay=0.0, grad_clip=10.0, log_every=2, checkpoint_every=3
+            ),
+        ),
+        "cpu": (
+            SceneNetConfig(width=16, depth=4, feature_dim=128),
+            ViewCloudConfig(n_points=20_000),
+            TrainPreset(
+                steps=2000,
+                batch_size=4,
+                lr=1e-3,
+                weight_decay=0.0,
+                grad_clip=10.0,
+                warmup_steps=50,
+                lr_min=1e-6,
+                log_every=10,
+                checkpoint_every=250,
+            ),
+        ),
+        "gpu": (
+            SceneNetConfig(width=32, depth=4, feature_dim=512),
+            ViewCloudConfig(n_points=40_000),
+            TrainPreset(
+                steps=20_000,
+                batch_size=8,
+                lr=1e-3,
+                weight_decay=0.0,
+                grad_clip=10.0,
+                warmup_steps=200,
+                lr_min=1e-7,
+                log_every=50,
+                checkpoint_every=1000,
+                num_workers=4,
+                precision="bf16",
+            ),
+        ),
+    }
+
+    def build_model(self, model_config: SceneNetConfig) -> SceneNet:
+        return SceneNet(model_config)
+
+    def build_dataset(
+        self, data_dir: Path, dataset_config: ViewCloudConfig, split_scenes: tuple[str, ...] | None
+    ) -> SceneViewDataset:
+        if not dataset_config.labels:
+            raise InputError("the scene task trains on graspness labels: use a ViewCloudConfig with labels=True")
+        if split_scenes is not None:
+            dataset_config = replace(dataset_config, scenes=tuple(split_scenes))
+        return SceneViewDataset(data_dir, dataset_config)
+
+    def collate(self, items: list[dict]) -> dict[str, torch.Tensor]:
+        """Stack :data:`BATCH_KEYS` of the samples: points (B, N, 3), pixel_index (B, N), image_hw (B, 2), ..."""
+        sizes = {tuple(it["image_hw"].tolist()) for it in items}
+        if len(sizes) > 1:
+            raise InputError(
+                f"views of several image sizes in one batch ({sorted(sizes)}); render the dataset at one size"
+            )
+        return {k: torch.stack([it[k] for it in items]) for k in BATCH_KEYS if k in items[0]}
+
+    def loss(self, model: SceneNet, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        out = model(batch["points"], batch["pixel_index"], batch["image_hw"][0])
+        return model.loss(out, batch["objectness"], batch["graspness"], batch.get("has_graspness"))
+
+
+TASK = SceneTask()

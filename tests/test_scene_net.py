@@ -1,0 +1,260 @@
+"""Scene network (cadgrasp.models.scene_net) and its seeds (scene_seeds) on a tiny box dataset and on synthetic
+outputs: shapes, the range image, the official losses, a tiny-set overfit, gradients, save/load, seed rules."""
+
+import shutil
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from cadgrasp.data.datasets import ViewCloudConfig, ViewCloudDataset
+from cadgrasp.data.graspness import compute_dataset_graspness
+from cadgrasp.data.layout import DatasetLayout
+from cadgrasp.data.render import RenderConfig, render_scenes
+from cadgrasp.errors import ConfigError, InputError
+from cadgrasp.examples import BOX_SCENE
+from cadgrasp.formats import save_grasps
+from cadgrasp.geometry.sampling import farthest_point_sampling
+from cadgrasp.ibs.labels import IBSLabeler
+from cadgrasp.models.scene_net import SceneNet, SceneNetConfig, SceneNetOutput, grid_size
+from cadgrasp.models.scene_seeds import (
+    LOG_CANDIDATE,
+    LOG_FLOOR,
+    candidate_mask,
+    farthest_point_indices,
+    inference_graspness,
+    select_seeds,
+)
+from cadgrasp.threads import torch_threads
+
+N = 2000
+TINY = SceneNetConfig(width=8, depth=3, feature_dim=16, pixel_stride=2)
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory, box_scene, box_grasps):
+    """The bundled box scene with its LEAP grasp turned by 0/90/180/270 deg (the box is square in x-y), 2 views."""
+    r = tmp_path_factory.mktemp("scene_net")
+    shutil.copy(BOX_SCENE, r / "box_scene.json")
+    g = box_grasps["leap"].subset(np.zeros(4, dtype=int))
+    for k in range(4):
+        c, s = np.cos(k * np.pi / 2), np.sin(k * np.pi / 2)
+        Rz = np.eye(4)
+        Rz[:2, :2] = [[c, -s], [s, c]]
+        g.T_table_wrist[k] = Rz @ g.T_table_wrist[k]
+    g.point, _ = IBSLabeler(box_scene, "leap").grasp_points(g)
+    save_grasps(g, DatasetLayout(r).grasps("box_scene"))
+    render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
+    compute_dataset_graspness(r)
+    return r
+
+
+@pytest.fixture(scope="module")
+def batch(root):
+    ds = ViewCloudDataset(root, ViewCloudConfig(n_points=N))
+    items = [ds.sample(i, epoch=0) for i in range(len(ds))]
+    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+def _forward(model, batch):
+    return model(batch["points"], batch["pixel_index"], batch["image_hw"])
+
+
+def test_dataset_gives_the_image_size(batch):
+    assert batch["image_hw"].dtype == torch.int64 and batch["image_hw"].tolist() == [[120, 160], [120, 160]]
+
+
+@pytest.mark.parametrize("gather", ["nearest", "bilinear"])
+@pytest.mark.parametrize("norm", ["batch", "group", "none"])
+def test_output_shapes(batch, gather, norm):
+    model = SceneNet(SceneNetConfig(width=8, depth=2, feature_dim=24, gather=gather, norm=norm, groups=4)).eval()
+    with torch.no_grad():
+        out = _forward(model, batch)
+    assert model.feature_dim == 24
+    assert out.features.shape == (2, N, 24) and out.objectness_logits.shape == (2, N, 2)
+    assert out.graspness.shape == (2, N)
+    assert all(torch.isfinite(t).all() for t in (out.features, out.objectness_logits, out.graspness))
+    one = out.for_view(1)
+    assert one.features.shape == (N, 24) and torch.equal(one.graspness, out.graspness[1])
+
+
+def test_range_image_is_the_mean_per_cell_and_points_take_their_cell(batch):
+    model = SceneNet(SceneNetConfig(width=4, depth=2, feature_dim=8, pixel_stride=4))
+    assert grid_size((120, 160), 4, 4) == (32, 40) and grid_size((121, 160), 4, 8) == (32, 40)
+    pts = torch.tensor([[[0.0, 0.0, 1.0], [0.2, 0.0, 1.0], [0.0, 0.1, 0.5]]])
+    pix = torch.tensor([[5 * 160 + 6, 6 * 160 + 7, 100 * 160 + 150]])  # first two share cell (1, 1)
+    image, cell = model.range_image(pts, pix, (120, 160))
+    assert image.shape == (1, 4, 32, 40) and cell.tolist() == [[1 * 40 + 1, 1 * 40 + 1, 25 * 40 + 37]]
+    centred = (pts[0] - pts[0].mean(0)) / 0.1
+    assert torch.allclose(image[0, :3, 1, 1], centred[:2].mean(0)) and image[0, 3, 1, 1] == 1
+    assert torch.allclose(image[0, :3, 25, 37], centred[2]) and image[0, 3].sum() == 2
+    # with one pixel per cell, bilinear sampling at the pixel centre is the cell's own feature
+    cfg = dict(width=4, depth=2, feature_dim=8, pixel_stride=1)
+    a, b = SceneNet(SceneNetConfig(**cfg)).eval(), SceneNet(SceneNetConfig(**cfg, gather="bilinear")).eval()
+    b.load_state_dict(a.state_dict())
+    with torch.no_grad():
+        fa, fb = _forward(a, batch).features, _forward(b, batch).features
+    assert torch.allclose(fa, fb, atol=1e-5)
+
+
+def test_bad_config_and_inputs_are_named():
+    for kw, field in (
+        (dict(norm="layer"), "norm"),
+        (dict(norm="group", width=12, groups=8), "groups"),
+        (dict(pixel_stride=0), "pixel_stride"),
+        (dict(first_kernel=4), "first_kernel"),
+        (dict(gather="cubic"), "gather"),
+        (dict(coord_scale_m=0.0), "coord_scale_m"),
+    ):
+        with pytest.raises(ConfigError, match=f"SceneNetConfig.{field}"):
+            SceneNetConfig(**kw)
+    model = SceneNet(SceneNetConfig(width=4, depth=1, feature_dim=4))
+    pts, pix = torch.zeros(1, 5, 3), torch.zeros(1, 5, dtype=torch.int64)
+    with pytest.raises(InputError, match="pixel_index must lie in"):
+        model(pts, pix + 100, (8, 8))
+    with pytest.raises(InputError, match=r"\(B, N, 3\)"):
+        model(pts[0], pix[0], (8, 8))
+    with pytest.raises(InputError, match="int64"):
+        model(pts, pix.int(), (8, 8))
+    with pytest.raises(InputError, match="differs between the views"):
+        model(pts.expand(2, 5, 3), pix.expand(2, 5), torch.tensor([[8, 8], [8, 9]]))
+
+
+def test_losses_follow_the_official_formulas():
+    torch.manual_seed(0)
+    B, n = 3, 50
+    out = SceneNetOutput(torch.zeros(B, n, 1), torch.randn(B, n, 2), torch.randn(B, n))
+    obj = (torch.rand(B, n) > 0.5).long()
+    target = torch.randn(B, n) * 3
+    has = torch.tensor([1.0, 0.0, 1.0])
+    losses = SceneNet(SceneNetConfig(width=4, depth=1, feature_dim=1)).loss(out, obj, target, has)
+    ce = torch.nn.functional.cross_entropy(out.objectness_logits.reshape(-1, 2), obj.reshape(-1))
+    assert torch.allclose(losses["loss_objectness"], ce, atol=1e-6)
+    per_view = []
+    for b in range(B):
+        m = obj[b] == 1
+        e = (out.graspness[b][m] - target[b][m]).abs()
+        per_view.append(float(torch.where(e < 1, 0.5 * e**2, e - 0.5).sum() / m.sum()) * float(has[b]))
+    assert np.isclose(float(losses["loss_graspness"]), np.mean(per_view), atol=1e-5)
+    assert torch.allclose(losses["loss"], losses["loss_objectness"] + losses["loss_graspness"], atol=1e-6)
+    # table points' graspness does not count; has_graspness = 0 drops a view's graspness term
+    out.graspness[obj == 0] += 100.0
+    again = SceneNet(SceneNetConfig(width=4, depth=1, feature_dim=1)).loss(out, obj, target, has)
+    assert torch.allclose(again["loss_graspness"], losses["loss_graspness"], atol=1e-5)
+
+
+def test_gradient_reaches_every_parameter(batch):
+    torch.manual_seed(0)
+    model = SceneNet(TINY).train()
+    losses = model.loss(_forward(model, batch), batch["objectness"], batch["graspness"])
+    losses["loss"].backward()
+    for name, p in model.named_parameters():
+        assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0, name
+
+
+def test_tiny_set_overfits(batch):
+    """Loss on the 2 box views falls at least 10x in 30 Adam steps (measured: 5.9 -> 0.24 in 6.5 s at load 9 on 2
+    cores). One thread: two spin-wait badly on a shared, loaded machine (10x slower steps there)."""
+    torch.manual_seed(0)
+    model = SceneNet(TINY).train()
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    t = time.perf_counter()
+    history = []
+    with torch_threads(1):
+        for _ in range(30):
+            losses = model.loss(_forward(model, batch), batch["objectness"], batch["graspness"])
+            opt.zero_grad()
+            losses["loss"].backward()
+            opt.step()
+            history.append(losses["loss"].item())
+    assert time.perf_counter() - t < 15
+    with torch.no_grad():  # batch statistics, as in training (30 steps leave BatchNorm's running ones behind)
+        final = model.loss(_forward(model, batch), batch["objectness"], batch["graspness"])
+    assert float(final["loss"]) < history[0] / 10, (history[0], float(final["loss"]))
+    assert float(final["acc_objectness"]) > 0.9
+
+
+def test_save_load_round_trip_gives_identical_outputs(batch, tmp_path):
+    torch.manual_seed(0)
+    model = SceneNet(TINY).train()
+    _forward(model, batch)  # move the BatchNorm running statistics off their initial values
+    model.eval()
+    model.save_pretrained(tmp_path / "scene")
+    loaded = SceneNet.from_pretrained(tmp_path / "scene").eval()
+    assert loaded.config == model.config
+    with torch.no_grad():
+        a, b = _forward(model, batch), _forward(loaded, batch)
+    for k in ("features", "objectness_logits", "graspness"):
+        assert torch.equal(getattr(a, k), getattr(b, k)), k
+
+
+def _synthetic(n=4000, graspable=None, seed=0):
+    """Points in a 0.3 m cube, half of them predicted as objects; graspness above the candidate threshold on
+    ``graspable`` object points (and on some table points, which must never be seeds)."""
+    rng = np.random.default_rng(seed)
+    points = torch.as_tensor(rng.uniform(-0.15, 0.15, (n, 3)), dtype=torch.float32)
+    is_obj = torch.arange(n) % 2 == 0
+    logits = torch.stack([(~is_obj).float(), is_obj.float()], -1)
+    g = torch.full((n,), -6.0)
+    g[1::2][:100] = 0.5  # table points with high graspness
+    if graspable:
+        g[0::2][:graspable] = torch.linspace(-4.0, 1.0, graspable)  # above log(1e-2) = -4.6 for most
+    return points, SceneNetOutput(torch.zeros(n, 1), logits, g), is_obj
+
+
+def test_seed_candidates_follow_the_official_rule():
+    points, out, is_obj = _synthetic(graspable=2000)
+    g = inference_graspness(out)
+    assert torch.all(g[~is_obj] == LOG_FLOOR) and torch.equal(g[is_obj], out.graspness[is_obj])
+    cand = candidate_mask(g)
+    assert torch.equal(cand, is_obj & (out.graspness > LOG_CANDIDATE))
+    edge = torch.zeros(len(g), dtype=torch.bool)
+    edge[:200] = True
+    assert not candidate_mask(inference_graspness(out, edge))[:200].any()
+    # no point above the threshold: the top 0.5 % (rank int(0.005 N) of the descending sort, ties kept)
+    _, flat, _ = _synthetic(graspable=0)
+    flat.graspness[0::2] = torch.linspace(-6.5, -5.0, 2000)
+    cand = candidate_mask(inference_graspness(flat))
+    assert int(cand.sum()) == int(0.005 * 4000) + 1 and bool(cand[0::2][-21:].all())
+
+
+def test_seeds_are_fps_of_candidates_and_deterministic():
+    points, out, is_obj = _synthetic(graspable=2000)
+    cand = candidate_mask(inference_graspness(out))
+    seeds = select_seeds(points, out, n_seeds=256, seed=3)
+    assert seeds.shape == (256,) and seeds.dtype == torch.int64
+    assert bool(cand[seeds].all()) and len(set(seeds.tolist())) == 256  # FPS: distinct candidates
+    assert torch.equal(seeds, select_seeds(points, out, n_seeds=256, seed=3))
+    assert not torch.equal(seeds, select_seeds(points, out, n_seeds=256, seed=4))  # another random start
+    # the fast FPS is the geometry module's FPS from the same start
+    sub = points[cand]
+    start = int(torch.randint(len(sub), (1,), generator=torch.Generator().manual_seed(5)))
+    ref = farthest_point_sampling(sub, 64, seed=5).numpy()
+    assert np.array_equal(farthest_point_indices(sub.numpy(), 64, start), ref)
+
+    # FPS spreads: the seeds cover the candidates better than the first 256 candidates do
+    def coverage(idx):
+        return float(torch.cdist(points[cand], points[idx]).min(1).values.max())
+
+    assert coverage(seeds) < 0.7 * coverage(cand.nonzero().reshape(-1)[:256])
+
+
+def test_few_candidates_are_drawn_with_replacement():
+    points, out, _ = _synthetic(graspable=200)
+    cand = candidate_mask(inference_graspness(out))
+    assert 0 < int(cand.sum()) <= 1024
+    seeds = select_seeds(points, out, seed=0)
+    assert seeds.shape == (1024,) and bool(cand[seeds].all())
+    assert len(set(seeds.tolist())) < 1024 and len(set(seeds.tolist())) > 0.8 * int(cand.sum())
+    assert torch.equal(seeds, select_seeds(points, out, seed=0))
+    with pytest.raises(InputError, match="one view"):
+        select_seeds(points, SceneNetOutput(out.features[None], out.objectness_logits[None], out.graspness[None]))
+
+
+def test_seeds_from_the_network_on_a_view(batch):
+    model = SceneNet(TINY).eval()
+    with torch.no_grad():
+        out = _forward(model, batch)
+    seeds = select_seeds(batch["points"][0], out.for_view(0), n_seeds=64, seed=0)
+    assert seeds.shape == (64,) and int(seeds.max()) < N
