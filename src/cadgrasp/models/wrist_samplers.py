@@ -21,7 +21,7 @@ Shapes: x (B, D); log-probabilities (B,) in nats, in the x-space density.
 """
 
 import math
-from typing import Literal, Protocol
+from typing import Literal, Protocol, runtime_checkable
 
 import torch
 from jaxtyping import Float
@@ -33,6 +33,7 @@ from cadgrasp.models.ddpm import DDPMSchedule
 DDIMSpacing = Literal["log_sigma", "trailing"]
 
 
+@runtime_checkable
 class VelocityField(Protocol):
     """A v-prediction denoiser bound to its conditioning, evaluated at one shared step index."""
 
