@@ -334,3 +334,89 @@ def test_save_load_round_trip_identical_samples(tmp_path):
     b = m2.sample_fast(f, p, gr, generator=torch.Generator().manual_seed(3))
     for k in a.__dataclass_fields__:
         assert torch.equal(getattr(a, k), getattr(b, k))
+
+
+# ---------------------------------------------------------------------------------------------- task
+@pytest.fixture(scope="module")
+def box_root(tmp_path_factory, box_scene, box_grasps):
+    """The bundled box scene with its LEAP grasp turned by 0/90/180/270 deg, 2 rendered views, graspness."""
+    import shutil
+
+    import numpy as np
+
+    from cadgrasp.data.graspness import compute_dataset_graspness
+    from cadgrasp.data.layout import DatasetLayout
+    from cadgrasp.data.render import RenderConfig, render_scenes
+    from cadgrasp.examples import BOX_SCENE
+    from cadgrasp.formats import save_grasps
+    from cadgrasp.ibs.labels import IBSLabeler
+
+    r = tmp_path_factory.mktemp("wrist_task")
+    shutil.copy(BOX_SCENE, r / "box_scene.json")
+    g = box_grasps["leap"].subset(np.zeros(4, dtype=int))
+    for k in range(4):
+        c, s = np.cos(k * np.pi / 2), np.sin(k * np.pi / 2)
+        Rz = np.eye(4)
+        Rz[:2, :2] = [[c, -s], [s, c]]
+        g.T_table_wrist[k] = Rz @ g.T_table_wrist[k]
+    g.point, _ = IBSLabeler(box_scene, "leap").grasp_points(g)
+    save_grasps(g, DatasetLayout(r).grasps("box_scene"))
+    render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
+    compute_dataset_graspness(r)
+    return r
+
+
+def test_task_loss_uses_frozen_features_at_seeds_and_valid_grasps_only(box_root):
+    from cadgrasp.training.wrist_task import WristTask
+
+    task = WristTask()
+    model_cfg, data_cfg, _ = task.presets["ci"]
+    ds = task.build_dataset(box_root, data_cfg, None)
+    items = [ds.sample(i) for i in range(len(ds))]
+    batch = task.collate(items)
+    assert batch["t_camera_wrist"].shape == batch["seed_point"].shape and batch["grasp_valid"].any()
+    batch["grasp_valid"][0, ::2] = False  # half of view 0 becomes padding
+    model = task.build_model(model_cfg)
+    scene_before = {k: v.clone() for k, v in task.scene_net.state_dict().items()}
+    torch.manual_seed(5)
+    out = task.loss(model, batch)
+    out["loss"].backward()
+    assert all(p.grad is None for p in task.scene_net.parameters())  # frozen
+    assert all(p.grad is not None for p in model.parameters())
+    assert out["valid_grasps"].item() == batch["grasp_valid"].sum().item()
+    # the same loss by hand: features of the seeds, valid rows only, same noise
+    feats = task.scene_net(batch["points"], batch["pixel_index"], batch["image_hw"][0]).features
+    v = batch["grasp_valid"]
+    f = torch.stack([feats[b, batch["seed_index"][b]] for b in range(len(items))])[v]
+    torch.manual_seed(5)
+    ref = model.loss(
+        f, batch["seed_point"][v], batch["R_camera_ibs"][v], batch["t_camera_wrist"][v], batch["joints"][v]
+    )
+    assert torch.allclose(out["loss"], ref["loss"])
+    assert all(torch.equal(scene_before[k], v) for k, v in task.scene_net.state_dict().items())
+    # a batch without any valid grasp trains nothing but still runs
+    batch["grasp_valid"][:] = False
+    assert task.loss(model, batch)["loss"].item() == 0.0
+
+
+def test_ci_preset_end_to_end_and_a_saved_scene_net(box_root, tmp_path):
+    from cadgrasp.training.trainer import train
+    from cadgrasp.training.wrist_task import TASK, WristTask, load_scene_net
+
+    summary = train(TASK, box_root, "ci", tmp_path / "run")
+    assert summary["steps"] == 6 and summary["samples_per_s"] > 0
+    m = WristDiffusion.from_pretrained(tmp_path / "run")
+    s = m.sample_fast(torch.randn(3, 8), torch.zeros(3, 3))
+    assert s.R_camera_ibs.shape == (3, 3, 3)
+    # a scene network from a folder (as the cpu/gpu presets load it), and a feature size that does not fit
+    _, data_cfg, _ = WristTask.presets["ci"]
+    load_scene_net(data_cfg).save_pretrained(tmp_path / "scene")
+    task = WristTask()
+    from dataclasses import replace
+
+    ds = task.build_dataset(box_root, replace(data_cfg, scene_weights=str(tmp_path / "scene"), random_scene=None), None)
+    batch = task.collate([ds.sample(0)])
+    with pytest.raises(InputError, match="feature_dim=8"):
+        task.loss(WristDiffusion(_small(feature_dim=16)), batch)
+    with pytest.raises(ConfigError, match="exactly one"):
+        replace(data_cfg, scene_weights="x")
