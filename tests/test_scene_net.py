@@ -79,6 +79,19 @@ def test_output_shapes(batch, gather, norm):
     assert one.features.shape == (N, 24) and torch.equal(one.graspness, out.graspness[1])
 
 
+@pytest.mark.parametrize("gather", ["nearest", "bilinear"])
+def test_heads_without_features_are_the_same_map(batch, gather):
+    """Training's path (final conv composed with the heads, no C-channel grid) gives the heads of the full path."""
+    torch.manual_seed(0)
+    model = SceneNet(SceneNetConfig(width=8, depth=2, feature_dim=24, gather=gather)).eval()
+    with torch.no_grad():
+        full = _forward(model, batch)
+        fast = model(batch["points"], batch["pixel_index"], batch["image_hw"], with_features=False)
+    assert fast.features is None and fast.for_view(0).features is None
+    assert torch.allclose(full.objectness_logits, fast.objectness_logits, atol=1e-5)
+    assert torch.allclose(full.graspness, fast.graspness, atol=1e-5)
+
+
 def test_range_image_is_the_mean_per_cell_and_points_take_their_cell(batch):
     model = SceneNet(SceneNetConfig(width=4, depth=2, feature_dim=8, pixel_stride=4))
     assert grid_size((120, 160), 4, 4) == (32, 40) and grid_size((121, 160), 4, 8) == (32, 40)
@@ -163,7 +176,8 @@ def test_tiny_set_overfits(batch):
     history = []
     with torch_threads(1):
         for _ in range(30):
-            losses = model.loss(_forward(model, batch), batch["objectness"], batch["graspness"])
+            out = model(batch["points"], batch["pixel_index"], batch["image_hw"], with_features=False)
+            losses = model.loss(out, batch["objectness"], batch["graspness"])
             opt.zero_grad()
             losses["loss"].backward()
             opt.step()

@@ -118,8 +118,8 @@ class SceneNetConfig:
 class SceneNetOutput:
     """Per-point outputs; tensors are (B, N, ...) from :meth:`SceneNet.forward`, (N, ...) after :meth:`for_view`."""
 
-    features: torch.Tensor
-    """(B, N, C) per-point features (what the wrist model is conditioned on)."""
+    features: torch.Tensor | None
+    """(B, N, C) per-point features (what the wrist model is conditioned on); None from ``with_features=False``."""
     objectness_logits: torch.Tensor
     """(B, N, 2) logits of (table, object)."""
     graspness: torch.Tensor
@@ -127,7 +127,8 @@ class SceneNetOutput:
 
     def for_view(self, b: int) -> SceneNetOutput:
         """The outputs of view ``b`` of the batch: (N, C), (N, 2), (N,)."""
-        return SceneNetOutput(self.features[b], self.objectness_logits[b], self.graspness[b])
+        f = None if self.features is None else self.features[b]
+        return SceneNetOutput(f, self.objectness_logits[b], self.graspness[b])
 
 
 def _norm(kind: str, channels: int, groups: int) -> nn.Module:
@@ -192,13 +193,17 @@ class RangeUNet(nn.Module):
         self.final = nn.Conv2d(ch[0], cfg.feature_dim, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.final(self.trunk(x))
+
+    def trunk(self, x: torch.Tensor) -> torch.Tensor:
+        """Everything but the final 1 x 1 convolution: (B, 4, Hp, Wp) -> (B, width, Hp, Wp)."""
         skips = [self.enc0(self.stem(x))]
         for down, enc in zip(self.down, self.enc, strict=True):
             skips.append(enc(down(skips[-1])))
         y = skips.pop()
         for i in reversed(range(len(self.up))):
             y = self.dec[i](torch.cat([self.up[i](y), skips.pop()], dim=1))
-        return self.final(y)
+        return y
 
 
 def grid_size(image_hw: tuple[int, int], pixel_stride: int, multiple: int) -> tuple[int, int]:
@@ -249,26 +254,44 @@ class SceneNet(PretrainedModel):
         return image.reshape(B, Hp, Wp, IN_CHANNELS).permute(0, 3, 1, 2).contiguous(), cell
 
     def forward(
-        self, points: torch.Tensor, pixel_index: torch.Tensor, image_hw: tuple[int, int] | torch.Tensor
+        self,
+        points: torch.Tensor,
+        pixel_index: torch.Tensor,
+        image_hw: tuple[int, int] | torch.Tensor,
+        with_features: bool = True,
     ) -> SceneNetOutput:
-        """points (B, N, 3) [m] camera', pixel_index (B, N) int64 (v W + u), image_hw (H, W) [px] -> outputs."""
+        """points (B, N, 3) [m] camera', pixel_index (B, N) int64 (v W + u), image_hw (H, W) [px] -> outputs.
+
+        ``with_features=False`` leaves ``features`` None and applies the heads through the final 1 x 1
+        convolution composed with them (the same linear map, up to rounding): training needs only the heads,
+        and the C-channel grid would be most of a training step's cost (~0.2 s of ~0.8 s at C = 128)."""
         image, cell = self.range_image(points, pixel_index, image_hw)
         # channels-last runs the CPU convolutions about 2x faster than the contiguous layout (measured)
-        grid = self.backbone(image.contiguous(memory_format=torch.channels_last))  # (B, C, Hp, Wp)
+        trunk = self.backbone.trunk(image.contiguous(memory_format=torch.channels_last))  # (B, width, Hp, Wp)
+        final = self.backbone.final
+        if with_features:
+            feats = self._gather(final(trunk), cell, pixel_index, image_hw)  # (B, N, C)
+            heads = self.heads(feats)
+        else:
+            feats = None
+            w = self.heads.weight @ final.weight[:, :, 0, 0]  # (3, width)
+            b = self.heads.weight @ final.bias + self.heads.bias
+            heads = self._gather(F.conv2d(trunk, w[:, :, None, None], b), cell, pixel_index, image_hw)
+        return SceneNetOutput(feats, heads[..., :2], heads[..., 2])
+
+    def _gather(self, grid: torch.Tensor, cell: torch.Tensor, pixel_index: torch.Tensor, image_hw) -> torch.Tensor:
+        """Per-point values (B, N, C) of the cell grid (B, C, Hp, Wp): each point's cell, or bilinear."""
         B, C, Hp, Wp = grid.shape
         if self.config.gather == "nearest":
             cells = grid.permute(0, 2, 3, 1).reshape(B, Hp * Wp, C)  # a view in the channels-last layout
-            feats = cells.gather(1, cell[:, :, None].expand(B, cell.shape[1], C))  # (B, N, C)
-        else:
-            H, W = _hw(image_hw)
-            s = self.config.pixel_stride
-            v, u = (pixel_index // W).to(grid.dtype), (pixel_index % W).to(grid.dtype)
-            # pixel centre in cell units, normalised for grid_sample(align_corners=False)
-            gx, gy = (u + 0.5) / s / Wp * 2 - 1, (v + 0.5) / s / Hp * 2 - 1
-            sampled = F.grid_sample(grid, torch.stack([gx, gy], -1)[:, None], mode="bilinear", align_corners=False)
-            feats = sampled[:, :, 0].transpose(1, 2)
-        heads = self.heads(feats)
-        return SceneNetOutput(feats, heads[..., :2], heads[..., 2])
+            return cells.gather(1, cell[:, :, None].expand(B, cell.shape[1], C))
+        H, W = _hw(image_hw)
+        s = self.config.pixel_stride
+        v, u = (pixel_index // W).to(grid.dtype), (pixel_index % W).to(grid.dtype)
+        # pixel centre in cell units, normalised for grid_sample(align_corners=False)
+        gx, gy = (u + 0.5) / s / Wp * 2 - 1, (v + 0.5) / s / Hp * 2 - 1
+        sampled = F.grid_sample(grid, torch.stack([gx, gy], -1)[:, None], mode="bilinear", align_corners=False)
+        return sampled[:, :, 0].transpose(1, 2)
 
     def loss(
         self,

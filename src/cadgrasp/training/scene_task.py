@@ -115,7 +115,7 @@ class SceneTask:
         return {k: torch.stack([it[k] for it in items]) for k in BATCH_KEYS if k in items[0]}
 
     def loss(self, model: SceneNet, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        out = model(batch["points"], batch["pixel_index"], batch["image_hw"][0])
+        out = model(batch["points"], batch["pixel_index"], batch["image_hw"][0], with_features=False)
         return model.loss(out, batch["objectness"], batch["graspness"], batch.get("has_graspness"))
 
 
