@@ -1,4 +1,4 @@
-"""``cadgrasp bench eval|scenes|ibs|synth|oracle``: measured speed and quality; every report prints its
+"""``cadgrasp bench eval|scenes|ibs|synth|oracle|models``: measured speed and quality; every report prints its
 configuration and device.
 
 Each benchmark's settings are a config dataclass next to it (``cadgrasp.bench.*``: ``EvalBenchConfig``,
@@ -20,6 +20,7 @@ DATASET_HELP = "the dataset folder: scene files <scene>.json"
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from cadgrasp.bench.evaluator_bench import EvalBenchConfig
     from cadgrasp.bench.ibs_bench import NN_BACKENDS, IBSBenchConfig
+    from cadgrasp.bench.models_bench import ModelsBenchConfig
     from cadgrasp.bench.oracle import OracleBenchConfig
     from cadgrasp.bench.scenes_bench import ScenesBenchConfig
     from cadgrasp.bench.synth_bench import SynthBenchConfig
@@ -105,6 +106,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_config_arguments(op, PipelineConfig, include=["device"])
     add_json_flag(op)
     op.set_defaults(func=run_oracle)
+
+    mp = s.add_parser("models", help="stage-1 models (scene, wrist, IBS) vs non-learned baselines; speed per item")
+    mp.add_argument(
+        "dir", type=Path, metavar="DATA", help="dataset folder of held-out views with their labels (required)"
+    )
+    add_config_arguments(mp, ModelsBenchConfig, exclude=["k"], types_={"max_views": int_at_least(1)})
+    mp.add_argument("--k", type=_k_values, default=None, metavar="K,K", help="wrist recall@k for each k (default: 1,5)")
+    add_json_flag(mp)
+    mp.set_defaults(func=run_models)
 
 
 def _device_line(d: dict, *keys: str) -> str:
@@ -283,4 +293,61 @@ def run_synth(args: argparse.Namespace) -> int:
         f"simulate {r['simulate_s_total']:.0f} s"
     )
     print(f"  re-evaluation agreement: {r['reevaluation_agreement']:.1%} of {r['reevaluated']} kept grasps")
+    return 0
+
+
+def _k_values(text: str) -> tuple[int, ...]:
+    """``--k 1,5``: comma-separated integers >= 1."""
+    try:
+        ks = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        ks = ()
+    if not ks or min(ks) < 1:
+        raise argparse.ArgumentTypeError(f"expected integers >= 1 separated by commas like 1,5, got {text!r}")
+    return ks
+
+
+def run_models(args: argparse.Namespace) -> int:
+    from cadgrasp.bench.models_bench import ModelsBenchConfig, bench_models
+
+    extra = {"k": args.k} if args.k is not None else {}
+    r = bench_models(args.dir, config_from_args(ModelsBenchConfig, args, **extra))
+    if args.json:
+        print_json(r)
+        return 0
+    c, d, t = r["config"], r["device"], r["timing"]
+    where = " (in-sample: the IBS baselines' training data is DATA itself)" if c["in_sample"] else ""
+    print(
+        f"models benchmark: {r['n_views']} views of {c['data']}{where}, {c['n_points']} points each, no augmentation, "
+        f"seed {c['seed']}; wrist: {c['n_seeds']} seeds per view, sampler {t['wrist_sampler']} "
+        f"({t['wrist_steps']} steps), recall within 2 cm / 15 deg; IBS: {c['ibs_per_view']} per view, sampler "
+        f"{t['ibs_sampler']} ({t['ibs_steps']} steps), baselines from {c['train']} ({c['train_ibs']} training IBS)"
+    )
+    for kind, m in c["models"].items():
+        sha = r["weights"][kind]
+        print(f"  {kind}: {m['source']} ({m['label']}" + (f", sha256 {sha[:12]}" if sha else "") + ")")
+    if c["wrist_scene_net"]:
+        print(f"  wrist features from the scene network: {c['wrist_scene_net']}")
+    print(_device_line(d, "torch", "torch_threads"))
+
+    def num(v: float | None) -> str:
+        return "-" if v is None else f"{v:.3f}"
+
+    print(f"  {'metric (higher is better)':28s} {'model':>7s} {'baseline':>9s}  baseline name (n)")
+    notes = {}
+    for name, m in r["metrics"].items():
+        if m.get("note"):
+            notes.setdefault(m["note"], []).append(name)
+        print(f"  {name:28s} {num(m['model']):>7s} {num(m['baseline']):>9s}  {m['baseline_name']} ({m['n']})")
+
+    def sec(v: float | None) -> str:
+        return "-" if v is None else f"{v:.3f} s"
+
+    print(
+        f"  time: scene network {sec(t['scene_net_s_per_view'])}/view, seed selection "
+        f"{sec(t.get('seed_selection_s_per_view'))}/view, wrist {sec(t['wrist_s_per_view'])}/view, "
+        f"IBS {sec(t['ibs_s_per_item'])}/item"
+    )
+    for note, names in notes.items():
+        print(f"  note ({', '.join(names)}): {note}")
     return 0

@@ -1,0 +1,180 @@
+"""``cadgrasp bench models`` on a tiny box dataset: report layout, missing models, determinism, bad input."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from cadgrasp.bench.models_bench import ModelsBenchConfig, bench_models, decode_grids, pick_views
+from cadgrasp.cli.main import main
+from cadgrasp.data.graspness import compute_dataset_graspness
+from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
+from cadgrasp.data.layout import DatasetLayout
+from cadgrasp.data.render import RenderConfig, render_scenes
+from cadgrasp.errors import ConfigError, InputError
+from cadgrasp.examples import BOX_SCENE
+from cadgrasp.formats import save_grasps
+from cadgrasp.ibs.labels import IBSLabeler
+from cadgrasp.models.scene_net import SceneNet, SceneNetConfig
+from cadgrasp.threads import torch_threads
+from cadgrasp.training import get_task, train
+
+TIMING = {"scene_net_s_per_view", "wrist_s_per_view", "wrist_sampler", "wrist_steps"}
+TIMING |= {"ibs_s_per_item", "ibs_sampler", "ibs_steps"}
+METRICS = {"objectness_accuracy", "graspness_spearman", "wrist_recall@1", "wrist_recall@5"}
+METRICS |= {"ibs_voxel_iou", "ibs_thumb_contact_f1", "ibs_other_contact_f1"}
+FAST = dict(n_seeds=32, ibs_points=4000, max_train_ibs=50, threads=1)
+
+
+def _box_grasps(box_scene, box_grasps):
+    """The bundled LEAP box grasp turned by 0, 90, 180, 270 deg about the box's vertical axis, with grasp points."""
+    g = box_grasps["leap"].subset(np.zeros(4, dtype=int))
+    for k in range(4):
+        c, s = np.cos(k * np.pi / 2), np.sin(k * np.pi / 2)
+        Rz = np.eye(4)
+        Rz[:2, :2] = [[c, -s], [s, c]]
+        g.T_table_wrist[k] = Rz @ g.T_table_wrist[k]
+    g.point, _ = IBSLabeler(box_scene, "leap").grasp_points(g)
+    return g
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory, box_scene, box_grasps):
+    r = tmp_path_factory.mktemp("bench_models")
+    shutil.copy(BOX_SCENE, r / "box_scene.json")
+    save_grasps(_box_grasps(box_scene, box_grasps), DatasetLayout(r).grasps("box_scene"))
+    render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
+    with torch_threads(1):
+        compute_dataset_graspness(r)
+        compute_dataset_ibs(r, IBSDatasetConfig(views="all"))
+    return r
+
+
+@pytest.fixture(scope="module")
+def runs(root, tmp_path_factory):
+    """A 2-step ci scene run and a 2-step ci wrist run (the wrist one over its seeded random scene network)."""
+    out = tmp_path_factory.mktemp("runs")
+    with torch_threads(1):  # tiny tensors on a shared machine: threads only add contention
+        train(get_task("scene"), root, "ci", out / "scene", steps=2)
+        train(get_task("wrist"), root, "ci", out / "wrist", steps=2)
+    return out
+
+
+def _check_layout(r: dict) -> None:
+    assert set(r) == {"config", "device", "metrics", "timing", "n_views", "weights"}
+    assert METRICS <= set(r["metrics"])
+    for name, m in r["metrics"].items():
+        assert {"model", "baseline", "higher_is_better", "baseline_name"} <= set(m), name
+        assert m["higher_is_better"] is True
+        for v in (m["model"], m["baseline"]):
+            assert v is None or 0.0 <= v <= 1.0 or name == "graspness_spearman" and -1.0 <= v <= 1.0
+    assert TIMING <= set(r["timing"])
+    assert {"device", "cpu", "torch", "torch_threads"} <= set(r["device"])
+    assert set(r["weights"]) == {"scene_net", "wrist_diffusion", "ibs_diffusion"}
+    json.dumps(r, allow_nan=False)  # plain JSON, no NaN
+
+
+def test_report_with_ci_models_and_a_missing_one(root, runs):
+    cfg = ModelsBenchConfig(
+        scene_weights=str(runs / "scene"), wrist_weights=str(runs / "wrist"), ibs_weights=None, train=root, **FAST
+    )
+    r = bench_models(root, cfg)
+    _check_layout(r)
+    assert r["n_views"] == 2 and r["config"]["in_sample"] is True and r["config"]["n_points"] == 2000
+    m = r["metrics"]
+    for name in ("objectness_accuracy", "graspness_spearman", "wrist_recall@1", "wrist_recall@5"):
+        assert m[name]["model"] is not None and m[name]["baseline"] is not None, name
+    # the plane baseline finds the table of a one-box scene
+    assert m["objectness_accuracy"]["baseline"] > 0.8
+    assert m["wrist_recall@5"]["model"] >= m["wrist_recall@1"]["model"]
+    assert m["wrist_recall@1"]["n"] >= 1  # views with a visible ground-truth grasp
+    # ci weights are labelled by their preset; the wrist model runs on the random scene net it was trained on
+    models = r["config"]["models"]
+    assert models["scene_net"]["preset"] == "ci" and "ci" in models["scene_net"]["label"]
+    assert "random init" in r["config"]["wrist_scene_net"]
+    assert len(r["weights"]["scene_net"]) == 64 and r["weights"]["ibs_diffusion"] is None
+    # the missing IBS model: null model, a note, baselines still computed from the training IBS
+    for name in ("ibs_voxel_iou", "ibs_thumb_contact_f1", "ibs_other_contact_f1"):
+        assert m[name]["model"] is None and "ibs_diffusion" in m[name]["note"]
+        assert m[name]["baseline"] is not None and set(m[name]["baselines"]) == {
+            "mean_training_ibs",
+            "nearest_training_ibs",
+        }
+    # in-sample, the nearest training IBS by condition is the IBS itself
+    assert m["ibs_voxel_iou"]["baselines"]["nearest_training_ibs"] > 0.9
+    t = r["timing"]
+    assert t["scene_net_s_per_view"] > 0 and t["wrist_s_per_view"] > 0 and t["ibs_s_per_item"] is None
+    assert t["wrist_sampler"] == "fast" and t["wrist_steps"] == 4  # the ci wrist preset's fast_steps
+    # deterministic: the same settings give the same metrics
+    again = bench_models(root, cfg)
+    assert again["metrics"] == r["metrics"]
+
+
+def test_everything_missing_reports_baselines_only(root, tmp_path):
+    # an untrained model saved without a training record is labelled as such
+    SceneNet(SceneNetConfig(width=4, depth=2, feature_dim=8)).save_pretrained(tmp_path / "fresh")
+    cfg = ModelsBenchConfig(scene_weights=str(tmp_path / "fresh"), wrist_weights=None, ibs_weights=None, **FAST)
+    r = bench_models(root, cfg)
+    _check_layout(r)
+    m = r["metrics"]
+    assert m["objectness_accuracy"]["model"] is not None
+    assert "no training record" in r["config"]["models"]["scene_net"]["label"]
+    assert m["wrist_recall@1"]["model"] is None and "--wrist-weights none" in m["wrist_recall@1"]["note"]
+    assert m["wrist_recall@1"]["baseline"] is not None
+    # no IBS model and no --train: no baseline either, and the note names the flag
+    assert m["ibs_voxel_iou"]["model"] is None and m["ibs_voxel_iou"]["baseline"] is None
+    assert "--train" in m["ibs_voxel_iou"]["note"]
+    assert r["timing"]["wrist_s_per_view"] is None and r["timing"]["wrist_steps"] is None
+
+
+def test_cli_json_and_text(root, runs, capsys):
+    args = ["bench", "models", str(root), "--scene-weights", str(runs / "scene"), "--wrist-weights", "none"]
+    args += ["--ibs-weights", "none", "--n-seeds", "16", "--max-views", "1", "--k", "1,2", "--threads", "1"]
+    assert main([*args, "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["n_views"] == 1 and {"wrist_recall@1", "wrist_recall@2"} <= set(r["metrics"])
+    assert r["config"]["k"] == [1, 2]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    assert lines[0].startswith("models benchmark: 1 views of") and "device:" in out
+    assert out.index("device:") < out.index("objectness_accuracy")
+    assert "baseline" in out and "note (" in out
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["--k", "0"], "--k"),
+        (["--wrist-sampler", "slow"], "--wrist-sampler"),
+        (["--max-views", "0"], "--max-views"),
+        (["--scene-weights", "/nonexistent/run"], "no such model folder"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2(root, capsys, argv, fragment):
+    assert main(["bench", "models", str(root), "--wrist-weights", "none", "--ibs-weights", "none", *argv]) == 2
+    err = capsys.readouterr().err
+    assert fragment in err and len(err.strip().splitlines()) == 1
+
+
+def test_bad_data_folder_and_wrong_kind(root, runs, tmp_path, capsys):
+    assert main(["bench", "models", str(tmp_path / "nope")]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    with pytest.raises(InputError, match="holds a scene_net model, not a wrist_diffusion"):
+        bench_models(root, ModelsBenchConfig(scene_weights=None, wrist_weights=str(runs / "scene"), ibs_weights=None))
+
+
+def test_config_checks_and_helpers():
+    with pytest.raises(ConfigError, match="k"):
+        ModelsBenchConfig(k=())
+    assert ModelsBenchConfig(k=(5, 1, 5)).k == (1, 5)
+    assert ModelsBenchConfig(scene_weights="none").scene_weights is None
+    assert pick_views(10, None).tolist() == list(range(10))
+    assert pick_views(10, 3).tolist() == [0, 4, 9] and pick_views(2, 5).tolist() == [0, 1]
+    x = np.zeros((1, 2, 2, 2, 2), np.float32)
+    x[0, 0] = [[[1, -1], [1, -1]], [[-1, -1], [-1, -1]]]
+    x[0, 1] = [[[1, 2], [-1, 1.4]], [[1.6, -1], [0.4, 1.0]]]
+    occ, other, thumb = decode_grids(x)
+    assert occ.sum() == 2 and other[0].tolist() == [[[True, False], [False, True]], [[False, False], [False, True]]]
+    assert thumb[0].tolist() == [[[False, True], [False, False]], [[True, False], [False, False]]]
