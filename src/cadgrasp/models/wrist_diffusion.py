@@ -15,7 +15,7 @@ exact log-likelihood; the fidelity reference), ``sample_fast`` the default (10-s
 spaced, with the same exact divergence integrated by the trapezoid rule). Both need tr(dv/dx_t); because the
 network is two hidden layers, tr(W3 D2 W2 D1 W1x) = d2^T (W2 * (W1x W3)^T) d1 with D = diag(mish'(h)), an exact
 closed form at the cost of about one extra layer (``trace="closed_form"``); ``trace="autograd"`` computes the
-12 x 12 Jacobian with forward-mode autodiff, as the official code's 12 backward passes (tests check they agree).
+12 x 12 Jacobian's diagonal by 12 backward passes, as the official code (tests check they agree).
 The first layer's feature part W1c f is the same at every step and is computed once per sample.
 
 score = log p(x) + graspness_scale * graspness(seed) (official scale 5); CADGrasp keeps the top-5 per view.
@@ -182,6 +182,7 @@ class _BoundDenoiser:
 
     def __init__(self, model: "WristDiffusion", cond: Float[Tensor, "B H"], trace: TraceMethod) -> None:
         self.model, self.cond, self.trace = model, cond, trace
+        self.P = model._trace_matrix() if trace == "closed_form" else None
 
     def v(self, x: Tensor, t: int) -> Tensor:
         return self.model._v_cond(x, t, self.cond)[0]
@@ -189,7 +190,7 @@ class _BoundDenoiser:
     def v_and_div(self, x: Tensor, t: int) -> tuple[Tensor, Tensor]:
         if self.trace == "closed_form":
             v, (h1, h2) = self.model._v_cond(x, t, self.cond)
-            return v, self.model._trace_closed_form(h1, h2)
+            return v, self.model._trace_closed_form(h1, h2, self.P)
         return self.model._v_and_div_autograd(x, t, self.cond)
 
 
@@ -263,20 +264,26 @@ class WristDiffusion(PretrainedModel):
         h2 = self.layers[1](F.mish(h1))
         return self.layers[2](F.mish(h2)), (h1, h2)
 
-    def _trace_closed_form(self, h1: Tensor, h2: Tensor) -> Tensor:
-        """tr(dv/dx) = mish'(h2)^T P mish'(h1), P = W2 * (W1x W3)^T (elementwise); (B,)."""
+    def _trace_matrix(self) -> Tensor:
+        """P = W2 * (W1x W3)^T (elementwise), (H2, H1): tr(dv/dx) = mish'(h2)^T P mish'(h1)."""
         w1x = self.layers[0].weight[:, :POSE_DIM]
-        P = self.layers[1].weight * (w1x @ self.layers[2].weight).T  # (H2, H1)
+        return self.layers[1].weight * (w1x @ self.layers[2].weight).T
+
+    def _trace_closed_form(self, h1: Tensor, h2: Tensor, P: Tensor | None = None) -> Tensor:
+        """tr(dv/dx) = mish'(h2)^T P mish'(h1) from the two pre-activations; (B,)."""
+        P = self._trace_matrix() if P is None else P
         return ((_mish_grad(h2) @ P) * _mish_grad(h1)).sum(-1)
 
     def _v_and_div_autograd(self, x: Tensor, t: int, cond: Tensor) -> tuple[Tensor, Tensor]:
-        """v and the trace of the full 12 x 12 Jacobian (forward-mode autodiff, vmapped over the batch)."""
-
-        def one(xi: Tensor, ci: Tensor) -> Tensor:
-            return self._v_cond(xi[None], t, ci[None])[0][0]
-
-        J = torch.func.vmap(torch.func.jacfwd(one))(x, cond)  # (B, 12, 12)
-        return self._v_cond(x, t, cond)[0], J.diagonal(dim1=-2, dim2=-1).sum(-1)
+        """v and the trace of the full 12 x 12 Jacobian by 12 backward passes (the official formulation)."""
+        with torch.enable_grad():
+            xg = x.detach().requires_grad_(True)
+            v = self._v_cond(xg, t, cond)[0]
+            div = torch.zeros(x.shape[0], dtype=x.dtype, device=x.device)
+            for i in range(POSE_DIM):
+                (g,) = torch.autograd.grad(v[:, i].sum(), xg, retain_graph=i + 1 < POSE_DIM)
+                div = div + g[:, i]
+        return v.detach(), div
 
     def predict_joints(
         self,
