@@ -8,7 +8,8 @@ each ``--norms`` variant of it) on the preset's cloud size: parameters, eval for
 ``select_seeds`` time, and training samples/s of forward + backward + AdamW step on one batch of the preset's
 size (data loading excluded; the trainer's ``samples_per_s`` includes it). Times are the minimum and median
 over ``--reps`` runs after one warm-up: on a shared machine the minimum is the figure that reproduces. Prints
-one JSON object.
+one JSON object. ``cpu_min_s`` is the process's CPU time: on a shared, loaded machine, with ``--threads 1``, it
+estimates the wall time on an idle core better than the wall time does.
 """
 
 import argparse
@@ -27,12 +28,14 @@ from cadgrasp.training.scene_task import TASK
 
 def timed(fn, reps: int) -> dict:
     fn()
-    ts = []
+    ts, cpu = [], []
     for _ in range(reps):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
         ts.append(time.perf_counter() - t)
-    return {"min_s": round(min(ts), 4), "median_s": round(statistics.median(ts), 4)}
+        cpu.append(time.process_time() - c)
+    # CPU time of this process: with --threads 1 on a loaded machine it is close to the wall time on an idle core
+    return {"min_s": round(min(ts), 4), "median_s": round(statistics.median(ts), 4), "cpu_min_s": round(min(cpu), 4)}
 
 
 def bench(cfg, n_points: int, preset, batch: dict, args) -> dict:

@@ -3,6 +3,7 @@ outputs: shapes, the range image, the official losses, a tiny-set overfit, gradi
 
 import shutil
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from cadgrasp.examples import BOX_SCENE
 from cadgrasp.formats import save_grasps
 from cadgrasp.geometry.sampling import farthest_point_sampling
 from cadgrasp.ibs.labels import IBSLabeler
+from cadgrasp.models.pretrained import PretrainedModel
 from cadgrasp.models.scene_net import SceneNet, SceneNetConfig, SceneNetOutput, grid_size
 from cadgrasp.models.scene_seeds import (
     LOG_CANDIDATE,
@@ -27,6 +29,7 @@ from cadgrasp.models.scene_seeds import (
     select_seeds,
 )
 from cadgrasp.threads import torch_threads
+from cadgrasp.training import TASKS, train
 
 N = 2000
 TINY = SceneNetConfig(width=8, depth=3, feature_dim=16, pixel_stride=2)
@@ -167,10 +170,10 @@ def test_gradient_reaches_every_parameter(batch):
 
 
 def test_tiny_set_overfits(batch):
-    """Loss on the 2 box views falls at least 10x in 30 Adam steps (measured: 5.9 -> 0.24 in 6.5 s at load 9 on 2
+    """Loss on the 2 box views falls at least 10x in 30 Adam steps (measured: 6.0 -> 0.35 in 4 s at load 9 on 2
     cores). One thread: two spin-wait badly on a shared, loaded machine (10x slower steps there)."""
     torch.manual_seed(0)
-    model = SceneNet(TINY).train()
+    model = SceneNet(replace(TINY, pixel_stride=4)).train()
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     t = time.perf_counter()
     history = []
@@ -272,3 +275,35 @@ def test_seeds_from_the_network_on_a_view(batch):
         out = _forward(model, batch)
     seeds = select_seeds(batch["points"][0], out.for_view(0), n_seeds=64, seed=0)
     assert seeds.shape == (64,) and int(seeds.max()) < N
+
+
+def test_ci_preset_trains_end_to_end_and_loads(root, tmp_path):
+    with torch_threads(1):
+        summary = train(TASKS["scene"], root, "ci", tmp_path / "run")
+    assert summary["steps"] == TASKS["scene"].presets["ci"][2].steps and np.isfinite(summary["final_loss"])
+    model = PretrainedModel.from_pretrained(tmp_path / "run")
+    assert isinstance(model, SceneNet) and model.config == TASKS["scene"].presets["ci"][0]
+    assert (tmp_path / "run" / "metrics.jsonl").is_file() and (tmp_path / "run" / "loss.png").is_file()
+
+
+def test_scene_task_batches_and_has_graspness(root, tmp_path):
+    task = TASKS["scene"]
+    assert set(task.presets) >= {"ci", "cpu", "gpu"}
+    ds = task.build_dataset(root, ViewCloudConfig(n_points=N), None)
+    batch = task.collate([ds.sample(0), ds.sample(1)])
+    assert batch["points"].shape == (2, N, 3) and batch["image_hw"].shape == (2, 2)
+    assert batch["has_graspness"].tolist() == [1.0, 1.0]
+    losses = task.loss(SceneNet(TINY), batch)
+    assert losses["loss"].ndim == 0 and float(losses["loss_graspness"]) > 0
+    # a scene without a grasp file has all-zero labels: "unknown", so its graspness term is dropped
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    shutil.copy(BOX_SCENE, bare / "box_scene.json")
+    shutil.copytree(root / "views", bare / "views")
+    compute_dataset_graspness(bare)
+    b = task.collate([task.build_dataset(bare, ViewCloudConfig(n_points=N), ("box_scene",)).sample(0)])
+    assert b["has_graspness"].tolist() == [0.0]
+    assert float(task.loss(SceneNet(TINY), b)["loss_graspness"]) == 0.0
+    other = dict(ds.sample(0), image_hw=torch.tensor([240, 320]))
+    with pytest.raises(InputError, match="several image sizes"):
+        task.collate([ds.sample(0), other])
