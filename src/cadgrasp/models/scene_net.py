@@ -28,6 +28,10 @@ What it gives up:
   neighbourhood (a voxel grid separates them); the xyz channels let the network tell them apart.
 * Points falling in one cell share one feature (as points in one official voxel do).
 
+Speed (``scripts/bench_scene_net.py``, one thread): the default config (width 16, 1.54 M parameters) takes
+0.11 s of CPU time per 20,000-point 640 x 480 view (0.27 s wall on the shared machine at load 11). Use one
+torch thread on a loaded machine: two threads spin-wait and ran 3-10x slower there.
+
 Losses (:meth:`SceneNet.loss`, the official ``forward``): objectness cross-entropy, mean over the points of a
 view; SmoothL1 (beta 1) on graspness over the ground-truth object points, summed and divided by their number
 (+ 1e-6), times the view's ``has_graspness``; each weighted 1, averaged over the views of the batch.
