@@ -1,0 +1,332 @@
+"""IBS occupancy diffusion (paper section 3.3; official details in the reference, section 4).
+
+Continuous-time x0-prediction on the log-SNR schedule of LAS-Diffusion:
+
+    lambda(t) = -log(expm1(1e-4 + 10 t^2)),   alpha = sqrt(sigmoid(lambda)),   sigma = sqrt(sigmoid(-lambda)),
+    x_t = alpha x0 + sigma eps,   t ~ U(0, 1)   (lambda(0) = +9.21, lambda(1) = -10.0; alpha^2 + sigma^2 = 1)
+
+x0 is the official network target (2, R, R, R) (``cadgrasp.ibs.encoding.to_network_target``): ch0 +1 IBS
+surface / -1; ch1 -1, +1 other-finger contact, +2 thumb contact. The condition is the (1, R, R, R) grid of the
+view's cloud in the IBS frame. Training: self-conditioning with probability 0.5 (a no-grad first pass fed as
+2 extra input channels, else zeros) and the official loss 0.4 MSE(all) + 0.3 MSE(ch1 | contact) + 0.3 MSE(ch1 |
+thumb). EMA is the trainer's.
+
+Samplers (both start from N(0, I) and use the official projection of x0_hat, never self-conditioning feedback):
+
+* ``"ancestral"``: the official 50-step ancestral DDPM on t = linspace(1, 0, 51);
+* ``"fast"``: the same update generalised by eta (DDIM for eta = 0, the ancestral step for eta = 1) on a
+  respaced grid of few steps.
+
+Departure: a sampler returns the (projected) x0_hat of its last step, the point the official chain's last
+mean alpha_0 ((1 - c) x_t / alpha_t + c x0_hat) blends towards (c = 0.98 there), so every sample lies in the
+label alphabet; decoding agrees with the official output except where that 2 % blend crosses a threshold.
+
+``mode = "single_pass"`` (the ablation row): the same UNet predicts x0 from the condition alone (x_t = 0,
+lambda = lambda(1)) in one pass, trained with the same loss.
+"""
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from jaxtyping import Bool, Float
+from torch import Tensor
+
+from cadgrasp.errors import ConfigError, InputError
+from cadgrasp.ibs.encoding import from_network_output
+from cadgrasp.ibs.grid import IBSGrid
+from cadgrasp.models.ibs_unet import NORMS, IBSUNet
+from cadgrasp.models.pretrained import PretrainedModel
+from cadgrasp.structures import SparseIBS
+
+MODES = ("diffusion", "single_pass")
+SAMPLERS = ("ancestral", "fast")
+LOGSNR_SHIFT, LOGSNR_SCALE = 1e-4, 10.0
+PROJECT_OCCUPANCY_T, PROJECT_CONTACT_T = 0.7, 0.5
+"""Projection of x0_hat in sampling: ch0 binarised below t = 0.7; ch1 clipped to [-1, 2] below 0.7 and
+snapped to {-1, 1, 2} below 0.5 (official ``sample_based_on_scene``)."""
+
+
+def log_snr(t: Tensor) -> Tensor:
+    """lambda(t) = -log(expm1(1e-4 + 10 t^2)) for t in [0, 1] (same shape as t)."""
+    return -torch.log(torch.expm1(LOGSNR_SHIFT + LOGSNR_SCALE * t.double() ** 2)).to(t.dtype)
+
+
+def alpha_sigma(lam: Tensor) -> tuple[Tensor, Tensor]:
+    """(alpha, sigma) = (sqrt(sigmoid(lambda)), sqrt(sigmoid(-lambda))); alpha^2 + sigma^2 = 1."""
+    return torch.sigmoid(lam).sqrt(), torch.sigmoid(-lam).sqrt()
+
+
+def project_x0(x0: Float[Tensor, "B 2 R R R"], t: float) -> Float[Tensor, "B 2 R R R"]:
+    """The official projection of x0_hat at time t (identity for t >= 0.7)."""
+    if t >= PROJECT_OCCUPANCY_T:
+        return x0
+    c0 = torch.where(x0[:, 0] < 0, -1.0, 1.0)
+    c1 = x0[:, 1]
+    if t < PROJECT_CONTACT_T:
+        c1 = torch.where(c1 < 0.5, -1.0, torch.where(c1 > 1.5, 2.0, 1.0))
+    else:
+        c1 = c1.clamp(-1.0, 2.0)
+    return torch.stack([c0, c1], 1).to(x0.dtype)
+
+
+def denoise_step(
+    x_t: Float[Tensor, "B X R R R"],
+    x0: Float[Tensor, "B X R R R"],
+    t: float,
+    s: float,
+    eta: float = 1.0,
+    noise: Float[Tensor, "B X R R R"] | None = None,
+) -> Float[Tensor, "B X R R R"]:
+    """x_s (s < t) from x_t and the prediction x0_hat.
+
+    With c = 1 - exp(lambda_t - lambda_s) the ancestral posterior is N(alpha_s ((1 - c) x_t / alpha_t + c x0),
+    sigma_s^2 c); written through eps_hat = (x_t - alpha_t x0) / sigma_t it is
+    x_s = alpha_s x0 + sqrt(sigma_s^2 - v) eps_hat + sqrt(v) z with v = eta^2 sigma_s^2 c: eta = 1 the ancestral
+    step, eta = 0 DDIM. No noise at s = 0 (the official last step is deterministic)."""
+    if not 0.0 <= s < t <= 1.0:
+        raise InputError(f"denoise_step needs 0 <= s < t <= 1, got t = {t}, s = {s}")
+    lt, ls = log_snr(torch.tensor([t, s], dtype=torch.float64))
+    a_t, s_t = alpha_sigma(lt)
+    a_s, s_s = alpha_sigma(ls)
+    c = -torch.expm1(lt - ls)
+    v = eta**2 * s_s**2 * c
+    eps = (x_t - a_t.item() * x0) / s_t.item()
+    x_s = a_s.item() * x0 + (s_s**2 - v).clamp_min(0).sqrt().item() * eps
+    if s > 0 and v > 0:
+        if noise is None:
+            raise InputError("denoise_step with s > 0 and eta > 0 needs a noise tensor")
+        x_s = x_s + v.sqrt().item() * noise
+    return x_s
+
+
+def time_grid(steps: int) -> list[float]:
+    """t = linspace(1, 0, steps + 1) (the official grid for 50 steps)."""
+    return np.linspace(1.0, 0.0, steps + 1).tolist()
+
+
+class IBSVoxels(NamedTuple):
+    """Decoded IBS samples: boolean grids (B, R, R, R), voxel (i, j, k) as ``cadgrasp.ibs.grid``."""
+
+    occupancy: Tensor
+    other: Tensor
+    thumb: Tensor
+
+
+@dataclass(frozen=True)
+class IBSDiffusionConfig:
+    resolution: int = 40
+    """Voxels per axis R of the target and condition grids (the label grid; a multiple of 8)."""
+    extent_m: float = 0.2
+    """Edge of the IBS cube [m] (the label grid's; used by ``to_sparse_ibs``)."""
+    base_channels: int = 8
+    """UNet width C (channels C, 2C, 4C, 8C per level): 8 is the CPU default (1.16 M parameters); the paper's 32
+    has 18.5 M and 16x the compute per pass."""
+    norm: str = "group"
+    """UNet normalisation: "group" (official, min(C, 32) groups), "batch" or "none"."""
+    dropout: float = 0.1
+    """Dropout before each ResnetBlock's second conv (official 0.1)."""
+    mode: str = "diffusion"
+    """"diffusion" (the paper) or "single_pass" (ablation: x0 from the condition in one UNet pass)."""
+    self_condition_prob: float = 0.5
+    """Training probability of a self-conditioning first pass (official 0.5)."""
+    loss_weights: tuple[float, ...] = (0.4, 0.3, 0.3)
+    """Weights of MSE over all voxels, of ch1 on contact voxels (x0_ch1 > 0), of ch1 on thumb voxels (> 1.5)."""
+    sample_steps: int = 50
+    """Steps of the reference ancestral sampler (official 50)."""
+    fast_steps: int = 4
+    """Steps of the fast sampler (t = 1, 0.75, 0.5, 0.25 -> 0: two of them under the full projection)."""
+    fast_eta: float = 0.0
+    """Fast sampler's eta: 0 = DDIM (deterministic after the initial noise), 1 = ancestral."""
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> ConfigError:
+            return ConfigError("IBSDiffusionConfig", name, getattr(self, name), why)
+
+        for name in ("resolution", "base_channels", "sample_steps", "fast_steps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise bad(name, "must be an integer >= 1")
+        if self.resolution < 8 or self.resolution % 8:
+            raise bad("resolution", "must be a multiple of 8 (the UNet's 4 levels R .. R/8; default 40)")
+        if not (math.isfinite(self.extent_m) and self.extent_m > 0):
+            raise bad("extent_m", "must be a positive length [m] (default 0.2)")
+        if self.norm not in NORMS:
+            raise bad("norm", f"use one of {', '.join(NORMS)}")
+        if self.mode not in MODES:
+            raise bad("mode", f"use one of {', '.join(MODES)}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise bad("dropout", "must be in [0, 1)")
+        if not 0.0 <= self.self_condition_prob <= 1.0:
+            raise bad("self_condition_prob", "must be in [0, 1] (official 0.5)")
+        w = tuple(float(x) for x in self.loss_weights)
+        if len(w) != 3 or not all(math.isfinite(x) and x >= 0 for x in w) or sum(w) <= 0:
+            raise bad("loss_weights", "must be 3 finite weights >= 0, not all 0 (official 0.4, 0.3, 0.3)")
+        object.__setattr__(self, "loss_weights", w)
+        if not 0.0 <= self.fast_eta <= 1.0:
+            raise bad("fast_eta", "must be in [0, 1] (0 DDIM, 1 ancestral)")
+
+
+def ibs_loss(
+    pred: Float[Tensor, "B 2 R R R"], target: Float[Tensor, "B 2 R R R"], weights: tuple[float, float, float]
+) -> dict[str, Tensor]:
+    """The official weighted x0 loss; an empty contact / thumb set contributes 0."""
+    pred, target = pred.float(), target.float()
+    mse_all = F.mse_loss(pred, target)
+    p1, t1 = pred[:, 1], target[:, 1]
+
+    def masked(mask: Tensor) -> Tensor:
+        n = mask.sum()
+        return ((p1 - t1).square() * mask).sum() / n.clamp_min(1)
+
+    mse_contact, mse_thumb = masked(t1 > 0), masked(t1 > 1.5)
+    loss = weights[0] * mse_all + weights[1] * mse_contact + weights[2] * mse_thumb
+    return {
+        "loss": loss,
+        "mse_all": mse_all.detach(),
+        "mse_contact": mse_contact.detach(),
+        "mse_thumb": mse_thumb.detach(),
+    }
+
+
+class IBSDiffusion(PretrainedModel):
+    """Conditional IBS generator: observation grid (B, 1, R, R, R) -> IBS target grid (B, 2, R, R, R)."""
+
+    kind = "ibs_diffusion"
+    config_class = IBSDiffusionConfig
+
+    def __init__(self, config: IBSDiffusionConfig | None = None) -> None:
+        super().__init__(config or IBSDiffusionConfig())
+        cfg = self.config
+        self.unet = IBSUNet(cfg.resolution, cfg.base_channels, cfg.norm, cfg.dropout)
+
+    @property
+    def grid(self) -> IBSGrid:
+        return IBSGrid(self.config.resolution, self.config.extent_m)
+
+    def forward(
+        self,
+        x_t: Float[Tensor, "B 2 R R R"],
+        lam: Float[Tensor, " B"],
+        condition: Float[Tensor, "B 1 R R R"],
+        self_cond: Float[Tensor, "B 2 R R R"] | None = None,
+    ) -> Float[Tensor, "B 2 R R R"]:
+        """x0_hat from x_t at log-SNR ``lam`` (the UNet)."""
+        return self.unet(x_t, lam, condition, self_cond)
+
+    def predict_single_pass(self, condition: Float[Tensor, "B 1 R R R"]) -> Float[Tensor, "B 2 R R R"]:
+        """The single-pass ablation's x0_hat: x_t = 0 at lambda(1), no self-condition."""
+        B, R = condition.shape[0], condition.shape[-1]
+        x = torch.zeros(B, 2, R, R, R, device=condition.device, dtype=condition.dtype)
+        lam = log_snr(torch.ones(B, device=condition.device, dtype=condition.dtype))
+        return self.unet(x, lam, condition)
+
+    def _check(self, condition: Tensor, target: Tensor | None = None) -> None:
+        R = self.config.resolution
+        if condition.ndim != 5 or tuple(condition.shape[1:]) != (1, R, R, R):
+            raise InputError(
+                f"condition must be (B, 1, {R}, {R}, {R}) for this model (resolution {R}), got "
+                f"{tuple(condition.shape)}; flatten (items, M) into B and use labels on the model's grid"
+            )
+        if target is not None and tuple(target.shape) != (condition.shape[0], 2, R, R, R):
+            raise InputError(f"target must be ({condition.shape[0]}, 2, {R}, {R}, {R}), got {tuple(target.shape)}")
+
+    def loss(
+        self,
+        target: Float[Tensor, "B 2 R R R"],
+        condition: Float[Tensor, "B 1 R R R"],
+        generator: torch.Generator | None = None,
+    ) -> dict[str, Tensor]:
+        """Training loss (key "loss") plus its three terms (detached), for one batch of IBS."""
+        self._check(condition, target)
+        cfg = self.config
+        if cfg.mode == "single_pass":
+            return ibs_loss(self.predict_single_pass(condition), target, cfg.loss_weights)
+        B, dev = target.shape[0], target.device
+        t = torch.rand(B, device=dev, generator=generator)
+        lam = log_snr(t)
+        a, s = (v.view(B, 1, 1, 1, 1).to(target.dtype) for v in alpha_sigma(lam))
+        noise = torch.randn(target.shape, device=dev, generator=generator, dtype=target.dtype)
+        x_t = a * target + s * noise
+        self_cond = None
+        if torch.rand((), device=dev, generator=generator).item() < cfg.self_condition_prob:
+            with torch.no_grad():
+                self_cond = self.unet(x_t, lam, condition).detach()
+        return ibs_loss(self.unet(x_t, lam, condition, self_cond), target, cfg.loss_weights)
+
+    @torch.no_grad()
+    def sample(
+        self,
+        condition: Float[Tensor, "B 1 R R R"],
+        sampler: str = "fast",
+        steps: int | None = None,
+        generator: torch.Generator | None = None,
+        eta: float | None = None,
+    ) -> Float[Tensor, "B 2 R R R"]:
+        """IBS samples in the network encoding (projected: ch0 in {-1, 1}, ch1 in {-1, 1, 2}).
+
+        ``sampler``: "ancestral" (official; ``steps`` default ``sample_steps`` = 50, eta 1) or "fast"
+        (``fast_steps``, ``fast_eta``). The single-pass mode ignores both and runs one pass. Runs in eval mode
+        (dropout off) and restores the training flag."""
+        self._check(condition)
+        cfg = self.config
+        if sampler not in SAMPLERS:
+            raise ConfigError("IBSDiffusion.sample", "sampler", sampler, f"use one of {', '.join(SAMPLERS)}")
+        was_training = self.training
+        self.eval()
+        try:
+            if cfg.mode == "single_pass":
+                return project_x0(self.predict_single_pass(condition), 0.0)
+            if sampler == "ancestral":
+                steps, eta = cfg.sample_steps if steps is None else steps, 1.0 if eta is None else eta
+            else:
+                steps, eta = cfg.fast_steps if steps is None else steps, cfg.fast_eta if eta is None else eta
+            if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+                raise ConfigError("IBSDiffusion.sample", "steps", steps, "must be an integer >= 1")
+            B, dev, dt = condition.shape[0], condition.device, condition.dtype
+            shape = (B, 2, *condition.shape[2:])
+            x = torch.randn(shape, device=dev, dtype=dt, generator=generator)
+            grid = time_grid(steps)
+            x0 = x
+            for t, s in zip(grid[:-1], grid[1:]):
+                lam = log_snr(torch.full((B,), t, device=dev, dtype=dt))
+                x0 = project_x0(self.unet(x, lam, condition), t)
+                noise = torch.randn(shape, device=dev, dtype=dt, generator=generator) if s > 0 and eta > 0 else None
+                x = denoise_step(x, x0, t, s, eta, noise)
+            return x0
+        finally:
+            self.train(was_training)
+
+    @staticmethod
+    def decode(x0: Float[Tensor, "B 2 R R R"]) -> IBSVoxels:
+        """occupancy = ch0 > 0, other-finger = 0.5 < ch1 < 1.5, thumb = ch1 > 1.5 (official ``generate.py``)."""
+        c0, c1 = x0[:, 0], x0[:, 1]
+        return IBSVoxels(c0 > 0, (c1 > 0.5) & (c1 < 1.5), c1 > 1.5)
+
+    def to_sparse_ibs(self, x0: Float[Tensor, "B 2 R R R"], T_table_ibs: Float[Tensor, "B 4 4"]) -> list[SparseIBS]:
+        """One ``SparseIBS`` per sample (IBS frame ``T_table_ibs`` [m]), decoded as :meth:`decode`."""
+        if T_table_ibs.shape != (x0.shape[0], 4, 4):
+            raise InputError(f"T_table_ibs must be ({x0.shape[0]}, 4, 4), got {tuple(T_table_ibs.shape)}")
+        x, T = x0.detach().float().cpu().numpy(), T_table_ibs.detach().double().cpu().numpy()
+        return [from_network_output(x[i], T[i], self.grid) for i in range(len(x))]
+
+
+def occupancy_metrics(pred: IBSVoxels, target: IBSVoxels) -> dict[str, Tensor]:
+    """Per-sample voxel IoU of the surface and exact-voxel F1 of the two contact sets, (B,) each."""
+
+    def iou(a: Bool[Tensor, "B R R R"], b: Bool[Tensor, "B R R R"]) -> Tensor:
+        inter, union = (a & b).flatten(1).sum(1), (a | b).flatten(1).sum(1)
+        return torch.where(union > 0, inter / union.clamp_min(1), torch.ones_like(inter, dtype=torch.float32))
+
+    def f1(a: Tensor, b: Tensor) -> Tensor:
+        tp, n = (a & b).flatten(1).sum(1), a.flatten(1).sum(1) + b.flatten(1).sum(1)
+        return torch.where(n > 0, 2 * tp / n.clamp_min(1), torch.ones_like(tp, dtype=torch.float32))
+
+    return {
+        "iou": iou(pred.occupancy, target.occupancy),
+        "f1_other": f1(pred.other, target.other),
+        "f1_thumb": f1(pred.thumb, target.thumb),
+    }
