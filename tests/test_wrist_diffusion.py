@@ -420,3 +420,17 @@ def test_ci_preset_end_to_end_and_a_saved_scene_net(box_root, tmp_path):
         task.loss(WristDiffusion(_small(feature_dim=16)), batch)
     with pytest.raises(ConfigError, match="exactly one"):
         replace(data_cfg, scene_weights="x")
+
+
+@pytest.mark.gpu
+def test_samplers_on_cuda_match_cpu():
+    torch.manual_seed(0)
+    m = WristDiffusion(_small()).eval()
+    f, p, gr = _inputs(64)
+    a = m.sample_fast(f, p, gr, generator=torch.Generator().manual_seed(0))
+    o = m.sample_ode(f, p, gr, generator=torch.Generator().manual_seed(0), trace="closed_form")
+    m.to("cuda")
+    b = m.sample_fast(f.cuda(), p.cuda(), gr.cuda(), generator=torch.Generator().manual_seed(0))
+    o2 = m.sample_ode(f.cuda(), p.cuda(), gr.cuda(), generator=torch.Generator().manual_seed(0), trace="autograd")
+    assert torch.allclose(a.x, b.x.cpu(), atol=1e-3) and torch.allclose(a.log_prob, b.log_prob.cpu(), atol=1e-2)
+    assert torch.allclose(o.x, o2.x.cpu(), atol=1e-3) and torch.allclose(o.log_prob, o2.log_prob.cpu(), atol=1e-2)
