@@ -10,12 +10,14 @@ sqrt(1 - abar) D.
   Euler in continuous time t in [0, 1] with beta(t) = T beta_t, steps of ``T / steps`` discrete indices
   (200 steps: t = 995, 990, ..., 0, dt = 0.005):
   score = -eps / sqrt(1 - abar), f = -1/2 beta (x + score), x <- x - f dt, log p <- log p + div f dt.
-* :func:`sample_ddim`: the fast default: deterministic DDIM (eta = 0), which is the exact Euler step of the
-  same ODE written in y = x / sqrt(abar), dy/dsigma = eps(x), sigma = sqrt((1 - abar) / abar), so few steps
-  suffice. The log-density integral, int div_y eps dsigma with div_y eps = sqrt(abar) div_x eps, is taken by the
-  trapezoid rule in log sigma over the same nodes (the integrand sigma div_y eps is a smooth sigmoid-like
-  function of log sigma: for a Gaussian of std s it is sum_d sigma^2 / (s_d^2 + sigma^2)), so the
-  likelihood costs no network evaluation beyond the sample's.
+* :func:`sample_ddim`: the fast default: a deterministic few-step solver of the same ODE written in
+  y = x / sqrt(abar), dy/dsigma = eps(x), sigma = sqrt((1 - abar) / abar): DDIM (eta = 0, its exact
+  exponential-integrator step; ``order=1``) or DPM-Solver++(2M) (``order=2``, the default, same cost: one
+  evaluation per step; DDIM at 10 steps shrinks a Gaussian's spread to 0.76, 2M keeps it at 1.00 - 1.03, see
+  the tests). The log-density integral, int div_y eps dsigma with div_y eps = sqrt(abar) div_x eps, is taken by
+  the trapezoid rule in log sigma over the same nodes (the integrand sigma div_y eps is a smooth sigmoid-like
+  function of log sigma: for a Gaussian of std s it is sum_d sigma^2 / (s_d^2 + sigma^2)), so the likelihood
+  costs no network evaluation beyond the sample's.
 
 Shapes: x (B, D); log-probabilities (B,) in nats, in the x-space density.
 """
