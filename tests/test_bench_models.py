@@ -1,5 +1,6 @@
 """``cadgrasp bench models`` on a tiny box dataset: report layout, missing models, determinism, bad input."""
 
+import dataclasses
 import json
 import shutil
 
@@ -16,6 +17,7 @@ from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.examples import BOX_SCENE
 from cadgrasp.formats import save_grasps
 from cadgrasp.ibs.labels import IBSLabeler
+from cadgrasp.models.ibs_diffusion import IBSDiffusion, IBSDiffusionConfig
 from cadgrasp.models.scene_net import SceneNet, SceneNetConfig
 from cadgrasp.threads import torch_threads
 from cadgrasp.training import get_task, train
@@ -126,6 +128,28 @@ def test_everything_missing_reports_baselines_only(root, tmp_path):
     assert m["ibs_voxel_iou"]["model"] is None and m["ibs_voxel_iou"]["baseline"] is None
     assert "--train" in m["ibs_voxel_iou"]["note"]
     assert r["timing"]["wrist_s_per_view"] is None and r["timing"]["wrist_steps"] is None
+
+
+def test_ibs_model_beside_its_baselines(root, tmp_path):
+    # a fresh tiny IBS model whose record names its training data (as the trainer writes it): the default --train
+    cfg = IBSDiffusionConfig(base_channels=4, fast_steps=2, sample_steps=3)
+    IBSDiffusion(cfg).save_pretrained(tmp_path / "ibs", extra={"data_dir": str(root), "preset": "ci"})
+    bench = ModelsBenchConfig(scene_weights=None, wrist_weights=None, ibs_weights=str(tmp_path / "ibs"), **FAST)
+    r = bench_models(root, bench)
+    _check_layout(r)
+    assert r["config"]["train"] == str(root) and r["config"]["in_sample"] is True
+    assert len(r["weights"]["ibs_diffusion"]) == 64
+    for name in ("ibs_voxel_iou", "ibs_thumb_contact_f1", "ibs_other_contact_f1"):
+        m = r["metrics"][name]
+        assert m["model"] is not None and m["baseline"] is not None and m["n"] >= 1 and "note" not in m
+    t = r["timing"]
+    assert t["ibs_s_per_item"] > 0 and t["ibs_sampler"] == "fast" and t["ibs_steps"] == 2
+    anc = bench_models(root, dataclasses.replace(bench, ibs_sampler="ancestral", max_views=1))
+    assert anc["timing"]["ibs_steps"] == 3 and anc["n_views"] == 1
+    # no record of the training data and no --train: an error naming the flag
+    IBSDiffusion(cfg).save_pretrained(tmp_path / "bare")
+    with pytest.raises(InputError, match="--train"):
+        bench_models(root, dataclasses.replace(bench, ibs_weights=str(tmp_path / "bare")))
 
 
 def test_cli_json_and_text(root, runs, capsys):

@@ -102,8 +102,9 @@ class ModelsBenchConfig:
     """Seeds per view for the wrist model (official 1,024)."""
     ibs_per_view: int = 5
     """Visible IBS evaluated per view (CADGrasp generates 5 per view); fewer when a view has fewer."""
-    ibs_points: int = 40_000
-    """Cloud points voxelized into each IBS condition grid (the official single-view 40,000)."""
+    ibs_points: int | None = None
+    """Cloud points voxelized into each IBS condition grid (None: the IBS model's training ``n_points``, else
+    the official single-view 40,000)."""
     max_train_ibs: int = 1000
     """Training IBS the baselines draw from (held in memory as 40^3 grids: ~64 kB each)."""
     threads: int | None = None
@@ -119,9 +120,9 @@ class ModelsBenchConfig:
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(own, name, v, "must be an integer >= 1" + (", or None" if optional else ""))
 
-        for name in ("n_seeds", "ibs_per_view", "ibs_points", "max_train_ibs"):
+        for name in ("n_seeds", "ibs_per_view", "max_train_ibs"):
             positive(name)
-        for name in ("max_views", "n_points", "threads"):
+        for name in ("max_views", "n_points", "ibs_points", "threads"):
             positive(name, optional=True)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int):
             raise ConfigError(own, "seed", self.seed, "must be an integer")
@@ -269,6 +270,15 @@ def decode_grids(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ch0 > 0; 0.5 < ch1 < 1.5; ch1 > 1.5 (the official decoding, for targets and samples alike)."""
     c0, c1 = x[:, 0], x[:, 1]
     return c0 > 0, (c1 > 0.5) & (c1 < 1.5), c1 > 1.5
+
+
+def _trained_points(m: LoadedModel, given: int | None, default: int) -> int:
+    """``given``, else the cloud size the model was trained with (its config extra's ``data.n_points``)."""
+    if given is not None:
+        return given
+    rec = m.extra.get("data") if m.model is not None else None
+    n = rec.get("n_points") if isinstance(rec, dict) else None
+    return n if isinstance(n, int) and not isinstance(n, bool) and n > 0 else default
 
 
 def _threads(cfg: ModelsBenchConfig) -> int | None:
@@ -598,11 +608,9 @@ def bench_models(data: str | Path, config: ModelsBenchConfig | None = None) -> d
     with torch_threads(_threads(c)):
         loaded = {kind: load_model(kind, getattr(c, f"{kind.split('_')[0]}_weights"), c.device) for kind in KINDS}
         scene = loaded["scene_net"]
-        n_points = c.n_points
-        if n_points is None:
-            rec = scene.extra.get("data") if scene.model is not None else None
-            n_points = rec.get("n_points") if isinstance(rec, dict) else None
-            n_points = n_points if isinstance(n_points, int) and n_points > 0 else ViewCloudConfig().n_points
+        n_points = _trained_points(scene, c.n_points, ViewCloudConfig().n_points)
+        ibs_points = _trained_points(loaded["ibs_diffusion"], c.ibs_points, IBSGridConfig().n_points)
+        c = dataclasses.replace(c, ibs_points=ibs_points)
         metrics, timing, evaluated, info = _scene_and_wrist(root, c, scene, loaded["wrist_diffusion"], n_points)
         ibs_metrics, ibs_timing, ibs_info = _ibs_section(root, c, loaded["ibs_diffusion"], evaluated)
         metrics |= ibs_metrics
@@ -615,6 +623,7 @@ def bench_models(data: str | Path, config: ModelsBenchConfig | None = None) -> d
                 for k, v in dataclasses.asdict(c).items()
             },
             "n_points": n_points,
+            "ibs_points": ibs_points,
             "train": train,
             "train_ibs": ibs_info.get("train_ibs"),
             "in_sample": train is not None and Path(train).resolve() == root.resolve(),
