@@ -202,11 +202,23 @@ def test_closed_form_trace_is_the_jacobian_trace():
     cond = m._cond(f)
     x = torch.randn(6, D, dtype=torch.float64)
     for t in (0, 250, 999):
-        v, (h1, h2) = m._v_cond(x, t, cond)
+        v, (g1, g2) = m._v_cond(x, t, cond, derivatives=True)
         v_ag, div_ag = m._v_and_div_autograd(x, t, cond)
-        assert torch.allclose(m._trace_closed_form(h1, h2), div_ag, atol=1e-12)
+        assert torch.allclose(m._trace_closed_form(g1, g2), div_ag, atol=1e-12)
+        assert torch.allclose(v, m._v_cond(x, t, cond)[0], atol=1e-12)  # fused mish = F.mish
         assert torch.allclose(v, m.velocity(x, torch.full((6,), t), f), atol=1e-12)  # sampling path = training path
         assert torch.allclose(v, v_ag, atol=1e-12)
+
+
+def test_fused_mish_and_its_derivative():
+    from cadgrasp.models.wrist_diffusion import _mish_and_grad
+
+    for dtype, tol in ((torch.float64, 1e-12), (torch.float32, 2e-6)):
+        h = torch.linspace(-60, 60, 20001, dtype=dtype).requires_grad_(True)
+        ref = torch.nn.functional.mish(h)
+        (grad,) = torch.autograd.grad(ref.sum(), h)
+        a, g = _mish_and_grad(h.detach().clone())
+        assert torch.allclose(a, ref.detach(), atol=tol * 10, rtol=tol) and torch.allclose(g, grad, atol=tol * 10)
 
 
 def test_samples_shapes_rotations_determinism():

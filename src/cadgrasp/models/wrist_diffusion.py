@@ -144,15 +144,16 @@ def voxel_centre(p: Float[Tensor, "B 3"], voxel_size_m: float) -> Float[Tensor, 
     return (torch.floor(p / voxel_size_m) + 0.5) * voxel_size_m
 
 
-def _mish_grad(h: Tensor) -> Tensor:
-    """d mish(h) / dh = tanh(sp) + h sigmoid(h) (1 - tanh(sp)^2), sp = softplus(h), from one exp:
-    tanh(log(1 + e)) = n / (n + 2) with n = e (e + 2), e = exp(h) (clamped: both factors are 1 / 0 beyond 20).
-    In-place after the first op: every temporary of this size costs page faults on a loaded machine."""
+def _mish_and_grad(h: Tensor) -> tuple[Tensor, Tensor]:
+    """mish(h) = h tanh(sp) and its derivative tanh(sp) + h sigmoid(h) (1 - tanh(sp)^2), sp = softplus(h), from
+    one exp: tanh(log(1 + e)) = n / (n + 2) with n = e (e + 2), e = exp(h) (clamped at 20, where tanh(sp) and
+    sigmoid are 1 in float32). F.mish takes three transcendentals per element and is the sampler's largest
+    cost on CPU; in place where possible, as every large temporary costs page faults on a loaded machine."""
     e = h.clamp(max=20.0).exp_()
-    sig = (e + 1).reciprocal_().mul_(e)
-    tsp = e.mul_(e + 2)
+    tsp = (e + 2).mul_(e)
     tsp = tsp.div_(tsp + 2)
-    return (tsp * tsp).neg_().add_(1).mul_(sig).mul_(h).add_(tsp)
+    sig = e.div_(e + 1)
+    return h * tsp, (tsp * tsp).neg_().add_(1).mul_(sig).mul_(h).add_(tsp)
 
 
 class ResidualNet(nn.Module):
@@ -189,8 +190,8 @@ class _BoundDenoiser:
 
     def v_and_div(self, x: Tensor, t: int) -> tuple[Tensor, Tensor]:
         if self.trace == "closed_form":
-            v, (h1, h2) = self.model._v_cond(x, t, self.cond)
-            return v, self.model._trace_closed_form(h1, h2, self.P)
+            v, (g1, g2) = self.model._v_cond(x, t, self.cond, derivatives=True)  # type: ignore[misc]
+            return v, self.model._trace_closed_form(g1, g2, self.P)
         return self.model._v_and_div_autograd(x, t, self.cond)
 
 
@@ -258,22 +259,28 @@ class WristDiffusion(PretrainedModel):
         pe = self.time_embedding(torch.tensor([t], device=like.device))[0].to(like.dtype)
         return self.layers[0].weight[:, POSE_DIM:] @ pe + self.layers[0].bias
 
-    def _v_cond(self, x: Tensor, t: int, cond: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor]]:
-        """v at one shared step from the precomputed feature term; also the two pre-activations."""
+    def _v_cond(
+        self, x: Tensor, t: int, cond: Tensor, derivatives: bool = False
+    ) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
+        """v at one shared step from the precomputed feature term; with ``derivatives`` also mish'(h1), mish'(h2)
+        (for the closed-form trace; that path is not differentiable)."""
         # one (B, H1) allocation: large temporaries cost page faults (measured ~10x an in-place op here)
         h1 = torch.addmm(cond, x, self.layers[0].weight[:, :POSE_DIM].T).add_(self._step_bias(t, x))
-        h2 = self.layers[1](F.mish(h1))
-        return self.layers[2](F.mish(h2)), (h1, h2)
+        if not derivatives:
+            return self.layers[2](F.mish(self.layers[1](F.mish(h1)))), None
+        a1, g1 = _mish_and_grad(h1)
+        a2, g2 = _mish_and_grad(self.layers[1](a1))
+        return self.layers[2](a2), (g1, g2)
 
     def _trace_matrix(self) -> Tensor:
         """P = W2 * (W1x W3)^T (elementwise), (H2, H1): tr(dv/dx) = mish'(h2)^T P mish'(h1)."""
         w1x = self.layers[0].weight[:, :POSE_DIM]
         return self.layers[1].weight * (w1x @ self.layers[2].weight).T
 
-    def _trace_closed_form(self, h1: Tensor, h2: Tensor, P: Tensor | None = None) -> Tensor:
-        """tr(dv/dx) = mish'(h2)^T P mish'(h1) from the two pre-activations; (B,)."""
+    def _trace_closed_form(self, g1: Tensor, g2: Tensor, P: Tensor | None = None) -> Tensor:
+        """tr(dv/dx) = mish'(h2)^T P mish'(h1) from the two activation derivatives g1, g2; (B,)."""
         P = self._trace_matrix() if P is None else P
-        return ((_mish_grad(h2) @ P) * _mish_grad(h1)).sum(-1)
+        return ((g2 @ P) * g1).sum(-1)
 
     def _v_and_div_autograd(self, x: Tensor, t: int, cond: Tensor) -> tuple[Tensor, Tensor]:
         """v and the trace of the full 12 x 12 Jacobian by 12 backward passes (the official formulation)."""
