@@ -100,11 +100,13 @@ def test_range_image_is_the_mean_per_cell_and_points_take_their_cell(batch):
     assert grid_size((120, 160), 4, 4) == (32, 40) and grid_size((121, 160), 4, 8) == (32, 40)
     pts = torch.tensor([[[0.0, 0.0, 1.0], [0.2, 0.0, 1.0], [0.0, 0.1, 0.5]]])
     pix = torch.tensor([[5 * 160 + 6, 6 * 160 + 7, 100 * 160 + 150]])  # first two share cell (1, 1)
-    image, cell = model.range_image(pts, pix, (120, 160))
+    image, cell, offset = model.range_image(pts, pix, (120, 160))
     assert image.shape == (1, 4, 32, 40) and cell.tolist() == [[1 * 40 + 1, 1 * 40 + 1, 25 * 40 + 37]]
     centred = (pts[0] - pts[0].mean(0)) / 0.1
     assert torch.allclose(image[0, :3, 1, 1], centred[:2].mean(0)) and image[0, 3, 1, 1] == 1
     assert torch.allclose(image[0, :3, 25, 37], centred[2]) and image[0, 3].sum() == 2
+    # offsets from the cell mean, in units of offset_scale_m (5 mm): +-0.1 m in x for the pair, 0 for the single
+    assert torch.allclose(offset[0], torch.tensor([[-20.0, 0, 0], [20.0, 0, 0], [0, 0, 0]]), atol=1e-4)
     # with one pixel per cell, bilinear sampling at the pixel centre is the cell's own feature
     cfg = dict(width=4, depth=2, feature_dim=8, pixel_stride=1)
     a, b = SceneNet(SceneNetConfig(**cfg)).eval(), SceneNet(SceneNetConfig(**cfg, gather="bilinear")).eval()

@@ -26,7 +26,11 @@ What it gives up:
   views, a mesh sampling) must first be projected with the camera intrinsics into such an image.
 * **Occlusion edges are neighbours.** Cells adjacent in the image but far apart in depth share a 3 x 3
   neighbourhood (a voxel grid separates them); the xyz channels let the network tell them apart.
-* Points falling in one cell share one feature (as points in one official voxel do).
+* Points falling in one cell share one feature (as points in one official voxel do). The heads, though, are
+  by default linear in each point's offset from its cell's mean point with slopes predicted per cell
+  (``offset_heads``): a 4-pixel cell on an object's rim also holds table points, and one label per cell caps
+  the objectness accuracy at 99.6 % on 640 x 480 views (measured: 0.4 % of points are outvoted in their cell;
+  0.07 % with 2-pixel cells), below the 99.75 % of the RANSAC-plane baseline on noise-free views.
 
 Speed (``scripts/bench_scene_net.py``, one thread): the default config (width 16, 1.54 M parameters) takes
 0.11 s of CPU time per 20,000-point 640 x 480 view (0.27 s wall on the shared machine at load 11). Use one
@@ -84,6 +88,11 @@ class SceneNetConfig:
     """How a point takes its feature: its cell's (``nearest``) or bilinear between the 4 nearest cells."""
     coord_scale_m: float = 0.1
     """Input xyz = (point - mean point of the view) / this [m], so the channels are of order 1."""
+    offset_heads: bool = True
+    """Heads linear in the point's offset from its cell's mean point, with cell-wise coefficients: points
+    sharing a cell get their own objectness / graspness (a cell on an object's rim holds table points too)."""
+    offset_scale_m: float = 0.005
+    """The offset is divided by this [m] (about a cell) before the heads see it."""
     objectness_weight: float = 1.0
     """Weight of the objectness cross-entropy (official: 1)."""
     graspness_weight: float = 1.0
@@ -107,8 +116,9 @@ class SceneNetConfig:
             raise ConfigError(owner, "first_kernel", self.first_kernel, "must be odd (same-size padding)")
         if self.gather not in GATHERS:
             raise ConfigError(owner, "gather", self.gather, f"use one of {', '.join(GATHERS)}")
-        if not self.coord_scale_m > 0:
-            raise ConfigError(owner, "coord_scale_m", self.coord_scale_m, "must be > 0 [m]")
+        for name in ("coord_scale_m", "offset_scale_m"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(owner, name, getattr(self, name), "must be > 0 [m]")
         for name in ("objectness_weight", "graspness_weight"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(owner, name, getattr(self, name), "must be >= 0")
@@ -232,7 +242,8 @@ class SceneNet(PretrainedModel):
         super().__init__(config)
         self.config = config
         self.backbone = RangeUNet(config)
-        self.heads = nn.Linear(config.feature_dim, 3)  # official: Linear(512 -> 3) = 2 objectness + 1 graspness
+        # official: Linear(512 -> 3) = 2 objectness + 1 graspness; with offset heads also their 3 x 3 slopes
+        self.heads = nn.Linear(config.feature_dim, 12 if config.offset_heads else 3)
 
     @property
     def feature_dim(self) -> int:
@@ -240,8 +251,9 @@ class SceneNet(PretrainedModel):
 
     def range_image(
         self, points: torch.Tensor, pixel_index: torch.Tensor, image_hw: tuple[int, int] | torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Scatter the cloud into the grid: image (B, 4, Hp, Wp) and each point's flat cell index (B, N)."""
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Scatter the cloud into the grid: image (B, 4, Hp, Wp), each point's flat cell index (B, N) and its
+        offset from its cell's mean point (B, N, 3) in units of ``offset_scale_m``."""
         cfg = self.config
         H, W = _check_inputs(points, pixel_index, image_hw)
         B, N, _ = points.shape
@@ -255,7 +267,8 @@ class SceneNet(PretrainedModel):
         count = points.new_zeros(B * Hp * Wp).index_add_(0, flat, points.new_ones(B * N))
         mean = sums / count.clamp(min=1)[:, None]
         image = torch.cat([mean, (count > 0).to(points.dtype)[:, None]], dim=1)
-        return image.reshape(B, Hp, Wp, IN_CHANNELS).permute(0, 3, 1, 2).contiguous(), cell
+        offset = ((x - mean[flat]) * (cfg.coord_scale_m / cfg.offset_scale_m)).reshape(B, N, 3)
+        return image.reshape(B, Hp, Wp, IN_CHANNELS).permute(0, 3, 1, 2).contiguous(), cell, offset
 
     def forward(
         self,
@@ -269,7 +282,7 @@ class SceneNet(PretrainedModel):
         ``with_features=False`` leaves ``features`` None and applies the heads through the final 1 x 1
         convolution composed with them (the same linear map, up to rounding): training needs only the heads,
         and the C-channel grid would be most of a training step's cost (~0.2 s of ~0.8 s at C = 128)."""
-        image, cell = self.range_image(points, pixel_index, image_hw)
+        image, cell, offset = self.range_image(points, pixel_index, image_hw)
         # channels-last runs the CPU convolutions about 2x faster than the contiguous layout (measured)
         trunk = self.backbone.trunk(image.contiguous(memory_format=torch.channels_last))  # (B, width, Hp, Wp)
         final = self.backbone.final
@@ -278,9 +291,13 @@ class SceneNet(PretrainedModel):
             heads = self.heads(feats)
         else:
             feats = None
-            w = self.heads.weight @ final.weight[:, :, 0, 0]  # (3, width)
+            w = self.heads.weight @ final.weight[:, :, 0, 0]  # (3 or 12, width)
             b = self.heads.weight @ final.bias + self.heads.bias
             heads = self._gather(F.conv2d(trunk, w[:, :, None, None], b), cell, pixel_index, image_hw)
+        if self.config.offset_heads:  # value + slope . offset, per head
+            B, N, _ = heads.shape
+            slope = heads[..., 3:].reshape(B, N, 3, 3)
+            heads = heads[..., :3] + (slope * offset[:, :, None, :].to(slope.dtype)).sum(-1)
         return SceneNetOutput(feats, heads[..., :2], heads[..., 2])
 
     def _gather(self, grid: torch.Tensor, cell: torch.Tensor, pixel_index: torch.Tensor, image_hw) -> torch.Tensor:
