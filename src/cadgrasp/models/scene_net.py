@@ -33,7 +33,8 @@ What it gives up:
   0.07 % with 2-pixel cells), below the 99.75 % of the RANSAC-plane baseline on noise-free views.
 
 Speed (``scripts/bench_scene_net.py``, one thread): the default config (width 16, 1.54 M parameters) takes
-0.11 s of CPU time per 20,000-point 640 x 480 view (0.27 s wall on the shared machine at load 11). Use one
+0.12-0.16 s of CPU time per 20,000-point 640 x 480 view (0.24-0.31 s wall on the shared machine at
+load 8). Use one
 torch thread on a loaded machine: two threads spin-wait and ran 3-10x slower there.
 
 Losses (:meth:`SceneNet.loss`, the official ``forward``): objectness cross-entropy, mean over the points of a

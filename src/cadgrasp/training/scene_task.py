@@ -7,7 +7,7 @@ Presets (model config, dataset config, training settings):
 
 * ``ci``: a 4-channel, 2-level network on 2,000-point clouds, 6 steps of 2 views: seconds on CPU.
 * ``cpu`` (the shipped default weights): width 16, 4 levels, 128-d features (1.54 M parameters), 20,000-point
-  clouds, batch 4, 2,000 steps. A step (forward + backward + AdamW, data excluded) costs 0.90 s of CPU time on
+  clouds, batch 4, 2,000 steps. A step (forward + backward + AdamW, data excluded) costs 0.80-0.90 s of CPU time on
   one thread, so 2,000 steps are ~30 min on an idle core; on the shared 2-core machine at load 9-11 it took
   1.8 s wall (1 thread), 3.0 s with the trainer's data loading (cold cache). ``scripts/bench_scene_net.py``.
 * ``gpu``: width 32 (MinkUNet14D's stem), 512-d features (official), 40,000 points (official), batch 8 (official),
