@@ -34,8 +34,7 @@ What it gives up:
 
 Speed (``scripts/bench_scene_net.py``, one thread): the default config (width 16, 1.54 M parameters) takes
 0.12-0.16 s of CPU time per 20,000-point 640 x 480 view (0.24-0.31 s wall on the shared machine at
-load 8). Use one
-torch thread on a loaded machine: two threads spin-wait and ran 3-10x slower there.
+load 8). Use one torch thread on a loaded machine: two threads spin-wait and ran 3-10x slower there.
 
 Losses (:meth:`SceneNet.loss`, the official ``forward``): objectness cross-entropy, mean over the points of a
 view; SmoothL1 (beta 1) on graspness over the ground-truth object points, summed and divided by their number
