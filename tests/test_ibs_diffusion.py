@@ -435,3 +435,20 @@ def test_ci_preset_trains_end_to_end(ibs_root, tmp_path):
     assert out.shape == (1, 2, 40, 40, 40)
     (ibs,) = model.to_sparse_ibs(out, ds.sample(0)["T_table_ibs"][:1])
     assert ibs.resolution == 40
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_training_step_and_samplers_match_cpu_shapes():
+    torch.manual_seed(0)
+    model = IBSDiffusion(small(resolution=16, base_channels=8)).cuda()
+    target = toy_target(2, 16).cuda()
+    cond = (target[:, :1] > 0).float()
+    with torch.autocast("cuda", torch.bfloat16):
+        out = model.loss(target, cond)
+    out["loss"].backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in model.parameters())
+    g = torch.Generator("cuda").manual_seed(0)
+    for sampler in ("ancestral", "fast"):
+        x = model.sample(cond, sampler, generator=g)
+        assert x.shape == (2, 2, 16, 16, 16) and x.device.type == "cuda"
