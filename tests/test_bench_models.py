@@ -111,6 +111,10 @@ def test_report_with_ci_models_and_a_missing_one(root, runs):
     # deterministic: the same settings give the same metrics
     again = bench_models(root, cfg)
     assert again["metrics"] == r["metrics"]
+    # the official sampler: the ci preset's 20 ODE steps
+    ode = bench_models(root, dataclasses.replace(cfg, wrist_sampler="ode", train=None))
+    assert ode["timing"]["wrist_sampler"] == "ode" and ode["timing"]["wrist_steps"] == 20
+    assert ode["metrics"]["wrist_recall@1"]["model"] is not None
 
 
 def test_everything_missing_reports_baselines_only(root, tmp_path):
