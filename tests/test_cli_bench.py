@@ -15,7 +15,7 @@ import pytest
 from cadgrasp.cli.main import build_parser, main
 
 BOXES = Path(__file__).resolve().parents[1] / "examples" / "oracle_boxes"
-BENCHES = ("eval", "scenes", "ibs", "synth", "oracle")
+BENCHES = ("eval", "scenes", "ibs", "synth", "oracle", "models")
 
 
 def _subparser(*path: str) -> argparse.ArgumentParser:
