@@ -69,6 +69,7 @@ def test_view_cloud_shapes_labels_and_frames(root):
     for k in ("objectness", "segment", "pixel_index"):
         assert s[k].shape == (N,) and s[k].dtype == torch.int64
     assert s["graspness"].shape == (N,) and s["graspness"].dtype == torch.float32
+    assert s["item"].shape == () and s["view"].shape == () and int(s["view"]) == 1  # as docs/datasets.md
     view = load_view(DatasetLayout(root).view("box_scene", 1))
     label = load_graspness(DatasetLayout(root).graspness("box_scene", 1))
     pix = s["pixel_index"].numpy()
@@ -159,6 +160,7 @@ def test_ibs_grids_target_condition_and_frames(root):
     s = ds.sample(0, epoch=0)
     assert s["target"].shape == (3, 2, 40, 40, 40) and s["condition"].shape == (3, 1, 40, 40, 40)
     assert s["target"].dtype == torch.float32 and s["condition"].dtype == torch.float32
+    assert s["item"].shape == () and s["view"].shape == ()  # 0-d, as docs/datasets.md (was (1,))
     ibs, _, _ = load_ibs(DatasetLayout(root).ibs("box_scene"))
     view = load_view(DatasetLayout(root).view("box_scene", int(s["view"])))
     for m, i in enumerate(s["ibs_index"].tolist()):

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError, ConfigError
@@ -169,6 +170,11 @@ def check_common(owner: str, n_points: int, crop_margin_m: float, max_angle_rad:
         raise ConfigError(owner, "max_angle_rad", max_angle_rad, "must be in [0, pi] [rad]")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise ConfigError(owner, "seed", seed, "must be an integer")
+
+
+def to_tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    """Arrays as tensors of the same shapes (``np.ascontiguousarray`` alone would turn a 0-d index into (1,))."""
+    return {k: torch.from_numpy(np.ascontiguousarray(v)).reshape(np.shape(v)) for k, v in arrays.items()}
 
 
 def homogeneous(R: np.ndarray) -> np.ndarray:

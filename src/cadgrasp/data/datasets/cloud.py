@@ -24,6 +24,7 @@ from cadgrasp.data.datasets._common import (
     require_files,
     sample_cloud,
     stream,
+    to_tensors,
     view_items,
 )
 from cadgrasp.data.graspness import labels_for_observation
@@ -104,7 +105,7 @@ class ViewCloudDataset(Dataset):
 
     def sample(self, index: int, epoch: int = 0) -> dict[str, torch.Tensor]:
         arrays, _ = self.sample_arrays(index, epoch)
-        return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in arrays.items()}
+        return to_tensors(arrays)
 
     def sample_arrays(self, index: int, epoch: int) -> tuple[dict[str, np.ndarray], dict]:
         """The sample as numpy arrays, and the unaugmented camera-frame context the grasp dataset builds on."""

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from cadgrasp.data.datasets._common import GRASPS_FIX, DatasetError, homogeneous, stream
+from cadgrasp.data.datasets._common import GRASPS_FIX, DatasetError, homogeneous, stream, to_tensors
 from cadgrasp.data.datasets.cloud import ViewCloudConfig, ViewCloudDataset
 from cadgrasp.errors import ConfigError
 from cadgrasp.formats import load_grasps
@@ -138,7 +138,7 @@ class GraspPoseDataset(ViewCloudDataset):
     def sample(self, index: int, epoch: int = 0) -> dict[str, torch.Tensor]:
         arrays, ctx = self.sample_arrays(index, epoch)
         arrays.update(self.assign(ctx, epoch))
-        return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in arrays.items()}
+        return to_tensors(arrays)
 
     def assign(self, ctx: dict, epoch: int) -> dict[str, np.ndarray]:
         """Draw, test and resample the view's grasps (the rule in the module docstring); camera' frame."""

@@ -31,6 +31,7 @@ from cadgrasp.data.datasets._common import (
     check_common,
     sample_cloud,
     stream,
+    to_tensors,
     view_items,
 )
 from cadgrasp.data.layout import DatasetLayout
@@ -185,4 +186,4 @@ class IBSGridDataset(Dataset):
             "item": np.array(index, dtype=np.int64),
             "view": np.array(item.view, dtype=np.int64),
         }
-        return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in out.items()}
+        return to_tensors(out)
