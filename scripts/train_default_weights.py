@@ -1,20 +1,26 @@
 """Retrain the shipped default stage-1 weights (``src/cadgrasp/models/weights/<kind>/``) and their model cards.
 
-usage: python scripts/train_default_weights.py TRAIN_DATA --runs RUNS [--test TEST_DATA] [--preset cpu]
-       [--scene-steps N] [--wrist-steps N] [--ibs-steps N] [--only scene,wrist,ibs] [--device cpu]
+usage: python scripts/train_default_weights.py TRAIN_DATA --runs RUNS [--test TEST_DATA] [--bench-train DATA]
+       [--scenes A,B,...] [--preset cpu] [--scene-steps N] [--wrist-steps N] [--ibs-steps N]
+       [--only scene,wrist,ibs] [--device cpu] [--no-ship]
 
 1. trains ``scene`` (preset, ``--scene-steps``) into RUNS/scene, then ``wrist`` on its frozen features
    (``data.scene_weights`` = RUNS/scene) into RUNS/wrist, and ``ibs`` into RUNS/ibs; every run is resumable
    (rerun the same command after an interruption);
 2. re-saves each final model as fp16 shipped weights (``convert_pretrained``), the source run's checksum kept;
 3. runs ``cadgrasp bench models`` on TEST_DATA (default: TRAIN_DATA, then the card says the numbers are
-   in-sample) with the new weights and writes a model card per model (data, steps, hardware, wall time, the
-   metrics beside their baselines).
+   in-sample) with the new weights (``--bench-train``: the training IBS of the IBS baselines, which must not hold
+   the test scenes) and writes a model card per model (data, steps, hardware, wall time, the metrics beside
+   their baselines). The shipped wrist model records the shipped scene network (``scene_net``) as the one whose
+   features it was trained on.
+
+Run it with ``OMP_NUM_THREADS=1`` on a shared CPU machine (one thread was 3-6x faster than two there).
 """
 
 import argparse
 import json
 import platform
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -38,6 +44,14 @@ def main() -> None:
     ap.add_argument("train_data", type=Path)
     ap.add_argument("--runs", type=Path, required=True)
     ap.add_argument("--test", type=Path, default=None)
+    ap.add_argument("--bench-train", type=Path, default=None, help="training data of the IBS baselines")
+    ap.add_argument("--scenes", default=None, help="comma-separated training scenes (default: all of TRAIN_DATA)")
+    ap.add_argument(
+        "--holdout",
+        default=None,
+        help="comma-separated scenes of TRAIN_DATA held out: training uses the others, the bench runs on these "
+        "(copied to RUNS/heldout) with the IBS baselines from the others (RUNS/train_subset)",
+    )
     ap.add_argument("--preset", default="cpu")
     ap.add_argument("--scene-steps", type=int, default=None)
     ap.add_argument("--wrist-steps", type=int, default=None)
@@ -48,6 +62,15 @@ def main() -> None:
     a = ap.parse_args()
     only = a.only.split(",")
     steps = {"scene": a.scene_steps, "wrist": a.wrist_steps, "ibs": a.ibs_steps}
+    scenes = tuple(a.scenes.split(",")) if a.scenes else None
+    if a.holdout:
+        held = a.holdout.split(",")
+        every = sorted(p.stem for p in a.train_data.glob("*.json") if not p.name.startswith(("generate-", "config")))
+        scenes = tuple(s for s in every if s not in held)
+        a.test, a.bench_train = (
+            subset(a.train_data, held, a.runs / "heldout"),
+            subset(a.train_data, scenes, a.runs / "train_subset"),
+        )
     summaries = {}
     for task in ("scene", "wrist", "ibs"):
         if task not in only:
@@ -65,13 +88,16 @@ def main() -> None:
             device=a.device,
             resume=resume,
             overrides=overrides,
+            scenes=scenes,
         )
         if not a.no_ship:
             dst = default_weights_dir(KINDS[task])
-            convert_pretrained(out, dst, dtype=torch.float16)
+            convert_pretrained(out, dst, dtype=torch.float16, extra=ship_extra(task, out))
             print(f"   shipped -> {dst}", flush=True)
     test = a.test or a.train_data
-    cmd = [sys.executable, "-m", "cadgrasp.cli.main", "bench", "models", str(test), "--json"]
+    cmd = [sys.executable, "-m", "cadgrasp.cli.main", "bench", "models", str(test), "--json", "--threads", "1"]
+    if a.bench_train:
+        cmd += ["--train", str(a.bench_train)]
     for task in ("scene", "wrist", "ibs"):
         if (a.runs / task / "model.safetensors").exists():
             cmd += [f"--{task}-weights", str(a.runs / task)]
@@ -84,14 +110,47 @@ def main() -> None:
         card(task, a, test, bench)
 
 
+def subset(data: Path, scenes, out: Path) -> Path:
+    """A dataset folder ``out`` holding only ``scenes`` of ``data`` (scene files, grasps, views, labels)."""
+    for s in scenes:
+        for src, dst in [
+            (data / f"{s}.json", out / f"{s}.json"),
+            (data / "grasps" / f"{s}.npz", out / "grasps" / f"{s}.npz"),
+            (data / "ibs" / f"{s}.npz", out / "ibs" / f"{s}.npz"),
+            (data / "views" / s, out / "views" / s),
+            (data / "graspness" / s, out / "graspness" / s),
+        ]:
+            if src.is_dir():
+                shutil.copytree(src, dst, dirs_exist_ok=True)
+            elif src.exists():
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(src, dst)
+    return out
+
+
+def ship_extra(task: str, run: Path) -> dict:
+    """What the shipped copy records beyond the run's extra: the wrist model's scene network becomes the shipped
+    one (the run folder it was trained on is not shipped), with that run's checksum kept."""
+    if task != "wrist":
+        return {}
+    extra = read_model_config(run)["extra"]
+    data = dict(extra.get("data", {}))
+    source = data.get("scene_weights")
+    data["scene_weights"] = "scene_net"
+    return {"data": data, "trained_on_scene_net": source}
+
+
 def card(task: str, a: argparse.Namespace, test: Path, bench: dict) -> None:
     kind = KINDS[task]
     cfg = read_model_config(default_weights_dir(kind))
     extra = cfg.get("extra", {})
-    rows = []
+    rows, behind = [], []
     for m in METRICS[task]:
         v = bench.get("metrics", {}).get(m)
         if v is not None:
+            mv, bv = v.get("model"), v.get("baseline")
+            if mv is not None and bv is not None and not (mv > bv if v.get("higher_is_better", True) else mv < bv):
+                behind.append(m)
             rows.append(f"| {m} | {_fmt(v.get('model'))} | {_fmt(v.get('baseline'))} ({v.get('baseline_name', '')}) |")
     in_sample = (
         "in-sample (the training data: these numbers do not measure generalisation)"
@@ -99,20 +158,31 @@ def card(task: str, a: argparse.Namespace, test: Path, bench: dict) -> None:
         else "held out"
     )
     dev = device_info(a.device)
+    status = (
+        "not ahead of its non-learned baseline on " + ", ".join(behind)
+        if behind
+        else "ahead of its non-learned baseline on every metric"
+    )
     n_scenes = len(extra.get("dataset_scenes", []) or [])
     hw = f"{dev['cpu']} ({dev['cpu_count']} cores), torch {dev['torch']}, {platform.python_version()}, {a.device}"
     text = f"""# {kind}: shipped default weights
 
-Trained by `python scripts/train_default_weights.py {a.train_data} --runs RUNS --preset {a.preset}` (this card is
-written by that script).
+Trained and written by (`OMP_NUM_THREADS=1`):
+
+```
+python scripts/train_default_weights.py {" ".join(sys.argv[1:])}
+```
 
 | | |
 |---|---|
-| data | `{extra.get("data_dir", a.train_data)}` ({extra.get("dataset_items", "?")} items, {n_scenes} scenes) |
+| data | `{a.train_data}` ({extra.get("dataset_items", "?")} items, {n_scenes} scenes) |
 | preset / steps | `{extra.get("preset", a.preset)}` / {extra.get("steps", "?")} |
 | wall time | {_fmt(extra.get("wall_s"))} s ({_fmt(extra.get("samples_per_s"))} samples/s) |
 | hardware | {hw} |
 | weights | fp16 safetensors, sha256 `{cfg.get("sha256", "?")}` |
+
+**Status: {status}.** Trained briefly on the
+CPU on thin data (see the data row): a first version, to be retrained as the data grows.
 
 Offline metrics (`cadgrasp bench models {test} --json`, {in_sample}):
 
