@@ -31,3 +31,21 @@ def box_grasps():
     from cadgrasp.formats import load_grasps
 
     return {h: load_grasps(p) for h, p in BOX_GRASPS.items()}
+
+
+@pytest.fixture(scope="session")
+def turned_box_grasps(box_scene, box_grasps):
+    """The bundled LEAP box grasp and its copies turned by 90, 180, 270 deg about the box's vertical axis (the box
+    is square in x-y, so they grasp it alike), with grasp points as synthesis stores them. Copy before changing."""
+    import numpy as np
+
+    from cadgrasp.ibs.labels import IBSLabeler
+
+    g = box_grasps["leap"].subset(np.zeros(4, dtype=int))
+    for k in range(4):
+        c, s = np.cos(k * np.pi / 2), np.sin(k * np.pi / 2)
+        Rz = np.eye(4)
+        Rz[:2, :2] = [[c, -s], [s, c]]
+        g.T_table_wrist[k] = Rz @ g.T_table_wrist[k]
+    g.point, _ = IBSLabeler(box_scene, "leap").grasp_points(g)
+    return g

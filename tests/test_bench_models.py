@@ -16,7 +16,6 @@ from cadgrasp.data.render import RenderConfig, render_scenes
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.examples import BOX_SCENE
 from cadgrasp.formats import save_grasps
-from cadgrasp.ibs.labels import IBSLabeler
 from cadgrasp.models.ibs_diffusion import IBSDiffusion, IBSDiffusionConfig
 from cadgrasp.models.scene_net import SceneNet, SceneNetConfig
 from cadgrasp.threads import torch_threads
@@ -29,23 +28,11 @@ METRICS |= {"ibs_voxel_iou", "ibs_thumb_contact_f1", "ibs_other_contact_f1"}
 FAST = dict(n_seeds=32, ibs_points=4000, max_train_ibs=50, threads=1)
 
 
-def _box_grasps(box_scene, box_grasps):
-    """The bundled LEAP box grasp turned by 0, 90, 180, 270 deg about the box's vertical axis, with grasp points."""
-    g = box_grasps["leap"].subset(np.zeros(4, dtype=int))
-    for k in range(4):
-        c, s = np.cos(k * np.pi / 2), np.sin(k * np.pi / 2)
-        Rz = np.eye(4)
-        Rz[:2, :2] = [[c, -s], [s, c]]
-        g.T_table_wrist[k] = Rz @ g.T_table_wrist[k]
-    g.point, _ = IBSLabeler(box_scene, "leap").grasp_points(g)
-    return g
-
-
 @pytest.fixture(scope="module")
-def root(tmp_path_factory, box_scene, box_grasps):
+def root(tmp_path_factory, turned_box_grasps):
     r = tmp_path_factory.mktemp("bench_models")
     shutil.copy(BOX_SCENE, r / "box_scene.json")
-    save_grasps(_box_grasps(box_scene, box_grasps), DatasetLayout(r).grasps("box_scene"))
+    save_grasps(turned_box_grasps, DatasetLayout(r).grasps("box_scene"))
     render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
     with torch_threads(1):
         compute_dataset_graspness(r)

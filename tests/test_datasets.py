@@ -29,32 +29,16 @@ from cadgrasp.formats.ibs import load_ibs
 from cadgrasp.formats.views import load_view
 from cadgrasp.geometry.transforms import invert_transform
 from cadgrasp.ibs.encoding import ibs_point_sets, to_network_target
-from cadgrasp.ibs.labels import IBSLabeler
 from cadgrasp.rendering.pointcloud import CloudConfig, backproject, view_to_observation
 
 N = 2000
 
 
-def _box_grasps(box_scene, box_grasps):
-    """The bundled LEAP box grasp and its copies turned by 90, 180, 270 deg about the box's vertical axis (the
-    box is square in x-y, so they grasp it alike), with grasp points as synthesis stores them."""
-    g = box_grasps["leap"]
-    idx = np.zeros(4, dtype=int)
-    g = g.subset(idx)
-    for k in range(4):
-        c, s = np.cos(k * np.pi / 2), np.sin(k * np.pi / 2)
-        Rz = np.eye(4)
-        Rz[:2, :2] = [[c, -s], [s, c]]
-        g.T_table_wrist[k] = Rz @ g.T_table_wrist[k]
-    g.point, _ = IBSLabeler(box_scene, "leap").grasp_points(g)
-    return g
-
-
 @pytest.fixture(scope="module")
-def root(tmp_path_factory, box_scene, box_grasps):
+def root(tmp_path_factory, turned_box_grasps):
     r = tmp_path_factory.mktemp("ds")
     shutil.copy(BOX_SCENE, r / "box_scene.json")
-    save_grasps(_box_grasps(box_scene, box_grasps), DatasetLayout(r).grasps("box_scene"))
+    save_grasps(turned_box_grasps, DatasetLayout(r).grasps("box_scene"))
     render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
     compute_dataset_graspness(r)
     compute_dataset_ibs(r, IBSDatasetConfig(views="all"))

@@ -17,7 +17,6 @@ from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.examples import BOX_SCENE
 from cadgrasp.formats import save_grasps
 from cadgrasp.geometry.sampling import farthest_point_sampling
-from cadgrasp.ibs.labels import IBSLabeler
 from cadgrasp.models.pretrained import PretrainedModel
 from cadgrasp.models.scene_net import SceneNet, SceneNetConfig, SceneNetOutput, grid_size
 from cadgrasp.models.scene_seeds import (
@@ -36,18 +35,11 @@ TINY = SceneNetConfig(width=8, depth=3, feature_dim=16, pixel_stride=2)
 
 
 @pytest.fixture(scope="module")
-def root(tmp_path_factory, box_scene, box_grasps):
+def root(tmp_path_factory, turned_box_grasps):
     """The bundled box scene with its LEAP grasp turned by 0/90/180/270 deg (the box is square in x-y), 2 views."""
     r = tmp_path_factory.mktemp("scene_net")
     shutil.copy(BOX_SCENE, r / "box_scene.json")
-    g = box_grasps["leap"].subset(np.zeros(4, dtype=int))
-    for k in range(4):
-        c, s = np.cos(k * np.pi / 2), np.sin(k * np.pi / 2)
-        Rz = np.eye(4)
-        Rz[:2, :2] = [[c, -s], [s, c]]
-        g.T_table_wrist[k] = Rz @ g.T_table_wrist[k]
-    g.point, _ = IBSLabeler(box_scene, "leap").grasp_points(g)
-    save_grasps(g, DatasetLayout(r).grasps("box_scene"))
+    save_grasps(turned_box_grasps, DatasetLayout(r).grasps("box_scene"))
     render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
     compute_dataset_graspness(r)
     return r

@@ -350,29 +350,19 @@ def test_save_load_round_trip_identical_samples(tmp_path):
 
 # ---------------------------------------------------------------------------------------------- task
 @pytest.fixture(scope="module")
-def box_root(tmp_path_factory, box_scene, box_grasps):
+def box_root(tmp_path_factory, turned_box_grasps):
     """The bundled box scene with its LEAP grasp turned by 0/90/180/270 deg, 2 rendered views, graspness."""
     import shutil
-
-    import numpy as np
 
     from cadgrasp.data.graspness import compute_dataset_graspness
     from cadgrasp.data.layout import DatasetLayout
     from cadgrasp.data.render import RenderConfig, render_scenes
     from cadgrasp.examples import BOX_SCENE
     from cadgrasp.formats import save_grasps
-    from cadgrasp.ibs.labels import IBSLabeler
 
     r = tmp_path_factory.mktemp("wrist_task")
     shutil.copy(BOX_SCENE, r / "box_scene.json")
-    g = box_grasps["leap"].subset(np.zeros(4, dtype=int))
-    for k in range(4):
-        c, s = np.cos(k * np.pi / 2), np.sin(k * np.pi / 2)
-        Rz = np.eye(4)
-        Rz[:2, :2] = [[c, -s], [s, c]]
-        g.T_table_wrist[k] = Rz @ g.T_table_wrist[k]
-    g.point, _ = IBSLabeler(box_scene, "leap").grasp_points(g)
-    save_grasps(g, DatasetLayout(r).grasps("box_scene"))
+    save_grasps(turned_box_grasps, DatasetLayout(r).grasps("box_scene"))
     render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
     compute_dataset_graspness(r)
     return r
