@@ -116,8 +116,9 @@ class OneStagePrediction:
 class OneStageBaseline:
     """Scene network + wrist diffusion + joint head, argmax per view (module docstring).
 
-    ``stage1`` is a learned stage 1 (``cadgrasp.stage1.learned.LearnedStage1``) whose ``wrist_samples(observation)``
-    returns every raw wrist sample of the view with the joint head's joints and scores, camera frame."""
+    ``stage1`` is a learned stage 1 (``cadgrasp.stage1.learned.LearnedStage1``) whose ``sample_wrists(observation)``
+    returns every raw wrist sample of the view, table frame (R_table_ibs = R_table_camera R_camera_ibs and the
+    root translation mapped the same way), with the joint head's joints and the scores."""
 
     def __init__(self, stage1: Any, hand: str = "leap", config: OneStageConfig | None = None) -> None:
         self.stage1, self.cfg = stage1, config or OneStageConfig()
@@ -126,42 +127,34 @@ class OneStageBaseline:
     @classmethod
     def from_pretrained(
         cls,
-        scene: str = "scene_net",
-        wrist: str = "wrist_diffusion",
+        scene: str = "default",
+        wrist: str = "default",
+        ibs: str = "default",
         hand: str = "leap",
-        device: str = "cpu",
         stage1_config: Any = None,
         config: OneStageConfig | None = None,
     ) -> "OneStageBaseline":
-        """The baseline on the given (default: shipped) scene-network and wrist weights."""
-        from cadgrasp.stage1.learned import LearnedStage1, LearnedStage1Config
+        """The baseline on the given (default: shipped) scene-network and wrist weights (``ibs`` is loaded by
+        the learned stage 1 but never used here)."""
+        from cadgrasp.stage1.learned import LearnedStage1
 
-        cfg = stage1_config or LearnedStage1Config(device=device)
-        return cls(LearnedStage1.from_pretrained(scene=scene, wrist=wrist, ibs=None, config=cfg), hand, config)
+        return cls(LearnedStage1.from_pretrained(scene=scene, wrist=wrist, ibs=ibs, config=stage1_config), hand, config)
 
     def __call__(self, observation: Observation) -> OneStagePrediction:
-        if observation.T_table_camera is None:
-            raise InputError("the one-stage baseline needs the observation's camera pose (T_table_camera)")
         t0 = time.perf_counter()
-        s = self.stage1.wrist_samples(observation)
-        score = _np(s.score).reshape(-1)
+        s = self.stage1.sample_wrists(observation)
+        score = np.asarray(s.score, dtype=np.float64)
         order = np.argsort(-score, kind="stable")[: self.cfg.per_view]
+        # the samples are in the table frame already: the conversion with the table as the "camera"
         grasps = grasps_from_wrist_samples(
-            _np(s.R_camera_ibs)[order],
-            _np(s.t_camera_wrist)[order],
-            _np(s.joints)[order],
-            observation.T_table_camera,
+            np.asarray(s.rotation, dtype=np.float64)[order],
+            np.asarray(s.wrist_translation, dtype=np.float64)[order],
+            np.asarray(s.joints, dtype=np.float64)[order],
+            np.eye(4),
             self.spec,
             score=score[order],
-            point_camera=_np(s.seed_point)[order] if getattr(s, "seed_point", None) is not None else None,
+            point_camera=np.asarray(s.point, dtype=np.float64)[order],
         )
         timings = {k: float(v) for k, v in (getattr(self.stage1, "last_timings", None) or {}).items()}
         timings["total"] = time.perf_counter() - t0
         return OneStagePrediction(grasps, timings)
-
-
-def _np(x: Any) -> np.ndarray:
-    """A tensor or array as a float64 numpy array."""
-    if hasattr(x, "detach"):
-        x = x.detach().cpu().numpy()
-    return np.asarray(x, dtype=np.float64)

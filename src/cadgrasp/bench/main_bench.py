@@ -1,0 +1,511 @@
+"""``cadgrasp bench main|ablation|runtime``: the paper's tables (1, 3 and the runtime table) on our test scenes.
+
+Protocol (``docs/benchmark.md``):
+
+* **Scenes**: the scene files of a dataset folder (default ``data/test``, object-disjoint from training), per
+  density (dense / random / loose; ``main_views.scene_density``). ``--quick``: the first ``quick_scenes`` of
+  each density and ``quick_views`` view each.
+* **Views**: ``views_per_scene`` fixed views per scene (poses and cloud draws seeded by the scene name, the same
+  for every method and seed; ``main_views.render_views``).
+* **Seeds**: ``seeds`` runs (seeds ``seed``, ``seed + 1``, ...) of every stochastic part (seed FPS start, wrist
+  and IBS noise, stage-2 draws and start, the oracle's IBS subset); the views stay.
+* **Grasps**: each row makes at most one grasp per view and seed (``main_rows``; the official protocol: one grasp
+  per view; a view without a grasp is not counted, its count is reported as ``views_without_grasp``).
+* **Simulation**: every grasp in the MuJoCo evaluator (``cadgrasp.sim_eval``) in ``protocol`` mode (as
+  published: any object lifted) and ``strict`` mode (the target lifted and held, objects collide, gravity on).
+* **Success rate** = successes / grasps, pooled over the scenes and seeds of a density;
+  ``std_over_seeds`` = the standard deviation of the per-seed rates (None with one seed). The official
+  formula (mean over scenes of the per-scene rate) is ``scene_mean_success_rate``.
+
+``bench_main`` writes ``results.<density>.<mode>.<row>`` = ``{"success_rate", "n_grasps", "std_over_seeds",
+"n_success", "per_seed", "scene_mean_success_rate", "views", "views_without_grasp", "note"}``; with an ``out``
+folder it also writes per-scene and per-grasp JSON, the tables as Markdown, the penetration-depth histogram and
+the thumb-joint histograms. Per-scene parts are kept under ``out/parts/<bench>/`` so an interrupted run resumes.
+"""
+
+import dataclasses
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cadgrasp.atomic import atomic_write_json
+from cadgrasp.bench.device import device_info
+from cadgrasp.bench.inputs import dataset_layout
+from cadgrasp.bench.main_report import PAPER, code_version, data_version
+from cadgrasp.bench.main_rows import ROWS, CADGraspRow, LearnedModels, OneStageRow, OracleRow, RowOutput
+from cadgrasp.bench.main_views import render_views, select_scenes
+from cadgrasp.configs import config_hash, config_to_dict
+from cadgrasp.data.layout import DatasetLayout
+from cadgrasp.errors import ConfigError
+from cadgrasp.kinematics.hand_model import HandModel
+from cadgrasp.pipeline import PipelineConfig
+from cadgrasp.predict import model_info
+from cadgrasp.predict.model import DEFAULT_WEIGHTS_NOTE
+from cadgrasp.scenes.generate import DENSITIES
+from cadgrasp.sim_eval import EvalConfig, Evaluator
+from cadgrasp.stage1.learned import LearnedStage1Config
+from cadgrasp.structures import GraspSet
+
+MODES = ("protocol", "strict")
+ABLATIONS = ("full", "no_ibs_ranking", "no_grasp_ranking_k1", "no_decomposition")
+"""Rows of ``bench ablation`` (the paper's Table 3 switches, one at a time)."""
+STAGE_KEYS = ("scene_network", "wrist_sampling", "ibs_generation", "ibs_ranking", "optimization", "total")
+
+
+@dataclass(frozen=True)
+class MainBenchConfig:
+    """Settings of ``cadgrasp bench main|ablation|runtime`` (module docstring)."""
+
+    hand: str = "leap"
+    """Hand of stage 2 and of the simulation (``allegro``: zero-shot from the LEAP-trained models)."""
+    rows: tuple[str, ...] = ROWS
+    """Methods to run (main): cadgrasp, one_stage, oracle."""
+    densities: tuple[str, ...] = ("dense", "random", "loose")
+    """Scene densities to run (scene files' meta.density)."""
+    scenes_per_density: int | None = None
+    """At most this many scenes per density, in name order (None: all)."""
+    views_per_scene: int = 2
+    """Fixed seeded views rendered per scene."""
+    quick: bool = False
+    """A small subset: ``quick_scenes`` scenes per density, ``quick_views`` views each."""
+    quick_scenes: int = 2
+    """Scenes per density with ``quick``."""
+    quick_views: int = 1
+    """Views per scene with ``quick``."""
+    seeds: int = 3
+    """Runs with seeds seed, seed + 1, ... (mean and spread over them)."""
+    seed: int = 0
+    """First seed."""
+    size: tuple[int, int] = (640, 480)
+    """Rendered image size (width, height) [px] (the dataset's render size)."""
+    backend: str = "auto"
+    """Renderer backend: gl, raycast or auto."""
+    n_points: int = 40_000
+    """Points of each observation (drawn with replacement, as the official 40,000; each model sees at most
+    its training size)."""
+    scene_weights: str = "default"
+    """Scene network: a run folder or ``default`` (the shipped weights)."""
+    wrist_weights: str = "default"
+    """Wrist diffusion: a run folder or ``default``."""
+    ibs_weights: str = "default"
+    """IBS diffusion: a run folder or ``default``."""
+    one_stage_hand: str = "leap"
+    """Hand the wrist model's joint head was trained on (the shipped weights: LEAP); one_stage runs only for it."""
+    oracle_ibs: int = 5
+    """Oracle row: ground-truth IBS drawn per view among the visible stored grasps (as m = 5)."""
+    visible_radius_m: float = 0.01
+    """Oracle row: a stored grasp is visible when a cloud point lies this close to its grasp point [m]."""
+    device: str = "cpu"
+    """Torch device of the models and stage 2."""
+    workers: int | None = None
+    """Evaluator threads (None: all cores)."""
+    stage1: LearnedStage1Config = field(default_factory=LearnedStage1Config)
+    """The learned stage 1 (seeds per view, wrist top-k, samplers)."""
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+    """IBS ranking and stage 2 (iterations, particles)."""
+
+    def __post_init__(self) -> None:
+        own = "MainBenchConfig"
+        bad = [r for r in self.rows if r not in ROWS]
+        if bad or not self.rows:
+            raise ConfigError(own, "rows", self.rows, f"use some of {', '.join(ROWS)}")
+        bad = [d for d in self.densities if d not in DENSITIES]
+        if bad or not self.densities:
+            raise ConfigError(own, "densities", self.densities, f"use some of {', '.join(DENSITIES)}")
+        for name in ("views_per_scene", "quick_scenes", "quick_views", "seeds", "oracle_ibs", "n_points"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(own, name, v, "must be an integer >= 1")
+        if self.scenes_per_density is not None and self.scenes_per_density < 1:
+            raise ConfigError(own, "scenes_per_density", self.scenes_per_density, "must be >= 1 or None (all)")
+        if not self.visible_radius_m > 0:
+            raise ConfigError(own, "visible_radius_m", self.visible_radius_m, "must be > 0 [m]")
+        if self.backend not in ("auto", "gl", "raycast"):
+            raise ConfigError(own, "backend", self.backend, "use auto, gl or raycast")
+
+    @property
+    def scene_count(self) -> int | None:
+        return (
+            min(self.quick_scenes, self.scenes_per_density or self.quick_scenes)
+            if self.quick
+            else self.scenes_per_density
+        )
+
+    @property
+    def view_count(self) -> int:
+        return self.quick_views if self.quick else self.views_per_scene
+
+    @property
+    def seed_values(self) -> list[int]:
+        return [self.seed + i for i in range(self.seeds)]
+
+    def weights(self) -> dict[str, str]:
+        return {"scene": self.scene_weights, "wrist": self.wrist_weights, "ibs": self.ibs_weights}
+
+    def stage1_config(self) -> LearnedStage1Config:
+        return dataclasses.replace(self.stage1, device=self.device)
+
+    def pipeline_config(self) -> PipelineConfig:
+        return dataclasses.replace(self.pipeline, device=self.device)
+
+
+RowFn = Callable[..., RowOutput]
+
+
+def ablation_pipelines(p: PipelineConfig) -> dict[str, PipelineConfig]:
+    """The ablation switches (paper Table 3), one at a time on the full pipeline ``p``:
+
+    * ``no_ibs_ranking``: every IBS candidate goes to stage 2, those failing the force-closure filter too
+      (``PipelineConfig.skip_invalid`` False; their contacts fall back to all other-finger contacts);
+    * ``no_grasp_ranking_k1``: one particle per IBS, no choice among k = 5 trials (``OptimizerConfig.particles``);
+    * ``no_decomposition``: one contact class in stage 2, no thumb / other-finger split
+      (``OptimizerConfig.decomposition`` False; the IBS model itself still predicts both classes)."""
+    o = p.optimizer
+    return {
+        "full": p,
+        "no_ibs_ranking": dataclasses.replace(p, skip_invalid=False),
+        "no_grasp_ranking_k1": dataclasses.replace(p, optimizer=dataclasses.replace(o, particles=1)),
+        "no_decomposition": dataclasses.replace(p, optimizer=dataclasses.replace(o, decomposition=False)),
+    }
+
+
+# ---------------------------------------------------------------------------------------------- one run
+def _grasp_json(g: GraspSet) -> dict:
+    return {
+        "T_table_wrist": np.round(g.T_table_wrist[0], 6).tolist(),
+        "q": np.round(g.q[0], 6).tolist(),
+        "target": None if g.target is None else g.target[0],
+        "score": None if g.score is None or not np.isfinite(g.score[0]) else float(g.score[0]),
+    }
+
+
+def _scene_part(
+    scene,
+    density: str,
+    grasps_file: Path | None,
+    c: MainBenchConfig,
+    rows: dict[str, RowFn],
+    simulate: bool,
+) -> dict:
+    """Every row, seed and view of one scene, simulated: ``{"records": [...], "views": n, "backend": ...}``."""
+    views = render_views(scene, density, c.view_count, c.size, c.n_points, c.backend)
+    made: list[tuple[dict, GraspSet | None]] = []
+    for seed in c.seed_values:
+        for v in views:
+            for name, fn in rows.items():
+                out = fn(v.observation, scene, seed, grasps_file)
+                rec = {
+                    "row": name,
+                    "seed": seed,
+                    "density": density,
+                    "scene": scene.name,
+                    "view": v.view_index,
+                    "grasp": bool(len(out.grasps)),
+                    "note": out.note,
+                    "timings": {k: float(x) for k, x in out.timings.items()},
+                }
+                made.append((rec, out.grasps if len(out.grasps) else None))
+    have = [(r, g) for r, g in made if g is not None]
+    if simulate and have:
+        hand = have[0][1].hand
+        allg = GraspSet(
+            hand,
+            have[0][1].joint_names,
+            np.concatenate([g.T_table_wrist for _, g in have]),
+            np.concatenate([g.q for _, g in have]),
+            target=[g.target[0] if g.target else None for _, g in have],
+        )
+        for mode in MODES:
+            ev = Evaluator(scene, hand, EvalConfig(mode=mode, n_workers=c.workers))
+            res = ev.evaluate(allg).records
+            for (r, _), gr in zip(have, res):
+                r.setdefault("success", {})[mode] = bool(gr.success)
+                r.setdefault("reason", {})[mode] = gr.reason
+                if mode == "protocol":
+                    r["evaluated_target"] = gr.target
+            if mode == "protocol":
+                for i, (r, _) in enumerate(have):
+                    r["penetration_mm"] = 1000 * max(0.0, -ev.clearance(allg.T_table_wrist[i], allg.q[i]))
+    for r, g in have:
+        r.update(_grasp_json(g))
+    return {"records": [r for r, _ in made], "views": len(views), "backend": views[0].renderer_backend}
+
+
+def _run(
+    bench: str, layout: DatasetLayout, c: MainBenchConfig, rows: dict[str, RowFn], out: Path | None, simulate: bool
+) -> tuple[list[dict], dict, list[Path], float]:
+    """All scenes of the selection; per-scene parts are reused from ``out/parts/<bench>`` when their key matches."""
+    selected = select_scenes(layout, c.densities, c.scene_count)
+    key = config_hash({"bench": bench, "config": config_to_dict(c), "rows": sorted(rows), "simulate": simulate})
+    records, scenes, files = [], {}, []
+    t0 = time.perf_counter()
+    for density, items in selected.items():
+        for f, scene in items:
+            files.append(f)
+            gf = layout.find_grasps(f.stem)
+            part_key = hashlib.sha256((key + hashlib.sha256(f.read_bytes()).hexdigest()).encode()).hexdigest()
+            path = None if out is None else out / "parts" / bench / f"{scene.name}.json"
+            part = None
+            if path is not None and path.is_file():
+                try:
+                    old = json.loads(path.read_text())
+                    part = old if old.get("key") == part_key else None
+                except (OSError, json.JSONDecodeError):
+                    part = None
+            if part is None:
+                part = {"key": part_key, **_scene_part(scene, density, gf, c, rows, simulate)}
+                if path is not None:
+                    atomic_write_json(path, part)
+            records += part["records"]
+            scenes[scene.name] = {
+                "density": density,
+                "objects": len(scene.objects),
+                "views": part["views"],
+                "stored_grasps": gf is not None,
+                "renderer": part["backend"],
+            }
+    return records, scenes, files, time.perf_counter() - t0
+
+
+# ---------------------------------------------------------------------------------------------- aggregation
+def summarize(records: list[dict], density: str, mode: str, row: str, seeds: list[int]) -> dict:
+    """The ``results.<density>.<mode>.<row>`` entry (module docstring)."""
+    recs = [r for r in records if r["row"] == row and r["density"] == density]
+    graded = [r for r in recs if r["grasp"] and "success" in r]
+    n = len(graded)
+    succ = sum(r["success"][mode] for r in graded)
+    per_seed = []
+    for s in seeds:
+        g = [r["success"][mode] for r in graded if r["seed"] == s]
+        per_seed.append(float(np.mean(g)) if g else None)
+    rates = [x for x in per_seed if x is not None]
+    by_scene: dict[str, list[bool]] = {}
+    for r in graded:
+        by_scene.setdefault(r["scene"], []).append(r["success"][mode])
+    note = None
+    if not n:
+        notes = [r["note"] for r in recs if r["note"]]
+        note = max(set(notes), key=notes.count) if notes else ("no scenes of this density" if not recs else None)
+    return {
+        "success_rate": succ / n if n else None,
+        "n_grasps": n,
+        "std_over_seeds": float(np.std(rates)) if len(rates) >= 2 else None,
+        "n_success": int(succ),
+        "per_seed": per_seed,
+        "scene_mean_success_rate": float(np.mean([np.mean(v) for v in by_scene.values()])) if by_scene else None,
+        "views": len(recs),
+        "views_without_grasp": sum(not r["grasp"] for r in recs),
+        "note": note,
+    }
+
+
+def results_table(records: list[dict], c: MainBenchConfig, rows: list[str]) -> dict:
+    return {d: {m: {r: summarize(records, d, m, r, c.seed_values) for r in rows} for m in MODES} for d in c.densities}
+
+
+def thumb_joints(hand: str) -> list[int]:
+    """Indices (in the hand's joint order) of the joints that move the thumb's links."""
+    hm = HandModel(hand)
+    chain = set(hm.spec.finger_chains[0])
+    return sorted(lk.q_index for lk in hm.links if lk.name in chain and lk.q_index >= 0)
+
+
+def thumb_diversity(records: list[dict], hand: str, rows: list[str]) -> dict:
+    """The paper's grasp-diversity analysis for the thumb (its Fig. "diversity"): per thumb joint, the spread of
+    the predicted angles over every grasp of a row (std [rad]) and the entropy of their histogram over the joint
+    range in 10 bins [bits] (0: one bin, 3.32: uniform), pooled over scenes, views and seeds."""
+    hm = HandModel(hand)
+    idx = thumb_joints(hand)
+    lo, hi = hm.q_lower.numpy(), hm.q_upper.numpy()
+    out = {}
+    for row in rows:
+        q = np.array([r["q"] for r in records if r["row"] == row and r["grasp"]])
+        if not len(q):
+            out[row] = {"n": 0, "note": "no grasps"}
+            continue
+        ent, std = [], []
+        for j in idx:
+            c, _ = np.histogram(np.clip(q[:, j], lo[j], hi[j]), bins=np.linspace(lo[j], hi[j], 11))
+            p = c[c > 0] / c.sum()
+            ent.append(max(0.0, float(-(p * np.log2(p)).sum())))  # 0, not -0, for one bin
+            std.append(float(q[:, j].std()))
+        out[row] = {
+            "n": int(len(q)),
+            "joints": [hm.spec.joint_names[j] for j in idx],
+            "std_rad": std,
+            "mean_std_rad": float(np.mean(std)),
+            "entropy_bits": ent,
+            "mean_entropy_bits": float(np.mean(ent)),
+        }
+    return out
+
+
+def penetration_summary(records: list[dict], rows: list[str]) -> dict:
+    out = {}
+    for row in rows:
+        p = np.array([r["penetration_mm"] for r in records if r["row"] == row and "penetration_mm" in r])
+        out[row] = (
+            {
+                "n": int(len(p)),
+                "mean_mm": float(p.mean()),
+                "median_mm": float(np.median(p)),
+                "max_mm": float(p.max()),
+                "fraction_over_2mm": float(np.mean(p > 2)),
+            }
+            if len(p)
+            else {"n": 0}
+        )
+    return out
+
+
+def runtime_table(records: list[dict], rows: list[str]) -> dict:
+    """Per row: mean seconds per view of each stage and seconds per returned grasp (stage total / grasps)."""
+    out = {}
+    for row in rows:
+        recs = [r for r in records if r["row"] == row]
+        n_grasps = sum(r["grasp"] for r in recs)
+        keys = [k for k in STAGE_KEYS if any(k in r["timings"] for r in recs)]
+        tot = {k: float(sum(r["timings"].get(k, 0.0) for r in recs)) for k in keys}
+        per_view = {k: v / len(recs) for k, v in tot.items()} if recs else {}
+        per_grasp = {k: v / n_grasps for k, v in tot.items()} if n_grasps else {}
+        for d in (per_view, per_grasp):
+            if "scene_network" in d or "wrist_sampling" in d:
+                d["wrist_pose_estimation"] = d.get("scene_network", 0.0) + d.get("wrist_sampling", 0.0)
+        out[row] = {"views": len(recs), "grasps": int(n_grasps), "s_per_view": per_view, "s_per_grasp": per_grasp}
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- entry points
+def _header(bench: str, layout: DatasetLayout, c: MainBenchConfig, files: list[Path], rows: list[str]) -> dict:
+    models = {name: model_info(name, w) for name, w in c.weights().items()} if set(rows) - {"oracle"} else {}
+    default = bool(models) and all(m["default"] for m in models.values())
+    return {
+        "benchmark": bench,
+        "config": config_to_dict(c) | {"dataset": str(layout.root), "scenes_per_density": c.scene_count},
+        "effective": {"views_per_scene": c.view_count, "seeds": c.seed_values, "rows": rows},
+        "device": device_info(c.device),
+        "models": models,
+        "weights_note": DEFAULT_WEIGHTS_NOTE if default else None,
+        "data": data_version(layout, files),
+        "code": code_version(),
+        "paper": PAPER,
+    }
+
+
+def _rows_main(c: MainBenchConfig, rows: tuple[str, ...]) -> tuple[dict[str, RowFn], dict[str, str]]:
+    fns: dict[str, RowFn] = {}
+    skipped: dict[str, str] = {}
+    learned = None
+    if "cadgrasp" in rows or "one_stage" in rows:
+        learned = LearnedModels(c.weights(), c.stage1_config())
+    info = {name: model_info(name, w) for name, w in c.weights().items()} if learned else {}
+    for r in rows:
+        if r == "cadgrasp":
+            row = CADGraspRow(learned, c.hand, c.pipeline_config(), info)
+            fns[r] = lambda obs, scene, seed, gf, row=row: row(obs, scene, seed)
+        elif r == "one_stage":
+            if c.hand != c.one_stage_hand:
+                skipped[r] = (
+                    f"the joint head predicts {c.one_stage_hand} joints; the one-stage baseline has no {c.hand} "
+                    "grasps (CADGrasp's IBS are hand-agnostic, its joint head is not)"
+                )
+                continue
+            row = OneStageRow(learned, c.hand)
+            fns[r] = lambda obs, scene, seed, gf, row=row: row(obs, scene, seed)
+        elif r == "oracle":
+            row = OracleRow(c.hand, c.pipeline_config(), c.oracle_ibs, c.visible_radius_m)
+            fns[r] = lambda obs, scene, seed, gf, row=row: row(obs, scene, seed, gf)
+    return fns, skipped
+
+
+def _null_rows(results: dict, skipped: dict[str, str]) -> None:
+    for d in results.values():
+        for m in d.values():
+            for r, why in skipped.items():
+                m[r] = {"success_rate": None, "n_grasps": 0, "std_over_seeds": None, "note": why}
+
+
+def bench_main(
+    dataset: str | Path | DatasetLayout, config: MainBenchConfig | None = None, out: str | Path | None = None
+) -> dict:
+    """Table 1 on our test scenes (module docstring); writes the run folder ``out`` when given."""
+    from cadgrasp.bench.main_output import write_main
+
+    c = config or MainBenchConfig()
+    layout = dataset if isinstance(dataset, DatasetLayout) else dataset_layout(dataset)
+    fns, skipped = _rows_main(c, c.rows)
+    outp = None if out is None else Path(out)
+    records, scenes, files, wall = _run("main", layout, c, fns, outp, simulate=True)
+    ran = list(fns)
+    results = results_table(records, c, ran)
+    _null_rows(results, skipped)
+    r = _header("main", layout, c, files, list(c.rows)) | {
+        "results": results,
+        "penetration": penetration_summary(records, ran),
+        "thumb_diversity": thumb_diversity(records, c.hand, ran),
+        "runtime": runtime_table(records, ran),
+        "scenes": scenes,
+        "grasps": records,
+        "wall_s": wall,
+    }
+    if outp is not None:
+        r["files"] = write_main(r, outp)
+    return r
+
+
+def bench_ablation(
+    dataset: str | Path | DatasetLayout, config: MainBenchConfig | None = None, out: str | Path | None = None
+) -> dict:
+    """Table 3 on our test scenes: CADGrasp with each switch of ``ablation_pipelines`` (default: dense scenes)."""
+    from cadgrasp.bench.main_output import write_ablation
+
+    c = config or MainBenchConfig(densities=("dense",))
+    layout = dataset if isinstance(dataset, DatasetLayout) else dataset_layout(dataset)
+    learned = LearnedModels(c.weights(), c.stage1_config())
+    info = {name: model_info(name, w) for name, w in c.weights().items()}
+    fns: dict[str, RowFn] = {}
+    for name, p in ablation_pipelines(c.pipeline_config()).items():
+        row = CADGraspRow(learned, c.hand, p, info)
+        fns[name] = lambda obs, scene, seed, gf, row=row: row(obs, scene, seed)
+    outp = None if out is None else Path(out)
+    records, scenes, files, wall = _run("ablation", layout, c, fns, outp, simulate=True)
+    r = _header("ablation", layout, c, files, list(fns)) | {
+        "switches": " ".join(ablation_pipelines.__doc__.split()),
+        "results": results_table(records, c, list(fns)),
+        "scenes": scenes,
+        "grasps": records,
+        "wall_s": wall,
+    }
+    if outp is not None:
+        r["files"] = write_ablation(r, outp)
+    return r
+
+
+def bench_runtime(
+    dataset: str | Path | DatasetLayout, config: MainBenchConfig | None = None, out: str | Path | None = None
+) -> dict:
+    """The runtime table: seconds per stage per view and per returned grasp for cadgrasp and one_stage (no
+    simulation), beside the paper's (RTX 4090)."""
+    from cadgrasp.bench.main_output import write_runtime
+
+    c = config or MainBenchConfig()
+    layout = dataset if isinstance(dataset, DatasetLayout) else dataset_layout(dataset)
+    rows = tuple(r for r in c.rows if r != "oracle") or ("cadgrasp",)
+    fns, skipped = _rows_main(c, rows)
+    outp = None if out is None else Path(out)
+    records, scenes, files, wall = _run("runtime", layout, c, fns, outp, simulate=False)
+    r = _header("runtime", layout, c, files, list(fns)) | {
+        "runtime": runtime_table(records, list(fns)),
+        "skipped": skipped,
+        "scenes": scenes,
+        "grasps": records,
+        "wall_s": wall,
+    }
+    if outp is not None:
+        r["files"] = write_runtime(r, outp)
+    return r

@@ -1,0 +1,161 @@
+"""``cadgrasp bench main|ablation|runtime``: the paper's tables on our test scenes (``cadgrasp.bench.main_bench``,
+``docs/benchmark.md``). Each prints its configuration, device, model checksums and data version first."""
+
+import argparse
+from pathlib import Path
+
+from cadgrasp.cli._common import add_json_flag, int_at_least, print_json
+from cadgrasp.cli._config_args import add_config_arguments, config_from_args
+
+DEFAULT_DATA = Path("data/test")
+
+STAGE1_FLAGS = ["n_seeds", "wrist_top_k", "wrist_steps", "ibs_steps"]
+BENCH_EXCLUDE = ["stage1", "pipeline", "device"]
+
+
+def add_main_parsers(s: argparse._SubParsersAction) -> None:
+    from cadgrasp.bench.main_bench import MainBenchConfig
+    from cadgrasp.optimize import OptimizerConfig
+    from cadgrasp.pipeline import PipelineConfig
+    from cadgrasp.stage1.learned import LearnedStage1Config
+
+    helps = {
+        "main": "Table 1: success rate per density (protocol and strict) of cadgrasp, one_stage and oracle",
+        "ablation": "Table 3: cadgrasp without IBS ranking / grasp ranking (k = 1) / decomposition (default: dense)",
+        "runtime": "runtime table: seconds per stage per returned grasp (cadgrasp, one_stage), no simulation",
+    }
+    for name, fn in (("main", run_main), ("ablation", run_ablation), ("runtime", run_runtime)):
+        p = s.add_parser(name, help=helps[name], description=helps[name] + "; see docs/benchmark.md")
+        p.add_argument(
+            "dir",
+            nargs="?",
+            type=Path,
+            default=DEFAULT_DATA,
+            metavar="DIR",
+            help=f"dataset folder: test scene files <scene>.json, grasps/ for the oracle row (default: {DEFAULT_DATA})",
+        )
+        defaults = MainBenchConfig(densities=("dense",)) if name == "ablation" else None
+        add_config_arguments(
+            p,
+            MainBenchConfig,
+            exclude=BENCH_EXCLUDE + (["rows"] if name == "ablation" else []),
+            types_={"views_per_scene": int_at_least(1), "seeds": int_at_least(1)},
+            defaults=defaults,
+        )
+        add_config_arguments(p, LearnedStage1Config, include=STAGE1_FLAGS)
+        add_config_arguments(p, OptimizerConfig, include=["iterations", "particles"])
+        add_config_arguments(p, PipelineConfig, include=["device"])
+        p.add_argument("--out", type=Path, default=None, metavar="RUN", help="run folder: JSON, Markdown tables, PNGs")
+        add_json_flag(p)
+        p.set_defaults(func=fn, _bench_name=name)
+
+
+def _config(args: argparse.Namespace):
+    from cadgrasp.bench.main_bench import MainBenchConfig
+    from cadgrasp.optimize import OptimizerConfig
+    from cadgrasp.pipeline import PipelineConfig
+    from cadgrasp.stage1.learned import LearnedStage1Config
+
+    pipeline = config_from_args(PipelineConfig, args, optimizer=config_from_args(OptimizerConfig, args))
+    extra = {"device": pipeline.device}
+    base = MainBenchConfig(densities=("dense",)) if args._bench_name == "ablation" else None
+    return config_from_args(
+        MainBenchConfig, args, base=base, stage1=config_from_args(LearnedStage1Config, args), pipeline=pipeline, **extra
+    )
+
+
+def _print_header(r: dict) -> None:
+    c, d, data, code = r["config"], r["device"], r["data"], r["code"]
+    e = r["effective"]
+    print(
+        f"bench {r['benchmark']}: {c['dataset']}, hand {c['hand']}, densities {','.join(c['densities'])}, "
+        f"{c['scenes_per_density'] or 'all'} scenes per density x {e['views_per_scene']} views, seeds {e['seeds']}, "
+        f"rows {','.join(e['rows'])}; {c['stage1']['n_seeds']} wrist seeds, top-{c['stage1']['wrist_top_k']}, "
+        f"k = {c['pipeline']['optimizer']['particles']}, {c['pipeline']['optimizer']['iterations']} iterations"
+    )
+    gpu = f", {d['gpu']}" if "gpu" in d else ""
+    print(
+        f"device: {d['cpu']} ({d['cpu_count']} cores){gpu}, torch {d['torch_threads']} threads, "
+        f"torch device {d['device']}"
+    )
+    for name, m in r["models"].items():
+        print(f"  {name}: {m['path']} sha256 {m['sha256'][:12]} ({m.get('steps')} steps, preset {m.get('preset')})")
+    if r.get("weights_note"):
+        print(f"  note: {r['weights_note']}")
+    dirty = " + uncommitted changes" if code.get("dirty") else ""
+    print(
+        f"code: git {(code.get('revision') or 'unknown')[:12]}{dirty}; data: scenes+grasps sha256 "
+        f"{data['scenes_and_grasps_sha256'][:12]}, {len(data['manifests_sha256'])} manifests"
+    )
+
+
+def _print_results(r: dict) -> None:
+    from cadgrasp.bench.main_report import success_cell
+
+    dens = r["config"]["densities"]
+    for mode in ("protocol", "strict"):
+        print(f"  success rate [%] {mode}: " + " | ".join(dens))
+        for row in r["effective"]["rows"]:
+            print(f"    {row:20s} " + " | ".join(success_cell(r["results"][d][mode].get(row)) for d in dens))
+    print(f"  {r['paper']['benchmark']}")
+
+
+def _finish(r: dict, args: argparse.Namespace, extra) -> int:
+    if args.json:
+        print_json({k: v for k, v in r.items() if k != "grasps"} if args.out else r)
+        return 0
+    _print_header(r)
+    extra(r)
+    print(f"  wall {r['wall_s']:.0f} s" + (f"; written to {args.out}" if args.out else ""))
+    return 0
+
+
+def run_main(args: argparse.Namespace) -> int:
+    from cadgrasp.bench.inputs import dataset_layout
+    from cadgrasp.bench.main_bench import bench_main
+
+    cfg = _config(args)
+    r = bench_main(dataset_layout(args.dir), cfg, args.out)
+
+    def extra(r: dict) -> None:
+        _print_results(r)
+        paper = r["paper"]["main"].get(r["config"]["hand"], {})
+        for row, v in paper.items():
+            print(f"    paper {row:14s} " + " | ".join(f"{100 * v[d]:.1f}" for d in r["config"]["densities"]))
+        for row, v in r["penetration"].items():
+            if v["n"]:
+                print(f"  penetration {row}: mean {v['mean_mm']:.2f} / max {v['max_mm']:.2f} mm")
+        for row, v in r["thumb_diversity"].items():
+            if v.get("n"):
+                print(
+                    f"  thumb diversity {row}: mean std {v['mean_std_rad']:.3f} rad, "
+                    f"entropy {v['mean_entropy_bits']:.2f} bits"
+                )
+
+    return _finish(r, args, extra)
+
+
+def run_ablation(args: argparse.Namespace) -> int:
+    from cadgrasp.bench.inputs import dataset_layout
+    from cadgrasp.bench.main_bench import bench_ablation
+
+    r = bench_ablation(dataset_layout(args.dir), _config(args), args.out)
+    return _finish(r, args, _print_results)
+
+
+def run_runtime(args: argparse.Namespace) -> int:
+    from cadgrasp.bench.inputs import dataset_layout
+    from cadgrasp.bench.main_bench import bench_runtime
+
+    r = bench_runtime(dataset_layout(args.dir), _config(args), args.out)
+
+    def extra(r: dict) -> None:
+        p = r["paper"]["runtime_s_per_grasp"]
+        stages = ["wrist_pose_estimation", "ibs_generation", "ibs_ranking", "optimization", "total"]
+        print("  seconds per grasp: " + " | ".join(stages))
+        for row, v in r["runtime"].items():
+            g = v["s_per_grasp"]
+            print(f"    {row:12s} " + " | ".join(f"{g[s]:.2f}" if s in g else "-" for s in stages))
+        print("    paper        " + " | ".join(f"{p[s]:.2f}" for s in stages) + f" ({p['device']})")
+
+    return _finish(r, args, extra)
