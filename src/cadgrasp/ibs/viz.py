@@ -104,17 +104,19 @@ def render_png(
     return out
 
 
+# <body data-drawn="points drawn" data-error="first uncaught error">: read by the browser test (tests/test_html_view.py)
 _HTML = """<!DOCTYPE html><html><head><meta charset="utf-8"><title>%(title)s</title>
 <style>body{font-family:sans-serif;margin:0}#c{display:block}#l{position:absolute;top:8px;left:8px;
 background:#fffc;padding:6px;font-size:13px}</style></head><body><div id="l"><b>%(title)s</b><br>drag: rotate,
-wheel: zoom<br>%(legend)s</div><canvas id="c"></canvas><script>
+wheel: zoom<br>%(legend)s</div><canvas id="c"></canvas>
+<script>onerror=m=>{document.body.dataset.error=m}</script><script>
 const L=%(data)s;const c=document.getElementById('c'),x=c.getContext('2d');let yaw=0.8,pitch=0.5,zoom=2200;
 function size(){c.width=innerWidth;c.height=innerHeight;draw()}
 function draw(){x.fillStyle='#fff';x.fillRect(0,0,c.width,c.height);const cy=Math.cos(yaw),sy=Math.sin(yaw),
 cp=Math.cos(pitch),sp=Math.sin(pitch);const P=[];for(const l of L){for(let i=0;i<l.p.length;i+=3){
 const a=l.p[i],b=l.p[i+1],z=l.p[i+2];const X=cy*a-sy*b,Y=sy*a+cy*b;const Yp=cp*Y-sp*z,Z=sp*Y+cp*z;
 P.push([Yp,X,Z,l.c,l.r])}}P.sort((u,v)=>u[0]-v[0]);for(const q of P){x.fillStyle=q[3];
-x.fillRect(c.width/2+q[1]*zoom-q[4]/2,c.height/2-q[2]*zoom-q[4]/2,q[4],q[4])}}
+x.fillRect(c.width/2+q[1]*zoom-q[4]/2,c.height/2-q[2]*zoom-q[4]/2,q[4],q[4])}document.body.dataset.drawn=P.length}
 let d=null;c.onmousedown=e=>d=[e.clientX,e.clientY];onmouseup=()=>d=null;onmousemove=e=>{if(!d)return;
 yaw+=(e.clientX-d[0])*0.01;pitch+=(e.clientY-d[1])*0.01;d=[e.clientX,e.clientY];draw()};
 c.onwheel=e=>{zoom*=e.deltaY<0?1.1:0.9;draw();e.preventDefault()};onresize=size;size();
