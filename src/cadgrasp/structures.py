@@ -157,6 +157,8 @@ class Observation:
     source: str = ""
     pixel_index: np.ndarray | None = None
     """(N,) int64 flat pixel index (v W + u) of each point in its depth view, None if not from a view."""
+    image_hw: tuple[int, int] | None = None
+    """(H, W) [px] of the depth view ``pixel_index`` refers to (W decodes v W + u); None if unknown."""
 
     @property
     def points_camera(self) -> np.ndarray:

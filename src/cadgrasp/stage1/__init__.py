@@ -1,6 +1,16 @@
-"""Stage 1: observation -> IBS candidates. The interface, and the oracle (ground truth) implementation."""
+"""Stage 1: observation -> IBS candidates. The interface, the oracle (ground truth) and the learned models."""
 
 from cadgrasp.stage1.base import Stage1
+from cadgrasp.stage1.learned import LearnedStage1, LearnedStage1Config, LearnedWristSamples
 from cadgrasp.stage1.oracle import OracleStage1, OracleView, OracleViewConfig, oracle_view
 
-__all__ = ["OracleStage1", "OracleView", "OracleViewConfig", "Stage1", "oracle_view"]
+__all__ = [
+    "LearnedStage1",
+    "LearnedStage1Config",
+    "LearnedWristSamples",
+    "OracleStage1",
+    "OracleView",
+    "OracleViewConfig",
+    "Stage1",
+    "oracle_view",
+]

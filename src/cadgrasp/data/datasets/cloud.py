@@ -31,6 +31,7 @@ from cadgrasp.data.graspness import labels_for_observation
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import ConfigError
 from cadgrasp.geometry.transforms import invert_transform
+from cadgrasp.structures import Observation
 
 
 @dataclass(frozen=True)
@@ -60,6 +61,21 @@ class ViewCloudConfig:
             raise ConfigError("ViewCloudConfig", "graspness_eps", self.graspness_eps, "must be > 0 (log(g + eps))")
         if self.scenes is not None:
             object.__setattr__(self, "scenes", tuple(self.scenes))
+
+
+def scene_net_inputs(
+    obs: Observation, image_hw: tuple[int, int], R_aug: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
+    """The scene network's inputs from a view cloud, as training builds them (and inference, with ``R_aug`` None):
+    ``points`` (N, 3) float32 [m] in camera' (the camera frame turned by ``R_aug`` (3, 3); identity when None),
+    ``pixel_index`` (N,) int64 (v W + u) and ``image_hw`` (2,) int64 [px]. ``obs`` needs ``T_table_camera``."""
+    points_camera = obs.points_camera.astype(np.float64)
+    R = np.eye(3) if R_aug is None else R_aug
+    return {
+        "points": (points_camera @ R.T).astype(np.float32),
+        "pixel_index": np.asarray(obs.pixel_index, dtype=np.int64),
+        "image_hw": np.array(image_hw, dtype=np.int64),
+    }
 
 
 class ViewCloudDataset(Dataset):
@@ -118,11 +134,9 @@ class ViewCloudDataset(Dataset):
         T_camera_table = invert_transform(cropped.T_table_camera)
         segment = np.asarray(obs.labels, dtype=np.int64)
         out = {
-            "points": (points_camera @ R_aug.T).astype(np.float32),
+            **scene_net_inputs(obs, self.cache.get("image_hw", path, _image_hw), R_aug),
             "objectness": (segment > 0).astype(np.int64),
             "segment": segment,
-            "pixel_index": obs.pixel_index.astype(np.int64),
-            "image_hw": np.array(self.cache.get("image_hw", path, _image_hw), dtype=np.int64),
             "T_camera_table": (homogeneous(R_aug) @ T_camera_table).astype(np.float32),
             "R_aug": R_aug.astype(np.float32),
             "item": np.array(index, dtype=np.int64),

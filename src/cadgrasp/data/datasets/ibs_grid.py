@@ -41,7 +41,7 @@ from cadgrasp.geometry.transforms import invert_transform
 from cadgrasp.ibs.encoding import condition_grid, grid_of, to_network_target
 from cadgrasp.ibs.grid import IBSGrid
 from cadgrasp.seeds import derive_seed
-from cadgrasp.structures import SparseIBS
+from cadgrasp.structures import Observation, SparseIBS
 
 
 @dataclass(frozen=True)
@@ -75,6 +75,17 @@ class IBSGridConfig:
             raise ConfigError("IBSGridConfig", "visibility_radius_m", self.visibility_radius_m, "must be > 0 [m]")
         if self.scenes is not None:
             object.__setattr__(self, "scenes", tuple(self.scenes))
+
+
+def condition_grids(points_table: np.ndarray, T_table_ibs: np.ndarray, grid: IBSGrid) -> np.ndarray:
+    """(M, 1, R, R, R) float32 condition grids of one cloud (N, 3) [m] (table frame) in M IBS frames
+    ``T_table_ibs`` (M, 4, 4): the IBS model's input, built alike in training and at inference
+    (:func:`cadgrasp.ibs.encoding.condition_grid` per frame)."""
+    T = np.asarray(T_table_ibs, dtype=np.float64).reshape(-1, 4, 4)
+    R = grid.resolution
+    if not len(T):
+        return np.zeros((0, 1, R, R, R), np.float32)
+    return np.stack([condition_grid(points_table, t, grid) for t in T])
 
 
 class IBSGridDataset(Dataset):
@@ -150,6 +161,13 @@ class IBSGridDataset(Dataset):
         d, _ = cKDTree(cloud).query(p)
         return np.flatnonzero(d < self.cfg.visibility_radius_m)
 
+    def cloud(self, index: int, epoch: int = 0) -> Observation:
+        """The view cloud sample ``index`` of ``epoch`` voxelizes into its conditions (table frame, ``n_points``)."""
+        item = self.items[index]
+        cropped = self.cache.cropped(self.layout.view(item.scene, item.view), self.cfg.crop_margin_m)
+        cloud_seed = int(stream(self.cfg.seed, item, "ibs_cloud", epoch).integers(2**62))
+        return sample_cloud(cropped, self.cfg.n_points, cloud_seed)
+
     def __len__(self) -> int:
         return len(self.items)
 
@@ -165,21 +183,14 @@ class IBSGridDataset(Dataset):
         M = self.cfg.ibs_per_item
         rng = stream(self.cfg.seed, item, "ibs", epoch)
         pick = cand[rng.choice(len(cand), size=M, replace=len(cand) < M)]
-        cropped = self.cache.cropped(self.layout.view(item.scene, item.view), self.cfg.crop_margin_m)
-        cloud_seed = int(stream(self.cfg.seed, item, "ibs_cloud", epoch).integers(2**62))
-        points_table = sample_cloud(cropped, self.cfg.n_points, cloud_seed).points_table
+        cloud = self.cloud(index, epoch)
         ibs = self.scene_ibs(item.scene)
-        T_camera_table = invert_transform(cropped.T_table_camera)
-        target, cond, T_ti = [], [], []
-        for i in pick:
-            it = ibs[i]
-            target.append(to_network_target(it))
-            cond.append(condition_grid(points_table, it.T_table_ibs, grid_of(it)))
-            T_ti.append(it.T_table_ibs)
-        T_ti = np.stack(T_ti)
+        T_camera_table = invert_transform(cloud.T_table_camera)
+        target = [to_network_target(ibs[i]) for i in pick]
+        T_ti = np.stack([ibs[i].T_table_ibs for i in pick])
         out = {
             "target": np.stack(target),
-            "condition": np.stack(cond),
+            "condition": condition_grids(cloud.points_table, T_ti, grid_of(ibs[pick[0]])),
             "T_camera_ibs": (T_camera_table @ T_ti).astype(np.float32),
             "T_table_ibs": T_ti.astype(np.float32),
             "ibs_index": pick.astype(np.int64),

@@ -1,0 +1,465 @@
+"""The learned stage 1: one depth view -> scene network -> seeds -> wrist-pose diffusion -> top-k -> IBS diffusion.
+
+The official inference chain (``shared/reference/official-implementation.md`` sections 3-4; paper 3.2-3.3):
+
+1. **Scene network** on the view's points in the camera frame (camera' = camera: no augmentation at inference)
+   with their pixel indices and the image size (a range-image network, ``docs/stage1.md``); seeds by the
+   official rule (:func:`cadgrasp.models.scene_seeds.select_seeds`: graspness on predicted object points,
+   FPS of ``n_seeds``).
+2. **Wrist-pose diffusion**: one pose per seed, score = log p + ``graspness_scale`` x graspness(seed); the
+   ``wrist_top_k`` best form the IBS frames T_camera_ibs = [R_camera_ibs | seed point] (CADGrasp keeps only
+   R and the raw seed point; the sampled translation and joints are what the one-stage baseline uses).
+3. **IBS diffusion**: per frame ``ibs_per_wrist`` samples conditioned on the observed cloud voxelized in the
+   frame; each becomes an ``IBSCandidate`` against the observation's table-frame cloud.
+
+Inputs are built by the training datasets' own functions (:func:`cadgrasp.data.datasets.cloud.scene_net_inputs`,
+:func:`cadgrasp.data.datasets.ibs_grid.condition_grids`). Training drew ``n_points`` pixels with replacement
+from the cropped view (20,000 for the shipped scene net, 40,000 for the IBS conditions); an observation is such a
+draw (``view_to_observation``: 40,000), so each model sees the observation's points, cut without replacement to
+the size its model was trained with when there are more (a uniform subset of a with-replacement draw is again
+one) and all of them when there are fewer.
+
+Determinism: every random choice (subsets, seed FPS start, wrist noise, IBS noise) comes from
+``derive_seed(config.seed, "learned_stage1", purpose)``; the same models, observation and seed give the same
+candidates.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from cadgrasp.data.datasets.cloud import ViewCloudConfig, scene_net_inputs
+from cadgrasp.data.datasets.ibs_grid import IBSGridConfig, condition_grids
+from cadgrasp.errors import ConfigError, InputError
+from cadgrasp.ibs.grid import IBSGrid
+from cadgrasp.kinematics.registry import get_hand
+from cadgrasp.models.ibs_diffusion import IBSDiffusion
+from cadgrasp.models.pretrained import MissingWeightsError, default_weights_dir, load_default, read_model_config
+from cadgrasp.models.scene_net import SceneNet
+from cadgrasp.models.scene_seeds import inference_graspness, select_seeds
+from cadgrasp.models.wrist_diffusion import WristDiffusion
+from cadgrasp.seeds import derive_seed
+from cadgrasp.structures import IBSCandidate, Observation, WristPoseCandidates
+
+WRIST_SAMPLERS = ("fast", "ode")
+IBS_SAMPLERS = ("fast", "ancestral", "single_pass")
+TIMING_KEYS = ("scene_network", "wrist_sampling", "ibs_generation")
+"""Keys of ``LearnedStage1.last_timings`` [s], the paper's runtime-table rows of stage 1."""
+RECORDED = "recorded"
+"""``from_pretrained(scene=...)`` value: the scene network the wrist model records it was trained on."""
+VIEW_FIX = (
+    "build it from a depth view: cadgrasp.rendering.view_to_observation / cadgrasp.stage1.oracle_view for a "
+    "rendered view, the cadgrasp.camera projection for a real camera or a point cloud"
+)
+
+
+@dataclass(frozen=True)
+class LearnedStage1Config:
+    """Settings of the learned stage 1 (the models' own settings are in their weights' configs)."""
+
+    n_seeds: int = 1024
+    """Seed points per view, one wrist sample each (official 1,024)."""
+    wrist_top_k: int = 5
+    """Best wrist poses per view that become IBS frames (the paper's 5)."""
+    wrist_sampler: str = "fast"
+    """``fast`` (few-step DPM-Solver++ with the exact likelihood) or ``ode`` (the official 200-step
+    probability-flow ODE, closed-form trace)."""
+    wrist_steps: int | None = None
+    """Steps of the wrist sampler (None: the model's ``fast_steps`` / ``ode_steps``)."""
+    graspness_scale: float = 5.0
+    """Wrist score = log p + graspness_scale x predicted log graspness of the seed (official 5)."""
+    ibs_sampler: str = "fast"
+    """``fast`` (few-step, eta 0), ``ancestral`` (official 50 steps) or ``single_pass`` (only for an IBS model
+    trained with ``mode = "single_pass"``, the ablation, which can run nothing else)."""
+    ibs_steps: int | None = None
+    """Steps of the IBS sampler (None: the model's ``fast_steps`` / ``sample_steps``)."""
+    ibs_per_wrist: int = 1
+    """IBS samples per wrist pose (the release: 1, so ``wrist_top_k`` candidates per view)."""
+    scene_points: int | None = None
+    """Points the scene network sees at most (None: its training ``n_points`` from its record, else 20,000)."""
+    ibs_points: int | None = None
+    """Points voxelized into each IBS condition at most (None: the IBS model's training ``n_points``, else 40,000)."""
+    seed: int = 0
+    """Base seed of every random choice (module docstring)."""
+    device: str = "cpu"
+    """torch device of the three models (``cpu`` or ``cuda[:N]``)."""
+
+    def __post_init__(self) -> None:
+        own = "LearnedStage1Config"
+        for name in ("n_seeds", "wrist_top_k", "ibs_per_wrist"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(own, name, v, "must be an integer >= 1")
+        for name in ("wrist_steps", "ibs_steps", "scene_points", "ibs_points"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                raise ConfigError(own, name, v, "must be an integer >= 1, or None (the model's own)")
+        if self.wrist_top_k > self.n_seeds:
+            raise ConfigError(own, "wrist_top_k", self.wrist_top_k, f"must be <= n_seeds = {self.n_seeds}")
+        if self.wrist_sampler not in WRIST_SAMPLERS:
+            raise ConfigError(own, "wrist_sampler", self.wrist_sampler, f"use one of {', '.join(WRIST_SAMPLERS)}")
+        if self.ibs_sampler not in IBS_SAMPLERS:
+            raise ConfigError(own, "ibs_sampler", self.ibs_sampler, f"use one of {', '.join(IBS_SAMPLERS)}")
+        if not (isinstance(self.graspness_scale, (int, float)) and np.isfinite(self.graspness_scale)):
+            raise ConfigError(own, "graspness_scale", self.graspness_scale, "must be a finite number (official 5)")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
+            raise ConfigError(own, "seed", self.seed, "must be an integer")
+        if not isinstance(self.device, str) or not (self.device == "cpu" or self.device.startswith("cuda")):
+            raise ConfigError(own, "device", self.device, "use cpu or cuda[:N]")
+
+
+@dataclass
+class LearnedWristSamples:
+    """Every wrist sample of one view (one per seed), table frame, best score first (``[0]`` is the argmax the
+    one-stage DexGraspNet 2.0 baseline keeps). S = number of seeds, J = the joint head's joints."""
+
+    rotation: np.ndarray
+    """(S, 3, 3) R_table_ibs: the sampled IBS (palm) frame rotation, projected to SO(3)."""
+    point: np.ndarray
+    """(S, 3) [m] the seed point (the IBS frame's origin, as the official CADGrasp)."""
+    wrist_translation: np.ndarray
+    """(S, 3) [m] the sampled wrist (hand root) translation t_table_wrist (the one-stage baseline's)."""
+    joints: np.ndarray
+    """(S, J) [rad] the joint head's angles for the sampled pose, in the hand spec's joint order."""
+    score: np.ndarray
+    """(S,) the ranking score log_prob + graspness_scale x graspness (descending)."""
+    log_prob: np.ndarray
+    """(S,) log p of the 12-D pose vector [nats] under the sampler's ODE."""
+    graspness: np.ndarray
+    """(S,) the seed's predicted log graspness (log(1e-3) on predicted non-object points)."""
+    seed_index: np.ndarray
+    """(S,) int64 row of the seed point in the observation."""
+
+    def __len__(self) -> int:
+        return int(len(self.score))
+
+    def top(self, k: int) -> LearnedWristSamples:
+        """The ``k`` best samples (all when fewer)."""
+        return LearnedWristSamples(**{f: getattr(self, f)[:k] for f in self.__dataclass_fields__})
+
+    def T_table_ibs(self) -> np.ndarray:
+        """(S, 4, 4) the IBS frames [R_table_ibs | seed point]."""
+        T = np.tile(np.eye(4), (len(self), 1, 1))
+        T[:, :3, :3], T[:, :3, 3] = self.rotation, self.point
+        return T
+
+    def T_table_wrist(self, hand: str) -> np.ndarray:
+        """(S, 4, 4) sampled hand-root poses of ``hand``: R_table_wrist = R_table_ibs R_root_palm^T (the palm
+        alignment of the hand spec; identity for LEAP), translation ``wrist_translation``."""
+        spec = get_hand(hand)
+        if spec.num_joints != self.joints.shape[1]:
+            raise InputError(
+                f"the wrist model's joint head gives {self.joints.shape[1]} joints but hand {spec.name!r} has "
+                f"{spec.num_joints}; use the hand the wrist model was trained on"
+            )
+        T = np.tile(np.eye(4), (len(self), 1, 1))
+        T[:, :3, :3] = self.rotation @ spec.T_root_palm_np[:3, :3].T
+        T[:, :3, 3] = self.wrist_translation
+        return T
+
+    def candidates(self, k: int | None = None) -> WristPoseCandidates:
+        """The best ``k`` (all) as wrist-pose candidates (table frame, score, seed index)."""
+        s = self if k is None else self.top(k)
+        return WristPoseCandidates(s.rotation.copy(), s.point.copy(), s.score.copy(), s.seed_index.copy(), "table")
+
+
+def _sync(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def _trained_points(record: dict, given: int | None, default: int) -> int:
+    """``given``, else ``n_points`` of a model's training record (config.json ``extra``), else ``default``."""
+    if given is not None:
+        return given
+    data = record.get("data")
+    n = data.get("n_points") if isinstance(data, dict) else None
+    return n if isinstance(n, int) and not isinstance(n, bool) and n > 0 else default
+
+
+def _load(kind: str, cls: type, spec: str | Path | Any, arg: str, device: str) -> tuple[Any, Path | None, dict]:
+    """A model of ``kind`` from a folder, ``default`` or an instance; its folder (None for an instance) and its
+    training record (config.json ``extra``; empty for an instance)."""
+    if isinstance(spec, cls):
+        return spec.to(device).eval(), None, {}
+    if isinstance(spec, str) and spec == "default":
+        model = load_default(kind, device)  # MissingWeightsError names how to train them
+        folder = default_weights_dir(kind)
+    else:
+        folder = Path(spec)
+        if not folder.exists():
+            raise MissingWeightsError(
+                f"{arg}={str(spec)!r}: no such model folder; pass a `cadgrasp train` run folder, a folder written by "
+                "save_pretrained, or 'default' for the shipped weights"
+            )
+        model = cls.from_pretrained(folder, device)  # refuses another kind, corrupt or mismatched weights
+    return model, folder, dict(read_model_config(folder)["extra"])
+
+
+def _recorded_folder(record: dict) -> Path | None:
+    """The scene-network folder a wrist model's training record names (None: none, or a random one)."""
+    data = record.get("data")
+    sw = data.get("scene_weights") if isinstance(data, dict) else None
+    if not isinstance(sw, str):
+        return None
+    return default_weights_dir("scene_net") if sw in ("scene_net", "default") else Path(sw)
+
+
+class LearnedStage1:
+    """Observation -> IBS candidates with the three learned models (module docstring). A ``Stage1``."""
+
+    def __init__(
+        self,
+        scene_net: SceneNet,
+        wrist: WristDiffusion,
+        ibs: IBSDiffusion,
+        config: LearnedStage1Config | None = None,
+        records: dict[str, dict] | None = None,
+    ) -> None:
+        """Models already built (moved to ``config.device``, eval mode); ``from_pretrained`` loads them.
+        ``records``: training records (config.json ``extra``) by ``scene_net`` / ``ibs_diffusion``, for the
+        cloud sizes the models were trained with."""
+        self.cfg = config or LearnedStage1Config()
+        for name, m, cls in (
+            ("scene_net", scene_net, SceneNet),
+            ("wrist", wrist, WristDiffusion),
+            ("ibs", ibs, IBSDiffusion),
+        ):
+            if not isinstance(m, cls):
+                raise InputError(f"LearnedStage1: {name} must be a {cls.__name__}, got {type(m).__name__}")
+        if wrist.config.feature_dim != scene_net.feature_dim:
+            raise InputError(
+                f"the wrist model takes {wrist.config.feature_dim}-d features but the scene network gives "
+                f"{scene_net.feature_dim}-d; pass the scene network the wrist model was trained with"
+            )
+        single = ibs.config.mode == "single_pass"
+        if single != (self.cfg.ibs_sampler == "single_pass"):
+            raise ConfigError(
+                "LearnedStage1Config",
+                "ibs_sampler",
+                self.cfg.ibs_sampler,
+                "the IBS model is a single-pass model: use ibs_sampler='single_pass'"
+                if single
+                else "single_pass needs an IBS model trained with mode='single_pass'; use fast or ancestral",
+            )
+        dev = self.cfg.device
+        self.scene_net, self.wrist, self.ibs = (m.to(dev).eval() for m in (scene_net, wrist, ibs))
+        records = records or {}
+        self.scene_points = _trained_points(
+            records.get("scene_net", {}), self.cfg.scene_points, ViewCloudConfig().n_points
+        )
+        """Points the scene network sees at most (its training cloud size)."""
+        self.ibs_points = _trained_points(
+            records.get("ibs_diffusion", {}), self.cfg.ibs_points, IBSGridConfig().n_points
+        )
+        """Points voxelized into an IBS condition at most (the IBS model's training cloud size)."""
+        self.grid = IBSGrid(ibs.config.resolution, ibs.config.extent_m)
+        self.last_timings: dict[str, float] = {}
+        """Seconds of the last call per stage (:data:`TIMING_KEYS`; ``sample_wrists`` fills the first two)."""
+
+    @classmethod
+    def from_pretrained(
+        cls,
+        scene: str | Path | SceneNet = "default",
+        wrist: str | Path | WristDiffusion = "default",
+        ibs: str | Path | IBSDiffusion = "default",
+        config: LearnedStage1Config | None = None,
+    ) -> LearnedStage1:
+        """Each model from a run / weights folder, ``"default"`` (the shipped weights) or an instance.
+
+        ``scene="recorded"`` takes the scene network the wrist model records it was trained on (a ``ci`` run's
+        random one included). A wrist model recording another scene network than ``scene`` is refused: its
+        features would mean nothing to it. Missing weights raise ``MissingWeightsError`` naming the fix."""
+        cfg = config or LearnedStage1Config()
+        w, _, w_rec = _load("wrist_diffusion", WristDiffusion, wrist, "wrist", cfg.device)
+        if isinstance(scene, str) and scene == RECORDED:
+            s, s_rec = cls._recorded(w_rec, cfg.device)
+        else:
+            s, s_dir, s_rec = _load("scene_net", SceneNet, scene, "scene", cfg.device)
+            data = w_rec.get("data") if isinstance(w_rec.get("data"), dict) else {}
+            want = _recorded_folder(w_rec)
+            if s_dir is not None and data.get("random_scene") is not None:
+                raise InputError(
+                    f"the wrist model was trained on a randomly initialised scene network (a ci run), not on "
+                    f"{s_dir}; pass scene='{RECORDED}'"
+                )
+            if s_dir is not None and want is not None and want.resolve() != s_dir.resolve():
+                raise InputError(
+                    f"the wrist model was trained on the scene network {data.get('scene_weights')!r} but "
+                    f"scene={str(scene)!r} is {s_dir}; pass that scene network (or scene='{RECORDED}')"
+                )
+        i, _, i_rec = _load("ibs_diffusion", IBSDiffusion, ibs, "ibs", cfg.device)
+        return cls(s, w, i, cfg, records={"scene_net": s_rec, "ibs_diffusion": i_rec})
+
+    @staticmethod
+    def _recorded(record: dict, device: str) -> tuple[SceneNet, dict]:
+        """The scene network (and its record) a wrist model's training record names."""
+        from cadgrasp.configs import config_from_dict
+        from cadgrasp.training.wrist_task import WristDataConfig, load_scene_net
+
+        data = record.get("data")
+        if not isinstance(data, dict):
+            raise InputError(
+                f"scene='{RECORDED}': the wrist model records no scene network it was trained on; pass scene=FOLDER"
+            )
+        dc = config_from_dict(WristDataConfig, data, source="the wrist model's training record")
+        folder = _recorded_folder(record)
+        if folder is not None:
+            s, _, rec = _load("scene_net", SceneNet, folder, "scene (recorded by the wrist model)", device)
+            return s, rec
+        return load_scene_net(dc).to(device), {}
+
+    # ------------------------------------------------------------------------------------------ checks
+    def check_observation(self, observation: Observation | None) -> Observation:
+        """The observation if the scene network can read it, else an ``InputError`` naming what is missing."""
+        if not isinstance(observation, Observation):
+            raise InputError(
+                f"LearnedStage1 needs an Observation of one depth view, got {type(observation).__name__}; {VIEW_FIX}"
+            )
+        pts = np.asarray(observation.points_table)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+            raise InputError(f"the observation has points of shape {pts.shape}; it needs (N, 3) [m] with N >= 1")
+        if not np.isfinite(pts).all():
+            bad = int((~np.isfinite(pts)).any(axis=1).sum())
+            raise InputError(
+                f"{bad} of {len(pts)} observation points are NaN or infinite; drop them (depth 0 = no point)"
+            )
+        T = observation.T_table_camera
+        if T is None or np.shape(T) != (4, 4) or not np.isfinite(T).all():
+            raise InputError(
+                "the learned stage 1 needs the camera pose (Observation.T_table_camera (4, 4)): the models read the "
+                f"cloud in the camera frame; {VIEW_FIX}"
+            )
+        pix, hw = observation.pixel_index, observation.image_hw
+        if pix is None or hw is None:
+            what = "pixel_index (the flat pixel v W + u of each point)" if pix is None else "image_hw ((H, W) [px])"
+            raise InputError(
+                f"the observation has no {what}: the scene network is a range-image network and reads each point's "
+                f"pixel in its depth view; set Observation.pixel_index and Observation.image_hw, or {VIEW_FIX}"
+            )
+        pix = np.asarray(pix)
+        if pix.shape != (len(pts),) or not np.issubdtype(pix.dtype, np.integer):
+            raise InputError(
+                f"Observation.pixel_index must be (N,) = ({len(pts)},) integers, got {pix.shape} {pix.dtype}"
+            )
+        if len(hw) != 2 or min(int(n) for n in hw) < 1 or pix.min() < 0 or pix.max() >= int(hw[0]) * int(hw[1]):
+            raise InputError(
+                f"Observation.pixel_index spans [{pix.min()}, {pix.max()}] but image_hw = {tuple(hw)}; pixel indices "
+                "must lie in [0, H W) of the view they were taken from"
+            )
+        return observation
+
+    # ------------------------------------------------------------------------------------------ stages
+    def _seed(self, purpose: str) -> int:
+        return derive_seed(self.cfg.seed, "learned_stage1", purpose)
+
+    def _subset(self, n: int, cap: int, purpose: str) -> np.ndarray:
+        """Rows of an n-point observation a model sees: all when n <= cap, else a seeded uniform subset (sorted)."""
+        if n <= cap:
+            return np.arange(n)
+        return np.sort(np.random.default_rng(self._seed(purpose)).choice(n, size=cap, replace=False))
+
+    def scene_inputs(self, observation: Observation | None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The observation rows (M,) the scene network sees (cut to ``scene_points``) and its inputs built as
+        ``ViewCloudDataset`` builds them without augmentation: ``points`` (M, 3) float32 [m] camera frame,
+        ``pixel_index`` (M,) int64, ``image_hw`` (2,) int64."""
+        obs = self.check_observation(observation)
+        rows = self._subset(len(obs), self.scene_points, "scene_points")
+        view = replace(obs, points_table=obs.points_table[rows], pixel_index=obs.pixel_index[rows], labels=None)
+        return rows, scene_net_inputs(view, (int(obs.image_hw[0]), int(obs.image_hw[1])))
+
+    def sample_wrists(self, observation: Observation | None) -> LearnedWristSamples:
+        """Scene network, seeds and one wrist sample per seed, all of them, table frame, best first.
+
+        Fills ``last_timings`` ``scene_network`` (the network and the seed rule) and ``wrist_sampling``."""
+        obs = self.check_observation(observation)
+        cfg, dev = self.cfg, self.cfg.device
+        self.last_timings = {}
+        _sync(dev)
+        t0 = time.perf_counter()
+        rows, arr = self.scene_inputs(obs)
+        points = torch.from_numpy(arr["points"]).to(dev)
+        pix = torch.from_numpy(arr["pixel_index"]).to(dev)
+        with torch.no_grad():
+            out = self.scene_net(points[None], pix[None], tuple(arr["image_hw"].tolist())).for_view(0)
+            graspness = inference_graspness(out)
+            idx = select_seeds(points, out, cfg.n_seeds, seed=self._seed("seeds"))
+        _sync(dev)
+        t1 = time.perf_counter()
+        gen = torch.Generator().manual_seed(self._seed("wrist"))  # the wrist model draws its noise on the CPU
+        feats, seed_pts, g = out.features[idx].float(), points[idx], graspness[idx].float()
+        if cfg.wrist_sampler == "fast":
+            s = self.wrist.sample_fast(feats, seed_pts, steps=cfg.wrist_steps, generator=gen)
+        else:
+            s = self.wrist.sample_ode(feats, seed_pts, steps=cfg.wrist_steps, generator=gen, trace="closed_form")
+        score = s.log_prob + cfg.graspness_scale * g
+        order = torch.argsort(score, descending=True, stable=True)
+        _sync(dev)
+        t2 = time.perf_counter()
+        self.last_timings = {"scene_network": t1 - t0, "wrist_sampling": t2 - t1}
+
+        def np64(x: torch.Tensor) -> np.ndarray:
+            return x[order].detach().double().cpu().numpy()
+
+        T = np.asarray(obs.T_table_camera, dtype=np.float64)
+        seed_rows = rows[idx[order].cpu().numpy()]
+        return LearnedWristSamples(
+            rotation=T[:3, :3] @ np64(s.R_camera_ibs),
+            point=np.asarray(obs.points_table, dtype=np.float64)[seed_rows],
+            wrist_translation=np64(s.t_camera_wrist) @ T[:3, :3].T + T[:3, 3],
+            joints=np64(s.joints),
+            score=np64(score),
+            log_prob=np64(s.log_prob),
+            graspness=np64(g),
+            seed_index=seed_rows.astype(np.int64),
+        )
+
+    def wrist_poses(self, observation: Observation | None) -> WristPoseCandidates:
+        """The ``wrist_top_k`` best wrist poses of the view as IBS frames (table frame, score, seed row)."""
+        return self.sample_wrists(observation).candidates(self.cfg.wrist_top_k)
+
+    def condition_grids(self, observation: Observation, T_table_ibs: np.ndarray) -> np.ndarray:
+        """(M, 1, R, R, R) the IBS model's conditions: the observation's points (cut to ``ibs_points``) voxelized
+        in each frame T_table_ibs (M, 4, 4), as ``IBSGridDataset`` builds them."""
+        pts = np.asarray(observation.points_table)
+        rows = self._subset(len(pts), self.ibs_points, "ibs_points")
+        return condition_grids(pts[rows], T_table_ibs, self.grid)
+
+    def propose(self, observation: Observation | None) -> list[IBSCandidate]:
+        """``wrist_top_k`` x ``ibs_per_wrist`` unranked IBS candidates, wrist by wrist (best first), each with the
+        observation's table-frame cloud (``observed``) and ``wrist_index`` = its wrist pose's rank."""
+        wrists = self.sample_wrists(observation).top(self.cfg.wrist_top_k)
+        cfg, dev = self.cfg, self.cfg.device
+        _sync(dev)
+        t0 = time.perf_counter()
+        m = cfg.ibs_per_wrist
+        T = np.repeat(wrists.T_table_ibs(), m, axis=0)  # (K m, 4, 4) wrist by wrist
+        cond = torch.from_numpy(self.condition_grids(observation, T[::m])).to(dev).repeat_interleave(m, dim=0)
+        gen = torch.Generator(device=dev).manual_seed(self._seed("ibs"))
+        sampler = "fast" if cfg.ibs_sampler == "single_pass" else cfg.ibs_sampler  # a single-pass model runs one pass
+        x0 = self.ibs.sample(cond, sampler=sampler, steps=cfg.ibs_steps, generator=gen)
+        sparse = self.ibs.to_sparse_ibs(x0, torch.from_numpy(T))
+        _sync(dev)
+        self.last_timings["ibs_generation"] = time.perf_counter() - t0
+        cloud = np.asarray(observation.points_table, dtype=np.float64)
+        out = []
+        for j, ibs in enumerate(sparse):
+            ibs.scene = observation.source or None
+            out.append(IBSCandidate(ibs, cloud, "observed", wrist_index=j // m))
+        return out
+
+
+__all__ = [
+    "IBS_SAMPLERS",
+    "TIMING_KEYS",
+    "WRIST_SAMPLERS",
+    "LearnedStage1",
+    "LearnedStage1Config",
+    "LearnedWristSamples",
+]
