@@ -9,13 +9,33 @@ from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
 
 
 def test_demo_json(capsys, tmp_path):
-    assert main(["demo", "--json", "--out", str(tmp_path)]) == 0
+    assert main(["demo", "--oracle", "--json", "--out", str(tmp_path)]) == 0
     out = json.loads(capsys.readouterr().out)
     assert [r["mode"] for r in out["designed"]] == ["protocol", "strict"]
     assert all(r["success_rate"] == 1.0 for r in out["designed"])
     assert all(r["success_rate"] == 1.0 for r in out["optimized"])  # the grasp optimized from the IBS holds
     assert out["ibs"]["thumb_voxels"] > 0 and out["ibs"]["force_closure_score"] > 0.7
     assert (tmp_path / "optimized_leap.json").is_file() and (tmp_path / "ibs_optimized.png").is_file()
+
+
+def test_learned_demo_reports_what_it_measured(capsys, tmp_path):
+    small = ["--n-seeds", "256", "--wrist-top-k", "2", "--top", "2", "--iterations", "10", "--particles", "2"]
+    assert main(["demo", "--json", "--out", str(tmp_path), *small]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["demo"] == "learned" and "briefly trained" in out["weights_note"]
+    assert set(out["weights"]) == {"scene", "wrist", "ibs"} and out["n_candidates"] == 2
+    n = len(out["grasps"])
+    assert [r["mode"] for r in out["evaluation"].values()] == ["protocol", "strict"]
+    assert all(r["n"] == n for r in out["evaluation"].values())
+    s, records = out["summary"], {m: r["records"] for m, r in out["evaluation"].items()}
+    assert s["protocol_successes"] == sum(r["success"] for r in records["protocol"])
+    assert s["strict_successes"] == sum(r["success"] for r in records["strict"])
+    assert s["target_held"] == sum(r["held"] for r in records["strict"])
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert rep["extra"]["evaluation"]["n"] == n and rep["extra"]["scene"] == "loose_00000"
+    assert (tmp_path / "prediction.png").is_file() and (tmp_path / "prediction.html").is_file()
+    assert main(["demo", "--ibs-source", "complete"]) == 2  # an oracle-demo flag without --oracle
+    assert "--oracle" in capsys.readouterr().err
 
 
 def test_eval_json_has_the_promised_fields(capsys):

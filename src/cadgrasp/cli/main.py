@@ -1,6 +1,7 @@
 """cadgrasp: dexterous grasping in clutter (CADGrasp) on MuJoCo and PyTorch.
 
-Subcommands: demo, scenes, synth, data, ibs, train, eval, hands, assets, bench. ``cadgrasp <cmd> --help`` for each.
+Subcommands: demo, predict, scenes, synth, data, ibs, train, eval, hands, assets, bench. ``cadgrasp <cmd> --help``
+for each.
 Exit codes: 0 done, 1 a check found problems, 2 bad input (one line on stderr naming the flag or file and
 the fix), 130 interrupted.
 """
@@ -13,7 +14,8 @@ import sys
 from cadgrasp.cli._common import CliParser, input_error_message
 
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("cadgrasp.cli.demo", "bundled example: evaluate, IBS, optimize from the IBS, evaluate, pictures"),
+    "demo": ("cadgrasp.cli.demo", "bundled held-out scene: predict with the learned pipeline, simulate, pictures"),
+    "predict": ("cadgrasp.cli.predict", "grasps for one depth image or point cloud of a table (learned pipeline)"),
     "scenes": ("cadgrasp.cli.scenes", "generate, render and show cluttered scenes"),
     "synth": ("cadgrasp.cli.synth", "grasp-data synthesis: validated grasps and graspness labels"),
     "data": ("cadgrasp.cli.data", "dataset folders: `data info DIR` reports what one holds"),
