@@ -1,6 +1,8 @@
 """Real-camera inputs (cadgrasp.camera): files -> Observation, the table-plane fit, and every input error."""
 
 import json
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -449,3 +451,15 @@ def test_cloud_gets_a_pixel_grid(rendered):
     # a camera-frame cloud without a pose: the fitted table, within 1 deg and 5 mm
     ci5 = observation_from_cloud(pc)
     assert _angle_deg(ci5.table.normal_camera, T[2, :3]) < 1.0 and abs(ci5.table.camera_height_m - T[2, 3]) < 0.005
+
+
+def test_docs_camera_json_example_loads(tmp_path):
+    """The example in docs/formats.md "Camera JSON for predict" is a valid camera JSON."""
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "formats.md").read_text()
+    section = doc.split("## Camera JSON for predict", 1)[1].split("\n## ", 1)[0]
+    example = re.search(r"```json\n(.*?)```", section, re.S).group(1)
+    (tmp_path / "c.json").write_text(example)
+    cam = load_camera_json(tmp_path / "c.json")
+    assert (cam.width, cam.height, cam.depth_scale) == (640, 480, 0.001)
+    np.testing.assert_allclose(cam.K, CameraIntrinsics().K)
+    assert cam.T_table_camera[2, 3] > 0

@@ -16,7 +16,8 @@ point is in the image (the pose is reported in ``T_table_camera``).
 Both: the table plane is taken from ``T_table_camera`` when given, else fitted
 (:func:`cadgrasp.camera.fit_table_plane`); then points more than ``below_table_m`` under the table
 (``below_table``) or farther than ``radius_m`` from the table origin along the table (``too_far``) are
-dropped, and every drop is counted in :attr:`CameraInput.counts`.
+dropped, and every drop is counted in :attr:`CameraInput.counts`. ``max_depth_m`` (camera z) is not applied to the
+virtual camera, whose depth says nothing about the sensor.
 """
 
 from dataclasses import dataclass, field
@@ -248,13 +249,14 @@ def observation_from_cloud(
             raise InputError(f"image size {w}x{h} px from K's principal point is invalid; pass image_size (W, H)")
         intr = CameraIntrinsics(int(w), int(h), Kc[0, 0], Kc[1, 1], Kc[0, 2], Kc[1, 2])
     T = None if T_table_camera is None else check_pose(T_table_camera, "T_table_camera")
+    virtual = frame == "table" and T is None
     if frame == "table":
-        if T is None:
+        if virtual:
             T = _virtual_camera(p, intr, ws.virtual_elevation_deg)
         pc = to_table(p, invert_transform(T))
     else:
         pc = p
-    far = pc[:, 2] > ws.max_depth_m
+    far = (pc[:, 2] > ws.max_depth_m) & (not virtual)  # a virtual camera's depth says nothing about the sensor
     counts["too_far"] = int(far.sum())
     pc = pc[~far]
     if len(pc) == 0:

@@ -111,8 +111,9 @@ def _check_points(points_camera: np.ndarray) -> np.ndarray:
 def _lsq_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
     """Total-least-squares plane (unit n, d) with n . p + d = 0 through ``points`` (K, 3)."""
     c = points.mean(0)
-    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
-    n = vt[2]
+    q = points - c
+    _, vecs = np.linalg.eigh(q.T @ q)  # 3x3 scatter: its least eigenvector is the normal (cheaper than an SVD)
+    n = vecs[:, 0]
     return n, -float(n @ c)
 
 
@@ -121,7 +122,7 @@ def _ransac(pool: np.ndarray, cfg: PlaneFitConfig, rng: np.random.Generator) -> 
     M = len(pool)
     if M < 3:
         return None, 0.0, 0
-    tri = np.stack([rng.choice(M, 3, replace=False) for _ in range(cfg.iterations)])  # (I, 3)
+    tri = rng.integers(0, M, size=(cfg.iterations, 3))  # (I, 3); repeated points give a zero normal, dropped below
     a, b, c = pool[tri[:, 0]], pool[tri[:, 1]], pool[tri[:, 2]]
     n = np.cross(b - a, c - a)
     norm = np.linalg.norm(n, axis=1)
