@@ -76,7 +76,7 @@ def test_depth_png_and_camera_json_with_pose(tmp_path, rendered):
     assert ci.table.source == "given" and ci.table.inlier_fraction > 0.5
     np.testing.assert_array_equal(obs.T_table_camera, view.T_table_camera)
     assert obs.points_table.dtype == np.float32 and obs.pixel_index.dtype == np.int64
-    assert ci.image_hw == (SMALL.height, SMALL.width)
+    assert ci.image_hw == obs.image_hw == (SMALL.height, SMALL.width)
     # every kept point is the renderer's own point of the same pixel, within the 1 mm depth quantization
     where = {int(i): k for k, i in enumerate(idx_true)}
     j = np.array([where[int(i)] for i in obs.pixel_index])
@@ -423,7 +423,7 @@ def test_cloud_gets_a_pixel_grid(rendered):
     pc = to_table(pt_true, np.linalg.inv(T))  # the renderer's cloud in the camera frame
     ci = observation_from_cloud(pc, "camera", T_table_camera=T, K=view.K, image_size=(160, 120))
     obs = ci.observation
-    assert ci.view.backend == "cloud" and ci.image_hw == (120, 160)
+    assert ci.view.backend == "cloud" and ci.image_hw == obs.image_hw == (120, 160)
     # projecting a back-projected pixel lands on that pixel: every kept point keeps its pixel
     where = {int(i): k for k, i in enumerate(idx_true)}
     j = np.array([where[int(i)] for i in obs.pixel_index])

@@ -66,7 +66,8 @@ class CameraInput:
     """What ``cadgrasp predict`` runs on, with the provenance of every dropped point."""
 
     observation: Observation
-    """Table-frame points (N, 3) float32 [m] with ``T_table_camera`` and ``pixel_index`` (into ``view``)."""
+    """Table-frame points (N, 3) float32 [m] with ``T_table_camera``, ``pixel_index`` and ``image_hw`` (of
+    ``view``)."""
     view: DepthView | None
     """The depth image the points index: the user's (``backend='camera'``) or the cloud's projection
     (``backend='cloud'``)."""
@@ -179,6 +180,7 @@ def observation_from_depth(
         labels=None,
         source=source,
         pixel_index=idx[keep].astype(np.int64),
+        image_hw=(int(H), int(W)),
     )
     return CameraInput(obs, view, table, color, counts)
 
@@ -293,5 +295,6 @@ def observation_from_cloud(
         labels=None,
         source=source,
         pixel_index=pix.astype(np.int64),
+        image_hw=(int(intr.height), int(intr.width)),
     )
     return CameraInput(obs, view, table, None, counts)
