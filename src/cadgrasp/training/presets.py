@@ -78,8 +78,14 @@ def _number(x: Any) -> bool:
 class TrainTask(Protocol):
     """One model kind's training, as :func:`cadgrasp.training.train` drives it.
 
-    Randomness inside ``loss`` (diffusion times, noise) must come from torch's global generator (or one the
-    task seeds from the batch), which the trainer seeds and checkpoints, so a resumed run is bit-identical."""
+    Randomness inside ``loss`` (diffusion times, noise) must come from torch's global generator (which the
+    trainer seeds and checkpoints, so a resumed run is bit-identical) or from generators seeded with
+    ``batch["sample_seeds"]`` (one int per sample of the batch, set by the trainer): per-sample draws make a
+    ``torchrun`` run match a one-process run, since a sample gets its seed whichever rank trains it.
+
+    Optional attribute ``loss_weight``: the name of a returned term counting what ``loss`` is a mean over
+    when that count varies between batches (the wrist task's ``"valid_grasps"``); data-parallel ranks then
+    weight their losses by it. Without it a rank's weight is its number of samples."""
 
     name: str
     """The task's CLI name: ``"scene"``, ``"wrist"`` or ``"ibs"``."""

@@ -17,6 +17,22 @@ preset's seed; datasets with ``set_epoch`` get the epoch before it starts. The c
 generator's state and the position inside the epoch, so a resumed run (``resume=True``) makes the same
 steps, bit for bit on CPU, as one that was never stopped.
 
+Each sample of a step also gets its own seed, ``derive_seed(seed, "sample", step, j)`` for position j of
+the global batch, in ``batch["sample_seeds"]`` (a list of ints, one per sample of the batch): a task that
+draws its noise per sample from these (the wrist task) draws the same noise whichever process trains the
+sample.
+
+**Data parallel** (:mod:`cadgrasp.training.distributed`): under ``torchrun`` every rank builds the same
+model and the same global batches; rank r trains on positions r, r + W, ... of each global batch of the
+preset's ``batch_size`` (which W must divide), the gradients are summed over the ranks (each rank's loss
+scaled by its share of the loss weight: the task's ``loss_weight`` term, e.g. valid grasps, or else its
+sample count), so every rank takes the same optimizer and EMA step. Logged terms are the weighted means over
+the ranks (the ``loss_weight`` term itself: the sum). Rank 0 alone writes the run folder and reports
+progress; every rank loads the checkpoint, which holds the global step and the position in the epoch's
+global batches, so a run resumes with any world size. With W > 1, torch's global generator (dropout,
+noise a task draws from it) is reseeded at every step from ``derive_seed(seed, "step", step, "rank", r)``:
+such draws agree with a one-process run only in distribution, while per-sample draws agree exactly.
+
 The optimizer is AdamW; the learning rate warms up linearly, then follows a cosine to ``lr_min``.
 Gradient entries that are NaN or inf are zeroed before the norm clip (as the official code does), and the
 steps where that happened are counted in the log.
@@ -46,6 +62,7 @@ from cadgrasp.configs import build_config, config_hash, config_to_dict
 from cadgrasp.errors import CadGraspError, FormatError, InputError, UnknownNameError
 from cadgrasp.models.pretrained import PretrainedModel
 from cadgrasp.seeds import derive_seed
+from cadgrasp.training import distributed as ddp
 from cadgrasp.training.metrics_log import MetricsLog, read_metrics, truncate_after
 from cadgrasp.training.plot import plot_loss_curves
 from cadgrasp.training.presets import TrainPreset, TrainTask
@@ -209,10 +226,10 @@ def _set_rng_state(st: dict[str, Any], device: torch.device) -> None:
         torch.cuda.set_rng_state_all(st["cuda"])
 
 
-def _seed_all(seed: int, purpose: str) -> None:
-    torch.manual_seed(derive_seed(seed, purpose, "torch"))
-    np.random.seed(derive_seed(seed, purpose, "numpy") % 2**32)  # noqa: NPY002
-    random.seed(derive_seed(seed, purpose, "python"))
+def _seed_all(seed: int, *keys: str | int) -> None:
+    torch.manual_seed(derive_seed(seed, *keys, "torch"))
+    np.random.seed(derive_seed(seed, *keys, "numpy") % 2**32)  # noqa: NPY002
+    random.seed(derive_seed(seed, *keys, "python"))
 
 
 def _worker_init(seed: int, epoch: int, worker_id: int) -> None:
@@ -348,12 +365,40 @@ def train(
     ``steps`` replaces the preset's step count; ``overrides`` as :func:`resolve_preset`; ``scenes`` limits
     the dataset to those scene names. ``resume`` continues from ``out_dir/checkpoint`` (a folder without one
     starts from step 0); ``overwrite`` discards a run made there before. Ctrl-C writes a checkpoint and raises
-    :class:`TrainingInterrupted`. Returns a JSON-able summary (steps, wall time, samples/s, losses, files)."""
+    :class:`TrainingInterrupted`. Returns a JSON-able summary (steps, wall time, samples/s, losses, files).
+
+    Under ``torchrun`` (``RANK`` / ``WORLD_SIZE`` / ``LOCAL_RANK`` set) every process calls this with the same
+    arguments and they train as one data-parallel run (module docstring); ``progress`` is called on rank 0 only.
+    """
+    if torch.device(device).type == "cuda" and not torch.cuda.is_available():
+        raise CadGraspError(f"device {device}: no CUDA device is available to torch here; use cpu")
+    world, dev = ddp.init_world(device)
+    try:
+        return _train(
+            world, task, data_dir, preset_name, out_dir, steps, dev, resume, overwrite, overrides, scenes, progress
+        )
+    finally:
+        ddp.close_world(world)
+
+
+def _train(
+    world: ddp.World,
+    task: TrainTask,
+    data_dir: str | Path,
+    preset_name: str,
+    out_dir: str | Path,
+    steps: int | None,
+    dev: torch.device,
+    resume: bool,
+    overwrite: bool,
+    overrides: dict[str, Any] | None,
+    scenes: tuple[str, ...] | None,
+    progress: Progress | None,
+) -> dict[str, Any]:
     from cadgrasp.data.jobs import code_version
 
-    dev = torch.device(device)
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise CadGraspError(f"device {device}: no CUDA device is available to torch here; use cpu")
+    if not world.main:
+        progress = None
     model_cfg, data_cfg, preset = resolve_preset(task, preset_name, steps, overrides)
     data_dir, out = Path(data_dir).resolve(), Path(out_dir)
     settings = {
@@ -366,7 +411,10 @@ def train(
         "scenes": list(scenes) if scenes is not None else None,
     }
     sha = config_hash(settings)
-    _check_run_folder(out, settings, sha, resume, overwrite)
+    # Every rank runs the read-only checks (so a refusal is raised by all, none waits on the others); only
+    # rank 0 removes an old run (``overwrite``).
+    if world.main or not overwrite:
+        _check_run_folder(out, settings, sha, resume, overwrite and world.main)
     ckpt_dir, state_path = out / "checkpoint", out / "checkpoint" / STATE_FILE
 
     seed = preset.seed
@@ -375,25 +423,36 @@ def train(
     if not isinstance(model, PretrainedModel):
         raise CadGraspError(f"task {task.name}: build_model returned a {type(model).__name__}, not a PretrainedModel")
     model.to(dev)
+    if world.distributed:
+        ddp.broadcast_module(model)
     dataset = task.build_dataset(data_dir, data_cfg, tuple(scenes) if scenes is not None else None)
     n = len(dataset)
     if n == 0:
         raise CadGraspError(f"{data_dir}: the {task.name} dataset holds no samples; check the folder's labels")
+    ddp.check_batch_splits(
+        min(n, preset.batch_size),
+        world,
+        f"the global batch (train.batch_size {preset.batch_size}, dataset of {n} samples)",
+    )
+    weight_key = getattr(task, "loss_weight", None)
     params = [p for p in model.parameters() if p.requires_grad]
     if not params:
         raise CadGraspError(f"task {task.name}: the model has no trainable parameters")
     # Only now, with model and data built, does the folder become a run (a bad dataset leaves it as it was).
-    atomic_write_json(
-        out / "run.json",
-        {
-            "format": RUN_FORMAT,
-            "version": RUN_VERSION,
-            "settings_sha256": sha,
-            "settings": settings,
-            "device": str(dev),
-            "cadgrasp_version": code_version(),
-        },
-    )
+    if world.main:
+        atomic_write_json(
+            out / "run.json",
+            {
+                "format": RUN_FORMAT,
+                "version": RUN_VERSION,
+                "settings_sha256": sha,
+                "settings": settings,
+                "device": str(dev),
+                "world_size": world.size,
+                "cadgrasp_version": code_version(),
+            },
+        )
+    ddp.barrier(world)  # the others read the checkpoint only once rank 0 has settled the folder
     optimizer = torch.optim.AdamW(params, lr=preset.lr, weight_decay=preset.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, WarmupCosine(preset.warmup_steps, preset.steps, preset.lr_min / preset.lr)
@@ -421,9 +480,12 @@ def train(
         )
         _set_rng_state(st["rng"], dev)
         resumed_from = step
-    truncate_after(log.path, step)
+    if world.main:
+        truncate_after(log.path, step)
 
     def checkpoint() -> None:
+        if not world.main:
+            return
         st = {
             "step": step,
             "epoch": epoch,
@@ -450,9 +512,11 @@ def train(
     last_ckpt = step if resumed_from is not None else -1
     first_loss = None
     t_run = time.perf_counter()
+    stop = False
     with _stop_on_sigint() as flag:
         acc.t0 = time.perf_counter()
-        while step < preset.steps and not flag["stop"]:
+        # One process stops as soon as Ctrl-C comes; ranks stop together, at the step where they agreed to.
+        while step < preset.steps and not stop and not (flag["stop"] and not world.distributed):
             t_step = time.perf_counter()
             if it is None:
                 batches = epoch_batches(n, preset.batch_size, seed, epoch)
@@ -462,7 +526,7 @@ def train(
                 it = iter(
                     DataLoader(
                         dataset,
-                        batch_sampler=batches[batch_i:],
+                        batch_sampler=[ddp.rank_share(b, world)[1] for b in batches[batch_i:]],
                         collate_fn=task.collate,
                         num_workers=preset.num_workers,
                         worker_init_fn=functools.partial(_worker_init, seed, epoch) if preset.num_workers else None,
@@ -477,7 +541,11 @@ def train(
                     break
                 raise
             bs = len(batches[batch_i])
+            positions, share = ddp.rank_share(batches[batch_i], world)
             batch = {k: v.to(dev, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+            batch["sample_seeds"] = [derive_seed(seed, "sample", step, j) for j in positions]
+            if world.distributed:
+                _seed_all(seed, "step", step, "rank", world.rank)
             model.train()
             with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=bf16):
                 terms = task.loss(model, batch)
@@ -486,7 +554,13 @@ def train(
                 raise CadGraspError(f"task {task.name}: loss() must return a dict whose 'loss' is a scalar tensor")
             lr = optimizer.param_groups[0]["lr"]
             optimizer.zero_grad(set_to_none=True)
-            loss.float().backward()
+            if world.distributed:
+                weight = _loss_weight(terms, weight_key, len(share), task.name)
+                factor, weight_total = ddp.loss_scale(weight, dev, world)
+                (loss.float() * factor).backward()
+                ddp.all_reduce_gradients(params)
+            else:
+                loss.float().backward()
             bad = False
             for p in params:
                 if p.grad is not None and not torch.isfinite(p.grad).all():
@@ -500,6 +574,8 @@ def train(
                 )
             optimizer.step()
             scheduler.step()
+            if world.distributed:
+                ddp.average_buffers(model, world)
             if ema is not None:
                 ema.update(model)
             step += 1
@@ -513,6 +589,10 @@ def train(
                 for k, v in terms.items()
                 if (isinstance(v, torch.Tensor) and v.numel() == 1) or isinstance(v, int | float)
             }
+            if world.distributed:
+                values, stop = _reduce_terms(values, weight, weight_total, weight_key, flag["stop"], dev, world)
+            else:
+                stop = flag["stop"]
             if first_loss is None:
                 first_loss = values["loss"]
             for k, v in values.items():
@@ -531,18 +611,21 @@ def train(
                 row["nonfinite_grad_steps"] = acc.nonfinite
                 row["samples_per_s"] = acc.samples / max(now - acc.t0, 1e-9)
                 row["elapsed_s"] = elapsed
-                log.append(row)
+                if world.main:
+                    log.append(row)
                 acc = _Log(sums={}, t0=now)
             if progress is not None:
                 progress(step, preset.steps, f"loss {values['loss']:.4g} lr {lr:.2e}")
             if step % preset.checkpoint_every == 0 or step == preset.steps:
                 checkpoint()
                 last_ckpt = step
-        if flag["stop"] and step < preset.steps:
+        if (stop or flag["stop"]) and step < preset.steps:
             if last_ckpt != step:
                 checkpoint()
+            ddp.barrier(world)
             raise TrainingInterrupted(step, preset.steps, ckpt_dir)
     wall = time.perf_counter() - t_run
+    ddp.barrier(world)  # rank 0 has written every metrics line
     rows = read_metrics(log.path)
     summary = {
         "task": task.name,
@@ -558,6 +641,7 @@ def train(
         "wall_s_this_run": wall,
         "samples_per_s": samples_total / elapsed if elapsed > 0 else None,
         "batch_size": preset.batch_size,
+        "world_size": world.size,
         "device": str(dev),
         "first_loss": rows[0].get("loss") if rows else first_loss,
         "final_loss": rows[-1].get("loss") if rows else None,
@@ -571,6 +655,7 @@ def train(
         "wall_s": elapsed,
         "samples_per_s": summary["samples_per_s"],
         "device": str(dev),
+        "world_size": world.size,
         "data_dir": str(data_dir),
         "dataset_items": n,
         "dataset_scenes": scenes_used,
@@ -580,8 +665,47 @@ def train(
         "settings_sha256": sha,
         "cadgrasp_version": code_version(),
     }
-    with _weights(model, ema.shadow if ema is not None else None):
-        model.save_pretrained(out, extra=extra)
-    plot_loss_curves(rows, out / "loss.png", title=f"{task.name} / {preset_name}")
+    if world.main:
+        with _weights(model, ema.shadow if ema is not None else None):
+            model.save_pretrained(out, extra=extra)
+        plot_loss_curves(rows, out / "loss.png", title=f"{task.name} / {preset_name}")
+    ddp.barrier(world)  # every rank returns with the run folder complete
     summary["dataset_scenes"] = len(scenes_used) if scenes_used is not None else None
     return summary
+
+
+def _loss_weight(terms: dict[str, Any], key: str | None, samples: int, task_name: str) -> float:
+    """What this rank's loss is a mean over: the task's ``loss_weight`` term, or else its sample count."""
+    if key is None:
+        return float(samples)
+    v = terms.get(key)
+    if v is None:
+        raise CadGraspError(f"task {task_name}: loss_weight names the term {key!r}, which loss() did not return")
+    w = float(v.detach()) if isinstance(v, torch.Tensor) else float(v)
+    if not (w >= 0 and math.isfinite(w)):
+        raise CadGraspError(f"task {task_name}: the loss weight {key!r} is {w}; it must be a count >= 0")
+    return w
+
+
+def _reduce_terms(
+    values: dict[str, float],
+    weight: float,
+    weight_total: float,
+    weight_key: str | None,
+    stop: bool,
+    dev: torch.device,
+    world: ddp.World,
+) -> tuple[dict[str, float], bool]:
+    """The global batch's logged terms (weighted means over the ranks; the weight term summed) and whether
+    any rank was asked to stop, in one all_reduce."""
+    keys = sorted(values)
+    w = weight if weight_total > 0 else 1.0
+    total = weight_total if weight_total > 0 else float(world.size)
+    vec = [values[k] if k == weight_key else w * values[k] for k in keys] + [float(len(keys)), float(stop)]
+    red = ddp.all_reduce_sum(vec, dev)
+    if red[-2] != len(keys) * world.size:
+        raise CadGraspError(
+            "the ranks' loss() returned different terms; a task must return the same keys on every batch"
+        )
+    out = {k: red[i] if k == weight_key else red[i] / total for i, k in enumerate(keys)}
+    return {k: out[k] for k in values}, red[-1] > 0

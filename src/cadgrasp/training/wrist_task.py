@@ -6,9 +6,11 @@ WristDiffusion`) on :class:`cadgrasp.data.datasets.GraspPoseDataset` views, over
 A step: the batch's clouds go through the frozen scene network under ``torch.no_grad`` (eval mode), the
 per-point features are gathered at each grasp's ``seed_index``, and the wrist loss (10 x v-MSE + 1 x joint
 SmoothL1, reference section 3) is taken over the valid grasps only (a view without an assigned grasp adds
-nothing). The scene network is loaded with ``SceneNet.from_pretrained(scene_weights)``: a model folder (a
-``cadgrasp train scene`` run) or ``"scene_net"`` for the shipped default weights; override it with
-``data.scene_weights=RUN``. Its ``feature_dim`` must equal the wrist model's (the task checks).
+nothing). Each view draws its diffusion steps and noise from its own generator, seeded with the trainer's
+``batch["sample_seeds"]``, so a view trains alike in a one-process and a ``torchrun`` run. The scene network
+is loaded with ``SceneNet.from_pretrained(scene_weights)``: a model folder (a ``cadgrasp train scene`` run)
+or ``"scene_net"`` for the shipped default weights; override it with ``data.scene_weights=RUN``. Its
+``feature_dim`` must equal the wrist model's (the task checks).
 
 Presets (model config, dataset config, training settings):
 
@@ -64,6 +66,8 @@ class WristTask:
     """The ``wrist`` training task (:class:`cadgrasp.training.TrainTask`)."""
 
     name = "wrist"
+    loss_weight = "valid_grasps"
+    """The loss is a mean over the valid grasps: data-parallel ranks weight their losses by this count."""
     presets: dict[str, tuple[WristDiffusionConfig, WristDataConfig, TrainPreset]] = {
         "ci": (
             WristDiffusionConfig(feature_dim=8, hidden_dims=(32, 16), joint_hidden=16, ode_steps=20, fast_steps=4),
@@ -153,16 +157,50 @@ class WristTask:
         if not bool(valid.any()):  # no view of the batch has a grasp: a zero loss that still reaches every weight
             zero = sum((p * 0).sum() for p in model.parameters())
             return {"loss": zero, "diffusion": zero.detach(), "joint": zero.detach(), "valid_grasps": zero.detach()}
-        C = f.shape[-1]
-        out = model.loss(
-            f.reshape(-1, C)[valid],
-            batch["seed_point"].reshape(-1, 3)[valid],
-            batch["R_camera_ibs"].reshape(-1, 3, 3)[valid],
-            batch["t_camera_wrist"].reshape(-1, 3)[valid],
-            batch["joints"].reshape(-1, batch["joints"].shape[-1])[valid],
-        )
+        seeds = batch.get("sample_seeds")
+        if seeds is None:  # no per-sample seeds (a direct call): one draw from torch's global generator
+            C = f.shape[-1]
+            out = model.loss(
+                f.reshape(-1, C)[valid],
+                batch["seed_point"].reshape(-1, 3)[valid],
+                batch["R_camera_ibs"].reshape(-1, 3, 3)[valid],
+                batch["t_camera_wrist"].reshape(-1, 3)[valid],
+                batch["joints"].reshape(-1, batch["joints"].shape[-1])[valid],
+            )
+        else:
+            out = self._per_view_loss(model, batch, f, seeds)
         out["valid_grasps"] = valid.sum().to(torch.float32)
         return {k: v if k == "loss" else v.detach() for k, v in out.items()}
+
+    @staticmethod
+    def _per_view_loss(
+        model: WristDiffusion, batch: dict[str, torch.Tensor], f: torch.Tensor, seeds: list[int]
+    ) -> dict[str, torch.Tensor]:
+        """The loss with each view's diffusion steps and noise drawn from its own ``sample_seeds`` generator, so
+        a view gets the same noise in whichever process (and batch share) it is trained: the terms are the
+        means over all valid grasps of the batch, as one call on the whole batch would give.
+        f (B, K, C) seed features."""
+        if len(seeds) != f.shape[0]:
+            raise InputError(f"batch['sample_seeds'] holds {len(seeds)} seeds for {f.shape[0]} views; one per view")
+        parts, counts = [], []
+        for b, s in enumerate(seeds):
+            v = batch["grasp_valid"][b]
+            n = int(v.sum())
+            if n == 0:
+                continue
+            parts.append(
+                model.loss(
+                    f[b][v],
+                    batch["seed_point"][b][v],
+                    batch["R_camera_ibs"][b][v],
+                    batch["t_camera_wrist"][b][v],
+                    batch["joints"][b][v],
+                    generator=torch.Generator().manual_seed(int(s)),
+                )
+            )
+            counts.append(n)
+        total = sum(counts)
+        return {k: sum(p[k] * (c / total) for p, c in zip(parts, counts, strict=True)) for k in parts[0]}
 
     def _scene_on(self, device: torch.device) -> SceneNet:
         if self.scene_net is None:

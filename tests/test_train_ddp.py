@@ -1,0 +1,208 @@
+"""Data-parallel training (torchrun, gloo on CPU): 2 processes train as 1, and a run resumes on another world size.
+
+The task is ``wrist`` on its ``ci`` preset (global batch 2, so each of 2 ranks trains one view a step) on the
+bundled box scene rendered twice. Tolerance: logged terms and final weights agree with the one-process run
+to ``RTOL`` / ``ATOL`` (measured: 2.5e-8 relative on the losses); the only difference allowed is the order
+of the float additions (two half-batch gradients summed instead of one batch's).
+"""
+
+import json
+import multiprocessing
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import torch.distributed as dist
+from safetensors.torch import load_file
+
+from cadgrasp.errors import InputError
+from cadgrasp.seeds import derive_seed
+from cadgrasp.training import TrainingInterrupted
+from cadgrasp.training.distributed import World, check_batch_splits, detect_world, rank_share
+from cadgrasp.training.metrics_log import read_metrics
+from cadgrasp.training.trainer import train
+from cadgrasp.training.wrist_task import WristTask
+
+pytestmark = pytest.mark.skipif(not dist.is_available() or not dist.is_gloo_available(), reason="no gloo backend")
+
+RTOL, ATOL = 1e-5, 1e-6
+"""What "the same as one process" means here (float reduction order only)."""
+TIME_FIELDS = {"samples_per_s", "elapsed_s"}
+TIMEOUT_S = 240
+
+
+@pytest.fixture(scope="module")
+def box_root(tmp_path_factory, turned_box_grasps):
+    """The bundled box scene with its LEAP grasp turned by 0/90/180/270 deg, 2 rendered views, graspness."""
+    from cadgrasp.data.graspness import compute_dataset_graspness
+    from cadgrasp.data.layout import DatasetLayout
+    from cadgrasp.data.render import RenderConfig, render_scenes
+    from cadgrasp.examples import BOX_SCENE
+    from cadgrasp.formats import save_grasps
+
+    r = tmp_path_factory.mktemp("ddp_data")
+    shutil.copy(BOX_SCENE, r / "box_scene.json")
+    save_grasps(turned_box_grasps, DatasetLayout(r).grasps("box_scene"))
+    render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
+    compute_dataset_graspness(r)
+    return r
+
+
+@pytest.fixture(scope="module")
+def one_process(box_root, tmp_path_factory):
+    """The reference: the same run in this one process."""
+    out = tmp_path_factory.mktemp("ddp_ref") / "run"
+    train(WristTask(), box_root, "ci", out)
+    return out
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _rows(run: Path) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in TIME_FIELDS} for r in read_metrics(run / "metrics.jsonl")]
+
+
+def _assert_same_run(run: Path, ref: Path) -> None:
+    rows, ref_rows = _rows(run), _rows(ref)
+    assert [r["step"] for r in rows] == [r["step"] for r in ref_rows] == [2, 4, 6]
+    for r, e in zip(rows, ref_rows, strict=True):
+        assert list(r) == list(e)
+        for k in e:
+            assert r[k] == pytest.approx(e[k], rel=RTOL, abs=ATOL), (r["step"], k)
+    w, w_ref = load_file(run / "model.safetensors"), load_file(ref / "model.safetensors")
+    assert w.keys() == w_ref.keys()
+    for k in w_ref:
+        torch.testing.assert_close(w[k], w_ref[k], rtol=RTOL, atol=ATOL)
+
+
+def _torchrun(box_root: Path, run: Path, *flags: str) -> dict:
+    """``torchrun --nproc_per_node 2 -m cadgrasp train wrist DATA --preset ci --out RUN --json FLAGS`` on loopback."""
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1"]
+    cmd += ["--master_port", str(_free_port()), "-m", "cadgrasp", "train", "wrist", str(box_root), "--preset", "ci"]
+    cmd += ["--out", str(run), "--json", *flags]
+    env = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE", "LOCAL_RANK")}
+    p = subprocess.run(cmd, env=env | {"OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return json.loads(p.stdout)  # one JSON document: rank 0 alone reports
+
+
+class _StopAt(WristTask):
+    """The wrist task, with Ctrl-C in its ``stop_call``-th loss (as a user would press it). ``uneven``: views
+    whose sample seed is a multiple of 3 lose 5 of their valid grasps, so the ranks' losses are means over different
+    counts (the trainer must weight them by ``valid_grasps``, not average them)."""
+
+    def __init__(self, stop_call: int = -1, uneven: bool = False) -> None:
+        super().__init__()
+        self.stop_call, self.uneven, self.calls = stop_call, uneven, 0
+
+    def loss(self, model, batch):
+        self.calls += 1
+        if self.calls == self.stop_call:
+            os.kill(os.getpid(), signal.SIGINT)
+        if self.uneven:
+            for b, seed in enumerate(batch["sample_seeds"]):
+                if seed % 3 == 0:
+                    batch["grasp_valid"][b, :5] = False
+        return super().loss(model, batch)
+
+
+def test_torchrun_two_processes_continue_a_one_process_run(box_root, one_process, tmp_path):
+    """1 process for 2 steps (Ctrl-C), then ``torchrun`` 2 processes ``--resume`` to the end: the same log
+    and weights as the uninterrupted one-process run (steps 3-6 come from the 2-process half)."""
+    run = tmp_path / "run"
+    with pytest.raises(TrainingInterrupted):
+        train(_StopAt(2), box_root, "ci", run)
+    assert [r["step"] for r in read_metrics(run / "metrics.jsonl")] == [2]
+    summary = _torchrun(box_root, run, "--resume")
+    assert summary["world_size"] == 2 and summary["resumed_from"] == 2 and summary["steps"] == 6
+    assert json.loads((run / "run.json").read_text())["world_size"] == 2
+    assert len(read_metrics(run / "metrics.jsonl")) == 3  # rank 0 alone writes the log
+    _assert_same_run(run, one_process)
+
+
+@pytest.mark.slow
+def test_torchrun_two_processes_train_as_one(box_root, one_process, tmp_path):
+    run = tmp_path / "run2"
+    summary = _torchrun(box_root, run)
+    assert summary["world_size"] == 2 and summary["batch_size"] == 2 and summary["resumed_from"] is None
+    assert (run / "loss.png").is_file() and (run / "checkpoint" / "trainer_state.pt").is_file()
+    _assert_same_run(run, one_process)
+
+
+def _rank_main(rank: int, world: int, port: int, data: str, out: str, stop_rank: int, stop_call: int) -> None:
+    """One rank of a spawned 2-process run of the wrist ci preset; ``stop_rank`` gets Ctrl-C in its
+    ``stop_call``-th loss (the ranks must then agree to stop after that step and checkpoint)."""
+    os.environ |= {"MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port), "OMP_NUM_THREADS": "1"}
+    os.environ |= {"RANK": str(rank), "WORLD_SIZE": str(world), "LOCAL_RANK": str(rank)}
+    torch.set_num_threads(1)
+    try:
+        train(_StopAt(stop_call if rank == stop_rank else -1, uneven=True), data, "ci", out)
+    except TrainingInterrupted as exc:
+        Path(out, f"stopped_{rank}.json").write_text(json.dumps({"step": exc.step}))
+
+
+@pytest.mark.slow
+def test_two_processes_stop_together_and_resume_on_one(box_root, tmp_path):
+    """Ctrl-C on rank 1 only: both ranks stop after step 2 and rank 0 checkpoints; one process resumes it.
+    The views have unequal valid-grasp counts (``_StopAt.uneven``), so the ranks' losses must be weighted."""
+    ref = tmp_path / "ref"
+    train(_StopAt(uneven=True), box_root, "ci", ref)
+    # the premise: on steps of both halves exactly one of the two views (one per rank) loses grasps
+    uneven = [sum(derive_seed(0, "sample", step, j) % 3 == 0 for j in range(2)) == 1 for step in range(6)]
+    assert any(uneven[:2]) and any(uneven[2:])
+    run, port = tmp_path / "run", _free_port()
+    ctx = multiprocessing.get_context("spawn")
+    procs = [
+        ctx.Process(target=_rank_main, args=(r, 2, port, str(box_root), str(run), 1, 2), daemon=True) for r in range(2)
+    ]
+    for p in procs:
+        p.start()
+    try:
+        for p in procs:
+            p.join(TIMEOUT_S)
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.kill()
+    assert [p.exitcode for p in procs] == [0, 0]
+    assert [json.loads((run / f"stopped_{r}.json").read_text())["step"] for r in range(2)] == [2, 2]
+    assert [r["step"] for r in read_metrics(run / "metrics.jsonl")] == [2]
+    for r in range(2):
+        (run / f"stopped_{r}.json").unlink()
+    summary = train(_StopAt(uneven=True), box_root, "ci", run, resume=True)  # world size 1 now
+    assert summary["resumed_from"] == 2 and summary["world_size"] == 1
+    _assert_same_run(run, ref)
+
+
+def test_world_from_the_environment_and_the_share_rule():
+    assert detect_world({}) == World()
+    w = detect_world({"RANK": "1", "WORLD_SIZE": "3", "LOCAL_RANK": "1"})
+    assert (w.rank, w.size, w.local_rank, w.main, w.distributed) == (1, 3, 1, False, True)
+    assert rank_share([10, 11, 12, 13, 14, 15], w) == ([1, 4], [11, 14])
+    with pytest.raises(InputError, match="not a valid rank"):
+        detect_world({"RANK": "3", "WORLD_SIZE": "3", "LOCAL_RANK": "0"})
+    with pytest.raises(InputError, match="not an integer"):
+        detect_world({"RANK": "x", "WORLD_SIZE": "2", "LOCAL_RANK": "0"})
+    check_batch_splits(4, World(0, 2), "the global batch")
+    with pytest.raises(InputError, match="cannot share equally.*nproc_per_node"):
+        check_batch_splits(2, World(0, 3), "the global batch")
+
+
+def test_nproc_builds_the_torchrun_command():
+    from cadgrasp.cli.main import build_parser
+    from cadgrasp.cli.train import torchrun_command
+
+    args = build_parser(["train"]).parse_args(["train", "wrist", "D", "--preset", "ci", "--out", "R", "--nproc", "3"])
+    cmd = torchrun_command(args)
+    assert cmd[:5] == [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=3"]
+    assert cmd[5:] == ["-m", "cadgrasp", "train", "wrist", "D", "--preset", "ci", "--out", "R", "--device", "cpu"]
