@@ -167,3 +167,20 @@ def test_cli_predict_bad_input_is_one_line(capsys, bad_inputs, argv, fragment):
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and "Traceback" not in err, err
     assert lines[0].startswith("cadgrasp predict") and fragment.format(**bad_inputs) in lines[0], lines[0]
+
+
+def test_every_predict_flag_shows_its_default():
+    import argparse
+    import re
+
+    from cadgrasp.cli.main import build_parser
+
+    root = build_parser(["predict"])
+    p = next(a for a in root._actions if isinstance(a, argparse._SubParsersAction)).choices["predict"]
+    flags = [a for a in p._actions if a.option_strings and not isinstance(a, argparse._HelpAction)]
+    assert {"--depth", "--camera", "--cloud", "--cloud-frame", "--mask", "--color", "--hand", "--top"} <= {
+        f for a in flags for f in a.option_strings
+    }
+    for a in flags:
+        if a.option_strings != ["--json"]:
+            assert a.help and re.search(r"\((default: [^)]+|required)\)$", a.help), f"{a.option_strings}: {a.help!r}"

@@ -223,7 +223,11 @@ def run(args: argparse.Namespace) -> int:
         )
         return 0
     kept = ci.counts.get("kept", len(ci.observation))
-    print(f"cadgrasp predict: {ci.observation.source}, {ci.image_hw[1]}x{ci.image_hw[0]} px, {kept} points kept")
+    used = kept if cfg.max_points is None else min(kept, cfg.max_points)
+    print(
+        f"cadgrasp predict: {ci.observation.source}, {ci.image_hw[1]}x{ci.image_hw[0]} px, {kept} points kept "
+        f"({used} used)"
+    )
     print(table_line(ci.table))
     print(weights_line(model.models))
     if not len(pred):

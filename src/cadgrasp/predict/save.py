@@ -35,7 +35,7 @@ REPORT_VERSION = 1
 
 
 def device_info(device: str = "cpu") -> dict:
-    """The machine a prediction ran on: device, CPU model and count, torch threads, library versions."""
+    """The machine a prediction ran on: device, CPU model and count, torch threads, load, library versions."""
     cpu = platform.processor() or "unknown"
     try:
         with open("/proc/cpuinfo") as f:
@@ -51,6 +51,8 @@ def device_info(device: str = "cpu") -> dict:
         "python": platform.python_version(),
         "cadgrasp": __version__,
     }
+    if hasattr(os, "getloadavg"):  # timings on a shared machine mean little without it
+        info["load_average_1min"] = round(os.getloadavg()[0], 2)
     if device.startswith("cuda") and torch.cuda.is_available():
         info["gpu"] = torch.cuda.get_device_name(torch.device(device))
     return info
