@@ -19,9 +19,9 @@ draw (``view_to_observation``: 40,000), so each model sees the observation's poi
 the size its model was trained with when there are more (a uniform subset of a with-replacement draw is again
 one) and all of them when there are fewer.
 
-Determinism: every random choice (subsets, seed FPS start, wrist noise, IBS noise) comes from
-``derive_seed(config.seed, "learned_stage1", purpose)``; the same models, observation and seed give the same
-candidates.
+Determinism: every random choice (subsets, seed FPS start, wrist noise, the IBS noise of candidate j) comes from
+``derive_seed(config.seed, "learned_stage1", purpose[, j])``; the same models, observation, seed and device give
+the same candidates.
 """
 
 from __future__ import annotations
@@ -356,8 +356,8 @@ class LearnedStage1:
         return observation
 
     # ------------------------------------------------------------------------------------------ stages
-    def _seed(self, purpose: str) -> int:
-        return derive_seed(self.cfg.seed, "learned_stage1", purpose)
+    def _seed(self, purpose: str, *keys: int) -> int:
+        return derive_seed(self.cfg.seed, "learned_stage1", purpose, *keys)
 
     def _subset(self, n: int, cap: int, purpose: str) -> np.ndarray:
         """Rows of an n-point observation a model sees: all when n <= cap, else a seeded uniform subset (sorted)."""
@@ -441,9 +441,20 @@ class LearnedStage1:
         m = cfg.ibs_per_wrist
         T = np.repeat(wrists.T_table_ibs(), m, axis=0)  # (K m, 4, 4) wrist by wrist
         cond = torch.from_numpy(self.condition_grids(observation, T[::m])).to(dev).repeat_interleave(m, dim=0)
-        gen = torch.Generator(device=dev).manual_seed(self._seed("ibs"))
         sampler = "fast" if cfg.ibs_sampler == "single_pass" else cfg.ibs_sampler  # a single-pass model runs one pass
-        x0 = self.ibs.sample(cond, sampler=sampler, steps=cfg.ibs_steps, generator=gen)
+        # one candidate at a time, each with its own noise stream: on the CPU a batch of 5 cost ~30 % more than
+        # 5 single passes (measured, 1 thread), and a candidate's IBS does not depend on how many were asked for
+        x0 = torch.cat(
+            [
+                self.ibs.sample(
+                    cond[j : j + 1],
+                    sampler=sampler,
+                    steps=cfg.ibs_steps,
+                    generator=torch.Generator(device=dev).manual_seed(self._seed("ibs", j)),
+                )
+                for j in range(len(cond))
+            ]
+        )
         sparse = self.ibs.to_sparse_ibs(x0, torch.from_numpy(T))
         _sync(dev)
         self.last_timings["ibs_generation"] = time.perf_counter() - t0
