@@ -85,3 +85,39 @@ def test_wrong_joint_count_is_refused():
         grasps_from_wrist_samples(np.eye(3)[None], np.zeros((1, 3)), np.zeros((1, 12)), np.eye(4), "leap")
     with pytest.raises(InputError, match="T_table_camera"):
         wrist_to_table(np.eye(3)[None], np.zeros((1, 3)), np.eye(3), "leap")
+
+
+@pytest.mark.parametrize("hand", ["leap", "allegro"])
+def test_baseline_keeps_the_argmax_and_agrees_with_the_stage1_conversion(hand):
+    """``OneStageBaseline`` on table-frame samples of ``LearnedStage1.sample_wrists``: the top score's pose and
+    joints, the same root pose as ``LearnedWristSamples.T_table_wrist``."""
+    from cadgrasp.predict.one_stage import OneStageBaseline
+    from cadgrasp.stage1.learned import LearnedWristSamples
+    from cadgrasp.structures import Observation
+
+    rng = np.random.default_rng(1)
+    S = 6
+    samples = LearnedWristSamples(
+        rotation=_random_rotations(S, rng),
+        point=rng.normal(scale=0.05, size=(S, 3)),
+        wrist_translation=rng.normal(scale=0.1, size=(S, 3)),
+        joints=rng.uniform(-0.2, 1.0, size=(S, 16)),
+        score=np.array([-3.0, 2.0, 5.0, 1.0, 4.9, -1.0]),
+        log_prob=np.zeros(S),
+        graspness=np.zeros(S),
+        seed_index=np.arange(S),
+    )
+
+    class Fake:
+        last_timings = {"scene_network": 0.1, "wrist_sampling": 0.2}
+
+        def sample_wrists(self, observation):
+            return samples
+
+    obs = Observation(np.zeros((3, 3), np.float32), np.eye(4))
+    pred = OneStageBaseline(Fake(), hand)(obs)
+    assert len(pred.grasps) == 1 and pred.grasps.hand == hand
+    assert np.allclose(pred.grasps.T_table_wrist[0], samples.T_table_wrist(hand)[2], atol=1e-12)
+    assert np.allclose(pred.grasps.q[0], samples.joints[2]) and pred.grasps.score[0] == 5.0
+    assert np.allclose(pred.grasps.point[0], samples.point[2])
+    assert pred.timings["wrist_sampling"] == 0.2 and pred.timings["total"] >= 0

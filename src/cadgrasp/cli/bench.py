@@ -1,5 +1,5 @@
-"""``cadgrasp bench eval|scenes|ibs|synth|oracle|models``: measured speed and quality; every report prints its
-configuration and device.
+"""``cadgrasp bench eval|scenes|ibs|synth|oracle|models|main|ablation|runtime``: measured speed and quality;
+every report prints its configuration and device.
 
 Each benchmark's settings are a config dataclass next to it (``cadgrasp.bench.*``: ``EvalBenchConfig``,
 ``ScenesBenchConfig``, ``IBSBenchConfig``, ``SynthBenchConfig``, ``OracleBenchConfig``), nesting the configs of
@@ -115,6 +115,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     mp.add_argument("--k", type=_k_values, default=None, metavar="K,K", help="wrist recall@k for each k (default: 1,5)")
     add_json_flag(mp)
     mp.set_defaults(func=run_models)
+
+    from cadgrasp.cli.bench_main import add_main_parsers
+
+    add_main_parsers(s)
 
 
 def _device_line(d: dict, *keys: str) -> str:

@@ -45,7 +45,13 @@ def add_main_parsers(s: argparse._SubParsersAction) -> None:
         add_config_arguments(p, LearnedStage1Config, include=STAGE1_FLAGS)
         add_config_arguments(p, OptimizerConfig, include=["iterations", "particles"])
         add_config_arguments(p, PipelineConfig, include=["device"])
-        p.add_argument("--out", type=Path, default=None, metavar="RUN", help="run folder: JSON, Markdown tables, PNGs")
+        p.add_argument(
+            "--out",
+            type=Path,
+            default=None,
+            metavar="RUN",
+            help="run folder for the JSON, Markdown tables and PNGs (default: none)",
+        )
         add_json_flag(p)
         p.set_defaults(func=fn, _bench_name=name)
 
