@@ -50,7 +50,9 @@ from cadgrasp.structures import IBSCandidate, Observation, WristPoseCandidates
 WRIST_SAMPLERS = ("fast", "ode")
 IBS_SAMPLERS = ("fast", "ancestral", "single_pass")
 TIMING_KEYS = ("scene_network", "wrist_sampling", "ibs_generation")
-"""Keys of ``LearnedStage1.last_timings`` [s], the paper's runtime-table rows of stage 1."""
+"""Keys of ``LearnedStage1.last_timings`` [s], the paper's runtime-table rows of stage 1: the network with its
+inputs and the seed rule; one wrist sample per seed and the ranking; the condition grids, IBS sampling and
+decoding of every candidate."""
 RECORDED = "recorded"
 """``from_pretrained(scene=...)`` value: the scene network the wrist model records it was trained on."""
 VIEW_FIX = (
@@ -193,6 +195,8 @@ def _load(kind: str, cls: type, spec: str | Path | Any, arg: str, device: str) -
         folder = default_weights_dir(kind)
     else:
         folder = Path(spec)
+        if folder.is_file() and folder.name in ("config.json", "model.safetensors"):
+            folder = folder.parent
         if not folder.exists():
             raise MissingWeightsError(
                 f"{arg}={str(spec)!r}: no such model folder; pass a `cadgrasp train` run folder, a folder written by "
