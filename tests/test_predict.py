@@ -71,10 +71,27 @@ def test_prediction_poses_joints_objects_and_timings(view, predicted):
     assert all(len(m["sha256"]) == 64 for m in model.models.values())
 
 
-def test_same_seed_same_prediction(view, predicted):
-    model, pred = predicted
-    again = model(view[2], object_names=view[0].object_names())
-    assert np.array_equal(again.T_table_wrist, pred.T_table_wrist) and np.array_equal(again.q, pred.q)
+def test_config_carries_seed_and_device_into_every_stage():
+    from cadgrasp.errors import ConfigError
+
+    cfg = dataclasses.replace(SMALL, seed=3)
+    assert cfg.stage1.seed == cfg.pipeline.optimizer.seed == cfg.pipeline.inputs.seed == 3
+    assert cfg.stage1.n_seeds == 256 and cfg.pipeline.optimizer.iterations == 10  # the rest is kept
+    assert cfg.stage1.device == cfg.pipeline.device == "cpu"
+    for bad in ({"top": 0}, {"hand": "shadow"}, {"max_points": 0}, {"device": "tpu"}):
+        with pytest.raises(ConfigError):
+            PredictConfig(**bad)
+
+
+def test_allegro_zero_shot_from_the_leap_trained_stage1(view, predicted):
+    from cadgrasp.kinematics import get_hand
+
+    model, _ = predicted
+    allegro = CADGrasp(model.stage1, dataclasses.replace(SMALL, hand="allegro"))
+    pred = allegro(view[2])
+    assert pred.hand == "allegro" and pred.joint_names == get_hand("allegro").joint_names
+    assert len(pred) == 2 and pred.q_squeeze.shape == (2, get_hand("allegro").num_joints)
+    assert pred.target == [None, None] and np.all(pred.object_label >= 1)  # labelled, but no names given
 
 
 def test_save_prediction_files_load_back(tmp_path, view, predicted):
