@@ -36,6 +36,7 @@ import numpy as np
 
 from cadgrasp.bench.device import device_info
 from cadgrasp.bench.inputs import MAKE_GRASPS, dataset_layout
+from cadgrasp.data.executor import Executor
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError, ConfigError
 from cadgrasp.formats import load_grasps, load_scene
@@ -108,19 +109,60 @@ class _Case:
     """The thrown-away grasp (one)."""
 
 
+@dataclass(frozen=True)
+class _ConfirmScene:
+    """Simulation run 1, per scene: which of its stored grasps the evaluator confirms (protocol mode)."""
+
+    root: Path
+
+    def __call__(self, stem: str) -> list[bool]:
+        layout = DatasetLayout(self.root)
+        scene, grasps = load_scene(layout.scene(stem)), load_grasps(layout.find_grasps(stem))
+        return [r.success for r in Evaluator(scene, grasps.hand, EvalConfig()).evaluate(grasps).records]
+
+
+@dataclass(frozen=True)
+class _EvaluateScene:
+    """Simulation run 2, per scene: the optimized grasps of its cases in both modes, and their penetration."""
+
+    groups: dict[str, tuple[Scene, GraspSet]]
+
+    def __call__(self, name: str) -> dict[str, list]:
+        scene, grasps = self.groups[name]
+        out = {"protocol": [], "strict": [], "penetration_m": []}
+        for i in range(len(grasps)):  # one at a time, as the serial bench always did
+            g = grasps.subset([i])
+            for mode in ("protocol", "strict"):
+                out[mode].append(Evaluator(scene, g.hand, EvalConfig(mode=mode)).evaluate(g).records[0].success)
+            out["penetration_m"].extend(_penetration(scene, g))
+        return out
+
+
+def _by_scene(executor: Executor | None, work, names: list[str]) -> dict[str, object]:
+    """``work(name)`` for every name, here or on ``executor`` (results by name: the order does not matter)."""
+    if executor is None or not names:
+        return {n: work(n) for n in names}
+    with executor:
+        return dict(executor.map_unordered(work, names))
+
+
 def _cases(
-    layout: DatasetLayout, c: OracleBenchConfig, ranker: GraspPipeline
+    layout: DatasetLayout, c: OracleBenchConfig, ranker: GraspPipeline, executor: Executor | None = None
 ) -> tuple[list[_Case], int, dict[str, dict]]:
     """The selected grasps, the count skipped by the filter, and per scene the observed view chosen."""
     sources, max_grasps, include_invalid = c.sources, c.max_grasps, c.include_invalid_ibs
     cases, views = [], {}
     skipped = 0  # IBS that fail the force-closure filter (complete-scene cloud)
-    for f in layout.scene_files():
-        gf = layout.find_grasps(f.stem)
-        if gf is None:
-            continue
-        scene, grasps = load_scene(f), load_grasps(gf)
-        ok = [r.success for r in Evaluator(scene, grasps.hand, EvalConfig()).evaluate(grasps).records]
+    stems = [f.stem for f in layout.scene_files() if layout.find_grasps(f.stem) is not None]
+    confirmed = None
+    if executor is not None:  # every scene's simulation at once (a serial run stops at max_grasps)
+        confirmed = _by_scene(executor, _ConfirmScene(layout.root), stems)
+    for stem in stems:
+        scene, grasps = load_scene(layout.scene(stem)), load_grasps(layout.find_grasps(stem))
+        if confirmed is not None:
+            ok = confirmed[stem]
+        else:
+            ok = [r.success for r in Evaluator(scene, grasps.hand, EvalConfig()).evaluate(grasps).records]
         grasps = grasps.subset(np.flatnonzero(ok))
         if not len(grasps):
             continue
@@ -142,23 +184,31 @@ def _cases(
     return cases, skipped, views
 
 
-def _evaluate(cases: list[_Case], grasps: GraspSet) -> dict[str, list]:
-    out = {"protocol": [], "strict": [], "penetration_m": []}
+def _evaluate(cases: list[_Case], grasps: GraspSet, executor: Executor | None = None) -> dict[str, list]:
+    """Per case (in order), the success of its optimized grasp in protocol and strict mode and its penetration;
+    the simulation runs per scene, here or on ``executor``."""
+    rows: dict[str, list[int]] = {}
     for i, c in enumerate(cases):
-        g = grasps.subset([i])
-        for mode in ("protocol", "strict"):
-            out[mode].append(Evaluator(c.scene, g.hand, EvalConfig(mode=mode)).evaluate(g).records[0].success)
-        out["penetration_m"].extend(_penetration(c.scene, g))
+        rows.setdefault(c.scene.name, []).append(i)
+    groups = {n: (cases[idx[0]].scene, grasps.subset(idx)) for n, idx in rows.items()}
+    per_scene = _by_scene(executor, _EvaluateScene(groups), list(groups))
+    out = {"protocol": [None] * len(cases), "strict": [None] * len(cases), "penetration_m": [None] * len(cases)}
+    for n, idx in rows.items():
+        for k, v in per_scene[n].items():
+            for j, i in enumerate(idx):
+                out[k][i] = v[j]
     return out
 
 
-def _run_variant(hand: str, cfg: PipelineConfig, cases: list[_Case], source: str) -> tuple[dict, GraspSet]:
+def _run_variant(
+    hand: str, cfg: PipelineConfig, cases: list[_Case], source: str, executor: Executor | None = None
+) -> tuple[dict, GraspSet]:
     pipe = GraspPipeline(hand, None, cfg)
     cands = [c.candidates[source] for c in cases]
     res = pipe.optimize(cands)
     one = pipe.optimize(cands[:1])
     grasps = res.in_candidate_order()
-    out = _evaluate(cases, grasps)
+    out = _evaluate(cases, grasps, executor)
     summary = {
         "success_protocol": float(np.mean(out["protocol"])),
         "success_strict": float(np.mean(out["strict"])),
@@ -180,27 +230,33 @@ def _reference(hand: str, cases: list[_Case]) -> GraspSet:
     )
 
 
-def _determined(hand: str, cfg: PipelineConfig, cases: list[_Case], ref: GraspSet) -> dict:
+def _determined(
+    hand: str, cfg: PipelineConfig, cases: list[_Case], ref: GraspSet, executor: Executor | None = None
+) -> dict:
     opt = GraspPipeline(hand, None, cfg).optimizer
     # The labelled IBS (frame, target) is the same whichever cloud a source attaches; take any source's.
     ibs = [next(iter(c.candidates.values())).ibs for c in cases]
     T_table_ibs = np.stack([i.T_table_ibs for i in ibs])
     det = opt.optimize(determined_inputs(opt, ref, T_table_ibs), [i.target for i in ibs])
-    out = _evaluate(cases, det.grasps)
+    out = _evaluate(cases, det.grasps, executor)
     return recovery_errors(ref, det.grasps).summary() | {
         "success_protocol": float(np.mean(out["protocol"])),
         "success_strict": float(np.mean(out["strict"])),
     }
 
 
-def bench_oracle(dataset: str | Path | DatasetLayout, config: OracleBenchConfig | None = None) -> dict:
-    """Stage 2 from the ground-truth IBS of the dataset's simulator-confirmed grasps (module docstring)."""
+def bench_oracle(
+    dataset: str | Path | DatasetLayout, config: OracleBenchConfig | None = None, executor: Executor | None = None
+) -> dict:
+    """Stage 2 from the ground-truth IBS of the dataset's simulator-confirmed grasps (module docstring).
+    ``executor`` (:mod:`cadgrasp.data.executor`, e.g. Ray) runs the simulations per scene; the optimizer runs
+    here, batched over every grasp. The results are the same (timings aside)."""
     c = config or OracleBenchConfig()
     layout = dataset if isinstance(dataset, DatasetLayout) else dataset_layout(dataset, grasps=True)
     hand, sources, device = c.hand, c.sources, c.pipeline.device
     base = c.pipeline
     ranker = GraspPipeline(hand, None, dataclasses.replace(base, skip_invalid=False))
-    cases, skipped, views = _cases(layout, c, ranker)
+    cases, skipped, views = _cases(layout, c, ranker, executor)
     if not cases:
         why = f" ({skipped} whose IBS fail the force-closure filter; --invalid-ibs includes them)" if skipped else ""
         raise CadGraspError(
@@ -218,7 +274,7 @@ def bench_oracle(dataset: str | Path | DatasetLayout, config: OracleBenchConfig 
         )
     per_source, full_grasps = {}, {}
     for source in sources:
-        runs = {name: _run_variant(hand, cfg, cases, source) for name, cfg in variants.items()}
+        runs = {name: _run_variant(hand, cfg, cases, source, executor) for name, cfg in variants.items()}
         full_grasps[source] = runs["full"][1]
         per_source[source] = {
             "invalid_ibs_among_grasps": int(sum(not c.candidates[source].valid for c in cases)),
@@ -234,7 +290,7 @@ def bench_oracle(dataset: str | Path | DatasetLayout, config: OracleBenchConfig 
             ref = _reference(hand, cases)
             rec = {
                 "labelled_ibs": {s: recovery_errors(ref, g).summary() for s, g in full_grasps.items()},
-                "determined_ibs": _determined(hand, full, cases, ref),
+                "determined_ibs": _determined(hand, full, cases, ref, executor),
             }
     return {
         "benchmark": "oracle",

@@ -206,6 +206,27 @@ def progress_bar(total: int, desc: str, *, enabled: bool = True, unit: str = "it
     return ProgressBar(total, desc, enabled=enabled, unit=unit)
 
 
+RAY_HELP = (
+    'run the scenes as Ray tasks, one CPU each (the optional extra: pip install -e ".[ray]"): --ray alone joins '
+    "this machine's running Ray instance or starts a private one for the job; --ray ADDRESS (HOST:PORT of a "
+    "`ray start --head`, or auto) joins that cluster, whose nodes must see DIR at the same path (docs/cluster.md); "
+    "the files are the same as without it; give it after DIR (default: off)"
+)
+
+
+def add_ray_flag(p: argparse.ArgumentParser) -> None:
+    """``--ray [ADDRESS]`` of every long data job (:func:`executor_from_args` reads it)."""
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS", help=RAY_HELP)
+
+
+def executor_from_args(args: argparse.Namespace, workers: int = 1):
+    """The job's executor (:mod:`cadgrasp.data.executor`) from ``--ray`` (and ``workers`` local processes
+    without it); a one-line error before any work when ``--ray`` is given and Ray is not installed."""
+    from cadgrasp.data.executor import make_executor
+
+    return make_executor(getattr(args, "ray", None), workers)
+
+
 def dataset_folder(path: str | Path) -> Path:
     """The dataset folder ``path`` of a command that reads its scenes, or an error saying what the folder
     should hold and which command makes it (the CLI checks this before any work starts)."""

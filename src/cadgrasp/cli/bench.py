@@ -11,7 +11,7 @@ so a benchmark measures the job with the job's own defaults.
 import argparse
 from pathlib import Path
 
-from cadgrasp.cli._common import add_json_flag, int_at_least, print_json
+from cadgrasp.cli._common import add_json_flag, executor_from_args, int_at_least, print_json
 from cadgrasp.cli._config_args import add_config_arguments, config_from_args
 
 DATASET_HELP = "the dataset folder: scene files <scene>.json"
@@ -104,6 +104,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     add_config_arguments(op, OptimizerConfig, include=["iterations", "particles"])
     add_config_arguments(op, PipelineConfig, include=["device"])
+    op.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help="run the simulations (grasp confirmation, evaluation of every variant) per scene as Ray tasks; the "
+        "optimizer runs here. --ray alone: this machine's Ray (or a private one), --ray ADDRESS: that cluster "
+        '(the optional extra: pip install -e ".[ray]"; docs/cluster.md); the same results (default: off)',
+    )
     add_json_flag(op)
     op.set_defaults(func=run_oracle)
 
@@ -213,7 +223,13 @@ def run_oracle(args: argparse.Namespace) -> int:
 
     pipeline = config_from_args(PipelineConfig, args, optimizer=config_from_args(OptimizerConfig, args))
     cfg = config_from_args(OracleBenchConfig, args, pipeline=pipeline)
-    r = bench_oracle(dataset_layout(args.dir, grasps=True), cfg)
+    layout = dataset_layout(args.dir, grasps=True)
+    executor = executor_from_args(args)
+    if args.ray is not None:
+        with executor:  # one Ray connection for every simulation run
+            r = bench_oracle(layout, cfg, executor)
+    else:
+        r = bench_oracle(layout, cfg)
     if args.json:
         print_json(r)
         return 0

@@ -11,8 +11,10 @@ import argparse
 from cadgrasp.cli._common import (
     JSON_HELP,
     add_json_flag,
+    add_ray_flag,
     dataset_folder,
     device_name,
+    executor_from_args,
     int_at_least,
     print_json,
     progress_bar,
@@ -39,6 +41,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="recompute every scene even if DIR/ibs was made with other settings (default: refuse)",
     )
+    add_ray_flag(p)
     add_json_flag(p)
     p.set_defaults(func=run_compute)
     s = p.add_subparsers(dest="ibs_command", required=False, metavar="[show]")
@@ -77,8 +80,9 @@ def run_compute(args: argparse.Namespace) -> int:
 
     cfg = config_from(args)
     folder = dataset_folder(args.dir)
+    executor = executor_from_args(args)
     with progress_bar(0, "IBS", enabled=not args.json, unit="scene") as bar:
-        s = compute_dataset_ibs(folder, cfg, args.device, progress=bar, overwrite=args.overwrite)
+        s = compute_dataset_ibs(folder, cfg, args.device, progress=bar, overwrite=args.overwrite, executor=executor)
     if args.json:
         print_json(s)
         return 0

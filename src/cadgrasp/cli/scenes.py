@@ -8,7 +8,15 @@ argument; ``show SCENE.json`` takes one scene file. Flags and defaults come from
 
 import argparse
 
-from cadgrasp.cli._common import add_json_flag, dataset_folder, int_at_least, print_json, progress_bar
+from cadgrasp.cli._common import (
+    add_json_flag,
+    add_ray_flag,
+    dataset_folder,
+    executor_from_args,
+    int_at_least,
+    print_json,
+    progress_bar,
+)
 from cadgrasp.cli._config_args import add_config_arguments, config_from_args
 
 OVERWRITE_HELP = "recompute every scene even if the folder holds outputs made with other settings (default: refuse)"
@@ -39,6 +47,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="scenes <density>_00000 .. count-1 (a larger count with the same settings extends a set) (required)",
     )
     g.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
+    add_ray_flag(g)
     add_json_flag(g)
     g.set_defaults(func=run_generate)
 
@@ -48,6 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     r.add_argument("dir", metavar="DIR", help="the dataset folder (scene files; views go to DIR/views/)")
     add_config_arguments(r, RenderConfig, choices={"backend": ["auto", "gl", "raycast"]})
     r.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
+    add_ray_flag(r)
     add_json_flag(r)
     r.set_defaults(func=run_render)
 
@@ -66,6 +76,7 @@ def run_generate(args: argparse.Namespace) -> int:
     from cadgrasp.data.generate import GenerateConfig, generate_scenes
 
     cfg = config_from_args(GenerateConfig, args)
+    executor = executor_from_args(args)
     quiet = args.json
     # The mesh bar shows only for a folder of the user's meshes (prepared before the first scene).
     with (
@@ -82,6 +93,7 @@ def run_generate(args: argparse.Namespace) -> int:
             progress=bar,
             overwrite=args.overwrite,
             prepare_progress=mesh_bar,
+            executor=executor,
         )
     if args.json:
         print_json(summary)
@@ -99,8 +111,9 @@ def run_render(args: argparse.Namespace) -> int:
 
     cfg = config_from_args(RenderConfig, args)
     folder = dataset_folder(args.dir)
+    executor = executor_from_args(args)
     with progress_bar(0, "rendering", enabled=not args.json, unit="scene") as bar:
-        s = render_scenes(folder, cfg, progress=bar, overwrite=args.overwrite)
+        s = render_scenes(folder, cfg, progress=bar, overwrite=args.overwrite, executor=executor)
     if args.json:
         print_json(s)
     else:

@@ -9,7 +9,16 @@ an interruption. ``--preset quick`` is a smoke run (one short round per object);
 
 import argparse
 
-from cadgrasp.cli._common import add_json_flag, dataset_folder, device_name, int_at_least, print_json, progress_bar
+from cadgrasp.cli._common import (
+    add_json_flag,
+    add_ray_flag,
+    dataset_folder,
+    device_name,
+    executor_from_args,
+    int_at_least,
+    print_json,
+    progress_bar,
+)
 from cadgrasp.cli._config_args import add_config_arguments, add_preset_argument, config_from_args
 
 
@@ -51,6 +60,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="recompute every scene even if DIR/grasps was made with other settings (default: refuse)",
     )
+    add_ray_flag(p)
     add_json_flag(p)
     p.set_defaults(func=run)
 
@@ -84,6 +94,7 @@ def request_from_args(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    import contextlib
     import os
 
     from cadgrasp.data.layout import DatasetLayout
@@ -93,15 +104,26 @@ def run(args: argparse.Namespace) -> int:
     folder = dataset_folder(args.dir)
     device = args.device
     workers = args.workers or (os.cpu_count() or 1 if device == "cpu" else 1)
-    with progress_bar(0, "synth", enabled=not args.json, unit="scene") as bar:
-        s = synthesize_dataset(folder, req, device=device, progress=bar, workers=workers, overwrite=args.overwrite)
-    out = {"grasps": s}
-    layout = DatasetLayout(folder)
-    if not args.no_graspness and any(layout.list_views(n) for n in layout.scene_names()):
-        from cadgrasp.data.graspness import compute_dataset_graspness
+    ray = executor_from_args(args) if args.ray is not None else None  # --workers is for local processes
+    if ray is not None:
+        from cadgrasp.data.executor import require_cpu_device
 
-        with progress_bar(0, "graspness", enabled=not args.json, unit="scene") as bar:
-            out["graspness"] = compute_dataset_graspness(folder, progress=bar, overwrite=args.overwrite)
+        require_cpu_device(ray, device)  # before Ray starts
+    with ray or contextlib.nullcontext():  # one Ray connection for both jobs
+        with progress_bar(0, "synth", enabled=not args.json, unit="scene") as bar:
+            s = synthesize_dataset(
+                folder, req, device=device, progress=bar, workers=workers, overwrite=args.overwrite, executor=ray
+            )
+        out = {"grasps": s}
+        layout = DatasetLayout(folder)
+        if not args.no_graspness and any(layout.list_views(n) for n in layout.scene_names()):
+            from cadgrasp.data.graspness import compute_dataset_graspness
+
+            with progress_bar(0, "graspness", enabled=not args.json, unit="scene") as bar:
+                out["graspness"] = compute_dataset_graspness(
+                    folder, progress=bar, overwrite=args.overwrite, executor=ray
+                )
+        where = f"Ray ({ray.workers} CPUs)" if ray is not None else f"{workers} workers"
     if args.json:
         print_json(out)
         return 0
@@ -113,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
     )
     print(
         f"  {s['scenes']} scenes ({s['scenes_skipped']} already done), {s['objects']} objects; optimize "
-        f"{s['optimize_s']:.0f} s, simulate {s['simulate_s']:.0f} s (summed over {workers} workers) on {device}; "
+        f"{s['optimize_s']:.0f} s, simulate {s['simulate_s']:.0f} s (summed over {where}) on {device}; "
         f"this run: {s['wall_s']:.0f} s wall"
     )
     if "graspness" in out:

@@ -15,12 +15,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cadgrasp.data.executor import Executor
 from cadgrasp.data.jobs import JobRunner, Progress
 from cadgrasp.data.layout import LEGACY_GENERATE, DatasetLayout, generate_job
 from cadgrasp.errors import CadGraspError, ConfigError, FormatError
 from cadgrasp.formats import save_scene
 from cadgrasp.formats._io import atomic_write_json
-from cadgrasp.objects import get_object_set
+from cadgrasp.objects import ObjectSet, get_object_set
 from cadgrasp.scenes.generate import DENSITIES, GENERATOR_VERSION, SceneGenConfig, generate_scene
 from cadgrasp.seeds import derive_seed
 
@@ -52,6 +53,22 @@ class GenerateConfig:
             raise ConfigError("GenerateConfig", "split", self.split, "use train, test or all")
 
 
+@dataclass(frozen=True)
+class GenerateWork:
+    """One scene of a generate job: ``work(name) -> ([scene file], stats)`` (picklable, for any executor)."""
+
+    root: Path
+    object_set: ObjectSet
+    config: GenerateConfig
+
+    def __call__(self, name: str) -> tuple[list[Path], dict]:
+        c = self.config
+        sc = generate_scene(self.object_set, c.density, scene_seed(c.seed, name), c.split, name=name, config=c.scene)
+        path = DatasetLayout(self.root).scene(name)
+        save_scene(sc, path)
+        return [path], {"objects": len(sc.objects), "object_ids": list(sc.meta["object_ids"])}
+
+
 def scene_name(density: str, index: int) -> str:
     return f"{density}_{index:05d}"
 
@@ -71,10 +88,12 @@ def generate_scenes(
     progress: Progress | None = None,
     overwrite: bool = False,
     prepare_progress: Callable[[int, int, str], None] | None = None,
+    executor: Executor | None = None,
 ) -> dict:
     """Generate scenes 0..count-1 (skipping complete ones already there); returns the job summary. A folder of
     meshes is checked and prepared whole first (``prepare_progress(n_done, n_total, note)`` per mesh), and its
-    per-object metadata written to ``<out>/objects.json``."""
+    per-object metadata written to ``<out>/objects.json``. ``executor`` (:mod:`cadgrasp.data.executor`) runs
+    the scenes elsewhere (Ray) with the same files; the meshes are prepared here, before."""
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise CadGraspError(f"--count must be an integer >= 1, got {count!r}")
     GenerateConfig(density, objects, seed, split)  # a bad request fails before any object is read
@@ -96,13 +115,7 @@ def generate_scenes(
         metas = object_set.prepare(pool, progress=prepare_progress)
         atomic_write_json(layout.root / "objects.json", {**object_set.report_header(), "objects": metas})
 
-    def work(name: str) -> tuple[list[Path], dict]:
-        sc = generate_scene(object_set, density, scene_seed(seed, name), split, name=name, config=cfg.scene)
-        path = layout.scene(name)
-        save_scene(sc, path)
-        return [path], {"objects": len(sc.objects), "object_ids": list(sc.meta["object_ids"])}
-
-    runner.run(work)
+    runner.run(GenerateWork(layout.root, object_set, cfg), executor)
     every = {s: e["stats"] for s, e in runner.manifest["scenes"].items()}  # an extended set counts whole
     counts = [v["objects"] for v in every.values()]
     summary = {

@@ -36,6 +36,7 @@ import torch
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
+from cadgrasp.data.executor import Executor
 from cadgrasp.data.jobs import JobRunner, Progress, file_sha256
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError
@@ -223,34 +224,15 @@ def labels_for_observation(obs: Observation, label: GraspnessLabel) -> tuple[np.
 JOB_VERSION = 1
 
 
-def compute_dataset_graspness(
-    folder: str | Path,
-    progress: Progress | None = None,
-    config: GraspnessConfig | None = None,
-    overwrite: bool = False,
-) -> dict:
-    """Label every view ``views/<scene>/view_XXXX.npz`` of the dataset into ``graspness/<scene>/``, resumably.
+@dataclass(frozen=True)
+class GraspnessWork:
+    """The labels of every view of one scene: ``work(name) -> (label files, stats)`` (picklable, any executor)."""
 
-    The job runner (:mod:`cadgrasp.data.jobs`) redoes a scene when its scene, grasp or view files changed
-    (sha256) and refuses a folder labelled with another config. Scenes without a grasp file get all-zero
-    graspness; scenes without views are recorded with no labels (and redone once they have views).
-    """
-    layout = DatasetLayout(Path(folder))
-    cfg = config or GraspnessConfig()
-    names = layout.scene_names()
-    if not any(layout.list_views(s) for s in names):
-        raise CadGraspError(
-            f"no scene in {layout.root} has views (expected {layout.view(names[0], 0)} and so on); "
-            "render them with `cadgrasp scenes render`"
-        )
+    root: Path
+    config: GraspnessConfig
 
-    def inputs(scene: str) -> list[Path]:
-        gf = layout.find_grasps(scene)
-        return [layout.scene(scene), *([gf] if gf is not None else []), *layout.list_views(scene)]
-
-    runner = JobRunner(layout, "graspness", JOB_VERSION, cfg, names, inputs, overwrite=overwrite, progress=progress)
-
-    def work(name: str) -> tuple[list[Path], dict]:
+    def __call__(self, name: str) -> tuple[list[Path], dict]:
+        cfg, layout = self.config, DatasetLayout(self.root)
         vfiles = layout.list_views(name)
         gf = layout.find_grasps(name)
         stats = {"views": len(vfiles), "has_grasps": gf is not None, "grasps": 0, "object_px": 0, "positive_px": 0}
@@ -285,7 +267,36 @@ def compute_dataset_graspness(
             stats["positive_px"] += int((g > POSITIVE_THRESHOLD).sum())
         return out, stats
 
-    runner.run(work)
+
+def compute_dataset_graspness(
+    folder: str | Path,
+    progress: Progress | None = None,
+    config: GraspnessConfig | None = None,
+    overwrite: bool = False,
+    executor: Executor | None = None,
+) -> dict:
+    """Label every view ``views/<scene>/view_XXXX.npz`` of the dataset into ``graspness/<scene>/``, resumably.
+
+    The job runner (:mod:`cadgrasp.data.jobs`) redoes a scene when its scene, grasp or view files changed
+    (sha256) and refuses a folder labelled with another config. Scenes without a grasp file get all-zero
+    graspness; scenes without views are recorded with no labels (and redone once they have views).
+    ``executor`` (:mod:`cadgrasp.data.executor`) labels the scenes elsewhere (Ray) with the same files.
+    """
+    layout = DatasetLayout(Path(folder))
+    cfg = config or GraspnessConfig()
+    names = layout.scene_names()
+    if not any(layout.list_views(s) for s in names):
+        raise CadGraspError(
+            f"no scene in {layout.root} has views (expected {layout.view(names[0], 0)} and so on); "
+            "render them with `cadgrasp scenes render`"
+        )
+
+    def inputs(scene: str) -> list[Path]:
+        gf = layout.find_grasps(scene)
+        return [layout.scene(scene), *([gf] if gf is not None else []), *layout.list_views(scene)]
+
+    runner = JobRunner(layout, "graspness", JOB_VERSION, cfg, names, inputs, overwrite=overwrite, progress=progress)
+    runner.run(GraspnessWork(layout.root, cfg), executor)
     st = runner.stats()
     object_px = sum(v["object_px"] for v in st.values())
     positive_px = sum(v["positive_px"] for v in st.values())

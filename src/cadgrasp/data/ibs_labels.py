@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cadgrasp.data.executor import Executor
 from cadgrasp.data.jobs import JobRunner, Progress
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError, ConfigError
@@ -77,30 +78,16 @@ def chosen_views(layout: DatasetLayout, scene: str, views: str | None) -> list[P
     return [f for f in files if layout.view_index(f) in want]
 
 
-def compute_dataset_ibs(
-    folder: str | Path,
-    config: IBSDatasetConfig | None = None,
-    device: str = "cpu",
-    progress: Progress | None = None,
-    overwrite: bool = False,
-) -> dict:
-    """IBS labels of every grasp of every scene of the dataset ``folder``; returns the job summary."""
-    layout = DatasetLayout(Path(folder))
-    cfg = config or IBSDatasetConfig()
-    names = layout.scene_names()
-    if not any(layout.find_grasps(s) for s in names):
-        raise CadGraspError(
-            f"no scene in {layout.root} has a grasp file (expected {layout.grasps(names[0])}); "
-            "make them with `cadgrasp synth`"
-        )
+@dataclass(frozen=True)
+class IBSWork:
+    """The IBS labels of one scene: ``work(name) -> ([ibs file] or [], stats)`` (picklable, for any executor)."""
 
-    def inputs(scene: str) -> list[Path]:
-        gf = layout.find_grasps(scene)
-        return [layout.scene(scene), *([gf] if gf else []), *chosen_views(layout, scene, cfg.views)]
+    root: Path
+    config: IBSDatasetConfig
+    device: str = "cpu"
 
-    runner = JobRunner(layout, "ibs", JOB_VERSION, cfg, names, inputs, overwrite=overwrite, progress=progress)
-
-    def work(name: str) -> tuple[list[Path], dict]:
+    def __call__(self, name: str) -> tuple[list[Path], dict]:
+        cfg, layout, device = self.config, DatasetLayout(self.root), self.device
         gf = layout.find_grasps(name)
         stats: dict = {"has_grasps": gf is not None, "ibs": 0, "label_s": 0.0}
         grasps = load_grasps(gf) if gf is not None else None
@@ -128,7 +115,33 @@ def compute_dataset_ibs(
         )
         return [out], stats
 
-    runner.run(work)
+
+def compute_dataset_ibs(
+    folder: str | Path,
+    config: IBSDatasetConfig | None = None,
+    device: str = "cpu",
+    progress: Progress | None = None,
+    overwrite: bool = False,
+    executor: Executor | None = None,
+) -> dict:
+    """IBS labels of every grasp of every scene of the dataset ``folder``; returns the job summary.
+    ``executor`` (:mod:`cadgrasp.data.executor`) labels the scenes elsewhere (Ray) with the same files."""
+    layout = DatasetLayout(Path(folder))
+    cfg = config or IBSDatasetConfig()
+    names = layout.scene_names()
+    if not any(layout.find_grasps(s) for s in names):
+        raise CadGraspError(
+            f"no scene in {layout.root} has a grasp file (expected {layout.grasps(names[0])}); "
+            "make them with `cadgrasp synth`"
+        )
+
+    def inputs(scene: str) -> list[Path]:
+        gf = layout.find_grasps(scene)
+        return [layout.scene(scene), *([gf] if gf else []), *chosen_views(layout, scene, cfg.views)]
+
+    runner = JobRunner(layout, "ibs", JOB_VERSION, cfg, names, inputs, overwrite=overwrite, progress=progress)
+
+    runner.run(IBSWork(layout.root, cfg, device), executor)
     st = runner.stats()
     summary: dict = {
         "scenes": len(names),

@@ -18,6 +18,10 @@ Outputs are written atomically by the format modules before the manifest lists t
 redoes at most the scenes it was in, and because every random stream is seeded from (seed, scene, ...)
 (:mod:`cadgrasp.seeds`) the resumed job writes the bytes an uninterrupted one would have.
 Library code reports progress only through the optional ``progress(done, total, note)`` callback.
+
+Each job's ``executor`` argument (:mod:`cadgrasp.data.executor`; ``--ray`` on the command line) runs the
+scenes elsewhere (local processes, a Ray cluster) with the same files as a serial run: workers write their
+scene's files, this process hashes them and keeps the manifest.
 """
 
 import functools
@@ -26,7 +30,7 @@ import subprocess
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError
@@ -38,6 +42,9 @@ from cadgrasp.formats.manifest import (
     save_job_config,
     save_job_manifest,
 )
+
+if TYPE_CHECKING:
+    from cadgrasp.data.executor import Executor
 
 Progress = Callable[[int, int, str], None]
 """``progress(scenes_done, scenes_total, note)``, called once at the start and after every scene (the note
@@ -174,10 +181,18 @@ class JobRunner:
             "wall_s": time.perf_counter() - self.t0,
         }
 
-    def run(self, work: Callable[[str], tuple[list[Path], dict]]) -> None:
-        """Run ``work(scene) -> (outputs, stats)`` for every scene still to do, in order."""
+    def run(self, work: Callable[[str], tuple[list[Path], dict]], executor: "Executor | None" = None) -> None:
+        """Run ``work(scene) -> (outputs, stats)`` for every scene still to do: in order in this process, or
+        on ``executor`` (:mod:`cadgrasp.data.executor`: local processes, Ray; entered here, re-entrantly),
+        recording each scene here as it finishes. Only this process writes the manifest: workers write their
+        scene's own files and return ``(outputs, stats)``."""
         try:
-            for s in self.todo:
-                self.record(s, *work(s))
+            if executor is None:
+                for s in self.todo:
+                    self.record(s, *work(s))
+            elif self.todo:
+                with executor:
+                    for s, (outputs, stats) in executor.map_unordered(work, self.todo):
+                        self.record(s, outputs, stats)
         finally:  # an interrupted run keeps every scene it finished
             self.flush()

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cadgrasp.data.executor import Executor
 from cadgrasp.data.jobs import JobRunner, Progress
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import ConfigError
@@ -49,36 +50,17 @@ def view_pose(scene: str, index: int, seed: int = 0) -> np.ndarray:
     return sample_views(1, derive_seed(seed, scene, "view", index))[0]
 
 
-def scene_files(folder: Path) -> list[Path]:
-    """Compatibility wrapper: :meth:`DatasetLayout.scene_files`."""
-    return DatasetLayout(Path(folder)).scene_files()
+@dataclass(frozen=True)
+class RenderWork:
+    """The views of one scene: ``work(name) -> (view files, stats)`` (picklable, for any executor)."""
 
+    root: Path
+    config: RenderConfig
 
-def render_scenes(
-    folder: str | Path,
-    config: RenderConfig | None = None,
-    progress: Progress | None = None,
-    overwrite: bool = False,
-) -> dict:
-    """Render every scene of the dataset ``folder``; returns the job summary."""
-    cfg = config or RenderConfig()
-    layout = DatasetLayout(Path(folder))
-    names = layout.scene_names()
-    intr = CameraIntrinsics().resized(*cfg.size)
-    runner = JobRunner(
-        layout,
-        "render",
-        JOB_VERSION,
-        cfg,
-        names,
-        inputs=lambda s: [layout.scene(s)],
-        overwrite=overwrite,
-        progress=progress,
-    )
-
-    def work(name: str) -> tuple[list[Path], dict]:
+    def __call__(self, name: str) -> tuple[list[Path], dict]:
+        cfg, layout = self.config, DatasetLayout(self.root)
         scene = load_scene(layout.scene(name))
-        r = SceneRenderer(scene, intr, backend=cfg.backend)
+        r = SceneRenderer(scene, CameraIntrinsics().resized(*cfg.size), backend=cfg.backend)
         out = []
         try:
             for k in range(cfg.views):
@@ -93,7 +75,36 @@ def render_scenes(
             r.close()
         return out, {"views": cfg.views, "backend": r.backend}
 
-    runner.run(work)
+
+def scene_files(folder: Path) -> list[Path]:
+    """Compatibility wrapper: :meth:`DatasetLayout.scene_files`."""
+    return DatasetLayout(Path(folder)).scene_files()
+
+
+def render_scenes(
+    folder: str | Path,
+    config: RenderConfig | None = None,
+    progress: Progress | None = None,
+    overwrite: bool = False,
+    executor: Executor | None = None,
+) -> dict:
+    """Render every scene of the dataset ``folder``; returns the job summary. ``executor``
+    (:mod:`cadgrasp.data.executor`) renders the scenes elsewhere (Ray) with the same files."""
+    cfg = config or RenderConfig()
+    layout = DatasetLayout(Path(folder))
+    names = layout.scene_names()
+    runner = JobRunner(
+        layout,
+        "render",
+        JOB_VERSION,
+        cfg,
+        names,
+        inputs=lambda s: [layout.scene(s)],
+        overwrite=overwrite,
+        progress=progress,
+    )
+
+    runner.run(RenderWork(layout.root, cfg), executor)
     stats = runner.stats()
     s = runner.finish({"scenes": len(names), "views": sum(v["views"] for v in stats.values())})
     backends = sorted({v["backend"] for v in stats.values()})

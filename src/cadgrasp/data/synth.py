@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from cadgrasp.data.executor import Executor, ProcessPoolExecutor, SerialExecutor, require_cpu_device
 from cadgrasp.data.jobs import JobRunner, Progress, code_version
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import ConfigError
@@ -181,18 +182,36 @@ def _concat(parts: list[GraspSet], synth: GraspSynthesizer) -> GraspSet:
     )
 
 
-_WORKER: dict = {}
+_SYNTHESIZER: dict[tuple, GraspSynthesizer] = {}
+"""This process's synthesizer (one: a worker runs one job's scenes), kept across its scenes."""
 
 
-def _worker_init(request: SynthRequest, device: str) -> None:
-    torch.set_num_threads(1)  # one process per core beats intra-op threads on these small tensors
-    _WORKER["synth"] = GraspSynthesizer(request.hand, request.synth, device=device)
-    _WORKER["request"] = request
+def _synthesizer(request: SynthRequest, device: str) -> GraspSynthesizer:
+    key = (request.hand, repr(request.synth), device)
+    if key not in _SYNTHESIZER:
+        _SYNTHESIZER.clear()
+        _SYNTHESIZER[key] = GraspSynthesizer(request.hand, request.synth, device=device)
+    return _SYNTHESIZER[key]
 
 
-def _worker_scene(path: Path) -> tuple[str, GraspSet, dict]:
-    grasps, stats = synthesize_scene(load_scene(path), _WORKER["synth"], _WORKER["request"], eval_workers=1)
-    return path.stem, grasps, stats
+@dataclass(frozen=True)
+class SynthWork:
+    """The grasps of one scene: ``work(name) -> ([grasp file], stats)`` (picklable, for any executor).
+    ``eval_workers`` overrides the simulation thread count (1 in worker processes; results do not depend
+    on it)."""
+
+    root: Path
+    request: SynthRequest
+    device: str = "cpu"
+    eval_workers: int | None = None
+
+    def __call__(self, name: str) -> tuple[list[Path], dict]:
+        layout = DatasetLayout(self.root)
+        synth = _synthesizer(self.request, self.device)
+        grasps, stats = synthesize_scene(load_scene(layout.scene(name)), synth, self.request, self.eval_workers)
+        path = layout.grasps(name)
+        save_grasps(grasps, path)  # atomic; the driver's manifest lists it once this returns
+        return [path], stats
 
 
 def synthesize_dataset(
@@ -202,10 +221,12 @@ def synthesize_dataset(
     progress: Progress | None = None,
     workers: int = 1,
     overwrite: bool = False,
+    executor: Executor | None = None,
 ) -> dict:
     """Synthesize and validate grasps for every scene of the dataset ``folder`` into its ``grasps/``;
     returns the totals (also the manifest's summary). ``workers`` > 1 runs scenes in that many processes
-    (one torch thread each). The device is recorded, not hashed: it changes speed, not the request."""
+    (one torch thread each); ``executor`` (:mod:`cadgrasp.data.executor`, e.g. Ray) runs them there instead.
+    The files do not depend on either. The device is recorded, not hashed: it changes speed, not the request."""
     layout = DatasetLayout(Path(folder))
     request = request or SynthRequest()
     names = layout.scene_names()
@@ -219,29 +240,20 @@ def synthesize_dataset(
         overwrite=overwrite,
         progress=progress,
     )
-
-    def finish(stem: str, grasps: GraspSet, stats: dict) -> None:
-        path = layout.grasps(stem)
-        save_grasps(grasps, path)  # the grasp file first, then the manifest lists it
-        runner.record(stem, [path], stats)
-
-    todo = [layout.scene(s) for s in runner.todo]
+    if isinstance(executor, SerialExecutor):
+        executor = None
+    if executor is None and workers > 1 and len(runner.todo) > 1:
+        executor = ProcessPoolExecutor(workers)
+    require_cpu_device(executor, device)
+    # one process (serial): the simulation may use every core; in workers, one thread each
+    work = SynthWork(layout.root, request, device, None if executor is None else 1)
     try:
-        if workers > 1 and len(todo) > 1:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("spawn")  # no forked torch/OpenMP state
-            with ctx.Pool(min(workers, len(todo)), initializer=_worker_init, initargs=(request, device)) as pool:
-                for stem, grasps, stats in pool.imap_unordered(_worker_scene, todo):
-                    finish(stem, grasps, stats)
-        elif todo:
-            synth = GraspSynthesizer(request.hand, request.synth, device=device)
-            for f in todo:
-                finish(f.stem, *synthesize_scene(load_scene(f), synth, request))
-    finally:  # an interrupted run keeps every scene it finished
-        runner.flush()
+        runner.run(work, executor)
+    finally:
+        _SYNTHESIZER.clear()  # this process's copy (serial runs); workers keep theirs for their next scene
     runner.manifest["device"] = device
-    runner.manifest["torch_threads"] = torch.get_num_threads()
+    runner.manifest["executor"] = "serial" if executor is None else executor.name
+    runner.manifest["torch_threads"] = torch.get_num_threads() if executor is None else executor.threads  # per worker
     summary = runner.finish(synth_totals(runner.stats(), request.hand))
     return {**summary, "out": str(layout.grasps_dir)}
 
