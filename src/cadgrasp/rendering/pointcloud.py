@@ -73,4 +73,5 @@ def view_to_observation(view: DepthView, config: CloudConfig | None = None, seed
         labels=None if labels is None else labels[pick],
         source=f"{view.scene}#view{view.view_index}",
         pixel_index=idx[pick].astype(np.int64),
+        image_hw=(view.height, view.width),
     )
