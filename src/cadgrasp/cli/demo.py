@@ -201,13 +201,16 @@ def run_learned(args: argparse.Namespace) -> int:
     )
     print(
         f"2) CADGrasp: {pred.n_candidates} IBS candidates, {pred.n_valid} passed the force-closure ranking, "
-        f"{len(pred)} {pcfg.hand} grasps returned, best first:"
+        + (f"{len(pred)} {pcfg.hand} grasps returned, best first:" if len(pred) else "so no grasp was made")
     )
     for i in range(len(pred)):
         print(grasp_line(pred, i))
-    print("3) each grasp simulated (MuJoCo lift protocol; target = the object under its grasp point):")
-    for res in results.values():
-        print(format_result(res))
+    if len(pred):
+        print("3) each grasp simulated (MuJoCo lift protocol; target = the object nearest its grasp point):")
+        for res in results.values():
+            print(format_result(res))
+    else:
+        print("3) nothing to simulate (try another --seed or more --wrist-top-k)")
     print(
         f"   measured: {n_ok['protocol']}/{len(pred)} protocol successes (an object lifted), {n_ok['strict']}/"
         f"{len(pred)} strict (the target lifted and held); with these weights this says little about CADGrasp"
