@@ -198,9 +198,14 @@ def test_world_from_the_environment_and_the_share_rule():
         check_batch_splits(2, World(0, 3), "the global batch")
 
 
-def test_nproc_builds_the_torchrun_command():
-    from cadgrasp.cli.main import build_parser
+def test_nproc_builds_the_torchrun_command(box_root, tmp_path, capsys):
+    from cadgrasp.cli.main import build_parser, main
     from cadgrasp.cli.train import torchrun_command
+
+    # a batch that 3 processes cannot share is refused before any process starts
+    assert main(["train", "wrist", str(box_root), "--preset", "ci", "--out", str(tmp_path / "r"), "--nproc", "3"]) == 2
+    assert "preset ci (2) is 2 samples, which 3 processes cannot share" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
 
     args = build_parser(["train"]).parse_args(["train", "wrist", "D", "--preset", "ci", "--out", "R", "--nproc", "3"])
     cmd = torchrun_command(args)

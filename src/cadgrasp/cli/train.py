@@ -68,6 +68,11 @@ def run_train(args: argparse.Namespace) -> int:
             from cadgrasp.errors import InputError
 
             raise InputError("--nproc inside torchrun: torchrun already started the processes; drop --nproc")
+        from cadgrasp.training.distributed import World, check_batch_splits
+
+        # Refused here in one line rather than by each of N ranks after they started.
+        batch = task.presets[args.preset][2].batch_size
+        check_batch_splits(batch, World(0, args.nproc), f"the global batch of preset {args.preset} ({batch})")
         return subprocess.call(torchrun_command(args))
     try:
         with progress_bar(0, f"train {args.task}", enabled=not args.json and world.main, unit="step") as bar:

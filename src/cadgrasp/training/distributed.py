@@ -144,7 +144,7 @@ def check_batch_splits(global_batch: int, world: World, what: str) -> None:
         raise InputError(
             f"{what} is {global_batch} samples, which {world.size} processes cannot share equally: the global "
             f"batch is fixed (independent of the world size), so start a number of processes that divides it "
-            f"(--nproc_per_node) or change the batch (train.batch_size)"
+            f"(--nproc_per_node, --nproc) or change the batch (train.batch_size)"
         )
 
 
