@@ -2,6 +2,9 @@
 
 import os
 
+# As `import cadgrasp` does: test modules that import mujoco first must still get headless EGL.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 import pytest
 import torch
 
