@@ -150,7 +150,7 @@ def test_bad_bench_input_is_one_line(tmp_path, capsys, argv, fragment):
 
 
 def test_demo_json(capsys, tmp_path):
-    assert main(["demo", "--json", "--out", str(tmp_path), "--iterations", "20", "--particles", "2"]) == 0
+    assert main(["demo", "--oracle", "--json", "--out", str(tmp_path), "--iterations", "20", "--particles", "2"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert [r["mode"] for r in out["designed"]] == ["protocol", "strict"]
     assert out["config"] == {

@@ -277,3 +277,8 @@ def test_hold_settings_are_validated():
     with pytest.raises(ConfigError, match="fingertip_ratio"):
         EvalConfig(fingertip_ratio_min=1.2)
     assert EvalConfig().steps_hold == 30
+
+
+def test_an_empty_grasp_set_gives_an_empty_result(box_scene, box_grasps):
+    res = evaluate_grasps(box_scene, box_grasps["leap"].subset(np.zeros(0, np.int64)), EvalConfig(mode="strict"))
+    assert res.n == 0 and res.records == [] and res.success_rate == 0.0 and res.mode == "strict"

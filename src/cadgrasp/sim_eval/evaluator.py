@@ -172,6 +172,8 @@ class Evaluator:
     def evaluate(self, grasps: GraspSet) -> EvalResult:
         if grasps.hand != self.spec.name:
             raise CadGraspError(f"grasps are for hand {grasps.hand!r}, evaluator is for {self.spec.name!r}")
+        if not len(grasps):  # a pipeline may return no grasp (every IBS failed the ranking)
+            return EvalResult(self.config.mode, self.spec.name, self.scene.name, [], self.config.to_dict())
         wp = compute_waypoints(self.hand_model, grasps.T_table_wrist, grasps.q, self.config)
         targets = [self._target_of(grasps, i, wp) for i in range(len(grasps))]
         given = [grasps.target is not None and grasps.target[i] is not None for i in range(len(grasps))]
