@@ -213,3 +213,14 @@ def test_scene_inputs_equal_the_training_dataset(stage1, root):
     capped = LearnedStage1(stage1.scene_net, stage1.wrist, stage1.ibs, dataclasses.replace(SMALL, scene_points=100))
     rows, inp = capped.scene_inputs(obs)
     assert len(rows) == 100 == len(np.unique(rows)) and inp["points"].shape == (100, 3)
+
+
+def test_no_seed_on_the_table_top(obs):
+    """Seeds come from points above the table plane only (``min_seed_height_m``); without the rule the weak
+    shipped scene network puts some on the table (so the test can fail)."""
+    on = LearnedStage1.from_pretrained(config=SMALL).sample_wrists(obs)
+    assert on.point[:, 2].min() >= SMALL.min_seed_height_m
+    off = LearnedStage1.from_pretrained(config=dataclasses.replace(SMALL, min_seed_height_m=None))
+    assert off.sample_wrists(obs).point[:, 2].min() < SMALL.min_seed_height_m
+    with pytest.raises(ConfigError, match="min_seed_height_m"):
+        LearnedStage1Config(min_seed_height_m=float("nan"))

@@ -76,6 +76,11 @@ class LearnedStage1Config:
     """Steps of the wrist sampler (None: the model's ``fast_steps`` / ``ode_steps``)."""
     graspness_scale: float = 5.0
     """Wrist score = log p + graspness_scale x predicted log graspness of the seed (official 5)."""
+    min_seed_height_m: float | None = 0.005
+    """Points less than this above the table plane [m] are never seeds (nor score graspness), whatever the
+    network's objectness says. The table pose is known at inference (given, or fitted by ``cadgrasp.camera``),
+    and a grasp seeded on the table top only makes a hand in the table. None: the official rule alone
+    (predicted objectness)."""
     ibs_sampler: str = "fast"
     """``fast`` (few-step, eta 0), ``ancestral`` (official 50 steps) or ``single_pass`` (only for an IBS model
     trained with ``mode = "single_pass"``, the ablation, which can run nothing else)."""
@@ -108,6 +113,10 @@ class LearnedStage1Config:
             raise ConfigError(own, "wrist_sampler", self.wrist_sampler, f"use one of {', '.join(WRIST_SAMPLERS)}")
         if self.ibs_sampler not in IBS_SAMPLERS:
             raise ConfigError(own, "ibs_sampler", self.ibs_sampler, f"use one of {', '.join(IBS_SAMPLERS)}")
+        if self.min_seed_height_m is not None and not (
+            isinstance(self.min_seed_height_m, (int, float)) and np.isfinite(self.min_seed_height_m)
+        ):
+            raise ConfigError(own, "min_seed_height_m", self.min_seed_height_m, "must be a finite height [m] or None")
         if not (isinstance(self.graspness_scale, (int, float)) and np.isfinite(self.graspness_scale)):
             raise ConfigError(own, "graspness_scale", self.graspness_scale, "must be a finite number (official 5)")
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
@@ -392,8 +401,12 @@ class LearnedStage1:
         pix = torch.from_numpy(arr["pixel_index"]).to(dev)
         with torch.no_grad():
             out = self.scene_net(points[None], pix[None], tuple(arr["image_hw"].tolist())).for_view(0)
-            graspness = inference_graspness(out)
-            idx = select_seeds(points, out, cfg.n_seeds, seed=self._seed("seeds"))
+            low = None
+            if cfg.min_seed_height_m is not None:
+                z = torch.from_numpy(np.ascontiguousarray(obs.points_table[rows, 2])).to(dev)
+                low = z < cfg.min_seed_height_m
+            graspness = inference_graspness(out, low)
+            idx = select_seeds(points, out, cfg.n_seeds, seed=self._seed("seeds"), edge=low)
         _sync(dev)
         t1 = time.perf_counter()
         gen = torch.Generator().manual_seed(self._seed("wrist"))  # the wrist model draws its noise on the CPU
