@@ -410,10 +410,8 @@ def _rows_main(c: MainBenchConfig, rows: tuple[str, ...]) -> tuple[dict[str, Row
             fns[r] = lambda obs, scene, seed, gf, row=row: row(obs, scene, seed)
         elif r == "one_stage":
             if c.hand != c.one_stage_hand:
-                skipped[r] = (
-                    f"the joint head predicts {c.one_stage_hand} joints; the one-stage baseline has no {c.hand} "
-                    "grasps (CADGrasp's IBS are hand-agnostic, its joint head is not)"
-                )
+                # CADGrasp's IBS are hand-agnostic; the joint head is not
+                skipped[r] = f"{c.one_stage_hand} only: the joint head predicts {c.one_stage_hand} joints"
                 continue
             row = OneStageRow(learned, c.hand)
             fns[r] = lambda obs, scene, seed, gf, row=row: row(obs, scene, seed)
