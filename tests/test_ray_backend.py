@@ -24,6 +24,7 @@ from cadgrasp.cli.main import main
 from cadgrasp.data.executor import LOOPBACK_ENV, RayExecutor, ScenesLost
 from cadgrasp.data.generate import generate_scenes
 from cadgrasp.data.graspness import compute_dataset_graspness
+from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
 from cadgrasp.data.jobs import JobRunner
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.data.render import JOB_VERSION as RENDER_VERSION
@@ -131,8 +132,9 @@ def _tiny_dataset(root: Path, executor=None, request: SynthRequest = SMOKE, seed
     generate_scenes(root, "loose", "primitives", 2, seed=seed, executor=executor)
     render_scenes(root, RENDER, executor=executor)
     synthesize_dataset(root, request, executor=executor)
-    if request is not SMOKE:  # graspness reads the grasps (the smoke run's may be empty)
+    if request is not SMOKE:  # graspness and IBS read the grasps (the smoke run's may be empty)
         compute_dataset_graspness(root, executor=executor)
+        compute_dataset_ibs(root, IBSDatasetConfig(views="all").with_resolution(16), executor=executor)
 
 
 def _same_as_local(tmp_path: Path, ray_address: str, **kw) -> Path:
@@ -157,9 +159,9 @@ def test_jobs_on_ray_write_the_local_files(tmp_path, ray_address):
 
 
 @pytest.mark.slow
-def test_synthesis_and_graspness_on_ray_write_the_local_files(tmp_path, ray_address):
+def test_synthesis_graspness_and_ibs_on_ray_write_the_local_files(tmp_path, ray_address):
     root = _same_as_local(tmp_path, ray_address, request=TINY, seed=4)  # seed 4: both scenes keep a grasp
-    assert len(list((root / "graspness").rglob("*.npz"))) == 2
+    assert len(list((root / "graspness").rglob("*.npz"))) == 2 and len(list((root / "ibs").glob("*.npz"))) == 2
 
 
 class CrashOnce:
