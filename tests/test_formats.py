@@ -86,6 +86,15 @@ def test_grasps_roundtrip(tmp_path, box_grasps, suffix):
     np.testing.assert_allclose(g2.score, g.score)
 
 
+@pytest.mark.parametrize("suffix", [".json", ".npz"])
+def test_an_empty_grasp_set_roundtrips(tmp_path, box_grasps, suffix):
+    """A scene that keeps no grasp still writes a loadable file (its target column was once a float array)."""
+    g = box_grasps["leap"].subset(np.zeros(0, np.int64))
+    save_grasps(g, tmp_path / f"g{suffix}")
+    g2 = load_grasps(tmp_path / f"g{suffix}")
+    assert len(g2) == 0 and g2.T_table_wrist.shape == (0, 4, 4) and list(g2.target or []) == []
+
+
 def test_grasp_joints_are_reordered_to_the_hand_order(tmp_path, box_grasps):
     g = box_grasps["leap"]
     rev = tuple(reversed(g.joint_names))

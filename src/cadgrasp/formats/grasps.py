@@ -217,7 +217,7 @@ def save_grasps(g: GraspSet, path: str | Path) -> None:
         if g.score is not None:
             arrays["score"] = g.score
         if g.target is not None:
-            arrays["target"] = np.array([t or "" for t in g.target])
+            arrays["target"] = np.array([t or "" for t in g.target], dtype=str)  # str even when empty
         if g.point is not None:
             arrays["point"] = g.point
         for k, v in g.extras.items():
