@@ -381,7 +381,9 @@ def runtime_table(records: list[dict], rows: list[str]) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------- entry points
-def _header(bench: str, layout: DatasetLayout, c: MainBenchConfig, files: list[Path], rows: list[str]) -> dict:
+def _header(
+    bench: str, layout: DatasetLayout, c: MainBenchConfig, files: list[Path], rows: list[str], code: dict
+) -> dict:
     models = {name: model_info(name, w) for name, w in c.weights().items()} if set(rows) - {"oracle"} else {}
     default = bool(models) and all(m["default"] for m in models.values())
     return {
@@ -392,7 +394,7 @@ def _header(bench: str, layout: DatasetLayout, c: MainBenchConfig, files: list[P
         "models": models,
         "weights_note": DEFAULT_WEIGHTS_NOTE if default else None,
         "data": data_version(layout, files),
-        "code": code_version(),
+        "code": code,
         "paper": PAPER,
     }
 
@@ -438,11 +440,12 @@ def bench_main(
     layout = dataset if isinstance(dataset, DatasetLayout) else dataset_layout(dataset)
     fns, skipped = _rows_main(c, c.rows)
     outp = None if out is None else Path(out)
+    code = code_version()  # before the run: the revision whose code was imported, not one committed meanwhile
     records, scenes, files, wall = _run("main", layout, c, fns, outp, simulate=True)
     ran = list(fns)
     results = results_table(records, c, ran)
     _null_rows(results, skipped)
-    r = _header("main", layout, c, files, list(c.rows)) | {
+    r = _header("main", layout, c, files, list(c.rows), code) | {
         "results": results,
         "penetration": penetration_summary(records, ran),
         "thumb_diversity": thumb_diversity(records, c.hand, ran),
@@ -471,8 +474,9 @@ def bench_ablation(
         row = CADGraspRow(learned, c.hand, p, info)
         fns[name] = lambda obs, scene, seed, gf, row=row: row(obs, scene, seed)
     outp = None if out is None else Path(out)
+    code = code_version()  # before the run: the revision whose code was imported, not one committed meanwhile
     records, scenes, files, wall = _run("ablation", layout, c, fns, outp, simulate=True)
-    r = _header("ablation", layout, c, files, list(fns)) | {
+    r = _header("ablation", layout, c, files, list(fns), code) | {
         "switches": " ".join(ablation_pipelines.__doc__.split()),
         "results": results_table(records, c, list(fns)),
         "scenes": scenes,
@@ -496,8 +500,9 @@ def bench_runtime(
     rows = tuple(r for r in c.rows if r != "oracle") or ("cadgrasp",)
     fns, skipped = _rows_main(c, rows)
     outp = None if out is None else Path(out)
+    code = code_version()  # before the run: the revision whose code was imported, not one committed meanwhile
     records, scenes, files, wall = _run("runtime", layout, c, fns, outp, simulate=False)
-    r = _header("runtime", layout, c, files, list(fns)) | {
+    r = _header("runtime", layout, c, files, list(fns), code) | {
         "runtime": runtime_table(records, list(fns)),
         "skipped": skipped,
         "scenes": scenes,
