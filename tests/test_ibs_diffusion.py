@@ -403,7 +403,8 @@ def test_task_collates_items_into_one_batch_of_ibs():
     with pytest.raises(InputError, match="dataset's IBS grid is 8.*model's is 16"):
         TASK.loss(model, batch)
     loss = TASK.loss(TASK.build_model(small(resolution=8, base_channels=2)), batch)
-    assert set(loss) == {"loss", "mse_all", "mse_contact", "mse_thumb"} and loss["loss"].requires_grad
+    assert set(loss) == {"loss", "mse_all", "mse_contact", "mse_thumb", "ibs"} and loss["loss"].requires_grad
+    assert loss["ibs"] == 6  # the loss weight: IBS in the batch
 
 
 @pytest.fixture(scope="module")

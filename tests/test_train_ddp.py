@@ -1,9 +1,13 @@
 """Data-parallel training (torchrun, gloo on CPU): 2 processes train as 1, and a run resumes on another world size.
 
-The task is ``wrist`` on its ``ci`` preset (global batch 2, so each of 2 ranks trains one view a step) on the
-bundled box scene rendered twice. Tolerance: logged terms and final weights agree with the one-process run
-to ``RTOL`` / ``ATOL`` (measured: 2.5e-8 relative on the losses); the only difference allowed is the order
-of the float additions (two half-batch gradients summed instead of one batch's).
+The tasks train on their ``ci`` presets with a global batch of 2 (so each of 2 ranks trains one sample a step)
+on the bundled box scene rendered twice: ``wrist``; ``ibs`` (batch 2 items of 2 IBS, dropout on: per-item
+noise, coin and dropout masks, contact terms over the global batch's voxels); ``scene`` with GroupNorm
+(``model.norm=group``: per-sample normalisation; its default BatchNorm normalises over each rank's share, so
+it is equal only in expectation and not tested for numbers). Tolerance: logged terms and final weights agree
+with the one-process run to ``RTOL`` / ``ATOL`` (measured: wrist 2.5e-8 relative on the losses); the only
+difference allowed is the order of the float additions (two half-batch gradients summed instead of one
+batch's).
 """
 
 import json
@@ -72,9 +76,9 @@ def _rows(run: Path) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in TIME_FIELDS} for r in read_metrics(run / "metrics.jsonl")]
 
 
-def _assert_same_run(run: Path, ref: Path) -> None:
+def _assert_same_run(run: Path, ref: Path, steps: tuple[int, ...] = (2, 4, 6)) -> None:
     rows, ref_rows = _rows(run), _rows(ref)
-    assert [r["step"] for r in rows] == [r["step"] for r in ref_rows] == [2, 4, 6]
+    assert [r["step"] for r in rows] == [r["step"] for r in ref_rows] == list(steps)
     for r, e in zip(rows, ref_rows, strict=True):
         assert list(r) == list(e)
         for k in e:
@@ -211,3 +215,133 @@ def test_nproc_builds_the_torchrun_command(box_root, tmp_path, capsys):
     cmd = torchrun_command(args)
     assert cmd[:5] == [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=3"]
     assert cmd[5:] == ["-m", "cadgrasp", "train", "wrist", "D", "--preset", "ci", "--out", "R", "--device", "cpu"]
+
+
+# ---------------------------------------------------------------- ibs and scene tasks, spawned ranks
+
+
+def _rank_train(rank: int, world: int, port: int, task: str, data: str, out: str, overrides: dict) -> None:
+    """One rank of a spawned run of ``task``'s ci preset with ``overrides``."""
+    from cadgrasp.training import get_task
+
+    os.environ |= {"MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port), "OMP_NUM_THREADS": "1"}
+    os.environ |= {"RANK": str(rank), "WORLD_SIZE": str(world), "LOCAL_RANK": str(rank)}
+    torch.set_num_threads(1)
+    train(get_task(task), data, "ci", out, overrides=overrides)
+
+
+def _spawn_two(task: str, data: Path, out: Path, overrides: dict) -> None:
+    port, ctx = _free_port(), multiprocessing.get_context("spawn")
+    args = (2, port, task, str(data), str(out), overrides)
+    procs = [ctx.Process(target=_rank_train, args=(r, *args), daemon=True) for r in range(2)]
+    for p in procs:
+        p.start()
+    try:
+        for p in procs:
+            p.join(TIMEOUT_S)
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.kill()
+    assert [p.exitcode for p in procs] == [0, 0]
+
+
+IBS_OVERRIDES = {"train.batch_size": 2, "train.steps": 2, "train.seed": 5}
+"""The ibs ci preset (dropout 0.1, self-conditioning 0.5) with 2 items a step, one per rank; seed 5: on both
+steps one item draws a self-conditioning pass and the other not (``_coins``)."""
+
+
+def _coins(seed: int, steps: int, shape: tuple[int, ...]) -> list[list[bool]]:
+    """Each item's self-conditioning coin (p 0.5) per step, as ``IBSDiffusion.loss_sums`` draws it from the
+    item's sample seed: after the times (B) and the noise (shape of its IBS targets)."""
+    out = []
+    for step in range(steps):
+        row = []
+        for j in range(2):
+            g = torch.Generator().manual_seed(derive_seed(seed, "sample", step, j))
+            torch.rand(shape[0], generator=g)
+            torch.randn(shape, generator=g)
+            row.append(torch.rand((), generator=g).item() < 0.5)
+        out.append(row)
+    return out
+
+
+SCENE_OVERRIDES = {"model.norm": "group", "model.groups": 4, "train.steps": 4}
+"""The scene ci preset (width 4, batch 2) with per-sample GroupNorm."""
+
+
+@pytest.fixture(scope="module")
+def ibs_root(box_root, tmp_path_factory):
+    """``box_root`` with IBS labels for both views."""
+    from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
+    from cadgrasp.threads import torch_threads
+
+    r = tmp_path_factory.mktemp("ddp_ibs") / "data"
+    shutil.copytree(box_root, r)
+    with torch_threads(1):
+        compute_dataset_ibs(r, IBSDatasetConfig(views="all"))
+    return r
+
+
+def test_ibs_loss_of_two_shares_is_the_loss_of_the_batch():
+    """In one process, the IBS task's loss of a 2-item batch and the loss-weighted sum of its two one-item
+    shares (each told the global voxel counts, as ``global_sum`` does) give the same gradient; the per-item
+    draws (noise, coin, dropout) do not depend on torch's global generator or on the item's batch-mates."""
+    from cadgrasp.models.ibs_diffusion import IBSDiffusion, IBSDiffusionConfig, ibs_loss_sums
+    from cadgrasp.training.ibs_task import TASK as IBS
+
+    torch.manual_seed(0)
+    model = IBSDiffusion(IBSDiffusionConfig(resolution=8, base_channels=4, dropout=0.3, self_condition_prob=0.5))
+    g = torch.Generator().manual_seed(1)
+    target = torch.where(torch.rand(4, 2, 8, 8, 8, generator=g) < 0.3, 1.0, -1.0)
+    target[:, 1] += (torch.rand(4, 8, 8, 8, generator=g) < 0.2).float() * (1 + target[:, 1].gt(0).float())
+    assert (target[:2, 1] > 1.5).sum() != (target[2:, 1] > 1.5).sum()  # shares of unequal thumb counts
+    cond = (torch.rand(4, 1, 8, 8, 8, generator=g) < 0.2).float()
+    seeds = [derive_seed(0, "sample", 0, j) for j in range(2)]  # 2 items of 2 IBS
+    assert _coins(0, 1, (2, 2, 8, 8, 8)) == [[True, False]]  # one item self-conditions, the other not
+
+    def grads(out: dict, factor: float = 1.0) -> list[torch.Tensor]:
+        model.zero_grad()
+        (out["loss"] * factor).backward()
+        return [p.grad.clone() for p in model.parameters()]
+
+    whole = IBS.loss(model, {"target": target, "condition": cond, "sample_seeds": seeds})
+    g_whole = grads(whole)
+    torch.manual_seed(123)  # another global stream: the same draws
+    again = IBS.loss(model, {"target": target, "condition": cond, "sample_seeds": seeds})
+    assert again["loss"] == whole["loss"]
+    _, counts = ibs_loss_sums(target, target)
+    totals = [4.0, *counts.tolist()]
+    g_sum, logged = None, 0.0
+    for r in range(2):
+        share = {"target": target[2 * r : 2 * r + 2], "condition": cond[2 * r : 2 * r + 2]}
+        out = IBS.loss(model, share | {"sample_seeds": seeds[r : r + 1], "global_sum": lambda v: totals})
+        assert out["ibs"] == 2
+        gr = grads(out, 2 / 4)  # the trainer's loss_scale: this rank's ibs over the global ibs
+        g_sum = gr if g_sum is None else [a + b for a, b in zip(g_sum, gr, strict=True)]
+        logged += out["loss"].item() * 2 / 4
+    assert logged == pytest.approx(whole["loss"].item(), rel=1e-6)
+    for a, b in zip(g_sum, g_whole, strict=True):
+        torch.testing.assert_close(a, b, rtol=RTOL, atol=ATOL)
+
+
+def test_ibs_two_processes_train_as_one(ibs_root, tmp_path):
+    """The ibs ci preset, 2 items a step, dropout on: 2 spawned ranks log the terms and end with the weights of
+    the one-process run."""
+    from cadgrasp.training.ibs_task import TASK as IBS
+
+    assert _coins(5, 2, (2, 2, 40, 40, 40)) == [[False, True], [True, False]]
+    ref = tmp_path / "ref"
+    train(IBS, ibs_root, "ci", ref, overrides=IBS_OVERRIDES)
+    _spawn_two("ibs", ibs_root, tmp_path / "run", IBS_OVERRIDES)
+    _assert_same_run(tmp_path / "run", ref, (2,))
+
+
+@pytest.mark.slow
+def test_scene_with_group_norm_two_processes_train_as_one(box_root, tmp_path):
+    from cadgrasp.training.scene_task import TASK as SCENE
+
+    ref = tmp_path / "ref"
+    train(SCENE, box_root, "ci", ref, overrides=SCENE_OVERRIDES)
+    _spawn_two("scene", box_root, tmp_path / "run", SCENE_OVERRIDES)
+    _assert_same_run(tmp_path / "run", ref, (2, 4))

@@ -31,7 +31,6 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from jaxtyping import Bool, Float
 from torch import Tensor
 
@@ -170,26 +169,42 @@ class IBSDiffusionConfig:
             raise bad("fast_eta", "must be in [0, 1] (0 DDIM, 1 ancestral)")
 
 
+def ibs_loss_sums(
+    pred: Float[Tensor, "B 2 R R R"], target: Float[Tensor, "B 2 R R R"]
+) -> tuple[Float[Tensor, " 3"], Float[Tensor, " 3"]]:
+    """(sums, counts) of the three squared-error terms: over all voxels of both channels, over ch1 on contact
+    voxels (x0_ch1 > 0), over ch1 on thumb voxels (> 1.5). Sums add over IBS, so a loss over several groups of
+    IBS (one per sample, or one per data-parallel rank) is their sums over the total counts (float32)."""
+    pred, target = pred.float(), target.float()
+    d = (pred - target).square()
+    d1, t1 = d[:, 1], target[:, 1]
+    contact, thumb = t1 > 0, t1 > 1.5
+    sums = torch.stack([d.sum(), (d1 * contact).sum(), (d1 * thumb).sum()])
+    counts = torch.stack([torch.tensor(float(d.numel()), device=d.device), contact.sum().float(), thumb.sum().float()])
+    return sums, counts
+
+
+def combine_ibs_loss(
+    sums: Float[Tensor, " 3"], denominators: Float[Tensor, " 3"], weights: tuple[float, float, float]
+) -> dict[str, Tensor]:
+    """The weighted loss ``sum_k w_k sums_k / denominators_k`` (key "loss") and its three terms (detached)."""
+    terms = sums / denominators.to(sums)
+    loss = weights[0] * terms[0] + weights[1] * terms[1] + weights[2] * terms[2]
+    return {
+        "loss": loss,
+        "mse_all": terms[0].detach(),
+        "mse_contact": terms[1].detach(),
+        "mse_thumb": terms[2].detach(),
+    }
+
+
 def ibs_loss(
     pred: Float[Tensor, "B 2 R R R"], target: Float[Tensor, "B 2 R R R"], weights: tuple[float, float, float]
 ) -> dict[str, Tensor]:
-    """The official weighted x0 loss; an empty contact / thumb set contributes 0."""
-    pred, target = pred.float(), target.float()
-    mse_all = F.mse_loss(pred, target)
-    p1, t1 = pred[:, 1], target[:, 1]
-
-    def masked(mask: Tensor) -> Tensor:
-        n = mask.sum()
-        return ((p1 - t1).square() * mask).sum() / n.clamp_min(1)
-
-    mse_contact, mse_thumb = masked(t1 > 0), masked(t1 > 1.5)
-    loss = weights[0] * mse_all + weights[1] * mse_contact + weights[2] * mse_thumb
-    return {
-        "loss": loss,
-        "mse_all": mse_all.detach(),
-        "mse_contact": mse_contact.detach(),
-        "mse_thumb": mse_thumb.detach(),
-    }
+    """The official weighted x0 loss (masked means over the whole batch); an empty contact / thumb set
+    contributes 0."""
+    sums, counts = ibs_loss_sums(pred, target)
+    return combine_ibs_loss(sums, counts.clamp_min(1), weights)
 
 
 class IBSDiffusion(PretrainedModel):
@@ -241,21 +256,36 @@ class IBSDiffusion(PretrainedModel):
         generator: torch.Generator | None = None,
     ) -> dict[str, Tensor]:
         """Training loss (key "loss") plus its three terms (detached), for one batch of IBS."""
+        sums, counts = self.loss_sums(target, condition, generator)
+        return combine_ibs_loss(sums, counts.clamp_min(1), self.config.loss_weights)
+
+    def loss_sums(
+        self,
+        target: Float[Tensor, "B 2 R R R"],
+        condition: Float[Tensor, "B 1 R R R"],
+        generator: torch.Generator | None = None,
+    ) -> tuple[Float[Tensor, " 3"], Float[Tensor, " 3"]]:
+        """The loss's unnormalised terms, :func:`ibs_loss_sums` of one pass over this group of IBS.
+
+        Time, noise and the self-conditioning coin (one for the group) come from ``generator`` in that order,
+        drawn on the generator's device and moved to the target's (a CPU generator gives the same draws on
+        CUDA); None: torch's global generator of the target's device. Dropout draws from the global generator."""
         self._check(condition, target)
         cfg = self.config
         if cfg.mode == "single_pass":
-            return ibs_loss(self.predict_single_pass(condition), target, cfg.loss_weights)
+            return ibs_loss_sums(self.predict_single_pass(condition), target)
         B, dev = target.shape[0], target.device
-        t = torch.rand(B, device=dev, generator=generator)
+        g_dev = generator.device if generator is not None else dev
+        t = torch.rand(B, device=g_dev, generator=generator).to(dev)
         lam = log_snr(t)
         a, s = (v.view(B, 1, 1, 1, 1).to(target.dtype) for v in alpha_sigma(lam))
-        noise = torch.randn(target.shape, device=dev, generator=generator, dtype=target.dtype)
+        noise = torch.randn(target.shape, device=g_dev, generator=generator, dtype=target.dtype).to(dev)
         x_t = a * target + s * noise
         self_cond = None
-        if torch.rand((), device=dev, generator=generator).item() < cfg.self_condition_prob:
+        if torch.rand((), device=g_dev, generator=generator).item() < cfg.self_condition_prob:
             with torch.no_grad():
                 self_cond = self.unet(x_t, lam, condition).detach()
-        return ibs_loss(self.unet(x_t, lam, condition, self_cond), target, cfg.loss_weights)
+        return ibs_loss_sums(self.unet(x_t, lam, condition, self_cond), target)
 
     @torch.no_grad()
     def sample(

@@ -4,7 +4,22 @@
     cadgrasp train ibs DATA --preset ci|cpu|gpu --out RUN
 
 A batch of ``batch_size`` items holds batch_size x ``ibs_per_item`` IBS (the official 4 items x 16 IBS = 64 per
-GPU); the loss is the official weighted x0 loss with self-conditioning (``IBSDiffusion.loss``).
+GPU); the loss is the official weighted x0 loss with self-conditioning (``IBSDiffusion.loss``): masked means
+over all IBS of the global batch.
+
+Per-sample draws (with the trainer's ``batch["sample_seeds"]``): each item's M IBS go through the UNet in
+their own pass, whose diffusion times, noise and self-conditioning coin come from a generator of the item's
+seed and whose dropout masks from torch's global generator reseeded with ``derive_seed(seed, "dropout")``
+for that pass (and restored after it). So an item trains alike in whichever process and batch share it
+lands: a ``torchrun`` run matches a one-process run number for number. The price is one UNet pass per item
+instead of one per batch (the ``ci`` and ``cpu`` presets train one item a step, so only ``gpu`` pays), and
+``norm="batch"`` normalises over one item's IBS (``IBSDiffusionConfig.norm``: "group" is the default).
+
+Data parallel: the loss weight is ``ibs``, the number of IBS in this rank's share. The contact and thumb terms
+are means over their voxels in the *global* batch: the ranks sum their voxel counts (``batch["global_sum"]``,
+one all_reduce of 4 numbers a step) and a rank divides its sums by the global count times its share of the
+IBS, so the ``ibs``-weighted mean of the ranks' losses, which the trainer's gradient reduction forms, is the
+official per-batch loss of the whole global batch. One process: the official loss, exactly.
 
 Presets (model config, dataset config, training settings):
 
@@ -18,6 +33,8 @@ Presets (model config, dataset config, training settings):
   one-GPU run of minutes needs a larger step).
 """
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -25,7 +42,8 @@ import torch
 
 from cadgrasp.data.datasets import IBSGridConfig, IBSGridDataset
 from cadgrasp.errors import InputError
-from cadgrasp.models.ibs_diffusion import IBSDiffusion, IBSDiffusionConfig
+from cadgrasp.models.ibs_diffusion import IBSDiffusion, IBSDiffusionConfig, combine_ibs_loss
+from cadgrasp.seeds import derive_seed
 from cadgrasp.training.presets import TrainPreset
 
 CPU_WIDTH, CPU_NORM = 8, "group"
@@ -36,6 +54,8 @@ class IBSTask:
     """The ``ibs`` training task (:class:`cadgrasp.training.TrainTask`)."""
 
     name = "ibs"
+    loss_weight = "ibs"
+    """The loss is a mean over this many IBS (the items' IBS): data-parallel ranks weight their losses by it."""
     presets: dict[str, tuple[IBSDiffusionConfig, IBSGridConfig, TrainPreset]] = {
         "ci": (
             IBSDiffusionConfig(base_channels=4, fast_steps=2, sample_steps=4),
@@ -92,14 +112,57 @@ class IBSTask:
             raise InputError(f"IBS grids of several shapes in one batch ({sorted(shapes)}); label with one grid")
         return {k: torch.cat([it[k] for it in items]) for k in ("target", "condition", "T_table_ibs")}
 
-    def loss(self, model: IBSDiffusion, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def loss(self, model: IBSDiffusion, batch: dict) -> dict[str, torch.Tensor]:
+        """The loss of the batch (B M IBS of B items) and its terms; ``ibs``: the IBS count (the loss weight).
+
+        With ``batch["sample_seeds"]`` (the trainer's; one per item) every item's draws are its own (module
+        docstring); without (a direct call), one pass of the whole batch draws from torch's global generator."""
+        target, condition = batch["target"], batch["condition"]
         R = model.config.resolution
-        if batch["target"].shape[-1] != R:
+        if target.shape[-1] != R:
             raise InputError(
-                f"the dataset's IBS grid is {batch['target'].shape[-1]}^3 but the model's is {R}^3; set "
+                f"the dataset's IBS grid is {target.shape[-1]}^3 but the model's is {R}^3; set "
                 f"IBSDiffusionConfig.resolution to the label grid (`cadgrasp ibs DIR --resolution`)"
             )
-        return model.loss(batch["target"], batch["condition"])
+        n = target.shape[0]
+        seeds = batch.get("sample_seeds")
+        if seeds is None:
+            out = model.loss(target, condition)
+        else:
+            if not seeds or n % len(seeds):
+                raise InputError(
+                    f"batch['sample_seeds'] holds {len(seeds)} seeds for {n} IBS; one seed per item of M IBS each"
+                )
+            m = n // len(seeds)
+            sums, counts = [], []
+            for j, s in enumerate(seeds):
+                part = slice(j * m, (j + 1) * m)
+                with _global_rng_seeded(derive_seed(int(s), "dropout"), target.device):
+                    sj, cj = model.loss_sums(target[part], condition[part], torch.Generator().manual_seed(int(s)))
+                sums.append(sj)
+                counts.append(cj)
+            local = torch.stack(counts).sum(0)
+            global_sum = batch.get("global_sum")
+            totals = [float(n), *local.tolist()]
+            if global_sum is not None:  # data parallel: every rank's counts (one all_reduce)
+                totals = global_sum(totals)
+            share = n / totals[0]
+            denominators = torch.tensor([max(c, 1.0) * share for c in totals[1:]], dtype=torch.float64)
+            out = combine_ibs_loss(torch.stack(sums).sum(0), denominators.to(target.device), model.config.loss_weights)
+        out["ibs"] = torch.tensor(float(n))
+        return {k: v if k == "loss" else v.detach() for k, v in out.items()}
+
+
+@contextmanager
+def _global_rng_seeded(seed: int, device: torch.device) -> Iterator[None]:
+    """Torch's global generator of ``device`` (and the CPU's) seeded with ``seed`` inside, restored after: the
+    dropout masks of one pass depend on that pass's seed alone, and the caller's random stream is untouched."""
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        torch.default_generator.manual_seed(seed)
+        if device.type == "cuda":
+            with torch.cuda.device(device):
+                torch.cuda.manual_seed(seed)
+        yield
 
 
 TASK = IBSTask()

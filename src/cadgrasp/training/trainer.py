@@ -19,8 +19,10 @@ steps, bit for bit on CPU, as one that was never stopped.
 
 Each sample of a step also gets its own seed, ``derive_seed(seed, "sample", step, j)`` for position j of
 the global batch, in ``batch["sample_seeds"]`` (a list of ints, one per sample of the batch): a task that
-draws its noise per sample from these (the wrist task) draws the same noise whichever process trains the
-sample.
+draws its noise per sample from these (the wrist and IBS tasks) draws the same noise whichever process trains
+the sample. Under torchrun the batch also holds ``batch["global_sum"]``, a function from a list of floats to
+their sums over the ranks, for a loss normalised by a count of the whole global batch (the IBS task's contact
+voxels); every rank calls ``loss`` once a step, so such a collective is matched on every rank.
 
 **Data parallel** (:mod:`cadgrasp.training.distributed`): under ``torchrun`` every rank builds the same
 model and the same global batches; rank r trains on positions r, r + W, ... of each global batch of the
@@ -545,6 +547,7 @@ def _train(
             batch = {k: v.to(dev, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
             batch["sample_seeds"] = [derive_seed(seed, "sample", step, j) for j in positions]
             if world.distributed:
+                batch["global_sum"] = functools.partial(ddp.all_reduce_sum, device=dev)
                 _seed_all(seed, "step", step, "rank", world.rank)
             model.train()
             with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=bf16):
