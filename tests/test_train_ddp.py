@@ -3,11 +3,11 @@
 The tasks train on their ``ci`` presets with a global batch of 2 (so each of 2 ranks trains one sample a step)
 on the bundled box scene rendered twice: ``wrist``; ``ibs`` (batch 2 items of 2 IBS, dropout on: per-item
 noise, coin and dropout masks, contact terms over the global batch's voxels); ``scene`` with GroupNorm
-(``model.norm=group``: per-sample normalisation; its default BatchNorm normalises over each rank's share, so
-it is equal only in expectation and not tested for numbers). Tolerance: logged terms and final weights agree
-with the one-process run to ``RTOL`` / ``ATOL`` (measured: wrist 2.5e-8 relative on the losses); the only
-difference allowed is the order of the float additions (two half-batch gradients summed instead of one
-batch's).
+(``model.norm=group``: per-sample normalisation); ``scene`` with its default BatchNorm, synchronised over the
+ranks (``SyncBatchNorm``; tolerance ``BN_RTOL`` / ``BN_ATOL``). Tolerance: logged terms and final weights agree
+with the one-process run to ``RTOL`` / ``ATOL`` (measured: wrist 2.5e-8 relative on the losses, ibs 7.2e-8 and
+bit-identical weights); the only difference allowed is the order of the float additions (two half-batch
+gradients summed instead of one batch's).
 """
 
 import json
@@ -339,9 +339,61 @@ def test_ibs_two_processes_train_as_one(ibs_root, tmp_path):
 
 @pytest.mark.slow
 def test_scene_with_group_norm_two_processes_train_as_one(box_root, tmp_path):
+    """GroupNorm normalises each view alone: the sharing rule alone makes 2 ranks train as one (measured: terms
+    within 1.8e-7 relative, weights within 5.6e-8)."""
     from cadgrasp.training.scene_task import TASK as SCENE
 
     ref = tmp_path / "ref"
     train(SCENE, box_root, "ci", ref, overrides=SCENE_OVERRIDES)
     _spawn_two("scene", box_root, tmp_path / "run", SCENE_OVERRIDES)
     _assert_same_run(tmp_path / "run", ref, (2, 4))
+
+
+BN_RTOL, BN_ATOL = 1e-4, 1e-5
+"""Scene network with BatchNorm: the 1-process run uses torch's BatchNorm, the ranks ``SyncBatchNorm`` (another
+summation order of the statistics and their gradients). Measured after 4 steps: terms within 4.5e-6 relative,
+weights within 4.3e-6; per-rank BatchNorm statistics (no sync) are off by 8 % and 1.4e-2."""
+
+
+def test_scene_with_batch_norm_two_processes_train_as_one(box_root, tmp_path):
+    """The scene task's default BatchNorm, synchronised over the ranks: 2 ranks of one view each train as one
+    process normalising both views."""
+    from cadgrasp.training.scene_task import TASK as SCENE
+
+    ref, run = tmp_path / "ref", tmp_path / "run"
+    train(SCENE, box_root, "ci", ref, overrides={"train.steps": 4})
+    _spawn_two("scene", box_root, run, {"train.steps": 4})
+    rows, ref_rows = _rows(run), _rows(ref)
+    assert [r["step"] for r in rows] == [r["step"] for r in ref_rows] == [2, 4]
+    for r, e in zip(rows, ref_rows, strict=True):
+        assert list(r) == list(e)
+        for k in e:
+            assert r[k] == pytest.approx(e[k], rel=BN_RTOL, abs=BN_ATOL), (r["step"], k)
+    w, w_ref = load_file(run / "model.safetensors"), load_file(ref / "model.safetensors")
+    assert w.keys() == w_ref.keys()  # SyncBatchNorm keeps BatchNorm's parameters and buffers
+    for k in w_ref:
+        torch.testing.assert_close(w[k], w_ref[k], rtol=BN_RTOL, atol=BN_ATOL)
+
+
+def test_sync_batchnorm_replaces_batchnorm_in_place():
+    """Conversion keeps the state dict; in eval mode (and with no process group) it is BatchNorm itself."""
+    from cadgrasp.models.scene_net import SceneNet, SceneNetConfig
+    from cadgrasp.training.distributed import SyncBatchNorm, convert_sync_batchnorm
+
+    torch.manual_seed(0)
+    net = SceneNet(SceneNetConfig(width=4, depth=2, feature_dim=8))
+    bns = [m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    x = torch.randn(2, 4, 6, 6)
+    for m in bns:  # non-trivial running statistics
+        m.train()(x if m.num_features == 4 else torch.randn(2, m.num_features, 6, 6))
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    assert convert_sync_batchnorm(net) == len(bns) > 0
+    assert not any(type(m) is torch.nn.BatchNorm2d for m in net.modules())
+    assert sum(isinstance(m, SyncBatchNorm) for m in net.modules()) == len(bns)
+    after = net.state_dict()
+    assert after.keys() == before.keys() and all(torch.equal(after[k], before[k]) for k in before)
+    sync = next(m for m in net.modules() if isinstance(m, SyncBatchNorm) and m.num_features == 4)
+    ref = torch.nn.BatchNorm2d(4)
+    ref.load_state_dict(sync.state_dict())
+    for mode in (False, True):  # eval: running statistics; train without a group: batch statistics
+        torch.testing.assert_close(sync.train(mode)(x), ref.train(mode)(x), rtol=0, atol=0)

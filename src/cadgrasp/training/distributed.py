@@ -22,9 +22,11 @@ Because every rank then holds the same summed gradient, AdamW, the schedule and 
 on every rank: parameters and EMA stay equal without being broadcast again, and rank 0 saves them.
 
 Floating buffers (BatchNorm's running statistics) are averaged over the ranks after each step, so ranks
-stay equal; BatchNorm's *batch* statistics are over each rank's share (there is no synchronised
-BatchNorm on CPU), so a model with ``norm="batch"`` (the scene network's default) trains alike only in
-expectation, not numerically, across world sizes.
+stay equal. BatchNorm's *batch* statistics would be over each rank's share; a task that sets
+``sync_batchnorm = True`` (the scene task) has its model's BatchNorm layers replaced by
+:class:`SyncBatchNorm` under torchrun, which normalises over the whole global batch (torch's own
+``nn.SyncBatchNorm`` runs on GPUs only; this one runs on gloo and NCCL alike). It all-reduces in every
+forward, so only a task whose ranks run the same forwards in the same order may set it.
 """
 
 from __future__ import annotations
@@ -34,6 +36,9 @@ from dataclasses import dataclass
 
 import torch
 import torch.distributed as dist
+from jaxtyping import Float
+from torch import Tensor, nn
+from torch.nn.modules.batchnorm import _BatchNorm
 
 from cadgrasp.errors import CadGraspError, InputError
 
@@ -218,3 +223,76 @@ def broadcast_module(model: torch.nn.Module) -> None:
 def barrier(world: World) -> None:
     if world.distributed:
         dist.barrier()
+
+
+class _AllReduceSum(torch.autograd.Function):
+    """Sum over the ranks with autograd: y = sum_r x_r, so each rank's gradient is the sum of the ranks' output
+    gradients (the summed per-rank losses are the global loss)."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor) -> Tensor:  # noqa: ANN001
+        y = x.clone()
+        dist.all_reduce(y, op=dist.ReduceOp.SUM)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:  # noqa: ANN001
+        g = grad.clone()
+        dist.all_reduce(g, op=dist.ReduceOp.SUM)
+        return g
+
+
+class SyncBatchNorm(_BatchNorm):
+    """BatchNorm whose training-mode statistics are over every rank's batch (the global batch), with autograd
+    through the reductions, so the summed gradients are those of one process normalising the whole batch.
+
+    Same parameters and buffers as the BatchNorm it replaces (the state dict is unchanged). Eval mode, or no
+    process group: plain BatchNorm. Statistics in float32 (two passes: the mean, then the squared deviations,
+    as a one-process BatchNorm); the running variance is unbiased over the global count."""
+
+    def _check_input_dim(self, x: Tensor) -> None:
+        if x.dim() < 2:
+            raise CadGraspError(f"SyncBatchNorm: input of shape {tuple(x.shape)}; it needs (N, C, ...)")
+
+    def forward(self, x: Float[Tensor, "N C *rest"]) -> Float[Tensor, "N C *rest"]:
+        if not self.training or not (dist.is_available() and dist.is_initialized()):
+            return super().forward(x)
+        self._check_input_dim(x)
+        dims = [0, *range(2, x.dim())]
+        shape = (1, -1) + (1,) * (x.dim() - 2)
+        xf = x.float()
+        count = torch.full((1,), float(xf.numel() // xf.shape[1]), device=x.device)
+        s = _AllReduceSum.apply(torch.cat([xf.sum(dims), count]))
+        n = s[-1].detach()
+        if float(n) < 2:
+            raise CadGraspError("SyncBatchNorm: the global batch holds one value per channel; batch more samples")
+        mean = s[:-1] / n
+        dev = xf - mean.view(shape)
+        var = _AllReduceSum.apply(dev.square().sum(dims)) / n
+        y = dev * torch.rsqrt(var + self.eps).view(shape)
+        if self.affine:
+            y = y * self.weight.view(shape) + self.bias.view(shape)
+        if self.track_running_stats:
+            with torch.no_grad():
+                self.num_batches_tracked.add_(1)
+                f = 1.0 / float(self.num_batches_tracked) if self.momentum is None else self.momentum
+                self.running_mean.mul_(1 - f).add_(f * mean.detach().to(self.running_mean))
+                self.running_var.mul_(1 - f).add_(f * (var.detach() * n / (n - 1)).to(self.running_var))
+        return y.to(x.dtype)
+
+
+def convert_sync_batchnorm(model: nn.Module) -> int:
+    """Replace every BatchNorm layer of ``model`` by a :class:`SyncBatchNorm` holding its parameters and
+    buffers (in place); returns how many were replaced."""
+    replaced = 0
+    for name, child in list(model.named_children()):
+        if isinstance(child, _BatchNorm) and not isinstance(child, SyncBatchNorm):
+            sync = SyncBatchNorm(child.num_features, child.eps, child.momentum, child.affine, child.track_running_stats)
+            sync.load_state_dict(child.state_dict())
+            sync.train(child.training)
+            sync.to(next(child.buffers(), torch.empty(0)).device)
+            setattr(model, name, sync)
+            replaced += 1
+        else:
+            replaced += convert_sync_batchnorm(child)
+    return replaced

@@ -53,6 +53,9 @@ class SceneTask:
     """The ``scene`` training task (:class:`cadgrasp.training.TrainTask`)."""
 
     name = "scene"
+    sync_batchnorm = True
+    """Under torchrun the network's BatchNorm layers normalise over the global batch (``SyncBatchNorm``): one
+    forward a step on every rank, so the reductions match."""
     presets: dict[str, tuple[SceneNetConfig, ViewCloudConfig, TrainPreset]] = {
         "ci": (
             SceneNetConfig(width=4, depth=2, feature_dim=8),

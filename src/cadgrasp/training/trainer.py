@@ -426,6 +426,8 @@ def _train(
         raise CadGraspError(f"task {task.name}: build_model returned a {type(model).__name__}, not a PretrainedModel")
     model.to(dev)
     if world.distributed:
+        if getattr(task, "sync_batchnorm", False):  # BatchNorm over the global batch, as in one process
+            ddp.convert_sync_batchnorm(model)
         ddp.broadcast_module(model)
     dataset = task.build_dataset(data_dir, data_cfg, tuple(scenes) if scenes is not None else None)
     n = len(dataset)
