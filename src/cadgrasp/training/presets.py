@@ -85,7 +85,12 @@ class TrainTask(Protocol):
 
     Optional attribute ``loss_weight``: the name of a returned term counting what ``loss`` is a mean over
     when that count varies between batches (the wrist task's ``"valid_grasps"``); data-parallel ranks then
-    weight their losses by it. Without it a rank's weight is its number of samples."""
+    weight their losses by it. Without it a rank's weight is its number of samples.
+
+    Optional attribute ``sync_batchnorm`` (bool): under ``torchrun`` the model's BatchNorm layers normalise over
+    the global batch (``cadgrasp.training.distributed.SyncBatchNorm``; the scene task). Only for a task whose
+    every rank runs the same forward passes in the same order. Under ``torchrun`` the batch also holds
+    ``batch["global_sum"]``, a function summing a list of floats over the ranks (the IBS task's voxel counts)."""
 
     name: str
     """The task's CLI name: ``"scene"``, ``"wrist"`` or ``"ibs"``."""
