@@ -295,6 +295,27 @@ def test_sampling_is_deterministic_with_a_seeded_generator():
         model.sample(torch.zeros(2, 1, 8, 8, 8))
 
 
+class Recomputing(nn.Module):
+    def __init__(self, unet: nn.Module) -> None:
+        super().__init__()
+        self.inner = unet
+
+    def forward(self, x_t, lam, cond, self_cond=None):
+        return self.inner(x_t, lam, cond, self_cond)
+
+
+def test_samplers_reuse_the_observation_features_and_give_what_recomputing_them_gives():
+    torch.manual_seed(0)
+    model = IBSDiffusion(small()).eval()
+    cond = (torch.rand(2, 1, 16, 16, 16, generator=torch.Generator().manual_seed(1)) < 0.1).float()
+    calls = []
+    model.unet.scene.register_forward_hook(lambda *a: calls.append(1))
+    cached = model.sample(cond, "fast", 3, torch.Generator().manual_seed(7))
+    assert len(calls) == 1  # once per call, not once per step
+    model.unet = Recomputing(model.unet)  # not an IBSUNet: the sampler passes no features, they are recomputed
+    torch.testing.assert_close(model.sample(cond, "fast", 3, torch.Generator().manual_seed(7)), cached, rtol=0, atol=0)
+
+
 # ---------------------------------------------------------------- training
 
 

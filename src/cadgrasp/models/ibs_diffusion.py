@@ -321,9 +321,11 @@ class IBSDiffusion(PretrainedModel):
             x = torch.randn(shape, device=dev, dtype=dt, generator=generator)
             grid = time_grid(steps)
             x0 = x
+            # the observation's features are the same at every step (a stand-in denoiser has none)
+            kw = {"scene_features": self.unet.scene(condition)} if isinstance(self.unet, IBSUNet) else {}
             for t, s in zip(grid[:-1], grid[1:]):
                 lam = log_snr(torch.full((B,), t, device=dev, dtype=dt))
-                x0 = project_x0(self.unet(x, lam, condition), t)
+                x0 = project_x0(self.unet(x, lam, condition, **kw), t)
                 noise = torch.randn(shape, device=dev, dtype=dt, generator=generator) if s > 0 and eta > 0 else None
                 x = denoise_step(x, x0, t, s, eta, noise)
             return x0

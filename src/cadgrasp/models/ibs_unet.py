@@ -185,7 +185,10 @@ class IBSUNet(nn.Module):
         log_snr: Float[Tensor, " B"],
         condition: Float[Tensor, "B 1 R R R"],
         self_cond: Float[Tensor, "B X R R R"] | None = None,
+        scene_features: list[Tensor] | None = None,
     ) -> Float[Tensor, "B X R R R"]:
+        """``scene_features``: ``self.scene(condition)``, computed once by a sampler (the observation does not
+        change between its steps; a quarter of a pass at width 8), else here."""
         if x_t.shape[-1] != self.resolution or condition.shape[-3:] != x_t.shape[-3:]:
             raise ConfigError(
                 "IBSUNet", "input", tuple(x_t.shape), f"grids must be {self.resolution}^3 (the model's resolution)"
@@ -193,7 +196,7 @@ class IBSUNet(nn.Module):
         if self_cond is None:
             self_cond = torch.zeros_like(x_t)
         t = self.time_mlp(log_snr.to(x_t.dtype))
-        s = self.scene(condition)
+        s = self.scene(condition) if scene_features is None else scene_features
         x = self.inp(torch.cat([x_t, self_cond], 1))
         h = []
         for i, block in enumerate(self.down):
