@@ -8,13 +8,18 @@ import re
 import numpy as np
 import pytest
 
-from cadgrasp.bench.main_bench import MainBenchConfig, summarize, thumb_joints
-from cadgrasp.bench.main_rows import ROWS
+from cadgrasp.bench.main_bench import STAGE_KEYS, MainBenchConfig, ablation_variants, summarize, thumb_joints
+from cadgrasp.bench.main_report import PAPER
+from cadgrasp.bench.main_rows import ROWS, OneIBSPerView, choose_ibs
 from cadgrasp.cli.main import build_parser, main
 from cadgrasp.data.layout import DatasetLayout
-from cadgrasp.errors import ConfigError
+from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.examples import BOX_SCENE
 from cadgrasp.formats import load_scene, save_grasps, save_scene
+from cadgrasp.optimize import OptimizerConfig
+from cadgrasp.optimize.inputs import prepare_inputs
+from cadgrasp.pipeline import GraspPipeline, PipelineConfig
+from cadgrasp.stage1 import OracleStage1
 
 TINY = [
     "--quick",
@@ -43,17 +48,56 @@ def data(tmp_path_factory, turned_box_grasps):
     return root
 
 
-@pytest.fixture(scope="module")
-def run(data, tmp_path_factory):
-    """One quick main run with a run folder; the JSON it printed and the folder."""
+def _bench(bench: str, data, tmp_path_factory, *extra: str) -> tuple[dict, object]:
+    """One quick ``bench <bench>`` run with a run folder; the JSON it printed and the folder."""
     import contextlib
     import io
 
-    out = tmp_path_factory.mktemp("run") / "bench_quick"
+    out = tmp_path_factory.mktemp("run") / f"{bench}_quick"
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        assert main(["bench", "main", str(data), *TINY, "--json", "--out", str(out)]) == 0
+        assert main(["bench", bench, str(data), *TINY, *extra, "--json", "--out", str(out)]) == 0
     return json.loads(buf.getvalue()), out
+
+
+@pytest.fixture(scope="module")
+def run(data, tmp_path_factory):
+    return _bench("main", data, tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def ablation(data, tmp_path_factory):
+    # its default: the dense scenes; two IBS candidates per view, so the choice among them is exercised
+    return _bench("ablation", data, tmp_path_factory, "--seeds", "1", "--wrist-top-k", "2")
+
+
+@pytest.fixture(scope="module")
+def runtime(data, tmp_path_factory):
+    return _bench("runtime", data, tmp_path_factory, "--seeds", "1")
+
+
+def _check_rate(v: dict, recs: list[dict], where) -> None:
+    """A results entry against the records it pools: documented keys, rate = successes / grasps in [0, 1]."""
+    assert {"success_rate", "n_grasps", "std_over_seeds", "n_success", "views", "views_without_grasp"} <= set(v)
+    made = [g for g in recs if g["grasp"]]
+    assert v["views"] == len(recs) and v["n_grasps"] == len(made) and v["views_without_grasp"] == len(recs) - len(made)
+    if not made:
+        assert v["success_rate"] is None and v["note"], where
+        return
+    assert v["n_success"] == sum(g["success"][where[1]] for g in made), where
+    assert 0.0 <= v["success_rate"] <= 1.0 and v["success_rate"] == pytest.approx(v["n_success"] / v["n_grasps"])
+
+
+def _check_ibs_choice(g: dict) -> None:
+    """A record of an IBS row optimized the one IBS the official rule names (``choose_ibs``), or none."""
+    ibs = g["ibs"]
+    if ibs["rule"] == "best_fc":
+        valid = [i for i, ok in enumerate(ibs["valid"]) if ok]
+        best = max(valid, key=lambda i: ibs["fc_score"][i]) if valid else None
+        assert ibs["chosen"] == best, ibs
+    else:  # "first": nothing scored, candidate 0
+        assert ibs["fc_score"] == [None] * ibs["candidates"] and ibs["chosen"] in (0, None), ibs
+    assert g["grasp"] == (ibs["chosen"] is not None), g
 
 
 def test_main_quick_json_has_the_documented_keys(run):
@@ -83,6 +127,70 @@ def test_main_quick_json_has_the_documented_keys(run):
     assert {m["sha256"] for m in r["models"].values()} and r["weights_note"]
     assert len(r["data"]["scenes_and_grasps_sha256"]) == 64 and "revision" in r["code"]
     assert set(r["thumb_diversity"]["one_stage"]["joints"]) == {"th_cmc", "th_axl", "th_mcp", "th_ipl"}
+
+
+def test_main_ibs_rows_optimize_the_valid_ibs_with_the_largest_q(run):
+    _, out = run
+    grasps = json.loads((out / "main_grasps.json").read_text())
+    ibs_rows = [g for g in grasps if g["row"] in ("cadgrasp", "oracle") and g["ibs"] is not None]
+    assert {g["row"] for g in ibs_rows} == {"cadgrasp", "oracle"}
+    for g in ibs_rows:
+        assert g["ibs"]["rule"] == "best_fc"
+        _check_ibs_choice(g)
+    cad = [g for g in ibs_rows if g["row"] == "cadgrasp"]
+    assert all(g["ibs"]["candidates"] == 1 for g in cad)  # --wrist-top-k 1: one candidate per view
+    assert all(g["ibs"] is None for g in grasps if g["row"] == "one_stage")
+
+
+def test_ablation_quick_json_tables_and_per_view_choice(ablation):
+    r, out = ablation
+    variants = ["full", "no_ibs_ranking", "no_grasp_ranking_k1", "no_decomposition"]
+    assert r["effective"]["rows"] == variants and r["config"]["densities"] == ["dense"]
+    assert set(r["results"]) == {"dense"} and set(r["results"]["dense"]) == set(MODES)
+    grasps = json.loads((out / "ablation_grasps.json").read_text())
+    assert len(grasps) == 1 * 1 * 1 * 4  # dense scenes x views x seeds x variants
+    for mode in MODES:
+        for v in variants:
+            _check_rate(r["results"]["dense"][mode][v], [g for g in grasps if g["row"] == v], ("dense", mode, v))
+    for g in grasps:
+        _check_ibs_choice(g)
+        assert g["ibs"]["rule"] == ("first" if g["row"] == "no_ibs_ranking" else "best_fc")
+    # the switches of stage 2 share the stage-1 output and the IBS choice of the full pipeline
+    assert all(g["ibs"]["candidates"] == 2 for g in grasps)
+    same = [g["ibs"] for g in grasps if g["row"] != "no_ibs_ranking"]
+    assert len(same) == 3 and all(x == same[0] for x in same), same
+    md = (out / "ablation.md").read_text()
+    assert "| variant | dense |" in md and "The paper's Table 3" in md and "no_ibs_ranking" in md
+    assert "protocol mode" in md and "strict mode" in md and "86.5" in md
+    assert (
+        "first IBS candidate" in r["switches"]
+        and json.loads((out / "ablation.json").read_text())["results"] == r["results"]
+    )
+
+
+def test_runtime_quick_json_has_the_stages_beside_the_papers(runtime):
+    r, out = runtime
+    assert set(r["runtime"]) == {"cadgrasp", "one_stage"} and r["effective"]["seeds"] == [0]
+    assert r["paper"]["runtime_s_per_grasp"] == PAPER["runtime_s_per_grasp"]
+    grasps = json.loads((out / "runtime_grasps.json").read_text())
+    assert not any("success" in g for g in grasps)  # no simulation
+    stages = ["wrist_pose_estimation", "ibs_generation", "ibs_ranking", "optimization", "total"]
+    for row, v in r["runtime"].items():
+        recs = [g for g in grasps if g["row"] == row]
+        assert v["views"] == len(recs) == 2 and v["grasps"] == sum(g["grasp"] for g in recs)
+        pv = v["s_per_view"]
+        assert {"wrist_pose_estimation", "total"} <= set(pv) and all(x >= 0 for x in pv.values())
+        if row == "cadgrasp":
+            assert set(stages) <= set(pv)
+            # the stages lie inside the total: the force-closure ranking is counted once
+            parts = [pv[k] for k in STAGE_KEYS if k != "total"]
+            assert sum(parts) <= pv["total"] * (1 + 1e-9) + 1e-9 and pv["ibs_ranking"] > 0
+        for k, x in v["s_per_grasp"].items():
+            assert x == pytest.approx(pv[k] * v["views"] / v["grasps"])
+    assert r["runtime"]["one_stage"]["grasps"] == 2  # one argmax per view
+    md = (out / "runtime.md").read_text()
+    assert "Seconds per returned grasp per stage" in md and "| row | " + " | ".join(stages) + " |" in md
+    assert "| paper (one NVIDIA RTX 4090, mean of 50 runs) | 1.38 | 1.39 | 0.71 | 3.03 | 6.51 |" in md
 
 
 def test_run_folder_holds_json_markdown_and_pictures(run):
@@ -134,6 +242,80 @@ def test_config_errors_and_thumb_joints():
     c = MainBenchConfig(quick=True)
     assert c.scene_count == 2 and c.view_count == 1 and MainBenchConfig().view_count == 2
     assert thumb_joints("leap") == [12, 13, 14, 15]  # th_cmc, th_axl, th_mcp, th_ipl
+
+
+# ------------------------------------------------------------------------- the per-view selection, by hand
+@pytest.fixture(scope="module")
+def box_candidates(turned_box_grasps):
+    """Three real IBS candidates (ground truth of turned box grasps against the complete scene), unranked."""
+    return OracleStage1(load_scene(BOX_SCENE), turned_box_grasps.subset(np.arange(3)), "complete").propose(None)
+
+
+def _ranked(cands, valid, q):
+    import dataclasses
+
+    return [
+        dataclasses.replace(c, valid=ok, fc_score=s, kept_other=c.ibs.other, kept_thumb=c.ibs.thumb)
+        for c, ok, s in zip(cands, valid, q)
+    ]
+
+
+class _Fixed:
+    """A stage 1 that proposes the same candidates every time."""
+
+    def __init__(self, cands):
+        self.cands, self.cfg, self.last_timings = cands, None, {}
+
+    def propose(self, observation):
+        return list(self.cands)
+
+
+def test_choose_ibs_takes_the_valid_candidate_with_the_largest_q(box_candidates):
+    c = _ranked(box_candidates, [False, True, True], [0.9, 0.6, 0.6])
+    assert choose_ibs(c, "best_fc") == 1  # 0 scores higher but fails the filter; 1 and 2 tie: the first
+    assert choose_ibs(_ranked(box_candidates, [True, False, True], [0.2, 0.9, 0.5]), "best_fc") == 2
+    assert choose_ibs(c, "first") == 0
+    assert choose_ibs(_ranked(box_candidates, [False] * 3, [-np.inf] * 3), "best_fc") is None
+    assert choose_ibs([], "best_fc") is None and choose_ibs([], "first") is None
+    with pytest.raises(InputError, match="ranked"):
+        choose_ibs(box_candidates, "best_fc")
+    with pytest.raises(ConfigError, match="rule"):
+        choose_ibs(c, "random")
+
+
+def test_one_ibs_per_view_then_the_best_of_k_particles(box_candidates):
+    """Stage 2 optimizes only the chosen IBS, and its grasp is the lowest-energy one of its k particles."""
+    cfg = PipelineConfig(optimizer=OptimizerConfig(iterations=4, particles=3))
+    cands = _ranked(box_candidates, [True, False, True], [0.1, 0.9, 0.7])
+    s1 = OneIBSPerView(_Fixed(cands), "best_fc")
+    res = GraspPipeline("leap", s1, cfg).run(None)
+    assert len(res.grasps) == 1 and s1.record["chosen"] == 2 and s1.why is None
+    assert s1.record["fc_score"] == [0.1, 0.9, 0.7] and s1.record["valid"] == [True, False, True]
+    np.testing.assert_allclose(res.grasps.point[0], cands[2].ibs.T_table_ibs[:3, 3])
+    pipe = GraspPipeline("leap", None, cfg)
+    alone = pipe.optimizer.optimize(prepare_inputs([cands[2]], cfg.inputs))
+    assert alone.all_energy.shape == (1, 3)
+    assert res.energy[0] == pytest.approx(alone.all_energy.min(), rel=1e-5)
+    # no valid candidate: no IBS reaches stage 2, the view makes no grasp and says why
+    none = OneIBSPerView(_Fixed(_ranked(box_candidates, [False] * 3, [-np.inf] * 3)), "best_fc")
+    assert len(GraspPipeline("leap", none, cfg).run(None).grasps) == 0 and "0 valid of 3" in none.why
+    # "first" (w/o IBS ranking): candidate 0 unscored, optimized only by a pipeline that keeps unscored IBS
+    first = OneIBSPerView(_Fixed(box_candidates), "first")
+    (c0,) = first.propose(None)
+    assert c0.ibs is box_candidates[0].ibs and c0.kept_other is None and c0.fc_score is None
+    assert first.record == {"rule": "first", "candidates": 3, "fc_score": [None] * 3, "valid": [None] * 3, "chosen": 0}
+    kept = GraspPipeline("leap", first, PipelineConfig(optimizer=cfg.optimizer, skip_invalid=False)).run(None)
+    assert len(kept.grasps) == 1 and len(GraspPipeline("leap", first, cfg).run(None).grasps) == 0
+
+
+def test_ablation_variants_switch_one_thing_each():
+    p = PipelineConfig(optimizer=OptimizerConfig(particles=5))
+    v = ablation_variants(p)
+    assert list(v) == ["full", "no_ibs_ranking", "no_grasp_ranking_k1", "no_decomposition"]
+    assert v["full"] == (p, "best_fc") and v["no_ibs_ranking"] == (p, "first")
+    assert v["no_grasp_ranking_k1"][0].optimizer.particles == 1 and v["no_grasp_ranking_k1"][1] == "best_fc"
+    assert v["no_decomposition"][0].optimizer.decomposition is False and v["no_decomposition"][1] == "best_fc"
+    assert v["no_decomposition"][0].optimizer.particles == 5
 
 
 @pytest.mark.parametrize("bench", ["main", "ablation", "runtime"])

@@ -10,7 +10,9 @@ Protocol (``docs/benchmark.md``):
 * **Seeds**: ``seeds`` runs (seeds ``seed``, ``seed + 1``, ...) of every stochastic part (seed FPS start, wrist
   and IBS noise, stage-2 draws and start, the oracle's IBS subset); the views stay.
 * **Grasps**: each row makes at most one grasp per view and seed (``main_rows``; the official protocol: one grasp
-  per view; a view without a grasp is not counted, its count is reported as ``views_without_grasp``).
+  per view; a view without a grasp is not counted, its count is reported as ``views_without_grasp``). The IBS
+  rows optimize one IBS per view: the valid candidate with the largest force-closure score, the best of its k
+  particles by stage-2 energy (``main_rows.choose_ibs``; each record's ``ibs`` says which).
 * **Simulation**: every grasp in the MuJoCo evaluator (``cadgrasp.sim_eval``) in ``protocol`` mode (as
   published: any object lifted) and ``strict`` mode (the target lifted and held, objects collide, gravity on).
 * **Success rate** = successes / grasps, pooled over the scenes and seeds of a density;
@@ -54,6 +56,9 @@ from cadgrasp.structures import GraspSet
 MODES = ("protocol", "strict")
 ABLATIONS = ("full", "no_ibs_ranking", "no_grasp_ranking_k1", "no_decomposition")
 """Rows of ``bench ablation`` (the paper's Table 3 switches, one at a time)."""
+PER_VIEW_RULE = "one IBS per view (largest valid Q), best of k particles"
+"""The per-view selection of the IBS rows (``main_rows``), in the parts' key: parts made under another rule
+(before it: the lowest energy over all valid IBS) are not reused."""
 STAGE_KEYS = ("scene_network", "wrist_sampling", "ibs_generation", "ibs_ranking", "optimization", "total")
 
 
@@ -157,20 +162,26 @@ class MainBenchConfig:
 RowFn = Callable[..., RowOutput]
 
 
-def ablation_pipelines(p: PipelineConfig) -> dict[str, PipelineConfig]:
-    """The ablation switches (paper Table 3), one at a time on the full pipeline ``p``:
+def ablation_variants(p: PipelineConfig) -> dict[str, tuple[PipelineConfig, str]]:
+    """The ablation switches (paper Table 3), one at a time on the full pipeline ``p``, as (stage-2 pipeline,
+    IBS choice of ``main_rows.choose_ibs``); every variant optimizes one IBS per view:
 
-    * ``no_ibs_ranking``: every IBS candidate goes to stage 2, those failing the force-closure filter too
-      (``PipelineConfig.skip_invalid`` False; their contacts fall back to all other-finger contacts);
-    * ``no_grasp_ranking_k1``: one particle per IBS, no choice among k = 5 trials (``OptimizerConfig.particles``);
-    * ``no_decomposition``: one contact class in stage 2, no thumb / other-finger split
+    * ``full``: the valid IBS with the largest force-closure score Q, the best of its k particles by energy;
+    * ``no_ibs_ranking``: the first IBS candidate (the best wrist pose's), not scored and not filtered (stage 2
+      reads all its predicted contacts), the best of its k particles;
+    * ``no_grasp_ranking_k1``: the IBS of ``full`` with one particle, no choice among k trials
+      (``OptimizerConfig.particles`` = 1);
+    * ``no_decomposition``: the IBS of ``full``, one contact class in stage 2, no thumb / other-finger split
       (``OptimizerConfig.decomposition`` False; the IBS model itself still predicts both classes)."""
     o = p.optimizer
     return {
-        "full": p,
-        "no_ibs_ranking": dataclasses.replace(p, skip_invalid=False),
-        "no_grasp_ranking_k1": dataclasses.replace(p, optimizer=dataclasses.replace(o, particles=1)),
-        "no_decomposition": dataclasses.replace(p, optimizer=dataclasses.replace(o, decomposition=False)),
+        "full": (p, "best_fc"),
+        "no_ibs_ranking": (p, "first"),
+        "no_grasp_ranking_k1": (dataclasses.replace(p, optimizer=dataclasses.replace(o, particles=1)), "best_fc"),
+        "no_decomposition": (
+            dataclasses.replace(p, optimizer=dataclasses.replace(o, decomposition=False)),
+            "best_fc",
+        ),
     }
 
 
@@ -208,6 +219,7 @@ def _scene_part(
                     "grasp": bool(len(out.grasps)),
                     "note": out.note,
                     "timings": {k: float(x) for k, x in out.timings.items()},
+                    "ibs": out.ibs,
                 }
                 made.append((rec, out.grasps if len(out.grasps) else None))
     have = [(r, g) for r, g in made if g is not None]
@@ -241,7 +253,9 @@ def _run(
 ) -> tuple[list[dict], dict, list[Path], float]:
     """All scenes of the selection; per-scene parts are reused from ``out/parts/<bench>`` when their key matches."""
     selected = select_scenes(layout, c.densities, c.scene_count)
-    key = config_hash({"bench": bench, "config": config_to_dict(c), "rows": sorted(rows), "simulate": simulate})
+    key = config_hash(
+        {"bench": bench, "config": config_to_dict(c), "rows": sorted(rows), "simulate": simulate, "rule": PER_VIEW_RULE}
+    )
     records, scenes, files = [], {}, []
     t0 = time.perf_counter()
     for density, items in selected.items():
@@ -462,7 +476,7 @@ def bench_main(
 def bench_ablation(
     dataset: str | Path | DatasetLayout, config: MainBenchConfig | None = None, out: str | Path | None = None
 ) -> dict:
-    """Table 3 on our test scenes: CADGrasp with each switch of ``ablation_pipelines`` (default: dense scenes)."""
+    """Table 3 on our test scenes: CADGrasp with each switch of ``ablation_variants`` (default: dense scenes)."""
     from cadgrasp.bench.main_output import write_ablation
 
     c = config or MainBenchConfig(densities=("dense",))
@@ -470,14 +484,14 @@ def bench_ablation(
     learned = LearnedModels(c.weights(), c.stage1_config())
     info = {name: model_info(name, w) for name, w in c.weights().items()}
     fns: dict[str, RowFn] = {}
-    for name, p in ablation_pipelines(c.pipeline_config()).items():
-        row = CADGraspRow(learned, c.hand, p, info)
+    for name, (p, choice) in ablation_variants(c.pipeline_config()).items():
+        row = CADGraspRow(learned, c.hand, p, info, choice)
         fns[name] = lambda obs, scene, seed, gf, row=row: row(obs, scene, seed)
     outp = None if out is None else Path(out)
     code = code_version()  # before the run: the revision whose code was imported, not one committed meanwhile
     records, scenes, files, wall = _run("ablation", layout, c, fns, outp, simulate=True)
     r = _header("ablation", layout, c, files, list(fns), code) | {
-        "switches": " ".join(ablation_pipelines.__doc__.split()),
+        "switches": " ".join(ablation_variants.__doc__.split()),
         "results": results_table(records, c, list(fns)),
         "scenes": scenes,
         "grasps": records,

@@ -1,13 +1,18 @@
 """The methods (rows) of ``cadgrasp bench main``: each makes at most one grasp per view (the official protocol:
 one grasp per view, a view without one is not counted).
 
-* ``cadgrasp``: the learned pipeline (``cadgrasp.predict.CADGrasp``), its best grasp by stage-2 energy.
+The IBS rows optimize **one IBS per view** (official CADGrasp, docs/benchmark.md): stage 1's m candidates are
+ranked by force closure, the valid one with the largest score Q is chosen (``choose_ibs``; none valid: the view
+makes no grasp), and stage 2 optimizes k particles on it and keeps the one with the lowest final energy.
+
+* ``cadgrasp``: the learned pipeline (``cadgrasp.predict.CADGrasp``) on the one chosen IBS (``OneIBSPerView``).
 * ``one_stage``: the DexGraspNet 2.0-style baseline (``cadgrasp.predict.one_stage``), the argmax wrist sample
   with its joint-head joints; LEAP only (the joint head predicts LEAP joints).
 * ``oracle``: the upper bound of IBS prediction: ground-truth IBS of the scene's stored (simulator-kept) grasps
   whose grasp point the view sees (within ``visible_radius_m`` of its cloud, the official visibility rule), at
   most ``oracle_ibs`` of them drawn per seed (as the m = 5 candidates of the learned stage 1), each read against
-  the view's observed cloud, ranked and optimized by the same stage 2; the lowest-energy grasp.
+  the view's observed cloud, ranked the same way (the valid one with the largest Q) and optimized by the same
+  stage 2.
 """
 
 import dataclasses
@@ -17,7 +22,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.formats import load_grasps
+from cadgrasp.ibs.ranking import FCConfig, score_candidate
 from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.predict import CADGrasp, PredictConfig
@@ -25,10 +32,17 @@ from cadgrasp.predict.one_stage import OneStageBaseline
 from cadgrasp.seeds import derive_seed
 from cadgrasp.stage1 import OracleStage1
 from cadgrasp.stage1.learned import LearnedStage1, LearnedStage1Config
-from cadgrasp.structures import GraspSet, Observation, Scene
+from cadgrasp.structures import GraspSet, IBSCandidate, Observation, Scene
 
 ROWS = ("cadgrasp", "one_stage", "oracle")
 """Rows of ``bench main``, in table order."""
+
+IBS_CHOICES = ("best_fc", "first")
+"""How the one IBS of a view is chosen (``choose_ibs``): ``best_fc`` the official IBS ranking; ``first`` none
+(the paper's "w/o IBS ranking")."""
+
+MIN_SURFACE_VOXELS = 4
+"""Stage 2 reads normals off at least this many IBS-surface voxels (``cadgrasp.optimize.prepare_inputs``)."""
 
 
 @dataclass
@@ -38,6 +52,90 @@ class RowOutput:
     grasps: GraspSet
     note: str | None = None
     timings: dict[str, float] = field(default_factory=dict)
+    ibs: dict | None = None
+    """IBS rows: which candidate the view's grasp came from (``ibs_record``), None for one_stage."""
+
+
+def choose_ibs(candidates: list[IBSCandidate], rule: str) -> int | None:
+    """Index of the one candidate a view's grasp is optimized from; None: the view makes no grasp.
+
+    ``best_fc``: among the ranked candidates that pass the force-closure filter, the one with the largest Q, the
+    first on ties (official §5: "per view, take the valid candidate with the largest Q"); ``first``: candidate 0,
+    whatever its score (stage 1 lists them wrist by wrist, best wrist score first)."""
+    if rule not in IBS_CHOICES:
+        raise ConfigError("choose_ibs", "rule", rule, f"use one of {', '.join(IBS_CHOICES)}")
+    if rule == "first":
+        return 0 if candidates else None
+    if not all(c.ranked for c in candidates):
+        raise InputError("choose_ibs('best_fc') needs ranked candidates; score them first (GraspPipeline.rank)")
+    valid = [i for i, c in enumerate(candidates) if c.valid]
+    return max(valid, key=lambda i: candidates[i].fc_score) if valid else None
+
+
+def ibs_record(candidates: list[IBSCandidate], rule: str, chosen: int | None) -> dict:
+    """What a view's record says about its IBS choice (JSON): the rule, every candidate's Q and validity (None:
+    not scored) and the chosen index."""
+
+    def q(c: IBSCandidate) -> float | None:
+        return None if c.fc_score is None or not np.isfinite(c.fc_score) else round(float(c.fc_score), 6)
+
+    scored = [c.ranked and c.fc_score is not None for c in candidates]
+    return {
+        "rule": rule,
+        "candidates": len(candidates),
+        "fc_score": [q(c) if s else None for c, s in zip(candidates, scored)],
+        "valid": [bool(c.valid) if s else None for c, s in zip(candidates, scored)],
+        "chosen": chosen,
+    }
+
+
+class OneIBSPerView:
+    """A stage 1 that hands stage 2 the one IBS of a view (``choose_ibs``) out of ``inner``'s candidates.
+
+    ``best_fc`` scores the candidates by force closure first (seconds in ``ranking_s``); ``first`` scores
+    nothing: its candidate goes to stage 2 marked as ranked but not shown valid (``valid`` False, no kept
+    contacts), so a pipeline with ``skip_invalid`` False optimizes it against all its predicted contacts. After
+    each ``propose``: ``record`` (``ibs_record``) and ``why`` (why there is no IBS, or None)."""
+
+    def __init__(self, inner, rule: str, force_closure: FCConfig | None = None) -> None:
+        if rule not in IBS_CHOICES:
+            raise ConfigError("OneIBSPerView", "rule", rule, f"use one of {', '.join(IBS_CHOICES)}")
+        self.inner, self.rule, self.fc = inner, rule, force_closure or FCConfig()
+        self.ranking_s = 0.0
+        self.record: dict | None = None
+        self.why: str | None = None
+
+    @property
+    def cfg(self):
+        return self.inner.cfg
+
+    @property
+    def last_timings(self) -> dict[str, float]:
+        return getattr(self.inner, "last_timings", {})
+
+    def propose(self, observation: Observation | None) -> list[IBSCandidate]:
+        cands = self.inner.propose(observation)
+        t0 = time.perf_counter()
+        if self.rule == "best_fc":
+            cands = [c if c.ranked else score_candidate(c, self.fc) for c in cands]
+        self.ranking_s = time.perf_counter() - t0
+        i = choose_ibs(cands, self.rule)
+        self.record = ibs_record(cands, self.rule, i)
+        self.why = None
+        if i is None:
+            n_valid = sum(bool(c.valid) for c in cands)
+            self.why = f"no IBS passed the ranking ({n_valid} valid of {len(cands)} candidates)"
+            return []
+        c = cands[i]
+        if self.rule == "first":
+            if len(c.ibs.occupancy) < MIN_SURFACE_VOXELS:
+                self.why = (
+                    f"the first IBS has {len(c.ibs.occupancy)} surface voxels (stage 2 needs {MIN_SURFACE_VOXELS})"
+                )
+                self.record["chosen"] = None
+                return []
+            c = dataclasses.replace(c, valid=False, fc_score=None, kept_other=None, kept_thumb=None)
+        return [c]
 
 
 def empty_grasps(hand: str) -> GraspSet:
@@ -62,14 +160,27 @@ class LearnedModels:
 
 
 class CADGraspRow:
-    def __init__(self, models: LearnedModels, hand: str, pipeline: PipelineConfig, model_info: dict) -> None:
-        self.models, self.hand, self.pipeline, self.model_info = models, hand, pipeline, model_info
+    """The learned pipeline on one IBS per view, chosen by ``ibs_choice`` (``OneIBSPerView``)."""
+
+    def __init__(
+        self,
+        models: LearnedModels,
+        hand: str,
+        pipeline: PipelineConfig,
+        model_info: dict,
+        ibs_choice: str = "best_fc",
+    ) -> None:
+        if ibs_choice not in IBS_CHOICES:
+            raise ConfigError("CADGraspRow", "ibs_choice", ibs_choice, f"use one of {', '.join(IBS_CHOICES)}")
+        # the unscored candidate of "first" must reach stage 2; "best_fc" hands it only a valid one
+        self.pipeline = dataclasses.replace(pipeline, skip_invalid=ibs_choice == "best_fc")
+        self.models, self.hand, self.model_info, self.ibs_choice = models, hand, model_info, ibs_choice
         self._by_seed: dict[int, CADGrasp] = {}
 
     def predictor(self, seed: int) -> CADGrasp:
         """One CADGrasp per seed, reused over the views (building stage 2 samples the hand's point sets)."""
         if seed not in self._by_seed:
-            s1 = self.models.stage1(seed)
+            s1 = OneIBSPerView(self.models.stage1(seed), self.ibs_choice, self.pipeline.force_closure)
             cfg = PredictConfig(
                 hand=self.hand, top=1, device=s1.cfg.device, seed=seed, stage1=s1.cfg, pipeline=self.pipeline
             )
@@ -77,13 +188,17 @@ class CADGraspRow:
         return self._by_seed[seed]
 
     def __call__(self, obs: Observation, scene: Scene, seed: int) -> RowOutput:
-        pred = self.predictor(seed)(obs, object_names=scene.object_names())
+        predictor = self.predictor(seed)
+        pred = predictor(obs, object_names=scene.object_names())
+        s1 = predictor.stage1
+        # CADGrasp times the ranking of the pipeline, which finds the one candidate already scored
+        timings = dict(pred.timings)
+        timings["ibs_ranking"] = timings.get("ibs_ranking", 0.0) + s1.ranking_s
         if not len(pred):
-            why = f"no IBS passed the ranking ({pred.n_valid} valid of {pred.n_candidates} candidates)"
-            return RowOutput(empty_grasps(self.hand), why, pred.timings)
+            return RowOutput(empty_grasps(self.hand), s1.why or "stage 2 made no grasp", timings, s1.record)
         g = pred.grasp_set().subset([0])
         return RowOutput(
-            GraspSet(g.hand, g.joint_names, g.T_table_wrist, g.q, g.score, g.target, g.point), None, pred.timings
+            GraspSet(g.hand, g.joint_names, g.T_table_wrist, g.q, g.score, g.target, g.point), None, timings, s1.record
         )
 
 
@@ -139,15 +254,17 @@ class OracleRow:
         pick = np.sort(rng.choice(seen, size=min(self.oracle_ibs, len(seen)), replace=False))
         cands = s1.candidates("observed", obs)
         t1 = time.perf_counter()
-        res = self.pipeline_for(seed).optimize([cands[i] for i in pick])
-        t = res.timings
+        pipe = self.pipeline_for(seed)
+        ranked = pipe.rank([cands[i] for i in pick])
+        chosen = choose_ibs(ranked, "best_fc")
+        record = ibs_record(ranked, "best_fc", chosen)
+        t2 = time.perf_counter()
         # the stages of CADGrasp's timings (labelling the scene's IBS, once per scene, counts as generation)
-        timings = {
-            "ibs_generation": t1 - t0,
-            "ibs_ranking": t.get("ibs_ranking", 0.0),
-            "optimization": t.get("inputs", 0.0) + t.get("optimization", 0.0),
-            "total": time.perf_counter() - t0,
-        }
-        if not len(res.grasps):
-            return RowOutput(empty_grasps(self.hand), "no ground-truth IBS passed the ranking", timings)
-        return RowOutput(res.grasps.subset([0]), None, timings)
+        timings = {"ibs_generation": t1 - t0, "ibs_ranking": t2 - t1}
+        if chosen is None:
+            timings["total"] = time.perf_counter() - t0
+            return RowOutput(empty_grasps(self.hand), "no ground-truth IBS passed the ranking", timings, record)
+        res = pipe.optimize([ranked[chosen]])
+        timings["optimization"] = res.timings.get("inputs", 0.0) + res.timings.get("optimization", 0.0)
+        timings["total"] = time.perf_counter() - t0
+        return RowOutput(res.grasps.subset([0]), None, timings, record)
