@@ -306,6 +306,16 @@ def test_one_ibs_per_view_then_the_best_of_k_particles(box_candidates):
     assert first.record == {"rule": "first", "candidates": 3, "fc_score": [None] * 3, "valid": [None] * 3, "chosen": 0}
     kept = GraspPipeline("leap", first, PipelineConfig(optimizer=cfg.optimizer, skip_invalid=False)).run(None)
     assert len(kept.grasps) == 1 and len(GraspPipeline("leap", first, cfg).run(None).grasps) == 0
+    # a first IBS too thin for stage 2 gives no grasp and says so; no candidate at all, likewise
+    import dataclasses
+
+    thin = dataclasses.replace(
+        box_candidates[0], ibs=dataclasses.replace(box_candidates[0].ibs, occupancy=np.arange(3))
+    )
+    first = OneIBSPerView(_Fixed([thin, *box_candidates[1:]]), "first")
+    assert first.propose(None) == [] and "3 surface voxels" in first.why and first.record["chosen"] is None
+    empty = OneIBSPerView(_Fixed([]), "first")
+    assert empty.propose(None) == [] and empty.why == "stage 1 proposed no IBS"
 
 
 def test_ablation_variants_switch_one_thing_each():

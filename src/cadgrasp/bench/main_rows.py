@@ -124,7 +124,11 @@ class OneIBSPerView:
         self.why = None
         if i is None:
             n_valid = sum(bool(c.valid) for c in cands)
-            self.why = f"no IBS passed the ranking ({n_valid} valid of {len(cands)} candidates)"
+            self.why = (
+                f"no IBS passed the ranking ({n_valid} valid of {len(cands)} candidates)"
+                if cands
+                else "stage 1 proposed no IBS"
+            )
             return []
         c = cands[i]
         if self.rule == "first":
