@@ -27,6 +27,7 @@ from safetensors.torch import load_file
 
 from cadgrasp.errors import InputError
 from cadgrasp.seeds import derive_seed
+from cadgrasp.threads import torch_threads
 from cadgrasp.training import TrainingInterrupted
 from cadgrasp.training.distributed import World, check_batch_splits, detect_world, rank_share
 from cadgrasp.training.metrics_log import read_metrics
@@ -62,8 +63,16 @@ def box_root(tmp_path_factory, turned_box_grasps):
 def one_process(box_root, tmp_path_factory):
     """The reference: the same run in this one process."""
     out = tmp_path_factory.mktemp("ddp_ref") / "run"
-    train(WristTask(), box_root, "ci", out)
+    train_one_thread(WristTask(), box_root, "ci", out)
     return out
+
+
+def train_one_thread(*args, **kwargs):
+    """``train`` in this process with one torch thread, as each spawned rank runs: another thread count sums the
+    convolutions in another order, and AdamW turns that rounding into weight differences above ATOL (seen in CI
+    with 2 threads: 3.6e-6 on one IBS weight)."""
+    with torch_threads(1):
+        return train(*args, **kwargs)
 
 
 def _free_port() -> int:
@@ -125,7 +134,7 @@ def test_torchrun_two_processes_continue_a_one_process_run(box_root, one_process
     and weights as the uninterrupted one-process run (steps 3-6 come from the 2-process half)."""
     run = tmp_path / "run"
     with pytest.raises(TrainingInterrupted):
-        train(_StopAt(2), box_root, "ci", run)
+        train_one_thread(_StopAt(2), box_root, "ci", run)
     assert [r["step"] for r in read_metrics(run / "metrics.jsonl")] == [2]
     summary = _torchrun(box_root, run, "--resume")
     assert summary["world_size"] == 2 and summary["resumed_from"] == 2 and summary["steps"] == 6
@@ -160,7 +169,7 @@ def test_two_processes_stop_together_and_resume_on_one(box_root, tmp_path):
     """Ctrl-C on rank 1 only: both ranks stop after step 2 and rank 0 checkpoints; one process resumes it.
     The views have unequal valid-grasp counts (``_StopAt.uneven``), so the ranks' losses must be weighted."""
     ref = tmp_path / "ref"
-    train(_StopAt(uneven=True), box_root, "ci", ref)
+    train_one_thread(_StopAt(uneven=True), box_root, "ci", ref)
     # the premise: on steps of both halves exactly one of the two views (one per rank) loses grasps
     uneven = [sum(derive_seed(0, "sample", step, j) % 3 == 0 for j in range(2)) == 1 for step in range(6)]
     assert any(uneven[:2]) and any(uneven[2:])
@@ -332,7 +341,7 @@ def test_ibs_two_processes_train_as_one(ibs_root, tmp_path):
 
     assert _coins(5, 2, (2, 2, 40, 40, 40)) == [[False, True], [True, False]]
     ref = tmp_path / "ref"
-    train(IBS, ibs_root, "ci", ref, overrides=IBS_OVERRIDES)
+    train_one_thread(IBS, ibs_root, "ci", ref, overrides=IBS_OVERRIDES)
     _spawn_two("ibs", ibs_root, tmp_path / "run", IBS_OVERRIDES)
     _assert_same_run(tmp_path / "run", ref, (2,))
 
@@ -344,7 +353,7 @@ def test_scene_with_group_norm_two_processes_train_as_one(box_root, tmp_path):
     from cadgrasp.training.scene_task import TASK as SCENE
 
     ref = tmp_path / "ref"
-    train(SCENE, box_root, "ci", ref, overrides=SCENE_OVERRIDES)
+    train_one_thread(SCENE, box_root, "ci", ref, overrides=SCENE_OVERRIDES)
     _spawn_two("scene", box_root, tmp_path / "run", SCENE_OVERRIDES)
     _assert_same_run(tmp_path / "run", ref, (2, 4))
 
@@ -361,7 +370,7 @@ def test_scene_with_batch_norm_two_processes_train_as_one(box_root, tmp_path):
     from cadgrasp.training.scene_task import TASK as SCENE
 
     ref, run = tmp_path / "ref", tmp_path / "run"
-    train(SCENE, box_root, "ci", ref, overrides={"train.steps": 4})
+    train_one_thread(SCENE, box_root, "ci", ref, overrides={"train.steps": 4})
     _spawn_two("scene", box_root, run, {"train.steps": 4})
     rows, ref_rows = _rows(run), _rows(ref)
     assert [r["step"] for r in rows] == [r["step"] for r in ref_rows] == [2, 4]
