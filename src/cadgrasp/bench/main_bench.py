@@ -26,22 +26,19 @@ the thumb-joint histograms. Per-scene parts are kept under ``out/parts/<bench>/`
 """
 
 import dataclasses
-import hashlib
-import json
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from cadgrasp.atomic import atomic_write_json
 from cadgrasp.bench.device import device_info
 from cadgrasp.bench.inputs import dataset_layout
+from cadgrasp.bench.main_parts import MODES, Progress, RowFn, run_scenes
+from cadgrasp.bench.main_parts import PER_VIEW_RULE as PER_VIEW_RULE  # its documented place (docs/benchmark.md)
 from cadgrasp.bench.main_report import PAPER, code_version, data_version
-from cadgrasp.bench.main_rows import ROWS, CADGraspRow, LearnedModels, OneStageRow, OracleRow, RowOutput
-from cadgrasp.bench.main_views import render_views, select_scenes
-from cadgrasp.configs import config_hash, config_to_dict
+from cadgrasp.bench.main_rows import ROWS, CADGraspRow, LearnedModels, OneStageRow, OracleRow
+from cadgrasp.configs import config_to_dict
+from cadgrasp.data.executor import Executor
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import ConfigError
 from cadgrasp.kinematics.hand_model import HandModel
@@ -49,16 +46,10 @@ from cadgrasp.pipeline import PipelineConfig
 from cadgrasp.predict import model_info
 from cadgrasp.predict.model import DEFAULT_WEIGHTS_NOTE
 from cadgrasp.scenes.generate import DENSITIES
-from cadgrasp.sim_eval import EvalConfig, Evaluator
 from cadgrasp.stage1.learned import LearnedStage1Config
-from cadgrasp.structures import GraspSet
 
-MODES = ("protocol", "strict")
 ABLATIONS = ("full", "no_ibs_ranking", "no_grasp_ranking_k1", "no_decomposition")
 """Rows of ``bench ablation`` (the paper's Table 3 switches, one at a time)."""
-PER_VIEW_RULE = "one IBS per view (largest valid Q), best of k particles"
-"""The per-view selection of the IBS rows (``main_rows``), in the parts' key: parts made under another rule
-(before it: the lowest energy over all valid IBS) are not reused."""
 STAGE_KEYS = ("scene_network", "wrist_sampling", "ibs_generation", "ibs_ranking", "optimization", "total")
 
 
@@ -159,9 +150,6 @@ class MainBenchConfig:
         return dataclasses.replace(self.pipeline, device=self.device)
 
 
-RowFn = Callable[..., RowOutput]
-
-
 def ablation_variants(p: PipelineConfig) -> dict[str, tuple[PipelineConfig, str]]:
     """The ablation switches (paper Table 3), one at a time on the full pipeline ``p``, as (stage-2 pipeline,
     IBS choice of ``main_rows.choose_ibs``); every variant optimizes one IBS per view:
@@ -183,107 +171,6 @@ def ablation_variants(p: PipelineConfig) -> dict[str, tuple[PipelineConfig, str]
             "best_fc",
         ),
     }
-
-
-# ---------------------------------------------------------------------------------------------- one run
-def _grasp_json(g: GraspSet) -> dict:
-    return {
-        "T_table_wrist": np.round(g.T_table_wrist[0], 6).tolist(),
-        "q": np.round(g.q[0], 6).tolist(),
-        "target": None if g.target is None else g.target[0],
-        "score": None if g.score is None or not np.isfinite(g.score[0]) else float(g.score[0]),
-    }
-
-
-def _scene_part(
-    scene,
-    density: str,
-    grasps_file: Path | None,
-    c: MainBenchConfig,
-    rows: dict[str, RowFn],
-    simulate: bool,
-) -> dict:
-    """Every row, seed and view of one scene, simulated: ``{"records": [...], "views": n, "backend": ...}``."""
-    views = render_views(scene, density, c.view_count, c.size, c.n_points, c.backend)
-    made: list[tuple[dict, GraspSet | None]] = []
-    for seed in c.seed_values:
-        for v in views:
-            for name, fn in rows.items():
-                out = fn(v.observation, scene, seed, grasps_file)
-                rec = {
-                    "row": name,
-                    "seed": seed,
-                    "density": density,
-                    "scene": scene.name,
-                    "view": v.view_index,
-                    "grasp": bool(len(out.grasps)),
-                    "note": out.note,
-                    "timings": {k: float(x) for k, x in out.timings.items()},
-                    "ibs": out.ibs,
-                }
-                made.append((rec, out.grasps if len(out.grasps) else None))
-    have = [(r, g) for r, g in made if g is not None]
-    if simulate and have:
-        hand = have[0][1].hand
-        allg = GraspSet(
-            hand,
-            have[0][1].joint_names,
-            np.concatenate([g.T_table_wrist for _, g in have]),
-            np.concatenate([g.q for _, g in have]),
-            target=[g.target[0] if g.target else None for _, g in have],
-        )
-        for mode in MODES:
-            ev = Evaluator(scene, hand, EvalConfig(mode=mode, n_workers=c.workers))
-            res = ev.evaluate(allg).records
-            for (r, _), gr in zip(have, res):
-                r.setdefault("success", {})[mode] = bool(gr.success)
-                r.setdefault("reason", {})[mode] = gr.reason
-                if mode == "protocol":
-                    r["evaluated_target"] = gr.target
-            if mode == "protocol":
-                for i, (r, _) in enumerate(have):
-                    r["penetration_mm"] = 1000 * max(0.0, -ev.clearance(allg.T_table_wrist[i], allg.q[i]))
-    for r, g in have:
-        r.update(_grasp_json(g))
-    return {"records": [r for r, _ in made], "views": len(views), "backend": views[0].renderer_backend}
-
-
-def _run(
-    bench: str, layout: DatasetLayout, c: MainBenchConfig, rows: dict[str, RowFn], out: Path | None, simulate: bool
-) -> tuple[list[dict], dict, list[Path], float]:
-    """All scenes of the selection; per-scene parts are reused from ``out/parts/<bench>`` when their key matches."""
-    selected = select_scenes(layout, c.densities, c.scene_count)
-    key = config_hash(
-        {"bench": bench, "config": config_to_dict(c), "rows": sorted(rows), "simulate": simulate, "rule": PER_VIEW_RULE}
-    )
-    records, scenes, files = [], {}, []
-    t0 = time.perf_counter()
-    for density, items in selected.items():
-        for f, scene in items:
-            files.append(f)
-            gf = layout.find_grasps(f.stem)
-            part_key = hashlib.sha256((key + hashlib.sha256(f.read_bytes()).hexdigest()).encode()).hexdigest()
-            path = None if out is None else out / "parts" / bench / f"{scene.name}.json"
-            part = None
-            if path is not None and path.is_file():
-                try:
-                    old = json.loads(path.read_text())
-                    part = old if old.get("key") == part_key else None
-                except (OSError, json.JSONDecodeError):
-                    part = None
-            if part is None:
-                part = {"key": part_key, **_scene_part(scene, density, gf, c, rows, simulate)}
-                if path is not None:
-                    atomic_write_json(path, part)
-            records += part["records"]
-            scenes[scene.name] = {
-                "density": density,
-                "objects": len(scene.objects),
-                "views": part["views"],
-                "stored_grasps": gf is not None,
-                "renderer": part["backend"],
-            }
-    return records, scenes, files, time.perf_counter() - t0
 
 
 # ---------------------------------------------------------------------------------------------- aggregation
@@ -413,28 +300,47 @@ def _header(
     }
 
 
-def _rows_main(c: MainBenchConfig, rows: tuple[str, ...]) -> tuple[dict[str, RowFn], dict[str, str]]:
-    fns: dict[str, RowFn] = {}
-    skipped: dict[str, str] = {}
-    learned = None
-    if "cadgrasp" in rows or "one_stage" in rows:
-        learned = LearnedModels(c.weights(), c.stage1_config())
+def _main_rows(bench: str, c: MainBenchConfig) -> tuple[str, ...]:
+    return c.rows if bench == "main" else tuple(r for r in c.rows if r != "oracle") or ("cadgrasp",)
+
+
+def row_plan(bench: str, c: MainBenchConfig) -> tuple[list[str], dict[str, str]]:
+    """The rows ``bench`` runs, in table order, and the skipped ones with why (nothing is loaded)."""
+    if bench == "ablation":
+        return list(ablation_variants(c.pipeline_config())), {}
+    ran, skipped = [], {}
+    for r in _main_rows(bench, c):
+        if r == "one_stage" and c.hand != c.one_stage_hand:
+            # CADGrasp's IBS are hand-agnostic; the joint head is not
+            skipped[r] = f"{c.one_stage_hand} only: the joint head predicts {c.one_stage_hand} joints"
+        else:
+            ran.append(r)
+    return ran, skipped
+
+
+def bench_rows(bench: str, c: MainBenchConfig) -> dict[str, RowFn]:
+    """The rows of ``row_plan(bench, c)`` as ``fn(observation, scene, seed, grasps_file) -> RowOutput``, the
+    learned models loaded once (here, or in a worker: ``main_parts.ScenePartWork``)."""
+    names, _ = row_plan(bench, c)
+    learned = LearnedModels(c.weights(), c.stage1_config()) if set(names) - {"oracle"} else None
     info = {name: model_info(name, w) for name, w in c.weights().items()} if learned else {}
-    for r in rows:
+    fns: dict[str, RowFn] = {}
+    if bench == "ablation":
+        for name, (p, choice) in ablation_variants(c.pipeline_config()).items():
+            row = CADGraspRow(learned, c.hand, p, info, choice)
+            fns[name] = lambda obs, scene, seed, gf, row=row: row(obs, scene, seed)
+        return fns
+    for r in names:
         if r == "cadgrasp":
             row = CADGraspRow(learned, c.hand, c.pipeline_config(), info)
             fns[r] = lambda obs, scene, seed, gf, row=row: row(obs, scene, seed)
         elif r == "one_stage":
-            if c.hand != c.one_stage_hand:
-                # CADGrasp's IBS are hand-agnostic; the joint head is not
-                skipped[r] = f"{c.one_stage_hand} only: the joint head predicts {c.one_stage_hand} joints"
-                continue
             row = OneStageRow(learned, c.hand)
             fns[r] = lambda obs, scene, seed, gf, row=row: row(obs, scene, seed)
         elif r == "oracle":
             row = OracleRow(c.hand, c.pipeline_config(), c.oracle_ibs, c.visible_radius_m)
             fns[r] = lambda obs, scene, seed, gf, row=row: row(obs, scene, seed, gf)
-    return fns, skipped
+    return fns
 
 
 def _null_rows(results: dict, skipped: dict[str, str]) -> None:
@@ -444,19 +350,36 @@ def _null_rows(results: dict, skipped: dict[str, str]) -> None:
                 m[r] = {"success_rate": None, "n_grasps": 0, "std_over_seeds": None, "note": why}
 
 
+def _bench_run(
+    bench: str,
+    dataset: str | Path | DatasetLayout,
+    c: MainBenchConfig,
+    out: str | Path | None,
+    executor: Executor | None,
+    progress: Progress | None,
+) -> tuple[DatasetLayout, list[str], dict[str, str], dict, tuple]:
+    layout = dataset if isinstance(dataset, DatasetLayout) else dataset_layout(dataset)
+    ran, skipped = row_plan(bench, c)
+    code = code_version()  # before the run: the revision whose code was imported, not one committed meanwhile
+    outp = None if out is None else Path(out)
+    run = run_scenes(bench, layout, c, ran, bench_rows, outp, bench != "runtime", executor=executor, progress=progress)
+    return layout, ran, skipped, code, run
+
+
 def bench_main(
-    dataset: str | Path | DatasetLayout, config: MainBenchConfig | None = None, out: str | Path | None = None
+    dataset: str | Path | DatasetLayout,
+    config: MainBenchConfig | None = None,
+    out: str | Path | None = None,
+    *,
+    executor: Executor | None = None,
+    progress: Progress | None = None,
 ) -> dict:
-    """Table 1 on our test scenes (module docstring); writes the run folder ``out`` when given."""
+    """Table 1 on our test scenes (module docstring); writes the run folder ``out`` when given. ``executor``
+    (``cadgrasp.data.executor``, e.g. Ray) makes the scenes' parts (``main_parts``): the same results."""
     from cadgrasp.bench.main_output import write_main
 
     c = config or MainBenchConfig()
-    layout = dataset if isinstance(dataset, DatasetLayout) else dataset_layout(dataset)
-    fns, skipped = _rows_main(c, c.rows)
-    outp = None if out is None else Path(out)
-    code = code_version()  # before the run: the revision whose code was imported, not one committed meanwhile
-    records, scenes, files, wall = _run("main", layout, c, fns, outp, simulate=True)
-    ran = list(fns)
+    layout, ran, skipped, code, (records, scenes, files, wall) = _bench_run("main", dataset, c, out, executor, progress)
     results = results_table(records, c, ran)
     _null_rows(results, skipped)
     r = _header("main", layout, c, files, list(c.rows), code) | {
@@ -468,61 +391,58 @@ def bench_main(
         "grasps": records,
         "wall_s": wall,
     }
-    if outp is not None:
-        r["files"] = write_main(r, outp)
+    if out is not None:
+        r["files"] = write_main(r, Path(out))
     return r
 
 
 def bench_ablation(
-    dataset: str | Path | DatasetLayout, config: MainBenchConfig | None = None, out: str | Path | None = None
+    dataset: str | Path | DatasetLayout,
+    config: MainBenchConfig | None = None,
+    out: str | Path | None = None,
+    *,
+    executor: Executor | None = None,
+    progress: Progress | None = None,
 ) -> dict:
-    """Table 3 on our test scenes: CADGrasp with each switch of ``ablation_variants`` (default: dense scenes)."""
+    """Table 3 on our test scenes: CADGrasp with each switch of ``ablation_variants`` (default: dense scenes);
+    ``executor`` as in ``bench_main``."""
     from cadgrasp.bench.main_output import write_ablation
 
     c = config or MainBenchConfig(densities=("dense",))
-    layout = dataset if isinstance(dataset, DatasetLayout) else dataset_layout(dataset)
-    learned = LearnedModels(c.weights(), c.stage1_config())
-    info = {name: model_info(name, w) for name, w in c.weights().items()}
-    fns: dict[str, RowFn] = {}
-    for name, (p, choice) in ablation_variants(c.pipeline_config()).items():
-        row = CADGraspRow(learned, c.hand, p, info, choice)
-        fns[name] = lambda obs, scene, seed, gf, row=row: row(obs, scene, seed)
-    outp = None if out is None else Path(out)
-    code = code_version()  # before the run: the revision whose code was imported, not one committed meanwhile
-    records, scenes, files, wall = _run("ablation", layout, c, fns, outp, simulate=True)
-    r = _header("ablation", layout, c, files, list(fns), code) | {
+    layout, ran, _, code, (records, scenes, files, wall) = _bench_run("ablation", dataset, c, out, executor, progress)
+    r = _header("ablation", layout, c, files, ran, code) | {
         "switches": " ".join(ablation_variants.__doc__.split()),
-        "results": results_table(records, c, list(fns)),
+        "results": results_table(records, c, ran),
         "scenes": scenes,
         "grasps": records,
         "wall_s": wall,
     }
-    if outp is not None:
-        r["files"] = write_ablation(r, outp)
+    if out is not None:
+        r["files"] = write_ablation(r, Path(out))
     return r
 
 
 def bench_runtime(
-    dataset: str | Path | DatasetLayout, config: MainBenchConfig | None = None, out: str | Path | None = None
+    dataset: str | Path | DatasetLayout,
+    config: MainBenchConfig | None = None,
+    out: str | Path | None = None,
+    *,
+    progress: Progress | None = None,
 ) -> dict:
     """The runtime table: seconds per stage per view and per returned grasp for cadgrasp and one_stage (no
-    simulation), beside the paper's (RTX 4090)."""
+    simulation), beside the paper's (RTX 4090). Always here, in this process: concurrent one-thread tasks on
+    shared cores would time the contention, not the pipeline."""
     from cadgrasp.bench.main_output import write_runtime
 
     c = config or MainBenchConfig()
-    layout = dataset if isinstance(dataset, DatasetLayout) else dataset_layout(dataset)
-    rows = tuple(r for r in c.rows if r != "oracle") or ("cadgrasp",)
-    fns, skipped = _rows_main(c, rows)
-    outp = None if out is None else Path(out)
-    code = code_version()  # before the run: the revision whose code was imported, not one committed meanwhile
-    records, scenes, files, wall = _run("runtime", layout, c, fns, outp, simulate=False)
-    r = _header("runtime", layout, c, files, list(fns), code) | {
-        "runtime": runtime_table(records, list(fns)),
+    layout, ran, skipped, code, (records, scenes, files, wall) = _bench_run("runtime", dataset, c, out, None, progress)
+    r = _header("runtime", layout, c, files, ran, code) | {
+        "runtime": runtime_table(records, ran),
         "skipped": skipped,
         "scenes": scenes,
         "grasps": records,
         "wall_s": wall,
     }
-    if outp is not None:
-        r["files"] = write_runtime(r, outp)
+    if out is not None:
+        r["files"] = write_runtime(r, Path(out))
     return r

@@ -4,13 +4,26 @@
 import argparse
 from pathlib import Path
 
-from cadgrasp.cli._common import add_json_flag, int_at_least, print_json
+from cadgrasp.cli._common import add_json_flag, executor_from_args, int_at_least, print_json, progress_bar
 from cadgrasp.cli._config_args import add_config_arguments, config_from_args
+from cadgrasp.errors import CadGraspError
 
 DEFAULT_DATA = Path("data/test")
 
 STAGE1_FLAGS = ["n_seeds", "wrist_top_k", "wrist_steps", "ibs_steps"]
 BENCH_EXCLUDE = ["stage1", "pipeline", "device"]
+
+RAY_HELP = (
+    "make each scene (all its seeds, views and rows, simulated) as a Ray task with one CPU; the worker loads the "
+    "models from the same weight folders and the driver writes the run folder and shows progress. --ray alone: "
+    "this machine's Ray (or a private one), --ray ADDRESS: that cluster, whose nodes see DIR and the weights at "
+    'the same paths (the optional extra: pip install -e ".[ray]"; docs/cluster.md); the same results, timings '
+    "aside; give it after DIR (default: off)"
+)
+RUNTIME_RAY_WHY = (
+    "bench runtime runs without --ray: it measures seconds per stage, and concurrent one-thread Ray tasks on "
+    "shared cores would time their contention, not the pipeline"
+)
 
 
 def add_main_parsers(s: argparse._SubParsersAction) -> None:
@@ -51,6 +64,14 @@ def add_main_parsers(s: argparse._SubParsersAction) -> None:
             default=None,
             metavar="RUN",
             help="run folder for the JSON, Markdown tables and PNGs (default: none)",
+        )
+        p.add_argument(
+            "--ray",
+            nargs="?",
+            const="local",
+            default=None,
+            metavar="ADDRESS",
+            help=RAY_HELP if name != "runtime" else f"refused: {RUNTIME_RAY_WHY} (default: off)",
         )
         add_json_flag(p)
         p.set_defaults(func=fn, _bench_name=name)
@@ -116,12 +137,31 @@ def _finish(r: dict, args: argparse.Namespace, extra) -> int:
     return 0
 
 
-def run_main(args: argparse.Namespace) -> int:
+def _run_bench(fn, args: argparse.Namespace) -> dict:
+    """``fn(layout, config, out, executor=..., progress=...)`` with ``--ray``'s executor (connected once, after
+    the checks that need no Ray: a missing extra or a GPU device fails before any work) and a progress bar."""
+    import contextlib
+
     from cadgrasp.bench.inputs import dataset_layout
-    from cadgrasp.bench.main_bench import bench_main
 
     cfg = _config(args)
-    r = bench_main(dataset_layout(args.dir), cfg, args.out)
+    layout = dataset_layout(args.dir)
+    executor = executor_from_args(args) if getattr(args, "ray", None) is not None else None
+    kw = {}
+    if executor is not None:
+        from cadgrasp.data.executor import require_cpu_device
+
+        require_cpu_device(executor, cfg.device)
+        kw["executor"] = executor
+    with executor or contextlib.nullcontext():  # one Ray connection for the whole run
+        with progress_bar(0, f"bench {args._bench_name}", enabled=not args.json, unit="scene") as bar:
+            return fn(layout, cfg, args.out, progress=bar, **kw)
+
+
+def run_main(args: argparse.Namespace) -> int:
+    from cadgrasp.bench.main_bench import bench_main
+
+    r = _run_bench(bench_main, args)
 
     def extra(r: dict) -> None:
         _print_results(r)
@@ -142,18 +182,18 @@ def run_main(args: argparse.Namespace) -> int:
 
 
 def run_ablation(args: argparse.Namespace) -> int:
-    from cadgrasp.bench.inputs import dataset_layout
     from cadgrasp.bench.main_bench import bench_ablation
 
-    r = bench_ablation(dataset_layout(args.dir), _config(args), args.out)
+    r = _run_bench(bench_ablation, args)
     return _finish(r, args, _print_results)
 
 
 def run_runtime(args: argparse.Namespace) -> int:
-    from cadgrasp.bench.inputs import dataset_layout
     from cadgrasp.bench.main_bench import bench_runtime
 
-    r = bench_runtime(dataset_layout(args.dir), _config(args), args.out)
+    if args.ray is not None:
+        raise CadGraspError(RUNTIME_RAY_WHY)
+    r = _run_bench(bench_runtime, args)
 
     def extra(r: dict) -> None:
         p = r["paper"]["runtime_s_per_grasp"]
