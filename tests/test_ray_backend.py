@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from cadgrasp.cli.main import main
-from cadgrasp.data.executor import LOOPBACK_ENV, RayExecutor, ScenesLost
+from cadgrasp.data.executor import LOOPBACK_ENV, RayExecutor, ScenesLost, SerialExecutor
 from cadgrasp.data.generate import generate_scenes
 from cadgrasp.data.graspness import compute_dataset_graspness
 from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
@@ -242,3 +242,104 @@ def test_bench_oracle_on_ray_reports_the_local_results(ray_address, capsys):
     assert main([*args, "--ray", ray_address]) == 0
     on_ray = json.loads(capsys.readouterr().out)
     assert _without_timings(on_ray) == _without_timings(local)
+
+
+BENCH_TINY = [
+    "--quick",
+    "--seeds", "1",
+    "--size", "160x120",
+    "--backend", "raycast",
+    "--n-points", "3000",
+    "--n-seeds", "32",
+    "--wrist-top-k", "1",
+    "--ibs-steps", "2",
+    "--iterations", "10",
+    "--particles", "2",
+    "--oracle-ibs", "2",
+]  # fmt: skip
+"""``tests/test_bench_main.py``'s tiny settings, one seed."""
+
+
+def _bench_results(r: dict) -> dict:
+    """A ``bench main --json`` report without what may differ between runs: timings (per record, the runtime
+    table, the wall time), the code revision (another commit may land between the two runs) and the run
+    folder's file names."""
+    drop = {"timings", "runtime", "wall_s", "code", "files"}
+    return {k: v for k, v in r.items() if k not in drop} | {
+        "grasps": [{k: v for k, v in g.items() if k not in drop} for g in r["grasps"]]
+    }
+
+
+@pytest.fixture(scope="module")
+def bench_local(tmp_path_factory, turned_box_grasps):
+    """The tiny bench dataset of ``tests/test_bench_main.py`` (a loose box scene with stored grasps, for the
+    oracle row, and a dense one without) and its local ``bench main --json`` report."""
+    import contextlib
+    import io
+
+    from cadgrasp.examples import BOX_SCENE
+    from cadgrasp.formats import load_scene, save_grasps, save_scene
+
+    data = tmp_path_factory.mktemp("bench_ray")
+    scene = load_scene(BOX_SCENE)
+    for name, density in (("loose_00000", "loose"), ("dense_00000", "dense")):
+        scene.name, scene.meta = name, {"density": density}
+        save_scene(scene, data / f"{name}.json")
+    save_grasps(turned_box_grasps, DatasetLayout(data).grasps("loose_00000"))
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["bench", "main", str(data), *BENCH_TINY, "--json"]) == 0
+    local = json.loads(buf.getvalue())
+    made = [g for g in local["grasps"] if g["grasp"]]
+    assert made and all(set(g["success"]) == {"protocol", "strict"} for g in made)
+    assert {g["row"] for g in made} == {"cadgrasp", "one_stage", "oracle"}  # every row made a grasp to compare
+    return data, local
+
+
+def _bench_run_folder(data: Path, out: Path, *extra: str, capsys) -> dict:
+    """``bench main --json --out`` with ``extra``; its report with the records of the run folder (a report
+    printed for a run folder leaves them out)."""
+    assert main(["bench", "main", str(data), *BENCH_TINY, "--json", "--out", str(out), *extra]) == 0
+    r = json.loads(capsys.readouterr().out)
+    r["grasps"] = json.loads((out / "main_grasps.json").read_text())
+    assert sorted(p.name for p in (out / "parts" / "main").glob("*.json")) == ["dense_00000.json", "loose_00000.json"]
+    return r
+
+
+class ReversedPickled(SerialExecutor):
+    """An executor that runs a job's units here, last scene first, each on a pickled copy of the work (as Ray
+    ships it): the bench's executor path without Ray. ``calls`` counts the units run."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def map_unordered(self, fn, items):
+        import pickle
+
+        work = pickle.loads(pickle.dumps(fn))
+        for it in reversed(items):
+            self.calls += 1
+            yield it, work(it)
+
+
+def test_bench_main_on_an_executor_reports_the_local_results(bench_local, tmp_path, monkeypatch, capsys):
+    import cadgrasp.cli.bench_main as cli
+
+    data, local = bench_local
+    ex = ReversedPickled()
+    monkeypatch.setattr(cli, "executor_from_args", lambda args: ex)  # `--ray X` gets the executor above
+    on_ex = _bench_run_folder(data, tmp_path / "run", "--ray", "x", capsys=capsys)
+    assert ex.calls == 2 and _bench_results(on_ex) == _bench_results(local)
+    again = _bench_run_folder(data, tmp_path / "run", "--ray", "x", capsys=capsys)  # resumes: nothing to run
+    assert ex.calls == 2 and _bench_results(again) == _bench_results(local)
+    # bench runtime times the stages in one process: --ray is refused, in one line, before any work
+    assert main(["bench", "runtime", str(data), "--ray", "x", "--out", str(tmp_path / "rt")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "runs without --ray" in err[0] and not (tmp_path / "rt").exists(), err
+
+
+@pytest.mark.slow
+def test_bench_main_on_ray_reports_the_local_results(bench_local, tmp_path, ray_address, capsys):
+    data, local = bench_local
+    on_ray = _bench_run_folder(data, tmp_path / "run", "--ray", ray_address, capsys=capsys)
+    assert _bench_results(on_ray) == _bench_results(local)

@@ -11,9 +11,12 @@ writes the parts** and assembles the records in the selection's order (density, 
 JSON does not depend on the order in which scenes finish.
 
 Every random stream is seeded by the bench seed and the scene / view (``main_views``, ``main_rows``), never by
-what ran before in the process, so a scene's records (verdicts, scores, energies, chosen IBS) are the same on
-any worker; only the timings differ. On a cluster give ``--backend gl`` or ``raycast`` rather than ``auto``
-when the nodes may differ in having a GL context (each scene's ``renderer`` says which one drew its views).
+what ran before in the process, and every part is made with ``PART_THREADS`` (one) torch thread, here as on a
+worker: torch sums a convolution in another order with another thread count, which moves a grasp in its last
+bits and can flip a verdict. So a scene's records (verdicts, scores, energies, chosen IBS) are the same on any
+worker and machine of the same CPU kind, and the same as a local run; only the timings differ. On a cluster
+give ``--backend gl`` or ``raycast`` rather than ``auto`` when the nodes may differ in having a GL context (each
+scene's ``renderer`` says which one drew its views).
 """
 
 import dataclasses
@@ -35,6 +38,7 @@ from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.formats import load_scene
 from cadgrasp.sim_eval import EvalConfig, Evaluator
 from cadgrasp.structures import GraspSet
+from cadgrasp.threads import torch_threads
 
 MODES = ("protocol", "strict")
 PER_VIEW_RULE = "one IBS per view (largest valid Q), best of k particles"
@@ -47,6 +51,9 @@ RowsBuilder = Callable[[str, Any], dict[str, RowFn]]
 """``build(bench, config) -> {row name: RowFn}`` (``main_bench.bench_rows``: loads the models)."""
 Progress = Callable[[int, int, str], None]
 """``progress(n_done, n_total, note)``, called by the driver after each scene."""
+PART_THREADS = 1
+"""Torch threads while a scene's part is made, locally and on a worker (module docstring); the evaluator's own
+threads (``MainBenchConfig.workers``) do not change results."""
 
 
 def _grasp_json(g: GraspSet) -> dict:
@@ -135,8 +142,9 @@ class ScenePartWork:
     def __call__(self, stem: str) -> dict:
         layout = DatasetLayout(self.root)
         scene = load_scene(layout.scene(stem))
-        rows = _rows_for(self.build, self.bench, self.config)
-        return scene_part(scene, scene_density(scene), layout.find_grasps(stem), self.config, rows, self.simulate)
+        with torch_threads(PART_THREADS):
+            rows = _rows_for(self.build, self.bench, self.config)
+            return scene_part(scene, scene_density(scene), layout.find_grasps(stem), self.config, rows, self.simulate)
 
 
 def _for_workers(c) -> Any:
@@ -217,9 +225,11 @@ def run_scenes(
             progress(done, n, stem)
 
     if todo and executor is None:
-        rows = build(bench, c)
-        for density, f, scene, part_key, path in todo:
-            keep(f.stem, part_key, path, scene_part(scene, density, layout.find_grasps(f.stem), c, rows, simulate))
+        with torch_threads(PART_THREADS):
+            rows = build(bench, c)
+            for density, f, scene, part_key, path in todo:
+                made = scene_part(scene, density, layout.find_grasps(f.stem), c, rows, simulate)
+                keep(f.stem, part_key, path, made)
     elif todo:
         require_cpu_device(executor, c.device)
         work = ScenePartWork(layout.root.resolve(), bench, _for_workers(c), simulate, build)
