@@ -23,6 +23,8 @@ Protocol (``docs/benchmark.md``):
 "n_success", "per_seed", "scene_mean_success_rate", "views", "views_without_grasp", "note"}``; with an ``out``
 folder it also writes per-scene and per-grasp JSON, the tables as Markdown, the penetration-depth histogram and
 the thumb-joint histograms. Per-scene parts are kept under ``out/parts/<bench>/`` so an interrupted run resumes.
+The parts are made here or, one scene (all its seeds) per task, on an executor (``--ray``: ``main_parts``), with
+the same results.
 """
 
 import dataclasses
@@ -99,7 +101,7 @@ class MainBenchConfig:
     device: str = "cpu"
     """Torch device of the models and stage 2."""
     workers: int | None = None
-    """Evaluator threads (None: all cores)."""
+    """Evaluator threads (None: all cores; one in a Ray task); the verdicts do not depend on it."""
     stage1: LearnedStage1Config = field(default_factory=LearnedStage1Config)
     """The learned stage 1 (seeds per view, wrist top-k, samplers)."""
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
