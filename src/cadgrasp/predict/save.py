@@ -12,18 +12,17 @@
 """
 
 import os
-import platform
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from cadgrasp.atomic import atomic_write_json
 from cadgrasp.configs import config_to_dict
 from cadgrasp.errors import InputError
 from cadgrasp.formats.grasps import save_grasps
 from cadgrasp.ibs.viz import render_html, render_png
+from cadgrasp.machine import device_info as machine_info
 from cadgrasp.predict.config import PredictConfig
 from cadgrasp.predict.pictures import prediction_layers, render_overlay
 from cadgrasp.predict.prediction import PAPER_SECONDS_PER_GRASP, Prediction
@@ -35,26 +34,10 @@ REPORT_VERSION = 1
 
 
 def device_info(device: str = "cpu") -> dict:
-    """The machine a prediction ran on: device, CPU model and count, torch threads, load, library versions."""
-    cpu = platform.processor() or "unknown"
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), cpu)
-    except OSError:
-        pass
-    info = {
-        "device": device,
-        "cpu": cpu,
-        "cpu_count": os.cpu_count(),
-        "torch_threads": torch.get_num_threads(),
-        "torch": torch.__version__,
-        "python": platform.python_version(),
-        "cadgrasp": __version__,
-    }
+    """The machine a prediction ran on (:func:`cadgrasp.machine.device_info`), the package version and the load."""
+    info = machine_info(device) | {"cadgrasp": __version__}
     if hasattr(os, "getloadavg"):  # timings on a shared machine mean little without it
         info["load_average_1min"] = round(os.getloadavg()[0], 2)
-    if device.startswith("cuda") and torch.cuda.is_available():
-        info["gpu"] = torch.cuda.get_device_name(torch.device(device))
     return info
 
 
