@@ -10,6 +10,19 @@ import torch
 
 DEVICE = os.environ.get("CADGRASP_TEST_DEVICE", "cpu")
 HANDS = ("leap", "allegro")
+BENCH_TINY = [
+    "--quick",
+    "--size", "160x120",
+    "--backend", "raycast",
+    "--n-points", "3000",
+    "--n-seeds", "32",
+    "--wrist-top-k", "1",
+    "--ibs-steps", "2",
+    "--iterations", "10",
+    "--particles", "2",
+    "--oracle-ibs", "2",
+]  # fmt: skip
+"""The smallest `cadgrasp bench main|ablation|runtime` settings the tests run (add ``--seeds``)."""
 
 
 def pytest_collection_modifyitems(config, items):

@@ -20,20 +20,9 @@ from cadgrasp.optimize import OptimizerConfig
 from cadgrasp.optimize.inputs import prepare_inputs
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.stage1 import OracleStage1
+from conftest import BENCH_TINY
 
-TINY = [
-    "--quick",
-    "--seeds", "2",
-    "--size", "160x120",
-    "--backend", "raycast",
-    "--n-points", "3000",
-    "--n-seeds", "32",
-    "--wrist-top-k", "1",
-    "--ibs-steps", "2",
-    "--iterations", "10",
-    "--particles", "2",
-    "--oracle-ibs", "2",
-]  # fmt: skip
+TINY = [*BENCH_TINY, "--seeds", "2"]
 MODES = ("protocol", "strict")
 
 

@@ -32,6 +32,7 @@ from cadgrasp.data.render import RenderConfig, RenderWork, render_scenes
 from cadgrasp.data.synth import SynthRequest, synthesize_dataset
 from cadgrasp.synthesis.synthesizer import SynthConfig
 from cadgrasp.synthesis.validate import RobustnessConfig, ValidationConfig
+from conftest import BENCH_TINY
 
 RENDER = RenderConfig(views=1, size=(32, 24), backend="raycast")
 TINY = SynthRequest(
@@ -244,19 +245,7 @@ def test_bench_oracle_on_ray_reports_the_local_results(ray_address, capsys):
     assert _without_timings(on_ray) == _without_timings(local)
 
 
-BENCH_TINY = [
-    "--quick",
-    "--seeds", "1",
-    "--size", "160x120",
-    "--backend", "raycast",
-    "--n-points", "3000",
-    "--n-seeds", "32",
-    "--wrist-top-k", "1",
-    "--ibs-steps", "2",
-    "--iterations", "10",
-    "--particles", "2",
-    "--oracle-ibs", "2",
-]  # fmt: skip
+BENCH_ONE_SEED = [*BENCH_TINY, "--seeds", "1"]
 """``tests/test_bench_main.py``'s tiny settings, one seed."""
 
 
@@ -288,7 +277,7 @@ def bench_local(tmp_path_factory, turned_box_grasps):
     save_grasps(turned_box_grasps, DatasetLayout(data).grasps("loose_00000"))
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        assert main(["bench", "main", str(data), *BENCH_TINY, "--json"]) == 0
+        assert main(["bench", "main", str(data), *BENCH_ONE_SEED, "--json"]) == 0
     local = json.loads(buf.getvalue())
     made = [g for g in local["grasps"] if g["grasp"]]
     assert made and all(set(g["success"]) == {"protocol", "strict"} for g in made)
@@ -299,7 +288,7 @@ def bench_local(tmp_path_factory, turned_box_grasps):
 def _bench_run_folder(data: Path, out: Path, *extra: str, capsys) -> dict:
     """``bench main --json --out`` with ``extra``; its report with the records of the run folder (a report
     printed for a run folder leaves them out)."""
-    assert main(["bench", "main", str(data), *BENCH_TINY, "--json", "--out", str(out), *extra]) == 0
+    assert main(["bench", "main", str(data), *BENCH_ONE_SEED, "--json", "--out", str(out), *extra]) == 0
     r = json.loads(capsys.readouterr().out)
     r["grasps"] = json.loads((out / "main_grasps.json").read_text())
     assert sorted(p.name for p in (out / "parts" / "main").glob("*.json")) == ["dense_00000.json", "loose_00000.json"]

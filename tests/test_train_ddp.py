@@ -152,12 +152,17 @@ def test_torchrun_two_processes_train_as_one(box_root, one_process, tmp_path):
     _assert_same_run(run, one_process)
 
 
-def _rank_main(rank: int, world: int, port: int, data: str, out: str, stop_rank: int, stop_call: int) -> None:
-    """One rank of a spawned 2-process run of the wrist ci preset; ``stop_rank`` gets Ctrl-C in its
-    ``stop_call``-th loss (the ranks must then agree to stop after that step and checkpoint)."""
+def _become_rank(rank: int, world: int, port: int) -> None:
+    """This spawned process as rank ``rank`` of ``world`` on loopback ``port``, one torch thread."""
     os.environ |= {"MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port), "OMP_NUM_THREADS": "1"}
     os.environ |= {"RANK": str(rank), "WORLD_SIZE": str(world), "LOCAL_RANK": str(rank)}
     torch.set_num_threads(1)
+
+
+def _rank_main(rank: int, world: int, port: int, data: str, out: str, stop_rank: int, stop_call: int) -> None:
+    """One rank of a spawned 2-process run of the wrist ci preset; ``stop_rank`` gets Ctrl-C in its
+    ``stop_call``-th loss (the ranks must then agree to stop after that step and checkpoint)."""
+    _become_rank(rank, world, port)
     try:
         train(_StopAt(stop_call if rank == stop_rank else -1, uneven=True), data, "ci", out)
     except TrainingInterrupted as exc:
@@ -173,21 +178,8 @@ def test_two_processes_stop_together_and_resume_on_one(box_root, tmp_path):
     # the premise: on steps of both halves exactly one of the two views (one per rank) loses grasps
     uneven = [sum(derive_seed(0, "sample", step, j) % 3 == 0 for j in range(2)) == 1 for step in range(6)]
     assert any(uneven[:2]) and any(uneven[2:])
-    run, port = tmp_path / "run", _free_port()
-    ctx = multiprocessing.get_context("spawn")
-    procs = [
-        ctx.Process(target=_rank_main, args=(r, 2, port, str(box_root), str(run), 1, 2), daemon=True) for r in range(2)
-    ]
-    for p in procs:
-        p.start()
-    try:
-        for p in procs:
-            p.join(TIMEOUT_S)
-    finally:
-        for p in procs:
-            if p.is_alive():
-                p.kill()
-    assert [p.exitcode for p in procs] == [0, 0]
+    run = tmp_path / "run"
+    _run_two_ranks(_rank_main, (str(box_root), str(run), 1, 2))
     assert [json.loads((run / f"stopped_{r}.json").read_text())["step"] for r in range(2)] == [2, 2]
     assert [r["step"] for r in read_metrics(run / "metrics.jsonl")] == [2]
     for r in range(2):
@@ -233,16 +225,18 @@ def _rank_train(rank: int, world: int, port: int, task: str, data: str, out: str
     """One rank of a spawned run of ``task``'s ci preset with ``overrides``."""
     from cadgrasp.training import get_task
 
-    os.environ |= {"MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port), "OMP_NUM_THREADS": "1"}
-    os.environ |= {"RANK": str(rank), "WORLD_SIZE": str(world), "LOCAL_RANK": str(rank)}
-    torch.set_num_threads(1)
+    _become_rank(rank, world, port)
     train(get_task(task), data, "ci", out, overrides=overrides)
 
 
 def _spawn_two(task: str, data: Path, out: Path, overrides: dict) -> None:
+    _run_two_ranks(_rank_train, (task, str(data), str(out), overrides))
+
+
+def _run_two_ranks(target, args: tuple) -> None:
+    """``target(rank, 2, port, *args)`` in 2 spawned processes on a free loopback port; both must exit 0."""
     port, ctx = _free_port(), multiprocessing.get_context("spawn")
-    args = (2, port, task, str(data), str(out), overrides)
-    procs = [ctx.Process(target=_rank_train, args=(r, *args), daemon=True) for r in range(2)]
+    procs = [ctx.Process(target=target, args=(r, 2, port, *args), daemon=True) for r in range(2)]
     for p in procs:
         p.start()
     try:
