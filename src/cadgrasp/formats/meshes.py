@@ -1,4 +1,5 @@
-"""Minimal mesh readers and writers (OBJ with groups, STL, PLY) so that no mesh library is required.
+"""Minimal mesh readers and writers (OBJ with groups, STL, PLY; glTF in ``formats.gltf``) so that no mesh library
+is required.
 
 Every reader returns vertices (V, 3) float64 and triangles (T, 3) int64, polygons fan-triangulated.
 """
@@ -309,7 +310,14 @@ def read_mesh(path: str | Path) -> Mesh:
         if F is None or not len(F):
             raise FormatError(f"{path}: PLY file has no faces; a mesh is needed here")
         return V, F
-    raise FormatError(f"{path}: unsupported mesh format {suffix!r}; use .obj, .stl or .ply")
+    if suffix in (".glb", ".gltf"):
+        from cadgrasp.formats.gltf import read_gltf
+
+        path = _existing(path)
+        with reading(path, _FIX):
+            V, F = read_gltf(path)
+        return _checked(path, V, F)
+    raise FormatError(f"{path}: unsupported mesh format {suffix!r}; use .obj, .stl, .ply or .glb")
 
 
 def write_obj(path: str | Path, parts: list[Mesh], names: list[str] | None = None) -> None:

@@ -1,4 +1,5 @@
-"""User meshes: a folder of ``.obj`` / ``.stl`` / ``.ply`` files, one object per file (see ``docs/scenes.md``).
+"""User meshes: a folder of ``.obj`` / ``.stl`` / ``.ply`` / ``.glb`` (or self-contained ``.gltf``) files, one object
+per file (see ``docs/scenes.md``).
 
 :meth:`UserMeshSet.prepare` checks and prepares every mesh up front, with per-mesh progress, before any scene is
 generated (:meth:`UserMeshSet.asset` prepares one mesh on demand if that was skipped):
@@ -47,7 +48,7 @@ from cadgrasp.objects.base import ObjectSet
 from cadgrasp.paths import cache_root
 from cadgrasp.structures import MeshAsset
 
-SUFFIXES = (".obj", ".stl", ".ply")
+SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf")
 PREPARE_VERSION = 1
 MAX_LONGEST_M = 1.0
 MIN_LONGEST_M = 0.01
