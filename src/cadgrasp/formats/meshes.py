@@ -20,7 +20,7 @@ def _fan(poly: list[int]) -> list[tuple[int, int, int]]:
     return [(poly[0], poly[i], poly[i + 1]) for i in range(1, len(poly) - 1)]
 
 
-_FIX = "re-export the mesh (OBJ, STL or PLY, metres) from your CAD or mesh tool"
+_FIX = "re-export the mesh (OBJ, STL, PLY or GLB, metres) from your CAD or mesh tool"
 
 
 def _existing(path: str | Path) -> Path:

@@ -21,7 +21,7 @@ def get_object_set(spec: str) -> ObjectSet:
         return RandomUrdfSet()
     if Path(spec).expanduser().is_dir():
         return UserMeshSet(spec)
-    raise UnknownNameError("object set", spec, list(BUILTIN_SETS) + ["<folder of .obj/.stl/.ply meshes>"])
+    raise UnknownNameError("object set", spec, list(BUILTIN_SETS) + ["<folder of .obj/.stl/.ply/.glb meshes>"])
 
 
 def resolve_mesh_asset(asset: MeshAsset) -> MeshAsset:
