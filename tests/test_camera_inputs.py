@@ -25,7 +25,6 @@ from cadgrasp.camera import (
     write_ply_points,
 )
 from cadgrasp.errors import CadGraspError, ConfigError, FormatError, InputError
-from cadgrasp.formats.views import camera_json
 from cadgrasp.objects import get_object_set
 from cadgrasp.rendering import CameraIntrinsics, SceneRenderer, backproject, look_at
 from cadgrasp.rendering.pointcloud import to_table
@@ -65,7 +64,8 @@ def _one_line(exc_info):
 def test_depth_png_and_camera_json_with_pose(tmp_path, rendered):
     view, pt_true, idx_true, _ = rendered
     _write_depth_png(view, tmp_path / "depth.png")
-    (tmp_path / "cam.json").write_text(camera_json(view.K, view.T_table_camera, 0.001))  # the older writer
+    minimal = {"depth_scale": 0.001, "K": view.K.tolist(), "T_table_camera": view.T_table_camera.tolist()}
+    (tmp_path / "cam.json").write_text(json.dumps(minimal))  # the three keys only, as other tools write them
     cam = load_camera_json(tmp_path / "cam.json")
     assert cam.width is None and cam.depth_scale == 0.001
     np.testing.assert_array_equal(cam.T_table_camera, view.T_table_camera)

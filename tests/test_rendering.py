@@ -1,12 +1,9 @@
-import json
-
 import mujoco
 import numpy as np
 import pytest
-from PIL import Image
 
 from cadgrasp.errors import CadGraspError, FormatError
-from cadgrasp.formats.views import camera_json, load_camera_depth, load_point_cloud, load_view, save_view
+from cadgrasp.formats.views import load_view, save_view
 from cadgrasp.geometry import quat_to_matrix
 from cadgrasp.objects import get_object_set, mesh_parts
 from cadgrasp.rendering import (
@@ -204,54 +201,3 @@ def test_view_file_roundtrip_and_errors(tmp_path, prim_scene):
     save_view(view, tmp_path / "mm.npz")
     with pytest.raises(FormatError, match="millimetres"):
         load_view(tmp_path / "mm.npz")
-
-
-def test_real_camera_depth_png_and_json(tmp_path, prim_scene):
-    r = SceneRenderer(prim_scene, SMALL, backend="raycast")
-    view = r.render(sample_views(1, seed=9)[0])
-    mm = np.round(view.depth * 1000).astype(np.uint16)
-    Image.fromarray(mm).save(tmp_path / "depth.png")
-    (tmp_path / "cam.json").write_text(camera_json(view.K, view.T_table_camera, 0.001))
-    real = load_camera_depth(tmp_path / "depth.png", tmp_path / "cam.json")
-    assert real.backend == "camera" and real.segmentation is None
-    assert np.abs(real.depth - view.depth).max() < 0.0006  # 1 mm quantization
-    obs = view_to_observation(real, CloudConfig(n_points=2000))
-    assert len(obs) == 2000 and obs.labels is None
-    # bad inputs
-    Image.fromarray((mm // 256).astype(np.uint8)).convert("RGB").save(tmp_path / "rgb.png")
-    with pytest.raises(FormatError, match="16-bit"):
-        load_camera_depth(tmp_path / "rgb.png", tmp_path / "cam.json")
-    cam = json.loads((tmp_path / "cam.json").read_text())
-    (tmp_path / "scale1.json").write_text(json.dumps({**cam, "depth_scale": 1.0}))
-    with pytest.raises(FormatError, match="depth_scale"):
-        load_camera_depth(tmp_path / "depth.png", tmp_path / "scale1.json")
-    (tmp_path / "nopose.json").write_text(json.dumps({k: v for k, v in cam.items() if k != "T_table_camera"}))
-    with pytest.raises(FormatError, match="T_table_camera"):
-        load_camera_depth(tmp_path / "depth.png", tmp_path / "nopose.json")
-    Image.fromarray(np.zeros_like(mm)).save(tmp_path / "empty.png")
-    with pytest.raises(FormatError, match="empty"):
-        load_camera_depth(tmp_path / "empty.png", tmp_path / "cam.json")
-
-
-def test_point_cloud_files(tmp_path):
-    pts = np.random.default_rng(0).uniform(-0.2, 0.2, (500, 3))
-    np.save(tmp_path / "c.npy", pts)
-    assert len(load_point_cloud(tmp_path / "c.npy")) == 500
-    hdr = f"ply\nformat binary_little_endian 1.0\nelement vertex {len(pts)}\nproperty float x\nproperty float y\n"
-    hdr += "property float z\nend_header\n"
-    (tmp_path / "c.ply").write_bytes(hdr.encode() + pts.astype("<f4").tobytes())
-    np.testing.assert_allclose(load_point_cloud(tmp_path / "c.ply").points_table, pts, atol=1e-6)
-    np.save(tmp_path / "empty.npy", np.zeros((0, 3)))
-    with pytest.raises(FormatError, match="empty"):
-        load_point_cloud(tmp_path / "empty.npy")
-    bad = pts.copy()
-    bad[3] = np.nan
-    np.save(tmp_path / "nan.npy", bad)
-    with pytest.raises(FormatError, match="NaN"):
-        load_point_cloud(tmp_path / "nan.npy")
-    np.save(tmp_path / "mm.npy", pts * 1000)
-    with pytest.raises(FormatError, match="millimetres"):
-        load_point_cloud(tmp_path / "mm.npy")
-    np.save(tmp_path / "2d.npy", pts[:, :2])
-    with pytest.raises(FormatError, match=r"\(N, 3\)"):
-        load_point_cloud(tmp_path / "2d.npy")

@@ -13,8 +13,7 @@ Schema (one JSON object; every length in metres, pixels for the intrinsics)::
       "meta": {...}                                 # optional, free-form, ignored
     }
 
-It is a superset of what :func:`cadgrasp.formats.views.camera_json` writes. Unknown keys are refused (a typo
-such as ``depth-scale`` would otherwise be silently ignored).
+Unknown keys are refused (a typo such as ``depth-scale`` would otherwise be silently ignored).
 """
 
 import json

@@ -163,132 +163,14 @@ def _read_stl(path: Path) -> Mesh:
     return V, inv.reshape(-1, 3)
 
 
-_PLY_TYPES = {
-    "char": "i1",
-    "uchar": "u1",
-    "short": "i2",
-    "ushort": "u2",
-    "int": "i4",
-    "uint": "u4",
-    "float": "f4",
-    "double": "f8",
-    "int8": "i1",
-    "uint8": "u1",
-    "int16": "i2",
-    "uint16": "u2",
-    "int32": "i4",
-    "uint32": "u4",
-    "float32": "f4",
-    "float64": "f8",
-}
-
-
 def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
     """PLY (ascii or binary little/big endian): vertices (V, 3) and triangles (T, 3) or None."""
+    from cadgrasp.formats.ply import read_ply_data
+
     path = _existing(path)
     with reading(path, _FIX):
-        V, F = _read_ply(path)
+        V, F = read_ply_data(path, _FIX)
     return _checked(path, V, F)
-
-
-def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
-    data = path.read_bytes()
-    end = data.find(b"end_header")
-    if not data.startswith(b"ply") or end < 0:
-        raise FormatError(f"{path}: not a PLY file (no 'ply' magic or 'end_header')")
-    header = data[:end].decode(errors="replace").splitlines()
-    body = data[data.index(b"\n", end) + 1 :]
-    fmt, elements = "ascii", []
-    for line in header:
-        p = line.split()
-        if not p:
-            continue
-        if p[0] == "format":
-            fmt = p[1]
-        elif p[0] == "element":
-            if int(p[2]) < 0:
-                raise FormatError(f"{path}: negative PLY element count {p[2]}; {_FIX}")
-            elements.append([p[1], int(p[2]), []])
-        elif p[0] == "property" and elements:
-            elements[-1][2].append(p[1:])
-    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
-        raise FormatError(f"{path}: unknown PLY format {fmt!r}; {_FIX}")
-    endian = "<" if fmt == "binary_little_endian" else ">"
-    V = F = None
-    if fmt == "ascii":
-        tokens = body.decode(errors="replace").split()
-        pos = 0
-        for name, count, props in elements:
-            rows = []
-            for r in range(count):
-                if pos >= len(tokens):
-                    raise FormatError(_ply_cut(path, name, count, r))
-                row = []
-                for prop in props:
-                    if prop[0] == "list":
-                        k = int(tokens[pos])
-                        if pos + 1 + k > len(tokens):
-                            raise FormatError(_ply_cut(path, name, count, r))
-                        row.append([float(t) for t in tokens[pos + 1 : pos + 1 + k]])
-                        pos += 1 + k
-                    else:
-                        row.append(float(tokens[pos]))
-                        pos += 1
-                rows.append(row)
-            V, F = _ply_assign(name, props, rows, V, F)
-    else:
-        off = 0
-        for name, count, props in elements:
-            if all(pr[0] != "list" for pr in props):
-                dt = np.dtype([(pr[1], endian + _PLY_TYPES[pr[0]]) for pr in props])
-                if off + dt.itemsize * count > len(body):
-                    raise FormatError(_ply_cut(path, name, count, (len(body) - off) // dt.itemsize))
-                arr = np.frombuffer(body, dtype=dt, count=count, offset=off)
-                off += dt.itemsize * count
-                rows = [[r[pr[1]] for pr in props] for r in arr] if name != "vertex" else None
-                if name == "vertex":
-                    V = np.stack([arr[a].astype(np.float64) for a in ("x", "y", "z")], 1)
-                continue
-            rows = []
-            for r in range(count):
-                if off >= len(body):
-                    raise FormatError(_ply_cut(path, name, count, r))
-                row = []
-                for pr in props:
-                    if pr[0] == "list":
-                        ct, it = np.dtype(endian + _PLY_TYPES[pr[1]]), np.dtype(endian + _PLY_TYPES[pr[2]])
-                        k = int(np.frombuffer(body, ct, 1, off)[0])
-                        off += ct.itemsize
-                        row.append(np.frombuffer(body, it, k, off).tolist())
-                        off += it.itemsize * k
-                    else:
-                        t = np.dtype(endian + _PLY_TYPES[pr[0]])
-                        row.append(float(np.frombuffer(body, t, 1, off)[0]))
-                        off += t.itemsize
-                rows.append(row)
-            V, F = _ply_assign(name, props, rows, V, F)
-    if V is None:
-        raise FormatError(f"{path}: PLY file has no vertex element with x, y, z")
-    return V, F
-
-
-def _ply_cut(path: Path, name: str, count: int, done: int) -> str:
-    return f"{path}: truncated PLY: the header declares {count} {name} records, the file ends after {done}; {_FIX}"
-
-
-def _ply_assign(name, props, rows, V, F):
-    names = [pr[-1] for pr in props]
-    if name == "vertex":
-        if not {"x", "y", "z"} <= set(names):
-            raise FormatError("PLY vertex element lacks x, y, z")
-        ix = [names.index(a) for a in ("x", "y", "z")]
-        V = np.array([[r[i] for i in ix] for r in rows], dtype=np.float64).reshape(-1, 3)
-    elif name == "face":
-        li = next((i for i, pr in enumerate(props) if pr[0] == "list"), None)
-        if li is None:
-            raise FormatError("PLY face element has no vertex index list")
-        F = np.array([t for r in rows for t in _fan([int(x) for x in r[li]])], dtype=np.int64).reshape(-1, 3)
-    return V, F
 
 
 def read_mesh(path: str | Path) -> Mesh:
