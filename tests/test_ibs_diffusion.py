@@ -347,6 +347,33 @@ def test_tiny_set_overfit_and_both_samplers_recover_the_target():
         assert (m["iou"] > 0.9).all() and (m["f1_thumb"] > 0.8).all(), (sampler, m)
 
 
+@pytest.mark.parametrize("full_res_skip", [True, False])
+def test_samples_follow_their_condition_not_the_marginal(full_res_skip):
+    """Targets that differ per sample (planes at four depths, each with its own condition grid): a model that
+    ignored its inputs and learnt the mean target, as a constant-target overfit allows, fails here. Each sample
+    must decode to its own plane (IoU > 0.8) and not to its neighbour's."""
+    torch.manual_seed(0)
+    R = 8
+    model = IBSDiffusion(small(resolution=R, base_channels=4, dropout=0.0, full_res_skip=full_res_skip))
+    target = torch.cat([toy_target(1, R, shift) for shift in (-3, -1, 1, 3)])
+    cond = torch.roll((target[:, :1] > 0).float(), 1, dims=2)  # the observed points one voxel beside the IBS
+    train(model, target, cond, 60, 1e-2)
+    out = model.decode(model.sample(cond, "fast", 4, torch.Generator().manual_seed(0)))
+    truth = model.decode(target)
+    own = occupancy_metrics(out, truth)["iou"]
+    other = occupancy_metrics(out, model.decode(torch.roll(target, 1, dims=0)))["iou"]
+    assert (own > 0.8).all() and (other < 0.2).all(), (own, other)
+
+
+def test_full_res_skip_is_a_config_switch_with_the_official_default(tmp_path):
+    assert IBSDiffusionConfig().full_res_skip is False and TASK.presets["cpu"][0].full_res_skip is True
+    official, skip = IBSUNet(16, 4), IBSUNet(16, 4, full_res_skip=True)
+    assert official.up0 is None and isinstance(skip.up0, ResnetBlock)
+    model = IBSDiffusion(small(resolution=8, full_res_skip=True))
+    model.save_pretrained(tmp_path / "m")
+    assert PretrainedModel.from_pretrained(tmp_path / "m").config.full_res_skip is True
+
+
 def test_single_pass_variant_trains():
     torch.manual_seed(0)
     model = IBSDiffusion(small(resolution=8, base_channels=4, dropout=0.0, mode="single_pass"))

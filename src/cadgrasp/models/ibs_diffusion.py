@@ -126,6 +126,11 @@ class IBSDiffusionConfig:
     has 18.5 M and 16x the compute per pass."""
     norm: str = "group"
     """UNet normalisation: "group" (official, min(C, 32) groups), "batch" or "none"."""
+    full_res_skip: bool = False
+    """Departure (the CPU preset's choice): an up block at full resolution that also takes the skip h0 and the
+    scene feature s0, which the official up path never uses. Without it the 40^3 detail passes through the 20^3
+    level only; at width 8 the model then did not learn even to copy x_t at low noise in hundreds of steps
+    (IoU 0.04 after 50 low-noise steps on two IBS, 0.75 with it; ``docs/stage1.md``)."""
     dropout: float = 0.1
     """Dropout before each ResnetBlock's second conv (official 0.1)."""
     mode: str = "diffusion"
@@ -155,6 +160,8 @@ class IBSDiffusionConfig:
             raise bad("extent_m", "must be a positive length [m] (default 0.2)")
         if self.norm not in NORMS:
             raise bad("norm", f"use one of {', '.join(NORMS)}")
+        if not isinstance(self.full_res_skip, bool):
+            raise bad("full_res_skip", "must be true or false")
         if self.mode not in MODES:
             raise bad("mode", f"use one of {', '.join(MODES)}")
         if not 0.0 <= self.dropout < 1.0:
@@ -216,7 +223,7 @@ class IBSDiffusion(PretrainedModel):
     def __init__(self, config: IBSDiffusionConfig | None = None) -> None:
         super().__init__(config or IBSDiffusionConfig())
         cfg = self.config
-        self.unet = IBSUNet(cfg.resolution, cfg.base_channels, cfg.norm, cfg.dropout)
+        self.unet = IBSUNet(cfg.resolution, cfg.base_channels, cfg.norm, cfg.dropout, full_res_skip=cfg.full_res_skip)
 
     @property
     def grid(self) -> IBSGrid:

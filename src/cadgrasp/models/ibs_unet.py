@@ -146,6 +146,7 @@ class IBSUNet(nn.Module):
         dropout: float = 0.1,
         sinusoidal_dim: int = 32,
         channels: int = 2,
+        full_res_skip: bool = False,
     ) -> None:
         super().__init__()
         if resolution < 8 or resolution % 8:
@@ -177,6 +178,9 @@ class IBSUNet(nn.Module):
             self.up.append(ResnetBlock(c + dims[i] + sc[i], dims[i - 1], t_dim, norm, dropout))
             self.upsample.append(Upsample(dims[i - 1]))
             c = dims[i - 1]
+        # departure (off by default): the official up path never uses h0, so the 40^3 detail of x_t and of the
+        # scene reaches the head only through the 20^3 level; this block adds that skip at full resolution
+        self.up0 = ResnetBlock(C + C + sc[0], C, t_dim, norm, dropout) if full_res_skip else None
         self.head = nn.Sequential(make_norm(norm, C), nn.SiLU(), conv3(C, channels))
 
     def forward(
@@ -209,4 +213,6 @@ class IBSUNet(nn.Module):
         for j, (block, up) in enumerate(zip(self.up, self.upsample)):
             i = LEVELS - 1 - j
             x = up(block(torch.cat([x, h[i], s[i]], 1), t))
+        if self.up0 is not None:
+            x = self.up0(torch.cat([x, h[0], s[0]], 1), t)
         return self.head(x)

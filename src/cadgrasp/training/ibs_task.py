@@ -58,12 +58,12 @@ class IBSTask:
     """The loss is a mean over this many IBS (the items' IBS): data-parallel ranks weight their losses by it."""
     presets: dict[str, tuple[IBSDiffusionConfig, IBSGridConfig, TrainPreset]] = {
         "ci": (
-            IBSDiffusionConfig(base_channels=4, fast_steps=2, sample_steps=4),
+            IBSDiffusionConfig(base_channels=4, fast_steps=2, sample_steps=4, full_res_skip=True),
             IBSGridConfig(n_points=5000, ibs_per_item=2),
             TrainPreset(steps=4, batch_size=1, lr=1e-3, log_every=2, checkpoint_every=2),
         ),
         "cpu": (
-            IBSDiffusionConfig(base_channels=CPU_WIDTH, norm=CPU_NORM),
+            IBSDiffusionConfig(base_channels=CPU_WIDTH, norm=CPU_NORM, full_res_skip=True),
             IBSGridConfig(ibs_per_item=8),
             TrainPreset(
                 steps=1500,
