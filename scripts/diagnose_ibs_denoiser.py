@@ -1,0 +1,62 @@
+"""What an IBS model's denoiser has learnt, sampler aside: noise dataset IBS to time t, predict x0 in one pass,
+decode, and compare with the labels.
+
+    python scripts/diagnose_ibs_denoiser.py MODEL DATA [--items 3] [--ibs 4] [--times 0.05 0.2 0.4 0.6 0.8 1.0]
+
+MODEL: a model folder (a run, its ``checkpoint/`` or the shipped ``src/cadgrasp/models/weights/ibs_diffusion``).
+At small t, x_t is almost the label, so a model that has learnt anything copies it (IoU near 1); a model that
+predicts the marginal occupancy whatever its input (the first shipped model: 14 occupied voxels against ~3,300 at
+t = 0.05, ch0 mean at the marginal) has not. One JSON line per t: MSE, IoU, contact F1, predicted and true
+occupied voxels, ch0 mean.
+"""
+
+import argparse
+import json
+
+import torch
+
+from cadgrasp.data.datasets import IBSGridConfig, IBSGridDataset
+from cadgrasp.models.ibs_diffusion import IBSDiffusion, alpha_sigma, log_snr, occupancy_metrics
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("model")
+    ap.add_argument("data")
+    ap.add_argument("--items", type=int, default=3)
+    ap.add_argument("--ibs", type=int, default=4, help="IBS per item")
+    ap.add_argument("--times", type=float, nargs="+", default=[0.05, 0.2, 0.4, 0.6, 0.8, 1.0])
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    model = IBSDiffusion.from_pretrained(a.model).eval()
+    ds = IBSGridDataset(a.data, IBSGridConfig(ibs_per_item=a.ibs, seed=a.seed))
+    items = [ds.sample(i % len(ds), epoch=1000 + i) for i in range(a.items)]
+    x0 = torch.cat([it["target"] for it in items])
+    cond = torch.cat([it["condition"] for it in items])
+    truth = model.decode(x0)
+    g = torch.Generator().manual_seed(a.seed)
+    with torch.no_grad():
+        for t in a.times:
+            lam = log_snr(torch.full((len(x0),), t))
+            al, si = (v.view(-1, 1, 1, 1, 1) for v in alpha_sigma(lam))
+            x_hat = model.unet(al * x0 + si * torch.randn(x0.shape, generator=g), lam, cond)
+            pred = model.decode(x_hat)
+            m = occupancy_metrics(pred, truth)
+            row = {
+                "t": t,
+                "alpha": round(float(al.flatten()[0]), 4),
+                "mse": round((x_hat - x0).square().mean().item(), 4),
+                "iou": round(m["iou"].mean().item(), 4),
+                "f1_other": round(m["f1_other"].mean().item(), 4),
+                "f1_thumb": round(m["f1_thumb"].mean().item(), 4),
+                "pred_occupied": round(pred.occupancy.flatten(1).sum(1).float().mean().item(), 1),
+                "true_occupied": round(truth.occupancy.flatten(1).sum(1).float().mean().item(), 1),
+                "ch0_mean": round(x_hat[:, 0].mean().item(), 4),
+            }
+            print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()
