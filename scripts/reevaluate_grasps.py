@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from cadgrasp.atomic import atomic_write_json
+from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.formats import load_grasps, load_scene
 from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
 
@@ -28,14 +29,17 @@ def main() -> None:
     a.out.mkdir(parents=True, exist_ok=True)
     totals: dict[str, dict] = {}
     t0 = time.perf_counter()
-    for gfile in sorted((a.data / "grasps").glob("*.npz")):
-        scene_name = gfile.stem
+    layout = DatasetLayout(a.data)
+    for scene_name in layout.scene_names():
+        gfile = layout.find_grasps(scene_name)
+        if gfile is None:
+            continue
         scene = grasps = None
         for mode in a.modes.split(","):
             dst = a.out / f"{scene_name}.{mode}.json"
             if not dst.exists():
                 if scene is None:
-                    scene, grasps = load_scene(a.data / f"{scene_name}.json"), load_grasps(gfile)
+                    scene, grasps = load_scene(layout.scene(scene_name)), load_grasps(gfile)
                 res = evaluate_grasps(scene, grasps, EvalConfig(mode=mode, n_workers=a.workers))
                 atomic_write_json(dst, res.to_dict())
             d = json.loads(dst.read_text())

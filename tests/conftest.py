@@ -25,6 +25,21 @@ BENCH_TINY = [
 """The smallest `cadgrasp bench main|ablation|runtime` settings the tests run (add ``--seeds``)."""
 
 
+def write_bench_dataset(root, grasps):
+    """The tiny bench dataset of the bench tests in ``root``: the box scene as a loose scene with ``grasps``
+    stored (for the oracle row) and as a dense one without."""
+    from cadgrasp.data.layout import DatasetLayout
+    from cadgrasp.examples import BOX_SCENE
+    from cadgrasp.formats import load_scene, save_grasps, save_scene
+
+    scene = load_scene(BOX_SCENE)
+    for name, density in (("loose_00000", "loose"), ("dense_00000", "dense")):
+        scene.name, scene.meta = name, {"density": density}
+        save_scene(scene, root / f"{name}.json")
+    save_grasps(grasps, DatasetLayout(root).grasps("loose_00000"))
+    return root
+
+
 def pytest_collection_modifyitems(config, items):
     if not torch.cuda.is_available():
         skip = pytest.mark.skip(reason="CUDA not available")

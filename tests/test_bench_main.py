@@ -12,15 +12,14 @@ from cadgrasp.bench.main_bench import STAGE_KEYS, MainBenchConfig, ablation_vari
 from cadgrasp.bench.main_report import PAPER
 from cadgrasp.bench.main_rows import ROWS, OneIBSPerView, choose_ibs
 from cadgrasp.cli.main import build_parser, main
-from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.examples import BOX_SCENE
-from cadgrasp.formats import load_scene, save_grasps, save_scene
+from cadgrasp.formats import load_scene
 from cadgrasp.optimize import OptimizerConfig
 from cadgrasp.optimize.inputs import prepare_inputs
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.stage1 import OracleStage1
-from conftest import BENCH_TINY
+from conftest import BENCH_TINY, write_bench_dataset
 
 TINY = [*BENCH_TINY, "--seeds", "2"]
 MODES = ("protocol", "strict")
@@ -28,13 +27,7 @@ MODES = ("protocol", "strict")
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory, turned_box_grasps):
-    root = tmp_path_factory.mktemp("bench_main")
-    scene = load_scene(BOX_SCENE)
-    for name, density in (("loose_00000", "loose"), ("dense_00000", "dense")):
-        scene.name, scene.meta = name, {"density": density}
-        save_scene(scene, root / f"{name}.json")
-    save_grasps(turned_box_grasps, DatasetLayout(root).grasps("loose_00000"))
-    return root
+    return write_bench_dataset(tmp_path_factory.mktemp("bench_main"), turned_box_grasps)
 
 
 def _bench(bench: str, data, tmp_path_factory, *extra: str) -> tuple[dict, object]:

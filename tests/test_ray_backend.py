@@ -32,7 +32,7 @@ from cadgrasp.data.render import RenderConfig, RenderWork, render_scenes
 from cadgrasp.data.synth import SynthRequest, synthesize_dataset
 from cadgrasp.synthesis.synthesizer import SynthConfig
 from cadgrasp.synthesis.validate import RobustnessConfig, ValidationConfig
-from conftest import BENCH_TINY
+from conftest import BENCH_TINY, write_bench_dataset
 
 RENDER = RenderConfig(views=1, size=(32, 24), backend="raycast")
 TINY = SynthRequest(
@@ -266,15 +266,7 @@ def bench_local(tmp_path_factory, turned_box_grasps):
     import contextlib
     import io
 
-    from cadgrasp.examples import BOX_SCENE
-    from cadgrasp.formats import load_scene, save_grasps, save_scene
-
-    data = tmp_path_factory.mktemp("bench_ray")
-    scene = load_scene(BOX_SCENE)
-    for name, density in (("loose_00000", "loose"), ("dense_00000", "dense")):
-        scene.name, scene.meta = name, {"density": density}
-        save_scene(scene, data / f"{name}.json")
-    save_grasps(turned_box_grasps, DatasetLayout(data).grasps("loose_00000"))
+    data = write_bench_dataset(tmp_path_factory.mktemp("bench_ray"), turned_box_grasps)
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         assert main(["bench", "main", str(data), *BENCH_ONE_SEED, "--json"]) == 0

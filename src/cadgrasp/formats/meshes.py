@@ -12,12 +12,9 @@ import numpy as np
 
 from cadgrasp.errors import FormatError
 from cadgrasp.formats._io import reading
+from cadgrasp.formats.ply import fan, read_ply_data
 
 Mesh = tuple[np.ndarray, np.ndarray]
-
-
-def _fan(poly: list[int]) -> list[tuple[int, int, int]]:
-    return [(poly[0], poly[i], poly[i + 1]) for i in range(1, len(poly) - 1)]
 
 
 _FIX = "re-export the mesh (OBJ, STL, PLY or GLB, metres) from your CAD or mesh tool"
@@ -95,7 +92,7 @@ def _read_obj_groups(path: Path) -> list[tuple[str, Mesh]]:
                     idx.append(i - 1 if i > 0 else len(verts) + i)
                 if max(idx) >= len(verts):
                     forward.append((ln, max(idx)))
-                groups[-1][1].extend(_fan(idx))
+                groups[-1][1].extend(fan(idx))
         except FormatError:
             raise
         except (ValueError, IndexError) as exc:
@@ -165,8 +162,6 @@ def _read_stl(path: Path) -> Mesh:
 
 def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
     """PLY (ascii or binary little/big endian): vertices (V, 3) and triangles (T, 3) or None."""
-    from cadgrasp.formats.ply import read_ply_data
-
     path = _existing(path)
     with reading(path, _FIX):
         V, F = read_ply_data(path, _FIX)

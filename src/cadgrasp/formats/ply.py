@@ -58,9 +58,9 @@ def read_ply_data(path: Path, fix: str, faces: bool = True) -> tuple[np.ndarray,
         if pr[0] == "list" or pr[0] not in TYPES:
             raise FormatError(f"{path}: vertex property {pr} is not a plain number type; {fix}")
     body = data[nl + 1 :]
-    read = _ascii if fmt == "ascii" else _binary
-    V, F = read(path, body, elements, "<" if fmt == "binary_little_endian" else ">", faces, fix)
-    return V, F
+    if fmt == "ascii":
+        return _ascii(path, body, elements, faces, fix)
+    return _binary(path, body, elements, "<" if fmt == "binary_little_endian" else ">", faces, fix)
 
 
 def _header(path: Path, text: str, fix: str) -> tuple[str, list[Element]]:
@@ -101,12 +101,16 @@ def _vertices(props: list[tuple[str, ...]], table: np.ndarray) -> np.ndarray:
     return table[:, cols].astype(np.float64)
 
 
+def fan(poly: list[int]) -> list[tuple[int, int, int]]:
+    """One polygon's fan triangulation (the OBJ reader's too)."""
+    return [(poly[0], poly[i], poly[i + 1]) for i in range(1, len(poly) - 1)]
+
+
 def _fan(lists: list[list[int]]) -> np.ndarray:
-    tri = [(poly[0], poly[i], poly[i + 1]) for poly in lists for i in range(1, len(poly) - 1)]
-    return np.asarray(tri, dtype=np.int64).reshape(-1, 3)
+    return np.asarray([t for poly in lists for t in fan(poly)], dtype=np.int64).reshape(-1, 3)
 
 
-def _ascii(path, body, elements, _endian, faces, fix):
+def _ascii(path, body, elements, faces, fix):
     tokens = body.split()
     pos, V, F = 0, None, None
     for name, count, props in _needed(elements, faces):
