@@ -80,3 +80,23 @@ def turned_box_grasps(box_scene, box_grasps):
         g.T_table_wrist[k] = Rz @ g.T_table_wrist[k]
     g.point, _ = IBSLabeler(box_scene, "leap").grasp_points(g)
     return g
+
+
+@pytest.fixture(scope="session")
+def box_root(tmp_path_factory, turned_box_grasps):
+    """A training dataset: the bundled box scene with its LEAP grasp turned by 0/90/180/270 deg, 2 rendered views
+    (160 x 120, ray cast), graspness labels. Read only."""
+    import shutil
+
+    from cadgrasp.data.graspness import compute_dataset_graspness
+    from cadgrasp.data.layout import DatasetLayout
+    from cadgrasp.data.render import RenderConfig, render_scenes
+    from cadgrasp.examples import BOX_SCENE
+    from cadgrasp.formats import save_grasps
+
+    r = tmp_path_factory.mktemp("box_root")
+    shutil.copy(BOX_SCENE, r / "box_scene.json")
+    save_grasps(turned_box_grasps, DatasetLayout(r).grasps("box_scene"))
+    render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
+    compute_dataset_graspness(r)
+    return r

@@ -43,23 +43,6 @@ TIMEOUT_S = 240
 
 
 @pytest.fixture(scope="module")
-def box_root(tmp_path_factory, turned_box_grasps):
-    """The bundled box scene with its LEAP grasp turned by 0/90/180/270 deg, 2 rendered views, graspness."""
-    from cadgrasp.data.graspness import compute_dataset_graspness
-    from cadgrasp.data.layout import DatasetLayout
-    from cadgrasp.data.render import RenderConfig, render_scenes
-    from cadgrasp.examples import BOX_SCENE
-    from cadgrasp.formats import save_grasps
-
-    r = tmp_path_factory.mktemp("ddp_data")
-    shutil.copy(BOX_SCENE, r / "box_scene.json")
-    save_grasps(turned_box_grasps, DatasetLayout(r).grasps("box_scene"))
-    render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
-    compute_dataset_graspness(r)
-    return r
-
-
-@pytest.fixture(scope="module")
 def one_process(box_root, tmp_path_factory):
     """The reference: the same run in this one process."""
     out = tmp_path_factory.mktemp("ddp_ref") / "run"

@@ -349,25 +349,6 @@ def test_save_load_round_trip_identical_samples(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------- task
-@pytest.fixture(scope="module")
-def box_root(tmp_path_factory, turned_box_grasps):
-    """The bundled box scene with its LEAP grasp turned by 0/90/180/270 deg, 2 rendered views, graspness."""
-    import shutil
-
-    from cadgrasp.data.graspness import compute_dataset_graspness
-    from cadgrasp.data.layout import DatasetLayout
-    from cadgrasp.data.render import RenderConfig, render_scenes
-    from cadgrasp.examples import BOX_SCENE
-    from cadgrasp.formats import save_grasps
-
-    r = tmp_path_factory.mktemp("wrist_task")
-    shutil.copy(BOX_SCENE, r / "box_scene.json")
-    save_grasps(turned_box_grasps, DatasetLayout(r).grasps("box_scene"))
-    render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
-    compute_dataset_graspness(r)
-    return r
-
-
 def test_task_loss_uses_frozen_features_at_seeds_and_valid_grasps_only(box_root):
     from cadgrasp.training.wrist_task import WristTask
 

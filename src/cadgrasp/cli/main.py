@@ -20,7 +20,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "synth": ("cadgrasp.cli.synth", "grasp-data synthesis: validated grasps and graspness labels"),
     "data": ("cadgrasp.cli.data", "dataset folders: `data info DIR` reports what one holds"),
     "ibs": ("cadgrasp.cli.ibs", "sparse IBS labels of a dataset (resumable); `ibs DIR show` draws one"),
-    "train": ("cadgrasp.cli.train", "train a stage-1 model (scene, wrist, ibs) on a dataset folder; resumable"),
+    "train": (
+        "cadgrasp.cli.train",
+        "train a stage-1 model (scene, wrist, scene_wrist, ibs) on a dataset folder; resumable",
+    ),
     "eval": ("cadgrasp.cli.evaluate", "evaluate grasps in a scene (lift protocol, MuJoCo)"),
     "hands": ("cadgrasp.cli.hands", "list or check the registered hands"),
     "assets": ("cadgrasp.cli.assets", "fetch or list pinned third-party assets"),

@@ -19,7 +19,7 @@ import sys
 
 from cadgrasp.cli._common import add_json_flag, dataset_folder, device_name, int_at_least, print_json, progress_bar
 
-HELP = "train a stage-1 model (scene, wrist, ibs) on a dataset folder; resumable"
+HELP = "train a stage-1 model (scene, wrist, scene_wrist, ibs) on a dataset folder; resumable"
 
 
 def task_name(s: str) -> str:
@@ -33,7 +33,12 @@ def task_name(s: str) -> str:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help=HELP, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("task", metavar="TASK", type=task_name, help="scene, wrist or ibs")
+    p.add_argument(
+        "task",
+        metavar="TASK",
+        type=task_name,
+        help="scene, wrist, scene_wrist (the two jointly, as the official) or ibs",
+    )
     p.add_argument("data", metavar="DATA", help="the dataset folder to train on (e.g. data/train)")
     p.add_argument("--preset", required=True, help="named training preset of the task: ci, cpu or gpu (required)")
     p.add_argument("--out", required=True, metavar="RUN", help="run folder for the model, logs and checkpoints")

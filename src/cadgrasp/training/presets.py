@@ -90,7 +90,11 @@ class TrainTask(Protocol):
     Optional attribute ``sync_batchnorm`` (bool): under ``torchrun`` the model's BatchNorm layers normalise over
     the global batch (``cadgrasp.training.distributed.SyncBatchNorm``; the scene task). Only for a task whose
     every rank runs the same forward passes in the same order. Under ``torchrun`` the batch also holds
-    ``batch["global_sum"]``, a function summing a list of floats over the ranks (the IBS task's voxel counts)."""
+    ``batch["global_sum"]``, a function summing a list of floats over the ranks (the IBS task's voxel counts).
+
+    Optional method ``finalize(model, out, extra)``: called on the main rank after the final model is saved to
+    ``out`` (with the EMA weights where there are), to write what else the run folder should hold (the
+    ``scene_wrist`` task exports its two halves)."""
 
     name: str
     """The task's CLI name: ``"scene"``, ``"wrist"`` or ``"ibs"``."""

@@ -43,10 +43,15 @@ class SceneViewDataset(ViewCloudDataset):
     def sample(self, index: int, epoch: int = 0) -> dict[str, torch.Tensor]:
         out = super().sample(index, epoch)
         if self.cfg.labels:
-            item = self.items[index]
-            label = self.cache.graspness(self.layout.graspness(item.scene, item.view))
-            out["has_graspness"] = torch.tensor(float(label.num_grasps > 0))
+            out["has_graspness"] = view_has_graspness(self, index)
         return out
+
+
+def view_has_graspness(dataset: ViewCloudDataset, index: int) -> torch.Tensor:
+    """() float32: 1 when the graspness label of the dataset's view ``index`` was made from at least one grasp."""
+    item = dataset.items[index]
+    label = dataset.cache.graspness(dataset.layout.graspness(item.scene, item.view))
+    return torch.tensor(float(label.num_grasps > 0))
 
 
 class SceneTask:

@@ -18,6 +18,7 @@ TASK_MODULES: dict[str, str] = {
     "scene": "cadgrasp.training.scene_task",
     "wrist": "cadgrasp.training.wrist_task",
     "ibs": "cadgrasp.training.ibs_task",
+    "scene_wrist": "cadgrasp.training.scene_wrist_task",
 }
 """Task name -> module defining it."""
 

@@ -673,6 +673,9 @@ def _train(
     if world.main:
         with _weights(model, ema.shadow if ema is not None else None):
             model.save_pretrained(out, extra=extra)
+            finalize = getattr(task, "finalize", None)
+            if finalize is not None:  # e.g. the joint scene_wrist task exports its two halves
+                finalize(model, out, extra)
         plot_loss_curves(rows, out / "loss.png", title=f"{task.name} / {preset_name}")
     ddp.barrier(world)  # every rank returns with the run folder complete
     summary["dataset_scenes"] = len(scenes_used) if scenes_used is not None else None

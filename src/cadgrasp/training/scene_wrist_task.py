@@ -1,0 +1,211 @@
+"""Training task ``scene_wrist``: the scene network and the wrist diffusion trained together
+(:class:`cadgrasp.models.scene_wrist.SceneWristModel`; why, in that module), as DexGraspNet 2.0 trains its model.
+
+    cadgrasp train scene_wrist DATA --preset ci|cpu|gpu --out RUN
+
+A step: the scene network runs on the batch's clouds in training mode; its objectness + graspness losses
+(:meth:`SceneNet.loss`, weights 1) and the wrist loss on the features gathered at the grasps' seeds (10 x v-MSE
++ 1 x joint SmoothL1, each view's noise from its ``sample_seeds`` generator as in the ``wrist`` task) are summed,
+and both networks are optimised: the official loss (reference section 3). At the end the run folder holds the
+joint model and its two exported halves, ``RUN/scene_net`` and ``RUN/wrist_diffusion`` (the latter records the
+former as its scene network), which ``cadgrasp bench models --scene-weights RUN/scene_net --wrist-weights
+RUN/wrist_diffusion`` and ``CADGrasp.from_pretrained`` load.
+
+Presets (model config, dataset config, training settings):
+
+* ``ci``: the tiny scene network and denoiser of the ``scene`` and ``wrist`` ``ci`` presets, from scratch,
+  2,000-point clouds, 16 grasps per view: seconds on CPU.
+* ``cpu`` (the shipped default weights): the ``cpu`` scene network (width 16, 128-d features) started from the
+  shipped scene weights (``data.init_scene``), the official MLP (512, 256), 20,000-point clouds, 4 views x 64
+  grasps per step. A step costs about 1.0 s on one thread of this 2-core machine (scene forward + backward
+  dominate), so 2,000 steps are about 35 min.
+* ``gpu``: the official sizes (width 32, 512-d features, 40,000 points), from scratch, 8 views x 64 grasps,
+  20,000 steps, 4 workers.
+"""
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import torch
+
+from cadgrasp.configs import config_to_dict
+from cadgrasp.data.datasets import GraspPoseConfig, GraspPoseDataset, ViewCloudConfig
+from cadgrasp.errors import ConfigError, InputError
+from cadgrasp.models.scene_net import SceneNet, SceneNetConfig
+from cadgrasp.models.scene_wrist import SceneWristConfig, SceneWristModel
+from cadgrasp.models.wrist_diffusion import WristDiffusionConfig
+from cadgrasp.training.presets import TrainPreset
+from cadgrasp.training.scene_task import view_has_graspness
+from cadgrasp.training.wrist_task import BATCH_KEYS as WRIST_KEYS
+from cadgrasp.training.wrist_task import WristTask
+
+BATCH_KEYS = (*WRIST_KEYS, "objectness", "graspness", "has_graspness")
+"""What a batch holds (stacked along a new first axis), plus ``t_camera_wrist`` (B, K, 3) [m]."""
+
+
+@dataclass(frozen=True)
+class SceneWristDataConfig:
+    grasps: GraspPoseConfig = field(default_factory=GraspPoseConfig)
+    """The views, their labels, their grasps and the assignment rule (official 64 grasps per view)."""
+    init_scene: str | None = None
+    """Start the scene network from these weights (a model folder, or ``scene_net`` for the shipped default);
+    None: from scratch (official). Its config must equal the model's ``scene`` config."""
+
+    def __post_init__(self) -> None:
+        if self.init_scene is not None and (not isinstance(self.init_scene, str) or not self.init_scene):
+            raise ConfigError(
+                "SceneWristDataConfig", "init_scene", self.init_scene, "must be a path, 'scene_net' or None"
+            )
+
+
+class SceneGraspDataset(GraspPoseDataset):
+    """:class:`GraspPoseDataset` samples plus ``has_graspness`` () float32 (as the ``scene`` task's views)."""
+
+    def sample(self, index: int, epoch: int = 0) -> dict[str, torch.Tensor]:
+        out = super().sample(index, epoch)
+        if self.cfg.labels:
+            out["has_graspness"] = view_has_graspness(self, index)
+        return out
+
+
+class SceneWristTask:
+    """The ``scene_wrist`` training task (:class:`cadgrasp.training.TrainTask`)."""
+
+    name = "scene_wrist"
+    sync_batchnorm = True
+    """The scene network's BatchNorm normalises over the global batch under ``torchrun`` (one forward a step)."""
+    presets: dict[str, tuple[SceneWristConfig, SceneWristDataConfig, TrainPreset]] = {
+        "ci": (
+            SceneWristConfig(
+                SceneNetConfig(width=4, depth=2, feature_dim=8),
+                WristDiffusionConfig(feature_dim=8, hidden_dims=(32, 16), joint_hidden=16, ode_steps=20, fast_steps=4),
+            ),
+            SceneWristDataConfig(GraspPoseConfig(ViewCloudConfig(n_points=2000), grasps_per_view=16)),
+            TrainPreset(
+                steps=6, batch_size=2, lr=1e-3, weight_decay=0.0, grad_clip=10.0, log_every=2, checkpoint_every=3
+            ),
+        ),
+        "cpu": (
+            SceneWristConfig(SceneNetConfig(width=16, depth=4, feature_dim=128), WristDiffusionConfig(feature_dim=128)),
+            SceneWristDataConfig(GraspPoseConfig(ViewCloudConfig(n_points=20_000)), init_scene="scene_net"),
+            TrainPreset(
+                steps=2000,
+                batch_size=4,
+                lr=1e-3,
+                weight_decay=0.0,
+                grad_clip=10.0,
+                warmup_steps=50,
+                lr_min=1e-6,
+                log_every=10,
+                checkpoint_every=250,
+            ),
+        ),
+        "gpu": (
+            SceneWristConfig(SceneNetConfig(width=32, depth=4, feature_dim=512), WristDiffusionConfig(feature_dim=512)),
+            SceneWristDataConfig(GraspPoseConfig(ViewCloudConfig(n_points=40_000))),
+            TrainPreset(
+                steps=20_000,
+                batch_size=8,
+                lr=1e-3,
+                weight_decay=0.0,
+                grad_clip=10.0,
+                warmup_steps=200,
+                lr_min=1e-7,
+                log_every=50,
+                checkpoint_every=1000,
+                num_workers=4,
+                precision="bf16",
+            ),
+        ),
+    }
+
+    def __init__(self) -> None:
+        self._model: SceneWristModel | None = None
+        """The model of the last ``build_model``: ``build_dataset`` starts its scene network from
+        ``init_scene`` (the trainer builds the model, then the dataset, then the optimiser)."""
+
+    def build_model(self, model_config: SceneWristConfig) -> SceneWristModel:
+        self._model = SceneWristModel(model_config)
+        return self._model
+
+    def build_dataset(
+        self, data_dir: Path, dataset_config: SceneWristDataConfig, split_scenes: tuple[str, ...] | None
+    ) -> SceneGraspDataset:
+        g = dataset_config.grasps
+        if split_scenes is not None:
+            g = replace(g, cloud=replace(g.cloud, scenes=tuple(split_scenes)))
+        if dataset_config.init_scene is not None and self._model is not None:
+            init_scene_net(self._model, dataset_config.init_scene)
+        return SceneGraspDataset(data_dir, g)
+
+    def collate(self, items: list[dict]) -> dict[str, torch.Tensor]:
+        """The ``wrist`` task's batch plus objectness (B, N), graspness (B, N) and has_graspness (B,)."""
+        out = WristTask.collate(WristTask(), items)
+        for k in ("objectness", "graspness", "has_graspness"):
+            if k not in items[0]:
+                raise InputError(
+                    f"the scene_wrist task needs labelled views ({k!r} missing): keep data.grasps.cloud.labels on"
+                )
+            out[k] = torch.stack([it[k] for it in items])
+        return out
+
+    def loss(self, model: SceneWristModel, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        out = model.scene(batch["points"], batch["pixel_index"], batch["image_hw"][0])
+        scene = model.scene.loss(out, batch["objectness"], batch["graspness"], batch.get("has_graspness"))
+        idx = batch["seed_index"]  # (B, K)
+        feats = out.features
+        f = feats.gather(1, idx[..., None].expand(*idx.shape, feats.shape[-1])).float()  # (B, K, C)
+        valid = batch["grasp_valid"]
+        if bool(valid.any()):
+            seeds = batch.get("sample_seeds")
+            if seeds is None:  # a direct call: one draw from torch's global generator
+                w = model.wrist.loss(
+                    f[valid],
+                    batch["seed_point"][valid],
+                    batch["R_camera_ibs"][valid],
+                    batch["t_camera_wrist"][valid],
+                    batch["joints"][valid],
+                )
+            else:
+                w = WristTask._per_view_loss(model.wrist, batch, f, seeds)
+            wrist_loss = w["loss"]
+        else:  # no view of the batch has a grasp: the wrist weights still get a (zero) gradient
+            zero = sum((p * 0).sum() for p in model.wrist.parameters())
+            w, wrist_loss = {"diffusion": zero.detach(), "joint": zero.detach()}, zero
+        return {
+            "loss": scene["loss"] + wrist_loss,
+            "loss_scene": scene["loss"].detach(),
+            "loss_objectness": scene["loss_objectness"],
+            "loss_graspness": scene["loss_graspness"],
+            "acc_objectness": scene["acc_objectness"].detach(),
+            "diffusion": w["diffusion"].detach(),
+            "joint": w["joint"].detach(),
+            "valid_grasps": valid.sum().to(torch.float32),
+        }
+
+    def finalize(self, model: SceneWristModel, out: Path, extra: dict) -> None:
+        """Export the two halves next to the joint model (``RUN/scene_net``, ``RUN/wrist_diffusion``)."""
+        data = extra.get("data") or {}
+        grasps = data.get("grasps", config_to_dict(GraspPoseConfig()))
+        model.export(
+            out,
+            scene_extra={**extra, "task": "scene", "joint_task": self.name, "data": grasps.get("cloud", {})},
+            wrist_extra={**extra, "task": "wrist", "joint_task": self.name, "data": {"grasps": grasps}},
+        )
+
+
+def init_scene_net(model: SceneWristModel, weights: str) -> None:
+    """Load the scene network ``weights`` into ``model.scene`` (configs must match)."""
+    net = SceneNet.from_pretrained(weights)
+    if net.config != model.config.scene:
+        raise ConfigError(
+            "SceneWristDataConfig",
+            "init_scene",
+            weights,
+            f"holds a scene network of another config ({net.config}) than the model's ({model.config.scene}); "
+            "pass matching weights, set model.scene to their config, or data.init_scene=null to start from scratch",
+        )
+    model.scene.load_state_dict(net.state_dict())
+
+
+TASK = SceneWristTask()
