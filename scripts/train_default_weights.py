@@ -1,12 +1,15 @@
 """Retrain the shipped default stage-1 weights (``src/cadgrasp/models/weights/<kind>/``) and their model cards.
 
 usage: python scripts/train_default_weights.py TRAIN_DATA --runs RUNS [--test TEST_DATA] [--bench-train DATA]
-       [--scenes A,B,...] [--preset cpu] [--scene-steps N] [--wrist-steps N] [--ibs-steps N]
-       [--only scene,wrist,ibs] [--device cpu] [--no-ship]
+       [--scenes A,B,...] [--preset cpu] [--scene-steps N] [--wrist-steps N] [--joint-steps N] [--ibs-steps N]
+       [--only scene_wrist,ibs | scene,wrist,ibs] [--device cpu] [--no-ship]
 
-1. trains ``scene`` (preset, ``--scene-steps``) into RUNS/scene, then ``wrist`` on its frozen features
-   (``data.scene_weights`` = RUNS/scene) into RUNS/wrist, and ``ibs`` into RUNS/ibs; every run is resumable
-   (rerun the same command after an interruption);
+1. trains ``scene_wrist`` (the scene network and the wrist diffusion together, the default and the official
+   loss; ``--joint-steps``) into RUNS/scene_wrist, whose halves RUNS/scene_wrist/scene_net and
+   RUNS/scene_wrist/wrist_diffusion become the shipped ``scene_net`` and ``wrist_diffusion``; or (``--only
+   scene,wrist``) ``scene`` into RUNS/scene, then ``wrist`` on its frozen features (``data.scene_weights`` =
+   RUNS/scene) into RUNS/wrist; and ``ibs`` into RUNS/ibs; every run is resumable (rerun the same command
+   after an interruption);
 2. re-saves each final model as fp16 shipped weights (``convert_pretrained``), the source run's checksum kept;
 3. runs ``cadgrasp bench models`` on TEST_DATA (default: TRAIN_DATA, then the card says the numbers are
    in-sample) with the new weights (``--bench-train``: the training IBS of the IBS baselines, which must not hold
@@ -32,6 +35,8 @@ from cadgrasp.models.pretrained import convert_pretrained, default_weights_dir, 
 from cadgrasp.training import get_task, train
 
 KINDS = {"scene": "scene_net", "wrist": "wrist_diffusion", "ibs": "ibs_diffusion"}
+JOINT_HALVES = {"scene": "scene_net", "wrist": "wrist_diffusion"}
+"""The shipped kinds a ``scene_wrist`` run exports, by task: RUNS/scene_wrist/<folder>."""
 METRICS = {
     "scene": ("objectness_accuracy", "graspness_spearman"),
     "wrist": ("wrist_recall@1", "wrist_recall@5"),
@@ -55,13 +60,19 @@ def main() -> None:
     ap.add_argument("--preset", default="cpu")
     ap.add_argument("--scene-steps", type=int, default=None)
     ap.add_argument("--wrist-steps", type=int, default=None)
+    ap.add_argument("--joint-steps", type=int, default=None, help="steps of the scene_wrist run")
     ap.add_argument("--ibs-steps", type=int, default=None)
-    ap.add_argument("--only", default="scene,wrist,ibs")
+    ap.add_argument("--only", default="scene_wrist,ibs")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--no-ship", action="store_true", help="train and bench only; leave the shipped weights")
     a = ap.parse_args()
     only = a.only.split(",")
-    steps = {"scene": a.scene_steps, "wrist": a.wrist_steps, "ibs": a.ibs_steps}
+    steps = {"scene": a.scene_steps, "wrist": a.wrist_steps, "scene_wrist": a.joint_steps, "ibs": a.ibs_steps}
+    if "scene_wrist" in only and ({"scene", "wrist"} & set(only)):
+        ap.error("--only: scene_wrist trains the scene network and the wrist model; do not add scene or wrist")
+    runs = {t: a.runs / t for t in KINDS}
+    if "scene_wrist" in only or (a.runs / "scene_wrist" / "model.safetensors").exists():
+        runs.update({t: a.runs / "scene_wrist" / f for t, f in JOINT_HALVES.items()})
     scenes = tuple(a.scenes.split(",")) if a.scenes else None
     if a.holdout:
         held = a.holdout.split(",")
@@ -72,7 +83,7 @@ def main() -> None:
             subset(a.train_data, scenes, a.runs / "train_subset"),
         )
     summaries = {}
-    for task in ("scene", "wrist", "ibs"):
+    for task in ("scene", "wrist", "scene_wrist", "ibs"):
         if task not in only:
             continue
         overrides = {"data.scene_weights": str((a.runs / "scene").resolve())} if task == "wrist" else None
@@ -91,23 +102,25 @@ def main() -> None:
             scenes=scenes,
         )
         if not a.no_ship:
-            dst = default_weights_dir(KINDS[task])
-            convert_pretrained(out, dst, dtype=torch.float16, extra=ship_extra(task, out))
-            print(f"   shipped -> {dst}", flush=True)
+            for t in JOINT_HALVES if task == "scene_wrist" else (task,):
+                dst = default_weights_dir(KINDS[t])
+                convert_pretrained(runs[t], dst, dtype=torch.float16, extra=ship_extra(t, runs[t]))
+                print(f"   shipped {runs[t]} -> {dst}", flush=True)
     test = a.test or a.train_data
     cmd = [sys.executable, "-m", "cadgrasp.cli.main", "bench", "models", str(test), "--json", "--threads", "1"]
     if a.bench_train:
         cmd += ["--train", str(a.bench_train)]
     for task in ("scene", "wrist", "ibs"):
-        if (a.runs / task / "model.safetensors").exists():
-            cmd += [f"--{task}-weights", str(a.runs / task)]
+        if (runs[task] / "model.safetensors").exists():
+            cmd += [f"--{task}-weights", str(runs[task])]
     print("== " + " ".join(cmd), flush=True)
     bench = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
     (a.runs / "bench_models.json").write_text(json.dumps(bench, indent=1))
     if a.no_ship:
         return
     for task in only:
-        card(task, a, test, bench)
+        for t in JOINT_HALVES if task == "scene_wrist" else (task,):
+            card(t, a, test, bench)
 
 
 def subset(data: Path, scenes, out: Path) -> Path:
@@ -164,6 +177,7 @@ def card(task: str, a: argparse.Namespace, test: Path, bench: dict) -> None:
         else "ahead of its non-learned baseline on every metric"
     )
     n_scenes = len(extra.get("dataset_scenes", []) or [])
+    joint = " (the scene network and the wrist diffusion together)" if extra.get("joint_task") else ""
     hw = f"{dev['cpu']} ({dev['cpu_count']} cores), torch {dev['torch']}, {platform.python_version()}, {a.device}"
     text = f"""# {kind}: shipped default weights
 
@@ -176,6 +190,7 @@ python scripts/train_default_weights.py {" ".join(sys.argv[1:])}
 | | |
 |---|---|
 | data | `{a.train_data}` ({extra.get("dataset_items", "?")} items, {n_scenes} scenes) |
+| training task | `{extra.get("joint_task") or task}`{joint} |
 | preset / steps | `{extra.get("preset", a.preset)}` / {extra.get("steps", "?")} |
 | wall time | {_fmt(extra.get("wall_s"))} s ({_fmt(extra.get("samples_per_s"))} samples/s) |
 | hardware | {hw} |
