@@ -87,6 +87,20 @@ def test_wrist_hits_use_both_thresholds_and_recall_counts_views():
     assert mm.wrist_hits(pred_p, pred_R, p[:0], R[:0]).tolist() == [False] * 3
 
 
+def test_approach_recall_ignores_the_roll_about_the_approach_axis():
+    R = Rotation.random(2, random_state=3).as_matrix()
+    p = np.array([[0, 0, 0.5], [0.1, 0, 0.5]])
+    roll = Rotation.from_rotvec([0, 0, np.radians(90)]).as_matrix()  # about the palm's own z: the approach stays
+    tilt = Rotation.from_rotvec([np.radians(20), 0, 0]).as_matrix()  # tilts the approach by 20 deg
+    pred_R = np.stack([R[0] @ roll, R[1] @ tilt])
+    assert mm.wrist_hits(p, pred_R, p, R).tolist() == [False, False]
+    assert mm.wrist_hits(p, pred_R, p, R, approach_only=True).tolist() == [True, False]
+    # against the obvious formula: the angle between the third columns
+    a = mm.approach_angle_deg(pred_R, R)
+    slow = [np.degrees(np.arccos(np.clip(pr[:, 2] @ r[:, 2], -1, 1))) for pr, r in zip(pred_R, R)]
+    assert np.allclose(a, slow, atol=1e-6) and abs(a[1] - 20) < 1e-6
+
+
 def test_plane_objectness_finds_the_table():
     rng = np.random.default_rng(0)
     table = np.c_[rng.uniform(-0.3, 0.3, (2000, 2)), rng.normal(0, 0.001, 2000)]

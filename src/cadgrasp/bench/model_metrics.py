@@ -11,6 +11,10 @@ Metrics (issue 13, item 5):
 * wrist recall@k: a view counts when one of its top-k wrist samples lies within ``max_distance_m`` (2 cm)
   and ``max_angle_deg`` (15 deg) of a ground-truth grasp of the view (IBS frames: position = grasp point,
   rotation = ``R_camera_ibs``);
+* wrist approach recall@k (a diagnostic beside it): the same with the angle between the approach axes (palm -z,
+  the third column of ``R_camera_ibs``) in place of the full rotation, so the roll about the approach is free:
+  with few ground-truth grasps per object the full-rotation test is met by almost nothing, and the approach is
+  what decides which side of an object the IBS is generated on;
 * IBS voxel IoU: |A & B| / |A | B| of the occupied voxels;
 * contact F1 with a 1-voxel tolerance: precision = predicted contact voxels within ``tolerance`` voxels
   (Chebyshev distance) of a ground-truth one, recall = the converse, F1 their harmonic mean (1.0 when
@@ -61,6 +65,12 @@ def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray | float:
     return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
+def approach_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray | float:
+    """(...,) angle [deg] between the approach axes (third columns, palm z) of R_a and R_b (..., 3, 3)."""
+    c = np.einsum("...i,...i->...", R_a[..., :, 2], R_b[..., :, 2])
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
 def wrist_hits(
     p_pred: np.ndarray,
     R_pred: np.ndarray,
@@ -68,13 +78,16 @@ def wrist_hits(
     R_gt: np.ndarray,
     max_distance_m: float = 0.02,
     max_angle_deg: float = 15.0,
+    approach_only: bool = False,
 ) -> np.ndarray:
     """(K,) bool: sample k (position p_pred (K, 3) [m], rotation R_pred (K, 3, 3), one frame) lies within
-    ``max_distance_m`` and ``max_angle_deg`` of at least one ground-truth frame (p_gt (G, 3), R_gt (G, 3, 3))."""
+    ``max_distance_m`` and ``max_angle_deg`` of at least one ground-truth frame (p_gt (G, 3), R_gt (G, 3, 3));
+    ``approach_only``: the angle between approach axes (:func:`approach_angle_deg`) instead of the rotations'."""
     if len(p_gt) == 0 or len(p_pred) == 0:
         return np.zeros(len(p_pred), bool)
     dist = np.linalg.norm(p_pred[:, None] - p_gt[None], axis=-1)
-    ang = rotation_angle_deg(R_pred[:, None], R_gt[None])
+    angle = approach_angle_deg if approach_only else rotation_angle_deg
+    ang = angle(R_pred[:, None], R_gt[None])
     return np.any((dist <= max_distance_m) & (ang <= max_angle_deg), axis=1)
 
 

@@ -327,7 +327,7 @@ def _scene_and_wrist(
         wc = wrist.model.config
         steps = wc.fast_steps if cfg.wrist_sampler == "fast" else wc.ode_steps
     acc_m, acc_b, rho_m, rho_b = [], [], [], []
-    hits_m, hits_b = [], []
+    hits_m, hits_b, ax_m, ax_b = [], [], [], []
     t_scene, t_seeds, t_wrist = [], [], []
     evaluated = []
     for n_done, i in enumerate(views):
@@ -371,9 +371,12 @@ def _scene_and_wrist(
         cand = np.flatnonzero(obj)
         if len(cand):
             s = cand[rng.integers(len(cand), size=kmax)]
-            hits_b.append(mm.wrist_hits(pts[s], mm.camera_ray_frames(pts[s], rng), p_gt, R_gt))
+            R_b = mm.camera_ray_frames(pts[s], rng)
+            hits_b.append(mm.wrist_hits(pts[s], R_b, p_gt, R_gt))
+            ax_b.append(mm.wrist_hits(pts[s], R_b, p_gt, R_gt, approach_only=True))
         else:
             hits_b.append(np.zeros(kmax, bool))
+            ax_b.append(np.zeros(kmax, bool))
         if wnet is None:
             continue
         with torch.no_grad():
@@ -390,14 +393,9 @@ def _scene_and_wrist(
                 run(seed_i)  # warm-up
             top, dt = _timed(dev, run, seed_i)
             t_wrist.append(dt)
-        hits_m.append(
-            mm.wrist_hits(
-                p_t[0][idx][top.index].cpu().numpy().astype(float),
-                top.R.cpu().numpy().astype(float),
-                p_gt,
-                R_gt,
-            )
-        )
+        p_top, R_top = p_t[0][idx][top.index].cpu().numpy().astype(float), top.R.cpu().numpy().astype(float)
+        hits_m.append(mm.wrist_hits(p_top, R_top, p_gt, R_gt))
+        ax_m.append(mm.wrist_hits(p_top, R_top, p_gt, R_gt, approach_only=True))
     n = len(views)
     metrics = {}
     scene_note = scene.note
@@ -423,6 +421,17 @@ def _scene_and_wrist(
             note=w_note,
             max_distance_m=0.02,
             max_angle_deg=15.0,
+        )
+    for k in cfg.k:
+        metrics[f"wrist_approach_recall@{k}"] = _metric(
+            mm.recall_at_k(ax_m, k) if ax_m else None,
+            mm.recall_at_k(ax_b, k) if ax_b else None,
+            "random_object_seeds_camera_ray_frames",
+            len(ax_b),
+            note=w_note,
+            max_distance_m=0.02,
+            max_approach_angle_deg=15.0,
+            diagnostic="wrist recall with the roll about the approach axis free (not an issue-13 metric)",
         )
     timing = {
         "scene_net_s_per_view": _nanmean(t_scene),
