@@ -225,6 +225,23 @@ def test_run_folder_rules(tmp_path):
     assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
 
 
+def test_init_starts_from_a_model_folder_and_is_part_of_the_settings(tmp_path):
+    first = _run(tmp_path, "first", ToyTask(steps=10))
+    _run(tmp_path, "scratch", ToyTask(steps=4))
+    s = _run(tmp_path, "tuned", ToyTask(steps=4), init=tmp_path / "first")
+    # started from the trained weights: the same 4 steps log a loss well below a run from scratch (measured 0.28 vs
+    # 0.56) and below where the first run was at its own first log line (0.53)
+    tuned, scratch = _rows(tmp_path / "tuned")[0]["loss"], _rows(tmp_path / "scratch")[0]["loss"]
+    assert tuned < 0.7 * scratch and tuned < 0.7 * _rows(tmp_path / "first")[0]["loss"] and s["steps"] == 4
+    rec = json.loads((tmp_path / "tuned" / "config.json").read_text())["extra"]["init"]
+    src_sha = json.loads((tmp_path / "first" / "config.json").read_text())["sha256"]
+    assert rec["sha256"] == src_sha and rec["path"] == str((tmp_path / "first").resolve()) and first["steps"] == 10
+    with pytest.raises(CadGraspError, match="other settings"):  # the same folder without the init is another run
+        _run(tmp_path, "tuned", ToyTask(steps=4), resume=True)
+    with pytest.raises(ConfigError, match="do not fit this preset's model"):
+        _run(tmp_path, "bad", ToyTask(steps=4), overrides={"model.hidden": 8}, init=tmp_path / "first")
+
+
 def test_a_failed_start_leaves_no_run_behind(tmp_path):
     class NoData(ToyTask):
         def build_dataset(self, data_dir, cfg, split_scenes):

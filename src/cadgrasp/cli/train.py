@@ -45,6 +45,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int_at_least(1), default=None, help="optimizer steps (default: the preset's)")
     p.add_argument("--device", type=device_name, default="cpu", help="cpu or cuda[:N] (default: cpu)")
     p.add_argument("--resume", action="store_true", help="continue the run in RUN from its checkpoint")
+    p.add_argument(
+        "--init",
+        metavar="MODEL",
+        default=None,
+        help="start from the weights of a model folder (or a shipped kind, e.g. ibs_diffusion): fine-tune as data "
+        "grows (default: random initialisation)",
+    )
     p.add_argument("--overwrite", action="store_true", help="discard a run RUN holds and start over (default: refuse)")
     p.add_argument(
         "--nproc",
@@ -91,6 +98,7 @@ def run_train(args: argparse.Namespace) -> int:
                 resume=args.resume,
                 overwrite=args.overwrite,
                 progress=bar,
+                init=args.init,
             )
     except TrainingInterrupted as exc:
         if world.main:
@@ -118,6 +126,8 @@ def torchrun_command(args: argparse.Namespace) -> list[str]:
     cmd += ["-m", "cadgrasp", "train", args.task, str(args.data), "--preset", args.preset, "--out", str(args.out)]
     if args.steps is not None:
         cmd += ["--steps", str(args.steps)]
+    if args.init is not None:
+        cmd += ["--init", str(args.init)]
     cmd += ["--device", args.device]
     cmd += [f for f, on in (("--resume", args.resume), ("--overwrite", args.overwrite), ("--json", args.json)) if on]
     return cmd

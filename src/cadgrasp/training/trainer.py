@@ -61,8 +61,8 @@ from torch.utils.data import DataLoader
 
 from cadgrasp.atomic import atomic_write_bytes, atomic_write_json
 from cadgrasp.configs import build_config, config_hash, config_to_dict
-from cadgrasp.errors import CadGraspError, FormatError, InputError, UnknownNameError
-from cadgrasp.models.pretrained import PretrainedModel
+from cadgrasp.errors import CadGraspError, ConfigError, FormatError, InputError, UnknownNameError
+from cadgrasp.models.pretrained import KIND_MODULES, PretrainedModel, default_weights_dir, read_model_config
 from cadgrasp.seeds import derive_seed
 from cadgrasp.training import distributed as ddp
 from cadgrasp.training.metrics_log import MetricsLog, read_metrics, truncate_after
@@ -361,11 +361,15 @@ def train(
     overrides: dict[str, Any] | None = None,
     scenes: tuple[str, ...] | None = None,
     progress: Progress | None = None,
+    init: str | Path | None = None,
 ) -> dict[str, Any]:
     """Train ``task``'s model on the dataset folder ``data_dir`` with preset ``preset_name`` into ``out_dir``.
 
     ``steps`` replaces the preset's step count; ``overrides`` as :func:`resolve_preset`; ``scenes`` limits
-    the dataset to those scene names. ``resume`` continues from ``out_dir/checkpoint`` (a folder without one
+    the dataset to those scene names; ``init`` starts the model from the weights of a model folder (or a
+    shipped kind's name, e.g. ``ibs_diffusion``) instead of its random initialisation: fine-tuning, as data
+    grows, without paying for the steps already trained (the optimiser and schedule start afresh).
+    ``resume`` continues from ``out_dir/checkpoint`` (a folder without one
     starts from step 0); ``overwrite`` discards a run made there before. Ctrl-C writes a checkpoint and raises
     :class:`TrainingInterrupted`. Returns a JSON-able summary (steps, wall time, samples/s, losses, files).
 
@@ -377,7 +381,19 @@ def train(
     world, dev = ddp.init_world(device)
     try:
         return _train(
-            world, task, data_dir, preset_name, out_dir, steps, dev, resume, overwrite, overrides, scenes, progress
+            world,
+            task,
+            data_dir,
+            preset_name,
+            out_dir,
+            steps,
+            dev,
+            resume,
+            overwrite,
+            overrides,
+            scenes,
+            progress,
+            init,
         )
     finally:
         ddp.close_world(world)
@@ -396,6 +412,7 @@ def _train(
     overrides: dict[str, Any] | None,
     scenes: tuple[str, ...] | None,
     progress: Progress | None,
+    init: str | Path | None = None,
 ) -> dict[str, Any]:
     from cadgrasp.data.jobs import code_version
 
@@ -412,6 +429,10 @@ def _train(
         "data_dir": str(data_dir),
         "scenes": list(scenes) if scenes is not None else None,
     }
+    init_record = None
+    if init is not None:  # only then a key: runs without it keep their settings hash
+        init_record = init_source(init)
+        settings["init"] = init_record
     sha = config_hash(settings)
     # Every rank runs the read-only checks (so a refusal is raised by all, none waits on the others); only
     # rank 0 removes an old run (``overwrite``).
@@ -430,6 +451,8 @@ def _train(
             ddp.convert_sync_batchnorm(model)
         ddp.broadcast_module(model)
     dataset = task.build_dataset(data_dir, data_cfg, tuple(scenes) if scenes is not None else None)
+    if init is not None:  # after the dataset: a task may start parts of its model there (scene_wrist's init_scene)
+        load_init_weights(model, init)
     n = len(dataset)
     if n == 0:
         raise CadGraspError(f"{data_dir}: the {task.name} dataset holds no samples; check the folder's labels")
@@ -670,6 +693,8 @@ def _train(
         "settings_sha256": sha,
         "cadgrasp_version": code_version(),
     }
+    if init_record is not None:
+        extra["init"] = init_record
     if world.main:
         with _weights(model, ema.shadow if ema is not None else None):
             model.save_pretrained(out, extra=extra)
@@ -717,3 +742,40 @@ def _reduce_terms(
         )
     out = {k: red[i] if k == weight_key else red[i] / total for i, k in enumerate(keys)}
     return {k: out[k] for k in values}, red[-1] > 0
+
+
+def _init_folder(init: str | Path) -> Path:
+    p = Path(init)
+    if not p.exists() and str(init) in KIND_MODULES:
+        return default_weights_dir(str(init))
+    return p
+
+
+def init_source(init: str | Path) -> dict[str, Any]:
+    """The record of a run's ``init`` weights (its folder, kind and weights checksum), read from config.json."""
+    folder = _init_folder(init)
+    meta = read_model_config(folder)
+    return {"path": str(folder.resolve()), "kind": meta.get("kind"), "sha256": meta.get("sha256")}
+
+
+def load_init_weights(model: PretrainedModel, init: str | Path) -> None:
+    """Copy the weights of the model folder ``init`` into ``model`` (same kind, same tensor names and shapes)."""
+    src = PretrainedModel.from_pretrained(_init_folder(init))
+    if type(src) is not type(model):
+        raise ConfigError(
+            "train",
+            "init",
+            str(init),
+            f"holds a {src.kind} model, the task trains a {model.kind}; pass a {model.kind} folder",
+        )
+    try:
+        model.load_state_dict(src.state_dict())
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[1:2] or [str(exc)]
+        raise ConfigError(
+            "train",
+            "init",
+            str(init),
+            f"its weights do not fit this preset's model ({first[0].strip()}); "
+            "train with the preset (and overrides) that model was made with, or drop --init",
+        ) from None
