@@ -2,7 +2,7 @@
 
 usage: python scripts/train_default_weights.py TRAIN_DATA --runs RUNS [--test TEST_DATA] [--bench-train DATA]
        [--scenes A,B,...] [--preset cpu] [--scene-steps N] [--wrist-steps N] [--joint-steps N] [--ibs-steps N]
-       [--only scene_wrist,ibs | scene,wrist,ibs] [--device cpu] [--no-ship]
+       [--only scene_wrist,ibs | scene,wrist,ibs] [--init TASK=MODEL ...] [--device cpu] [--no-ship]
 
 1. trains ``scene_wrist`` (the scene network and the wrist diffusion together, the default and the official
    loss; ``--joint-steps``) into RUNS/scene_wrist, whose halves RUNS/scene_wrist/scene_net and
@@ -64,6 +64,13 @@ def main() -> None:
     ap.add_argument("--ibs-steps", type=int, default=None)
     ap.add_argument("--only", default="scene_wrist,ibs")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument(
+        "--init",
+        action="append",
+        default=[],
+        metavar="TASK=MODEL",
+        help="start TASK's run from MODEL's weights (train --init; fine-tuning on grown data); repeatable",
+    )
     ap.add_argument("--no-ship", action="store_true", help="train and bench only; leave the shipped weights")
     a = ap.parse_args()
     only = a.only.split(",")
@@ -82,6 +89,7 @@ def main() -> None:
             subset(a.train_data, held, a.runs / "heldout"),
             subset(a.train_data, scenes, a.runs / "train_subset"),
         )
+    inits = dict(kv.split("=", 1) for kv in a.init)
     summaries = {}
     for task in ("scene", "wrist", "scene_wrist", "ibs"):
         if task not in only:
@@ -100,6 +108,7 @@ def main() -> None:
             resume=resume,
             overrides=overrides,
             scenes=scenes,
+            init=inits.get(task),
         )
         if not a.no_ship:
             for t in JOINT_HALVES if task == "scene_wrist" else (task,):
@@ -178,6 +187,10 @@ def card(task: str, a: argparse.Namespace, test: Path, bench: dict) -> None:
     )
     n_scenes = len(extra.get("dataset_scenes", []) or [])
     joint = " (the scene network and the wrist diffusion together)" if extra.get("joint_task") else ""
+    init = extra.get("init")
+    started = (
+        f"`{init['path']}` (sha256 `{init['sha256'][:16]}`, fine-tuned)" if init else "initialisation of the preset"
+    )
     hw = f"{dev['cpu']} ({dev['cpu_count']} cores), torch {dev['torch']}, {platform.python_version()}, {a.device}"
     text = f"""# {kind}: shipped default weights
 
@@ -192,6 +205,7 @@ python scripts/train_default_weights.py {" ".join(sys.argv[1:])}
 | data | `{a.train_data}` ({extra.get("dataset_items", "?")} items, {n_scenes} scenes) |
 | training task | `{extra.get("joint_task") or task}`{joint} |
 | preset / steps | `{extra.get("preset", a.preset)}` / {extra.get("steps", "?")} |
+| started from | {started} |
 | wall time | {_fmt(extra.get("wall_s"))} s ({_fmt(extra.get("samples_per_s"))} samples/s) |
 | hardware | {hw} |
 | weights | fp16 safetensors, sha256 `{cfg.get("sha256", "?")}` |
