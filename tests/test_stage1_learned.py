@@ -6,6 +6,7 @@ import shutil
 
 import numpy as np
 import pytest
+import torch
 
 from cadgrasp.data.datasets import IBSGridConfig, IBSGridDataset, ViewCloudConfig, ViewCloudDataset
 from cadgrasp.data.layout import DatasetLayout
@@ -18,6 +19,7 @@ from cadgrasp.formats.views import load_view
 from cadgrasp.ibs.frame import ibs_frame
 from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.models.pretrained import MissingWeightsError
+from cadgrasp.models.scene_net import SceneNet, SceneNetOutput
 from cadgrasp.optimize import OptimizerConfig
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.stage1 import LearnedStage1, LearnedStage1Config, OracleViewConfig, Stage1, oracle_view
@@ -215,12 +217,28 @@ def test_scene_inputs_equal_the_training_dataset(stage1, root):
     assert len(rows) == 100 == len(np.unique(rows)) and inp["points"].shape == (100, 3)
 
 
-def test_no_seed_on_the_table_top(obs):
-    """Seeds come from points above the table plane only (``min_seed_height_m``); without the rule the weak
-    shipped scene network puts some on the table (so the test can fail)."""
-    on = LearnedStage1.from_pretrained(config=SMALL).sample_wrists(obs)
+class _EverythingGraspable(SceneNet):
+    """A scene network that calls every point a graspable object: seeds then come from the whole cloud, table top
+    included, unless the height rule removes them (the shipped network no longer seeds the table of this view)."""
+
+    def forward(self, *args, **kwargs):
+        out = super().forward(*args, **kwargs)
+        logits = torch.zeros_like(out.objectness_logits)
+        logits[..., 1] = 10.0
+        return SceneNetOutput(out.features, logits, torch.zeros_like(out.graspness))
+
+
+def test_no_seed_on_the_table_top(obs, stage1):
+    """Seeds come from points above the table plane only (``min_seed_height_m``); without the rule a scene
+    network that takes the table for an object seeds it (so the test can fail)."""
+    bad = _EverythingGraspable(stage1.scene_net.config)
+    bad.load_state_dict(stage1.scene_net.state_dict())
+    bad.eval()
+    on = LearnedStage1(bad, stage1.wrist, stage1.ibs, SMALL).sample_wrists(obs)
     assert on.point[:, 2].min() >= SMALL.min_seed_height_m
-    off = LearnedStage1.from_pretrained(config=dataclasses.replace(SMALL, min_seed_height_m=None))
+    off = LearnedStage1(bad, stage1.wrist, stage1.ibs, dataclasses.replace(SMALL, min_seed_height_m=None))
     assert off.sample_wrists(obs).point[:, 2].min() < SMALL.min_seed_height_m
+    shipped = LearnedStage1.from_pretrained(config=SMALL).sample_wrists(obs)
+    assert shipped.point[:, 2].min() >= SMALL.min_seed_height_m
     with pytest.raises(ConfigError, match="min_seed_height_m"):
         LearnedStage1Config(min_seed_height_m=float("nan"))
