@@ -11,11 +11,8 @@ import torch
 
 from cadgrasp.data.datasets import ViewCloudConfig, ViewCloudDataset
 from cadgrasp.data.graspness import compute_dataset_graspness
-from cadgrasp.data.layout import DatasetLayout
-from cadgrasp.data.render import RenderConfig, render_scenes
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.examples import BOX_SCENE
-from cadgrasp.formats import save_grasps
 from cadgrasp.geometry.sampling import farthest_point_sampling
 from cadgrasp.models.pretrained import PretrainedModel
 from cadgrasp.models.scene_net import SceneNet, SceneNetConfig, SceneNetOutput, grid_size
@@ -35,14 +32,9 @@ TINY = SceneNetConfig(width=8, depth=3, feature_dim=16, pixel_stride=2)
 
 
 @pytest.fixture(scope="module")
-def root(tmp_path_factory, turned_box_grasps):
+def root(box_root):
     """The bundled box scene with its LEAP grasp turned by 0/90/180/270 deg (the box is square in x-y), 2 views."""
-    r = tmp_path_factory.mktemp("scene_net")
-    shutil.copy(BOX_SCENE, r / "box_scene.json")
-    save_grasps(turned_box_grasps, DatasetLayout(r).grasps("box_scene"))
-    render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
-    compute_dataset_graspness(r)
-    return r
+    return box_root
 
 
 @pytest.fixture(scope="module")

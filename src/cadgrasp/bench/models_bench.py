@@ -412,27 +412,29 @@ def _scene_and_wrist(
         over="ground-truth object points of each view, mean over views with a non-constant label",
     )
     w_note = wrist_note or wrist.note
-    for k in cfg.k:
-        metrics[f"wrist_recall@{k}"] = _metric(
-            mm.recall_at_k(hits_m, k) if hits_m else None,
-            mm.recall_at_k(hits_b, k) if hits_b else None,
-            "random_object_seeds_camera_ray_frames",
-            len(hits_b),
-            note=w_note,
-            max_distance_m=0.02,
-            max_angle_deg=15.0,
-        )
-    for k in cfg.k:
-        metrics[f"wrist_approach_recall@{k}"] = _metric(
-            mm.recall_at_k(ax_m, k) if ax_m else None,
-            mm.recall_at_k(ax_b, k) if ax_b else None,
-            "random_object_seeds_camera_ray_frames",
-            len(ax_b),
-            note=w_note,
-            max_distance_m=0.02,
-            max_approach_angle_deg=15.0,
-            diagnostic="wrist recall with the roll about the approach axis free (not an issue-13 metric)",
-        )
+    recalls = (
+        ("wrist_recall", hits_m, hits_b, {"max_angle_deg": 15.0}),
+        (
+            "wrist_approach_recall",
+            ax_m,
+            ax_b,
+            {
+                "max_approach_angle_deg": 15.0,
+                "diagnostic": "wrist recall with the roll about the approach axis free (not an issue-13 metric)",
+            },
+        ),
+    )
+    for name, h_m, h_b, extra in recalls:
+        for k in cfg.k:
+            metrics[f"{name}@{k}"] = _metric(
+                mm.recall_at_k(h_m, k) if h_m else None,
+                mm.recall_at_k(h_b, k) if h_b else None,
+                "random_object_seeds_camera_ray_frames",
+                len(h_b),
+                note=w_note,
+                max_distance_m=0.02,
+                **extra,
+            )
     timing = {
         "scene_net_s_per_view": _nanmean(t_scene),
         "seed_selection_s_per_view": _nanmean(t_seeds),

@@ -164,13 +164,12 @@ class PretrainedModel(nn.Module):
         (``"scene_net"``). On the base class the folder's kind picks the class; on a subclass the kind must
         be that class's."""
         path = Path(dir_or_name)
-        if not path.exists() and isinstance(dir_or_name, str) and "/" not in dir_or_name:
-            if dir_or_name == "default" and cls is not PretrainedModel:
-                return load_default(cls.kind, device)  # type: ignore[return-value]
-            if dir_or_name in KIND_MODULES or dir_or_name in PretrainedModel._registry:
-                model = load_default(dir_or_name, device)
-                _check_class(cls, model.kind, default_weights_dir(dir_or_name) / CONFIG_FILE)
-                return model  # type: ignore[return-value]
+        if dir_or_name == "default" and cls is not PretrainedModel and not path.exists():
+            return load_default(cls.kind, device)  # type: ignore[return-value]
+        if is_kind_name(dir_or_name):
+            model = load_default(str(dir_or_name), device)
+            _check_class(cls, model.kind, default_weights_dir(str(dir_or_name)) / CONFIG_FILE)
+            return model  # type: ignore[return-value]
         folder = path.parent if path.is_file() and path.name in (CONFIG_FILE, WEIGHTS_FILE) else path
         meta = read_model_config(folder)
         cfg_path = folder / CONFIG_FILE
@@ -305,6 +304,22 @@ def default_weights_dir(kind: str | None = None) -> Path:
     without ``kind``). It may not exist: see :func:`load_default`."""
     root = Path(__file__).resolve().parent / "weights"
     return root if kind is None else root / kind
+
+
+def is_kind_name(dir_or_name: str | Path) -> bool:
+    """Whether ``dir_or_name`` names a kind's shipped weights (``"scene_net"``) rather than an existing folder: the
+    rule of :meth:`PretrainedModel.from_pretrained`."""
+    return (
+        isinstance(dir_or_name, str)
+        and "/" not in dir_or_name
+        and not Path(dir_or_name).exists()
+        and (dir_or_name in KIND_MODULES or dir_or_name in PretrainedModel._registry)
+    )
+
+
+def model_folder(dir_or_name: str | Path) -> Path:
+    """The folder ``from_pretrained(dir_or_name)`` reads for a folder path or a kind name (not ``"default"``)."""
+    return default_weights_dir(str(dir_or_name)) if is_kind_name(dir_or_name) else Path(dir_or_name)
 
 
 def has_default(kind: str) -> bool:

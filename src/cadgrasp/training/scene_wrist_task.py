@@ -29,15 +29,14 @@ from pathlib import Path
 import torch
 
 from cadgrasp.configs import config_to_dict
-from cadgrasp.data.datasets import GraspPoseConfig, GraspPoseDataset, ViewCloudConfig
+from cadgrasp.data.datasets import GraspPoseConfig, GraspPoseDataset
 from cadgrasp.errors import ConfigError, InputError
-from cadgrasp.models.scene_net import SceneNet, SceneNetConfig
+from cadgrasp.models.scene_net import SceneNet
 from cadgrasp.models.scene_wrist import SceneWristConfig, SceneWristModel
-from cadgrasp.models.wrist_diffusion import WristDiffusionConfig
 from cadgrasp.training.presets import TrainPreset
-from cadgrasp.training.scene_task import view_has_graspness
+from cadgrasp.training.scene_task import SceneTask, view_has_graspness
 from cadgrasp.training.wrist_task import BATCH_KEYS as WRIST_KEYS
-from cadgrasp.training.wrist_task import WristTask
+from cadgrasp.training.wrist_task import WristTask, collate_grasps, seed_features, wrist_loss_terms
 
 BATCH_KEYS = (*WRIST_KEYS, "objectness", "graspness", "has_graspness")
 """What a batch holds (stacked along a new first axis), plus ``t_camera_wrist`` (B, K, 3) [m]."""
@@ -75,49 +74,15 @@ class SceneWristTask:
     sync_batchnorm = True
     """The scene network's BatchNorm normalises over the global batch under ``torchrun`` (one forward a step)."""
     presets: dict[str, tuple[SceneWristConfig, SceneWristDataConfig, TrainPreset]] = {
-        "ci": (
-            SceneWristConfig(
-                SceneNetConfig(width=4, depth=2, feature_dim=8),
-                WristDiffusionConfig(feature_dim=8, hidden_dims=(32, 16), joint_hidden=16, ode_steps=20, fast_steps=4),
-            ),
-            SceneWristDataConfig(GraspPoseConfig(ViewCloudConfig(n_points=2000), grasps_per_view=16)),
-            TrainPreset(
-                steps=6, batch_size=2, lr=1e-3, weight_decay=0.0, grad_clip=10.0, log_every=2, checkpoint_every=3
-            ),
-        ),
-        "cpu": (
-            SceneWristConfig(SceneNetConfig(width=16, depth=4, feature_dim=128), WristDiffusionConfig(feature_dim=128)),
-            SceneWristDataConfig(GraspPoseConfig(ViewCloudConfig(n_points=20_000)), init_scene="scene_net"),
-            TrainPreset(
-                steps=2000,
-                batch_size=4,
-                lr=1e-3,
-                weight_decay=0.0,
-                grad_clip=10.0,
-                warmup_steps=50,
-                lr_min=1e-6,
-                log_every=10,
-                checkpoint_every=250,
-            ),
-        ),
-        "gpu": (
-            SceneWristConfig(SceneNetConfig(width=32, depth=4, feature_dim=512), WristDiffusionConfig(feature_dim=512)),
-            SceneWristDataConfig(GraspPoseConfig(ViewCloudConfig(n_points=40_000))),
-            TrainPreset(
-                steps=20_000,
-                batch_size=8,
-                lr=1e-3,
-                weight_decay=0.0,
-                grad_clip=10.0,
-                warmup_steps=200,
-                lr_min=1e-7,
-                log_every=50,
-                checkpoint_every=1000,
-                num_workers=4,
-                precision="bf16",
-            ),
-        ),
+        name: (
+            SceneWristConfig(SceneTask.presets[name][0], WristTask.presets[name][0]),
+            SceneWristDataConfig(WristTask.presets[name][1].grasps, init_scene=init),
+            SceneTask.presets[name][2],
+        )
+        for name, init in (("ci", None), ("cpu", "scene_net"), ("gpu", None))
     }
+    """Each preset's networks are the ``scene`` and ``wrist`` tasks' of that name, its grasps the ``wrist``
+    task's, its optimiser settings the ``scene`` task's (the scene network's forward and backward dominate)."""
 
     def __init__(self) -> None:
         self._model: SceneWristModel | None = None
@@ -140,7 +105,7 @@ class SceneWristTask:
 
     def collate(self, items: list[dict]) -> dict[str, torch.Tensor]:
         """The ``wrist`` task's batch plus objectness (B, N), graspness (B, N) and has_graspness (B,)."""
-        out = WristTask.collate(WristTask(), items)
+        out = collate_grasps(items)
         for k in ("objectness", "graspness", "has_graspness"):
             if k not in items[0]:
                 raise InputError(
@@ -152,35 +117,16 @@ class SceneWristTask:
     def loss(self, model: SceneWristModel, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         out = model.scene(batch["points"], batch["pixel_index"], batch["image_hw"][0])
         scene = model.scene.loss(out, batch["objectness"], batch["graspness"], batch.get("has_graspness"))
-        idx = batch["seed_index"]  # (B, K)
-        feats = out.features
-        f = feats.gather(1, idx[..., None].expand(*idx.shape, feats.shape[-1])).float()  # (B, K, C)
-        valid = batch["grasp_valid"]
-        if bool(valid.any()):
-            seeds = batch.get("sample_seeds")
-            if seeds is None:  # a direct call: one draw from torch's global generator
-                w = model.wrist.loss(
-                    f[valid],
-                    batch["seed_point"][valid],
-                    batch["R_camera_ibs"][valid],
-                    batch["t_camera_wrist"][valid],
-                    batch["joints"][valid],
-                )
-            else:
-                w = WristTask._per_view_loss(model.wrist, batch, f, seeds)
-            wrist_loss = w["loss"]
-        else:  # no view of the batch has a grasp: the wrist weights still get a (zero) gradient
-            zero = sum((p * 0).sum() for p in model.wrist.parameters())
-            w, wrist_loss = {"diffusion": zero.detach(), "joint": zero.detach()}, zero
+        wrist = wrist_loss_terms(model.wrist, batch, seed_features(out.features, batch))
         return {
-            "loss": scene["loss"] + wrist_loss,
+            "loss": scene["loss"] + wrist["loss"],
             "loss_scene": scene["loss"].detach(),
             "loss_objectness": scene["loss_objectness"],
             "loss_graspness": scene["loss_graspness"],
             "acc_objectness": scene["acc_objectness"].detach(),
-            "diffusion": w["diffusion"].detach(),
-            "joint": w["joint"].detach(),
-            "valid_grasps": valid.sum().to(torch.float32),
+            "diffusion": wrist["diffusion"],
+            "joint": wrist["joint"],
+            "valid_grasps": wrist["valid_grasps"],
         }
 
     def finalize(self, model: SceneWristModel, out: Path, extra: dict) -> None:

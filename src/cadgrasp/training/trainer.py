@@ -62,7 +62,7 @@ from torch.utils.data import DataLoader
 from cadgrasp.atomic import atomic_write_bytes, atomic_write_json
 from cadgrasp.configs import build_config, config_hash, config_to_dict
 from cadgrasp.errors import CadGraspError, ConfigError, FormatError, InputError, UnknownNameError
-from cadgrasp.models.pretrained import KIND_MODULES, PretrainedModel, default_weights_dir, read_model_config
+from cadgrasp.models.pretrained import PretrainedModel, model_folder, read_model_config
 from cadgrasp.seeds import derive_seed
 from cadgrasp.training import distributed as ddp
 from cadgrasp.training.metrics_log import MetricsLog, read_metrics, truncate_after
@@ -412,7 +412,7 @@ def _train(
     overrides: dict[str, Any] | None,
     scenes: tuple[str, ...] | None,
     progress: Progress | None,
-    init: str | Path | None = None,
+    init: str | Path | None,
 ) -> dict[str, Any]:
     from cadgrasp.data.jobs import code_version
 
@@ -744,23 +744,16 @@ def _reduce_terms(
     return {k: out[k] for k in values}, red[-1] > 0
 
 
-def _init_folder(init: str | Path) -> Path:
-    p = Path(init)
-    if not p.exists() and str(init) in KIND_MODULES:
-        return default_weights_dir(str(init))
-    return p
-
-
 def init_source(init: str | Path) -> dict[str, Any]:
     """The record of a run's ``init`` weights (its folder, kind and weights checksum), read from config.json."""
-    folder = _init_folder(init)
+    folder = model_folder(init)
     meta = read_model_config(folder)
     return {"path": str(folder.resolve()), "kind": meta.get("kind"), "sha256": meta.get("sha256")}
 
 
 def load_init_weights(model: PretrainedModel, init: str | Path) -> None:
     """Copy the weights of the model folder ``init`` into ``model`` (same kind, same tensor names and shapes)."""
-    src = PretrainedModel.from_pretrained(_init_folder(init))
+    src = PretrainedModel.from_pretrained(init)
     if type(src) is not type(model):
         raise ConfigError(
             "train",

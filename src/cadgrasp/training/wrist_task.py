@@ -130,17 +130,7 @@ class WristTask:
         return GraspPoseDataset(data_dir, g)
 
     def collate(self, items: list[dict]) -> dict[str, torch.Tensor]:
-        """Stack :data:`BATCH_KEYS`: points (B, N, 3), pixel_index (B, N), image_hw (B, 2), seed_index (B, K),
-        seed_point (B, K, 3), R_camera_ibs (B, K, 3, 3), joints (B, K, J), grasp_valid (B, K); and
-        t_camera_wrist (B, K, 3) [m] from T_camera_wrist (camera' frame throughout)."""
-        sizes = {tuple(it["image_hw"].tolist()) for it in items}
-        if len(sizes) > 1:
-            raise InputError(
-                f"views of several image sizes in one batch ({sorted(sizes)}); render the dataset at one size"
-            )
-        out = {k: torch.stack([it[k] for it in items]) for k in BATCH_KEYS}
-        out["t_camera_wrist"] = torch.stack([it["T_camera_wrist"][:, :3, 3] for it in items])
-        return out
+        return collate_grasps(items)
 
     def loss(self, model: WristDiffusion, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         scene = self._scene_on(batch["points"].device)
@@ -150,57 +140,8 @@ class WristTask:
                 f"{model.config.feature_dim}: set model.feature_dim={scene.feature_dim} or use another scene_weights"
             )
         with torch.no_grad():
-            feats = scene(batch["points"], batch["pixel_index"], batch["image_hw"][0]).features  # (B, N, C)
-            idx = batch["seed_index"]  # (B, K)
-            f = feats.gather(1, idx[..., None].expand(*idx.shape, feats.shape[-1])).float()  # (B, K, C)
-        valid = batch["grasp_valid"].reshape(-1)
-        if not bool(valid.any()):  # no view of the batch has a grasp: a zero loss that still reaches every weight
-            zero = sum((p * 0).sum() for p in model.parameters())
-            return {"loss": zero, "diffusion": zero.detach(), "joint": zero.detach(), "valid_grasps": zero.detach()}
-        seeds = batch.get("sample_seeds")
-        if seeds is None:  # no per-sample seeds (a direct call): one draw from torch's global generator
-            C = f.shape[-1]
-            out = model.loss(
-                f.reshape(-1, C)[valid],
-                batch["seed_point"].reshape(-1, 3)[valid],
-                batch["R_camera_ibs"].reshape(-1, 3, 3)[valid],
-                batch["t_camera_wrist"].reshape(-1, 3)[valid],
-                batch["joints"].reshape(-1, batch["joints"].shape[-1])[valid],
-            )
-        else:
-            out = self._per_view_loss(model, batch, f, seeds)
-        out["valid_grasps"] = valid.sum().to(torch.float32)
-        return {k: v if k == "loss" else v.detach() for k, v in out.items()}
-
-    @staticmethod
-    def _per_view_loss(
-        model: WristDiffusion, batch: dict[str, torch.Tensor], f: torch.Tensor, seeds: list[int]
-    ) -> dict[str, torch.Tensor]:
-        """The loss with each view's diffusion steps and noise drawn from its own ``sample_seeds`` generator, so
-        a view gets the same noise in whichever process (and batch share) it is trained: the terms are the
-        means over all valid grasps of the batch, as one call on the whole batch would give.
-        f (B, K, C) seed features."""
-        if len(seeds) != f.shape[0]:
-            raise InputError(f"batch['sample_seeds'] holds {len(seeds)} seeds for {f.shape[0]} views; one per view")
-        parts, counts = [], []
-        for b, s in enumerate(seeds):
-            v = batch["grasp_valid"][b]
-            n = int(v.sum())
-            if n == 0:
-                continue
-            parts.append(
-                model.loss(
-                    f[b][v],
-                    batch["seed_point"][b][v],
-                    batch["R_camera_ibs"][b][v],
-                    batch["t_camera_wrist"][b][v],
-                    batch["joints"][b][v],
-                    generator=torch.Generator().manual_seed(int(s)),
-                )
-            )
-            counts.append(n)
-        total = sum(counts)
-        return {k: sum(p[k] * (c / total) for p, c in zip(parts, counts, strict=True)) for k in parts[0]}
+            f = seed_features(scene(batch["points"], batch["pixel_index"], batch["image_hw"][0]).features, batch)
+        return wrist_loss_terms(model, batch, f)
 
     def _scene_on(self, device: torch.device) -> SceneNet:
         if self.scene_net is None:
@@ -208,6 +149,79 @@ class WristTask:
         if next(self.scene_net.parameters()).device != device:
             self.scene_net.to(device)
         return self.scene_net
+
+
+def collate_grasps(items: list[dict]) -> dict[str, torch.Tensor]:
+    """Stack :data:`BATCH_KEYS`: points (B, N, 3), pixel_index (B, N), image_hw (B, 2), seed_index (B, K),
+    seed_point (B, K, 3), R_camera_ibs (B, K, 3, 3), joints (B, K, J), grasp_valid (B, K); and
+    t_camera_wrist (B, K, 3) [m] from T_camera_wrist (camera' frame throughout)."""
+    sizes = {tuple(it["image_hw"].tolist()) for it in items}
+    if len(sizes) > 1:
+        raise InputError(f"views of several image sizes in one batch ({sorted(sizes)}); render the dataset at one size")
+    out = {k: torch.stack([it[k] for it in items]) for k in BATCH_KEYS}
+    out["t_camera_wrist"] = torch.stack([it["T_camera_wrist"][:, :3, 3] for it in items])
+    return out
+
+
+def seed_features(features: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """The per-point features (B, N, C) gathered at the batch's ``seed_index`` (B, K): (B, K, C) float32."""
+    idx = batch["seed_index"]
+    return features.gather(1, idx[..., None].expand(*idx.shape, features.shape[-1])).float()
+
+
+def wrist_loss_terms(model: WristDiffusion, batch: dict[str, torch.Tensor], f: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The wrist loss over the batch's valid grasps from seed features f (B, K, C): ``loss`` (optimised) and the
+    detached ``diffusion``, ``joint``, ``valid_grasps``. Each view's steps and noise come from its
+    ``batch["sample_seeds"]`` generator (torch's global generator without them: a direct call); a batch without
+    a valid grasp gives a zero loss that still reaches every weight."""
+    valid = batch["grasp_valid"].reshape(-1)
+    if not bool(valid.any()):
+        zero = sum((p * 0).sum() for p in model.parameters())
+        return {"loss": zero, "diffusion": zero.detach(), "joint": zero.detach(), "valid_grasps": zero.detach()}
+    seeds = batch.get("sample_seeds")
+    if seeds is None:
+        C = f.shape[-1]
+        out = model.loss(
+            f.reshape(-1, C)[valid],
+            batch["seed_point"].reshape(-1, 3)[valid],
+            batch["R_camera_ibs"].reshape(-1, 3, 3)[valid],
+            batch["t_camera_wrist"].reshape(-1, 3)[valid],
+            batch["joints"].reshape(-1, batch["joints"].shape[-1])[valid],
+        )
+    else:
+        out = per_view_loss(model, batch, f, seeds)
+    out["valid_grasps"] = valid.sum().to(torch.float32)
+    return {k: v if k == "loss" else v.detach() for k, v in out.items()}
+
+
+def per_view_loss(
+    model: WristDiffusion, batch: dict[str, torch.Tensor], f: torch.Tensor, seeds: list[int]
+) -> dict[str, torch.Tensor]:
+    """The loss with each view's diffusion steps and noise drawn from its own ``sample_seeds`` generator, so
+    a view gets the same noise in whichever process (and batch share) it is trained: the terms are the
+    means over all valid grasps of the batch, as one call on the whole batch would give.
+    f (B, K, C) seed features."""
+    if len(seeds) != f.shape[0]:
+        raise InputError(f"batch['sample_seeds'] holds {len(seeds)} seeds for {f.shape[0]} views; one per view")
+    parts, counts = [], []
+    for b, s in enumerate(seeds):
+        v = batch["grasp_valid"][b]
+        n = int(v.sum())
+        if n == 0:
+            continue
+        parts.append(
+            model.loss(
+                f[b][v],
+                batch["seed_point"][b][v],
+                batch["R_camera_ibs"][b][v],
+                batch["t_camera_wrist"][b][v],
+                batch["joints"][b][v],
+                generator=torch.Generator().manual_seed(int(s)),
+            )
+        )
+        counts.append(n)
+    total = sum(counts)
+    return {k: sum(p[k] * (c / total) for p, c in zip(parts, counts, strict=True)) for k in parts[0]}
 
 
 def load_scene_net(config: WristDataConfig) -> SceneNet:
