@@ -265,3 +265,44 @@ def test_recovers_a_known_grasp_from_an_ibs_that_determines_it(box_scene, box_gr
     else:  # Allegro, seeds 0-5: wrist <= 1.7 mm / 2.7 deg, fingertips median 1.2 mm, max 7.3 mm (the thumb of
         # seed 0, whose grasp then fails in the simulator; seeds 1-5 succeed in both modes)
         assert np.median(e.fingertip_m) < 0.005 and e.fingertip_m.max() < 0.01
+
+
+def test_table_penetration_energy_is_the_summed_depth_below_the_raised_plane_and_its_gradient():
+    from cadgrasp.optimize import table_penetration_energy
+
+    R = torch.linalg.qr(torch.randn(3, 3, dtype=D, generator=torch.Generator().manual_seed(0)))[0]
+    n, d = R[2], torch.tensor(0.03, dtype=D)  # plane height(p) = n . p + d, any orientation
+    up = torch.tensor([[0.01, 0.0, 0.0], [0.0, 0.002, 0.0], [0.0, 0.0, -0.02]], dtype=D)  # heights above it
+    heights = torch.tensor([0.01, 0.002, -0.02], dtype=D)
+    pts = ((heights - d)[:, None] * n)[None]  # points at exactly those heights
+    pts = pts + (torch.cross(n.expand(3, 3), up, dim=-1) * 0.1)[None]  # slide them along the plane
+    e = table_penetration_energy(pts, n[None], d[None], margin_m=0.005)
+    # depths below height 0.005: 0, 0.003, 0.025, summed
+    assert e.item() == pytest.approx(0.003 + 0.025)
+    assert table_penetration_energy(pts, n[None], d[None] + 1.0).item() == 0.0  # all far above
+    x = pts.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda p: table_penetration_energy(p, n[None], d[None], 0.005), (x,))
+
+
+def test_the_table_term_keeps_the_hand_above_the_table(box_case):
+    """An IBS frame whose hand side points down into the table (the learned IBS made such candidates): without
+    the table term stage 2 follows the contacts under the table top; with it the hand stays above it."""
+    from cadgrasp.kinematics.hand_model import transform_link_points as carry
+
+    ibs = box_case.ibs
+    T_flip = np.diag([1.0, -1.0, -1.0, 1.0])  # hand side (+z of the IBS frame) turned to point down
+    T_flip[2, 3] = 0.03  # the IBS origin 3 cm above the table top
+    flipped = SparseIBS(ibs.occupancy, ibs.other, ibs.thumb, T_flip)
+    inp = prepare_inputs([IBSCandidate(flipped, box_case.cloud[:0], "complete")], InputConfig(seed=0))
+    zmin = {}
+    for w in (0.0, 100.0):
+        opt = IBSGraspOptimizer("leap", OptimizerConfig(weights=EnergyWeights(table=w)))
+        res = opt.optimize(inp)
+        assert ("table" in res.terms) == (w > 0)
+        q = torch.as_tensor(res.grasps.q, dtype=torch.float32)
+        T = torch.as_tensor(res.grasps.T_table_wrist, dtype=torch.float32)
+        zmin[w] = carry(opt.hand.forward_kinematics(q, T), opt.surf_pts, opt.surf_link)[0, :, 2].min().item()
+    assert zmin[0.0] < -0.05  # the contacts lie under the table: the official energies go there
+    assert zmin[100.0] > 0.0  # above the table top (the margin is 5 mm; the sum allows a few points into it)
+    with pytest.raises(ConfigError, match="table_margin_m"):
+        OptimizerConfig(table_margin_m=-0.001)

@@ -201,3 +201,17 @@ def test_every_predict_flag_shows_its_default():
     for a in flags:
         if a.option_strings != ["--json"]:
             assert a.help and re.search(r"\((default: [^)]+|required)\)$", a.help), f"{a.option_strings}: {a.help!r}"
+
+
+def test_stage2_flags_reach_the_optimizer_and_keep_the_rest():
+    from cadgrasp.cli.main import build_parser
+    from cadgrasp.cli.predict import config_from
+    from cadgrasp.optimize import EnergyWeights, OptimizerConfig
+
+    args = build_parser(["predict"]).parse_args(["predict", "--cloud", "c.npy", "--table-weight", "0"])
+    opt = config_from(args).pipeline.optimizer
+    assert opt.weights == EnergyWeights(table=0.0)  # the official energies; the other weights untouched
+    assert opt.table_margin_m == OptimizerConfig().table_margin_m
+    args = build_parser(["predict"]).parse_args(["predict", "--cloud", "c.npy", "--table-margin-m", "0.01"])
+    opt = config_from(args).pipeline.optimizer
+    assert opt.table_margin_m == 0.01 and opt.weights == EnergyWeights()

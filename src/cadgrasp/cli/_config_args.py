@@ -40,7 +40,7 @@ NAMED_TYPES: dict[str, Callable[[str], Any]] = {"hand": hand_name, "device": dev
 
 
 def add_config_arguments(
-    parser: argparse.ArgumentParser,
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup,
     cls: type,
     *,
     include: Iterable[str] | None = None,
@@ -62,6 +62,7 @@ def add_config_arguments(
     type per field, over :data:`NAMED_TYPES`. defaults: the instance whose values the help shows (default
     ``cls()``'s, i.e. the dataclass defaults). group: title of an argument group to put the flags in.
     helps: help text of fields that have no attribute docstring (the docstring wins when there is one).
+    ``parser`` may be an argument group: a group shares its parser's defaults, where the flags are registered.
     """
     if not dataclasses.is_dataclass(cls):
         raise TypeError(f"{cls!r} is not a dataclass")

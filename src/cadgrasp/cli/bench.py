@@ -13,6 +13,7 @@ from pathlib import Path
 
 from cadgrasp.cli._common import add_json_flag, executor_from_args, int_at_least, print_json
 from cadgrasp.cli._config_args import add_config_arguments, config_from_args
+from cadgrasp.cli._stage2_args import add_stage2_arguments, optimizer_from_args
 
 DATASET_HELP = "the dataset folder: scene files <scene>.json"
 
@@ -29,7 +30,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     from cadgrasp.data.synth import SynthRequest
     from cadgrasp.ibs.grid import IBSGrid
     from cadgrasp.ibs.labels import IBSLabelConfig
-    from cadgrasp.optimize import OptimizerConfig
     from cadgrasp.pipeline import PipelineConfig
     from cadgrasp.rendering import CloudConfig
     from cadgrasp.scenes.generate import DENSITIES
@@ -102,7 +102,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_config_arguments(
         op, OracleBenchConfig, exclude=["pipeline", "view"], rename={"include_invalid_ibs": "invalid_ibs"}
     )
-    add_config_arguments(op, OptimizerConfig, include=["iterations", "particles"])
+    add_stage2_arguments(op)
     add_config_arguments(op, PipelineConfig, include=["device"])
     op.add_argument(
         "--ray",
@@ -218,10 +218,9 @@ def run_ibs(args: argparse.Namespace) -> int:
 def run_oracle(args: argparse.Namespace) -> int:
     from cadgrasp.bench.inputs import dataset_layout
     from cadgrasp.bench.oracle import OracleBenchConfig, bench_oracle
-    from cadgrasp.optimize import OptimizerConfig
     from cadgrasp.pipeline import PipelineConfig
 
-    pipeline = config_from_args(PipelineConfig, args, optimizer=config_from_args(OptimizerConfig, args))
+    pipeline = config_from_args(PipelineConfig, args, optimizer=optimizer_from_args(args))
     cfg = config_from_args(OracleBenchConfig, args, pipeline=pipeline)
     layout = dataset_layout(args.dir, grasps=True)
     executor = executor_from_args(args)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from cadgrasp.cli._common import add_json_flag, executor_from_args, int_at_least, print_json, progress_bar
 from cadgrasp.cli._config_args import add_config_arguments, config_from_args
+from cadgrasp.cli._stage2_args import add_stage2_arguments, optimizer_from_args
 from cadgrasp.errors import CadGraspError
 
 DEFAULT_DATA = Path("data/test")
@@ -28,7 +29,6 @@ RUNTIME_RAY_WHY = (
 
 def add_main_parsers(s: argparse._SubParsersAction) -> None:
     from cadgrasp.bench.main_bench import MainBenchConfig
-    from cadgrasp.optimize import OptimizerConfig
     from cadgrasp.pipeline import PipelineConfig
     from cadgrasp.stage1.learned import LearnedStage1Config
 
@@ -56,7 +56,7 @@ def add_main_parsers(s: argparse._SubParsersAction) -> None:
             defaults=defaults,
         )
         add_config_arguments(p, LearnedStage1Config, include=STAGE1_FLAGS)
-        add_config_arguments(p, OptimizerConfig, include=["iterations", "particles"])
+        add_stage2_arguments(p)
         add_config_arguments(p, PipelineConfig, include=["device"])
         p.add_argument(
             "--out",
@@ -79,11 +79,10 @@ def add_main_parsers(s: argparse._SubParsersAction) -> None:
 
 def _config(args: argparse.Namespace):
     from cadgrasp.bench.main_bench import MainBenchConfig
-    from cadgrasp.optimize import OptimizerConfig
     from cadgrasp.pipeline import PipelineConfig
     from cadgrasp.stage1.learned import LearnedStage1Config
 
-    pipeline = config_from_args(PipelineConfig, args, optimizer=config_from_args(OptimizerConfig, args))
+    pipeline = config_from_args(PipelineConfig, args, optimizer=optimizer_from_args(args))
     extra = {"device": pipeline.device}
     base = MainBenchConfig(densities=("dense",)) if args._bench_name == "ablation" else None
     return config_from_args(

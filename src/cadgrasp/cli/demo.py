@@ -24,11 +24,11 @@ from typing import Literal
 
 from cadgrasp.cli._common import add_json_flag, print_json
 from cadgrasp.cli._config_args import add_config_arguments, config_from_args
+from cadgrasp.cli._stage2_args import add_stage2_arguments, optimizer_from_args
 from cadgrasp.cli.evaluate import format_result
 from cadgrasp.errors import InputError
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE, DEMO_SCENE
 from cadgrasp.formats import load_grasps, load_scene, save_grasps
-from cadgrasp.optimize import OptimizerConfig
 from cadgrasp.pipeline import PipelineConfig
 from cadgrasp.predict import PredictConfig
 from cadgrasp.sim_eval import EvalConfig, EvalResult, evaluate_grasps
@@ -67,7 +67,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_config_arguments(p, DemoConfig, exclude=["pipeline", "predict"])
-    add_config_arguments(p, OptimizerConfig, include=["iterations", "particles"])
+    add_stage2_arguments(p)
     add_config_arguments(p, PipelineConfig, include=["device"], defaults=DemoConfig().pipeline)
     learned = "learned demo"
     add_config_arguments(p, PredictConfig, include=["top", "seed", "threads"], defaults=DEMO_PREDICT, group=learned)
@@ -96,7 +96,7 @@ def learned_config(args: argparse.Namespace) -> tuple[DemoConfig, PredictConfig]
         PipelineConfig,
         args,
         base=DEMO_PREDICT.pipeline,
-        optimizer=config_from_args(OptimizerConfig, args, base=DEMO_PREDICT.pipeline.optimizer),
+        optimizer=optimizer_from_args(args, base=DEMO_PREDICT.pipeline.optimizer),
     )
     cfg = config_from_args(DemoConfig, args, pipeline=pipeline)
     stage1 = config_from_args(LearnedStage1Config, args, base=DEMO_PREDICT.stage1)
@@ -227,7 +227,9 @@ def run_oracle(args: argparse.Namespace) -> int:
     from cadgrasp.stage1 import OracleStage1, oracle_view
 
     base = DemoConfig().pipeline
-    pipeline = config_from_args(PipelineConfig, args, base=base, optimizer=config_from_args(OptimizerConfig, args))
+    pipeline = config_from_args(
+        PipelineConfig, args, base=base, optimizer=optimizer_from_args(args, base=base.optimizer)
+    )
     cfg = config_from_args(DemoConfig, args, pipeline=pipeline)
     scene = load_scene(BOX_SCENE)
     designed = load_grasps(BOX_GRASPS["leap"])

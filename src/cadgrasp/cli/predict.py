@@ -17,8 +17,8 @@ from typing import Literal
 
 from cadgrasp.cli._common import add_json_flag, print_json
 from cadgrasp.cli._config_args import add_config_arguments, config_from_args
+from cadgrasp.cli._stage2_args import add_stage2_arguments, optimizer_from_args
 from cadgrasp.errors import CadGraspError, InputError
-from cadgrasp.optimize import OptimizerConfig
 from cadgrasp.pipeline import PipelineConfig
 from cadgrasp.predict import DEFAULT_WEIGHTS_NOTE, PredictConfig
 from cadgrasp.stage1.learned import LearnedStage1Config
@@ -60,14 +60,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_config_arguments(p, PredictInputs, group="inputs and outputs")
     add_config_arguments(p, PredictConfig, include=["hand", "top", "device", "seed", "threads"])
     add_config_arguments(p, LearnedStage1Config, include=STAGE1_FLAGS, group="stage 1")
-    add_config_arguments(p, OptimizerConfig, include=["iterations", "particles"], group="stage 2")
+    add_stage2_arguments(p, group="stage 2")
     add_json_flag(p)
     p.set_defaults(func=run)
 
 
 def config_from(args: argparse.Namespace) -> PredictConfig:
     """The ``PredictConfig`` the flags describe (defaults from the dataclasses)."""
-    pipeline = PipelineConfig(optimizer=config_from_args(OptimizerConfig, args))
+    pipeline = PipelineConfig(optimizer=optimizer_from_args(args))
     stage1 = config_from_args(LearnedStage1Config, args)
     return config_from_args(PredictConfig, args, stage1=stage1, pipeline=pipeline)
 

@@ -7,6 +7,9 @@ As the official implementation (official section 6), where it differs from the p
   80 for the thumb and 100 for the others; the code, which produced the numbers, the reverse);
 * IBS penetration: mean over hand surface points of relu(-(p - p*) . n*), p* the nearest IBS surface
   point and n* its unit normal pointing to the hand side; the displacement is not normalized.
+Table penetration (not in the official code or the paper): sum over hand surface points of
+relu(margin - height above the table plane). The IBS between hand and scene should keep the hand off the table
+by itself; a learned IBS that is wrong there put a third of the benchmark's hands into the table (docs/optimize.md).
 Self-penetration uses cadgrasp's keypoint spheres: sum over pairs on non-adjacent links of
 relu(r_i + r_j - |k_i - k_j|) (the official code sums relu(0.025 - d) over 19 hand-picked keypoints).
 """
@@ -43,6 +46,21 @@ def ibs_penetration_energy(
     p_star = torch.gather(ibs_points, 1, j.unsqueeze(-1).expand(-1, -1, 3))
     n_star = torch.gather(ibs_normals, 1, j.unsqueeze(-1).expand(-1, -1, 3))
     return torch.relu(-((hand_points - p_star) * n_star).sum(-1)).mean(-1)
+
+
+def table_penetration_energy(
+    hand_points: Float[Tensor, "B N 3"],
+    plane_normal: Float[Tensor, "B 3"],
+    plane_offset_m: Float[Tensor, " B"],
+    margin_m: float = 0.0,
+) -> Float[Tensor, " B"]:
+    """Summed depth [m] of hand points below the table plane raised by ``margin_m``.
+
+    The plane is given in the points' frame: height(p) = n . p + d (n unit, the table's up axis; d [m]), e.g.
+    for points in an IBS frame n = R_table_ibs[2, :], d = t_table_ibs[2] (the table top is z = 0 of the table
+    frame)."""
+    height = (hand_points * plane_normal.unsqueeze(1)).sum(-1) + plane_offset_m.unsqueeze(1)  # (B, N)
+    return torch.relu(margin_m - height).sum(-1)
 
 
 def contact_energy(

@@ -12,6 +12,10 @@ StepLR (lr 5e-3, x0.9 every 20 steps); 100 iterations; k = 5 particles per IBS, 
 Per IBS the particle with the lowest final energy wins (NaN/inf count as 1e10). No clamping, pre-grasp or
 squeeze here: the evaluator adds those.
 
+One term beyond the official energies (``EnergyWeights.table``, 0 turns it off): hand surface points below the
+table plane raised by ``OptimizerConfig.table_margin_m`` pay their summed depth, the table plane being z = 0 of
+each IBS's ``T_table_ibs``.
+
 Speed (results unchanged): level-by-level FK (``fast_fk``), KD-tree nearest IBS points on CPU, per-particle
 inputs repeated once per run, and one torch thread for small batches (``OptimizerConfig.threads``).
 """
@@ -29,7 +33,7 @@ from cadgrasp.kinematics.energies import joint_limit_energy, self_penetration_en
 from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.point_sets import sample_hand_point_sets
 from cadgrasp.kinematics.registry import get_hand
-from cadgrasp.optimize.energies import contact_energy, ibs_penetration_energy
+from cadgrasp.optimize.energies import contact_energy, ibs_penetration_energy, table_penetration_energy
 from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
 from cadgrasp.optimize.inputs import IBSInputs
 from cadgrasp.structures import GraspSet
@@ -45,6 +49,11 @@ class EnergyWeights:
     contact_other: float = 80.0
     contact_fingers: float = 2.0
     contact_thumb: float = 100.0
+    table: float = 100.0
+    """Table penetration (summed depth [m] of the hand surface points below the table plane raised by
+    ``OptimizerConfig.table_margin_m``): not an official term; 0 gives the official energies. A sum, not the IBS
+    term's mean: one fingertip under the table (a few of 1,500 points) fails the evaluator's pre-grasp check
+    and must not be diluted away."""
 
     def __post_init__(self) -> None:
         for k, v in self.__dict__.items():
@@ -71,6 +80,9 @@ class OptimizerConfig:
     weights: EnergyWeights = field(default_factory=EnergyWeights)
     decomposition: bool = True
     """False (ablation): one contact class; all palmar points match all contacts."""
+    table_margin_m: float = 0.005
+    """Height [m] above the table top below which a hand surface point pays the table term: the evaluator's
+    pre-grasp (fingers opened 2.5 cm, wrist backed off) must clear the table, not only the grasp."""
     surface_points: int = 1500
     """Hand surface points for the penetration term (FPS of the collision-surface samples)."""
     nearest_refresh: int = 4
@@ -91,6 +103,8 @@ class OptimizerConfig:
                 raise ConfigError("OptimizerConfig", name, getattr(self, name), "must be >= 1")
         if not self.lr > 0:
             raise ConfigError("OptimizerConfig", "lr", self.lr, "must be > 0")
+        if not (np.isfinite(self.table_margin_m) and 0 <= self.table_margin_m < 0.05):
+            raise ConfigError("OptimizerConfig", "table_margin_m", self.table_margin_m, "must be in [0, 0.05) m")
 
 
 @dataclass
@@ -136,7 +150,7 @@ class IBSGraspOptimizer:
         self._rep_cache: tuple | None = None
         self._fk = LevelFK(self.hand)
         sets = [(self.kp, self.kp_link), (self.finger_pts, self.finger_link), (self.thumb_pts, self.thumb_link)]
-        if cfg.weights.penetration > 0:
+        if cfg.weights.penetration > 0 or cfg.weights.table > 0:
             sets.append((self.surf_pts, self.surf_link))
         self._carry = PointCarrier(sets)
         self._bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], device=self.device)
@@ -159,8 +173,11 @@ class IBSGraspOptimizer:
             "joint": joint_limit_energy(q, self.hand.q_lower, self.hand.q_upper),
             "self_penetration": self_penetration_energy(keypoints, self.kp_r, self.kp_pairs),
         }
+        hand_surface = rest[0] if rest else None
+        if w.table > 0:
+            n, d = self._table_planes(inp, rep)
+            e["table"] = table_penetration_energy(hand_surface, n, d, self.cfg.table_margin_m)
         if w.penetration > 0:
-            hand_surface = rest[0]
             if step is None or step % self.cfg.nearest_refresh == 0 or self._j is None:
                 j = self._nearest_ibs(hand_surface, inp, rep)
                 if j is None:
@@ -184,6 +201,8 @@ class IBSGraspOptimizer:
             + w.penetration * e.get("penetration", torch.zeros_like(e["joint"]))
             + w.contact * e["contact"]
         )
+        if "table" in e:
+            e["total"] = e["total"] + w.table * e["table"]
 
         return e
 
@@ -193,6 +212,12 @@ class IBSGraspOptimizer:
         if self._rep_cache is None or self._rep_cache[0] != key:
             self._rep_cache = (key, tuple(x[rep] for x in (inp.surface, inp.normals, inp.other, inp.thumb)))
         return self._rep_cache[1]
+
+    def _table_planes(self, inp: IBSInputs, rep: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The table plane in each particle's IBS frame: unit normal n (B, 3) and offset d (B,) [m], so that a
+        point's height above the table top is n . p + d (row 2 of T_table_ibs)."""
+        T = torch.as_tensor(np.asarray(inp.T_table_ibs)[:, 2], dtype=torch.float32, device=self.device)  # (I, 4)
+        return T[rep, :3], T[rep, 3]
 
     def _nearest_ibs(self, hand_surface: torch.Tensor, inp: IBSInputs, rep: torch.Tensor) -> torch.Tensor | None:
         """Nearest IBS point of every hand surface point via one KD-tree per IBS (CPU; None on CUDA).

@@ -1,0 +1,32 @@
+"""Stage-2 flags shared by ``predict``, ``demo``, ``bench main|ablation|runtime`` and ``bench oracle``: the
+optimizer's iterations and particles, and the table term (``--table-weight``, ``--table-margin-m``).
+
+``cadgrasp.optimize`` (torch) is imported inside the functions, as the other subcommands do, so that building
+the parser stays cheap."""
+
+from __future__ import annotations
+
+import argparse
+from typing import TYPE_CHECKING
+
+from cadgrasp.cli._config_args import add_config_arguments, config_from_args
+
+if TYPE_CHECKING:
+    from cadgrasp.optimize import OptimizerConfig
+
+
+def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None) -> None:
+    from cadgrasp.optimize import EnergyWeights, OptimizerConfig
+
+    target = p.add_argument_group(group) if group else p  # one group for the flags of both classes
+    add_config_arguments(target, OptimizerConfig, include=["iterations", "particles", "table_margin_m"])
+    add_config_arguments(target, EnergyWeights, include=["table"], rename={"table": "table_weight"})
+
+
+def optimizer_from_args(args: argparse.Namespace, base: OptimizerConfig | None = None) -> OptimizerConfig:
+    """The ``OptimizerConfig`` of ``base`` (default: the dataclass defaults) with the flags given."""
+    from cadgrasp.optimize import EnergyWeights, OptimizerConfig
+
+    base = base or OptimizerConfig()
+    weights = config_from_args(EnergyWeights, args, base=base.weights)
+    return config_from_args(OptimizerConfig, args, base=base, weights=weights)
