@@ -273,11 +273,21 @@ class IBSCandidate:
     """Passes the force-closure filter (the official pipeline makes no grasp from an invalid IBS)."""
     wrist_index: int = -1
     """Index of the wrist-pose candidate it came from (-1: unknown)."""
+    viewpoint: np.ndarray | None = None
+    """(3,) [m] table frame: where an observed cloud was seen from (the camera centre). It orients the cloud's
+    normals (outward = towards the camera) for stage 2's observed-surface term; None: no such term for it."""
 
     def __post_init__(self) -> None:
         if self.cloud_source not in IBS_CLOUD_SOURCES:
             raise InputError(f"IBSCandidate.cloud_source = {self.cloud_source!r}; use one of {IBS_CLOUD_SOURCES}")
         self.cloud = np.asarray(self.cloud, dtype=np.float64).reshape(-1, 3)
+        if self.viewpoint is not None:
+            self.viewpoint = np.asarray(self.viewpoint, dtype=np.float64).reshape(-1)
+            if self.viewpoint.shape != (3,) or not np.all(np.isfinite(self.viewpoint)):
+                raise InputError(
+                    f"IBSCandidate.viewpoint must be a finite (3,) camera position [m] in the table frame, "
+                    f"got {self.viewpoint}; pass observation.T_table_camera[:3, 3] or None"
+                )
 
     @property
     def ranked(self) -> bool:

@@ -1,5 +1,6 @@
 """Stage-2 flags shared by ``predict``, ``demo``, ``bench main|ablation|runtime`` and ``bench oracle``: the
-optimizer's iterations and particles, and the table term (``--table-weight``, ``--table-margin-m``).
+optimizer's iterations and particles, the table term (``--table-weight``, ``--table-margin-m``) and the observed-surface
+term (``--observed-weight``, ``--observed-shell-m``).
 
 ``cadgrasp.optimize`` (torch) is imported inside the functions, as the other subcommands do, so that building
 the parser stays cheap."""
@@ -19,8 +20,14 @@ def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None) -
     from cadgrasp.optimize import EnergyWeights, OptimizerConfig
 
     target = p.add_argument_group(group) if group else p  # one group for the flags of both classes
-    add_config_arguments(target, OptimizerConfig, include=["iterations", "particles", "table_margin_m"])
-    add_config_arguments(target, EnergyWeights, include=["table"], rename={"table": "table_weight"})
+    include = ["iterations", "particles", "table_margin_m", "observed_shell_m"]
+    add_config_arguments(target, OptimizerConfig, include=include)
+    add_config_arguments(
+        target,
+        EnergyWeights,
+        include=["table", "observed"],
+        rename={"table": "table_weight", "observed": "observed_weight"},
+    )
 
 
 def optimizer_from_args(args: argparse.Namespace, base: OptimizerConfig | None = None) -> OptimizerConfig:

@@ -1,6 +1,11 @@
 """Stage 2: IBS-constrained grasp-pose optimization (energies, batched AdamW, ranking by final energy)."""
 
-from cadgrasp.optimize.energies import contact_energy, ibs_penetration_energy, table_penetration_energy
+from cadgrasp.optimize.energies import (
+    contact_energy,
+    ibs_penetration_energy,
+    observed_penetration_energy,
+    table_penetration_energy,
+)
 from cadgrasp.optimize.inputs import IBSInputs, InputConfig, prepare_inputs
 from cadgrasp.optimize.optimizer import EnergyWeights, IBSGraspOptimizer, OptimizationResult, OptimizerConfig
 
@@ -13,6 +18,7 @@ __all__ = [
     "OptimizerConfig",
     "contact_energy",
     "ibs_penetration_energy",
+    "observed_penetration_energy",
     "table_penetration_energy",
     "prepare_inputs",
 ]

@@ -10,6 +10,8 @@ As the official implementation (official section 6), where it differs from the p
 Table penetration (not in the official code or the paper): sum over hand surface points of
 relu(margin - height above the table plane). The IBS between hand and scene should keep the hand off the table
 by itself; a learned IBS that is wrong there put a third of the benchmark's hands into the table (docs/optimize.md).
+Observed-surface penetration (not official either): hand points within a thin shell behind the observed single-view
+surface pay their depth; a weak learned IBS let the hand into the objects it should wrap.
 Self-penetration uses cadgrasp's keypoint spheres: sum over pairs on non-adjacent links of
 relu(r_i + r_j - |k_i - k_j|) (the official code sums relu(0.025 - d) over 19 hand-picked keypoints).
 """
@@ -61,6 +63,33 @@ def table_penetration_energy(
     frame)."""
     height = (hand_points * plane_normal.unsqueeze(1)).sum(-1) + plane_offset_m.unsqueeze(1)  # (B, N)
     return torch.relu(margin_m - height).sum(-1)
+
+
+def observed_penetration_energy(
+    hand_points: Float[Tensor, "B N 3"],
+    scene_points: Float[Tensor, "B S 3"],
+    scene_normals: Float[Tensor, "B S 3"],
+    shell_m: float,
+    nearest_index: Tensor | None = None,
+    tangential_m: float = 0.004,
+) -> Float[Tensor, " B"]:
+    """Summed depth [m] of hand points behind an observed surface, within a shell ``shell_m`` thick and within
+    ``tangential_m`` of the nearest point's normal line.
+
+    depth(p) = -(p - q) . n, q the nearest observed point and n its outward normal (towards the camera). A
+    single view sees only the front of each object: a finger wrapped round its back lies deep in the
+    surface's shadow, so points deeper than the shell are not counted; within it they are inside the
+    object. ``nearest_index`` (B, N) long: the nearest scene point of every hand point, when already known."""
+    j = _nearest(hand_points, scene_points)[1] if nearest_index is None else nearest_index  # (B, N)
+    q = torch.gather(scene_points, 1, j.unsqueeze(-1).expand(-1, -1, 3))
+    n = torch.gather(scene_normals, 1, j.unsqueeze(-1).expand(-1, -1, 3))
+    d = hand_points - q
+    depth = -(d * n).sum(-1)
+    # behind the surface itself, not beside an edge of it: the offset along the surface stays within the cloud's
+    # spacing (a finger beside an unseen side face is behind the plane of the seen top face, but not under it)
+    tangential2 = (d * d).sum(-1) - depth * depth
+    inside = (depth < shell_m) & (tangential2 < tangential_m * tangential_m)
+    return torch.where(inside, torch.relu(depth), torch.zeros_like(depth)).sum(-1)
 
 
 def contact_energy(

@@ -7,6 +7,10 @@ thumb contact, the first 20 other contacts (or surface points). Normals point to
 the nearest point of the candidate's own cloud (for a camera, the single view's partial cloud; the
 complete scene only when the candidate says so), or, for an empty cloud, flipped to mean +z of the IBS
 frame (the official rule). These normals are what the penetration term measures hand points against.
+
+Not official: for a candidate with a ``viewpoint`` (an observed single-view cloud and its camera centre), up to
+``n_scene`` points of that cloud within ``scene_radius_m`` of the IBS origin and above the table top, with PCA
+normals turned towards the camera (a visible surface faces the camera), for stage 2's observed-surface term.
 """
 
 from dataclasses import dataclass
@@ -31,11 +35,24 @@ class InputConfig:
     """Other-finger contact points."""
     n_thumb: int = 20
     """Thumb contact points."""
+    n_scene: int = 1024
+    """Observed-cloud points (with normals) for the observed-surface term, per IBS with a viewpoint."""
+    scene_radius_m: float = 0.15
+    """Observed points farther than this from the IBS origin are left out (the hand spans ~0.2 m)."""
+    scene_min_height_m: float = 0.005
+    """Observed points lower than this above the table top are left out (the table term covers the table)."""
+    scene_normal_radius_m: float = 0.01
+    """Neighbourhood radius of the observed points' PCA normals."""
     seed: int = 0
     """Seed of the draws (one stream for the whole batch, in candidate order)."""
 
     def __post_init__(self) -> None:
-        for name in ("n_surface", "n_other", "n_thumb"):
+        for name in ("scene_radius_m", "scene_normal_radius_m"):
+            if not getattr(self, name) > 0:
+                raise ConfigError("InputConfig", name, getattr(self, name), "must be > 0 [m]")
+        if not np.isfinite(self.scene_min_height_m):
+            raise ConfigError("InputConfig", "scene_min_height_m", self.scene_min_height_m, "must be finite [m]")
+        for name in ("n_surface", "n_other", "n_thumb", "n_scene"):
             if getattr(self, name) < 1:
                 raise ConfigError("InputConfig", name, getattr(self, name), "must be >= 1")
 
@@ -49,6 +66,13 @@ class IBSInputs:
     other: torch.Tensor  # (I, C, 3)
     thumb: torch.Tensor  # (I, D, 3)
     T_table_ibs: np.ndarray  # (I, 4, 4)
+    scene: torch.Tensor | None = None
+    """(I, S, 3) observed-cloud points near each IBS (zeros where ``has_scene`` is False); None: no
+    observed-surface term."""
+    scene_normals: torch.Tensor | None = None
+    """(I, S, 3) unit, outward (towards the camera)."""
+    has_scene: torch.Tensor | None = None
+    """(I,) bool: the IBS has observed points for the observed-surface term."""
 
 
 def prepare_inputs(
@@ -59,7 +83,8 @@ def prepare_inputs(
     if not candidates:
         raise InputError("prepare_inputs got no IBS candidate; pass at least one")
     rng = np.random.default_rng(cfg.seed)
-    S, N, O, T = [], [], [], []
+    scene_rng = np.random.default_rng([cfg.seed, 1])  # its own stream: the official draws stay as they were
+    S, N, O, T, P, PN, has = [], [], [], [], [], [], []
     for i, cand in enumerate(candidates):
         ibs = cand.ibs
         g = grid_of(ibs)
@@ -85,5 +110,35 @@ def prepare_inputs(
         N.append(nrm[pick])
         O.append(other[rng.integers(len(other), size=cfg.n_other)])
         T.append(thumb[rng.integers(len(thumb), size=cfg.n_thumb)])
+        pts, nrm = _scene_points(cand, cfg, scene_rng)
+        has.append(pts is not None)
+        P.append(pts if pts is not None else np.zeros((cfg.n_scene, 3)))
+        PN.append(nrm if nrm is not None else np.zeros((cfg.n_scene, 3)))
     f = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float32, device=device)  # noqa: E731
-    return IBSInputs(f(S), f(N), f(O), f(T), np.stack([c.ibs.T_table_ibs for c in candidates]))
+    T_table_ibs = np.stack([c.ibs.T_table_ibs for c in candidates])
+    if not any(has):
+        return IBSInputs(f(S), f(N), f(O), f(T), T_table_ibs)
+    return IBSInputs(f(S), f(N), f(O), f(T), T_table_ibs, f(P), f(PN), torch.tensor(has, device=device))
+
+
+MIN_SCENE_POINTS = 16
+"""An IBS with fewer observed points near it gets no observed-surface term (too few to say where a surface is)."""
+
+
+def _scene_points(
+    cand: IBSCandidate, cfg: InputConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+    """(n_scene, 3) observed points near the IBS and their outward normals, IBS frame; (None, None) without a
+    viewpoint or with fewer than ``MIN_SCENE_POINTS`` of them."""
+    if cand.viewpoint is None or not len(cand.cloud):
+        return None, None
+    cloud, T = cand.cloud, cand.ibs.T_table_ibs
+    near = (np.linalg.norm(cloud - T[:3, 3], axis=1) < cfg.scene_radius_m) & (cloud[:, 2] > cfg.scene_min_height_m)
+    idx = np.flatnonzero(near)
+    if len(idx) < MIN_SCENE_POINTS:
+        return None, None
+    pick = idx[rng.choice(len(idx), size=cfg.n_scene, replace=len(idx) < cfg.n_scene)]
+    q = cloud[pick]
+    nrm = pca_normals(q, cloud[idx], cfg.scene_normal_radius_m, k=32)
+    nrm = np.where((((cand.viewpoint - q) * nrm).sum(1) < 0)[:, None], -nrm, nrm)  # towards the camera
+    return table_to_ibs(q, T), nrm @ T[:3, :3]  # rows: R_ibs_table n = (n^T R_table_ibs)^T

@@ -12,9 +12,10 @@ StepLR (lr 5e-3, x0.9 every 20 steps); 100 iterations; k = 5 particles per IBS, 
 Per IBS the particle with the lowest final energy wins (NaN/inf count as 1e10). No clamping, pre-grasp or
 squeeze here: the evaluator adds those.
 
-One term beyond the official energies (``EnergyWeights.table``, 0 turns it off): hand surface points below the
-table plane raised by ``OptimizerConfig.table_margin_m`` pay their summed depth, the table plane being z = 0 of
-each IBS's ``T_table_ibs``.
+Two terms beyond the official energies (each weight 0 turns it off): ``EnergyWeights.table``, hand surface points
+below the table plane raised by ``OptimizerConfig.table_margin_m`` pay their summed depth, the table plane being
+z = 0 of each IBS's ``T_table_ibs``; ``EnergyWeights.observed``, for IBS whose inputs carry observed-cloud points,
+hand surface points within ``OptimizerConfig.observed_shell_m`` behind that surface pay their summed depth.
 
 Speed (results unchanged): level-by-level FK (``fast_fk``), KD-tree nearest IBS points on CPU, per-particle
 inputs repeated once per run, and one torch thread for small batches (``OptimizerConfig.threads``).
@@ -33,7 +34,12 @@ from cadgrasp.kinematics.energies import joint_limit_energy, self_penetration_en
 from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.point_sets import sample_hand_point_sets
 from cadgrasp.kinematics.registry import get_hand
-from cadgrasp.optimize.energies import contact_energy, ibs_penetration_energy, table_penetration_energy
+from cadgrasp.optimize.energies import (
+    contact_energy,
+    ibs_penetration_energy,
+    observed_penetration_energy,
+    table_penetration_energy,
+)
 from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
 from cadgrasp.optimize.inputs import IBSInputs
 from cadgrasp.structures import GraspSet
@@ -54,6 +60,11 @@ class EnergyWeights:
     ``OptimizerConfig.table_margin_m``): not an official term; 0 gives the official energies. A sum, not the IBS
     term's mean: one fingertip under the table (a few of 1,500 points) fails the evaluator's pre-grasp check
     and must not be diluted away."""
+    observed: float = 0.0
+    """Observed-surface penetration (summed depth [m] of hand surface points within
+    ``OptimizerConfig.observed_shell_m`` behind the observed cloud's surface, for candidates that carry a
+    viewpoint): not an official term, off by default. On bench main 30 cut the hands' penetration from 13.6 to
+    5.3 mm (mean) but not their success (docs/optimize.md)."""
 
     def __post_init__(self) -> None:
         for k, v in self.__dict__.items():
@@ -83,6 +94,9 @@ class OptimizerConfig:
     table_margin_m: float = 0.005
     """Height [m] above the table top below which a hand surface point pays the table term: the evaluator's
     pre-grasp (fingers opened 2.5 cm, wrist backed off) must clear the table, not only the grasp."""
+    observed_shell_m: float = 0.01
+    """Thickness [m] of the shell behind an observed surface in which hand points count as inside the object
+    (deeper ones are taken to be in the surface's shadow, e.g. a finger round the back of an object)."""
     surface_points: int = 1500
     """Hand surface points for the penetration term (FPS of the collision-surface samples)."""
     nearest_refresh: int = 4
@@ -103,6 +117,8 @@ class OptimizerConfig:
                 raise ConfigError("OptimizerConfig", name, getattr(self, name), "must be >= 1")
         if not self.lr > 0:
             raise ConfigError("OptimizerConfig", "lr", self.lr, "must be > 0")
+        if not (np.isfinite(self.observed_shell_m) and 0 < self.observed_shell_m <= 0.1):
+            raise ConfigError("OptimizerConfig", "observed_shell_m", self.observed_shell_m, "must be in (0, 0.1] m")
         if not (np.isfinite(self.table_margin_m) and 0 <= self.table_margin_m < 0.05):
             raise ConfigError("OptimizerConfig", "table_margin_m", self.table_margin_m, "must be in [0, 0.05) m")
 
@@ -150,7 +166,7 @@ class IBSGraspOptimizer:
         self._rep_cache: tuple | None = None
         self._fk = LevelFK(self.hand)
         sets = [(self.kp, self.kp_link), (self.finger_pts, self.finger_link), (self.thumb_pts, self.thumb_link)]
-        if cfg.weights.penetration > 0 or cfg.weights.table > 0:
+        if cfg.weights.penetration > 0 or cfg.weights.table > 0 or cfg.weights.observed > 0:
             sets.append((self.surf_pts, self.surf_link))
         self._carry = PointCarrier(sets)
         self._bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], device=self.device)
@@ -177,8 +193,19 @@ class IBSGraspOptimizer:
         if w.table > 0:
             n, d = self._table_planes(inp, rep)
             e["table"] = table_penetration_energy(hand_surface, n, d, self.cfg.table_margin_m)
+        fresh = step is None or step % self.cfg.nearest_refresh == 0
+        if w.observed > 0 and inp.scene is not None:
+            scene, scene_n, has = self._rep_scene(inp, rep)
+            if fresh or self._j_scene is None:
+                self._j_scene = self._nearest_tree(hand_surface, inp.scene, rep, "scene")
+                if self._j_scene is None:
+                    with torch.no_grad():
+                        self._j_scene = torch.cdist(hand_surface, scene).min(-1).indices
+            e["observed"] = has * observed_penetration_energy(
+                hand_surface, scene, scene_n, self.cfg.observed_shell_m, self._j_scene
+            )
         if w.penetration > 0:
-            if step is None or step % self.cfg.nearest_refresh == 0 or self._j is None:
+            if fresh or self._j is None:
                 j = self._nearest_ibs(hand_surface, inp, rep)
                 if j is None:
                     with torch.no_grad():
@@ -201,8 +228,9 @@ class IBSGraspOptimizer:
             + w.penetration * e.get("penetration", torch.zeros_like(e["joint"]))
             + w.contact * e["contact"]
         )
-        if "table" in e:
-            e["total"] = e["total"] + w.table * e["table"]
+        for name in ("table", "observed"):
+            if name in e:
+                e["total"] = e["total"] + getattr(w, name) * e[name]
 
         return e
 
@@ -219,21 +247,36 @@ class IBSGraspOptimizer:
         T = torch.as_tensor(np.asarray(inp.T_table_ibs)[:, 2], dtype=torch.float32, device=self.device)  # (I, 4)
         return T[rep, :3], T[rep, 3]
 
+    def _rep_scene(self, inp: IBSInputs, rep: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Scene points, normals and the has-scene weight (B,) repeated per particle, made once per run."""
+        key = (id(inp), id(rep))
+        if self._rep_scene_cache is None or self._rep_scene_cache[0] != key:
+            assert inp.scene is not None and inp.scene_normals is not None and inp.has_scene is not None
+            has = inp.has_scene[rep].to(inp.scene.dtype)
+            self._rep_scene_cache = (key, (inp.scene[rep], inp.scene_normals[rep], has))
+        return self._rep_scene_cache[1]
+
     def _nearest_ibs(self, hand_surface: torch.Tensor, inp: IBSInputs, rep: torch.Tensor) -> torch.Tensor | None:
-        """Nearest IBS point of every hand surface point via one KD-tree per IBS (CPU; None on CUDA).
+        return self._nearest_tree(hand_surface, inp.surface, rep, "ibs")
+
+    def _nearest_tree(
+        self, hand_surface: torch.Tensor, points: torch.Tensor, rep: torch.Tensor, name: str
+    ) -> torch.Tensor | None:
+        """Nearest of ``points`` (I, M, 3) for every hand surface point via one KD-tree per IBS (CPU; None on
+        CUDA); ``name`` keys the trees, built once per run.
 
         On CPU the tree wins at every batch size (one IBS, k = 5: 3.7 ms against 11 ms for cdist + min).
         """
         if self.device.type != "cpu":
             return None  # brute force on GPUs
-        if self._trees is None:
+        if name not in self._trees:
             from scipy.spatial import cKDTree
 
-            self._trees = [cKDTree(s.numpy()) for s in inp.surface]
+            self._trees[name] = [cKDTree(s.numpy()) for s in points]
         pts = hand_surface.detach().numpy()
         rep_np = rep.cpu().numpy()
         j = np.empty(pts.shape[:2], dtype=np.int64)
-        for i, tree in enumerate(self._trees):
+        for i, tree in enumerate(self._trees[name]):
             rows = np.flatnonzero(rep_np == i)
             if len(rows):
                 q = pts[rows].reshape(-1, 3)
@@ -276,8 +319,9 @@ class IBSGraspOptimizer:
         rep = torch.arange(n_ibs, device=self.device).repeat_interleave(k)
         gen = torch.Generator().manual_seed(cfg.seed)
         x = list(self._init(n_ibs, k, gen))  # [t, r6, q]
-        self._j = None
-        self._trees = None  # per-IBS KD-trees, built on first use in this run
+        self._j = self._j_scene = None
+        self._rep_scene_cache = None
+        self._trees: dict[str, list] = {}  # per-IBS KD-trees of the IBS / scene points, built on first use in this run
         n_phase = len(cfg.phase_scales)
         bounds = [round(cfg.iterations * i / n_phase) for i in range(n_phase + 1)]
         for ph, scales in enumerate(cfg.phase_scales):

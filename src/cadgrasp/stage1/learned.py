@@ -476,10 +476,11 @@ class LearnedStage1:
         _sync(dev)
         self.last_timings["ibs_generation"] = time.perf_counter() - t0
         cloud = np.asarray(observation.points_table, dtype=np.float64)
+        eye = None if observation.T_table_camera is None else np.asarray(observation.T_table_camera)[:3, 3]
         out = []
         for j, ibs in enumerate(sparse):
             ibs.scene = observation.source or None
-            out.append(IBSCandidate(ibs, cloud, "observed", wrist_index=j // m))
+            out.append(IBSCandidate(ibs, cloud, "observed", wrist_index=j // m, viewpoint=eye))
         return out
 
 

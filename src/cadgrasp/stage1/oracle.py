@@ -150,11 +150,14 @@ class OracleStage1:
                     "cadgrasp.stage1.oracle_view); or choose cloud_source='complete' (oracle only)"
                 )
             cloud = np.asarray(observation.points_table, dtype=np.float64)
+        eye = None  # the complete scene has no viewpoint: no observed-surface term
+        if cloud_source == "observed" and observation.T_table_camera is not None:
+            eye = np.asarray(observation.T_table_camera)[:3, 3]
         out = []
         for k, ibs in enumerate(self.labels):
             if cloud_source == "complete":
                 cloud = self.labeler.scene_points.scene_set(ibs.T_table_ibs[:2, 3])
-            out.append(IBSCandidate(ibs, cloud, cloud_source, wrist_index=k))
+            out.append(IBSCandidate(ibs, cloud, cloud_source, wrist_index=k, viewpoint=eye))
         return out
 
     def propose(self, observation: Observation | None) -> list[IBSCandidate]:
