@@ -374,6 +374,49 @@ def test_full_res_skip_is_a_config_switch_with_the_official_default(tmp_path):
     assert PretrainedModel.from_pretrained(tmp_path / "m").config.full_res_skip is True
 
 
+def test_skip_preconditioning_copies_x_t_at_low_noise_and_is_mu_plus_s_f_at_high_noise():
+    """x0_hat = mu + c_skip (x_t - alpha mu) + c_out F: checked against the formula with the UNet's own output, and
+    its limits: at t = 0.01 an untrained model already returns ~x_t / alpha (the official parameterization does
+    not), at t = 1 mu + s F."""
+    torch.manual_seed(0)
+    cfg = small(resolution=8, base_channels=4, dropout=0.0, preconditioning="skip")
+    model = IBSDiffusion(cfg).eval()
+    target = toy_target(2, 8)
+    cond = (target[:, :1] > 0).float()
+    with torch.no_grad():
+        for t in (0.01, 0.5, 1.0):
+            lam = log_snr(torch.full((2,), t))
+            a, s = (float(v[0]) for v in alpha_sigma(lam))
+            x_t = a * target + s * torch.randn_like(target)
+            F = model.unet(x_t, lam, cond)
+            mu, sd = cfg.data_mean, cfg.data_std
+            den = math.sqrt(a * a * sd * sd + s * s)
+            expect = mu + a * sd * sd / den**2 * (x_t - a * mu) + s * sd / den * F
+            torch.testing.assert_close(model(x_t, lam, cond), expect, rtol=1e-5, atol=1e-5)
+        lam = log_snr(torch.full((2,), 0.01))
+        a, s = (float(v[0]) for v in alpha_sigma(lam))
+        x_t = a * target + s * torch.randn_like(target)
+        low = model.decode(project_x0(model(x_t, lam, cond), 0.0))
+        assert (occupancy_metrics(low, model.decode(target))["iou"] > 0.99).all()
+        official = IBSDiffusion(small(resolution=8, base_channels=4, dropout=0.0)).eval()
+        assert (occupancy_metrics(official.decode(official(x_t, lam, cond)), model.decode(target))["iou"] < 0.9).all()
+    with pytest.raises(ConfigError, match="preconditioning"):
+        small(preconditioning="edm")
+    with pytest.raises(ConfigError, match="data_std"):
+        small(data_std=0.0)
+
+
+def test_skip_preconditioning_trains_and_samples():
+    torch.manual_seed(0)
+    model = IBSDiffusion(small(resolution=8, base_channels=4, dropout=0.0, preconditioning="skip"))
+    target = torch.cat([toy_target(1, 8, shift) for shift in (-3, -1, 1, 3)])
+    cond = torch.roll((target[:, :1] > 0).float(), 1, dims=2)
+    train(model, target, cond, 60, 1e-2)
+    out = model.decode(model.sample(cond, "fast", 4, torch.Generator().manual_seed(0)))
+    own = occupancy_metrics(out, model.decode(target))["iou"]
+    assert (own > 0.8).all(), own
+
+
 def test_single_pass_variant_trains():
     torch.manual_seed(0)
     model = IBSDiffusion(small(resolution=8, base_channels=4, dropout=0.0, mode="single_pass"))

@@ -42,6 +42,7 @@ from cadgrasp.models.pretrained import PretrainedModel
 from cadgrasp.structures import SparseIBS
 
 MODES = ("diffusion", "single_pass")
+PRECONDITIONINGS = ("none", "skip")
 SAMPLERS = ("ancestral", "fast")
 LOGSNR_SHIFT, LOGSNR_SCALE = 1e-4, 10.0
 PROJECT_OCCUPANCY_T, PROJECT_CONTACT_T = 0.7, 0.5
@@ -145,6 +146,17 @@ class IBSDiffusionConfig:
     """Steps of the fast sampler (t = 1, 0.75, 0.5, 0.25 -> 0: two of them under the full projection)."""
     fast_eta: float = 0.0
     """Fast sampler's eta: 0 = DDIM (deterministic after the initial noise), 1 = ancestral."""
+    preconditioning: str = "none"
+    """"none" (official): the UNet's output is x0_hat. "skip" (departure, Karras et al. 2022's preconditioning in
+    variance-preserving form): x0_hat = mu + c_skip (x_t - alpha mu) + c_out F, c_skip = alpha s^2 / (alpha^2 s^2
+    + sigma^2), c_out = sigma s / sqrt(alpha^2 s^2 + sigma^2), s = ``data_std``, mu = ``data_mean``: at low noise
+    x0_hat is x_t / alpha whatever F says, at high noise mu + s F, so the network learns only what x_t does not
+    already say. The official parameterization left the CPU-trained model unable to copy x_t: at t = 0.05 its
+    x0_hat averaged -0.28 on the label's occupied voxels (+1), docs/stage1.md."""
+    data_mean: float = -1.0
+    """mu of "skip": the background value of both channels (95 % of voxels are empty)."""
+    data_std: float = 0.5
+    """s of "skip": about the spread of (x0 - mu) over the label voxels (ch0: 2 on ~5 %, i.e. 0.44)."""
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ConfigError:
@@ -174,6 +186,12 @@ class IBSDiffusionConfig:
         object.__setattr__(self, "loss_weights", w)
         if not 0.0 <= self.fast_eta <= 1.0:
             raise bad("fast_eta", "must be in [0, 1] (0 DDIM, 1 ancestral)")
+        if self.preconditioning not in PRECONDITIONINGS:
+            raise bad("preconditioning", f"use one of {', '.join(PRECONDITIONINGS)}")
+        if not math.isfinite(self.data_mean):
+            raise bad("data_mean", "must be finite")
+        if not (math.isfinite(self.data_std) and self.data_std > 0):
+            raise bad("data_std", "must be > 0")
 
 
 def ibs_loss_sums(
@@ -236,15 +254,35 @@ class IBSDiffusion(PretrainedModel):
         condition: Float[Tensor, "B 1 R R R"],
         self_cond: Float[Tensor, "B 2 R R R"] | None = None,
     ) -> Float[Tensor, "B 2 R R R"]:
-        """x0_hat from x_t at log-SNR ``lam`` (the UNet)."""
-        return self.unet(x_t, lam, condition, self_cond)
+        """x0_hat from x_t at log-SNR ``lam`` (the UNet, preconditioned as the config says)."""
+        return self.x0_hat(x_t, lam, condition, self_cond)
+
+    def x0_hat(
+        self,
+        x_t: Float[Tensor, "B 2 R R R"],
+        lam: Float[Tensor, " B"],
+        condition: Float[Tensor, "B 1 R R R"],
+        self_cond: Float[Tensor, "B 2 R R R"] | None = None,
+        scene_features: list[Tensor] | None = None,
+    ) -> Float[Tensor, "B 2 R R R"]:
+        """The denoiser: the UNet's output, or with "skip" preconditioning its mix with x_t (config docs).
+        ``scene_features``: the UNet's, for a sampler that computes them once."""
+        cfg = self.config
+        kw = {} if scene_features is None else {"scene_features": scene_features}
+        if cfg.preconditioning == "none":
+            return self.unet(x_t, lam, condition, self_cond, **kw)
+        a, s = (v.view(-1, 1, 1, 1, 1).to(x_t.dtype) for v in alpha_sigma(lam))
+        mu, sd = cfg.data_mean, cfg.data_std
+        den = (a * a * sd * sd + s * s).sqrt()
+        c_skip, c_out = a * sd * sd / den.square(), s * sd / den
+        return mu + c_skip * (x_t - a * mu) + c_out * self.unet(x_t, lam, condition, self_cond, **kw)
 
     def predict_single_pass(self, condition: Float[Tensor, "B 1 R R R"]) -> Float[Tensor, "B 2 R R R"]:
         """The single-pass ablation's x0_hat: x_t = 0 at lambda(1), no self-condition."""
         B, R = condition.shape[0], condition.shape[-1]
         x = torch.zeros(B, 2, R, R, R, device=condition.device, dtype=condition.dtype)
         lam = log_snr(torch.ones(B, device=condition.device, dtype=condition.dtype))
-        return self.unet(x, lam, condition)
+        return self.x0_hat(x, lam, condition)
 
     def _check(self, condition: Tensor, target: Tensor | None = None) -> None:
         R = self.config.resolution
@@ -291,8 +329,8 @@ class IBSDiffusion(PretrainedModel):
         self_cond = None
         if torch.rand((), device=g_dev, generator=generator).item() < cfg.self_condition_prob:
             with torch.no_grad():
-                self_cond = self.unet(x_t, lam, condition).detach()
-        return ibs_loss_sums(self.unet(x_t, lam, condition, self_cond), target)
+                self_cond = self.x0_hat(x_t, lam, condition).detach()
+        return ibs_loss_sums(self.x0_hat(x_t, lam, condition, self_cond), target)
 
     @torch.no_grad()
     def sample(
@@ -332,7 +370,7 @@ class IBSDiffusion(PretrainedModel):
             kw = {"scene_features": self.unet.scene(condition)} if isinstance(self.unet, IBSUNet) else {}
             for t, s in zip(grid[:-1], grid[1:]):
                 lam = log_snr(torch.full((B,), t, device=dev, dtype=dt))
-                x0 = project_x0(self.unet(x, lam, condition, **kw), t)
+                x0 = project_x0(self.x0_hat(x, lam, condition, **kw), t)
                 noise = torch.randn(shape, device=dev, dtype=dt, generator=generator) if s > 0 and eta > 0 else None
                 x = denoise_step(x, x0, t, s, eta, noise)
             return x0
