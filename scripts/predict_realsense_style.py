@@ -1,6 +1,8 @@
 """`cadgrasp predict` on a RealSense-style input with intrinsics only, and where the returned hands really are.
 
-usage: python scripts/predict_realsense_style.py [SCENE.json] [--out DIR] [--seed N]
+usage: python scripts/predict_realsense_style.py [SCENE.json] [--out DIR] [--seed N] [-- PREDICT FLAGS...]
+
+(flags after ``--`` go to `cadgrasp predict`, e.g. ``-- --observed-weight 30``)
 
 1. renders one noisy 640 x 480 view of a test scene (default data/test/random_00001.json) and writes what a
    RealSense D435 gives: a 16-bit depth PNG in millimetres, a colour PNG and a camera JSON with the intrinsics only
@@ -34,7 +36,9 @@ def main() -> None:
     ap.add_argument("scene", nargs="?", default="data/test/random_00001.json", type=Path)
     ap.add_argument("--out", default=Path("runs/predict_realsense_style"), type=Path)
     ap.add_argument("--seed", default=3, type=int)
-    a = ap.parse_args()
+    argv = sys.argv[1:]
+    extra = argv[argv.index("--") + 1 :] if "--" in argv else []
+    a = ap.parse_args(argv[: argv.index("--")] if "--" in argv else argv)
     a.out.mkdir(parents=True, exist_ok=True)
     scene = load_scene(a.scene)
     K = CameraIntrinsics()
@@ -50,7 +54,7 @@ def main() -> None:
         cmd += ["--color", str(color_png)]
     camera.write_text(json.dumps({"K": K.K.tolist(), "depth_scale": 0.001}, indent=2))
     pred = a.out / "prediction"
-    cmd += ["--out", str(pred)]
+    cmd += ["--out", str(pred), *extra]
     print("$", " ".join(cmd), flush=True)
     subprocess.run(cmd, check=True)
 
@@ -65,11 +69,27 @@ def main() -> None:
     gs = GraspSet(g.hand, g.joint_names, T_scene_fit @ g.T_table_wrist, g.q, g.score, None, None)
     ev = Evaluator(scene, g.hand, EvalConfig(mode="protocol"))
     records = ev.evaluate(gs).records
+    low = lowest_hand_points(gs)
     for i, r in enumerate(records):
         d_mm = 1000 * ev.clearance(gs.T_table_wrist[i], gs.q[i], 0.05)
         verdict = "success" if r.success else f"fail ({r.reason})"
         z = gs.T_table_wrist[i, 2, 3]
-        print(f"grasp {i}: hand-scene signed distance {d_mm:+.1f} mm at the grasp, wrist {z:.3f} m up; {verdict}")
+        print(
+            f"grasp {i}: hand-scene signed distance {d_mm:+.1f} mm at the grasp, lowest hand surface point "
+            f"{1000 * low[i]:+.1f} mm above the table top, wrist {z:.3f} m up; {verdict}"
+        )
+
+
+def lowest_hand_points(gs: GraspSet) -> np.ndarray:
+    """(G,) height [m] of each hand's lowest collision-surface sample above the table top (negative: in it)."""
+    import torch
+
+    from cadgrasp.kinematics import HandModel, sample_hand_point_sets, transform_link_points
+
+    hand = HandModel(gs.hand, dtype=torch.float64)
+    ps = sample_hand_point_sets(hand)
+    poses = hand.forward_kinematics(torch.as_tensor(gs.q), torch.as_tensor(gs.T_table_wrist))
+    return transform_link_points(poses, ps.surface_points, ps.surface_link)[..., 2].min(-1).values.numpy()
 
 
 if __name__ == "__main__":
