@@ -32,28 +32,41 @@ def main() -> None:
     torch.set_num_threads(a.threads)
     model = IBSDiffusion.from_pretrained(a.model).eval()
     ds = IBSGridDataset(a.data, IBSGridConfig(ibs_per_item=a.ibs, seed=a.seed))
-    items = [ds.sample(i % len(ds), epoch=1000 + i) for i in range(a.items)]
+    # items spread over the dataset (the same draws as scripts/diagnose_ibs_sampler.py)
+    items = [ds.sample(i * max(1, len(ds) // a.items) % len(ds), epoch=1000 + i) for i in range(a.items)]
     x0 = torch.cat([it["target"] for it in items])
     cond = torch.cat([it["condition"] for it in items])
     truth = model.decode(x0)
+    trivial = (x0 + 1).square()  # the all-empty prediction (-1 everywhere)
+    print(
+        json.dumps(
+            {
+                "trivial_mse_ch0": round(trivial[:, 0].mean().item(), 4),
+                "trivial_mse_ch1": round(trivial[:, 1].mean().item(), 4),
+            }
+        )
+    )
     g = torch.Generator().manual_seed(a.seed)
     with torch.no_grad():
         for t in a.times:
             lam = log_snr(torch.full((len(x0),), t))
             al, si = (v.view(-1, 1, 1, 1, 1) for v in alpha_sigma(lam))
-            x_hat = model.unet(al * x0 + si * torch.randn(x0.shape, generator=g), lam, cond)
+            x_hat = model(al * x0 + si * torch.randn(x0.shape, generator=g), lam, cond)  # preconditioned x0_hat
             pred = model.decode(x_hat)
             m = occupancy_metrics(pred, truth)
             row = {
                 "t": t,
                 "alpha": round(float(al.flatten()[0]), 4),
                 "mse": round((x_hat - x0).square().mean().item(), 4),
+                "mse_ch0": round((x_hat - x0)[:, 0].square().mean().item(), 4),
+                "mse_ch1": round((x_hat - x0)[:, 1].square().mean().item(), 4),
                 "iou": round(m["iou"].mean().item(), 4),
                 "f1_other": round(m["f1_other"].mean().item(), 4),
                 "f1_thumb": round(m["f1_thumb"].mean().item(), 4),
                 "pred_occupied": round(pred.occupancy.flatten(1).sum(1).float().mean().item(), 1),
                 "true_occupied": round(truth.occupancy.flatten(1).sum(1).float().mean().item(), 1),
                 "ch0_mean": round(x_hat[:, 0].mean().item(), 4),
+                "ch0_mean_on_label": round(x_hat[:, 0][truth.occupancy].mean().item(), 4),
             }
             print(json.dumps(row), flush=True)
 

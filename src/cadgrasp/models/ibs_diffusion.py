@@ -152,7 +152,8 @@ class IBSDiffusionConfig:
     + sigma^2), c_out = sigma s / sqrt(alpha^2 s^2 + sigma^2), s = ``data_std``, mu = ``data_mean``: at low noise
     x0_hat is x_t / alpha whatever F says, at high noise mu + s F, so the network learns only what x_t does not
     already say. The official parameterization left the CPU-trained model unable to copy x_t: at t = 0.05 its
-    x0_hat averaged -0.28 on the label's occupied voxels (+1), docs/stage1.md."""
+    x0_hat averaged -0.28 on the label's occupied voxels (+1). "skip" fixes that by construction but did not
+    make samples better in 300 CPU steps (docs/stage1.md): off in every preset."""
     data_mean: float = -1.0
     """mu of "skip": the background value of both channels (95 % of voxels are empty)."""
     data_std: float = 0.5

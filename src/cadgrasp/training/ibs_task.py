@@ -63,7 +63,7 @@ class IBSTask:
             TrainPreset(steps=4, batch_size=1, lr=1e-3, log_every=2, checkpoint_every=2),
         ),
         "cpu": (
-            IBSDiffusionConfig(base_channels=CPU_WIDTH, norm=CPU_NORM, full_res_skip=True, preconditioning="skip"),
+            IBSDiffusionConfig(base_channels=CPU_WIDTH, norm=CPU_NORM, full_res_skip=True),
             IBSGridConfig(ibs_per_item=8),
             TrainPreset(
                 steps=1500,
