@@ -57,6 +57,7 @@ def test_propose_gives_top_k_candidates_in_the_observed_frame(stage1, obs, propo
     for c in cands:
         assert isinstance(c, IBSCandidate) and c.cloud_source == "observed" and not c.ranked
         np.testing.assert_array_equal(c.cloud, obs.points_table.astype(np.float64))
+        np.testing.assert_array_equal(c.viewpoint, obs.T_table_camera[:3, 3])  # the camera centre, table frame
         T = c.ibs.T_table_ibs
         assert T.shape == (4, 4) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6)
         assert np.linalg.det(T[:3, :3]) > 0 and np.array_equal(T[3], [0, 0, 0, 1])
