@@ -10,32 +10,19 @@ t = 0.05, ch0 mean at the marginal) has not. One JSON line per t: MSE, IoU, cont
 occupied voxels, ch0 mean.
 """
 
-import argparse
 import json
 
 import torch
+from _ibs_diagnosis import diagnosis_parser, load_model_and_items
 
-from cadgrasp.data.datasets import IBSGridConfig, IBSGridDataset
-from cadgrasp.models.ibs_diffusion import IBSDiffusion, alpha_sigma, log_snr, occupancy_metrics
+from cadgrasp.models.ibs_diffusion import alpha_sigma, log_snr, occupancy_metrics
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("model")
-    ap.add_argument("data")
-    ap.add_argument("--items", type=int, default=3)
-    ap.add_argument("--ibs", type=int, default=4, help="IBS per item")
+    ap = diagnosis_parser(__doc__)
     ap.add_argument("--times", type=float, nargs="+", default=[0.05, 0.2, 0.4, 0.6, 0.8, 1.0])
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
-    torch.set_num_threads(a.threads)
-    model = IBSDiffusion.from_pretrained(a.model).eval()
-    ds = IBSGridDataset(a.data, IBSGridConfig(ibs_per_item=a.ibs, seed=a.seed))
-    # items spread over the dataset (the same draws as scripts/diagnose_ibs_sampler.py)
-    items = [ds.sample(i * max(1, len(ds) // a.items) % len(ds), epoch=1000 + i) for i in range(a.items)]
-    x0 = torch.cat([it["target"] for it in items])
-    cond = torch.cat([it["condition"] for it in items])
+    model, x0, cond = load_model_and_items(a)  # the same items as scripts/diagnose_ibs_sampler.py
     truth = model.decode(x0)
     trivial = (x0 + 1).square()  # the all-empty prediction (-1 everywhere)
     print(

@@ -9,31 +9,18 @@ occupied voxels, or more contact than occupied voxels, has not learnt to generat
 does at low noise (``scripts/diagnose_ibs_denoiser.py``).
 """
 
-import argparse
 import json
 import time
 
 import torch
+from _ibs_diagnosis import diagnosis_parser, load_model_and_items
 
-from cadgrasp.data.datasets import IBSGridConfig, IBSGridDataset
-from cadgrasp.models.ibs_diffusion import IBSDiffusion, occupancy_metrics
+from cadgrasp.models.ibs_diffusion import occupancy_metrics
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("model")
-    ap.add_argument("data")
-    ap.add_argument("--items", type=int, default=3)
-    ap.add_argument("--ibs", type=int, default=4, help="IBS per item")
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--seed", type=int, default=0)
-    a = ap.parse_args()
-    torch.set_num_threads(a.threads)
-    model = IBSDiffusion.from_pretrained(a.model).eval()
-    ds = IBSGridDataset(a.data, IBSGridConfig(ibs_per_item=a.ibs, seed=a.seed))
-    items = [ds.sample(i * max(1, len(ds) // a.items) % len(ds), epoch=1000 + i) for i in range(a.items)]
-    x0 = torch.cat([it["target"] for it in items])
-    cond = torch.cat([it["condition"] for it in items])
+    a = diagnosis_parser(__doc__).parse_args()
+    model, x0, cond = load_model_and_items(a)
     truth = model.decode(x0)
 
     def count(v: torch.Tensor) -> float:

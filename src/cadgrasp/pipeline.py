@@ -71,7 +71,7 @@ class GraspPipeline:
             return self._empty(ranked, skipped, timings)
         sel = [ranked[i] for i in keep]
         t0 = time.perf_counter()
-        inp = prepare_inputs(sel, self.cfg.inputs, self.cfg.device)
+        inp = prepare_inputs(sel, self.cfg.inputs, self.cfg.device, observed=self.cfg.optimizer.weights.observed > 0)
         timings["inputs"] = time.perf_counter() - t0
         res = self.optimizer.optimize(inp, [c.ibs.target for c in sel])
         timings["optimization"] = res.seconds

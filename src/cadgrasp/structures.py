@@ -171,6 +171,11 @@ class Observation:
         T = np.linalg.inv(self.T_table_camera)
         return (self.points_table @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
 
+    @property
+    def camera_centre_table(self) -> np.ndarray | None:
+        """(3,) [m] where the camera was, table frame (the viewpoint of the cloud); None without a camera pose."""
+        return None if self.T_table_camera is None else np.asarray(self.T_table_camera, dtype=np.float64)[:3, 3]
+
     def __len__(self) -> int:
         return int(self.points_table.shape[0])
 
@@ -286,7 +291,7 @@ class IBSCandidate:
             if self.viewpoint.shape != (3,) or not np.all(np.isfinite(self.viewpoint)):
                 raise InputError(
                     f"IBSCandidate.viewpoint must be a finite (3,) camera position [m] in the table frame, "
-                    f"got {self.viewpoint}; pass observation.T_table_camera[:3, 3] or None"
+                    f"got {self.viewpoint}; pass observation.camera_centre_table or None"
                 )
 
     @property

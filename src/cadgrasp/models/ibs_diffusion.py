@@ -254,20 +254,10 @@ class IBSDiffusion(PretrainedModel):
         lam: Float[Tensor, " B"],
         condition: Float[Tensor, "B 1 R R R"],
         self_cond: Float[Tensor, "B 2 R R R"] | None = None,
-    ) -> Float[Tensor, "B 2 R R R"]:
-        """x0_hat from x_t at log-SNR ``lam`` (the UNet, preconditioned as the config says)."""
-        return self.x0_hat(x_t, lam, condition, self_cond)
-
-    def x0_hat(
-        self,
-        x_t: Float[Tensor, "B 2 R R R"],
-        lam: Float[Tensor, " B"],
-        condition: Float[Tensor, "B 1 R R R"],
-        self_cond: Float[Tensor, "B 2 R R R"] | None = None,
         scene_features: list[Tensor] | None = None,
     ) -> Float[Tensor, "B 2 R R R"]:
-        """The denoiser: the UNet's output, or with "skip" preconditioning its mix with x_t (config docs).
-        ``scene_features``: the UNet's, for a sampler that computes them once."""
+        """x0_hat from x_t at log-SNR ``lam``: the UNet's output, or with "skip" preconditioning its mix with x_t
+        (config docs). ``scene_features``: the UNet's, for a sampler that computes them once."""
         cfg = self.config
         kw = {} if scene_features is None else {"scene_features": scene_features}
         if cfg.preconditioning == "none":
@@ -283,7 +273,7 @@ class IBSDiffusion(PretrainedModel):
         B, R = condition.shape[0], condition.shape[-1]
         x = torch.zeros(B, 2, R, R, R, device=condition.device, dtype=condition.dtype)
         lam = log_snr(torch.ones(B, device=condition.device, dtype=condition.dtype))
-        return self.x0_hat(x, lam, condition)
+        return self(x, lam, condition)
 
     def _check(self, condition: Tensor, target: Tensor | None = None) -> None:
         R = self.config.resolution
@@ -330,8 +320,8 @@ class IBSDiffusion(PretrainedModel):
         self_cond = None
         if torch.rand((), device=g_dev, generator=generator).item() < cfg.self_condition_prob:
             with torch.no_grad():
-                self_cond = self.x0_hat(x_t, lam, condition).detach()
-        return ibs_loss_sums(self.x0_hat(x_t, lam, condition, self_cond), target)
+                self_cond = self(x_t, lam, condition).detach()
+        return ibs_loss_sums(self(x_t, lam, condition, self_cond), target)
 
     @torch.no_grad()
     def sample(
@@ -371,7 +361,7 @@ class IBSDiffusion(PretrainedModel):
             kw = {"scene_features": self.unet.scene(condition)} if isinstance(self.unet, IBSUNet) else {}
             for t, s in zip(grid[:-1], grid[1:]):
                 lam = log_snr(torch.full((B,), t, device=dev, dtype=dt))
-                x0 = project_x0(self.x0_hat(x, lam, condition, **kw), t)
+                x0 = project_x0(self(x, lam, condition, **kw), t)
                 noise = torch.randn(shape, device=dev, dtype=dt, generator=generator) if s > 0 and eta > 0 else None
                 x = denoise_step(x, x0, t, s, eta, noise)
             return x0

@@ -76,9 +76,13 @@ class IBSInputs:
 
 
 def prepare_inputs(
-    candidates: list[IBSCandidate], config: InputConfig | None = None, device: str | torch.device = "cpu"
+    candidates: list[IBSCandidate],
+    config: InputConfig | None = None,
+    device: str | torch.device = "cpu",
+    observed: bool = True,
 ) -> IBSInputs:
-    """Stage-2 inputs of I candidates, in their order (see the module docstring)."""
+    """Stage-2 inputs of I candidates, in their order (see the module docstring). ``observed`` False: no
+    observed-cloud points (their normals cost a KD-tree per IBS, wasted when the optimizer's term is off)."""
     cfg = config or InputConfig()
     if not candidates:
         raise InputError("prepare_inputs got no IBS candidate; pass at least one")
@@ -110,7 +114,7 @@ def prepare_inputs(
         N.append(nrm[pick])
         O.append(other[rng.integers(len(other), size=cfg.n_other)])
         T.append(thumb[rng.integers(len(thumb), size=cfg.n_thumb)])
-        pts, nrm = _scene_points(cand, cfg, scene_rng)
+        pts, nrm = _scene_points(cand, cfg, scene_rng) if observed else (None, None)
         has.append(pts is not None)
         P.append(pts if pts is not None else np.zeros((cfg.n_scene, 3)))
         PN.append(nrm if nrm is not None else np.zeros((cfg.n_scene, 3)))

@@ -181,7 +181,7 @@ class IBSGraspOptimizer:
         step: int | None = None,
     ) -> dict[str, torch.Tensor]:
         B = t.shape[0]
-        surface, normals, other, thumb_c = self._rep_inputs(inp, rep)
+        r = self._rep_inputs(inp, rep)
         T_palm = torch.cat([torch.cat([rot6d_to_matrix(r6), t.unsqueeze(-1)], -1), self._bottom.expand(B, 1, 4)], 1)
         keypoints, fingers, thumb, *rest = self._carry(self._fk(q, T_palm @ self.T_palm_root))
         w = self.cfg.weights
@@ -190,28 +190,18 @@ class IBSGraspOptimizer:
             "self_penetration": self_penetration_energy(keypoints, self.kp_r, self.kp_pairs),
         }
         hand_surface = rest[0] if rest else None
-        if w.table > 0:
-            n, d = self._table_planes(inp, rep)
-            e["table"] = table_penetration_energy(hand_surface, n, d, self.cfg.table_margin_m)
         fresh = step is None or step % self.cfg.nearest_refresh == 0
+        if w.table > 0:
+            e["table"] = table_penetration_energy(hand_surface, r["plane_n"], r["plane_d"], self.cfg.table_margin_m)
         if w.observed > 0 and inp.scene is not None:
-            scene, scene_n, has = self._rep_scene(inp, rep)
-            if fresh or self._j_scene is None:
-                self._j_scene = self._nearest_tree(hand_surface, inp.scene, rep, "scene")
-                if self._j_scene is None:
-                    with torch.no_grad():
-                        self._j_scene = torch.cdist(hand_surface, scene).min(-1).indices
-            e["observed"] = has * observed_penetration_energy(
-                hand_surface, scene, scene_n, self.cfg.observed_shell_m, self._j_scene
+            j = self._nearest("scene", hand_surface, inp.scene, r["scene"], rep, fresh)
+            e["observed"] = r["has_scene"] * observed_penetration_energy(
+                hand_surface, r["scene"], r["scene_normals"], self.cfg.observed_shell_m, j
             )
         if w.penetration > 0:
-            if fresh or self._j is None:
-                j = self._nearest_ibs(hand_surface, inp, rep)
-                if j is None:
-                    with torch.no_grad():
-                        j = torch.cdist(hand_surface, surface).min(-1).indices
-                self._j = j
-            e["penetration"] = ibs_penetration_energy(hand_surface, surface, normals, self._j)
+            j = self._nearest("ibs", hand_surface, inp.surface, r["surface"], rep, fresh)
+            e["penetration"] = ibs_penetration_energy(hand_surface, r["surface"], r["normals"], j)
+        other, thumb_c = r["other"], r["thumb"]
         if self.cfg.decomposition:
             e["contact"] = contact_energy(
                 fingers, other, thumb, thumb_c, w.contact_other, w.contact_fingers, w.contact_thumb
@@ -234,55 +224,57 @@ class IBSGraspOptimizer:
 
         return e
 
-    def _rep_inputs(self, inp: IBSInputs, rep: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """IBS inputs repeated per particle (surface, normals, other, thumb), made once per run."""
+    def _rep_inputs(self, inp: IBSInputs, rep: torch.Tensor) -> dict[str, torch.Tensor]:
+        """IBS inputs repeated per particle, made once per run: surface, normals, other, thumb; the table plane in
+        each IBS frame (``plane_n`` (B, 3), ``plane_d`` (B,) [m]: a point's height above the table top is n . p + d,
+        row 2 of T_table_ibs); with observed-cloud points, ``scene``, ``scene_normals`` and ``has_scene`` (B,)."""
         key = (id(inp), id(rep))
         if self._rep_cache is None or self._rep_cache[0] != key:
-            self._rep_cache = (key, tuple(x[rep] for x in (inp.surface, inp.normals, inp.other, inp.thumb)))
+            plane = torch.as_tensor(np.asarray(inp.T_table_ibs)[:, 2], dtype=torch.float32, device=self.device)
+            r = {"surface": inp.surface, "normals": inp.normals, "other": inp.other, "thumb": inp.thumb}
+            r |= {"plane_n": plane[:, :3], "plane_d": plane[:, 3]}
+            if inp.scene is not None:
+                assert inp.scene_normals is not None and inp.has_scene is not None
+                r |= {"scene": inp.scene, "scene_normals": inp.scene_normals, "has_scene": inp.has_scene.float()}
+            self._rep_cache = (key, {k: v[rep] for k, v in r.items()})
         return self._rep_cache[1]
 
-    def _table_planes(self, inp: IBSInputs, rep: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The table plane in each particle's IBS frame: unit normal n (B, 3) and offset d (B,) [m], so that a
-        point's height above the table top is n . p + d (row 2 of T_table_ibs)."""
-        T = torch.as_tensor(np.asarray(inp.T_table_ibs)[:, 2], dtype=torch.float32, device=self.device)  # (I, 4)
-        return T[rep, :3], T[rep, 3]
+    def _nearest(
+        self,
+        name: str,
+        hand_surface: torch.Tensor,
+        points: torch.Tensor,
+        points_rep: torch.Tensor,
+        rep: torch.Tensor,
+        fresh: bool,
+    ) -> torch.Tensor:
+        """(B, N) index of the nearest of ``points`` (I, M, 3; ``points_rep`` (B, M, 3) repeated per particle) for
+        every hand surface point, recomputed when ``fresh`` (or never computed in this run), else the last one.
 
-    def _rep_scene(self, inp: IBSInputs, rep: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Scene points, normals and the has-scene weight (B,) repeated per particle, made once per run."""
-        key = (id(inp), id(rep))
-        if self._rep_scene_cache is None or self._rep_scene_cache[0] != key:
-            assert inp.scene is not None and inp.scene_normals is not None and inp.has_scene is not None
-            has = inp.has_scene[rep].to(inp.scene.dtype)
-            self._rep_scene_cache = (key, (inp.scene[rep], inp.scene_normals[rep], has))
-        return self._rep_scene_cache[1]
-
-    def _nearest_ibs(self, hand_surface: torch.Tensor, inp: IBSInputs, rep: torch.Tensor) -> torch.Tensor | None:
-        return self._nearest_tree(hand_surface, inp.surface, rep, "ibs")
-
-    def _nearest_tree(
-        self, hand_surface: torch.Tensor, points: torch.Tensor, rep: torch.Tensor, name: str
-    ) -> torch.Tensor | None:
-        """Nearest of ``points`` (I, M, 3) for every hand surface point via one KD-tree per IBS (CPU; None on
-        CUDA); ``name`` keys the trees, built once per run.
-
-        On CPU the tree wins at every batch size (one IBS, k = 5: 3.7 ms against 11 ms for cdist + min).
-        """
+        On CPU one KD-tree per IBS (``name`` keys the trees, built once per run): it wins at every batch size (one
+        IBS, k = 5: 3.7 ms against 11 ms for cdist + min); on GPUs brute force."""
+        if not fresh and name in self._j:
+            return self._j[name]
         if self.device.type != "cpu":
-            return None  # brute force on GPUs
-        if name not in self._trees:
-            from scipy.spatial import cKDTree
+            with torch.no_grad():
+                j = torch.cdist(hand_surface, points_rep).min(-1).indices
+        else:
+            if name not in self._trees:
+                from scipy.spatial import cKDTree
 
-            self._trees[name] = [cKDTree(s.numpy()) for s in points]
-        pts = hand_surface.detach().numpy()
-        rep_np = rep.cpu().numpy()
-        j = np.empty(pts.shape[:2], dtype=np.int64)
-        for i, tree in enumerate(self._trees[name]):
-            rows = np.flatnonzero(rep_np == i)
-            if len(rows):
-                q = pts[rows].reshape(-1, 3)
-                workers = -1 if len(q) > 50_000 else 1  # a thread pool costs ~8 ms per call
-                j[rows] = tree.query(q, k=1, workers=workers)[1].reshape(len(rows), -1)
-        return torch.as_tensor(j)
+                self._trees[name] = [cKDTree(s.numpy()) for s in points]
+            pts = hand_surface.detach().numpy()
+            rep_np = rep.cpu().numpy()
+            idx = np.empty(pts.shape[:2], dtype=np.int64)
+            for i, tree in enumerate(self._trees[name]):
+                rows = np.flatnonzero(rep_np == i)
+                if len(rows):
+                    q = pts[rows].reshape(-1, 3)
+                    workers = -1 if len(q) > 50_000 else 1  # a thread pool costs ~8 ms per call
+                    idx[rows] = tree.query(q, k=1, workers=workers)[1].reshape(len(rows), -1)
+            j = torch.as_tensor(idx)
+        self._j[name] = j
+        return j
 
     def _init(self, n_ibs: int, k: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         cfg, B = self.cfg, n_ibs * k
@@ -319,8 +311,7 @@ class IBSGraspOptimizer:
         rep = torch.arange(n_ibs, device=self.device).repeat_interleave(k)
         gen = torch.Generator().manual_seed(cfg.seed)
         x = list(self._init(n_ibs, k, gen))  # [t, r6, q]
-        self._j = self._j_scene = None
-        self._rep_scene_cache = None
+        self._j: dict[str, torch.Tensor] = {}  # the last nearest-point indices, by point set
         self._trees: dict[str, list] = {}  # per-IBS KD-trees of the IBS / scene points, built on first use in this run
         n_phase = len(cfg.phase_scales)
         bounds = [round(cfg.iterations * i / n_phase) for i in range(n_phase + 1)]

@@ -476,7 +476,7 @@ class LearnedStage1:
         _sync(dev)
         self.last_timings["ibs_generation"] = time.perf_counter() - t0
         cloud = np.asarray(observation.points_table, dtype=np.float64)
-        eye = None if observation.T_table_camera is None else np.asarray(observation.T_table_camera)[:3, 3]
+        eye = observation.camera_centre_table
         out = []
         for j, ibs in enumerate(sparse):
             ibs.scene = observation.source or None

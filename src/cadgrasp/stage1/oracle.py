@@ -150,9 +150,8 @@ class OracleStage1:
                     "cadgrasp.stage1.oracle_view); or choose cloud_source='complete' (oracle only)"
                 )
             cloud = np.asarray(observation.points_table, dtype=np.float64)
-        eye = None  # the complete scene has no viewpoint: no observed-surface term
-        if cloud_source == "observed" and observation.T_table_camera is not None:
-            eye = np.asarray(observation.T_table_camera)[:3, 3]
+        # the complete scene has no viewpoint: no observed-surface term
+        eye = observation.camera_centre_table if cloud_source == "observed" else None
         out = []
         for k, ibs in enumerate(self.labels):
             if cloud_source == "complete":
