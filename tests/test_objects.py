@@ -84,6 +84,22 @@ def test_random_urdfs_loaded_per_convex_part():
         s.asset("168")
 
 
+def test_random_urdfs_index_built_on_a_fresh_cache_leaves_unreadable_meshes_out(tmp_path):
+    # a fresh cache builds the index from the files: object 168's NaN vertices must exclude it, not stop the set
+    from cadgrasp.objects.random_urdfs import _build_index
+
+    urdf = '<robot><link><visual><geometry><mesh filename="{0}.obj" scale="0.015 0.015 0.015"/></geometry>'
+    urdf += "</visual></link></robot>"
+    box = "".join(f"v {x} {y} {z}\n" for x in (0, 4) for y in (0, 3) for z in (0, 2)) + "o convex_0\nf 1 4 5\nf 4 8 5\n"
+    for oid, text in (("000", box), ("168", "o convex_0\nv nan nan nan\nv 0 0 1\nv 0 1 0\nf 1 2 3\n")):
+        (tmp_path / oid).mkdir()
+        (tmp_path / oid / f"{oid}.obj").write_text(text)
+        (tmp_path / oid / f"{oid}.urdf").write_text(urdf.format(oid))
+    index = _build_index(tmp_path)["objects"]
+    assert index["000"]["excluded"] is None and index["000"]["extent_m"] == pytest.approx([0.06, 0.045, 0.03])
+    assert index["168"]["excluded"] == "NaN vertices"
+
+
 def test_random_urdfs_cap_parts_and_mujoco_geoms_per_part():
     s = get_object_set("random_urdfs")
     many = max(s.all_ids(), key=lambda i: s.index[i]["parts"])

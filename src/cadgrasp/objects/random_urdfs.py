@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from cadgrasp.assets import ensure_asset
-from cadgrasp.errors import UnknownNameError
+from cadgrasp.errors import FormatError, UnknownNameError
 from cadgrasp.formats._io import atomic_write_json
 from cadgrasp.formats.meshes import read_obj_groups
 from cadgrasp.objects.base import ObjectSet
@@ -29,6 +29,11 @@ MIN_SHORTEST_M = 0.005
 _SCALE_RE = re.compile(r'<mesh\s+filename="[^"]+"\s+scale="([\d.eE+-]+)\s+([\d.eE+-]+)\s+([\d.eE+-]+)"')
 
 
+def _reason(exc: FormatError) -> str:
+    """Why an unreadable mesh is left out, in the index's short words."""
+    return "NaN vertices" if "NaN" in str(exc) else f"unreadable mesh: {exc}"
+
+
 def _build_index(root: Path) -> dict:
     entries = {}
     for d in sorted(p for p in root.iterdir() if p.is_dir() and p.name.isdigit()):
@@ -36,14 +41,16 @@ def _build_index(root: Path) -> dict:
         obj, urdf = d / f"{oid}.obj", d / f"{oid}.urdf"
         m = _SCALE_RE.search(urdf.read_text()) if urdf.is_file() else None
         scale = float(m.group(1)) if m else 1.0
-        groups = read_obj_groups(obj)
+        try:
+            groups = read_obj_groups(obj)
+        except FormatError as exc:
+            # object 168's vertices are NaN: the reader refuses it, and the set leaves it out instead of failing
+            entries[oid] = {"parts": 0, "scale": scale, "extent_m": [0.0, 0.0, 0.0], "excluded": _reason(exc)}
+            continue
         V = np.concatenate([g[1][0] for g in groups])
-        finite = bool(np.all(np.isfinite(V)))
-        ext = ((V.max(0) - V.min(0)) * scale).tolist() if finite else [0.0, 0.0, 0.0]
+        ext = ((V.max(0) - V.min(0)) * scale).tolist()
         reason = None
-        if not finite:
-            reason = "NaN vertices"
-        elif max(ext) < MIN_LONGEST_M:
+        if max(ext) < MIN_LONGEST_M:
             reason = f"longest side {max(ext) * 100:.1f} cm < 3 cm"
         elif min(ext) < MIN_SHORTEST_M:
             reason = f"shortest side {min(ext) * 1000:.1f} mm < 5 mm"
