@@ -220,6 +220,28 @@ def test_force_closure_high_for_antipodal_low_for_same_side():
     assert FCConfig(mu=1.0).cos_cone == pytest.approx(np.sqrt(0.5))
 
 
+def test_force_closure_score_does_not_depend_on_the_ibs_frame_and_reuses_a_cloud_tree_by_content():
+    from cadgrasp.ibs.frame import ibs_to_table
+    from cadgrasp.ibs.ranking import scene_tree
+
+    ibs, scene_ibs = _slab_ibs(-0.0225, 0.0225)
+    ref = force_closure_score(ibs, scene_ibs)  # T_table_ibs = I: table and IBS frame agree
+    rng = np.random.default_rng(3)
+    Q = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = Q * np.linalg.det(Q), [0.1, -0.2, 0.3]
+    moved = SparseIBS(ibs.occupancy, ibs.other, ibs.thumb, T)
+    cloud = ibs_to_table(scene_ibs, T)
+    got = force_closure_score(moved, cloud)
+    assert got.valid == ref.valid and got.score == pytest.approx(ref.score, abs=1e-9)
+    np.testing.assert_array_equal(got.kept_other, ref.kept_other)
+    # one tree per cloud content: a copy hits it, a changed cloud (even the same array) builds a new one
+    tree = scene_tree(cloud)
+    assert scene_tree(cloud.copy()) is tree
+    cloud[0] += 1.0
+    assert scene_tree(cloud) is not tree
+
+
 def test_pca_normals_and_clusters_against_slow_references():
     wall = GRID.centre_of(np.flatnonzero(np.abs(GRID.centres().numpy()[:, 0] - 0.0125) < 0.003))
     n = pca_normals(wall[:50], wall, 0.0101)

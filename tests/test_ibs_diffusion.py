@@ -113,6 +113,36 @@ def test_small_batch_conv_matches_torch_and_backpropagates():
     torch.testing.assert_close(g_ours, ref.weight.grad, atol=1e-3, rtol=1e-4)
 
 
+@pytest.mark.parametrize("k", [1, 3])
+def test_channels_last_conv_matches_torch_contiguous(k):
+    # the samplers' CPU layout: 1x1x1 and 3x3x3 convs, above torch's small-input threshold (N C D H > 20480)
+    torch.manual_seed(0)
+    ours, ref = Conv3d(24, 8, k, padding=k // 2), nn.Conv3d(24, 8, k, padding=k // 2)
+    ref.load_state_dict(ours.state_dict())
+    x = torch.randn(1, 24, 32, 32, 32)
+    y = ours.to(memory_format=torch.channels_last_3d)(x.contiguous(memory_format=torch.channels_last_3d))
+    torch.testing.assert_close(y, ref(x), atol=1e-5, rtol=1e-5)
+
+
+def test_sampling_layout_gives_the_contiguous_samples_and_restores_the_weights(monkeypatch, tmp_path):
+    import cadgrasp.models.ibs_diffusion as ibs_diffusion
+
+    torch.manual_seed(0)
+    model = IBSDiffusion(small()).eval()
+    weights = {n: p for n, p in model.named_parameters()}
+    cond = (torch.rand(2, 1, 16, 16, 16, generator=torch.Generator().manual_seed(1)) < 0.1).float()
+    assert ibs_diffusion.sampling_layout(torch.device("cpu")) == torch.channels_last_3d
+    fast = model.sample(cond, "fast", 3, torch.Generator().manual_seed(7))
+    # the parameters are the same objects, back in their layout: training and saving see no change
+    assert all(p is weights[n] and p.is_contiguous() for n, p in model.named_parameters())
+    assert fast.is_contiguous()
+    monkeypatch.setattr(ibs_diffusion, "sampling_layout", lambda device: torch.contiguous_format)
+    plain = model.sample(cond, "fast", 3, torch.Generator().manual_seed(7))
+    # the same draws and arithmetic up to float rounding: at most a rare voxel at a projection threshold differs
+    assert (fast != plain).float().mean() < 1e-3
+    model.save_pretrained(tmp_path / "m")
+
+
 # ---------------------------------------------------------------- schedule, step, projection
 
 

@@ -109,6 +109,13 @@ def test_level_fk_and_point_carrier_match_hand_model(hand):
     a, b = PointCarrier([(ps.keypoints, ps.keypoint_link), (ps.surface_points, ps.surface_link)])(poses)
     torch.testing.assert_close(a, transform_link_points(poses, ps.keypoints, ps.keypoint_link))
     torch.testing.assert_close(b, transform_link_points(poses, ps.surface_points, ps.surface_link))
+    # the same gradient w.r.t. the link poses (the grouped layout is only a reordering)
+    w = torch.randn(b.shape, generator=gen, dtype=D)
+    leaf = poses.detach().requires_grad_(True)
+    (PointCarrier([(ps.surface_points, ps.surface_link)])(leaf)[0] * w).sum().backward()
+    ref = leaf.detach().requires_grad_(True)
+    (transform_link_points(ref, ps.surface_points, ps.surface_link) * w).sum().backward()
+    torch.testing.assert_close(leaf.grad, ref.grad)
 
 
 @pytest.fixture(scope="module")

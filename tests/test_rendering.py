@@ -165,8 +165,11 @@ def test_workspace_crop_and_resampling(prim_scene):
     view = r.render(sample_views(1, seed=6)[0])
     obs = view_to_observation(view, CloudConfig(n_points=5000), seed=1)
     assert obs.points_table.shape == (5000, 3) and obs.points_table.dtype == np.float32
-    fg = obs.points_table[obs.labels > 0]
+    # the box of every foreground pixel of the view (not of the drawn points: a draw can miss its extremes)
+    pc, idx = backproject(view)
+    fg = to_table(pc, view.T_table_camera)[view.segmentation.reshape(-1)[idx] > 0]
     lo, hi = fg.min(0) - 0.2, fg.max(0) + 0.2
+    assert (obs.labels > 0).any()
     assert np.all(obs.points_table >= lo - 1e-6) and np.all(obs.points_table <= hi + 1e-6)
     np.testing.assert_allclose(
         obs.points_camera, to_table(obs.points_table, np.linalg.inv(view.T_table_camera)), atol=1e-5

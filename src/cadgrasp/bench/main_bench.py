@@ -32,10 +32,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from cadgrasp.bench.device import device_info
 from cadgrasp.bench.inputs import dataset_layout
-from cadgrasp.bench.main_parts import MODES, Progress, RowFn, run_scenes
+from cadgrasp.bench.main_parts import MODES, PART_THREADS, Progress, RowFn, run_scenes
 from cadgrasp.bench.main_parts import PER_VIEW_RULE as PER_VIEW_RULE  # its documented place (docs/benchmark.md)
 from cadgrasp.bench.main_report import PAPER, code_version, data_version
 from cadgrasp.bench.main_rows import ROWS, CADGraspRow, LearnedModels, OneStageRow, OracleRow
@@ -102,6 +103,10 @@ class MainBenchConfig:
     """Torch device of the models and stage 2."""
     workers: int | None = None
     """Evaluator threads (None: all cores; one in a Ray task); the verdicts do not depend on it."""
+    runtime_threads: int | None = None
+    """Torch threads of ``bench runtime`` (None: torch's default, one per core, what ``cadgrasp predict`` gets).
+    ``main`` and ``ablation`` always make a scene with one (``main_parts.PART_THREADS``), so that verdicts do not
+    depend on the machine; runtime simulates nothing and times what a user's call costs."""
     stage1: LearnedStage1Config = field(default_factory=LearnedStage1Config)
     """The learned stage 1 (seeds per view, wrist top-k, samplers)."""
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
@@ -119,6 +124,12 @@ class MainBenchConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(own, name, v, "must be an integer >= 1")
+        if self.runtime_threads is not None and (
+            isinstance(self.runtime_threads, bool)
+            or not isinstance(self.runtime_threads, int)
+            or self.runtime_threads < 1
+        ):
+            raise ConfigError(own, "runtime_threads", self.runtime_threads, "must be an integer >= 1 or None")
         if self.scenes_per_density is not None and self.scenes_per_density < 1:
             raise ConfigError(own, "scenes_per_density", self.scenes_per_density, "must be >= 1 or None (all)")
         if not self.visible_radius_m > 0:
@@ -284,6 +295,12 @@ def runtime_table(records: list[dict], rows: list[str]) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------- entry points
+def part_threads(bench: str, c: MainBenchConfig) -> int:
+    """Torch threads a scene is made with: one for main and ablation, ``runtime_threads`` (default: torch's, one
+    per core) for runtime."""
+    return (c.runtime_threads or torch.get_num_threads()) if bench == "runtime" else PART_THREADS
+
+
 def _header(
     bench: str, layout: DatasetLayout, c: MainBenchConfig, files: list[Path], rows: list[str], code: dict
 ) -> dict:
@@ -292,7 +309,12 @@ def _header(
     return {
         "benchmark": bench,
         "config": config_to_dict(c) | {"dataset": str(layout.root), "scenes_per_density": c.scene_count},
-        "effective": {"views_per_scene": c.view_count, "seeds": c.seed_values, "rows": rows},
+        "effective": {
+            "views_per_scene": c.view_count,
+            "seeds": c.seed_values,
+            "rows": rows,
+            "torch_threads": part_threads(bench, c),
+        },
         "device": device_info(c.device),
         "models": models,
         "weights_note": DEFAULT_WEIGHTS_NOTE if default else None,
@@ -364,7 +386,18 @@ def _bench_run(
     ran, skipped = row_plan(bench, c)
     code = code_version()  # before the run: the revision whose code was imported, not one committed meanwhile
     outp = None if out is None else Path(out)
-    run = run_scenes(bench, layout, c, ran, bench_rows, outp, bench != "runtime", executor=executor, progress=progress)
+    run = run_scenes(
+        bench,
+        layout,
+        c,
+        ran,
+        bench_rows,
+        outp,
+        bench != "runtime",
+        executor=executor,
+        progress=progress,
+        threads=part_threads(bench, c),
+    )
     return layout, ran, skipped, code, run
 
 

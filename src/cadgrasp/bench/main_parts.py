@@ -184,10 +184,13 @@ def run_scenes(
     *,
     executor: Executor | None = None,
     progress: Progress | None = None,
+    threads: int = PART_THREADS,
 ) -> tuple[list[dict], dict, list[Path], float]:
     """All scenes of the selection: (records, per-scene info, scene files, wall [s]). Parts are reused from
     ``out/parts/<bench>`` when their key (bench, config, rows, rule, scene file) matches; the others are made
-    here (rows built once, only when some scene is to do) or on ``executor``, each written as it comes back."""
+    here (rows built once, only when some scene is to do) or on ``executor``, each written as it comes back.
+    ``threads``: torch threads of the parts made here (``PART_THREADS`` but for ``bench runtime``; workers always
+    use ``PART_THREADS``)."""
     selected = select_scenes(layout, c.densities, c.scene_count)
     key = config_hash(
         {
@@ -225,7 +228,7 @@ def run_scenes(
             progress(done, n, stem)
 
     if todo and executor is None:
-        with torch_threads(PART_THREADS):
+        with torch_threads(threads):
             rows = build(bench, c)
             for density, f, scene, part_key, path in todo:
                 made = scene_part(scene, density, layout.find_grasps(f.stem), c, rows, simulate)

@@ -51,7 +51,9 @@ def add_main_parsers(s: argparse._SubParsersAction) -> None:
         add_config_arguments(
             p,
             MainBenchConfig,
-            exclude=BENCH_EXCLUDE + (["rows"] if name == "ablation" else []),
+            exclude=BENCH_EXCLUDE
+            + (["rows"] if name == "ablation" else [])
+            + (["runtime_threads"] if name != "runtime" else []),
             types_={"views_per_scene": int_at_least(1), "seeds": int_at_least(1)},
             defaults=defaults,
         )
@@ -100,10 +102,8 @@ def _print_header(r: dict) -> None:
         f"k = {c['pipeline']['optimizer']['particles']}, {c['pipeline']['optimizer']['iterations']} iterations"
     )
     gpu = f", {d['gpu']}" if "gpu" in d else ""
-    print(
-        f"device: {d['cpu']} ({d['cpu_count']} cores){gpu}, torch {d['torch_threads']} threads, "
-        f"torch device {d['device']}"
-    )
+    threads = e.get("torch_threads", d["torch_threads"])  # what the scenes were made with
+    print(f"device: {d['cpu']} ({d['cpu_count']} cores){gpu}, torch {threads} threads, torch device {d['device']}")
     for name, m in r["models"].items():
         print(f"  {name}: {m['path']} sha256 {m['sha256'][:12]} ({m.get('steps')} steps, preset {m.get('preset')})")
     if r.get("weights_note"):

@@ -22,6 +22,7 @@ hand at inference, and the rule also holds for contacts on the sides of an objec
 """
 
 import dataclasses
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,7 +31,7 @@ from scipy.spatial import cKDTree
 
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.encoding import grid_of, ibs_point_sets
-from cadgrasp.ibs.frame import table_to_ibs
+from cadgrasp.ibs.frame import ibs_to_table, table_to_ibs
 from cadgrasp.structures import IBSCandidate, SparseIBS
 
 
@@ -97,6 +98,21 @@ def orient_towards_hand(points: np.ndarray, normals: np.ndarray, scene_points: n
     return np.where(((normals * away).sum(1) < 0)[:, None], -normals, normals)
 
 
+_SCENE_TREE: tuple[bytes, cKDTree] | None = None
+"""The last scene cloud's KD-tree, by content: the m candidates of a view share one cloud (40,000 points, ~15 ms
+a tree), and their contacts are oriented against it clusters times per candidate."""
+
+
+def scene_tree(points_table: np.ndarray) -> cKDTree:
+    """A KD-tree over the scene points (N, 3) [m, table frame], reused while the same cloud comes back."""
+    global _SCENE_TREE
+    pts = np.ascontiguousarray(points_table, dtype=np.float64)
+    key = hashlib.blake2b(pts.tobytes(), digest_size=16).digest() + repr(pts.shape).encode()
+    if _SCENE_TREE is None or _SCENE_TREE[0] != key:
+        _SCENE_TREE = (key, cKDTree(pts))
+    return _SCENE_TREE[1]
+
+
 def other_clusters(ibs: SparseIBS) -> list[np.ndarray]:
     """Other-finger contact voxels (flat indices) grouped by 26-connectivity."""
     g = grid_of(ibs)
@@ -117,12 +133,17 @@ def force_closure_score(ibs: SparseIBS, scene_points_table: np.ndarray, config: 
     n_thumb = len(ibs.thumb)
     if min(len(ibs.occupancy), len(ibs.other), n_thumb) < cfg.min_set or not clusters:
         return FCScore(-np.inf, False, False, n_thumb, len(clusters), kept_other=np.zeros(0, np.int64))
-    scene = table_to_ibs(np.asarray(scene_points_table, dtype=np.float64), ibs.T_table_ibs)
+    tree = scene_tree(scene_points_table)
+    T = np.asarray(ibs.T_table_ibs, dtype=np.float64)
     radius = cfg.normal_radius * g.voxel_m + 1e-9
 
     def mean_normal(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        p = g.centre_of(flat)
-        n = orient_towards_hand(p, pca_normals(p, sets["surface"], radius), scene)
+        p = g.centre_of(flat)  # IBS frame
+        # the nearest scene point, found in the table frame (one tree for every candidate of the cloud)
+        _, j = tree.query(ibs_to_table(p, T), k=1)
+        away = p - table_to_ibs(tree.data[j], T)
+        n = pca_normals(p, sets["surface"], radius)
+        n = np.where(((n * away).sum(1) < 0)[:, None], -n, n)
         m = n.mean(0)
         return p.mean(0), m / (np.linalg.norm(m) + 1e-12)
 

@@ -23,8 +23,14 @@ label alphabet; decoding agrees with the official output except where that 2 % b
 
 ``mode = "single_pass"`` (the ablation row): the same UNet predicts x0 from the condition alone (x_t = 0,
 lambda = lambda(1)) in one pass, trained with the same loss.
+
+Speed: on the CPU the samplers run the UNet in the channels-last 3-D layout (weights converted for the call and
+restored after it, inputs made in it): oneDNN's 3-D convolutions with this few channels are 1.3-1.5x faster so
+(width 8, 40^3, one forward: 0.144 -> 0.095 s on 1 thread, 0.101 -> 0.077 s on 2; AMD EPYC, torch 2.13). The
+arithmetic is the same up to float rounding (mean |x0_hat| agreed to 3e-6).
 """
 
+import contextlib
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -71,6 +77,30 @@ def project_x0(x0: Float[Tensor, "B 2 R R R"], t: float) -> Float[Tensor, "B 2 R
     else:
         c1 = c1.clamp(-1.0, 2.0)
     return torch.stack([c0, c1], 1).to(x0.dtype)
+
+
+def sampling_layout(device: torch.device) -> torch.memory_format:
+    """The memory layout the samplers run the UNet in: channels-last 3-D on the CPU (module docstring), else
+    PyTorch's default."""
+    return torch.channels_last_3d if device.type == "cpu" else torch.contiguous_format
+
+
+@contextlib.contextmanager
+def weights_layout(module: torch.nn.Module, fmt: torch.memory_format):
+    """``module``'s 5-D weights in layout ``fmt`` inside the block, as they were after it (training and saving see
+    their own layout; the parameters stay the same objects)."""
+    convs = [p for p in module.parameters() if p.dim() == 5]
+    if fmt == torch.contiguous_format or not convs or all(p.is_contiguous(memory_format=fmt) for p in convs):
+        yield
+        return
+    before = [p.is_contiguous() for p in convs]
+    module.to(memory_format=fmt)
+    try:
+        yield
+    finally:
+        for p, was in zip(convs, before):
+            if was:
+                p.data = p.data.contiguous()
 
 
 def denoise_step(
@@ -343,6 +373,7 @@ class IBSDiffusion(PretrainedModel):
             raise ConfigError("IBSDiffusion.sample", "sampler", sampler, f"use one of {', '.join(SAMPLERS)}")
         was_training = self.training
         self.eval()
+        stack = contextlib.ExitStack()
         try:
             if cfg.mode == "single_pass":
                 return project_x0(self.predict_single_pass(condition), 0.0)
@@ -354,18 +385,24 @@ class IBSDiffusion(PretrainedModel):
                 raise ConfigError("IBSDiffusion.sample", "steps", steps, "must be an integer >= 1")
             B, dev, dt = condition.shape[0], condition.device, condition.dtype
             shape = (B, 2, *condition.shape[2:])
-            x = torch.randn(shape, device=dev, dtype=dt, generator=generator)
+            fmt = sampling_layout(dev)
+            condition = condition.contiguous(memory_format=fmt)
+            x = torch.randn(shape, device=dev, dtype=dt, generator=generator).contiguous(memory_format=fmt)
             grid = time_grid(steps)
             x0 = x
+            stack.enter_context(weights_layout(self, fmt))
             # the observation's features are the same at every step (a stand-in denoiser has none)
             kw = {"scene_features": self.unet.scene(condition)} if isinstance(self.unet, IBSUNet) else {}
             for t, s in zip(grid[:-1], grid[1:]):
                 lam = log_snr(torch.full((B,), t, device=dev, dtype=dt))
                 x0 = project_x0(self(x, lam, condition, **kw), t)
                 noise = torch.randn(shape, device=dev, dtype=dt, generator=generator) if s > 0 and eta > 0 else None
+                if noise is not None:
+                    noise = noise.contiguous(memory_format=fmt)
                 x = denoise_step(x, x0, t, s, eta, noise)
-            return x0
+            return x0.contiguous()
         finally:
+            stack.close()
             self.train(was_training)
 
     @staticmethod

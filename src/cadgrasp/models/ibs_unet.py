@@ -49,7 +49,9 @@ class Conv3d(nn.Conv3d):
 
     PyTorch sends a float32 CPU conv with N * C * D * H <= 20480 (e.g. batch 1, 8 channels at 40^3) to its
     native ``slow_conv3d``, measured 4-6x slower here than oneDNN on the same input (112 vs 18 ms for
-    8 -> 8 channels at 40^3, 2 threads); one-IBS sampling is exactly that case. Same parameters and outputs."""
+    8 -> 8 channels at 40^3, 2 threads); one-IBS sampling is exactly that case. Channels-last inputs (the
+    samplers' CPU layout) always go to oneDNN: PyTorch sends their 1x1x1 convs to ``slow_conv3d`` too (24 -> 8
+    channels at 40^3: 11.8 ms, a tenth of a sampling step). Same parameters and outputs."""
 
     def forward(self, x: Tensor) -> Tensor:
         if (
@@ -58,7 +60,10 @@ class Conv3d(nn.Conv3d):
             and self.padding_mode == "zeros"
             and not torch.is_autocast_enabled("cpu")
             and torch.backends.mkldnn.is_available()
-            and x.shape[0] * x.shape[1] * x.shape[2] * x.shape[3] <= 20480
+            and (
+                x.shape[0] * x.shape[1] * x.shape[2] * x.shape[3] <= 20480
+                or x.is_contiguous(memory_format=torch.channels_last_3d)
+            )
         ):
             return torch.mkldnn_convolution(
                 x, self.weight, self.bias, self.padding, self.stride, self.dilation, self.groups
