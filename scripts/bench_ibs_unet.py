@@ -3,10 +3,10 @@
     python scripts/bench_ibs_unet.py unet --widths 32 16 8 --norms group batch none --batch 8 --threads 2
     python scripts/bench_ibs_unet.py sample --width 8 --norm group --threads 2 [--weights RUN]
 
-Precision "fp32" = float32, contiguous; "bf16" = bf16 autocast with channels_last_3d weights and inputs (the
-layout in which the issue measured GroupNorm). Each line is one JSON object with the wall time, the process
-CPU time divided by the thread count (what an idle machine would give when threads scale) and the load average
-(the machine is shared: compare rows of one run only).
+Precision "fp32" = float32, contiguous; "fp32cl" = float32 in channels_last_3d (the samplers' CPU layout); "bf16" =
+bf16 autocast with channels_last_3d weights and inputs (the layout in which the issue measured GroupNorm). Each
+line is one JSON object with the wall time, the process CPU time divided by the thread count (what an idle machine
+would give when threads scale) and the load average (the machine is shared: compare rows of one run only).
 """
 
 import argparse
@@ -31,7 +31,7 @@ def timed(fn, repeats: int, threads: int) -> dict:
 
 def bench_unet(C: int, norm: str, prec: str, a: argparse.Namespace) -> dict:
     R = a.resolution
-    fmt = torch.channels_last_3d if prec == "bf16" else torch.contiguous_format
+    fmt = torch.channels_last_3d if prec in ("bf16", "fp32cl") else torch.contiguous_format
     net = IBSUNet(R, C, norm).to(memory_format=fmt)
 
     def inputs(B: int) -> tuple:

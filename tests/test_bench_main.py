@@ -7,8 +7,17 @@ import re
 
 import numpy as np
 import pytest
+import torch
 
-from cadgrasp.bench.main_bench import STAGE_KEYS, MainBenchConfig, ablation_variants, summarize, thumb_joints
+from cadgrasp.bench.main_bench import (
+    STAGE_KEYS,
+    MainBenchConfig,
+    ablation_variants,
+    part_threads,
+    summarize,
+    thumb_joints,
+)
+from cadgrasp.bench.main_parts import PART_THREADS
 from cadgrasp.bench.main_report import PAPER
 from cadgrasp.bench.main_rows import ROWS, OneIBSPerView, choose_ibs
 from cadgrasp.cli.main import build_parser, main
@@ -84,6 +93,7 @@ def _check_ibs_choice(g: dict) -> None:
 
 def test_main_quick_json_has_the_documented_keys(run):
     r, _ = run
+    assert r["effective"]["torch_threads"] == 1
     assert set(r["results"]) == {"dense", "random", "loose"}
     for d, by_mode in r["results"].items():
         assert set(by_mode) == set(MODES)
@@ -170,6 +180,7 @@ def test_runtime_quick_json_has_the_stages_beside_the_papers(runtime):
         for k, x in v["s_per_grasp"].items():
             assert x == pytest.approx(pv[k] * v["views"] / v["grasps"])
     assert r["runtime"]["one_stage"]["grasps"] == 2  # one argmax per view
+    assert r["effective"]["torch_threads"] == torch.get_num_threads()  # what a predict call gets, not main's one
     md = (out / "runtime.md").read_text()
     assert "Seconds per returned grasp per stage" in md and "| row | " + " | ".join(stages) + " |" in md
     assert "| paper (one NVIDIA RTX 4090, mean of 50 runs) | 1.38 | 1.39 | 0.71 | 3.03 | 6.51 |" in md
@@ -223,6 +234,13 @@ def test_config_errors_and_thumb_joints():
         MainBenchConfig(densities=("crowded",))
     c = MainBenchConfig(quick=True)
     assert c.scene_count == 2 and c.view_count == 1 and MainBenchConfig().view_count == 2
+    with pytest.raises(ConfigError, match="runtime_threads"):
+        MainBenchConfig(runtime_threads=0)
+    # scenes of main and ablation are made with one thread (machine-independent verdicts); runtime with the cores
+    assert part_threads("main", c) == part_threads("ablation", c) == PART_THREADS == 1
+    assert part_threads("runtime", c) == torch.get_num_threads()
+    assert part_threads("runtime", MainBenchConfig(runtime_threads=3)) == 3
+    assert part_threads("main", MainBenchConfig(runtime_threads=3)) == 1
     assert thumb_joints("leap") == [12, 13, 14, 15]  # th_cmc, th_axl, th_mcp, th_ipl
 
 
