@@ -143,6 +143,28 @@ def test_sampling_layout_gives_the_contiguous_samples_and_restores_the_weights(m
     model.save_pretrained(tmp_path / "m")
 
 
+def test_loss_in_the_trainers_channels_last_layout_matches_the_contiguous_one():
+    import copy
+
+    from cadgrasp.models.ibs_diffusion import weights_format
+    from cadgrasp.training.ibs_task import IBSTask
+
+    assert IBSTask().memory_format(torch.device("cpu")) == torch.channels_last_3d
+    assert IBSTask().memory_format(torch.device("cuda")) is None
+    torch.manual_seed(0)
+    plain = IBSDiffusion(small(self_condition_prob=0.0, dropout=0.0))
+    last = copy.deepcopy(plain).to(memory_format=torch.channels_last_3d)
+    assert weights_format(plain) == torch.contiguous_format and weights_format(last) == torch.channels_last_3d
+    target = toy_target(2, 16)
+    cond = (torch.rand(2, 1, 16, 16, 16, generator=torch.Generator().manual_seed(1)) < 0.1).float()
+    a = plain.loss_sums(target, cond, torch.Generator().manual_seed(3))
+    b = last.loss_sums(target, cond, torch.Generator().manual_seed(3))
+    for x, y in zip(a, b):
+        torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-6)
+    b[0].sum().backward()  # gradients reach the channels-last weights
+    assert all(p.grad is not None for p in last.parameters() if p.dim() == 5)
+
+
 # ---------------------------------------------------------------- schedule, step, projection
 
 

@@ -85,6 +85,15 @@ def sampling_layout(device: torch.device) -> torch.memory_format:
     return torch.channels_last_3d if device.type == "cpu" else torch.contiguous_format
 
 
+def weights_format(module: torch.nn.Module) -> torch.memory_format:
+    """Channels-last 3-D when ``module``'s 5-D weights are stored so (the trainer's CPU layout), else contiguous."""
+    convs = [p for p in module.parameters() if p.dim() == 5]
+    if convs and all(p.is_contiguous(memory_format=torch.channels_last_3d) for p in convs):
+        if not all(p.is_contiguous() for p in convs):  # 1x1x1 kernels are both: they decide nothing
+            return torch.channels_last_3d
+    return torch.contiguous_format
+
+
 @contextlib.contextmanager
 def weights_layout(module: torch.nn.Module, fmt: torch.memory_format):
     """``module``'s 5-D weights in layout ``fmt`` inside the block, as they were after it (training and saving see
@@ -338,6 +347,8 @@ class IBSDiffusion(PretrainedModel):
         CUDA); None: torch's global generator of the target's device. Dropout draws from the global generator."""
         self._check(condition, target)
         cfg = self.config
+        fmt = weights_format(self)  # the trainer's layout (channels-last on the CPU): inputs follow it
+        target, condition = target.contiguous(memory_format=fmt), condition.contiguous(memory_format=fmt)
         if cfg.mode == "single_pass":
             return ibs_loss_sums(self.predict_single_pass(condition), target)
         B, dev = target.shape[0], target.device
@@ -346,6 +357,7 @@ class IBSDiffusion(PretrainedModel):
         lam = log_snr(t)
         a, s = (v.view(B, 1, 1, 1, 1).to(target.dtype) for v in alpha_sigma(lam))
         noise = torch.randn(target.shape, device=g_dev, generator=generator, dtype=target.dtype).to(dev)
+        noise = noise.contiguous(memory_format=fmt)
         x_t = a * target + s * noise
         self_cond = None
         if torch.rand((), device=g_dev, generator=generator).item() < cfg.self_condition_prob:

@@ -56,6 +56,12 @@ class IBSTask:
     name = "ibs"
     loss_weight = "ibs"
     """The loss is a mean over this many IBS (the items' IBS): data-parallel ranks weight their losses by it."""
+
+    def memory_format(self, device: torch.device) -> torch.memory_format | None:
+        """The UNet trains in the channels-last 3-D layout on the CPU: 2.53 -> 2.05 s per step at width 8, batch 8
+        (docs/stage1.md); ``IBSDiffusion.loss_sums`` makes its inputs in the weights' layout."""
+        return torch.channels_last_3d if device.type == "cpu" else None
+
     presets: dict[str, tuple[IBSDiffusionConfig, IBSGridConfig, TrainPreset]] = {
         "ci": (
             IBSDiffusionConfig(base_channels=4, fast_steps=2, sample_steps=4, full_res_skip=True),

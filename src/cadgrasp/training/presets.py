@@ -92,6 +92,10 @@ class TrainTask(Protocol):
     every rank runs the same forward passes in the same order. Under ``torchrun`` the batch also holds
     ``batch["global_sum"]``, a function summing a list of floats over the ranks (the IBS task's voxel counts).
 
+    Optional method ``memory_format(device) -> torch.memory_format | None``: the layout the model trains in on
+    ``device`` (the IBS task: channels-last 3-D on the CPU); the trainer converts the model once, before the
+    optimizer and the EMA see it. None: PyTorch's default.
+
     Optional method ``finalize(model, out, extra)``: called on the main rank after the final model is saved to
     ``out`` (with the EMA weights where there are), to write what else the run folder should hold (the
     ``scene_wrist`` task exports its two halves)."""

@@ -450,6 +450,11 @@ def _train(
         if getattr(task, "sync_batchnorm", False):  # BatchNorm over the global batch, as in one process
             ddp.convert_sync_batchnorm(model)
         ddp.broadcast_module(model)
+    # a task may train in another layout (the IBS UNet: channels-last on the CPU); before the optimizer and the EMA
+    # copy the parameters, so their state follows it; checkpoints are saved contiguous either way
+    layout = task.memory_format(dev) if hasattr(task, "memory_format") else None
+    if layout is not None:
+        model.to(memory_format=layout)
     dataset = task.build_dataset(data_dir, data_cfg, tuple(scenes) if scenes is not None else None)
     if init is not None:  # after the dataset: a task may start parts of its model there (scene_wrist's init_scene)
         load_init_weights(model, init)
