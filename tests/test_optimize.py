@@ -118,6 +118,22 @@ def test_level_fk_and_point_carrier_match_hand_model(hand):
     torch.testing.assert_close(leaf.grad, ref.grad)
 
 
+def test_kd_tree_nearest_ibs_points_are_the_brute_force_ones():
+    # the CPU path's trees (unbalanced, uncompacted) on IBS points drawn with replacement (duplicates, as the
+    # inputs), queried from near and far: the same nearest distance as an exhaustive search, per particle's IBS
+    opt = IBSGraspOptimizer("leap", OptimizerConfig())
+    gen = torch.Generator().manual_seed(4)
+    voxels = torch.randint(-20, 20, (2, 300, 3), generator=gen).float() * 0.005
+    points = torch.gather(voxels, 1, torch.randint(0, 300, (2, 1024, 1), generator=gen).expand(-1, -1, 3))
+    rep = torch.tensor([0, 0, 1, 1, 1])
+    hand = torch.randn(5, 1500, 3, generator=gen) * torch.tensor([0.02, 0.05, 0.2])  # up to ~60 cm away
+    opt._j, opt._trees = {}, {}
+    j = opt._nearest("ibs", hand, points, points[rep], rep, fresh=True)
+    got = (hand - torch.gather(points[rep], 1, j.unsqueeze(-1).expand(-1, -1, 3))).norm(dim=-1)
+    ref = torch.cdist(hand.double(), points[rep].double(), compute_mode="donot_use_mm_for_euclid_dist").min(-1).values
+    torch.testing.assert_close(got.double(), ref, rtol=0, atol=1e-6)
+
+
 @pytest.fixture(scope="module")
 def box_case(box_scene, box_grasps):
     """The bundled LEAP box grasp's ground-truth IBS, ranked against the complete-scene cloud."""
