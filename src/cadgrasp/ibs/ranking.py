@@ -91,13 +91,6 @@ def pca_normals(query: np.ndarray, surface: np.ndarray, radius: float, k: int = 
     return vec[..., 0]  # smallest eigenvalue
 
 
-def orient_towards_hand(points: np.ndarray, normals: np.ndarray, scene_points: np.ndarray) -> np.ndarray:
-    """Flip normals to point away from the nearest scene point."""
-    _, j = cKDTree(scene_points).query(points, k=1)
-    away = points - scene_points[j]
-    return np.where(((normals * away).sum(1) < 0)[:, None], -normals, normals)
-
-
 _SCENE_TREE: tuple[bytes, cKDTree] | None = None
 """The last scene cloud's KD-tree, by content: the m candidates of a view share one cloud (40,000 points, ~15 ms
 a tree), and their contacts are oriented against it clusters times per candidate."""
@@ -111,6 +104,18 @@ def scene_tree(points_table: np.ndarray) -> cKDTree:
     if _SCENE_TREE is None or _SCENE_TREE[0] != key:
         _SCENE_TREE = (key, cKDTree(pts))
     return _SCENE_TREE[1]
+
+
+def orient_towards_hand(
+    points_ibs: np.ndarray, normals: np.ndarray, scene_points_table: np.ndarray, T_table_ibs: np.ndarray
+) -> np.ndarray:
+    """Normals (Q, 3) at ``points_ibs`` (IBS frame) flipped to point away from the nearest scene point, found in the
+    table frame in the cloud's cached tree (``scene_tree``: one per cloud, whichever IBS frame asks)."""
+    T = np.asarray(T_table_ibs, dtype=np.float64)
+    tree = scene_tree(scene_points_table)
+    _, j = tree.query(ibs_to_table(points_ibs, T), k=1)
+    away = points_ibs - table_to_ibs(tree.data[j], T)
+    return np.where(((normals * away).sum(1) < 0)[:, None], -normals, normals)
 
 
 def other_clusters(ibs: SparseIBS) -> list[np.ndarray]:
@@ -133,17 +138,11 @@ def force_closure_score(ibs: SparseIBS, scene_points_table: np.ndarray, config: 
     n_thumb = len(ibs.thumb)
     if min(len(ibs.occupancy), len(ibs.other), n_thumb) < cfg.min_set or not clusters:
         return FCScore(-np.inf, False, False, n_thumb, len(clusters), kept_other=np.zeros(0, np.int64))
-    tree = scene_tree(scene_points_table)
-    T = np.asarray(ibs.T_table_ibs, dtype=np.float64)
     radius = cfg.normal_radius * g.voxel_m + 1e-9
 
     def mean_normal(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p = g.centre_of(flat)  # IBS frame
-        # the nearest scene point, found in the table frame (one tree for every candidate of the cloud)
-        _, j = tree.query(ibs_to_table(p, T), k=1)
-        away = p - table_to_ibs(tree.data[j], T)
-        n = pca_normals(p, sets["surface"], radius)
-        n = np.where(((n * away).sum(1) < 0)[:, None], -n, n)
+        n = orient_towards_hand(p, pca_normals(p, sets["surface"], radius), scene_points_table, ibs.T_table_ibs)
         m = n.mean(0)
         return p.mean(0), m / (np.linalg.norm(m) + 1e-12)
 

@@ -86,11 +86,11 @@ def sampling_layout(device: torch.device) -> torch.memory_format:
 
 
 def weights_format(module: torch.nn.Module) -> torch.memory_format:
-    """Channels-last 3-D when ``module``'s 5-D weights are stored so (the trainer's CPU layout), else contiguous."""
-    convs = [p for p in module.parameters() if p.dim() == 5]
-    if convs and all(p.is_contiguous(memory_format=torch.channels_last_3d) for p in convs):
-        if not all(p.is_contiguous() for p in convs):  # 1x1x1 kernels are both: they decide nothing
-            return torch.channels_last_3d
+    """Channels-last 3-D when ``module``'s 5-D weights are stored so (the trainer's CPU layout), else contiguous.
+    Only a weight that is not also contiguous decides (a 1x1x1 kernel with one input channel is both)."""
+    telling = [p for p in module.parameters() if p.dim() == 5 and not p.is_contiguous()]
+    if telling and all(p.is_contiguous(memory_format=torch.channels_last_3d) for p in telling):
+        return torch.channels_last_3d
     return torch.contiguous_format
 
 
@@ -385,7 +385,6 @@ class IBSDiffusion(PretrainedModel):
             raise ConfigError("IBSDiffusion.sample", "sampler", sampler, f"use one of {', '.join(SAMPLERS)}")
         was_training = self.training
         self.eval()
-        stack = contextlib.ExitStack()
         try:
             if cfg.mode == "single_pass":
                 return project_x0(self.predict_single_pass(condition), 0.0)
@@ -402,19 +401,19 @@ class IBSDiffusion(PretrainedModel):
             x = torch.randn(shape, device=dev, dtype=dt, generator=generator).contiguous(memory_format=fmt)
             grid = time_grid(steps)
             x0 = x
-            stack.enter_context(weights_layout(self, fmt))
-            # the observation's features are the same at every step (a stand-in denoiser has none)
-            kw = {"scene_features": self.unet.scene(condition)} if isinstance(self.unet, IBSUNet) else {}
-            for t, s in zip(grid[:-1], grid[1:]):
-                lam = log_snr(torch.full((B,), t, device=dev, dtype=dt))
-                x0 = project_x0(self(x, lam, condition, **kw), t)
-                noise = torch.randn(shape, device=dev, dtype=dt, generator=generator) if s > 0 and eta > 0 else None
-                if noise is not None:
-                    noise = noise.contiguous(memory_format=fmt)
-                x = denoise_step(x, x0, t, s, eta, noise)
+            with weights_layout(self, fmt):
+                # the observation's features are the same at every step (a stand-in denoiser has none)
+                kw = {"scene_features": self.unet.scene(condition)} if isinstance(self.unet, IBSUNet) else {}
+                for t, s in zip(grid[:-1], grid[1:]):
+                    lam = log_snr(torch.full((B,), t, device=dev, dtype=dt))
+                    x0 = project_x0(self(x, lam, condition, **kw), t)
+                    noise = None
+                    if s > 0 and eta > 0:
+                        noise = torch.randn(shape, device=dev, dtype=dt, generator=generator)
+                        noise = noise.contiguous(memory_format=fmt)
+                    x = denoise_step(x, x0, t, s, eta, noise)
             return x0.contiguous()
         finally:
-            stack.close()
             self.train(was_training)
 
     @staticmethod

@@ -101,7 +101,7 @@ def prepare_inputs(
         surf = g.centre_of(ibs.occupancy)
         nrm = pca_normals(surf, surf, 2.0 * g.voxel_m + 1e-9)
         if len(cand.cloud):
-            nrm = orient_towards_hand(surf, nrm, table_to_ibs(cand.cloud, ibs.T_table_ibs))
+            nrm = orient_towards_hand(surf, nrm, cand.cloud, ibs.T_table_ibs)
         elif nrm[:, 2].mean() < 0:
             nrm = -nrm
         kept = cand.kept_other
