@@ -1,4 +1,5 @@
-"""``cadgrasp data info DIR``: what a dataset folder holds, read from its files (``docs/data.md``).
+"""``cadgrasp data info DIR``: what a dataset folder holds, read from its files (``docs/data.md``);
+``cadgrasp data ibs-filter DIR``: apply synthesis's IBS force-closure filter to a folder made before it.
 
 Scenes per density, distinct objects, grasps and hand, the object split, the kept grasps' contact gaps and
 held / target-lifted / robust fractions (from the grasp files' columns), and the share of stored IBS labels
@@ -8,7 +9,7 @@ reported as none, with a note saying why.
 
 import argparse
 
-from cadgrasp.cli._common import add_json_flag, dataset_folder, print_json
+from cadgrasp.cli._common import add_json_flag, dataset_folder, print_json, progress_bar
 from cadgrasp.cli._config_args import add_config_arguments, config_from_args
 
 
@@ -16,7 +17,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     from cadgrasp.data.info import InfoConfig
 
     p = sub.add_parser("data", help="dataset folders: `data info DIR` reports what one holds", description=__doc__)
-    s = p.add_subparsers(dest="data_command", required=True, metavar="{info}")
+    s = p.add_subparsers(dest="data_command", required=True, metavar="{info,ibs-filter}")
     i = s.add_parser(
         "info", help="counts, split, contact gaps and label fractions of a dataset folder", description=__doc__
     )
@@ -24,6 +25,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_config_arguments(i, InfoConfig, include=["ibs"])
     add_json_flag(i)
     i.set_defaults(func=run_info)
+    f = s.add_parser(
+        "ibs-filter",
+        help="drop stored grasps whose IBS fails the force-closure filter (folders synthesized before it)",
+        description="Labels every stored grasp's IBS against its complete scene and drops those that fail the "
+        "force-closure filter, as `cadgrasp synth` now does (cadgrasp.data.ibs_filter); the job's config then "
+        "records the filter, so `cadgrasp synth DIR` resumes the folder. Rerun as it is after an interruption.",
+    )
+    f.add_argument("dir", metavar="DIR", help="the dataset folder (DIR/grasps/ from `cadgrasp synth`)")
+    add_json_flag(f)
+    f.set_defaults(func=run_ibs_filter)
 
 
 def run_info(args: argparse.Namespace) -> int:
@@ -35,4 +46,19 @@ def run_info(args: argparse.Namespace) -> int:
         print_json(report)
     else:
         print(info_table(report))
+    return 0
+
+
+def run_ibs_filter(args: argparse.Namespace) -> int:
+    from cadgrasp.data.ibs_filter import filter_dataset
+
+    with progress_bar(0, "ibs-filter", enabled=not args.json, unit="scene") as bar:
+        out = filter_dataset(dataset_folder(args.dir), progress=bar)
+    if args.json:
+        print_json(out)
+    else:
+        print(
+            f"{out['after']} of {out['before']} grasps in {out['scenes']} scenes kept; {out['ibs_rejected']} dropped "
+            "(their IBS fails the force-closure filter)"
+        )
     return 0

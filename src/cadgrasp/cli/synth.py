@@ -38,7 +38,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_config_arguments(
         p,
         SynthRequest,
-        exclude=["synth", "validation"],
+        exclude=["synth", "validation", "ibs_check"],
         types_={k: int_at_least(1) for k in ("grasps_per_object", "batch", "max_rounds")},
     )
     add_config_arguments(p, SynthConfig, include=["iterations"], helps={"iterations": "optimizer steps per round"})
@@ -53,6 +53,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=int_at_least(1),
         default=None,
         help="processes, one scene each (default: every core on cpu, 1 on cuda)",
+    )
+    p.add_argument(
+        "--no-ibs-check",
+        action="store_true",
+        help="keep grasps whose IBS fails the force-closure filter (cadgrasp.data.ibs_check; default: drop them)",
     )
     p.add_argument("--no-graspness", action="store_true", help="skip graspness labels of rendered views (default: off)")
     p.add_argument(
@@ -85,12 +90,15 @@ def _preset_help(presets: dict) -> str:
 
 def request_from_args(args: argparse.Namespace):
     """The resolved :class:`~cadgrasp.data.synth.SynthRequest`: the preset, then the flags given."""
+    from dataclasses import replace
+
     from cadgrasp.data.synth import SYNTH_PRESETS, SynthRequest
     from cadgrasp.synthesis.synthesizer import SynthConfig
 
     base = SYNTH_PRESETS[args.preset]
     synth = config_from_args(SynthConfig, args, base=base.synth)
-    return config_from_args(SynthRequest, args, base=base, synth=synth)
+    check = replace(base.ibs_check, require=False) if getattr(args, "no_ibs_check", False) else base.ibs_check
+    return config_from_args(SynthRequest, args, base=base, synth=synth, ibs_check=check)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -131,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{s['kept']} {req.hand} grasps kept in {s['out']}; {s['validated']} of {s['candidates']} candidates "
         f"validated ({s['success_fraction']:.0%}; rejected: {rej or 'none'}); {s['strict_success']} kept ones also "
-        f"pass strict mode"
+        f"pass strict mode; {s.get('ibs_rejected', 0)} dropped by the IBS force-closure filter"
     )
     print(
         f"  {s['scenes']} scenes ({s['scenes_skipped']} already done), {s['objects']} objects; optimize "

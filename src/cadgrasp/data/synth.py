@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from cadgrasp.data.executor import Executor, ProcessPoolExecutor, SerialExecutor, require_cpu_device
+from cadgrasp.data.ibs_check import IBSCheckConfig, IBSChecker, kept_stats
 from cadgrasp.data.jobs import JobRunner, Progress, code_version
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import ConfigError
@@ -55,6 +56,9 @@ class SynthRequest:
     """The optimizer (energies, step sizes, ``iterations`` per round)."""
     validation: ValidationConfig = field(default_factory=ValidationConfig)
     """The filters a candidate passes to be kept (penetration, pre-grasp clearance, simulated lift)."""
+    ibs_check: IBSCheckConfig = field(default_factory=IBSCheckConfig)
+    """The last filter, on the kept grasps: their complete-scene IBS passes the force-closure filter
+    (:mod:`cadgrasp.data.ibs_check`)."""
 
     def __post_init__(self) -> None:
         for name in ("grasps_per_object", "batch", "max_rounds"):
@@ -96,12 +100,11 @@ def synthesize_scene(
             strict=replace(val.strict, n_workers=eval_workers),
         )
     validator = GraspValidator(scene, request.hand, val)
+    checker = IBSChecker(scene, request.hand, request.ibs_check) if request.ibs_check.require else None
     kept: list[GraspSet] = []
     reasons: Counter = Counter()
     stats = {"objects": len(scene.objects), "candidates": 0, "simulated": 0, "kept": 0, "strict_success": 0}
-    stats["robust"] = 0
-    gaps_mm: list[float] = []  # kept grasps' largest |gap| of an active finger [mm]
-    per_object: dict[str, int] = {}
+    stats["robust"] = stats["ibs_rejected"] = 0
     t_opt = t_sim = 0.0
     names = scene.object_names()
     for o, name in enumerate(names):
@@ -140,21 +143,21 @@ def synthesize_scene(
                     "round": np.full(len(idx), rnd),
                     "candidate": idx,
                 }
+                if checker is not None:
+                    q, ok = checker.scores(g)
+                    g.extras["ibs_fc_score"] = q
+                    stats["ibs_rejected"] += int((~ok).sum())
+                    g = g.subset(np.flatnonzero(ok))
                 kept.append(g)
-                got += len(idx)
-                stats["strict_success"] += int(v.strict_success[idx].sum())
-                stats["robust"] += int(v.robust[idx].sum())
-                gaps_mm.extend(np.round(1000 * g.extras["contact_gap_max_m"], 3).tolist())
+                got += len(g)
             if got >= request.grasps_per_object:
                 break
-        per_object[name] = got
-    stats["kept"] = sum(len(g) for g in kept)
-    stats["kept_per_object"] = per_object
-    stats["contact_gap_max_mm"] = gaps_mm
+    grasps = _concat(kept, synth)
+    stats.update(kept_stats(grasps, names))
     stats["code_version"] = code_version()
     stats["rejected"] = {r: int(reasons.get(r, 0)) for r in REJECTIONS}
     stats["optimize_s"], stats["simulate_s"] = round(t_opt, 3), round(t_sim, 3)
-    return _concat(kept, synth), stats
+    return grasps, stats
 
 
 def _concat(parts: list[GraspSet], synth: GraspSynthesizer) -> GraspSet:
@@ -277,6 +280,7 @@ def synth_totals(scenes: dict[str, dict], hand: str) -> dict:
         "kept": kept,
         "strict_success": sum(s["strict_success"] for s in scenes.values()),
         "robust": sum(s.get("robust", 0) for s in scenes.values()),
+        "ibs_rejected": sum(s.get("ibs_rejected", 0) for s in scenes.values()),
         "contact_gap_mm": _median_p90([x for s in scenes.values() for x in s.get("contact_gap_max_mm", [])]),
         "objects_with_a_grasp": sum(sum(v > 0 for v in s["kept_per_object"].values()) for s in scenes.values()),
         "success_fraction": validated / cand if cand else 0.0,
