@@ -22,7 +22,13 @@ from cadgrasp.synthesis.energies import (
     penetration_energy,
 )
 from cadgrasp.synthesis.hand_pieces import StaticPoints, build_hand_pieces, points_in_hand
-from cadgrasp.synthesis.scene_sdf import build_scene_pieces, hull_feature_points, object_sdf, scene_penetration
+from cadgrasp.synthesis.scene_sdf import (
+    build_scene_pieces,
+    grouped_sdf,
+    hull_feature_points,
+    object_sdf,
+    scene_penetration,
+)
 from cadgrasp.synthesis.synthesizer import GraspSynthesizer, SynthConfig
 from cadgrasp.synthesis.validate import RobustnessConfig, ValidationConfig
 
@@ -99,6 +105,56 @@ def test_scene_sdf_matches_mujoco_distances():
     pts = torch.tensor([[[0, 0, 0.04], [0.1, 0, 0.03], [0.5, 0.5, 0.1], [0.5, 0.5, -0.01]]])
     pen = scene_penetration(pieces, pts)[0].numpy()
     np.testing.assert_allclose(pen, [0.02, 0.03, 0.0, 0.01], atol=1e-6)
+
+
+def test_grouped_sdf_and_scene_penetration_match_the_per_point_reference():
+    """The per-piece grouping (one product per piece, no gathered planes) against the per-point formulas and
+    a sum over every piece, values and gradients, on a scene with every primitive kind, then on mesh hulls."""
+    from cadgrasp.synthesis.scene_sdf import local_sdf, piece_sdf
+
+    objs = [
+        _obj("box", "box", (0.02, 0.03, 0.04), (0, 0, 0.04), (0.92, 0, 0, 0.39)),
+        _obj("ball", "sphere", (0.03,), (0.1, 0, 0.03)),
+        _obj("can", "cylinder", (0.03, 0.05), (0.2, 0, 0.05), (0.7071, 0.7071, 0, 0)),
+        _obj("pill", "capsule", (0.02, 0.03), (0.3, 0, 0.05)),
+        _obj("egg", "ellipsoid", (0.02, 0.03, 0.025), (0.4, 0, 0.03)),
+    ]
+    pieces = build_scene_pieces(Scene(objs), samples_per_object=50, device="cpu")
+    G = len(pieces.kind)
+    rng = np.random.default_rng(1)
+    g = torch.as_tensor(rng.integers(0, G, 600))
+    x = (pieces.centre[g] + torch.as_tensor(rng.uniform(-0.06, 0.06, (600, 3)), dtype=torch.float32)).double()
+    x.requires_grad_(True)
+    P = {k: getattr(pieces, k).double() for k in ("centre", "rotation", "size", "planes")}
+    local = (P["rotation"][g].transpose(1, 2) @ (x - P["centre"][g]).unsqueeze(-1)).squeeze(-1)
+    ref = local_sdf(pieces.kind[g], P["planes"][g], P["size"][g], local)
+    (gx_ref,) = torch.autograd.grad(ref.square().sum(), x)
+    mine = grouped_sdf(pieces.kind, P["planes"], P["size"], g, x, P["centre"], P["rotation"])
+    (gx,) = torch.autograd.grad(mine.square().sum(), x)
+    torch.testing.assert_close(mine, ref, rtol=0, atol=1e-12)
+    torch.testing.assert_close(gx, gx_ref, rtol=0, atol=1e-12)
+    # scene_penetration (bounding-sphere pairs) against every piece for every point, with a margin
+    pts = torch.as_tensor(rng.uniform([-0.05, -0.05, -0.01], [0.45, 0.05, 0.1], (2, 300, 3)), dtype=torch.float32)
+    pen = scene_penetration(pieces, pts, margin_m=0.003)
+    flat = pts.reshape(-1, 3)
+    allg = torch.arange(G).repeat_interleave(len(flat))
+    every = torch.relu(0.003 - piece_sdf(pieces, flat.repeat(G, 1), allg)).reshape(G, -1).sum(0)
+    every = every + torch.relu(0.003 - flat[:, 2])
+    torch.testing.assert_close(pen.reshape(-1), every, rtol=0, atol=1e-7)
+    assert (pen > 0).sum() > 20  # the points do reach into the pieces
+    # polytopes (meshes): hulls of random point clouds, padded to one plane count
+    from cadgrasp.synthesis.scene_sdf import POLYTOPE, _hull_planes, pad_planes
+
+    hulls = [_hull_planes(rng.normal(size=(n, 3)) * 0.02) for n in (8, 20, 40)]
+    planes = torch.as_tensor(pad_planes(hulls))
+    kind = torch.full((3,), POLYTOPE)
+    g = torch.as_tensor(rng.integers(0, 3, 500))
+    p = torch.as_tensor(rng.uniform(-0.05, 0.05, (500, 3)))
+    ref = local_sdf(kind[g], planes[g], torch.zeros(500, 3, dtype=p.dtype), p)
+    torch.testing.assert_close(
+        grouped_sdf(kind, planes, torch.zeros(3, 3, dtype=p.dtype), g, p), ref, rtol=0, atol=1e-12
+    )
+    assert (ref < 0).sum() > 10
 
 
 def test_hull_features_of_a_cube():

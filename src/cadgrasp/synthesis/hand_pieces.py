@@ -18,7 +18,7 @@ from cadgrasp.geometry.rotations import quat_to_matrix
 from cadgrasp.geometry.sampling import farthest_point_sampling
 from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.point_sets import HandPointSets
-from cadgrasp.synthesis.scene_sdf import convex_piece, hull_feature_points, local_sdf, pad_planes, polytope_vertices
+from cadgrasp.synthesis.scene_sdf import convex_piece, grouped_sdf, hull_feature_points, pad_planes, polytope_vertices
 
 
 @dataclass
@@ -99,7 +99,7 @@ def points_in_hand(
     q, i = torch.as_tensor(q, device=c.device), torch.as_tensor(i, device=c.device)
     b, g = q // G, q % G
     local = (R[b, g].transpose(1, 2) @ (points.points[i] - c[b, g]).unsqueeze(-1)).squeeze(-1)
-    d = torch.relu(margin_m - local_sdf(pieces.kind[g], pieces.planes[g], pieces.size[g], local))
+    d = torch.relu(margin_m - grouped_sdf(pieces.kind, pieces.planes, pieces.size, g, local))
     return flat.index_add(0, b * P + i, d).reshape(B, P)
 
 

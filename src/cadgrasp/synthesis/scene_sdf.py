@@ -158,6 +158,45 @@ def local_sdf(kind: Tensor, planes: Tensor, size: Tensor, p: Tensor) -> Tensor:
     return out
 
 
+def grouped_sdf(
+    kind: Tensor,
+    planes: Tensor,
+    size: Tensor,
+    g: Tensor,
+    p: Tensor,
+    centre: Tensor | None = None,
+    rotation: Tensor | None = None,
+) -> Tensor:
+    """Signed distance [m] of points p (M, 3) to the pieces g (M,) of the tables kind (G,), planes (G, K, 4),
+    size (G, 3); p in each piece's frame, or, with ``centre`` (G, 3) and ``rotation`` (G, 3, 3), in the frame those
+    pieces are placed in. The same values as ``local_sdf(kind[g], planes[g], size[g], p_local)`` up to float
+    rounding (tested), computed one piece at a time over its rows (one (M_g, 3) x (3, K) product) instead of
+    gathering (M, K, 4) planes and (M, 3, 3) rotations per point: that gather and its backward were most of a
+    synthesis step (scene_penetration: 52 % of it, for ~10,000-140,000 point-piece pairs a call)."""
+    M = p.shape[0]
+    if M == 0:
+        return p.new_zeros(0)
+    order = torch.argsort(g, stable=True)
+    counts = torch.bincount(g, minlength=kind.shape[0]).tolist()
+    kinds = kind.tolist()
+    ps = p[order]
+    parts, start = [], 0
+    for k, c in enumerate(counts):
+        if c == 0:
+            continue
+        x = ps[start : start + c]
+        start += c
+        if centre is not None and rotation is not None:
+            x = (x - centre[k]) @ rotation[k]  # R^T (x - c), row-wise
+        if kinds[k] == POLYTOPE:
+            parts.append((x @ planes[k, :, :3].T - planes[k, :, 3]).max(-1).values)
+        else:
+            parts.append(_ANALYTIC[kinds[k]](x, size[k].expand(c, 3)))
+    inverse = torch.empty_like(order)
+    inverse[order] = torch.arange(M, device=order.device)
+    return torch.cat(parts)[inverse]
+
+
 @dataclass
 class ScenePieces:
     """The convex pieces of a scene's objects, world (table) frame, as tensors."""
@@ -233,8 +272,7 @@ def build_scene_pieces(
 
 def piece_sdf(pieces: ScenePieces, x: Float[Tensor, "M 3"], g: Tensor) -> Float[Tensor, " M"]:
     """Signed distance [m] of each point x[i] (table frame) to piece g[i] (negative inside)."""
-    local = (pieces.rotation[g].transpose(1, 2) @ (x - pieces.centre[g]).unsqueeze(-1)).squeeze(-1)
-    return local_sdf(pieces.kind[g], pieces.planes[g], pieces.size[g], local)
+    return grouped_sdf(pieces.kind, pieces.planes, pieces.size, g, x, pieces.centre, pieces.rotation)
 
 
 def scene_penetration(
@@ -247,8 +285,16 @@ def scene_penetration(
     depth = torch.zeros(B * N, dtype=points.dtype, device=points.device)
     if len(pieces.kind):
         with torch.no_grad():
-            near = torch.cdist(flat, pieces.centre) < pieces.bound_radius + margin_m  # (B N, G)
-            i, g = near.nonzero(as_tuple=True)
+            # the pairs within the pieces' bounding spheres, in row-major order: points outside the box around
+            # all spheres first (most of a hand's points), then squared distances (cdist's root and its
+            # (B N, G) temporaries cost 10 % of a synthesis step)
+            c, r = pieces.centre, pieces.bound_radius + margin_m
+            inside = ((flat >= (c - r[:, None]).min(0).values) & (flat <= (c + r[:, None]).max(0).values)).all(1)
+            rows = inside.nonzero(as_tuple=True)[0]
+            f = flat[rows]
+            d2 = torch.addmm((c * c).sum(1), f, c.T, alpha=-2).add_((f * f).sum(1, keepdim=True))
+            i, g = (d2 < r * r).nonzero(as_tuple=True)
+            i = rows[i]
         if len(i):
             d = torch.relu(margin_m - piece_sdf(pieces, flat[i], g))
             depth = depth.index_add(0, i, d)
