@@ -226,6 +226,32 @@ def test_projection_rules():
     assert torch.equal(project_x0(x, 0.5), mid)
 
 
+def test_budget_projection_keeps_the_top_voxels_and_the_contacts():
+    g = torch.Generator().manual_seed(4)
+    x = torch.randn(2, 2, 16, 16, 16, generator=g) - 4.0  # mostly below 0: the official rule keeps few voxels
+    x[:, 1] = -1.0
+    x[1, 1, 0, 0, 0], x[1, 1, 15, 15, 15] = 1.0, 2.0  # two contacts (other, thumb) of sample 1
+    assert torch.equal(project_x0(x, 0.7, occupancy_budget=10), x)  # identity at high noise, as the official
+    for t in (0.6, 0.3):
+        out = project_x0(x, t, occupancy_budget=10)
+        occ = out[:, 0] > 0
+        for b in range(2):
+            top = torch.zeros(16**3, dtype=torch.bool)
+            top[x[b, 0].flatten().topk(10).indices] = True
+            contact = (out[b, 1] > 0.5).flatten()
+            assert torch.equal(occ[b].flatten(), top | contact)
+        assert torch.equal(out[:, 1], project_x0(x, t)[:, 1])  # ch1 as the official rule
+        assert set(out[:, 0].unique().tolist()) <= {-1.0, 1.0}
+    assert project_x0(x, 0.3, occupancy_budget=10)[1, 0, 15, 15, 15] == 1.0  # a contact is on the surface
+    assert (project_x0(x, 0.3)[:, 0] > 0).sum() < (project_x0(x, 0.3, occupancy_budget=10)[:, 0] > 0).sum()
+    model = IBSDiffusion(small())
+    model.unet = FixedX0(x[:1])
+    out = model.sample(torch.zeros(1, 1, 16, 16, 16), "fast", 4, torch.Generator().manual_seed(0), occupancy_budget=10)
+    assert torch.equal(out, project_x0(x[:1], 0.0, occupancy_budget=10))
+    with pytest.raises(ConfigError, match="occupancy_budget"):
+        model.sample(torch.zeros(1, 1, 16, 16, 16), "fast", 4, occupancy_budget=0)
+
+
 # ---------------------------------------------------------------- config, loss, decode
 
 

@@ -94,6 +94,8 @@ class ModelsBenchConfig:
     exact trace in closed form)."""
     ibs_sampler: Literal["fast", "ancestral"] = "fast"
     """``fast`` (few-step) or ``ancestral`` (the official 50 steps)."""
+    ibs_occupancy_budget: int | None = None
+    """Surface voxels the IBS projection keeps (``IBSDiffusion.sample``; None = the official sign rule)."""
     k: tuple[int, ...] = (1, 5)
     """Wrist recall@k for each k."""
     n_points: int | None = None
@@ -516,7 +518,12 @@ def _ibs_section(
             if model.config.mode == "single_pass"
             else (model.config.fast_steps if cfg.ibs_sampler == "fast" else model.config.sample_steps)
         )
-    timing = {"ibs_s_per_item": None, "ibs_sampler": cfg.ibs_sampler, "ibs_steps": steps}
+    timing = {
+        "ibs_s_per_item": None,
+        "ibs_sampler": cfg.ibs_sampler,
+        "ibs_steps": steps,
+        "ibs_occupancy_budget": cfg.ibs_occupancy_budget,
+    }
 
     def empty(note: str) -> tuple[dict, dict, dict]:
         full = note if ibs.note is None else f"{ibs.note}; {note}"
@@ -580,7 +587,9 @@ def _ibs_section(
 
         def run(seed_i: int = seed_i, c_dev: torch.Tensor = c_dev) -> torch.Tensor:
             gen = torch.Generator(device=c_dev.device).manual_seed(seed_i % 2**63)
-            return model.sample(c_dev, sampler=cfg.ibs_sampler, generator=gen)
+            return model.sample(
+                c_dev, sampler=cfg.ibs_sampler, generator=gen, occupancy_budget=cfg.ibs_occupancy_budget
+            )
 
         if not times:
             run()  # warm-up

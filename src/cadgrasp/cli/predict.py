@@ -23,7 +23,15 @@ from cadgrasp.pipeline import PipelineConfig
 from cadgrasp.predict import DEFAULT_WEIGHTS_NOTE, PredictConfig
 from cadgrasp.stage1.learned import LearnedStage1Config
 
-STAGE1_FLAGS = ["n_seeds", "wrist_top_k", "wrist_sampler", "wrist_steps", "ibs_sampler", "ibs_steps"]
+STAGE1_FLAGS = [
+    "n_seeds",
+    "wrist_top_k",
+    "wrist_sampler",
+    "wrist_steps",
+    "ibs_sampler",
+    "ibs_steps",
+    "ibs_occupancy_budget",
+]
 """Stage-1 settings the command takes as flags (the rest keep their defaults)."""
 
 

@@ -66,16 +66,31 @@ def alpha_sigma(lam: Tensor) -> tuple[Tensor, Tensor]:
     return torch.sigmoid(lam).sqrt(), torch.sigmoid(-lam).sqrt()
 
 
-def project_x0(x0: Float[Tensor, "B 2 R R R"], t: float) -> Float[Tensor, "B 2 R R R"]:
-    """The official projection of x0_hat at time t (identity for t >= 0.7)."""
+def project_x0(
+    x0: Float[Tensor, "B 2 R R R"], t: float, occupancy_budget: int | None = None
+) -> Float[Tensor, "B 2 R R R"]:
+    """The official projection of x0_hat at time t (identity for t >= 0.7).
+
+    ``occupancy_budget`` (not official; None = the official rule): ch0 becomes +1 on the ``occupancy_budget``
+    voxels of largest x0_hat (and on the voxels ch1 marks as contact), instead of where x0_hat > 0. An
+    under-trained model's x0_hat is an under-confident average, below 0 almost everywhere at high noise, so the
+    official sign rule empties the surface there and the sample ends a few hundred voxels large against the
+    labels' ~3,000; the budget keeps the voxels the model ranks highest (docs/stage1.md measures both)."""
     if t >= PROJECT_OCCUPANCY_T:
         return x0
-    c0 = torch.where(x0[:, 0] < 0, -1.0, 1.0)
     c1 = x0[:, 1]
     if t < PROJECT_CONTACT_T:
         c1 = torch.where(c1 < 0.5, -1.0, torch.where(c1 > 1.5, 2.0, 1.0))
     else:
         c1 = c1.clamp(-1.0, 2.0)
+    if occupancy_budget is None:
+        occupied = x0[:, 0] >= 0
+    else:
+        flat = x0[:, 0].flatten(1)
+        k = min(int(occupancy_budget), flat.shape[1])
+        top = torch.zeros_like(flat, dtype=torch.bool).scatter_(1, flat.topk(k, dim=1).indices, True)
+        occupied = top.view_as(x0[:, 0]) | (c1 > 0.5)
+    c0 = torch.where(occupied, 1.0, -1.0)
     return torch.stack([c0, c1], 1).to(x0.dtype)
 
 
@@ -373,13 +388,21 @@ class IBSDiffusion(PretrainedModel):
         steps: int | None = None,
         generator: torch.Generator | None = None,
         eta: float | None = None,
+        occupancy_budget: int | None = None,
     ) -> Float[Tensor, "B 2 R R R"]:
         """IBS samples in the network encoding (projected: ch0 in {-1, 1}, ch1 in {-1, 1, 2}).
 
         ``sampler``: "ancestral" (official; ``steps`` default ``sample_steps`` = 50, eta 1) or "fast"
-        (``fast_steps``, ``fast_eta``). The single-pass mode ignores both and runs one pass. Runs in eval mode
-        (dropout off) and restores the training flag."""
+        (``fast_steps``, ``fast_eta``). The single-pass mode ignores both and runs one pass.
+        ``occupancy_budget``: surface voxels the projection keeps (:func:`project_x0`; None = official). Runs in
+        eval mode (dropout off) and restores the training flag."""
         self._check(condition)
+        if occupancy_budget is not None and (
+            isinstance(occupancy_budget, bool) or not isinstance(occupancy_budget, int) or occupancy_budget < 1
+        ):
+            raise ConfigError(
+                "IBSDiffusion.sample", "occupancy_budget", occupancy_budget, "must be an int >= 1, or None"
+            )
         cfg = self.config
         if sampler not in SAMPLERS:
             raise ConfigError("IBSDiffusion.sample", "sampler", sampler, f"use one of {', '.join(SAMPLERS)}")
@@ -387,7 +410,7 @@ class IBSDiffusion(PretrainedModel):
         self.eval()
         try:
             if cfg.mode == "single_pass":
-                return project_x0(self.predict_single_pass(condition), 0.0)
+                return project_x0(self.predict_single_pass(condition), 0.0, occupancy_budget)
             if sampler == "ancestral":
                 steps, eta = cfg.sample_steps if steps is None else steps, 1.0 if eta is None else eta
             else:
@@ -406,7 +429,7 @@ class IBSDiffusion(PretrainedModel):
                 kw = {"scene_features": self.unet.scene(condition)} if isinstance(self.unet, IBSUNet) else {}
                 for t, s in zip(grid[:-1], grid[1:]):
                     lam = log_snr(torch.full((B,), t, device=dev, dtype=dt))
-                    x0 = project_x0(self(x, lam, condition, **kw), t)
+                    x0 = project_x0(self(x, lam, condition, **kw), t, occupancy_budget)
                     noise = None
                     if s > 0 and eta > 0:
                         noise = torch.randn(shape, device=dev, dtype=dt, generator=generator)

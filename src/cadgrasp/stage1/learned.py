@@ -86,6 +86,9 @@ class LearnedStage1Config:
     trained with ``mode = "single_pass"``, the ablation, which can run nothing else)."""
     ibs_steps: int | None = None
     """Steps of the IBS sampler (None: the model's ``fast_steps`` / ``sample_steps``)."""
+    ibs_occupancy_budget: int | None = None
+    """Surface voxels the IBS sampler's projection keeps (``IBSDiffusion.sample``; not official, None = the official
+    sign rule). 2,967 is the median of data/train's labels."""
     ibs_per_wrist: int = 1
     """IBS samples per wrist pose (the release: 1, so ``wrist_top_k`` candidates per view)."""
     scene_points: int | None = None
@@ -103,7 +106,7 @@ class LearnedStage1Config:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(own, name, v, "must be an integer >= 1")
-        for name in ("wrist_steps", "ibs_steps", "scene_points", "ibs_points"):
+        for name in ("wrist_steps", "ibs_steps", "scene_points", "ibs_points", "ibs_occupancy_budget"):
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
                 raise ConfigError(own, name, v, "must be an integer >= 1, or None (the model's own)")
@@ -468,6 +471,7 @@ class LearnedStage1:
                     sampler=sampler,
                     steps=cfg.ibs_steps,
                     generator=torch.Generator(device=dev).manual_seed(self._seed("ibs", j)),
+                    occupancy_budget=cfg.ibs_occupancy_budget,
                 )
                 for j in range(len(cond))
             ]
