@@ -86,6 +86,10 @@ def test_bench_oracle_on_the_bundled_boxes(capsys):
     full = r["ibs_source"]["complete"]["results"]
     assert set(full) == {"full"} and 0.0 <= full["full"]["success_protocol"] <= 1.0
     assert full["full"]["penetration_mm"]["max"] >= 0 and r["reference_penetration_mm"]["max"] >= 0
+    for mode in ("protocol", "strict"):  # why the failures failed, counted by the evaluator's reasons
+        fails = full["full"][f"failures_{mode}"]
+        assert all(isinstance(k, str) and v >= 1 for k, v in fails.items())
+        assert sum(fails.values()) == round(2 * (1 - full["full"][f"success_{mode}"]))
     assert r["recovery"] is None
     assert r["device"]["device"] == "cpu"
 

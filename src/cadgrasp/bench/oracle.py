@@ -28,6 +28,7 @@ many of them its own filter would have rejected (they fall back to all other-fin
 """
 
 import dataclasses
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -129,11 +130,13 @@ class _EvaluateScene:
 
     def __call__(self, name: str) -> dict[str, list]:
         scene, grasps = self.groups[name]
-        out = {"protocol": [], "strict": [], "penetration_m": []}
+        out = {"protocol": [], "strict": [], "reason_protocol": [], "reason_strict": [], "penetration_m": []}
         for i in range(len(grasps)):  # one at a time, as the serial bench always did
             g = grasps.subset([i])
             for mode in ("protocol", "strict"):
-                out[mode].append(Evaluator(scene, g.hand, EvalConfig(mode=mode)).evaluate(g).records[0].success)
+                rec = Evaluator(scene, g.hand, EvalConfig(mode=mode)).evaluate(g).records[0]
+                out[mode].append(rec.success)
+                out[f"reason_{mode}"].append(None if rec.success else (rec.reason or "failed"))
             out["penetration_m"].extend(_penetration(scene, g))
         return out
 
@@ -192,7 +195,8 @@ def _evaluate(cases: list[_Case], grasps: GraspSet, executor: Executor | None = 
         rows.setdefault(c.scene.name, []).append(i)
     groups = {n: (cases[idx[0]].scene, grasps.subset(idx)) for n, idx in rows.items()}
     per_scene = _by_scene(executor, _EvaluateScene(groups), list(groups))
-    out = {"protocol": [None] * len(cases), "strict": [None] * len(cases), "penetration_m": [None] * len(cases)}
+    keys = ("protocol", "strict", "reason_protocol", "reason_strict", "penetration_m")
+    out: dict[str, list] = {k: [None] * len(cases) for k in keys}
     for n, idx in rows.items():
         for k, v in per_scene[n].items():
             for j, i in enumerate(idx):
@@ -213,6 +217,8 @@ def _run_variant(
         "success_protocol": float(np.mean(out["protocol"])),
         "success_strict": float(np.mean(out["strict"])),
         "penetration_mm": _pen_stats(np.array(out["penetration_m"])),
+        "failures_protocol": dict(Counter(r for r in out["reason_protocol"] if r is not None)),
+        "failures_strict": dict(Counter(r for r in out["reason_strict"] if r is not None)),
         "seconds_per_grasp_batched": res.timings["optimization"] / len(cases),
         "seconds_single_ibs": one.timings["optimization"],
         "mean_final_energy": float(np.mean(res.energy)),
