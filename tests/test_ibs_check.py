@@ -106,3 +106,14 @@ def test_committed_test_grasps_pass_and_a_hand_that_leaves_does_not():
     g.T_table_wrist[:, 2, 3] += 0.04  # 4 cm up: the fingers leave the object, the IBS has no contacts
     q_up, ok_up = checker.scores(g)
     assert not ok_up.any() and np.all(q_up < np.cos(np.arctan(1.0)))
+
+
+def test_synth_flags_turn_the_filter_off_and_keep_it_on_by_default(tmp_path):
+    from cadgrasp.cli.main import build_parser
+    from cadgrasp.cli.synth import request_from_args
+
+    for argv, on in ((["synth", str(tmp_path)], True), (["synth", str(tmp_path), "--no-ibs-check"], False)):
+        args = build_parser(argv).parse_args(argv)
+        req = request_from_args(args)
+        assert req.ibs_check.require is on and req.ibs_check.fc == FCConfig()
+    assert SynthRequest().ibs_check.require  # the dataset default
