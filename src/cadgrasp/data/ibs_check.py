@@ -3,7 +3,7 @@
 The paper's pipeline makes no grasp from an IBS that fails the force-closure filter (``cadgrasp.ibs.ranking``:
 thumb and an other-finger cluster antipodal within mu = 1): such a candidate is dropped at inference, in the
 oracle benchmark and in stage 2's inputs. A held, robust grasp whose own IBS fails it (a wrap or power grasp
-whose thumb and finger patches are 45-65 degrees off antipodal; 22-25 % of the loose grasps before this filter)
+whose thumb and finger patches are 45-65 degrees off antipodal; 18-32 % of the kept grasps before this filter)
 therefore teaches the IBS model a candidate the pipeline throws away, and is an oracle case that can never be
 run. ``IBSCheckConfig.require`` (on by default) drops it: each grasp kept by :func:`cadgrasp.data.synth.
 synthesize_scene` is labelled against its complete scene exactly as ``cadgrasp ibs DIR`` labels it (same
@@ -37,11 +37,19 @@ class IBSCheckConfig:
 
 
 class IBSChecker:
-    """Scores grasps of one hand in one scene by their complete-scene IBS (scene samples made once)."""
+    """Scores grasps of one hand in one scene by their complete-scene IBS (scene samples made once, on first use:
+    a scene whose candidates all fail validation never pays for them)."""
 
     def __init__(self, scene: Scene, hand: str, config: IBSCheckConfig | None = None) -> None:
         self.cfg = config or IBSCheckConfig()
-        self.labeler = IBSLabeler(scene, hand, self.cfg.labels)
+        self.scene, self.hand = scene, hand
+        self._labeler: IBSLabeler | None = None
+
+    @property
+    def labeler(self) -> IBSLabeler:
+        if self._labeler is None:
+            self._labeler = IBSLabeler(self.scene, self.hand, self.cfg.labels)
+        return self._labeler
 
     def scores(self, grasps: GraspSet) -> tuple[np.ndarray, np.ndarray]:
         """(Q (N,) float, -inf where no contact set is usable; valid (N,) bool). Grasps are labelled one at a
@@ -53,15 +61,8 @@ class IBSChecker:
             q[i], ok[i] = fc.score, fc.valid
         return q, ok
 
-
-def kept_stats(grasps: GraspSet, names: list[str]) -> dict:
-    """The per-scene counts of :func:`~cadgrasp.data.synth.synthesize_scene` that follow from its kept grasps."""
-    ex = grasps.extras or {}
-    targets = list(grasps.target or [])
-    return {
-        "kept": len(grasps),
-        "strict_success": int(np.sum(ex.get("success_strict", np.zeros(0, bool)))),
-        "robust": int(np.sum(ex.get("robust", np.zeros(0, bool)))),
-        "kept_per_object": {n: targets.count(n) for n in names},
-        "contact_gap_max_mm": np.round(1000 * np.asarray(ex.get("contact_gap_max_m", [])), 3).tolist(),
-    }
+    def keep(self, grasps: GraspSet) -> tuple[GraspSet, int]:
+        """(the grasps whose IBS passes, with their ``ibs_fc_score`` column; how many were dropped)."""
+        q, ok = self.scores(grasps)
+        grasps.extras = {**(grasps.extras or {}), "ibs_fc_score": q}
+        return grasps.subset(np.flatnonzero(ok)), int((~ok).sum())

@@ -4,12 +4,10 @@ folder synthesized before it, so that it holds what a run with the filter writes
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
-from cadgrasp.data.ibs_check import IBSCheckConfig, IBSChecker, kept_stats
+from cadgrasp.data.ibs_check import IBSCheckConfig, IBSChecker
 from cadgrasp.data.jobs import file_sha256
 from cadgrasp.data.layout import DatasetLayout
-from cadgrasp.data.synth import JOB_VERSION, SynthRequest, synth_totals
+from cadgrasp.data.synth import JOB_VERSION, SynthRequest, kept_stats, synth_totals
 from cadgrasp.errors import CadGraspError
 from cadgrasp.formats import load_grasps, load_scene, save_grasps
 from cadgrasp.formats.manifest import (
@@ -49,12 +47,7 @@ def filter_dataset(folder: str | Path, config: IBSCheckConfig | None = None, pro
         grasps = load_grasps(gf)
         scene = load_scene(layout.scene(name))
         n_stored = int(entry["stats"]["kept"])  # before the filter (an earlier interrupted run may have filtered gf)
-        if len(grasps):
-            q, ok = IBSChecker(scene, grasps.hand, cfg).scores(grasps)
-            grasps.extras = {**(grasps.extras or {}), "ibs_fc_score": q}
-            grasps = grasps.subset(np.flatnonzero(ok))
-        else:
-            grasps.extras = {**(grasps.extras or {}), "ibs_fc_score": np.zeros(0)}
+        grasps, _ = IBSChecker(scene, grasps.hand, cfg).keep(grasps)
         save_grasps(grasps, gf)
         stats = {**entry["stats"], **kept_stats(grasps, scene.object_names())}
         stats["ibs_rejected"] = n_stored - len(grasps)

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from cadgrasp.data.executor import Executor, ProcessPoolExecutor, SerialExecutor, require_cpu_device
-from cadgrasp.data.ibs_check import IBSCheckConfig, IBSChecker, kept_stats
+from cadgrasp.data.ibs_check import IBSCheckConfig, IBSChecker
 from cadgrasp.data.jobs import JobRunner, Progress, code_version
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import ConfigError
@@ -144,10 +144,8 @@ def synthesize_scene(
                     "candidate": idx,
                 }
                 if checker is not None:
-                    q, ok = checker.scores(g)
-                    g.extras["ibs_fc_score"] = q
-                    stats["ibs_rejected"] += int((~ok).sum())
-                    g = g.subset(np.flatnonzero(ok))
+                    g, dropped = checker.keep(g)
+                    stats["ibs_rejected"] += dropped
                 kept.append(g)
                 got += len(g)
             if got >= request.grasps_per_object:
@@ -158,6 +156,20 @@ def synthesize_scene(
     stats["rejected"] = {r: int(reasons.get(r, 0)) for r in REJECTIONS}
     stats["optimize_s"], stats["simulate_s"] = round(t_opt, 3), round(t_sim, 3)
     return grasps, stats
+
+
+def kept_stats(grasps: GraspSet, names: list[str]) -> dict:
+    """The per-scene counts of :func:`synthesize_scene` that follow from its kept grasps (the IBS filter's
+    ``cadgrasp data ibs-filter`` recomputes them the same way)."""
+    ex = grasps.extras or {}
+    targets = list(grasps.target or [])
+    return {
+        "kept": len(grasps),
+        "strict_success": int(np.sum(ex.get("success_strict", np.zeros(0, bool)))),
+        "robust": int(np.sum(ex.get("robust", np.zeros(0, bool)))),
+        "kept_per_object": {n: targets.count(n) for n in names},
+        "contact_gap_max_mm": np.round(1000 * np.asarray(ex.get("contact_gap_max_m", [])), 3).tolist(),
+    }
 
 
 def _concat(parts: list[GraspSet], synth: GraspSynthesizer) -> GraspSet:
