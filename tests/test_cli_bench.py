@@ -10,6 +10,7 @@ import re
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from cadgrasp.cli.main import build_parser, main
@@ -92,6 +93,35 @@ def test_bench_oracle_on_the_bundled_boxes(capsys):
         assert sum(fails.values()) == round(2 * (1 - full["full"][f"success_{mode}"]))
     assert r["recovery"] is None
     assert r["device"]["device"] == "cpu"
+
+
+def test_bench_oracle_per_grasp_records_and_attempts(capsys):
+    """Each grasp's outcome is reported, and --attempts N measures one particle's success against the best of N."""
+    argv = ["bench", "oracle", str(BOXES), "--max-grasps", "3", "--no-ablations", "--no-recovery"]
+    assert main([*argv, "--ibs-source", "complete", "--attempts", "2", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    block = r["ibs_source"]["complete"]
+    full = block["results"]["full"]
+    assert r["config"]["attempts"] == 2 and len(full["grasps"]) == 3
+    for mode in ("protocol", "strict"):
+        rows = full["grasps"]
+        assert np.mean([g[f"success_{mode}"] for g in rows]) == pytest.approx(full[f"success_{mode}"])
+        assert all((g[f"reason_{mode}"] is None) == g[f"success_{mode}"] for g in rows)
+        a = block["attempts"][mode]
+        assert 0.0 <= a["success_one_attempt"] <= a["success_best_of_n"] <= 1.0
+        assert a["success_lowest_energy"] <= a["success_best_of_n"]
+        assert a["fraction_all_attempts_fail"] == pytest.approx(1.0 - a["success_best_of_n"])
+        assert a["fraction_all_attempts_succeed"] <= a["success_one_attempt"]
+    assert block["attempts"]["protocol"]["success_best_of_n"] > 0  # the box grasps are easy: real grasps came out
+    assert all(g["scene"] and g["penetration_mm"] >= 0 and np.isfinite(g["energy"]) for g in full["grasps"])
+
+
+def test_oracle_config_refuses_negative_attempts():
+    from cadgrasp.bench.oracle import OracleBenchConfig
+    from cadgrasp.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="attempts"):
+        OracleBenchConfig(attempts=-1)
 
 
 def test_bench_oracle_observed_only_with_recovery(capsys):

@@ -13,12 +13,17 @@ constraints):
   first of 16 seeded poses in which every target of the scene's grasps covers >= 200 px at 640 x 480).
 
 Reported per source: success rates, hand-scene penetration at the final grasp pose (exact signed
-distances), time per grasp, and the same for the ablations: ``no_decomposition`` (one contact class: no
+distances), time per grasp, one record per grasp (``results.full.grasps``: scene, target, outcome and reason per
+mode, penetration, final energy), and the same for the ablations: ``no_decomposition`` (one contact class: no
 thumb / other-finger decomposition), ``no_ranking_k1`` (k = 1), ``no_penetration`` (no penetration term).
 When the IBS come from grasps of the optimized hand, ``recovery`` also says how far the results lie from the
 thrown-away grasps (wrist, fingertips), from the labelled IBS and from IBS that determine the grasps
 (``cadgrasp.optimize.recovery``): the first measures how much the IBS pins a grasp, the second the
 optimizer's convergence.
+
+``attempts = N`` runs every IBS N more times as independent single-particle attempts and reports how often one
+attempt succeeds, the lowest-energy attempt, and the best of the N (an oracle choice): how much of stage 2's
+failure rate is the draw of one particle rather than the IBS.
 
 As the official pipeline, which makes no grasp from an IBS that fails the force-closure filter (fewer than
 ``min_kept`` contact voxels in clusters that pass the friction-cone test), grasps whose IBS fails it with
@@ -71,6 +76,11 @@ class OracleBenchConfig:
     """Also measure the distances to the thrown-away grasps (one more optimizer run)."""
     include_invalid_ibs: bool = False
     """Also optimize IBS that fail the force-closure filter (the official pipeline skips them)."""
+    attempts: int = 0
+    """Also run every IBS this many times as independent single-particle attempts (k = 1, each with its own
+    initialization and IBS point sample) and report the success of one attempt, of the best of them (an oracle
+    choice: the bound a physics-free choice among that many particles could reach) and of the lowest-energy one
+    (stage 2's own choice); ``attempts`` results per source (0: off)."""
     view: OracleViewConfig = field(default_factory=OracleViewConfig)
     """The observed view of each scene."""
 
@@ -79,6 +89,8 @@ class OracleBenchConfig:
             raise ConfigError("OracleBenchConfig", "ibs_source", self.ibs_source, "use both, complete or observed")
         if self.max_grasps is not None and (isinstance(self.max_grasps, bool) or self.max_grasps < 1):
             raise ConfigError("OracleBenchConfig", "max_grasps", self.max_grasps, "must be an integer >= 1, or None")
+        if isinstance(self.attempts, bool) or not isinstance(self.attempts, int) or self.attempts < 0:
+            raise ConfigError("OracleBenchConfig", "attempts", self.attempts, "must be an integer >= 0 (0: off)")
 
     @property
     def sources(self) -> tuple[str, ...]:
@@ -204,15 +216,21 @@ def _evaluate(cases: list[_Case], grasps: GraspSet, executor: Executor | None = 
     return out
 
 
+def _optimize_and_evaluate(pipe: GraspPipeline, cases: list[_Case], source: str, executor: Executor | None = None):
+    """Stage 2 on every case's candidate (one batch), then the simulation: the result, the grasps and energies in
+    case order, and the per-case outcomes of ``_evaluate``."""
+    res = pipe.optimize([c.candidates[source] for c in cases])
+    grasps = res.in_candidate_order()
+    energy = res.energy[np.argsort(res.candidate_index, kind="stable")]
+    return res, grasps, energy, _evaluate(cases, grasps, executor)
+
+
 def _run_variant(
     hand: str, cfg: PipelineConfig, cases: list[_Case], source: str, executor: Executor | None = None
 ) -> tuple[dict, GraspSet]:
     pipe = GraspPipeline(hand, None, cfg)
-    cands = [c.candidates[source] for c in cases]
-    res = pipe.optimize(cands)
-    one = pipe.optimize(cands[:1])
-    grasps = res.in_candidate_order()
-    out = _evaluate(cases, grasps, executor)
+    res, grasps, energy, out = _optimize_and_evaluate(pipe, cases, source, executor)
+    one = pipe.optimize([cases[0].candidates[source]])
     summary = {
         "success_protocol": float(np.mean(out["protocol"])),
         "success_strict": float(np.mean(out["strict"])),
@@ -222,8 +240,42 @@ def _run_variant(
         "seconds_per_grasp_batched": res.timings["optimization"] / len(cases),
         "seconds_single_ibs": one.timings["optimization"],
         "mean_final_energy": float(np.mean(res.energy)),
+        "grasps": [
+            {
+                "scene": c.scene.name,
+                "target": c.grasp.target[0],
+                "success_protocol": bool(out["protocol"][i]),
+                "success_strict": bool(out["strict"][i]),
+                "reason_protocol": out["reason_protocol"][i],
+                "reason_strict": out["reason_strict"][i],
+                "penetration_mm": float(out["penetration_m"][i] * 1000),
+                "energy": float(energy[i]),
+            }
+            for i, c in enumerate(cases)
+        ],
     }
     return summary, grasps
+
+
+def _attempts(
+    hand: str, cfg: PipelineConfig, cases: list[_Case], source: str, n: int, executor: Executor | None = None
+) -> dict:
+    """``n`` independent single-particle attempts per IBS (``OracleBenchConfig.attempts``)."""
+    one = dataclasses.replace(cfg, optimizer=dataclasses.replace(cfg.optimizer, particles=1))
+    repeated = [c for c in cases for _ in range(n)]  # consecutive copies: one input draw and initialization each
+    _, _, energy, out = _optimize_and_evaluate(GraspPipeline(hand, None, one), repeated, source, executor)
+    chosen = energy.reshape(len(cases), n).argmin(1)
+    r: dict = {"attempts": n}
+    for mode in ("protocol", "strict"):
+        ok = np.asarray(out[mode], bool).reshape(len(cases), n)
+        r[mode] = {
+            "success_one_attempt": float(ok.mean()),
+            "success_best_of_n": float(ok.any(1).mean()),
+            "success_lowest_energy": float(ok[np.arange(len(cases)), chosen].mean()),
+            "fraction_all_attempts_fail": float((~ok.any(1)).mean()),
+            "fraction_all_attempts_succeed": float(ok.all(1).mean()),
+        }
+    return r
 
 
 def _reference(hand: str, cases: list[_Case]) -> GraspSet:
@@ -286,6 +338,8 @@ def bench_oracle(
             "invalid_ibs_among_grasps": int(sum(not c.candidates[source].valid for c in cases)),
             "results": {name: r[0] for name, r in runs.items()},
         }
+        if c.attempts:
+            per_source[source]["attempts"] = _attempts(hand, full, cases, source, c.attempts, executor)
         if source == "observed":
             per_source[source]["views"] = views
     rec = None
@@ -307,6 +361,7 @@ def bench_oracle(
             "grasps": len(cases),
             "invalid_ibs": skipped,
             "include_invalid_ibs": c.include_invalid_ibs,
+            "attempts": c.attempts,
             "particles": base.optimizer.particles,
             "iterations": base.optimizer.iterations,
             "device": device,

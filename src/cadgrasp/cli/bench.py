@@ -254,6 +254,15 @@ def run_oracle(args: argparse.Namespace) -> int:
                 f"penetration mean {p['mean']:.1f} / max {p['max']:.1f} mm ({p['fraction_over_2mm']:.0%} > 2 mm); "
                 f"{v['seconds_per_grasp_batched']:.2f} s/grasp batched, {v['seconds_single_ibs']:.2f} s single"
             )
+        if "attempts" in block:
+            a = block["attempts"]
+            for mode in ("protocol", "strict"):
+                m = a[mode]
+                print(
+                    f"    {a['attempts']} single-particle attempts per IBS, {mode}: one attempt "
+                    f"{m['success_one_attempt']:.0%}, lowest energy {m['success_lowest_energy']:.0%}, best of "
+                    f"{a['attempts']} {m['success_best_of_n']:.0%} (all fail {m['fraction_all_attempts_fail']:.0%})"
+                )
     rec = r["recovery"]
     if rec and "skipped" in rec:
         print(f"  recovery: skipped ({rec['skipped']})")
