@@ -215,3 +215,5 @@ def test_stage2_flags_reach_the_optimizer_and_keep_the_rest():
     args = build_parser(["predict"]).parse_args(["predict", "--cloud", "c.npy", "--table-margin-m", "0.01"])
     opt = config_from(args).pipeline.optimizer
     assert opt.table_margin_m == 0.01 and opt.weights == EnergyWeights()
+    args = build_parser(["predict"]).parse_args(["predict", "--cloud", "c.npy", "--penetration-weight", "3000"])
+    assert config_from(args).pipeline.optimizer.weights == EnergyWeights(penetration=3000.0)

@@ -1,6 +1,6 @@
-"""Stage-2 flags shared by ``predict``, ``demo``, ``bench main|ablation|runtime`` and ``bench oracle``: the
-optimizer's iterations and particles, the table term (``--table-weight``, ``--table-margin-m``) and the observed-surface
-term (``--observed-weight``, ``--observed-shell-m``).
+"""Stage-2 flags shared by ``predict``, ``demo``, ``bench main|ablation|runtime`` and ``bench oracle``: the optimizer's
+iterations and particles, the IBS penetration weight (``--penetration-weight``), the table term (``--table-weight``,
+``--table-margin-m``) and the observed-surface term (``--observed-weight``, ``--observed-shell-m``).
 
 ``cadgrasp.optimize`` (torch) is imported inside the functions, as the other subcommands do, so that building
 the parser stays cheap."""
@@ -25,8 +25,8 @@ def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None) -
     add_config_arguments(
         target,
         EnergyWeights,
-        include=["table", "observed"],
-        rename={"table": "table_weight", "observed": "observed_weight"},
+        include=["penetration", "table", "observed"],
+        rename={"penetration": "penetration_weight", "table": "table_weight", "observed": "observed_weight"},
     )
 
 

@@ -51,6 +51,8 @@ class EnergyWeights:
     joint: float = 5.0
     self_penetration: float = 1.0
     penetration: float = 1000.0
+    """IBS penetration (mean depth [m] of the hand surface points on the object side of the IBS), official 1000.
+    3000 cut the oracle's penetration (data/test, mean 5.9 -> 4.4 mm) but not its failures (docs/optimize.md)."""
     contact: float = 1.0
     contact_other: float = 80.0
     contact_fingers: float = 2.0
