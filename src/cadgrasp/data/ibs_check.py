@@ -17,7 +17,7 @@ would have written (for ``max_rounds = 1``; with more rounds, a run with the fil
 where filtered grasps left an object short).
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -64,5 +64,5 @@ class IBSChecker:
     def keep(self, grasps: GraspSet) -> tuple[GraspSet, int]:
         """(the grasps whose IBS passes, with their ``ibs_fc_score`` column; how many were dropped)."""
         q, ok = self.scores(grasps)
-        grasps.extras = {**(grasps.extras or {}), "ibs_fc_score": q}
-        return grasps.subset(np.flatnonzero(ok)), int((~ok).sum())
+        scored = replace(grasps, extras={**(grasps.extras or {}), "ibs_fc_score": q})  # the caller keeps its set
+        return scored.subset(np.flatnonzero(ok)), int((~ok).sum())
