@@ -43,6 +43,7 @@ from torch import Tensor
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.encoding import from_network_output
 from cadgrasp.ibs.grid import IBSGrid
+from cadgrasp.ibs.prior import LEAP_MEAN_Q, LEAP_MEAN_ROOT_IN_IBS_M, PRIOR_CHANNELS, hand_template_grid
 from cadgrasp.models.ibs_unet import NORMS, IBSUNet
 from cadgrasp.models.pretrained import PretrainedModel
 from cadgrasp.structures import SparseIBS
@@ -186,6 +187,17 @@ class IBSDiffusionConfig:
     scene feature s0, which the official up path never uses. Without it the 40^3 detail passes through the 20^3
     level only; at width 8 the model then did not learn even to copy x_t at low noise in hundreds of steps
     (IoU 0.04 after 50 low-noise steps on two IBS, 0.75 with it; ``docs/stage1.md``)."""
+    hand_prior: str | None = None
+    """Departure (the CPU preset's choice; None: official): the hand whose template (``hand_prior_q`` at
+    ``hand_prior_root_m``) gives the condition three distance channels (:mod:`cadgrasp.ibs.prior`): the scene's,
+    the template hand's and their difference, whose zero level is the template bisector (IoU 0.148 with the true
+    IBS on ``data/test`` by itself). The model learns how the grasp's IBS departs from it."""
+    hand_prior_root_m: tuple[float, ...] = LEAP_MEAN_ROOT_IN_IBS_M
+    """Template root position in the IBS frame [m] (default: the median of ``data/train``'s LEAP grasps)."""
+    hand_prior_q: tuple[float, ...] = LEAP_MEAN_Q
+    """Template joints [rad] in the hand spec's order (default: the mean of ``data/train``'s LEAP grasps)."""
+    prior_cap_voxels: int = 8
+    """The prior's distances are capped at this many voxels (8: 4 cm at 5 mm)."""
     dropout: float = 0.1
     """Dropout before each ResnetBlock's second conv (official 0.1)."""
     mode: str = "diffusion"
@@ -217,7 +229,7 @@ class IBSDiffusionConfig:
         def bad(name: str, why: str) -> ConfigError:
             return ConfigError("IBSDiffusionConfig", name, getattr(self, name), why)
 
-        for name in ("resolution", "base_channels", "sample_steps", "fast_steps"):
+        for name in ("resolution", "base_channels", "sample_steps", "fast_steps", "prior_cap_voxels"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise bad(name, "must be an integer >= 1")
@@ -229,6 +241,13 @@ class IBSDiffusionConfig:
             raise bad("norm", f"use one of {', '.join(NORMS)}")
         if not isinstance(self.full_res_skip, bool):
             raise bad("full_res_skip", "must be true or false")
+        if self.hand_prior is not None and not (isinstance(self.hand_prior, str) and self.hand_prior):
+            raise bad("hand_prior", "must be a registered hand name (e.g. leap) or None")
+        for name, n in (("hand_prior_root_m", 3), ("hand_prior_q", None)):
+            v = tuple(float(x) for x in getattr(self, name))
+            if (n is not None and len(v) != n) or not v or not all(math.isfinite(x) for x in v):
+                raise bad(name, f"must be {n or 'one or more'} finite numbers")
+            object.__setattr__(self, name, v)
         if self.mode not in MODES:
             raise bad("mode", f"use one of {', '.join(MODES)}")
         if not 0.0 <= self.dropout < 1.0:
@@ -296,7 +315,20 @@ class IBSDiffusion(PretrainedModel):
     def __init__(self, config: IBSDiffusionConfig | None = None) -> None:
         super().__init__(config or IBSDiffusionConfig())
         cfg = self.config
-        self.unet = IBSUNet(cfg.resolution, cfg.base_channels, cfg.norm, cfg.dropout, full_res_skip=cfg.full_res_skip)
+        hand_grid = None
+        if cfg.hand_prior is not None:
+            grid = IBSGrid(cfg.resolution, cfg.extent_m)
+            template = hand_template_grid(cfg.hand_prior, cfg.hand_prior_root_m, cfg.hand_prior_q, grid)
+            hand_grid = torch.from_numpy(template)
+        self.unet = IBSUNet(
+            cfg.resolution,
+            cfg.base_channels,
+            cfg.norm,
+            cfg.dropout,
+            full_res_skip=cfg.full_res_skip,
+            hand_grid=hand_grid,
+            prior_cap=cfg.prior_cap_voxels,
+        )
 
     @property
     def grid(self) -> IBSGrid:
@@ -321,6 +353,20 @@ class IBSDiffusion(PretrainedModel):
         den = (a * a * sd * sd + s * s).sqrt()
         c_skip, c_out = a * sd * sd / den.square(), s * sd / den
         return mu + c_skip * (x_t - a * mu) + c_out * self.unet(x_t, lam, condition, self_cond, **kw)
+
+    def adapt_init_state(self, state: dict[str, Tensor]) -> dict[str, Tensor]:
+        """Another IBS model's weights fitted to this one where only the hand prior differs (``train --init``): a
+        model without the prior gains zero stem weights for the prior's channels, so the fine-tune starts from
+        exactly its outputs, and this model's template grid; other mismatches are left to ``load_state_dict``."""
+        own, out = self.state_dict(), dict(state)
+        stem, grid = "unet.scene.stem.weight", "unet.scene.hand_grid"
+        if stem in out and stem in own and out[stem].shape[1] == 1 and own[stem].shape[1] == 1 + PRIOR_CHANNELS:
+            w = torch.zeros_like(own[stem])
+            w[:, :1] = out[stem].to(w)
+            out[stem] = w
+        if grid in own and grid not in out:
+            out[grid] = own[grid]
+        return out
 
     def predict_single_pass(self, condition: Float[Tensor, "B 1 R R R"]) -> Float[Tensor, "B 2 R R R"]:
         """The single-pass ablation's x0_hat: x_t = 0 at lambda(1), no self-condition."""

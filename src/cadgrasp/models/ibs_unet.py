@@ -18,6 +18,9 @@ Departure: ``norm`` is configurable ("group" official, min(C, 32) groups; "batch
 measurements (``scripts/bench_ibs_unet.py``). On the 2-core machine GroupNorm in fp32 was the fastest of the
 three and "none" trains unstably (its fresh outputs are large; it diverged at lr 5e-3 on a toy set where
 GroupNorm fell 30x), so the default stays "group".
+
+Departure (off by default): with a template hand grid the scene encoder first adds the hand prior's distance
+channels to the observation (:mod:`cadgrasp.ibs.prior`), so its stem takes 4 channels instead of 1.
 """
 
 import math
@@ -28,6 +31,7 @@ from jaxtyping import Float
 from torch import Tensor, nn
 
 from cadgrasp.errors import ConfigError
+from cadgrasp.ibs.prior import PRIOR_CHANNELS, prior_channels
 
 NORMS = ("group", "batch", "none")
 LEVELS = 4
@@ -119,12 +123,22 @@ class Upsample(nn.Module):
 
 
 class SceneEncoder(nn.Module):
-    """Observation grid (B, 1, R, R, R) -> s0 (C, R), s1 (C, R/2), s2 (2C, R/4), s3 (4C, R/8)."""
+    """Observation grid (B, 1, R, R, R) -> s0 (C, R), s1 (C, R/2), s2 (2C, R/4), s3 (4C, R/8).
 
-    def __init__(self, base: int, norm: str, dropout: float) -> None:
+    With ``hand_grid`` (R, R, R), a template hand's voxels in the IBS frame (departure, :mod:`cadgrasp.ibs.prior`),
+    the observation first gains the prior's distance channels (:func:`cadgrasp.ibs.prior.prior_channels`)."""
+
+    def __init__(
+        self, base: int, norm: str, dropout: float, hand_grid: Tensor | None = None, prior_cap: int = 8
+    ) -> None:
         super().__init__()
         self.channels = [base, base, 2 * base, 4 * base]
-        self.stem = conv3(1, base)
+        self.prior_cap = prior_cap
+        if hand_grid is not None:
+            self.register_buffer("hand_grid", hand_grid.float())
+        else:
+            self.hand_grid = None
+        self.stem = conv3(1 + (PRIOR_CHANNELS if hand_grid is not None else 0), base)
         self.stages = nn.ModuleList(
             nn.Sequential(
                 ResnetBlock(self.channels[i], self.channels[i + 1], None, norm, dropout),
@@ -134,6 +148,11 @@ class SceneEncoder(nn.Module):
         )
 
     def forward(self, cond: Tensor) -> list[Tensor]:
+        if self.hand_grid is not None:
+            channels_last = cond.dim() == 5 and cond.is_contiguous(memory_format=torch.channels_last_3d)
+            cond = prior_channels(cond, self.hand_grid, self.prior_cap)
+            if channels_last:
+                cond = cond.contiguous(memory_format=torch.channels_last_3d)
         feats = [self.stem(cond)]
         for stage in self.stages:
             feats.append(stage(feats[-1]))
@@ -152,6 +171,8 @@ class IBSUNet(nn.Module):
         sinusoidal_dim: int = 32,
         channels: int = 2,
         full_res_skip: bool = False,
+        hand_grid: Tensor | None = None,
+        prior_cap: int = 8,
     ) -> None:
         super().__init__()
         if resolution < 8 or resolution % 8:
@@ -169,7 +190,7 @@ class IBSUNet(nn.Module):
             nn.SiLU(),
             nn.Linear(t_dim, t_dim),
         )
-        self.scene = SceneEncoder(C, norm, dropout)
+        self.scene = SceneEncoder(C, norm, dropout, hand_grid, prior_cap)
         sc = self.scene.channels
         self.inp = conv3(2 * channels, C)  # x_t and the self-condition
         x_in = [C, *dims[:-1]]

@@ -23,11 +23,13 @@ official per-batch loss of the whole global batch. One process: the official los
 
 Presets (model config, dataset config, training settings):
 
-* ``ci``: width 4 on the label grid (40^3), 2 IBS per item, 4 steps of one item: seconds on CPU.
+* ``ci``: width 4 on the label grid (40^3), 2 IBS per item, 4 steps of one item: seconds on CPU (with the
+  full-resolution skip and the hand prior, as ``cpu``).
 * ``cpu`` (the shipped default weights): the CPU default width 8 with GroupNorm in fp32 (measured on this
   machine class, no AMX: bf16 autocast + channels_last_3d was 1.4-2x *slower* per step than fp32 for every
   norm, and GroupNorm fp32 the fastest of the three norms), 8 IBS per item, one item per step, lr 1e-3 with
-  warmup and cosine decay, EMA 0.999.
+  warmup and cosine decay, EMA 0.999; departures: the full-resolution skip and the LEAP hand-template prior
+  (``IBSDiffusionConfig.hand_prior``, :mod:`cadgrasp.ibs.prior`).
 * ``gpu``: the paper's width 32 with GroupNorm (official), 16 IBS per item, 4 items per step (64 IBS, the official
   per-GPU batch), bf16, 4 loader workers, EMA 0.999; lr 2e-4 (official 6e-5 over 130 epochs on 8 GPUs: a
   one-GPU run of minutes needs a larger step).
@@ -64,12 +66,12 @@ class IBSTask:
 
     presets: dict[str, tuple[IBSDiffusionConfig, IBSGridConfig, TrainPreset]] = {
         "ci": (
-            IBSDiffusionConfig(base_channels=4, fast_steps=2, sample_steps=4, full_res_skip=True),
+            IBSDiffusionConfig(base_channels=4, fast_steps=2, sample_steps=4, full_res_skip=True, hand_prior="leap"),
             IBSGridConfig(n_points=5000, ibs_per_item=2),
             TrainPreset(steps=4, batch_size=1, lr=1e-3, log_every=2, checkpoint_every=2),
         ),
         "cpu": (
-            IBSDiffusionConfig(base_channels=CPU_WIDTH, norm=CPU_NORM, full_res_skip=True),
+            IBSDiffusionConfig(base_channels=CPU_WIDTH, norm=CPU_NORM, full_res_skip=True, hand_prior="leap"),
             IBSGridConfig(ibs_per_item=8),
             TrainPreset(
                 steps=1500,
