@@ -5,32 +5,24 @@ usage: python scripts/template_bisector_iou.py TEST_DATA [--every 10] [--ibs-per
 For IBS items of TEST_DATA (``IBSGridDataset``, every ``--every``-th view), the IBS labeller's bisector
 (``ibs_from_point_sets``, the label rule) between the view's cloud in the item's IBS frame and the template hand of
 ``cadgrasp.ibs.prior`` (LEAP at the mean joints, root at the median offset of ``data/train``) is compared with the
-label: voxel IoU, and other-finger / thumb contact F1 with 1-voxel tolerance (contacts where the bisector is
-within the label rule's distances of the template and of the cloud within 6 cm of the grasp point, a crude stand-in
-for the unknown target object). The number motivates the IBS model's hand prior (docs/stage1.md).
+label: voxel IoU, and other-finger / thumb contact F1 with 1-voxel tolerance, as ``bench models`` scores them
+(contacts where the bisector is within the label rule's distances of the template and of the cloud within 6 cm of
+the grasp point, a crude stand-in for the unknown target object). The number motivates the IBS model's hand prior
+(docs/stage1.md).
 """
 
 import argparse
 
 import numpy as np
 import torch
-from scipy import ndimage
 
+from cadgrasp.bench.model_metrics import contact_f1, voxel_iou
 from cadgrasp.data.datasets import IBSGridConfig, IBSGridDataset
 from cadgrasp.ibs.frame import table_to_ibs
 from cadgrasp.ibs.labels import IBSLabelConfig, ibs_from_point_sets
-from cadgrasp.ibs.prior import LEAP_MEAN_Q, LEAP_MEAN_ROOT_IN_IBS_M
-from cadgrasp.kinematics.hand_model import HandModel, transform_link_points
-from cadgrasp.kinematics.point_sets import sample_hand_point_sets
-
-
-def f1(pred: np.ndarray, label: np.ndarray, R: int) -> float:
-    if not label.any() and not pred.any():
-        return 1.0
-    dl = ndimage.binary_dilation(label.reshape(R, R, R)).ravel()
-    dp = ndimage.binary_dilation(pred.reshape(R, R, R)).ravel()
-    p, r = (pred & dl).sum() / max(pred.sum(), 1), (label & dp).sum() / max(label.sum(), 1)
-    return float(2 * p * r / max(p + r, 1e-9))
+from cadgrasp.ibs.prior import LEAP_MEAN_Q, LEAP_MEAN_ROOT_IN_IBS_M, template_hand_points
+from cadgrasp.kinematics.hand_model import HandModel
+from cadgrasp.models.ibs_diffusion import IBSDiffusion
 
 
 def main() -> None:
@@ -39,21 +31,19 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=10)
     ap.add_argument("--ibs-per-item", type=int, default=4)
     a = ap.parse_args()
-    hand = HandModel("leap", dtype=torch.float32)
-    T0 = np.linalg.inv(hand.spec.T_root_palm_np)
-    T0[:3, 3] = LEAP_MEAN_ROOT_IN_IBS_M
-    pts = sample_hand_point_sets(hand)
-    thumb = torch.isin(pts.surface_link, torch.tensor([hand.link_index(n) for n in hand.spec.thumb_links]))
-    with torch.no_grad():
-        poses = hand.forward_kinematics(torch.tensor([LEAP_MEAN_Q]), torch.tensor(T0[None], dtype=torch.float32))
-        H = transform_link_points(poses, pts.surface_points, pts.surface_link)[0]
     cfg = IBSLabelConfig()
+    hand = HandModel("leap", dtype=torch.float32)
+    H, link = template_hand_points(
+        hand, LEAP_MEAN_ROOT_IN_IBS_M, LEAP_MEAN_Q, points_per_link=cfg.hand_points.points_per_link
+    )
+    thumb = torch.isin(link, torch.tensor([hand.link_index(n) for n in hand.spec.thumb_links]))
     centres = cfg.grid.centres("cpu")
-    R = cfg.grid.resolution
+    shape = (cfg.grid.resolution,) * 3
     ds = IBSGridDataset(a.data, IBSGridConfig(ibs_per_item=a.ibs_per_item))
     iou, f_other, f_thumb = [], [], []
     for i in range(0, len(ds), a.every):
         s, cloud = ds.sample(i), ds.cloud(i).points_table
+        label = IBSDiffusion.decode(s["target"])
         for m in range(s["target"].shape[0]):
             T = s["T_table_ibs"][m].double().numpy()
             S = table_to_ibs(cloud, T)
@@ -61,12 +51,12 @@ def main() -> None:
             near = torch.tensor(S[np.linalg.norm(S, axis=1) < 0.06], dtype=torch.float32)
             z = torch.tensor((centres.double().numpy() @ T[:3, :3].T + T[:3, 3])[:, 2])
             S_t = torch.tensor(S, dtype=torch.float32)
-            occ, other, th = ibs_from_point_sets(centres, z, S_t, near, H, H[thumb], cfg)
-            lab = s["target"][m].numpy().reshape(2, -1)
-            lo, occ = lab[0] > 0, occ.numpy()
-            iou.append((occ & lo).sum() / max((occ | lo).sum(), 1))
-            f_other.append(f1(other.numpy(), (lab[1] > 0.5) & (lab[1] < 1.5), R))
-            f_thumb.append(f1(th.numpy(), lab[1] > 1.5, R))
+            occ, other, th = (
+                x.numpy().reshape(shape) for x in ibs_from_point_sets(centres, z, S_t, near, H, H[thumb], cfg)
+            )
+            iou.append(voxel_iou(occ, label.occupancy[m].numpy()))
+            f_other.append(contact_f1(other, label.other[m].numpy()))
+            f_thumb.append(contact_f1(th, label.thumb[m].numpy()))
     print(
         f"{len(iou)} IBS of {a.data}: template bisector voxel IoU {np.mean(iou):.3f}, "
         f"other-finger F1 {np.mean(f_other):.3f}, thumb F1 {np.mean(f_thumb):.3f}"

@@ -16,6 +16,7 @@ from cadgrasp.ibs.prior import (
     LEAP_MEAN_ROOT_IN_IBS_M,
     PRIOR_CHANNELS,
     chebyshev_distance,
+    hand_distance,
     hand_template_grid,
     mean_hand_in_ibs,
     prior_channels,
@@ -59,7 +60,7 @@ def test_prior_channels_are_the_scene_and_hand_distances_and_their_difference():
     cond = torch.tensor(rng.random((2, 1, 8, 8, 8)) < 0.05, dtype=torch.float32)
     hand = torch.zeros(8, 8, 8)
     hand[4, 2:6, 3] = 1.0
-    out = prior_channels(cond, hand, cap=3)
+    out = prior_channels(cond, hand_distance(hand, cap=3), cap=3)
     assert out.shape == (2, 1 + PRIOR_CHANNELS, 8, 8, 8)
     torch.testing.assert_close(out[:, 0], cond[:, 0])
     assert (out[:, 1][cond[:, 0] > 0] == 0).all() and out[:, 1].max() == 1.0
@@ -135,3 +136,15 @@ def test_a_prior_less_model_fine_tuned_into_the_prior_starts_from_its_own_output
     with torch.no_grad():
         new.unet.scene.stem.weight[:, 1:] = 0.1
         assert (new(x, lam, cond) - old(x, lam, cond)).abs().max() > 1e-3
+
+
+def test_the_cached_hand_distance_follows_a_loaded_template():
+    model = IBSDiffusion(small_prior())
+    state = model.state_dict()
+    assert "unet.scene.hand_distance" not in state  # derived, not saved
+    state["unet.scene.hand_grid"] = torch.zeros_like(state["unet.scene.hand_grid"])
+    state["unet.scene.hand_grid"][8, 8, 8] = 1.0
+    model.load_state_dict(state)
+    scene = model.unet.scene
+    torch.testing.assert_close(scene.hand_distance, hand_distance(scene.hand_grid, scene.prior_cap))
+    assert scene.hand_distance[0, 0, 8, 8, 8] == 0 and scene.hand_distance.max() == 1.0

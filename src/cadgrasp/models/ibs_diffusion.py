@@ -190,7 +190,7 @@ class IBSDiffusionConfig:
     hand_prior: str | None = None
     """Departure (the CPU preset's choice; None: official): the hand whose template (``hand_prior_q`` at
     ``hand_prior_root_m``) gives the condition three distance channels (:mod:`cadgrasp.ibs.prior`): the scene's,
-    the template hand's and their difference, whose zero level is the template bisector (IoU 0.148 with the true
+    the template hand's and their difference, whose zero level is the template bisector (IoU 0.147 with the true
     IBS on ``data/test`` by itself). The model learns how the grasp's IBS departs from it."""
     hand_prior_root_m: tuple[float, ...] = LEAP_MEAN_ROOT_IN_IBS_M
     """Template root position in the IBS frame [m] (default: the median of ``data/train``'s LEAP grasps)."""

@@ -31,7 +31,7 @@ from jaxtyping import Float
 from torch import Tensor, nn
 
 from cadgrasp.errors import ConfigError
-from cadgrasp.ibs.prior import PRIOR_CHANNELS, prior_channels
+from cadgrasp.ibs.prior import PRIOR_CHANNELS, hand_distance, prior_channels
 
 NORMS = ("group", "batch", "none")
 LEVELS = 4
@@ -136,8 +136,11 @@ class SceneEncoder(nn.Module):
         self.prior_cap = prior_cap
         if hand_grid is not None:
             self.register_buffer("hand_grid", hand_grid.float())
+            # derived from hand_grid, so not saved; recomputed when loading replaces hand_grid
+            self.register_buffer("hand_distance", hand_distance(self.hand_grid, prior_cap), persistent=False)
+            self.register_load_state_dict_post_hook(lambda module, _keys: module.refresh_hand_distance())
         else:
-            self.hand_grid = None
+            self.hand_grid = self.hand_distance = None
         self.stem = conv3(1 + (PRIOR_CHANNELS if hand_grid is not None else 0), base)
         self.stages = nn.ModuleList(
             nn.Sequential(
@@ -147,10 +150,14 @@ class SceneEncoder(nn.Module):
             for i in range(LEVELS - 1)
         )
 
+    def refresh_hand_distance(self) -> None:
+        if self.hand_grid is not None:
+            self.hand_distance = hand_distance(self.hand_grid, self.prior_cap)
+
     def forward(self, cond: Tensor) -> list[Tensor]:
         if self.hand_grid is not None:
             channels_last = cond.dim() == 5 and cond.is_contiguous(memory_format=torch.channels_last_3d)
-            cond = prior_channels(cond, self.hand_grid, self.prior_cap)
+            cond = prior_channels(cond, self.hand_distance, self.prior_cap)
             if channels_last:
                 cond = cond.contiguous(memory_format=torch.channels_last_3d)
         feats = [self.stem(cond)]

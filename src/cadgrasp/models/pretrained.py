@@ -104,6 +104,11 @@ class PretrainedModel(nn.Module):
             )
         self.config = config
 
+    def adapt_init_state(self, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Another folder's weights made to fit this model before ``train --init`` loads them (here: as they are;
+        a subclass may bridge a config switch, e.g. :class:`cadgrasp.models.ibs_diffusion.IBSDiffusion`)."""
+        return state
+
     # ----------------------------------------------------------------------------------------------
     def save_pretrained(self, dir: str | Path, dtype: torch.dtype = torch.float32, extra: dict | None = None) -> Path:
         """Write ``dir/model.safetensors`` (floating tensors as ``dtype``) and ``dir/config.json``; returns ``dir``.

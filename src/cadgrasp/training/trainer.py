@@ -758,7 +758,7 @@ def init_source(init: str | Path) -> dict[str, Any]:
 
 def load_init_weights(model: PretrainedModel, init: str | Path) -> None:
     """Copy the weights of the model folder ``init`` into ``model`` (same kind, same tensor names and shapes, after
-    the model's own ``adapt_init_state(state)`` where it has one: e.g. an IBS model gaining the hand prior)."""
+    ``model.adapt_init_state``: e.g. an IBS model gaining the hand prior)."""
     src = PretrainedModel.from_pretrained(init)
     if type(src) is not type(model):
         raise ConfigError(
@@ -767,12 +767,8 @@ def load_init_weights(model: PretrainedModel, init: str | Path) -> None:
             str(init),
             f"holds a {src.kind} model, the task trains a {model.kind}; pass a {model.kind} folder",
         )
-    state = src.state_dict()
-    adapt = getattr(model, "adapt_init_state", None)
-    if adapt is not None:
-        state = adapt(state)
     try:
-        model.load_state_dict(state)
+        model.load_state_dict(model.adapt_init_state(src.state_dict()))
     except RuntimeError as exc:
         first = str(exc).splitlines()[1:2] or [str(exc)]
         raise ConfigError(
