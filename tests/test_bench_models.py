@@ -137,6 +137,13 @@ def test_ibs_model_beside_its_baselines(root, tmp_path):
     assert t["ibs_s_per_item"] > 0 and t["ibs_sampler"] == "fast" and t["ibs_steps"] == 2
     anc = bench_models(root, dataclasses.replace(bench, ibs_sampler="ancestral", max_views=1))
     assert anc["timing"]["ibs_steps"] == 3 and anc["n_views"] == 1
+    # the template sampler (a model with a hand prior): one UNet pass from the template bisector
+    IBSDiffusion(dataclasses.replace(cfg, hand_prior="leap")).save_pretrained(
+        tmp_path / "prior", extra={"data_dir": str(root), "preset": "ci"}
+    )
+    tpl = bench_models(root, dataclasses.replace(bench, ibs_weights=str(tmp_path / "prior"), ibs_sampler="template"))
+    assert tpl["timing"]["ibs_sampler"] == "template" and tpl["timing"]["ibs_steps"] == 1
+    assert tpl["metrics"]["ibs_voxel_iou"]["model"] is not None
     # no record of the training data and no --train: an error naming the flag
     IBSDiffusion(cfg).save_pretrained(tmp_path / "bare")
     with pytest.raises(InputError, match="--train"):

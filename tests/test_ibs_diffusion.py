@@ -333,8 +333,10 @@ class TwoPointPosterior(nn.Module):
         return (w * self.a + (1 - w) * self.b).to(x_t.dtype)
 
 
-@pytest.mark.parametrize("sampler,steps", [("ancestral", 50), ("fast", 4), ("fast", 8)])
+@pytest.mark.parametrize("sampler,steps", [("ancestral", 50), ("fast", 4), ("fast", 8), ("fast", 2), ("fast", 1)])
 def test_samplers_end_at_the_projection_of_a_fixed_prediction(sampler, steps):
+    """Whatever the grid, a sample is in the label alphabet: 1 and 2 steps end above t = 0.5, where the loop's
+    projection is not yet complete (finish_projection)."""
     model = IBSDiffusion(small())
     x0 = 1.7 * torch.randn(1, 2, 16, 16, 16, generator=torch.Generator().manual_seed(3))
     model.unet = FixedX0(x0)

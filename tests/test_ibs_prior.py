@@ -18,11 +18,14 @@ from cadgrasp.ibs.prior import (
     chebyshev_distance,
     hand_distance,
     hand_template_grid,
+    hand_template_grids,
     mean_hand_in_ibs,
     prior_channels,
+    template_bisector,
+    zero_crossing_voxels,
 )
 from cadgrasp.kinematics.hand_model import HandModel
-from cadgrasp.models.ibs_diffusion import IBSDiffusion, IBSDiffusionConfig
+from cadgrasp.models.ibs_diffusion import IBSDiffusion, IBSDiffusionConfig, alpha_sigma, project_x0
 from cadgrasp.models.pretrained import PretrainedModel
 from cadgrasp.structures import GraspSet
 from cadgrasp.threads import torch_threads
@@ -148,3 +151,135 @@ def test_the_cached_hand_distance_follows_a_loaded_template():
     scene = model.unet.scene
     torch.testing.assert_close(scene.hand_distance, hand_distance(scene.hand_grid, scene.prior_cap))
     assert scene.hand_distance[0, 0, 8, 8, 8] == 0 and scene.hand_distance.max() == 1.0
+
+
+# ------------------------------------------------ the template bisector (the "template" sampler's start)
+
+
+def slow_zero_crossing(D: np.ndarray) -> np.ndarray:
+    """Slow and obvious: voxel by voxel, D = 0 or a 6-neighbour of the other sign whose |D| is no smaller."""
+    out = np.zeros(D.shape, dtype=bool)
+    R = D.shape
+    for ijk in itertools.product(*(range(n) for n in R)):
+        if D[ijk] == 0:
+            out[ijk] = True
+            continue
+        for axis, step in itertools.product(range(3), (-1, 1)):
+            n = list(ijk)
+            n[axis] += step
+            if 0 <= n[axis] < R[axis] and np.sign(D[tuple(n)]) != np.sign(D[ijk]) and abs(D[ijk]) <= abs(D[tuple(n)]):
+                out[ijk] = True
+    return out
+
+
+def test_zero_crossings_match_the_slow_rule():
+    rng = np.random.default_rng(7)
+    D = rng.normal(size=(6, 7, 5)).round(1)  # rounding makes ties and exact zeros
+    np.testing.assert_array_equal(zero_crossing_voxels(D), slow_zero_crossing(D))
+
+
+def brute_distance(occ: np.ndarray) -> np.ndarray:
+    """Euclidean distance [voxels] from every voxel centre to the nearest occupied one, by brute force."""
+    R = occ.shape[0]
+    idx = np.argwhere(np.ones(occ.shape, bool))
+    full = np.argwhere(occ)
+    return np.linalg.norm(idx[:, None] - full[None], axis=-1).min(1).reshape(R, R, R)
+
+
+def test_template_bisector_surface_matches_brute_force_distances():
+    rng = np.random.default_rng(1)
+    grid = IBSGrid(8, 0.04)
+    scene, hand = rng.random((8, 8, 8)) < 0.03, rng.random((8, 8, 8)) < 0.03
+    occ, _, _ = template_bisector(scene, hand, hand, grid)
+    np.testing.assert_array_equal(occ, slow_zero_crossing(brute_distance(scene) - brute_distance(hand)))
+
+
+def test_template_bisector_of_two_planes_is_their_mid_plane_with_contacts_near_the_grasp_point():
+    grid = IBSGrid(40, 0.2)  # 5 mm voxels, the grasp point (origin) at the corner of voxels 19 and 20
+    scene, hand, thumb = (np.zeros((40, 40, 40), bool) for _ in range(3))
+    scene[:, :, 16] = True
+    hand[:, :, 20] = True
+    occ, other, th = template_bisector(scene, hand, thumb, grid)
+    expected = np.zeros_like(occ)
+    expected[:, :, 18] = True  # two voxels from each plane
+    np.testing.assert_array_equal(occ, expected)
+    assert not other.any() and not th.any()  # 2 voxels from both: farther than the contact rule's 1.5
+    scene[:, :, 16], scene[:, :, 18] = False, True  # planes 2 voxels apart: the surface at 19, 1 voxel from each
+    thumb[:20, :, 20] = True  # the thumb is the half-plane i < 20
+    hand[:, :, 20] = True
+    occ, other, th = template_bisector(scene, hand, thumb, grid)
+    assert occ[:, :, 19].all() and occ.sum() == 40 * 40
+    c = grid.centres().numpy().reshape(40, 40, 40, 3)
+    # contacts: the surface within 1.5 voxels of the target (observed voxels < 6 cm from the grasp point)
+    near = occ & (np.linalg.norm(c - np.array([0, 0, c[0, 0, 18, 2]]), axis=-1) < 0.06 + 1.5 * grid.voxel_m)
+    contact = other | th
+    assert contact.any() and not (contact & ~near).any() and not (other & th).any()
+    assert th[:18].any() and not th[22:].any() and other[22:].any()  # thumb where the thumb is (within 1.7 voxels)
+    assert not template_bisector(np.zeros_like(scene), hand, thumb, grid)[0].any()  # nothing observed, no surface
+
+
+def test_template_grids_are_the_hand_and_its_thumb():
+    grid = IBSGrid(40, 0.2)
+    hand, thumb = hand_template_grids("leap", LEAP_MEAN_ROOT_IN_IBS_M, LEAP_MEAN_Q, grid)
+    np.testing.assert_array_equal(hand, hand_template_grid("leap", LEAP_MEAN_ROOT_IN_IBS_M, LEAP_MEAN_Q, grid))
+    assert 0 < thumb.sum() < hand.sum() and not (thumb > hand).any()
+
+
+class TwoPlanes(torch.nn.Module):
+    """The exact E[x0 | x_t] of data x0 = a or b with probability 1/2 each (a known answer for the sampler)."""
+
+    def __init__(self, a: torch.Tensor, b: torch.Tensor) -> None:
+        super().__init__()
+        self.a, self.b = a, b
+
+    def forward(self, x_t, lam, cond, self_cond=None):
+        alpha, sigma = (v.view(-1, 1, 1, 1, 1) for v in alpha_sigma(lam))
+        la = -((x_t - alpha * self.a) ** 2).flatten(1).sum(1) / (2 * sigma.flatten() ** 2)
+        lb = -((x_t - alpha * self.b) ** 2).flatten(1).sum(1) / (2 * sigma.flatten() ** 2)
+        w = torch.sigmoid(la - lb).view(-1, 1, 1, 1, 1)
+        return w * self.a + (1 - w) * self.b
+
+
+def plane_target(i: int, R: int = 16) -> torch.Tensor:
+    x = -torch.ones(1, 2, R, R, R)
+    x[0, 0, i] = 1.0
+    return x
+
+
+@pytest.mark.parametrize("start_t,draws_b", [(0.1, False), (1.0, True)])
+def test_template_sampler_starts_from_the_template(monkeypatch, start_t, draws_b):
+    a, b = plane_target(4), plane_target(10)
+    model = IBSDiffusion(small_prior(template_start_t=start_t))
+    model.unet = TwoPlanes(a, b)
+    monkeypatch.setattr(model, "template", lambda cond: a.expand(len(cond), -1, -1, -1, -1))
+    out = model.sample(torch.zeros(32, 1, 16, 16, 16), "template", generator=torch.Generator().manual_seed(0))
+    is_a, is_b = ((out == x).flatten(1).all(1) for x in (a, b))
+    assert (is_a | is_b).all()  # the template's size is the budget: each sample is exactly one of the two planes
+    # near the data (t = 0.1) the chain stays at the template's mode; from pure noise (t = 1) it draws both
+    assert is_b.any() == draws_b and is_a.any()
+
+
+def test_template_sampler_keeps_the_templates_size_and_needs_a_prior():
+    model = IBSDiffusion(small_prior())
+    cond = torch.zeros(2, 1, 16, 16, 16)
+    cond[0, 0, :, :, 5] = 1.0  # a table-like plane under the template hand
+    cond[1, 0, 4:12, 4:12, 7] = 1.0
+    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    out = model.sample(cond, "template", generator=g())
+    assert torch.equal(out, model.sample(cond, "template", generator=g())) and out.shape == (2, 2, 16, 16, 16)
+    assert set(out[:, 0].unique().tolist()) <= {-1.0, 1.0} and set(out[:, 1].unique().tolist()) <= {-1.0, 1.0, 2.0}
+    start = model.template(cond)
+    size = (start[:, 0] > 0).flatten(1).sum(1)
+    assert (size > 0).all()
+    occ, contact = (out[:, 0] > 0).flatten(1).sum(1), (out[:, 1] > 0.5).flatten(1).sum(1)
+    assert (occ >= size).all() and (occ <= size + contact).all()
+    with pytest.raises(ConfigError, match="hand prior"):
+        IBSDiffusion(IBSDiffusionConfig(resolution=16, base_channels=4)).sample(cond, "template")
+
+
+def test_budget_per_sample_is_each_rows_own_budget():
+    x = torch.randn(3, 2, 8, 8, 8, generator=torch.Generator().manual_seed(2))
+    budgets = torch.tensor([5, 40, 300])
+    out = project_x0(x, 0.3, occupancy_budget=budgets)
+    for b, k in enumerate(budgets.tolist()):
+        torch.testing.assert_close(out[b : b + 1], project_x0(x[b : b + 1], 0.3, occupancy_budget=k))

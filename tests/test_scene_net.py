@@ -293,3 +293,62 @@ def test_scene_task_batches_and_has_graspness(root, tmp_path):
     other = dict(ds.sample(0), image_hw=torch.tensor([240, 320]))
     with pytest.raises(InputError, match="several image sizes"):
         task.collate([ds.sample(0), other])
+
+
+# ---------------------------------------------------------------- the height head (departure, off by default)
+HEIGHT = replace(TINY, height_head=True)
+
+
+def test_dataset_height_is_the_table_frame_z(root, batch):
+    ds = ViewCloudDataset(root, ViewCloudConfig(n_points=N))
+    a, _ = ds.sample_arrays(0, 0)
+    T_table_camera = np.linalg.inv(a["T_camera_table"].astype(np.float64))  # camera' -> table
+    z = a["points"].astype(np.float64) @ T_table_camera[2, :3] + T_table_camera[2, 3]
+    np.testing.assert_allclose(a["height"], z, atol=1e-5)
+    assert batch["height"].shape == batch["objectness"].shape
+    # the box stands on the table: its points are above it, the table's are at 0
+    obj = a["objectness"].astype(bool)
+    assert np.median(a["height"][obj]) > 0.01 and np.abs(a["height"][~obj]).max() < 2e-3
+
+
+def test_height_head_starts_as_the_loaded_network_and_needs_heights(batch):
+    torch.manual_seed(0)
+    plain = SceneNet(TINY).eval()
+    head = SceneNet(HEIGHT).eval()
+    head.load_state_dict(head.adapt_init_state(plain.state_dict()))
+    with torch.no_grad():
+        a = _forward(plain, batch)
+        b = head(batch["points"], batch["pixel_index"], batch["image_hw"], height=batch["height"])
+    for k in ("features", "objectness_logits", "graspness"):
+        assert torch.equal(getattr(a, k), getattr(b, k)), k  # zero last layer: the identity
+    with pytest.raises(InputError, match="height"):
+        _forward(head, batch)
+    with pytest.raises(InputError, match=r"height must be \(B, N\)"):
+        head(batch["points"], batch["pixel_index"], batch["image_hw"], height=batch["height"][:, :10])
+    with pytest.raises(ConfigError, match="freeze_backbone"):
+        SceneNetConfig(freeze_backbone=True)
+    with pytest.raises(ConfigError, match="height_scales_m"):
+        SceneNetConfig(height_head=True, height_scales_m=(0.0,))
+
+
+def test_frozen_backbone_trains_only_the_height_head_and_learns_a_height_rule(batch):
+    """Labels that only the height tells apart (above 1 cm: object): the frozen network cannot move its features
+    or BatchNorm statistics, and the head learns the rule (objectness accuracy >= 0.99 in 150 steps)."""
+    torch.manual_seed(0)
+    model = SceneNet(replace(HEIGHT, freeze_backbone=True))
+    before = {k: v.clone() for k, v in model.state_dict().items() if not k.startswith("height_mlp.")}
+    label = (batch["height"] > 0.01).long()
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-2)
+    with torch_threads(1):
+        model.train()
+        for _ in range(150):
+            out = model(batch["points"], batch["pixel_index"], batch["image_hw"], False, height=batch["height"])
+            losses = model.loss(out, label, batch["graspness"])
+            opt.zero_grad()
+            losses["loss"].backward()
+            opt.step()
+    for k, v in model.state_dict().items():
+        if k in before:
+            assert torch.equal(v, before[k]), k
+    assert model.training and not model.backbone.training  # the frozen backbone stays in eval mode
+    assert float(losses["acc_objectness"]) >= 0.99

@@ -18,6 +18,7 @@ from cadgrasp.formats.ibs import save_ibs
 from cadgrasp.formats.views import load_view
 from cadgrasp.ibs.frame import ibs_frame
 from cadgrasp.kinematics.registry import get_hand
+from cadgrasp.models.ibs_diffusion import IBSDiffusion, IBSDiffusionConfig
 from cadgrasp.models.pretrained import MissingWeightsError
 from cadgrasp.models.scene_net import SceneNet, SceneNetOutput
 from cadgrasp.optimize import OptimizerConfig
@@ -158,6 +159,9 @@ def test_config_and_weights_errors(stage1, tmp_path):
             LearnedStage1Config(**kw)
     with pytest.raises(ConfigError, match="single_pass"):
         LearnedStage1(stage1.scene_net, stage1.wrist, stage1.ibs, LearnedStage1Config(ibs_sampler="single_pass"))
+    no_prior = IBSDiffusion(IBSDiffusionConfig(base_channels=4))
+    with pytest.raises(ConfigError, match="hand prior"):
+        LearnedStage1(stage1.scene_net, stage1.wrist, no_prior, LearnedStage1Config(ibs_sampler="template"))
     with pytest.raises(MissingWeightsError, match="ibs="):
         LearnedStage1.from_pretrained(ibs=tmp_path / "nothing")
     with pytest.raises(InputError, match="trained on the scene network"):
@@ -243,3 +247,12 @@ def test_no_seed_on_the_table_top(obs, stage1):
     assert shipped.point[:, 2].min() >= SMALL.min_seed_height_m
     with pytest.raises(ConfigError, match="min_seed_height_m"):
         LearnedStage1Config(min_seed_height_m=float("nan"))
+
+
+def test_the_template_sampler_proposes_from_the_shipped_ibs_model(stage1, obs):
+    cfg = dataclasses.replace(SMALL, ibs_sampler="template", ibs_steps=None)
+    tpl = LearnedStage1(stage1.scene_net, stage1.wrist, stage1.ibs, cfg)
+    a, b = tpl.propose(obs), tpl.propose(obs)
+    assert len(a) == cfg.wrist_top_k and all(len(c.ibs.occupancy) > 0 for c in a)
+    assert all(np.array_equal(x.ibs.occupancy, y.ibs.occupancy) for x, y in zip(a, b))  # seeded
+    assert tpl.last_timings["ibs_generation"] > 0

@@ -92,8 +92,10 @@ class ModelsBenchConfig:
     wrist_sampler: Literal["fast", "ode"] = "fast"
     """``fast`` (few-step DPM-Solver++ with likelihood) or ``ode`` (the official 200-step probability-flow ODE,
     exact trace in closed form)."""
-    ibs_sampler: Literal["fast", "ancestral"] = "fast"
-    """``fast`` (few-step) or ``ancestral`` (the official 50 steps)."""
+    ibs_sampler: Literal["auto", "fast", "ancestral", "template"] = "auto"
+    """``auto`` (``template`` for a model with a hand prior, else ``fast``), ``fast`` (few-step from noise),
+    ``ancestral`` (the official 50 steps from noise) or ``template`` (SDEdit from the template bisector, a model
+    with a hand prior)."""
     ibs_occupancy_budget: int | None = None
     """Surface voxels the IBS projection keeps (``IBSDiffusion.sample``; None = the official sign rule)."""
     k: tuple[int, ...] = (1, 5)
@@ -130,8 +132,8 @@ class ModelsBenchConfig:
             raise ConfigError(own, "seed", self.seed, "must be an integer")
         if self.wrist_sampler not in ("fast", "ode"):
             raise ConfigError(own, "wrist_sampler", self.wrist_sampler, "use fast or ode")
-        if self.ibs_sampler not in ("fast", "ancestral"):
-            raise ConfigError(own, "ibs_sampler", self.ibs_sampler, "use fast or ancestral")
+        if self.ibs_sampler not in ("auto", "fast", "ancestral", "template"):
+            raise ConfigError(own, "ibs_sampler", self.ibs_sampler, "use auto, fast, ancestral or template")
         k = tuple(self.k)
         if not k or any(isinstance(x, bool) or not isinstance(x, int) or x < 1 for x in k):
             raise ConfigError(own, "k", self.k, "must be one or more integers >= 1 (e.g. 1,5)")
@@ -249,6 +251,16 @@ def _nanmean(values: list[float]) -> float | None:
     return float(v.mean()) if len(v) else None
 
 
+def fitted_height(points_camera: np.ndarray) -> np.ndarray:
+    """(N,) float32 [m]: each point's height above the table plane fitted to the camera-frame cloud (N, 3) by
+    :func:`cadgrasp.camera.plane.fit_table_plane`, the plane ``cadgrasp predict`` uses without a table pose."""
+    from cadgrasp.camera.plane import fit_table_plane
+
+    p = np.asarray(points_camera, dtype=np.float64)
+    T = fit_table_plane(p).T_table_camera
+    return (p @ T[2, :3] + T[2, 3]).astype(np.float32)
+
+
 def _timed(device: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, float]:
     """fn(*args, **kwargs) and its wall time [s] (the device synchronised on both sides)."""
     if device.startswith("cuda"):
@@ -332,6 +344,8 @@ def _scene_and_wrist(
     hits_m, hits_b, ax_m, ax_b = [], [], [], []
     t_scene, t_seeds, t_wrist = [], [], []
     evaluated = []
+    nets = [m for m in (scene.model, wnet) if m is not None]
+    needs_height = any(getattr(m.config, "height_head", False) for m in nets)
     for n_done, i in enumerate(views):
         arrays, ctx = ds.sample_arrays(int(i), 0)
         item = ctx["item"]
@@ -345,12 +359,15 @@ def _scene_and_wrist(
         p_t = torch.from_numpy(pts).to(dev)[None]
         pix = torch.from_numpy(arrays["pixel_index"]).to(dev)[None]
         hw = tuple(int(x) for x in arrays["image_hw"])
+        # heights above the table as `cadgrasp predict` gets them without a table pose: from the plane it fits
+        # to the cloud (no ground truth, as the RANSAC baseline), for a scene network with a height head
+        height = {"height": torch.from_numpy(fitted_height(pts)).to(dev)[None]} if needs_height else {}
         outs = {}
         if scene.model is not None:
             with torch.no_grad():
                 if n_done == 0:
-                    scene.model(p_t, pix, hw)  # warm-up: allocator and kernels, not timed
-                out, dt = _timed(dev, scene.model, p_t, pix, hw)
+                    scene.model(p_t, pix, hw, **height)  # warm-up: allocator and kernels, not timed
+                out, dt = _timed(dev, scene.model, p_t, pix, hw, **height)
             t_scene.append(dt)
             outs[id(scene.model)] = out
             o = out.for_view(0)
@@ -383,7 +400,7 @@ def _scene_and_wrist(
             continue
         with torch.no_grad():
             if id(wnet) not in outs:
-                outs[id(wnet)] = wnet(p_t, pix, hw)
+                outs[id(wnet)] = wnet(p_t, pix, hw, **height)
             o = outs[id(wnet)].for_view(0)
             from cadgrasp.models.scene_seeds import inference_graspness, select_seeds
 
@@ -511,16 +528,19 @@ def _ibs_section(
     dev = cfg.device
     model = ibs.model
     names = ("ibs_voxel_iou", "ibs_thumb_contact_f1", "ibs_other_contact_f1")
-    steps = None
+    steps, sampler = None, cfg.ibs_sampler
     if model is not None:
-        steps = (
-            1
-            if model.config.mode == "single_pass"
-            else (model.config.fast_steps if cfg.ibs_sampler == "fast" else model.config.sample_steps)
-        )
+        if sampler == "auto":
+            sampler = "template" if model.config.hand_prior is not None else "fast"
+        per_sampler = {
+            "fast": model.config.fast_steps,
+            "ancestral": model.config.sample_steps,
+            "template": model.config.template_steps,
+        }
+        steps = 1 if model.config.mode == "single_pass" else per_sampler[sampler]
     timing = {
         "ibs_s_per_item": None,
-        "ibs_sampler": cfg.ibs_sampler,
+        "ibs_sampler": sampler,
         "ibs_steps": steps,
         "ibs_occupancy_budget": cfg.ibs_occupancy_budget,
     }
@@ -587,9 +607,7 @@ def _ibs_section(
 
         def run(seed_i: int = seed_i, c_dev: torch.Tensor = c_dev) -> torch.Tensor:
             gen = torch.Generator(device=c_dev.device).manual_seed(seed_i % 2**63)
-            return model.sample(
-                c_dev, sampler=cfg.ibs_sampler, generator=gen, occupancy_budget=cfg.ibs_occupancy_budget
-            )
+            return model.sample(c_dev, sampler=sampler, generator=gen, occupancy_budget=cfg.ibs_occupancy_budget)
 
         if not times:
             run()  # warm-up

@@ -11,7 +11,15 @@ from cadgrasp.errors import CadGraspError
 
 DEFAULT_DATA = Path("data/test")
 
-STAGE1_FLAGS = ["n_seeds", "wrist_top_k", "wrist_steps", "ibs_steps", "ibs_occupancy_budget"]
+STAGE1_FLAGS = [
+    "n_seeds",
+    "wrist_top_k",
+    "wrist_steps",
+    "ibs_sampler",
+    "ibs_template_start_t",
+    "ibs_steps",
+    "ibs_occupancy_budget",
+]
 BENCH_EXCLUDE = ["stage1", "pipeline", "device"]
 
 RAY_HELP = (

@@ -12,10 +12,12 @@ Distances are Chebyshev distances in voxels, from boolean dilations: cheap on an
 that matters (the condition is data), capped at ``cap`` voxels.
 """
 
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 import torch
+from scipy.ndimage import distance_transform_edt
 from torch import Tensor
 
 from cadgrasp.errors import ConfigError, InputError
@@ -65,16 +67,29 @@ def template_hand_points(
 
 
 @lru_cache(maxsize=8)
-def _template(hand: str, root: tuple[float, ...], q: tuple[float, ...], resolution: int, extent_m: float) -> np.ndarray:
-    H, _ = template_hand_points(HandModel(hand, dtype=torch.float64), root, q)
-    return condition_grid(H.numpy(), np.eye(4), IBSGrid(resolution, extent_m))[0]
+def _template(
+    hand: str, root: tuple[float, ...], q: tuple[float, ...], resolution: int, extent_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    model = HandModel(hand, dtype=torch.float64)
+    H, link = template_hand_points(model, root, q)
+    thumb = torch.isin(link, torch.tensor([model.link_index(n) for n in model.spec.thumb_links]))
+    grid = IBSGrid(resolution, extent_m)
+    return condition_grid(H.numpy(), np.eye(4), grid)[0], condition_grid(H[thumb].numpy(), np.eye(4), grid)[0]
 
 
 def hand_template_grid(hand: str, root_in_ibs_m: tuple[float, ...], q: tuple[float, ...], grid: IBSGrid) -> np.ndarray:
     """(R, R, R) float32 occupancy of the template hand's collision surface (``hand`` at joints ``q`` [rad], root at
     ``root_in_ibs_m`` [m] with the palm axes along the IBS axes), voxelized as the observed cloud is."""
+    return hand_template_grids(hand, root_in_ibs_m, q, grid)[0]
+
+
+def hand_template_grids(
+    hand: str, root_in_ibs_m: tuple[float, ...], q: tuple[float, ...], grid: IBSGrid
+) -> tuple[np.ndarray, np.ndarray]:
+    """(whole hand, thumb links): two (R, R, R) float32 occupancies of the template of :func:`hand_template_grid`."""
     root = tuple(float(x) for x in root_in_ibs_m)
-    return _template(hand, root, tuple(float(x) for x in q), grid.resolution, float(grid.extent_m)).copy()
+    both = _template(hand, root, tuple(float(x) for x in q), grid.resolution, float(grid.extent_m))
+    return both[0].copy(), both[1].copy()
 
 
 def _dilate(mask: Tensor) -> Tensor:
@@ -116,3 +131,68 @@ def prior_channels(condition: Tensor, d_hand: Tensor, cap: int) -> Tensor:
     d_s = chebyshev_distance(condition, cap) / cap
     d_h = d_hand.to(condition).expand(condition.shape[0], -1, -1, -1, -1)
     return torch.cat([condition, d_s, d_h, d_s - d_h], 1)
+
+
+@dataclass(frozen=True)
+class TemplateBisectorConfig:
+    """The template bisector's rule (:func:`template_bisector`): the IBS labeller's factors, on voxel grids."""
+
+    contact_factor: float = 1.5
+    """Contact: surface voxels within this many voxels of the target and of the hand (the labeller's 1.5)."""
+    thumb_factor: float = 1.7
+    """Thumb contact: contact voxels within this many voxels of the thumb links (the labeller's 1.7)."""
+    target_radius_m: float = 0.06
+    """Stand-in for the unknown target object: the observed voxels within this radius of the grasp point [m]."""
+
+
+def zero_crossing_voxels(D: np.ndarray) -> np.ndarray:
+    """(R, R, R) bool: the voxels on the zero level of the field D, one voxel thick: a voxel where D = 0, or whose
+    6-neighbour has the other sign and a |D| no smaller than its own (of the two voxels either side of a sign
+    change, the one nearer the level). A voxelized surface as thin as the labeller's refined points give."""
+    out = D == 0
+    for axis in range(3):
+        n = D.shape[axis]
+        for a, b in ((slice(0, n - 1), slice(1, n)), (slice(1, n), slice(0, n - 1))):
+            here, there = [slice(None)] * 3, [slice(None)] * 3
+            here[axis], there[axis] = a, b
+            d, e = D[tuple(here)], D[tuple(there)]
+            out[tuple(here)] |= (np.sign(d) != np.sign(e)) & (np.abs(d) <= np.abs(e))
+    return out
+
+
+def template_bisector(
+    condition: np.ndarray,
+    hand_grid: np.ndarray,
+    thumb_grid: np.ndarray,
+    grid: IBSGrid,
+    config: TemplateBisectorConfig | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The IBS of the template hand and the observed cloud, from grids alone: (occupancy, other-finger contact,
+    thumb contact), each (R, R, R) bool, in the IBS frame.
+
+    condition (R, R, R): the observed cloud's occupancy; hand_grid / thumb_grid (R, R, R): the template hand's and
+    its thumb's (:func:`hand_template_grids`). Surface: the zero crossings (:func:`zero_crossing_voxels`) of
+    d_S - d_H, the Euclidean distances [voxels] between voxel centres (``scipy.ndimage``) to the nearest occupied
+    cloud and hand voxel. Contacts as the labeller's rule (``cadgrasp.ibs.labels``), with the cloud's voxels
+    within ``target_radius_m`` of the grasp point standing in for the target. ~10 ms on one core at 40^3, against
+    ~0.7 s for the labeller on the points (its refinement); voxel IoU with the true IBS 0.114 against its 0.147 on
+    24 ``data/test`` IBS (docs/stage1.md). Empty everywhere when the cloud or the hand is empty."""
+    cfg = config or TemplateBisectorConfig()
+    scene, hand, thumb = (np.asarray(x) > 0 for x in (condition, hand_grid, thumb_grid))
+    R = grid.resolution
+    if scene.shape != (R, R, R) or hand.shape != scene.shape or thumb.shape != scene.shape:
+        raise InputError(
+            f"template_bisector needs ({R}, {R}, {R}) grids, got {scene.shape}, {hand.shape}, {thumb.shape}"
+        )
+    empty = np.zeros_like(scene)
+    if not scene.any() or not hand.any():
+        return empty, empty.copy(), empty.copy()
+    d_hand = distance_transform_edt(~hand)
+    occupied = zero_crossing_voxels(distance_transform_edt(~scene) - d_hand)
+    c = grid.centres("cpu", torch.float64).numpy().reshape(R, R, R, 3)
+    target = scene & (np.linalg.norm(c, axis=-1) < cfg.target_radius_m)
+    if not target.any():
+        return occupied, empty, empty.copy()
+    contact = occupied & (distance_transform_edt(~target) < cfg.contact_factor) & (d_hand < cfg.contact_factor)
+    on_thumb = contact & (distance_transform_edt(~thumb) < cfg.thumb_factor) if thumb.any() else empty
+    return occupied, contact & ~on_thumb, on_thumb

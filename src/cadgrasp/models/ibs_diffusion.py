@@ -15,7 +15,12 @@ Samplers (both start from N(0, I) and use the official projection of x0_hat, nev
 
 * ``"ancestral"``: the official 50-step ancestral DDPM on t = linspace(1, 0, 51);
 * ``"fast"``: the same update generalised by eta (DDIM for eta = 0, the ancestral step for eta = 1) on a
-  respaced grid of few steps.
+  respaced grid of few steps;
+* ``"template"`` (departure, models with a hand prior only): SDEdit (Meng et al. 2022) from the template bisector
+  (:func:`cadgrasp.ibs.prior.template_bisector`): its encoding noised to ``template_start_t``, then the fast
+  update to 0, with an occupancy budget of the template's own size. The official samplers start from pure noise,
+  where the CPU-trained model's x0_hat is below 0 almost everywhere and the sign rule empties the surface
+  (docs/stage1.md).
 
 Departure: a sampler returns the (projected) x0_hat of its last step, the point the official chain's last
 mean alpha_0 ((1 - c) x_t / alpha_t + c x0_hat) blends towards (c = 0.98 there), so every sample lies in the
@@ -43,14 +48,21 @@ from torch import Tensor
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.encoding import from_network_output
 from cadgrasp.ibs.grid import IBSGrid
-from cadgrasp.ibs.prior import LEAP_MEAN_Q, LEAP_MEAN_ROOT_IN_IBS_M, PRIOR_CHANNELS, hand_template_grid
+from cadgrasp.ibs.prior import (
+    LEAP_MEAN_Q,
+    LEAP_MEAN_ROOT_IN_IBS_M,
+    PRIOR_CHANNELS,
+    hand_template_grid,
+    hand_template_grids,
+    template_bisector,
+)
 from cadgrasp.models.ibs_unet import NORMS, IBSUNet
 from cadgrasp.models.pretrained import PretrainedModel
 from cadgrasp.structures import SparseIBS
 
 MODES = ("diffusion", "single_pass")
 PRECONDITIONINGS = ("none", "skip")
-SAMPLERS = ("ancestral", "fast")
+SAMPLERS = ("ancestral", "fast", "template")
 LOGSNR_SHIFT, LOGSNR_SCALE = 1e-4, 10.0
 PROJECT_OCCUPANCY_T, PROJECT_CONTACT_T = 0.7, 0.5
 """Projection of x0_hat in sampling: ch0 binarised below t = 0.7; ch1 clipped to [-1, 2] below 0.7 and
@@ -68,7 +80,7 @@ def alpha_sigma(lam: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def project_x0(
-    x0: Float[Tensor, "B 2 R R R"], t: float, occupancy_budget: int | None = None
+    x0: Float[Tensor, "B 2 R R R"], t: float, occupancy_budget: int | Tensor | None = None
 ) -> Float[Tensor, "B 2 R R R"]:
     """The official projection of x0_hat at time t (identity for t >= 0.7).
 
@@ -76,7 +88,8 @@ def project_x0(
     voxels of largest x0_hat (and on the voxels ch1 marks as contact), instead of where x0_hat > 0. An
     under-trained model's x0_hat is an under-confident average, below 0 almost everywhere at high noise, so the
     official sign rule empties the surface there and the sample ends a few hundred voxels large against the
-    labels' ~3,000; the budget keeps the voxels the model ranks highest (docs/stage1.md measures both)."""
+    labels' ~3,000; the budget keeps the voxels the model ranks highest (docs/stage1.md measures both). A (B,)
+    integer tensor gives each sample its own budget."""
     if t >= PROJECT_OCCUPANCY_T:
         return x0
     c1 = x0[:, 1]
@@ -88,11 +101,35 @@ def project_x0(
         occupied = x0[:, 0] >= 0
     else:
         flat = x0[:, 0].flatten(1)
-        k = min(int(occupancy_budget), flat.shape[1])
-        top = torch.zeros_like(flat, dtype=torch.bool).scatter_(1, flat.topk(k, dim=1).indices, True)
+        if isinstance(occupancy_budget, Tensor):
+            k = occupancy_budget.to(device=flat.device, dtype=torch.long).reshape(-1, 1)
+            order = flat.argsort(dim=1, descending=True)
+            ranks = torch.empty_like(order).scatter_(
+                1, order, torch.arange(flat.shape[1], device=flat.device).expand_as(order)
+            )
+            top = ranks < k
+        else:
+            k = min(int(occupancy_budget), flat.shape[1])
+            top = torch.zeros_like(flat, dtype=torch.bool).scatter_(1, flat.topk(k, dim=1).indices, True)
         occupied = top.view_as(x0[:, 0]) | (c1 > 0.5)
     c0 = torch.where(occupied, 1.0, -1.0)
     return torch.stack([c0, c1], 1).to(x0.dtype)
+
+
+def finish_projection(
+    x0: Float[Tensor, "B 2 R R R"], t_last: float, occupancy_budget: int | Tensor | None = None
+) -> Float[Tensor, "B 2 R R R"]:
+    """A sample's last x0_hat (projected at ``t_last``) completed to the label alphabet: what the projection at
+    t = 0 would add. Nothing after a last step below 0.5 (the official grids'); ch1 snapped after one in [0.5,
+    0.7) (ch0 is already binary, and re-ranking a binary ch0 under a budget would drop voxels); the whole
+    projection after one at t >= 0.7 (a 1-step sampler)."""
+    if t_last < PROJECT_CONTACT_T:
+        return x0
+    if t_last >= PROJECT_OCCUPANCY_T:
+        return project_x0(x0, 0.0, occupancy_budget)
+    c1 = x0[:, 1]
+    c1 = torch.where(c1 < 0.5, -1.0, torch.where(c1 > 1.5, 2.0, 1.0))
+    return torch.stack([x0[:, 0], c1], 1).to(x0.dtype)
 
 
 def sampling_layout(device: torch.device) -> torch.memory_format:
@@ -212,6 +249,10 @@ class IBSDiffusionConfig:
     """Steps of the fast sampler (t = 1, 0.75, 0.5, 0.25 -> 0: two of them under the full projection)."""
     fast_eta: float = 0.0
     """Fast sampler's eta: 0 = DDIM (deterministic after the initial noise), 1 = ancestral."""
+    template_start_t: float = 0.5
+    """Time the "template" sampler starts at (x_t = alpha_t template + sigma_t noise; alpha = 0.29 at 0.5)."""
+    template_steps: int = 1
+    """Steps of the "template" sampler from ``template_start_t`` to 0 (1: one UNet pass)."""
     preconditioning: str = "none"
     """"none" (official): the UNet's output is x0_hat. "skip" (departure, Karras et al. 2022's preconditioning in
     variance-preserving form): x0_hat = mu + c_skip (x_t - alpha mu) + c_out F, c_skip = alpha s^2 / (alpha^2 s^2
@@ -229,7 +270,7 @@ class IBSDiffusionConfig:
         def bad(name: str, why: str) -> ConfigError:
             return ConfigError("IBSDiffusionConfig", name, getattr(self, name), why)
 
-        for name in ("resolution", "base_channels", "sample_steps", "fast_steps", "prior_cap_voxels"):
+        for name in ("resolution", "base_channels", "sample_steps", "fast_steps", "template_steps", "prior_cap_voxels"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise bad(name, "must be an integer >= 1")
@@ -260,6 +301,8 @@ class IBSDiffusionConfig:
         object.__setattr__(self, "loss_weights", w)
         if not 0.0 <= self.fast_eta <= 1.0:
             raise bad("fast_eta", "must be in [0, 1] (0 DDIM, 1 ancestral)")
+        if not 0.0 < self.template_start_t <= 1.0:
+            raise bad("template_start_t", "must be in (0, 1] (default 0.5)")
         if self.preconditioning not in PRECONDITIONINGS:
             raise bad("preconditioning", f"use one of {', '.join(PRECONDITIONINGS)}")
         if not math.isfinite(self.data_mean):
@@ -435,11 +478,15 @@ class IBSDiffusion(PretrainedModel):
         generator: torch.Generator | None = None,
         eta: float | None = None,
         occupancy_budget: int | None = None,
+        start_t: float | None = None,
     ) -> Float[Tensor, "B 2 R R R"]:
         """IBS samples in the network encoding (projected: ch0 in {-1, 1}, ch1 in {-1, 1, 2}).
 
-        ``sampler``: "ancestral" (official; ``steps`` default ``sample_steps`` = 50, eta 1) or "fast"
-        (``fast_steps``, ``fast_eta``). The single-pass mode ignores both and runs one pass.
+        ``sampler``: "ancestral" (official; ``steps`` default ``sample_steps`` = 50, eta 1), "fast"
+        (``fast_steps``, ``fast_eta``) or "template" (a model with a hand prior: from :meth:`template` noised to
+        ``template_start_t``, ``template_steps`` steps, eta ``fast_eta``, each sample's occupancy budget the size
+        of its template unless ``occupancy_budget`` is given; ``start_t`` overrides ``template_start_t``). The
+        single-pass mode ignores all and runs one pass.
         ``occupancy_budget``: surface voxels the projection keeps (:func:`project_x0`; None = official). Runs in
         eval mode (dropout off) and restores the training flag."""
         self._check(condition)
@@ -450,6 +497,8 @@ class IBSDiffusion(PretrainedModel):
                 "IBSDiffusion.sample", "occupancy_budget", occupancy_budget, "must be an int >= 1, or None"
             )
         cfg = self.config
+        if start_t is not None and not (isinstance(start_t, int | float) and 0.0 < start_t <= 1.0):
+            raise ConfigError("IBSDiffusion.sample", "start_t", start_t, "must be in (0, 1], or None")
         if sampler not in SAMPLERS:
             raise ConfigError("IBSDiffusion.sample", "sampler", sampler, f"use one of {', '.join(SAMPLERS)}")
         was_training = self.training
@@ -459,6 +508,8 @@ class IBSDiffusion(PretrainedModel):
                 return project_x0(self.predict_single_pass(condition), 0.0, occupancy_budget)
             if sampler == "ancestral":
                 steps, eta = cfg.sample_steps if steps is None else steps, 1.0 if eta is None else eta
+            elif sampler == "template":
+                steps, eta = cfg.template_steps if steps is None else steps, cfg.fast_eta if eta is None else eta
             else:
                 steps, eta = cfg.fast_steps if steps is None else steps, cfg.fast_eta if eta is None else eta
             if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
@@ -469,6 +520,14 @@ class IBSDiffusion(PretrainedModel):
             condition = condition.contiguous(memory_format=fmt)
             x = torch.randn(shape, device=dev, dtype=dt, generator=generator).contiguous(memory_format=fmt)
             grid = time_grid(steps)
+            if sampler == "template":
+                start = self.template(condition)
+                if occupancy_budget is None:
+                    occupancy_budget = (start[:, 0] > 0).flatten(1).sum(1).clamp_min(1)
+                t0 = cfg.template_start_t if start_t is None else float(start_t)
+                grid = (np.asarray(grid) * t0).tolist()
+                a, s_ = alpha_sigma(log_snr(torch.tensor(t0, dtype=torch.float64)))
+                x = (a.item() * start + s_.item() * x).contiguous(memory_format=fmt)
             x0 = x
             with weights_layout(self, fmt):
                 # the observation's features are the same at every step (a stand-in denoiser has none)
@@ -481,9 +540,28 @@ class IBSDiffusion(PretrainedModel):
                         noise = torch.randn(shape, device=dev, dtype=dt, generator=generator)
                         noise = noise.contiguous(memory_format=fmt)
                     x = denoise_step(x, x0, t, s, eta, noise)
-            return x0.contiguous()
+            return finish_projection(x0, grid[-2], occupancy_budget).contiguous()
         finally:
             self.train(was_training)
+
+    def template(self, condition: Float[Tensor, "B 1 R R R"]) -> Float[Tensor, "B 2 R R R"]:
+        """The template bisector of each condition (:func:`cadgrasp.ibs.prior.template_bisector`: the model's
+        template hand and the observed cloud) in the network encoding; the "template" sampler's start. Needs a
+        model with a hand prior (``hand_prior``)."""
+        cfg = self.config
+        if cfg.hand_prior is None:
+            raise ConfigError(
+                "IBSDiffusion.sample",
+                "sampler",
+                "template",
+                "needs a model trained with a hand prior (IBSDiffusionConfig.hand_prior); use fast or ancestral",
+            )
+        hand, thumb = hand_template_grids(cfg.hand_prior, cfg.hand_prior_root_m, cfg.hand_prior_q, self.grid)
+        out = []
+        for c in condition[:, 0].detach().float().cpu().numpy():
+            occ, other, th = template_bisector(c, hand, thumb, self.grid)
+            out.append(np.stack([np.where(occ, 1.0, -1.0), np.where(th, 2.0, np.where(other, 1.0, -1.0))]))
+        return torch.from_numpy(np.stack(out)).to(device=condition.device, dtype=condition.dtype)
 
     @staticmethod
     def decode(x0: Float[Tensor, "B 2 R R R"]) -> IBSVoxels:

@@ -93,6 +93,18 @@ class SceneNetConfig:
     sharing a cell get their own objectness / graspness (a cell on an object's rim holds table points too)."""
     offset_scale_m: float = 0.005
     """The offset is divided by this [m] (about a cell) before the heads see it."""
+    height_head: bool = False
+    """Departure (off by default): a small MLP corrects the objectness logits from each point's height above the
+    table plane [m] (given, or fitted as ``cadgrasp.camera`` fits it): in object-disjoint test scenes the
+    CPU-trained network calls 1.5 % of the points table that stand more than 1 cm above it (docs/stage1.md).
+    ``forward`` then needs ``height``; features and graspness are unchanged."""
+    height_scales_m: tuple[float, ...] = (0.0025, 0.005, 0.01, 0.02)
+    """The height head sees tanh(height / s) for each s [m] (bounded features at the scales of a table's noise)."""
+    height_hidden: int = 16
+    """Hidden units of the height head's two layers."""
+    freeze_backbone: bool = False
+    """Train only the height head (the backbone, its BatchNorm statistics and the other heads stay as loaded):
+    the features a wrist model was trained on do not move."""
     objectness_weight: float = 1.0
     """Weight of the objectness cross-entropy (official: 1)."""
     graspness_weight: float = 1.0
@@ -122,6 +134,13 @@ class SceneNetConfig:
         for name in ("objectness_weight", "graspness_weight"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(owner, name, getattr(self, name), "must be >= 0")
+        scales = tuple(float(x) for x in self.height_scales_m)
+        if not scales or not all(x > 0 and x < float("inf") for x in scales):
+            raise ConfigError(owner, "height_scales_m", self.height_scales_m, "must be one or more lengths > 0 [m]")
+        object.__setattr__(self, "height_scales_m", scales)
+        _int(owner, "height_hidden", self.height_hidden, 1)
+        if self.freeze_backbone and not self.height_head:
+            raise ConfigError(owner, "freeze_backbone", True, "trains only the height head: set height_head too")
 
     def channels(self) -> list[int]:
         """Channels of stages 0..depth."""
@@ -244,6 +263,32 @@ class SceneNet(PretrainedModel):
         self.backbone = RangeUNet(config)
         # official: Linear(512 -> 3) = 2 objectness + 1 graspness; with offset heads also their 3 x 3 slopes
         self.heads = nn.Linear(config.feature_dim, 12 if config.offset_heads else 3)
+        self.height_mlp = None
+        if config.height_head:
+            n_in, h = len(config.height_scales_m) + 2, config.height_hidden
+            self.height_mlp = nn.Sequential(nn.Linear(n_in, h), nn.ReLU(), nn.Linear(h, h), nn.ReLU(), nn.Linear(h, 2))
+            # zero last layer: the head starts as the identity, so a fine-tune starts from the loaded network
+            nn.init.zeros_(self.height_mlp[-1].weight)
+            nn.init.zeros_(self.height_mlp[-1].bias)
+        if config.freeze_backbone:
+            for p in [*self.backbone.parameters(), *self.heads.parameters()]:
+                p.requires_grad_(False)
+
+    def adapt_init_state(self, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Another scene network's weights fitted to this one (``train --init``): a network without the height head
+        gains this one's fresh head (zero last layer), so a fine-tune starts from exactly its outputs."""
+        out = dict(state)
+        for name, value in self.state_dict().items():
+            if name.startswith("height_mlp.") and name not in out:
+                out[name] = value
+        return out
+
+    def train(self, mode: bool = True) -> SceneNet:
+        """As ``nn.Module.train``; a frozen backbone stays in eval mode (its BatchNorm statistics do not move)."""
+        super().train(mode)
+        if self.config.freeze_backbone:
+            self.backbone.eval()
+        return self
 
     @property
     def feature_dim(self) -> int:
@@ -276,8 +321,12 @@ class SceneNet(PretrainedModel):
         pixel_index: torch.Tensor,
         image_hw: tuple[int, int] | torch.Tensor,
         with_features: bool = True,
+        height: torch.Tensor | None = None,
     ) -> SceneNetOutput:
         """points (B, N, 3) [m] camera', pixel_index (B, N) int64 (v W + u), image_hw (H, W) [px] -> outputs.
+
+        ``height`` (B, N) [m]: each point's height above the table plane, which a network with ``height_head``
+        needs (and any other ignores).
 
         ``with_features=False`` leaves ``features`` None and applies the heads through the final 1 x 1
         convolution composed with them (the same linear map, up to rounding): training needs only the heads,
@@ -298,7 +347,22 @@ class SceneNet(PretrainedModel):
             B, N, _ = heads.shape
             slope = heads[..., 3:].reshape(B, N, 3, 3)
             heads = heads[..., :3] + (slope * offset[:, :, None, :].to(slope.dtype)).sum(-1)
-        return SceneNetOutput(feats, heads[..., :2], heads[..., 2])
+        logits = heads[..., :2]
+        if self.height_mlp is not None:
+            logits = logits + self.height_mlp(self.height_features(height, logits))
+        return SceneNetOutput(feats, logits, heads[..., 2])
+
+    def height_features(self, height: torch.Tensor | None, logits: torch.Tensor) -> torch.Tensor:
+        """(B, N, S + 2): tanh(height / s) per scale s, and the backbone's two objectness logits."""
+        if height is None:
+            raise InputError(
+                "this scene network's objectness uses each point's height above the table (height_head): pass "
+                "height (B, N) [m], the points' table-frame z"
+            )
+        if height.shape != logits.shape[:2]:
+            raise InputError(f"height must be (B, N) = {tuple(logits.shape[:2])}, got {tuple(height.shape)}")
+        s = torch.tensor(self.config.height_scales_m, dtype=logits.dtype, device=logits.device)
+        return torch.cat([torch.tanh(height.to(logits.dtype)[..., None] / s), logits], -1)
 
     def _gather(self, grid: torch.Tensor, cell: torch.Tensor, pixel_index: torch.Tensor, image_hw) -> torch.Tensor:
         """Per-point values (B, N, C) of the cell grid (B, C, Hp, Wp): each point's cell, or bilinear."""

@@ -48,7 +48,7 @@ from cadgrasp.seeds import derive_seed
 from cadgrasp.structures import IBSCandidate, Observation, WristPoseCandidates
 
 WRIST_SAMPLERS = ("fast", "ode")
-IBS_SAMPLERS = ("fast", "ancestral", "single_pass")
+IBS_SAMPLERS = ("auto", "fast", "ancestral", "template", "single_pass")
 TIMING_KEYS = ("scene_network", "wrist_sampling", "ibs_generation")
 """Keys of ``LearnedStage1.last_timings`` [s], the paper's runtime-table rows of stage 1: the network with its
 inputs and the seed rule; one wrist sample per seed and the ranking; the condition grids, IBS sampling and
@@ -81,9 +81,14 @@ class LearnedStage1Config:
     network's objectness says. The table pose is known at inference (given, or fitted by ``cadgrasp.camera``),
     and a grasp seeded on the table top only makes a hand in the table. None: the official rule alone
     (predicted objectness)."""
-    ibs_sampler: str = "fast"
-    """``fast`` (few-step, eta 0), ``ancestral`` (official 50 steps) or ``single_pass`` (only for an IBS model
+    ibs_sampler: str = "auto"
+    """``auto`` (``template`` for an IBS model with a hand prior, ``single_pass`` for a single-pass model, else
+    ``fast``), ``fast`` (few-step from noise, eta 0), ``ancestral`` (official 50 steps from noise), ``template``
+    (SDEdit from the template bisector, an IBS model with a hand prior: ``IBSDiffusion.sample``; on the full test
+    set more of its grasps hold than with ``fast``, docs/benchmark.md) or ``single_pass`` (only for an IBS model
     trained with ``mode = "single_pass"``, the ablation, which can run nothing else)."""
+    ibs_template_start_t: float | None = None
+    """Where the ``template`` sampler starts (None: the model's ``template_start_t``, 0.5 for the shipped one)."""
     ibs_steps: int | None = None
     """Steps of the IBS sampler (None: the model's ``fast_steps`` / ``sample_steps``)."""
     ibs_occupancy_budget: int | None = None
@@ -116,6 +121,9 @@ class LearnedStage1Config:
             raise ConfigError(own, "wrist_sampler", self.wrist_sampler, f"use one of {', '.join(WRIST_SAMPLERS)}")
         if self.ibs_sampler not in IBS_SAMPLERS:
             raise ConfigError(own, "ibs_sampler", self.ibs_sampler, f"use one of {', '.join(IBS_SAMPLERS)}")
+        t0 = self.ibs_template_start_t
+        if t0 is not None and (isinstance(t0, bool) or not isinstance(t0, int | float) or not 0.0 < t0 <= 1.0):
+            raise ConfigError(own, "ibs_template_start_t", t0, "must be in (0, 1], or None (the model's own)")
         if self.min_seed_height_m is not None and not (
             isinstance(self.min_seed_height_m, (int, float)) and np.isfinite(self.min_seed_height_m)
         ):
@@ -255,7 +263,12 @@ class LearnedStage1:
                 f"{scene_net.feature_dim}-d; pass the scene network the wrist model was trained with"
             )
         single = ibs.config.mode == "single_pass"
-        if single != (self.cfg.ibs_sampler == "single_pass"):
+        sampler = self.cfg.ibs_sampler
+        if sampler == "auto":
+            sampler = "single_pass" if single else ("template" if ibs.config.hand_prior is not None else "fast")
+        self.ibs_sampler = sampler
+        """The IBS sampler used (``ibs_sampler`` with ``auto`` resolved for this IBS model)."""
+        if single != (sampler == "single_pass"):
             raise ConfigError(
                 "LearnedStage1Config",
                 "ibs_sampler",
@@ -263,6 +276,13 @@ class LearnedStage1:
                 "the IBS model is a single-pass model: use ibs_sampler='single_pass'"
                 if single
                 else "single_pass needs an IBS model trained with mode='single_pass'; use fast or ancestral",
+            )
+        if sampler == "template" and ibs.config.hand_prior is None:
+            raise ConfigError(
+                "LearnedStage1Config",
+                "ibs_sampler",
+                "template",
+                "needs an IBS model trained with a hand prior (IBSDiffusionConfig.hand_prior); use fast or ancestral",
             )
         dev = self.cfg.device
         self.scene_net, self.wrist, self.ibs = (m.to(dev).eval() for m in (scene_net, wrist, ibs))
@@ -403,7 +423,8 @@ class LearnedStage1:
         points = torch.from_numpy(arr["points"]).to(dev)
         pix = torch.from_numpy(arr["pixel_index"]).to(dev)
         with torch.no_grad():
-            out = self.scene_net(points[None], pix[None], tuple(arr["image_hw"].tolist())).for_view(0)
+            height = torch.from_numpy(arr["height"]).to(dev)[None]
+            out = self.scene_net(points[None], pix[None], tuple(arr["image_hw"].tolist()), height=height).for_view(0)
             low = None
             if cfg.min_seed_height_m is not None:
                 z = torch.from_numpy(np.ascontiguousarray(obs.points_table[rows, 2])).to(dev)
@@ -461,7 +482,7 @@ class LearnedStage1:
         m = cfg.ibs_per_wrist
         T = np.repeat(wrists.T_table_ibs(), m, axis=0)  # (K m, 4, 4) wrist by wrist
         cond = torch.from_numpy(self.condition_grids(observation, T[::m])).to(dev).repeat_interleave(m, dim=0)
-        sampler = "fast" if cfg.ibs_sampler == "single_pass" else cfg.ibs_sampler  # a single-pass model runs one pass
+        sampler = "fast" if self.ibs_sampler == "single_pass" else self.ibs_sampler  # a single-pass model: one pass
         # one candidate at a time, each with its own noise stream: on the CPU a batch of 5 cost ~30 % more than
         # 5 single passes (measured, 1 thread), and a candidate's IBS does not depend on how many were asked for
         x0 = torch.cat(
@@ -472,6 +493,7 @@ class LearnedStage1:
                     steps=cfg.ibs_steps,
                     generator=torch.Generator(device=dev).manual_seed(self._seed("ibs", j)),
                     occupancy_budget=cfg.ibs_occupancy_budget,
+                    start_t=cfg.ibs_template_start_t if sampler == "template" else None,
                 )
                 for j in range(len(cond))
             ]

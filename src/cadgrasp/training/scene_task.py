@@ -10,6 +10,9 @@ Presets (model config, dataset config, training settings):
   clouds, batch 4, 2,000 steps. A step (forward + backward + AdamW, data excluded) costs 0.80-0.90 s of CPU time on
   one thread, so 2,000 steps are ~30 min on an idle core; on the shared 2-core machine at load 9-11 it took
   1.8 s wall (1 thread), 3.0 s with the trainer's data loading (cold cache). ``scripts/bench_scene_net.py``.
+* ``cpu_height`` (with ``--init`` of a ``cpu`` network: the shipped scene network's objectness): the ``cpu``
+  network with its backbone and heads frozen and a height head added (``SceneNetConfig.height_head``), 300
+  steps: only the objectness moves, so the wrist model trained on its features stays valid.
 * ``gpu``: width 32 (MinkUNet14D's stem), 512-d features (official), 40,000 points (official), batch 8 (official),
   bf16 autocast, 4 loader workers.
 
@@ -33,7 +36,7 @@ from cadgrasp.errors import InputError
 from cadgrasp.models.scene_net import SceneNet, SceneNetConfig
 from cadgrasp.training.presets import TrainPreset
 
-BATCH_KEYS = ("points", "pixel_index", "image_hw", "objectness", "graspness", "has_graspness")
+BATCH_KEYS = ("points", "pixel_index", "image_hw", "height", "objectness", "graspness", "has_graspness")
 """What a batch of the scene task holds (each stacked along a new first axis)."""
 
 
@@ -84,6 +87,21 @@ class SceneTask:
                 checkpoint_every=250,
             ),
         ),
+        "cpu_height": (
+            SceneNetConfig(width=16, depth=4, feature_dim=128, height_head=True, freeze_backbone=True),
+            ViewCloudConfig(n_points=20_000),
+            TrainPreset(
+                steps=300,
+                batch_size=4,
+                lr=3e-3,
+                weight_decay=0.0,
+                grad_clip=10.0,
+                warmup_steps=20,
+                lr_min=1e-5,
+                log_every=10,
+                checkpoint_every=100,
+            ),
+        ),
         "gpu": (
             SceneNetConfig(width=32, depth=4, feature_dim=512),
             ViewCloudConfig(n_points=40_000),
@@ -125,7 +143,9 @@ class SceneTask:
         return {k: torch.stack([it[k] for it in items]) for k in BATCH_KEYS if k in items[0]}
 
     def loss(self, model: SceneNet, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        out = model(batch["points"], batch["pixel_index"], batch["image_hw"][0], with_features=False)
+        out = model(
+            batch["points"], batch["pixel_index"], batch["image_hw"][0], with_features=False, height=batch.get("height")
+        )
         return model.loss(out, batch["objectness"], batch["graspness"], batch.get("has_graspness"))
 
 

@@ -115,7 +115,7 @@ class SceneWristTask:
         return out
 
     def loss(self, model: SceneWristModel, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        out = model.scene(batch["points"], batch["pixel_index"], batch["image_hw"][0])
+        out = model.scene(batch["points"], batch["pixel_index"], batch["image_hw"][0], height=batch.get("height"))
         scene = model.scene.loss(out, batch["objectness"], batch["graspness"], batch.get("has_graspness"))
         wrist = wrist_loss_terms(model.wrist, batch, seed_features(out.features, batch))
         return {

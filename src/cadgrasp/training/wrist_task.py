@@ -35,7 +35,17 @@ from cadgrasp.models.scene_net import SceneNet, SceneNetConfig
 from cadgrasp.models.wrist_diffusion import WristDiffusion, WristDiffusionConfig
 from cadgrasp.training.presets import TrainPreset
 
-BATCH_KEYS = ("points", "pixel_index", "image_hw", "seed_index", "seed_point", "R_camera_ibs", "joints", "grasp_valid")
+BATCH_KEYS = (
+    "points",
+    "pixel_index",
+    "image_hw",
+    "height",
+    "seed_index",
+    "seed_point",
+    "R_camera_ibs",
+    "joints",
+    "grasp_valid",
+)
 """What a batch of the wrist task holds (stacked along a new first axis), plus ``t_camera_wrist`` (B, K, 3)."""
 
 
@@ -140,7 +150,8 @@ class WristTask:
                 f"{model.config.feature_dim}: set model.feature_dim={scene.feature_dim} or use another scene_weights"
             )
         with torch.no_grad():
-            f = seed_features(scene(batch["points"], batch["pixel_index"], batch["image_hw"][0]).features, batch)
+            out = scene(batch["points"], batch["pixel_index"], batch["image_hw"][0], height=batch.get("height"))
+            f = seed_features(out.features, batch)
         return wrist_loss_terms(model, batch, f)
 
     def _scene_on(self, device: torch.device) -> SceneNet:

@@ -68,13 +68,15 @@ def scene_net_inputs(
 ) -> dict[str, np.ndarray]:
     """The scene network's inputs from a view cloud, as training builds them (and inference, with ``R_aug`` None):
     ``points`` (N, 3) float32 [m] in camera' (the camera frame turned by ``R_aug`` (3, 3); identity when None),
-    ``pixel_index`` (N,) int64 (v W + u) and ``image_hw`` (2,) int64 [px]. ``obs`` needs ``T_table_camera``."""
+    ``pixel_index`` (N,) int64 (v W + u), ``image_hw`` (2,) int64 [px] and ``height`` (N,) float32 [m], the
+    points' table-frame z (for a network with a height head). ``obs`` needs ``T_table_camera``."""
     points_camera = obs.points_camera.astype(np.float64)
     R = np.eye(3) if R_aug is None else R_aug
     return {
         "points": (points_camera @ R.T).astype(np.float32),
         "pixel_index": np.asarray(obs.pixel_index, dtype=np.int64),
         "image_hw": np.array(image_hw, dtype=np.int64),
+        "height": np.asarray(obs.points_table, dtype=np.float64)[:, 2].astype(np.float32),
     }
 
 
@@ -92,6 +94,7 @@ class ViewCloudDataset(Dataset):
     ``segment``            (N,)           int64   0 table, k + 1 scene object k
     ``pixel_index``        (N,)           int64   flat pixel index v W + u in the view
     ``image_hw``           (2,)           int64   the view's image height H and width W [px]
+    ``height``             (N,)           float32 height above the table [m] (table-frame z)
     ``T_camera_table``     (4, 4)         float32 table -> camera' (includes R_aug)
     ``R_aug``              (3, 3)         float32 camera' <- camera (identity without augmentation)
     ``item``               ()             int64   dataset index; ``view``: view index
