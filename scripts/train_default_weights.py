@@ -225,7 +225,8 @@ Sampler and time per item: `{json.dumps(bench.get("timing", {}))}`
 
 
 def _fmt(x) -> str:
-    return "n/a" if x is None else (f"{x:.3f}" if isinstance(x, float) else str(x))
+    # 4 decimals near 1, where 3 would print an accuracy of 0.9998 as 1.000
+    return "n/a" if x is None else (f"{x:.{4 if 0.99 < abs(x) < 1 else 3}f}" if isinstance(x, float) else str(x))
 
 
 if __name__ == "__main__":

@@ -259,6 +259,20 @@ def test_template_sampler_starts_from_the_template(monkeypatch, start_t, draws_b
     assert is_b.any() == draws_b and is_a.any()
 
 
+def test_template_start_can_be_given_per_call(monkeypatch):
+    a, b = plane_target(4), plane_target(10)
+    models = [IBSDiffusion(small_prior(template_start_t=t)) for t in (0.1, 0.4)]
+    for m in models:
+        m.unet = TwoPlanes(a, b)
+        monkeypatch.setattr(m, "template", lambda cond: a.expand(len(cond), -1, -1, -1, -1))
+    cond = torch.zeros(8, 1, 16, 16, 16)
+    g = lambda: torch.Generator().manual_seed(1)  # noqa: E731
+    own = models[0].sample(cond, "template", generator=g())
+    assert torch.equal(models[1].sample(cond, "template", generator=g(), start_t=0.1), own)
+    with pytest.raises(ConfigError, match="start_t"):
+        models[1].sample(cond, "template", start_t=0.0)
+
+
 def test_template_sampler_keeps_the_templates_size_and_needs_a_prior():
     model = IBSDiffusion(small_prior())
     cond = torch.zeros(2, 1, 16, 16, 16)

@@ -321,6 +321,9 @@ def test_height_head_starts_as_the_loaded_network_and_needs_heights(batch):
         b = head(batch["points"], batch["pixel_index"], batch["image_hw"], height=batch["height"])
     for k in ("features", "objectness_logits", "graspness"):
         assert torch.equal(getattr(a, k), getattr(b, k)), k  # zero last layer: the identity
+    back = SceneNet(TINY)  # and the other way round: a network without the head takes everything else
+    back.load_state_dict(back.adapt_init_state(head.state_dict()))
+    assert all(torch.equal(v, head.state_dict()[k]) for k, v in back.state_dict().items())
     with pytest.raises(InputError, match="height"):
         _forward(head, batch)
     with pytest.raises(InputError, match=r"height must be \(B, N\)"):

@@ -85,6 +85,11 @@ def test_init_scene_and_config_checks(box_root, tmp_path):
     model = task.build_model(model_cfg)
     task.build_dataset(box_root, replace(data_cfg, init_scene=str(tmp_path / "donor")), None)
     assert all(torch.equal(donor.state_dict()[k], v) for k, v in model.scene.state_dict().items())
+    # a donor with the objectness height head (as the shipped network) gives its backbone and heads
+    SceneNet(replace(model_cfg.scene, height_head=True)).save_pretrained(tmp_path / "with_head")
+    head = SceneNet.from_pretrained(tmp_path / "with_head")
+    task.build_dataset(box_root, replace(data_cfg, init_scene=str(tmp_path / "with_head")), None)
+    assert all(torch.equal(head.state_dict()[k], v) for k, v in model.scene.state_dict().items())
     SceneNet(replace(model_cfg.scene, width=8)).save_pretrained(tmp_path / "other")
     task.build_model(model_cfg)
     with pytest.raises(ConfigError, match="another config"):

@@ -249,8 +249,9 @@ class IBSDiffusionConfig:
     """Steps of the fast sampler (t = 1, 0.75, 0.5, 0.25 -> 0: two of them under the full projection)."""
     fast_eta: float = 0.0
     """Fast sampler's eta: 0 = DDIM (deterministic after the initial noise), 1 = ancestral."""
-    template_start_t: float = 0.5
-    """Time the "template" sampler starts at (x_t = alpha_t template + sigma_t noise; alpha = 0.29 at 0.5)."""
+    template_start_t: float = 0.4
+    """Time the "template" sampler starts at (x_t = alpha_t template + sigma_t noise; alpha = 0.45 at 0.4). Chosen
+    by ``bench main`` on ``data/train`` scenes (0.3 and 0.4 ahead of 0.5; docs/stage1.md)."""
     template_steps: int = 1
     """Steps of the "template" sampler from ``template_start_t`` to 0 (1: one UNet pass)."""
     preconditioning: str = "none"
@@ -302,7 +303,7 @@ class IBSDiffusionConfig:
         if not 0.0 <= self.fast_eta <= 1.0:
             raise bad("fast_eta", "must be in [0, 1] (0 DDIM, 1 ancestral)")
         if not 0.0 < self.template_start_t <= 1.0:
-            raise bad("template_start_t", "must be in (0, 1] (default 0.5)")
+            raise bad("template_start_t", "must be in (0, 1] (default 0.4)")
         if self.preconditioning not in PRECONDITIONINGS:
             raise bad("preconditioning", f"use one of {', '.join(PRECONDITIONINGS)}")
         if not math.isfinite(self.data_mean):

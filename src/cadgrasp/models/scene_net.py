@@ -276,8 +276,11 @@ class SceneNet(PretrainedModel):
 
     def adapt_init_state(self, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Another scene network's weights fitted to this one (``train --init``): a network without the height head
-        gains this one's fresh head (zero last layer), so a fine-tune starts from exactly its outputs."""
+        gains this one's fresh head (zero last layer), so a fine-tune starts from exactly its outputs; a network
+        with one gives this one, if it has none, everything but the head (the shipped network into a ``cpu`` run)."""
         out = dict(state)
+        if self.height_mlp is None:
+            out = {k: v for k, v in out.items() if not k.startswith("height_mlp.")}
         for name, value in self.state_dict().items():
             if name.startswith("height_mlp.") and name not in out:
                 out[name] = value

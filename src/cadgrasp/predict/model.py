@@ -28,7 +28,7 @@ from cadgrasp.threads import torch_threads
 WEIGHT_KINDS = {"scene": "scene_net", "wrist": "wrist_diffusion", "ibs": "ibs_diffusion"}
 """The three stage-1 models: the name ``from_pretrained`` takes them by -> the model kind."""
 
-DEFAULT_WEIGHTS_NOTE = "default weights: briefly trained on the CPU on 6-36 scenes, weak (see docs/stage1.md)"
+DEFAULT_WEIGHTS_NOTE = "default weights: briefly trained on the CPU on 6-51 scenes with grasps, weak (docs/stage1.md)"
 """What the shipped weights are, said wherever a result made with them is reported."""
 
 

@@ -88,7 +88,7 @@ class LearnedStage1Config:
     set more of its grasps hold than with ``fast``, docs/benchmark.md) or ``single_pass`` (only for an IBS model
     trained with ``mode = "single_pass"``, the ablation, which can run nothing else)."""
     ibs_template_start_t: float | None = None
-    """Where the ``template`` sampler starts (None: the model's ``template_start_t``, 0.5 for the shipped one)."""
+    """Where the ``template`` sampler starts (None: the model's ``template_start_t``, 0.4 for the shipped one)."""
     ibs_steps: int | None = None
     """Steps of the IBS sampler (None: the model's ``fast_steps`` / ``sample_steps``)."""
     ibs_occupancy_budget: int | None = None

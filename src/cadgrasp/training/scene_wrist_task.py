@@ -140,10 +140,17 @@ class SceneWristTask:
         )
 
 
+HEIGHT_FIELDS = ("height_head", "height_scales_m", "height_hidden", "freeze_backbone")
+"""Scene-network config fields of the objectness height head: an ``init_scene`` may differ in them."""
+
+
 def init_scene_net(model: SceneWristModel, weights: str) -> None:
-    """Load the scene network ``weights`` into ``model.scene`` (configs must match)."""
+    """Load the scene network ``weights`` into ``model.scene`` (configs must match, the height head aside: a
+    network with one, as the shipped one, gives its backbone and heads to a model without, and the other way
+    round a model with one starts its head as the identity)."""
     net = SceneNet.from_pretrained(weights)
-    if net.config != model.config.scene:
+    own = model.config.scene
+    if replace(net.config, **{f: getattr(own, f) for f in HEIGHT_FIELDS}) != own:
         raise ConfigError(
             "SceneWristDataConfig",
             "init_scene",
@@ -151,7 +158,8 @@ def init_scene_net(model: SceneWristModel, weights: str) -> None:
             f"holds a scene network of another config ({net.config}) than the model's ({model.config.scene}); "
             "pass matching weights, set model.scene to their config, or data.init_scene=null to start from scratch",
         )
-    model.scene.load_state_dict(net.state_dict())
+    state = {k: v for k, v in net.state_dict().items() if own.height_head or not k.startswith("height_mlp.")}
+    model.scene.load_state_dict(model.scene.adapt_init_state(state))
 
 
 TASK = SceneWristTask()
