@@ -33,10 +33,9 @@ def main() -> None:
     a = ap.parse_args()
     cfg = IBSLabelConfig()
     hand = HandModel("leap", dtype=torch.float32)
-    H, link = template_hand_points(
+    H, thumb = template_hand_points(
         hand, LEAP_MEAN_ROOT_IN_IBS_M, LEAP_MEAN_Q, points_per_link=cfg.hand_points.points_per_link
     )
-    thumb = torch.isin(link, torch.tensor([hand.link_index(n) for n in hand.spec.thumb_links]))
     centres = cfg.grid.centres("cpu")
     shape = (cfg.grid.resolution,) * 3
     ds = IBSGridDataset(a.data, IBSGridConfig(ibs_per_item=a.ibs_per_item))

@@ -54,6 +54,7 @@ from cadgrasp.data.datasets import (
     ViewCloudDataset,
 )
 from cadgrasp.errors import ConfigError, InputError
+from cadgrasp.geometry.transforms import transform_points
 from cadgrasp.models.pretrained import (
     MissingWeightsError,
     PretrainedModel,
@@ -257,8 +258,7 @@ def fitted_height(points_camera: np.ndarray) -> np.ndarray:
     from cadgrasp.camera.plane import fit_table_plane
 
     p = np.asarray(points_camera, dtype=np.float64)
-    T = fit_table_plane(p).T_table_camera
-    return (p @ T[2, :3] + T[2, 3]).astype(np.float32)
+    return transform_points(fit_table_plane(p).T_table_camera, p)[:, 2].astype(np.float32)
 
 
 def _timed(device: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, float]:
@@ -530,14 +530,8 @@ def _ibs_section(
     names = ("ibs_voxel_iou", "ibs_thumb_contact_f1", "ibs_other_contact_f1")
     steps, sampler = None, cfg.ibs_sampler
     if model is not None:
-        if sampler == "auto":
-            sampler = "template" if model.config.hand_prior is not None else "fast"
-        per_sampler = {
-            "fast": model.config.fast_steps,
-            "ancestral": model.config.sample_steps,
-            "template": model.config.template_steps,
-        }
-        steps = 1 if model.config.mode == "single_pass" else per_sampler[sampler]
+        sampler = model.default_sampler if sampler == "auto" else sampler
+        steps = model.sampler_steps(sampler)
     timing = {
         "ibs_s_per_item": None,
         "ibs_sampler": sampler,

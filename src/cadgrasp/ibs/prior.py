@@ -14,6 +14,7 @@ that matters (the condition is data), capped at ``cap`` voxels.
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -24,6 +25,7 @@ from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.encoding import condition_grid
 from cadgrasp.ibs.frame import ibs_frame, root_in_ibs
 from cadgrasp.ibs.grid import IBSGrid
+from cadgrasp.ibs.labels import IBSLabelConfig
 from cadgrasp.kinematics.hand_model import HandModel, transform_link_points
 from cadgrasp.kinematics.point_sets import PointSetConfig, sample_hand_point_sets
 from cadgrasp.structures import GraspSet
@@ -51,7 +53,7 @@ def mean_hand_in_ibs(grasps: list[GraspSet], hand: HandModel) -> tuple[np.ndarra
 def template_hand_points(
     model: HandModel, root_in_ibs_m: tuple[float, ...], q: tuple[float, ...], points_per_link: int = 600
 ) -> tuple[Tensor, Tensor]:
-    """(surface points (N, 3) [m] in the IBS frame, their link indices (N,)) of the template hand: ``model`` at
+    """(surface points (N, 3) [m] in the IBS frame, (N,) bool: on a thumb link) of the template hand: ``model`` at
     joints ``q`` [rad], root at ``root_in_ibs_m`` with the palm axes along the IBS axes."""
     if len(q) != model.spec.num_joints:
         raise ConfigError(
@@ -61,18 +63,17 @@ def template_hand_points(
     T_ibs_root[:3, 3] = root_in_ibs_m
     pts = sample_hand_point_sets(model, PointSetConfig(points_per_link=points_per_link))
     dt = pts.surface_points.dtype
+    thumb = torch.isin(pts.surface_link, torch.tensor([model.link_index(n) for n in model.spec.thumb_links]))
     with torch.no_grad():
         poses = model.forward_kinematics(torch.tensor([q], dtype=dt), torch.tensor(T_ibs_root[None], dtype=dt))
-        return transform_link_points(poses, pts.surface_points, pts.surface_link)[0], pts.surface_link
+        return transform_link_points(poses, pts.surface_points, pts.surface_link)[0], thumb
 
 
 @lru_cache(maxsize=8)
 def _template(
     hand: str, root: tuple[float, ...], q: tuple[float, ...], resolution: int, extent_m: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    model = HandModel(hand, dtype=torch.float64)
-    H, link = template_hand_points(model, root, q)
-    thumb = torch.isin(link, torch.tensor([model.link_index(n) for n in model.spec.thumb_links]))
+    H, thumb = template_hand_points(HandModel(hand, dtype=torch.float64), root, q)
     grid = IBSGrid(resolution, extent_m)
     return condition_grid(H.numpy(), np.eye(4), grid)[0], condition_grid(H[thumb].numpy(), np.eye(4), grid)[0]
 
@@ -137,9 +138,9 @@ def prior_channels(condition: Tensor, d_hand: Tensor, cap: int) -> Tensor:
 class TemplateBisectorConfig:
     """The template bisector's rule (:func:`template_bisector`): the IBS labeller's factors, on voxel grids."""
 
-    contact_factor: float = 1.5
+    contact_factor: float = IBSLabelConfig.contact_factor
     """Contact: surface voxels within this many voxels of the target and of the hand (the labeller's 1.5)."""
-    thumb_factor: float = 1.7
+    thumb_factor: float = IBSLabelConfig.thumb_factor
     """Thumb contact: contact voxels within this many voxels of the thumb links (the labeller's 1.7)."""
     target_radius_m: float = 0.06
     """Stand-in for the unknown target object: the observed voxels within this radius of the grasp point [m]."""
@@ -160,10 +161,53 @@ def zero_crossing_voxels(D: np.ndarray) -> np.ndarray:
     return out
 
 
+class TemplateFields(NamedTuple):
+    """What :func:`template_bisector` needs of the template and the grid, constant per model: distances [voxels]
+    between voxel centres to the nearest hand and thumb voxel (inf without any), and each centre's distance to
+    the grasp point [m]; all (R, R, R)."""
+
+    d_hand: np.ndarray
+    d_thumb: np.ndarray
+    radius_m: np.ndarray
+
+
+def template_fields(hand_grid: np.ndarray, thumb_grid: np.ndarray, grid: IBSGrid) -> TemplateFields:
+    """The :class:`TemplateFields` of a template's hand and thumb grids (R, R, R)."""
+    hand, thumb = np.asarray(hand_grid) > 0, np.asarray(thumb_grid) > 0
+    R = grid.resolution
+    if hand.shape != (R, R, R) or thumb.shape != hand.shape:
+        raise InputError(f"template grids must be ({R}, {R}, {R}), got {hand.shape} and {thumb.shape}")
+
+    def distance(mask: np.ndarray) -> np.ndarray:
+        return distance_transform_edt(~mask) if mask.any() else np.full(mask.shape, np.inf)
+
+    c = grid.centres("cpu", torch.float64).numpy().reshape(R, R, R, 3)
+    return TemplateFields(distance(hand), distance(thumb), np.linalg.norm(c, axis=-1))
+
+
+@lru_cache(maxsize=8)
+def _model_fields(
+    hand: str, root: tuple[float, ...], q: tuple[float, ...], resolution: int, extent_m: float
+) -> TemplateFields:
+    fields = template_fields(*_template(hand, root, q, resolution, extent_m), IBSGrid(resolution, extent_m))
+    for a in fields:
+        a.setflags(write=False)  # shared by every caller of the cache
+    return fields
+
+
+def hand_template_fields(
+    hand: str, root_in_ibs_m: tuple[float, ...], q: tuple[float, ...], grid: IBSGrid
+) -> TemplateFields:
+    """The :class:`TemplateFields` of the template of :func:`hand_template_grids`, computed once per template
+    (read-only arrays: the IBS model's ``template`` sampler asks for them once per sample)."""
+    root = tuple(float(x) for x in root_in_ibs_m)
+    return _model_fields(hand, root, tuple(float(x) for x in q), grid.resolution, float(grid.extent_m))
+
+
 def template_bisector(
     condition: np.ndarray,
-    hand_grid: np.ndarray,
-    thumb_grid: np.ndarray,
+    hand_grid: np.ndarray | TemplateFields,
+    thumb_grid: np.ndarray | None,
     grid: IBSGrid,
     config: TemplateBisectorConfig | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -171,28 +215,25 @@ def template_bisector(
     thumb contact), each (R, R, R) bool, in the IBS frame.
 
     condition (R, R, R): the observed cloud's occupancy; hand_grid / thumb_grid (R, R, R): the template hand's and
-    its thumb's (:func:`hand_template_grids`). Surface: the zero crossings (:func:`zero_crossing_voxels`) of
+    its thumb's (:func:`hand_template_grids`), or their :class:`TemplateFields` as ``hand_grid`` (``thumb_grid``
+    None) to skip recomputing them. Surface: the zero crossings (:func:`zero_crossing_voxels`) of
     d_S - d_H, the Euclidean distances [voxels] between voxel centres (``scipy.ndimage``) to the nearest occupied
     cloud and hand voxel. Contacts as the labeller's rule (``cadgrasp.ibs.labels``), with the cloud's voxels
     within ``target_radius_m`` of the grasp point standing in for the target. ~10 ms on one core at 40^3, against
     ~0.7 s for the labeller on the points (its refinement); voxel IoU with the true IBS 0.114 against its 0.147 on
     24 ``data/test`` IBS (docs/stage1.md). Empty everywhere when the cloud or the hand is empty."""
     cfg = config or TemplateBisectorConfig()
-    scene, hand, thumb = (np.asarray(x) > 0 for x in (condition, hand_grid, thumb_grid))
-    R = grid.resolution
-    if scene.shape != (R, R, R) or hand.shape != scene.shape or thumb.shape != scene.shape:
-        raise InputError(
-            f"template_bisector needs ({R}, {R}, {R}) grids, got {scene.shape}, {hand.shape}, {thumb.shape}"
-        )
+    fields = hand_grid if isinstance(hand_grid, TemplateFields) else template_fields(hand_grid, thumb_grid, grid)
+    scene = np.asarray(condition) > 0
+    if scene.shape != fields.d_hand.shape:
+        raise InputError(f"template_bisector needs a {fields.d_hand.shape} condition, got {scene.shape}")
     empty = np.zeros_like(scene)
-    if not scene.any() or not hand.any():
+    if not scene.any() or not np.isfinite(fields.d_hand).any():
         return empty, empty.copy(), empty.copy()
-    d_hand = distance_transform_edt(~hand)
-    occupied = zero_crossing_voxels(distance_transform_edt(~scene) - d_hand)
-    c = grid.centres("cpu", torch.float64).numpy().reshape(R, R, R, 3)
-    target = scene & (np.linalg.norm(c, axis=-1) < cfg.target_radius_m)
+    occupied = zero_crossing_voxels(distance_transform_edt(~scene) - fields.d_hand)
+    target = scene & (fields.radius_m < cfg.target_radius_m)
     if not target.any():
         return occupied, empty, empty.copy()
-    contact = occupied & (distance_transform_edt(~target) < cfg.contact_factor) & (d_hand < cfg.contact_factor)
-    on_thumb = contact & (distance_transform_edt(~thumb) < cfg.thumb_factor) if thumb.any() else empty
+    contact = occupied & (distance_transform_edt(~target) < cfg.contact_factor) & (fields.d_hand < cfg.contact_factor)
+    on_thumb = contact & (fields.d_thumb < cfg.thumb_factor)
     return occupied, contact & ~on_thumb, on_thumb

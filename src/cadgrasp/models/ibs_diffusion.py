@@ -52,8 +52,8 @@ from cadgrasp.ibs.prior import (
     LEAP_MEAN_Q,
     LEAP_MEAN_ROOT_IN_IBS_M,
     PRIOR_CHANNELS,
+    hand_template_fields,
     hand_template_grid,
-    hand_template_grids,
     template_bisector,
 )
 from cadgrasp.models.ibs_unet import NORMS, IBSUNet
@@ -507,12 +507,8 @@ class IBSDiffusion(PretrainedModel):
         try:
             if cfg.mode == "single_pass":
                 return project_x0(self.predict_single_pass(condition), 0.0, occupancy_budget)
-            if sampler == "ancestral":
-                steps, eta = cfg.sample_steps if steps is None else steps, 1.0 if eta is None else eta
-            elif sampler == "template":
-                steps, eta = cfg.template_steps if steps is None else steps, cfg.fast_eta if eta is None else eta
-            else:
-                steps, eta = cfg.fast_steps if steps is None else steps, cfg.fast_eta if eta is None else eta
+            steps = self.sampler_steps(sampler) if steps is None else steps
+            eta = (1.0 if sampler == "ancestral" else cfg.fast_eta) if eta is None else eta
             if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
                 raise ConfigError("IBSDiffusion.sample", "steps", steps, "must be an integer >= 1")
             B, dev, dt = condition.shape[0], condition.device, condition.dtype
@@ -545,6 +541,20 @@ class IBSDiffusion(PretrainedModel):
         finally:
             self.train(was_training)
 
+    @property
+    def default_sampler(self) -> str:
+        """The sampler ``auto`` means for this model: ``template`` with a hand prior, else ``fast``."""
+        return "template" if self.config.hand_prior is not None else "fast"
+
+    def sampler_steps(self, sampler: str) -> int:
+        """Steps ``sample`` takes with ``sampler`` when none are given (1 for a single-pass model)."""
+        if sampler not in SAMPLERS:
+            raise ConfigError("IBSDiffusion.sample", "sampler", sampler, f"use one of {', '.join(SAMPLERS)}")
+        if self.config.mode == "single_pass":
+            return 1
+        cfg = self.config
+        return {"fast": cfg.fast_steps, "ancestral": cfg.sample_steps, "template": cfg.template_steps}[sampler]
+
     def template(self, condition: Float[Tensor, "B 1 R R R"]) -> Float[Tensor, "B 2 R R R"]:
         """The template bisector of each condition (:func:`cadgrasp.ibs.prior.template_bisector`: the model's
         template hand and the observed cloud) in the network encoding; the "template" sampler's start. Needs a
@@ -557,10 +567,10 @@ class IBSDiffusion(PretrainedModel):
                 "template",
                 "needs a model trained with a hand prior (IBSDiffusionConfig.hand_prior); use fast or ancestral",
             )
-        hand, thumb = hand_template_grids(cfg.hand_prior, cfg.hand_prior_root_m, cfg.hand_prior_q, self.grid)
+        fields = hand_template_fields(cfg.hand_prior, cfg.hand_prior_root_m, cfg.hand_prior_q, self.grid)
         out = []
         for c in condition[:, 0].detach().float().cpu().numpy():
-            occ, other, th = template_bisector(c, hand, thumb, self.grid)
+            occ, other, th = template_bisector(c, fields, None, self.grid)
             out.append(np.stack([np.where(occ, 1.0, -1.0), np.where(th, 2.0, np.where(other, 1.0, -1.0))]))
         return torch.from_numpy(np.stack(out)).to(device=condition.device, dtype=condition.dtype)
 

@@ -265,7 +265,7 @@ class LearnedStage1:
         single = ibs.config.mode == "single_pass"
         sampler = self.cfg.ibs_sampler
         if sampler == "auto":
-            sampler = "single_pass" if single else ("template" if ibs.config.hand_prior is not None else "fast")
+            sampler = "single_pass" if single else ibs.default_sampler
         self.ibs_sampler = sampler
         """The IBS sampler used (``ibs_sampler`` with ``auto`` resolved for this IBS model)."""
         if single != (sampler == "single_pass"):

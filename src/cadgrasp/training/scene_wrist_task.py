@@ -158,8 +158,7 @@ def init_scene_net(model: SceneWristModel, weights: str) -> None:
             f"holds a scene network of another config ({net.config}) than the model's ({model.config.scene}); "
             "pass matching weights, set model.scene to their config, or data.init_scene=null to start from scratch",
         )
-    state = {k: v for k, v in net.state_dict().items() if own.height_head or not k.startswith("height_mlp.")}
-    model.scene.load_state_dict(model.scene.adapt_init_state(state))
+    model.scene.load_state_dict(model.scene.adapt_init_state(net.state_dict()))
 
 
 TASK = SceneWristTask()
