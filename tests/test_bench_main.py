@@ -14,6 +14,7 @@ from cadgrasp.bench.main_bench import (
     MainBenchConfig,
     ablation_variants,
     part_threads,
+    runtime_table,
     summarize,
     thumb_joints,
 )
@@ -337,3 +338,14 @@ def test_every_flag_has_help_with_its_default(bench):
     for a in p._actions:
         if a.option_strings and a.option_strings != ["--json"] and not isinstance(a, argparse._HelpAction):
             assert a.help and re.search(r"\(default: [^)]+\)$", a.help), f"{a.option_strings}: {a.help!r}"
+
+
+def test_runtime_table_checks_the_two_second_goal():
+    def rec(row, grasp, total):
+        return {"row": row, "grasp": grasp, "timings": {"total": total}}
+
+    t = runtime_table(
+        [rec("a", True, 1.5), rec("a", False, 2.4), rec("b", True, 2.0), rec("c", False, 1.0)], ["a", "b", "c"]
+    )
+    assert t["a"]["goal_s_per_grasp"] == 2.0 and t["a"]["s_per_grasp"]["total"] == pytest.approx(3.9)
+    assert [t[r]["goal_met"] for r in "abc"] == [False, True, None]  # per returned grasp; no grasp: not measured

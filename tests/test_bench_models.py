@@ -7,7 +7,7 @@ import shutil
 import numpy as np
 import pytest
 
-from cadgrasp.bench.models_bench import ModelsBenchConfig, bench_models, decode_grids, pick_views
+from cadgrasp.bench.models_bench import ModelsBenchConfig, bench_models, decode_grids, pick_views, speed_targets
 from cadgrasp.cli.main import main
 from cadgrasp.data.graspness import compute_dataset_graspness
 from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
@@ -200,3 +200,14 @@ def test_config_checks_and_helpers():
     occ, other, thumb = decode_grids(x)
     assert occ.sum() == 2 and other[0].tolist() == [[[True, False], [False, True]], [[False, False], [False, True]]]
     assert thumb[0].tolist() == [[[False, True], [False, False]], [[True, False], [False, False]]]
+
+
+def test_speed_targets_are_the_issues_numbers():
+    t = {"scene_net_s_per_view": 0.31, "wrist_s_per_view": 0.5, "ibs_s_per_item": None}
+    got = speed_targets(t)
+    assert {k: v["target_s"] for k, v in got.items()} == {
+        "scene_net_s_per_view": 0.3,
+        "wrist_s_per_view": 0.5,
+        "ibs_s_per_item": 0.3,
+    }
+    assert [v["met"] for v in got.values()] == [False, True, None]  # at the number, above it, not measured

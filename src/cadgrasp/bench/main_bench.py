@@ -277,6 +277,10 @@ def penetration_summary(records: list[dict], rows: list[str]) -> dict:
     return out
 
 
+GOAL_S_PER_GRASP = 2.0
+"""Issue 14's goal: end to end at most this many seconds per returned grasp on 2 CPU cores."""
+
+
 def runtime_table(records: list[dict], rows: list[str]) -> dict:
     """Per row: mean seconds per view of each stage and seconds per returned grasp (stage total / grasps)."""
     out = {}
@@ -290,7 +294,15 @@ def runtime_table(records: list[dict], rows: list[str]) -> dict:
         for d in (per_view, per_grasp):
             if "scene_network" in d or "wrist_sampling" in d:
                 d["wrist_pose_estimation"] = d.get("scene_network", 0.0) + d.get("wrist_sampling", 0.0)
-        out[row] = {"views": len(recs), "grasps": int(n_grasps), "s_per_view": per_view, "s_per_grasp": per_grasp}
+        total = per_grasp.get("total")
+        out[row] = {
+            "views": len(recs),
+            "grasps": int(n_grasps),
+            "s_per_view": per_view,
+            "s_per_grasp": per_grasp,
+            "goal_s_per_grasp": GOAL_S_PER_GRASP,
+            "goal_met": None if total is None else bool(total <= GOAL_S_PER_GRASP),
+        }
     return out
 
 

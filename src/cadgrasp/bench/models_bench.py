@@ -252,6 +252,21 @@ def _nanmean(values: list[float]) -> float | None:
     return float(v.mean()) if len(v) else None
 
 
+SPEED_TARGETS_S = {"scene_net_s_per_view": 0.3, "wrist_s_per_view": 0.5, "ibs_s_per_item": 0.3}
+"""Issue 13's speed targets [s] (2 CPU cores): scene network per view, wrist sampling of 1,024 seeds to top 5 per
+view (fast sampler), one IBS with the fast default sampler."""
+
+
+def speed_targets(timing: dict) -> dict:
+    """Each measured time of ``timing`` beside its target of :data:`SPEED_TARGETS_S`: ``{"s", "target_s", "met"}``
+    (``met`` None where the time was not measured)."""
+    out = {}
+    for name, target in SPEED_TARGETS_S.items():
+        s = timing.get(name)
+        out[name] = {"s": s, "target_s": target, "met": None if s is None else bool(s <= target)}
+    return out
+
+
 def fitted_height(points_camera: np.ndarray) -> np.ndarray:
     """(N,) float32 [m]: each point's height above the table plane fitted to the camera-frame cloud (N, 3) by
     :func:`cadgrasp.camera.plane.fit_table_plane`, the plane ``cadgrasp predict`` uses without a table pose."""
@@ -669,10 +684,18 @@ def bench_models(data: str | Path, config: ModelsBenchConfig | None = None) -> d
             "config": config,
             "device": device_info(c.device),
             "metrics": metrics,
-            "timing": timing,
+            "timing": {**timing, "targets": speed_targets(timing)},
             "n_views": info["n_views"],
             "weights": {k: m.sha256 for k, m in loaded.items()},
         }
 
 
-__all__ = ["ModelsBenchConfig", "bench_models", "decode_grids", "load_model", "pick_views"]
+__all__ = [
+    "SPEED_TARGETS_S",
+    "ModelsBenchConfig",
+    "bench_models",
+    "decode_grids",
+    "load_model",
+    "pick_views",
+    "speed_targets",
+]

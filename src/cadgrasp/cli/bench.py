@@ -376,6 +376,11 @@ def run_models(args: argparse.Namespace) -> int:
         f"{sec(t.get('seed_selection_s_per_view'))}/view, wrist {sec(t['wrist_s_per_view'])}/view, "
         f"IBS {sec(t['ibs_s_per_item'])}/item"
     )
+    met = {True: "met", False: "NOT met", None: "not measured"}
+    print(
+        "  speed targets (issue 13, 2 CPU cores): "
+        + ", ".join(f"{k} <= {v['target_s']} s {met[v['met']]}" for k, v in t["targets"].items())
+    )
     for note, names in notes.items():
         print(f"  note ({', '.join(names)}): {note}")
     return 0

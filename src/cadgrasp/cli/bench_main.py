@@ -210,5 +210,9 @@ def run_runtime(args: argparse.Namespace) -> int:
             g = v["s_per_grasp"]
             print(f"    {row:12s} " + " | ".join(f"{g[s]:.2f}" if s in g else "-" for s in stages))
         print("    paper        " + " | ".join(f"{p[s]:.2f}" for s in stages) + f" ({p['device']})")
+        for row, v in r["runtime"].items():
+            if v.get("goal_met") is not None:
+                verdict = "met" if v["goal_met"] else "NOT met"
+                print(f"  {row}: goal <= {v['goal_s_per_grasp']} s per grasp {verdict}")
 
     return _finish(r, args, extra)
