@@ -282,3 +282,21 @@ def test_hold_settings_are_validated():
 def test_an_empty_grasp_set_gives_an_empty_result(box_scene, box_grasps):
     res = evaluate_grasps(box_scene, box_grasps["leap"].subset(np.zeros(0, np.int64)), EvalConfig(mode="strict"))
     assert res.n == 0 and res.records == [] and res.success_rate == 0.0 and res.mode == "strict"
+
+
+def test_per_row_fingertip_requests_solve_each_row_as_alone():
+    """``compute_waypoints`` solves opening and squeeze in one batch: each row's answer is the one it gets alone."""
+    hm = HandModel("leap", dtype=torch.float64)
+    rng = np.random.default_rng(5)
+    lo, hi = hm.q_lower.numpy(), hm.q_upper.numpy()
+    q = lo + rng.uniform(0.3, 0.7, size=(3, len(lo))) * (hi - lo)
+    q_open, m_open = solve_fingertip_moves(hm, q, -0.025, parallel_to_palm=False)
+    q_sq, m_sq = solve_fingertip_moves(hm, q, 0.03, parallel_to_palm=True)
+    delta = np.r_[np.full(3, -0.025), np.full(3, 0.03)]
+    q_both, m_both = solve_fingertip_moves(hm, np.r_[q, q], delta, np.r_[np.zeros(3, bool), np.ones(3, bool)])
+    np.testing.assert_allclose(q_both, np.r_[q_open, q_sq], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(m_both.requested_m, np.r_[m_open.requested_m, m_sq.requested_m], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(m_both.achieved_m, np.r_[m_open.achieved_m, m_sq.achieved_m], rtol=0, atol=1e-12)
+    wp = compute_waypoints(hm, np.repeat(np.eye(4)[None], 3, 0), q, EvalConfig())
+    np.testing.assert_allclose(wp.q_pre, q_open, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(wp.q_squeeze, q_sq, rtol=0, atol=1e-12)

@@ -242,6 +242,53 @@ def test_force_closure_score_does_not_depend_on_the_ibs_frame_and_reuses_a_cloud
     assert scene_tree(cloud) is not tree
 
 
+def test_force_closure_score_against_a_slow_per_set_reference():
+    """The score computes the normals of the thumb and every cluster in one pass; the reference, one set at a time
+    with its own trees and an exhaustive nearest scene point, must give the same score and kept contacts."""
+    from cadgrasp.ibs.ranking import other_clusters
+
+    def slow(ibs: SparseIBS, scene: np.ndarray, cfg: FCConfig) -> tuple[float, bool, np.ndarray]:
+        surface = GRID.centre_of(ibs.occupancy)
+        r = cfg.normal_radius * GRID.voxel_m + 1e-9
+
+        def mean_normal(flat):
+            p = GRID.centre_of(flat)
+            n = pca_normals(p, surface, r)
+            near = scene[np.argmin(np.linalg.norm(p[:, None] - scene[None], axis=-1), axis=1)]
+            n = np.where(((n * (p - near)).sum(1) < 0)[:, None], -n, n)
+            m = n.mean(0)
+            return p.mean(0), m / (np.linalg.norm(m) + 1e-12)
+
+        t, n_t = mean_normal(ibs.thumb)
+        best, kept = -np.inf, []
+        for c in other_clusters(ibs):
+            p_c, n_c = mean_normal(c)
+            d = (p_c - t) / (np.linalg.norm(p_c - t) + 1e-12)
+            q = min(float(-n_t @ d), float(n_c @ d))
+            kept += [c] if q >= cfg.cos_cone else []
+            best = max(best, q)
+        k = np.concatenate(kept) if kept else np.zeros(0, np.int64)
+        return best, len(k) >= cfg.min_kept, k
+
+    ibs, scene = _slab_ibs(-0.0225, 0.0225)
+    c = GRID.centre_of(ibs.other)
+    # three clusters of other-finger contacts: two on the far wall (apart), one beside the thumb
+    far = ibs.other[np.abs(c[:, 1]) < 0.004]
+    beside = _slab_ibs(-0.0225, -0.0225)[0].other
+    beside = beside[GRID.centre_of(beside)[:, 1] > 0.006]
+    far2 = _slab_ibs(-0.0225, 0.0225)[0].occupancy
+    cc = GRID.centre_of(far2)
+    far2 = far2[(cc[:, 0] > 0) & (np.abs(cc[:, 1] - 0.02) < 0.004) & (np.abs(cc[:, 2]) < 0.006)]
+    ibs = SparseIBS(ibs.occupancy, np.union1d(np.union1d(far, beside), far2), ibs.thumb, np.eye(4))
+    cfg = FCConfig(min_kept=3)
+    got = force_closure_score(ibs, scene, cfg)
+    assert got.n_clusters == 3
+    ref_score, ref_valid, ref_kept = slow(ibs, scene, cfg)
+    assert got.score == pytest.approx(ref_score, abs=1e-12) and got.valid == ref_valid
+    np.testing.assert_array_equal(np.sort(got.kept_other), np.sort(ref_kept))
+    assert 0 < len(ref_kept) < len(ibs.other)  # some clusters pass, the one beside the thumb does not
+
+
 def test_pca_normals_and_clusters_against_slow_references():
     wall = GRID.centre_of(np.flatnonzero(np.abs(GRID.centres().numpy()[:, 0] - 0.0125) < 0.003))
     n = pca_normals(wall[:50], wall, 0.0101)

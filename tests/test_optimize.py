@@ -127,11 +127,54 @@ def test_kd_tree_nearest_ibs_points_are_the_brute_force_ones():
     points = torch.gather(voxels, 1, torch.randint(0, 300, (2, 1024, 1), generator=gen).expand(-1, -1, 3))
     rep = torch.tensor([0, 0, 1, 1, 1])
     hand = torch.randn(5, 1500, 3, generator=gen) * torch.tensor([0.02, 0.05, 0.2])  # up to ~60 cm away
+    normals = torch.nn.functional.normalize(torch.randn(2, 300, 3, generator=gen), dim=-1)
+    normals = torch.gather(normals, 1, torch.randint(0, 300, (2, 1024, 1), generator=gen).expand(-1, -1, 3))
+    for attrs in (None, normals):  # the trees hold each distinct point (or (point, normal) pair) once
+        opt._j, opt._trees = {}, {}
+        j, near = opt._nearest("ibs", hand, points, points[rep], rep, fresh=True, normals=attrs)
+        assert near is None  # an unbounded search
+        got = (hand - torch.gather(points[rep], 1, j.unsqueeze(-1).expand(-1, -1, 3))).norm(dim=-1)
+        ref = torch.cdist(hand.double(), points[rep].double(), compute_mode="donot_use_mm_for_euclid_dist")
+        torch.testing.assert_close(got.double(), ref.min(-1).values, rtol=0, atol=1e-6)
+    # a bounded search: the exhaustive answer for the points within the bound, marked; the others unmarked
     opt._j, opt._trees = {}, {}
-    j = opt._nearest("ibs", hand, points, points[rep], rep, fresh=True)
+    j, near = opt._nearest("ibs", hand, points, points[rep], rep, fresh=True, normals=normals, bound_m=0.03)
+    d_ref = torch.cdist(hand.double(), points[rep].double(), compute_mode="donot_use_mm_for_euclid_dist").min(-1).values
+    torch.testing.assert_close(near, d_ref <= 0.03)
+    assert 0 < near.sum() < near.numel()
     got = (hand - torch.gather(points[rep], 1, j.unsqueeze(-1).expand(-1, -1, 3))).norm(dim=-1)
-    ref = torch.cdist(hand.double(), points[rep].double(), compute_mode="donot_use_mm_for_euclid_dist").min(-1).values
-    torch.testing.assert_close(got.double(), ref, rtol=0, atol=1e-6)
+    torch.testing.assert_close(got.double()[near], d_ref[near], rtol=0, atol=1e-6)
+    # a step that is not fresh reuses the last answer
+    assert opt._nearest("ibs", hand + 1.0, points, points[rep], rep, fresh=False)[0] is j
+
+
+def test_penetration_counts_only_the_points_marked_near():
+    ibs = torch.tensor([[[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]]], dtype=D)
+    n = torch.zeros_like(ibs)
+    n[..., 2] = 1.0
+    hand = torch.tensor([[[0.0, 0.0, -0.004], [0.01, 0.0, -0.05]]], dtype=D)
+    assert ibs_penetration_energy(hand, ibs, n).item() == pytest.approx((0.004 + 0.05) / 2)
+    near = torch.tensor([[True, False]])
+    assert ibs_penetration_energy(hand, ibs, n, near=near).item() == pytest.approx(0.004 / 2)
+
+
+def test_nearest_radius_is_validated_and_none_searches_everything(box_case):
+    for bad in (0.0, -0.01, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="nearest_radius_m"):
+            OptimizerConfig(nearest_radius_m=bad)
+    inp = prepare_inputs([box_case])
+    opt = IBSGraspOptimizer("leap", OptimizerConfig(iterations=4, nearest_radius_m=None))
+    calls = []
+    orig = opt._nearest
+    opt._nearest = lambda *a, **k: calls.append(k.get("bound_m", a[7] if len(a) > 7 else None)) or orig(*a, **k)
+    opt.optimize(inp)
+    assert calls and all(b is None for b in calls)
+    opt = IBSGraspOptimizer("leap", OptimizerConfig(iterations=4))
+    calls.clear()
+    orig = opt._nearest
+    opt._nearest = lambda *a, **k: calls.append(a[7] if len(a) > 7 else k.get("bound_m")) or orig(*a, **k)
+    opt.optimize(inp)
+    assert calls[:-1] == [0.03] * 4 and calls[-1] is None  # the final ranking searches everything
 
 
 @pytest.fixture(scope="module")

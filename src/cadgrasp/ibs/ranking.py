@@ -139,17 +139,23 @@ def force_closure_score(ibs: SparseIBS, scene_points_table: np.ndarray, config: 
     if min(len(ibs.occupancy), len(ibs.other), n_thumb) < cfg.min_set or not clusters:
         return FCScore(-np.inf, False, False, n_thumb, len(clusters), kept_other=np.zeros(0, np.int64))
     radius = cfg.normal_radius * g.voxel_m + 1e-9
+    # the normals of the thumb and every cluster in one pass: one surface tree, one scene query (a normal
+    # depends only on its own point, so this is what one pass per set gave)
+    sizes = [len(ibs.thumb)] + [len(c) for c in clusters]
+    p_all = g.centre_of(np.concatenate([ibs.thumb, *clusters]))  # IBS frame
+    n_all = orient_towards_hand(p_all, pca_normals(p_all, sets["surface"], radius), scene_points_table, ibs.T_table_ibs)
+    bounds = np.cumsum([0, *sizes])
 
-    def mean_normal(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        p = g.centre_of(flat)  # IBS frame
-        n = orient_towards_hand(p, pca_normals(p, sets["surface"], radius), scene_points_table, ibs.T_table_ibs)
+    def mean_normal(k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Mean point and unit mean normal of set k (0: the thumb, k: cluster k - 1)."""
+        p, n = p_all[bounds[k] : bounds[k + 1]], n_all[bounds[k] : bounds[k + 1]]
         m = n.mean(0)
         return p.mean(0), m / (np.linalg.norm(m) + 1e-12)
 
-    t, n_t = mean_normal(ibs.thumb)
+    t, n_t = mean_normal(0)
     best, best_k, kept = -np.inf, -1, []
     for k, c in enumerate(clusters):
-        p_c, n_c = mean_normal(c)
+        p_c, n_c = mean_normal(k + 1)
         d = p_c - t
         d /= np.linalg.norm(d) + 1e-12
         q = min(float(-n_t @ d), float(-n_c @ -d))

@@ -38,16 +38,21 @@ def ibs_penetration_energy(
     ibs_points: Float[Tensor, "B M 3"],
     ibs_normals: Float[Tensor, "B M 3"],
     nearest_index: Tensor | None = None,
+    near: Tensor | None = None,
 ) -> Float[Tensor, " B"]:
     """Mean depth [m] of hand points on the object side of the IBS (normals point to the hand side).
 
     ``nearest_index`` (B, N) long: the nearest IBS point of every hand point, when already known (e.g. from
-    a KD-tree); it carries no gradient either way.
+    a KD-tree); it carries no gradient either way. ``near`` (B, N) bool: only these points count (the others
+    have no IBS point within the search radius; the mean still divides by N).
     """
     j = _nearest(hand_points, ibs_points)[1] if nearest_index is None else nearest_index  # (B, N)
     p_star = torch.gather(ibs_points, 1, j.unsqueeze(-1).expand(-1, -1, 3))
     n_star = torch.gather(ibs_normals, 1, j.unsqueeze(-1).expand(-1, -1, 3))
-    return torch.relu(-((hand_points - p_star) * n_star).sum(-1)).mean(-1)
+    depth = torch.relu(-((hand_points - p_star) * n_star).sum(-1))
+    if near is not None:
+        depth = depth * near
+    return depth.mean(-1)
 
 
 def table_penetration_energy(
@@ -72,6 +77,7 @@ def observed_penetration_energy(
     shell_m: float,
     nearest_index: Tensor | None = None,
     tangential_m: float = 0.004,
+    near: Tensor | None = None,
 ) -> Float[Tensor, " B"]:
     """Summed depth [m] of hand points behind an observed surface, within a shell ``shell_m`` thick and within
     ``tangential_m`` of the nearest point's normal line.
@@ -89,6 +95,8 @@ def observed_penetration_energy(
     # spacing (a finger beside an unseen side face is behind the plane of the seen top face, but not under it)
     tangential2 = (d * d).sum(-1) - depth * depth
     inside = (depth < shell_m) & (tangential2 < tangential_m * tangential_m)
+    if near is not None:  # ``near`` (B, N) bool: only these points have a scene point within the search radius
+        inside = inside & near
     return torch.where(inside, torch.relu(depth), torch.zeros_like(depth)).sum(-1)
 
 
@@ -102,7 +110,11 @@ def contact_energy(
     w_thumb: float = 100.0,
 ) -> Float[Tensor, " B"]:
     """Weighted mean distances [m] between IBS contacts and the matching hand palmar points."""
-    d_oc, _ = _nearest(other_contacts, finger_points)  # contact -> nearest finger point
-    d_fo, _ = _nearest(finger_points, other_contacts)
+    # both directions between fingers and other-finger contacts from one distance matrix (half the cdist work)
+    with torch.no_grad():
+        D = torch.cdist(finger_points, other_contacts)  # (B, P, C)
+        j_fo, j_oc = D.min(-1).indices, D.min(1).indices  # (B, P), (B, C)
+    d_fo = (finger_points - torch.gather(other_contacts, 1, j_fo.unsqueeze(-1).expand(-1, -1, 3))).norm(dim=-1)
+    d_oc = (other_contacts - torch.gather(finger_points, 1, j_oc.unsqueeze(-1).expand(-1, -1, 3))).norm(dim=-1)
     d_tc, _ = _nearest(thumb_contacts, thumb_points)
     return w_other * d_oc.mean(-1) + w_fingers * d_fo.mean(-1) + w_thumb * d_tc.mean(-1)

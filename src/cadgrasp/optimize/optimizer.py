@@ -17,8 +17,11 @@ below the table plane raised by ``OptimizerConfig.table_margin_m`` pay their sum
 z = 0 of each IBS's ``T_table_ibs``; ``EnergyWeights.observed``, for IBS whose inputs carry observed-cloud points,
 hand surface points within ``OptimizerConfig.observed_shell_m`` behind that surface pay their summed depth.
 
-Speed (results unchanged): level-by-level FK (``fast_fk``), KD-tree nearest IBS points on CPU, per-particle
-inputs repeated once per run, and one torch thread for small batches (``OptimizerConfig.threads``).
+Speed (results unchanged): level-by-level FK (``fast_fk``), KD-tree nearest IBS points on CPU (each distinct
+point once), per-particle inputs repeated once per run, and one torch thread for small batches
+(``OptimizerConfig.threads``). One approximation, not official: while optimizing, the penetration terms count only
+hand points within ``OptimizerConfig.nearest_radius_m`` (3 cm) of the IBS (a bounded search, 2x cheaper); the
+final energies that rank the particles count every point (docs/optimize.md, "Speed").
 """
 
 import time
@@ -104,6 +107,12 @@ class OptimizerConfig:
     nearest_refresh: int = 4
     """Recompute each hand point's nearest IBS point every this many iterations (1 = every step); it moves
     little between steps and the search is the costliest part. The final ranking always uses fresh ones."""
+    nearest_radius_m: float | None = 0.03
+    """While optimizing, the penetration terms (IBS, observed surface) count only hand points with an IBS (scene)
+    point within this distance [m], found by a search bounded there; the final energies that rank the particles
+    count every point. The hand starts 0.2 m back and most of its points stay centimetres from the IBS, where an
+    unbounded search visits most of the tree (0.22-0.26 against 0.13-0.14 s per IBS); a point on the object side
+    of the IBS farther than this is not pushed back. None: every search unbounded (the official energies)."""
     threads: int | None = None
     """torch intra-op threads while optimizing (restored afterwards). None: one thread for small batches (at
     most ``small_batch`` particles in all), whose many small ops only pay the threads' synchronization (on a
@@ -114,6 +123,8 @@ class OptimizerConfig:
     def __post_init__(self) -> None:
         if self.threads is not None and self.threads < 1:
             raise ConfigError("OptimizerConfig", "threads", self.threads, "must be >= 1 or None")
+        if self.nearest_radius_m is not None and not (np.isfinite(self.nearest_radius_m) and self.nearest_radius_m > 0):
+            raise ConfigError("OptimizerConfig", "nearest_radius_m", self.nearest_radius_m, "must be > 0 [m] or None")
         for name in ("iterations", "particles", "lr_step", "surface_points", "nearest_refresh"):
             if getattr(self, name) < 1:
                 raise ConfigError("OptimizerConfig", name, getattr(self, name), "must be >= 1")
@@ -193,16 +204,17 @@ class IBSGraspOptimizer:
         }
         hand_surface = rest[0] if rest else None
         fresh = step is None or step % self.cfg.nearest_refresh == 0
+        bound = None if step is None else self.cfg.nearest_radius_m  # the final ranking searches everything
         if w.table > 0:
             e["table"] = table_penetration_energy(hand_surface, r["plane_n"], r["plane_d"], self.cfg.table_margin_m)
         if w.observed > 0 and inp.scene is not None:
-            j = self._nearest("scene", hand_surface, inp.scene, r["scene"], rep, fresh)
+            j, near = self._nearest("scene", hand_surface, inp.scene, r["scene"], rep, fresh, inp.scene_normals, bound)
             e["observed"] = r["has_scene"] * observed_penetration_energy(
-                hand_surface, r["scene"], r["scene_normals"], self.cfg.observed_shell_m, j
+                hand_surface, r["scene"], r["scene_normals"], self.cfg.observed_shell_m, j, near=near
             )
         if w.penetration > 0:
-            j = self._nearest("ibs", hand_surface, inp.surface, r["surface"], rep, fresh)
-            e["penetration"] = ibs_penetration_energy(hand_surface, r["surface"], r["normals"], j)
+            j, near = self._nearest("ibs", hand_surface, inp.surface, r["surface"], rep, fresh, inp.normals, bound)
+            e["penetration"] = ibs_penetration_energy(hand_surface, r["surface"], r["normals"], j, near)
         other, thumb_c = r["other"], r["thumb"]
         if self.cfg.decomposition:
             e["contact"] = contact_energy(
@@ -249,36 +261,49 @@ class IBSGraspOptimizer:
         points_rep: torch.Tensor,
         rep: torch.Tensor,
         fresh: bool,
-    ) -> torch.Tensor:
+        normals: torch.Tensor | None = None,
+        bound_m: float | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(B, N) index of the nearest of ``points`` (I, M, 3; ``points_rep`` (B, M, 3) repeated per particle) for
-        every hand surface point, recomputed when ``fresh`` (or never computed in this run), else the last one.
+        every hand surface point, recomputed when ``fresh`` (or never computed in this run), else the last one;
+        with ``bound_m`` [m] only within that distance, and (B, N) bool ``near`` marks the points that have one
+        there (their index is exact; the others' is 0), else ``near`` is None (every index exact).
 
         On CPU one KD-tree per IBS (``name`` keys the trees, built once per run): it wins at every batch size (one
-        IBS, k = 5: 3.7 ms against 11 ms for cdist + min); on GPUs brute force."""
-        if not fresh and name in self._j:
-            return self._j[name]
+        IBS, k = 5: 3.7 ms against 11 ms for cdist + min); on GPUs brute force. The trees hold each distinct
+        (point, normal) pair once (``normals`` (I, M, 3), the attribute the energy reads at the nearest point):
+        stage 2 draws its 1,024 IBS points with replacement from the IBS voxels, and a smaller tree answers the same
+        point (same position and normal) faster."""
+        last = self._j.get(name)
+        if not fresh and last is not None:
+            return last
+        bound = np.inf if bound_m is None else float(bound_m)
         if self.device.type != "cpu":
             with torch.no_grad():
-                j = torch.cdist(hand_surface, points_rep).min(-1).indices
+                d, j = torch.cdist(hand_surface, points_rep).min(-1)
+                near = d <= bound
         else:
             if name not in self._trees:
-                from scipy.spatial import cKDTree
-
-                # unbalanced, uncompacted nodes: the hand's points lie centimetres from the IBS, and such far queries
-                # ran 35 % faster in these trees (37 -> 24 ms for 10 particles); the nearest points are the same
-                self._trees[name] = [cKDTree(s.numpy(), balanced_tree=False, compact_nodes=False) for s in points]
+                self._trees[name] = [
+                    _distinct_tree(points[i], None if normals is None else normals[i]) for i in range(points.shape[0])
+                ]
             pts = hand_surface.detach().numpy()
             rep_np = rep.cpu().numpy()
-            idx = np.empty(pts.shape[:2], dtype=np.int64)
-            for i, tree in enumerate(self._trees[name]):
+            idx = np.zeros(pts.shape[:2], dtype=np.int64)
+            near_np = np.zeros(pts.shape[:2], dtype=bool)
+            for i, (tree, first) in enumerate(self._trees[name]):
                 rows = np.flatnonzero(rep_np == i)
                 if len(rows):
                     q = pts[rows].reshape(-1, 3)
                     workers = -1 if len(q) > 50_000 else 1  # a thread pool costs ~8 ms per call
-                    idx[rows] = tree.query(q, k=1, workers=workers)[1].reshape(len(rows), -1)
-            j = torch.as_tensor(idx)
-        self._j[name] = j
-        return j
+                    d, k = tree.query(q, k=1, workers=workers, distance_upper_bound=bound)
+                    found = np.isfinite(d)  # all of them for an unbounded search
+                    idx[rows] = np.where(found, first[np.minimum(k, len(first) - 1)], 0).reshape(len(rows), -1)
+                    near_np[rows] = found.reshape(len(rows), -1)
+            j, near = torch.as_tensor(idx), torch.as_tensor(near_np)
+        out = (j, None if bound_m is None else near)
+        self._j[name] = out
+        return out
 
     def _init(self, n_ibs: int, k: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         cfg, B = self.cfg, n_ibs * k
@@ -366,3 +391,17 @@ class IBSGraspOptimizer:
             if n != "total"
         }
         return OptimizationResult(grasps, energy, terms, total.cpu().numpy(), time.perf_counter() - t_start)
+
+
+def _distinct_tree(points: torch.Tensor, normals: torch.Tensor | None) -> tuple:
+    """A KD-tree of the distinct rows of ``points`` (M, 3) (with ``normals`` (M, 3): of the distinct (point,
+    normal) pairs) and, per tree point, the index of its first occurrence in ``points``."""
+    from scipy.spatial import cKDTree
+
+    p = points.detach().cpu().numpy()
+    key = p if normals is None else np.concatenate([p, normals.detach().cpu().numpy()], 1)
+    _, first = np.unique(key, axis=0, return_index=True)
+    first = np.sort(first)
+    # unbalanced, uncompacted nodes: the hand's points lie centimetres from the IBS, and such far queries ran
+    # 35 % faster in these trees (37 -> 24 ms for 10 particles); the nearest points are the same
+    return cKDTree(p[first], balanced_tree=False, compact_nodes=False), first

@@ -94,18 +94,27 @@ def move_fingertips(
 
 
 def solve_fingertip_moves(
-    model: HandModel, q: np.ndarray, delta_m: float, parallel_to_palm: bool, iters: int = 20, damping: float = 1e-4
+    model: HandModel,
+    q: np.ndarray,
+    delta_m: float | np.ndarray,
+    parallel_to_palm: bool | np.ndarray,
+    iters: int = 20,
+    damping: float = 1e-4,
 ) -> tuple[np.ndarray, FingertipMove]:
     """Joint angles (N, J) whose fingertip pad points sit ``delta_m`` [m] along their inward normals,
     and the :class:`FingertipMove` (requested vs. achieved) of the solve. See the module docstring.
 
-    ``q`` (N, J) is clamped to the joint limits first. Negative ``delta_m`` opens the hand.
+    ``q`` (N, J) is clamped to the joint limits first. Negative ``delta_m`` opens the hand. ``delta_m`` and
+    ``parallel_to_palm`` may be given per row ((N,) arrays): every row is solved on its own, so several requests
+    share one batch of forward kinematics (``compute_waypoints`` solves opening and squeeze together).
     ``damping`` [m^2] is the DLS lambda; ``iters`` the number of steps.
     """
     dt = torch.float64
     lo, hi = model.q_lower.to(dt), model.q_upper.to(dt)
     qt = torch.as_tensor(q, dtype=dt).clamp(lo, hi)
     n, J = qt.shape
+    delta = torch.as_tensor(np.broadcast_to(np.asarray(delta_m, dtype=np.float64), (n,)).copy(), dtype=dt)
+    parallel = torch.as_tensor(np.broadcast_to(np.asarray(parallel_to_palm, dtype=bool), (n,)).copy())
     fk = model if model.dtype == dt else HandModel(model.spec, dtype=dt)
 
     def tips_normals(qq: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -114,11 +123,12 @@ def solve_fingertip_moves(
 
     with torch.no_grad():
         p0, nrm = tips_normals(qt)
-        if parallel_to_palm:
+        if parallel.any():
             z = torch.as_tensor(model.spec.T_root_palm_np[:3, 2], dtype=dt)
-            nrm = nrm - (nrm @ z).unsqueeze(-1) * z
-            nrm = nrm / nrm.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-        target = (p0 + delta_m * nrm).reshape(n, -1)  # (N, 3F)
+            flat = nrm - (nrm @ z).unsqueeze(-1) * z
+            flat = flat / flat.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+            nrm = torch.where(parallel[:, None, None], flat, nrm)
+        target = (p0 + delta[:, None, None] * nrm).reshape(n, -1)  # (N, 3F)
         eps = 1e-6
         for _ in range(iters):
             batch = qt.unsqueeze(1).repeat(1, J + 1, 1)  # (N, J+1, J)
@@ -137,8 +147,15 @@ def solve_fingertip_moves(
 def compute_waypoints(model: HandModel, T_table_wrist: np.ndarray, q: np.ndarray, cfg: EvalConfig) -> Waypoints:
     lo, hi = model.q_lower.double().numpy(), model.q_upper.double().numpy()
     q_grasp = np.clip(q, lo, hi)
-    q_pre, open_move = solve_fingertip_moves(model, q_grasp, -cfg.pregrasp_open_m, parallel_to_palm=False)
-    q_squeeze, squeeze_move = solve_fingertip_moves(model, q_grasp, cfg.squeeze_m, parallel_to_palm=True)
+    # opening and squeeze in one batch (half the forward-kinematics calls; each row is solved on its own)
+    N = len(q_grasp)
+    delta = np.r_[np.full(N, -cfg.pregrasp_open_m), np.full(N, cfg.squeeze_m)]
+    q_both, both = solve_fingertip_moves(
+        model, np.r_[q_grasp, q_grasp], delta, np.r_[np.zeros(N, bool), np.ones(N, bool)]
+    )
+    q_pre, q_squeeze = q_both[:N], q_both[N:]
+    open_move = FingertipMove(both.requested_m[:N], both.achieved_m[:N])
+    squeeze_move = FingertipMove(both.requested_m[N:], both.achieved_m[N:])
     R_root_palm = model.spec.T_root_palm_np[:3, :3]
     z_palm = T_table_wrist[:, :3, :3] @ R_root_palm[:, 2]  # (N, 3) palm +z in the table frame
     T_pre = T_table_wrist.copy()

@@ -39,7 +39,7 @@ from cadgrasp.data.datasets.ibs_grid import IBSGridConfig, condition_grids
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.grid import IBSGrid
 from cadgrasp.kinematics.registry import get_hand
-from cadgrasp.models.ibs_diffusion import IBSDiffusion
+from cadgrasp.models.ibs_diffusion import IBSDiffusion, sampling_layout
 from cadgrasp.models.pretrained import MissingWeightsError, default_weights_dir, load_default, read_model_config
 from cadgrasp.models.scene_net import SceneNet
 from cadgrasp.models.scene_seeds import inference_graspness, select_seeds
@@ -286,6 +286,9 @@ class LearnedStage1:
             )
         dev = self.cfg.device
         self.scene_net, self.wrist, self.ibs = (m.to(dev).eval() for m in (scene_net, wrist, ibs))
+        # the samplers run the UNet in their layout (channels-last 3-D on the CPU): its weights are moved there once
+        # here instead of there and back on every sample call (~14 ms per IBS candidate; the same numbers)
+        self.ibs.to(memory_format=sampling_layout(torch.device(dev)))
         records = records or {}
         self.scene_points = _trained_points(
             records.get("scene_net", {}), self.cfg.scene_points, ViewCloudConfig().n_points
