@@ -256,3 +256,26 @@ def test_the_template_sampler_proposes_from_the_shipped_ibs_model(stage1, obs):
     assert len(a) == cfg.wrist_top_k and all(len(c.ibs.occupancy) > 0 for c in a)
     assert all(np.array_equal(x.ibs.occupancy, y.ibs.occupancy) for x, y in zip(a, b))  # seeded
     assert tpl.last_timings["ibs_generation"] > 0
+
+
+def test_concurrent_ibs_samples_are_the_sequential_ones_at_the_same_threads(stage1, obs):
+    """``ibs_workers`` = 2 on two torch threads: each candidate is sampled on one thread, and is the IBS that
+    sampling it alone on one thread gives, whichever worker finishes first."""
+    from cadgrasp.threads import torch_threads
+
+    cfg = dataclasses.replace(SMALL, ibs_sampler="template", ibs_steps=None, ibs_workers=2)
+    st = LearnedStage1(stage1.scene_net, stage1.wrist, stage1.ibs, cfg)
+    with torch_threads(2):
+        par = st.propose(obs)
+    assert len(par) == SMALL.wrist_top_k
+    T = np.stack([c.ibs.T_table_ibs for c in par])
+    cond = torch.from_numpy(st.condition_grids(obs, T))
+    with torch_threads(1):
+        for j, c in enumerate(par):
+            g = torch.Generator().manual_seed(st._seed("ibs", j))
+            x0 = st.ibs.sample(cond[j : j + 1], sampler="template", generator=g)
+            alone = st.ibs.to_sparse_ibs(x0, torch.from_numpy(T[j : j + 1]))[0]
+            for k in ("occupancy", "other", "thumb"):
+                np.testing.assert_array_equal(getattr(alone, k), getattr(c.ibs, k))
+    with pytest.raises(ConfigError, match="ibs_workers"):
+        LearnedStage1Config(ibs_workers=0)

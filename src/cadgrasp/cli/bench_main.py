@@ -19,6 +19,7 @@ STAGE1_FLAGS = [
     "ibs_template_start_t",
     "ibs_steps",
     "ibs_occupancy_budget",
+    "ibs_workers",
 ]
 BENCH_EXCLUDE = ["stage1", "pipeline", "device"]
 

@@ -27,6 +27,7 @@ the same candidates.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -46,6 +47,7 @@ from cadgrasp.models.scene_seeds import inference_graspness, select_seeds
 from cadgrasp.models.wrist_diffusion import WristDiffusion
 from cadgrasp.seeds import derive_seed
 from cadgrasp.structures import IBSCandidate, Observation, WristPoseCandidates
+from cadgrasp.threads import torch_threads
 
 WRIST_SAMPLERS = ("fast", "ode")
 IBS_SAMPLERS = ("auto", "fast", "ancestral", "template", "single_pass")
@@ -96,6 +98,11 @@ class LearnedStage1Config:
     sign rule). 2,967 is the median of data/train's labels."""
     ibs_per_wrist: int = 1
     """IBS samples per wrist pose (the release: 1, so ``wrist_top_k`` candidates per view)."""
+    ibs_workers: int | None = None
+    """IBS candidates sampled at once on the CPU, each in its own thread with torch's threads shared out among them
+    (a candidate's UNet pass at batch 1 keeps only about one core busy). None: as many as torch has threads, at most
+    the candidates; 1: one after the other with all threads. A candidate's sample depends on the threads it gets,
+    not on the order the workers finish in. On CUDA always one after the other."""
     scene_points: int | None = None
     """Points the scene network sees at most (None: its training ``n_points`` from its record, else 20,000)."""
     ibs_points: int | None = None
@@ -111,7 +118,7 @@ class LearnedStage1Config:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(own, name, v, "must be an integer >= 1")
-        for name in ("wrist_steps", "ibs_steps", "scene_points", "ibs_points", "ibs_occupancy_budget"):
+        for name in ("wrist_steps", "ibs_steps", "scene_points", "ibs_points", "ibs_occupancy_budget", "ibs_workers"):
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
                 raise ConfigError(own, name, v, "must be an integer >= 1, or None (the model's own)")
@@ -486,21 +493,26 @@ class LearnedStage1:
         T = np.repeat(wrists.T_table_ibs(), m, axis=0)  # (K m, 4, 4) wrist by wrist
         cond = torch.from_numpy(self.condition_grids(observation, T[::m])).to(dev).repeat_interleave(m, dim=0)
         sampler = "fast" if self.ibs_sampler == "single_pass" else self.ibs_sampler  # a single-pass model: one pass
-        # one candidate at a time, each with its own noise stream: on the CPU a batch of 5 cost ~30 % more than
-        # 5 single passes (measured, 1 thread), and a candidate's IBS does not depend on how many were asked for
-        x0 = torch.cat(
-            [
-                self.ibs.sample(
-                    cond[j : j + 1],
-                    sampler=sampler,
-                    steps=cfg.ibs_steps,
-                    generator=torch.Generator(device=dev).manual_seed(self._seed("ibs", j)),
-                    occupancy_budget=cfg.ibs_occupancy_budget,
-                    start_t=cfg.ibs_template_start_t if sampler == "template" else None,
-                )
-                for j in range(len(cond))
-            ]
-        )
+
+        def sample(j: int) -> torch.Tensor:
+            # one candidate at a time, each with its own noise stream: on the CPU a batch of 5 cost ~30 % more than
+            # 5 single passes (measured, 1 thread), and a candidate's IBS does not depend on how many were asked for
+            return self.ibs.sample(
+                cond[j : j + 1],
+                sampler=sampler,
+                steps=cfg.ibs_steps,
+                generator=torch.Generator(device=dev).manual_seed(self._seed("ibs", j)),
+                occupancy_budget=cfg.ibs_occupancy_budget,
+                start_t=cfg.ibs_template_start_t if sampler == "template" else None,
+            )
+
+        threads = torch.get_num_threads()
+        workers = min(len(cond), threads if cfg.ibs_workers is None else cfg.ibs_workers)
+        if workers > 1 and torch.device(dev).type == "cpu":
+            with torch_threads(max(1, threads // workers)), ThreadPoolExecutor(workers) as pool:
+                x0 = torch.cat(list(pool.map(sample, range(len(cond)))))
+        else:
+            x0 = torch.cat([sample(j) for j in range(len(cond))])
         sparse = self.ibs.to_sparse_ibs(x0, torch.from_numpy(T))
         _sync(dev)
         self.last_timings["ibs_generation"] = time.perf_counter() - t0
