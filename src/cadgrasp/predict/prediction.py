@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from cadgrasp.ibs.ranking import scene_tree
 from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.sim_eval.config import EvalConfig
 from cadgrasp.sim_eval.waypoints import compute_waypoints
@@ -226,7 +227,8 @@ def seed_rows(observation: Observation, origin_table: np.ndarray, tol_m: float =
     ``tol_m``; float32 storage rounds the points), -1 where no point is there."""
     if not len(origin_table):
         return np.zeros(0, np.int64)
-    dist, idx = cKDTree(np.asarray(observation.points_table, np.float64)).query(origin_table)
+    # the cloud's tree, by content: the force-closure ranking built it for this cloud already
+    dist, idx = scene_tree(observation.points_table).query(origin_table)
     return np.where(dist <= tol_m, idx, -1).astype(np.int64)
 
 
