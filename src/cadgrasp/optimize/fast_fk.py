@@ -58,7 +58,8 @@ class LevelFK:
 
     def __call__(self, q: Tensor, T_world_root: Tensor) -> Tensor:
         B = q.shape[0]
-        a = (q[:, self.q_index] - self.ref) * self.jointed  # (B, L); zero for fixed links
+        # index_select, not x[:, idx]: the same values, and its backward (index_add) is cheaper than indexing's
+        a = (q.index_select(1, self.q_index) - self.ref) * self.jointed  # (B, L); zero for fixed links
         s, c1 = torch.sin(a)[..., None, None], (1 - torch.cos(a))[..., None, None]
         Rj = torch.eye(3, device=q.device, dtype=q.dtype) + s * self.K + c1 * self.K2  # (B, L, 3, 3)
         # local transform: R = rot Rj, t = pos + rot (anchor - Rj anchor) = (pos + rot anchor) - R anchor
@@ -69,8 +70,8 @@ class LevelFK:
         T_loc = torch.cat([torch.cat([R_loc, t_loc.unsqueeze(-1)], -1), bottom], -2)  # (B, L, 4, 4)
         done = T_world_root.unsqueeze(1)  # (B, 1, 4, 4): poses in self.order so far
         for idx, parent_pos in self.levels:
-            done = torch.cat([done, done[:, parent_pos] @ T_loc[:, idx]], 1)
-        return done[:, self.inverse_order]
+            done = torch.cat([done, done.index_select(1, parent_pos) @ T_loc.index_select(1, idx)], 1)
+        return done.index_select(1, self.inverse_order)
 
 
 class PointCarrier:
@@ -103,5 +104,5 @@ class PointCarrier:
             raise InputError(f"PointCarrier has points on link {self.num_links - 1} but got poses of {L} links")
         T = link_poses[:, : self.num_links]
         world = T[..., :3, :3] @ self.grouped + T[..., :3, 3:]  # (B, L, 3, n_max)
-        pts = world.transpose(2, 3).reshape(B, self.num_links * self.n_max, 3)[:, self.slot]
+        pts = world.transpose(2, 3).reshape(B, self.num_links * self.n_max, 3).index_select(1, self.slot)
         return list(torch.split(pts, self.sizes, 1))
