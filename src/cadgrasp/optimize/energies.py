@@ -29,8 +29,12 @@ def _nearest(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor]:
     """
     with torch.no_grad():
         j = torch.cdist(a, b).min(-1).indices  # (B, Na); min is several times faster than argmin on CPU
-    nb = torch.gather(b, 1, j.unsqueeze(-1).expand(-1, -1, 3))
-    return (a - nb).norm(dim=-1), j
+    return _distance_to(a, b, j), j
+
+
+def _distance_to(a: Tensor, b: Tensor, j: Tensor) -> Tensor:
+    """(B, Na) exact distance from each point of a (B, Na, 3) to point j (B, Na) long of b (B, Nb, 3)."""
+    return (a - torch.gather(b, 1, j.unsqueeze(-1).expand(-1, -1, 3))).norm(dim=-1)
 
 
 def ibs_penetration_energy(
@@ -114,7 +118,6 @@ def contact_energy(
     with torch.no_grad():
         D = torch.cdist(finger_points, other_contacts)  # (B, P, C)
         j_fo, j_oc = D.min(-1).indices, D.min(1).indices  # (B, P), (B, C)
-    d_fo = (finger_points - torch.gather(other_contacts, 1, j_fo.unsqueeze(-1).expand(-1, -1, 3))).norm(dim=-1)
-    d_oc = (other_contacts - torch.gather(finger_points, 1, j_oc.unsqueeze(-1).expand(-1, -1, 3))).norm(dim=-1)
+    d_fo, d_oc = _distance_to(finger_points, other_contacts, j_fo), _distance_to(other_contacts, finger_points, j_oc)
     d_tc, _ = _nearest(thumb_contacts, thumb_points)
     return w_other * d_oc.mean(-1) + w_fingers * d_fo.mean(-1) + w_thumb * d_tc.mean(-1)

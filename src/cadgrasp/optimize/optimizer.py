@@ -26,6 +26,7 @@ final energies that rank the particles count every point (docs/optimize.md, "Spe
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -393,9 +394,9 @@ class IBSGraspOptimizer:
         return OptimizationResult(grasps, energy, terms, total.cpu().numpy(), time.perf_counter() - t_start)
 
 
-def _distinct_tree(points: torch.Tensor, normals: torch.Tensor | None) -> tuple:
+def _distinct_tree(points: torch.Tensor, normals: torch.Tensor | None) -> tuple[Any, np.ndarray]:
     """A KD-tree of the distinct rows of ``points`` (M, 3) (with ``normals`` (M, 3): of the distinct (point,
-    normal) pairs) and, per tree point, the index of its first occurrence in ``points``."""
+    normal) pairs: a ``scipy.spatial.cKDTree``) and, per tree point, the index of its first occurrence in ``points``."""
     from scipy.spatial import cKDTree
 
     p = points.detach().cpu().numpy()
