@@ -157,3 +157,29 @@ def test_ibs_valid_fraction_uses_the_complete_scene_rule(tmp_path):
     assert info["ibs"] == len(valid) == 2
     assert info["ibs_valid"] == sum(valid) and info["ibs_valid_fraction"] == sum(valid) / 2
     assert dataset_info(root, InfoConfig(ibs=False))["ibs_valid_fraction"] is None
+
+
+def test_issue12_bars_are_checked_at_their_numbers():
+    from cadgrasp.data.info import data_bars
+
+    at = {
+        "contact_gap_mm": {"median": 2.0, "p90": 4.0},
+        "held_fraction": 1.0,
+        "target_fraction": 1.0,
+        "ibs_valid_fraction": 0.9,
+        "split": "train",
+        "scenes": 100,
+        "grasps": 5000,
+    }
+    assert all(v["met"] for v in data_bars(at).values())
+    for key, worse in (("grasps", 4999), ("scenes", 99), ("ibs_valid_fraction", 0.899), ("held_fraction", 0.999)):
+        assert data_bars({**at, key: worse})[key]["met"] is False
+    assert data_bars({**at, "contact_gap_mm": {"median": 2.001, "p90": 4.0}})["contact_gap_median_mm"]["met"] is False
+    assert data_bars({**at, "contact_gap_mm": {"median": 2.0, "p90": 4.001}})["contact_gap_p90_mm"]["met"] is False
+    test = {**at, "split": "test", "scenes": 30, "densities": {"dense": 10, "random": 10, "loose": 10}}
+    bars = data_bars(test)
+    assert bars["scenes"]["met"] and bars["scenes_per_density"]["met"] and "grasps" not in bars
+    assert (
+        data_bars({**test, "densities": {"dense": 9, "random": 11, "loose": 10}})["scenes_per_density"]["met"] is False
+    )
+    assert data_bars({**at, "ibs_valid_fraction": None})["ibs_valid_fraction"]["met"] is None

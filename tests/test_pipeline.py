@@ -100,3 +100,16 @@ def test_bad_stage1_inputs(box_scene, box_grasps, stage1):
         PipelineConfig(device="tpu")
     with pytest.raises(ConfigError, match="mu"):
         FCConfig(mu=-1.0)
+
+
+def test_oracle_bars_are_issue_12s_numbers():
+    from cadgrasp.bench.oracle import oracle_bars
+
+    at = {"success_protocol": 0.90, "success_strict": 0.85}
+    assert oracle_bars("leap", at, 200)["met"]
+    assert not oracle_bars("leap", {**at, "success_strict": 0.849}, 200)["met"]
+    assert not oracle_bars("leap", {**at, "success_protocol": 0.899}, 200)["met"]
+    assert not oracle_bars("leap", at, 199)["met"]
+    other = oracle_bars("allegro", {"success_protocol": 0.85, "success_strict": 0.0}, 200)
+    assert other["met"] and "success_strict" not in other
+    assert not oracle_bars("allegro", {"success_protocol": 0.849, "success_strict": 1.0}, 200)["met"]

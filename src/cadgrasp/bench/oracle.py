@@ -225,6 +225,24 @@ def _optimize_and_evaluate(pipe: GraspPipeline, cases: list[_Case], source: str,
     return res, grasps, energy, _evaluate(cases, grasps, executor)
 
 
+ORACLE_BARS = {"leap": {"protocol": 0.90, "strict": 0.85}, "other": {"protocol": 0.85}, "grasps": 200}
+"""Issue 12's bars on ``bench oracle data/test``: LEAP >= 90 % protocol and >= 85 % strict, another hand (Allegro)
+>= 85 % protocol, on >= 200 grasps."""
+
+
+def oracle_bars(hand: str, full: dict, n_grasps: int) -> dict:
+    """Issue 12's bars (:data:`ORACLE_BARS`) beside the full variant's success rates: ``{name: {"value", "bar",
+    "met"}}`` and ``met`` (all of them)."""
+    rates = ORACLE_BARS["leap"] if hand == "leap" else ORACLE_BARS["other"]
+    out = {
+        f"success_{mode}": {"value": full[f"success_{mode}"], "bar": bar, "met": bool(full[f"success_{mode}"] >= bar)}
+        for mode, bar in rates.items()
+    }
+    out["grasps"] = {"value": n_grasps, "bar": ORACLE_BARS["grasps"], "met": n_grasps >= ORACLE_BARS["grasps"]}
+    out["met"] = all(v["met"] for v in out.values())
+    return out
+
+
 def _run_variant(
     hand: str, cfg: PipelineConfig, cases: list[_Case], source: str, executor: Executor | None = None
 ) -> tuple[dict, GraspSet]:
@@ -337,6 +355,7 @@ def bench_oracle(
         per_source[source] = {
             "invalid_ibs_among_grasps": int(sum(not c.candidates[source].valid for c in cases)),
             "results": {name: r[0] for name, r in runs.items()},
+            "bars": oracle_bars(hand, runs["full"][0], len(cases)),
         }
         if c.attempts:
             per_source[source]["attempts"] = _attempts(hand, full, cases, source, c.attempts, executor)

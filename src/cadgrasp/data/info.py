@@ -225,7 +225,48 @@ def dataset_info(root: str | Path, config: InfoConfig | None = None) -> dict:
     report["root"] = str(layout.root)
     report["wall_s"] = round(time.perf_counter() - t0, 3)
     report["notes"] = notes
+    report["issue12_bars"] = data_bars(report)
     return report
+
+
+DATA_BARS = {
+    "contact_gap_median_mm_max": 2.0,
+    "contact_gap_p90_mm_max": 4.0,
+    "fraction_min": 1.0,
+    "ibs_valid_fraction_min": 0.9,
+    "train": {"scenes_min": 100, "grasps_min": 5000},
+    "test": {"scenes_min": 30, "scenes_per_density_min": 10},
+}
+"""Issue 12's bars on a dataset: contact gaps, held / target / robust fractions, IBS validity, and the counts of
+``data/train`` (split ``train``) and ``data/test`` (split ``test``)."""
+
+
+def data_bars(report: dict) -> dict:
+    """Each of issue 12's bars (:data:`DATA_BARS`) beside the report's value: ``{name: {"value", "bar", "met"}}``
+    (``met`` None where the value is missing); the counts only for a ``train`` or ``test`` split."""
+    b = DATA_BARS
+    gap = report.get("contact_gap_mm") or {}
+
+    def check(value, bar, ok):
+        return {"value": value, "bar": bar, "met": None if value is None else bool(ok(value, bar))}
+
+    le, ge = (lambda v, t: v <= t), (lambda v, t: v >= t)
+    out = {
+        "contact_gap_median_mm": check(gap.get("median"), b["contact_gap_median_mm_max"], le),
+        "contact_gap_p90_mm": check(gap.get("p90"), b["contact_gap_p90_mm_max"], le),
+        **{k: check(report.get(k), b["fraction_min"], ge) for k in ("held_fraction", "target_fraction")},
+        "ibs_valid_fraction": check(report.get("ibs_valid_fraction"), b["ibs_valid_fraction_min"], ge),
+    }
+    split = report.get("split")
+    if split == "train":
+        out["scenes"] = check(report.get("scenes"), b["train"]["scenes_min"], ge)
+        out["grasps"] = check(report.get("grasps"), b["train"]["grasps_min"], ge)
+    elif split == "test":
+        out["scenes"] = check(report.get("scenes"), b["test"]["scenes_min"], ge)
+        per = report.get("densities") or {}
+        least = min((per.get(d, 0) for d in DENSITY_NAMES), default=None)
+        out["scenes_per_density"] = check(least, b["test"]["scenes_per_density_min"], ge)
+    return out
 
 
 def info_table(report: dict) -> str:
@@ -244,6 +285,9 @@ def info_table(report: dict) -> str:
 
     rows = [(k, show(report[k])) for k in INFO_KEYS]
     rows.append(("ibs", f"{report['ibs_valid']} valid of {report['ibs']}"))
+    bars = report.get("issue12_bars") or {}
+    missed = [k for k, v in bars.items() if v["met"] is False]
+    rows.append(("issue 12 bars", "all met" if not missed else "NOT met: " + ", ".join(missed)))
     w = max(len(k) for k, _ in rows)
     lines = [f"{report['root']}"] + [f"  {k.ljust(w)}  {v}" for k, v in rows]
     lines += [f"  note: {n}" for n in report["notes"]]
