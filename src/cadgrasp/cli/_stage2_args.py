@@ -1,7 +1,7 @@
 """Stage-2 flags shared by ``predict``, ``demo``, ``bench main|ablation|runtime`` and ``bench oracle``: the optimizer's
-iterations, particles and penetration search radius (``--nearest-radius-m``; ``none``: unbounded), the IBS
-penetration weight (``--penetration-weight``), the table term (``--table-weight``, ``--table-margin-m``) and the
-observed-surface term (``--observed-weight``, ``--observed-shell-m``).
+iterations, learning rate and its step, particles and penetration search radius (``--nearest-radius-m``; ``none``:
+unbounded), the IBS penetration weight (``--penetration-weight``), the table term (``--table-weight``,
+``--table-margin-m``) and the observed-surface term (``--observed-weight``, ``--observed-shell-m``).
 
 ``cadgrasp.optimize`` (torch) is imported inside the functions, as the other subcommands do, so that building
 the parser stays cheap."""
@@ -21,7 +21,7 @@ def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None) -
     from cadgrasp.optimize import EnergyWeights, OptimizerConfig
 
     target = p.add_argument_group(group) if group else p  # one group for the flags of both classes
-    include = ["iterations", "particles", "nearest_radius_m", "table_margin_m", "observed_shell_m"]
+    include = ["iterations", "lr", "lr_step", "particles", "nearest_radius_m", "table_margin_m", "observed_shell_m"]
     add_config_arguments(target, OptimizerConfig, include=include)
     add_config_arguments(
         target,

@@ -83,7 +83,9 @@ class OptimizerConfig:
     iterations: int = 100
     """Gradient steps per IBS (the official 100), split into the two phases below."""
     lr: float = 5e-3
+    """AdamW learning rate of both phases (each phase restarts it; the official 5e-3)."""
     lr_step: int = 20
+    """StepLR period [iterations]: the rate is multiplied by ``lr_decay`` every this many (official 20)."""
     lr_decay: float = 0.9
     particles: int = 5
     """k trials per IBS."""
