@@ -271,6 +271,35 @@ class _Fixed:
         return list(self.cands)
 
 
+class _Rounded(_Fixed):
+    """A stage 1 with rounds: round r proposes ``rounds[r]`` (lists of ranked candidates)."""
+
+    def __init__(self, rounds):
+        super().__init__(rounds[0])
+        self.rounds, self.asked = rounds, []
+
+    def propose_round(self, observation, r):
+        self.asked.append(r)
+        return list(self.rounds[r]) if r < len(self.rounds) else []
+
+
+def test_one_ibs_per_view_asks_for_another_round_while_none_is_valid(box_candidates):
+    """With ``rounds`` > 1 a view whose round-0 IBS all fail gets the next round's; the choice is the best valid one
+    over the rounds proposed, and the record says how many were."""
+    bad = _ranked(box_candidates[:2], [False, False], [0.6, 0.5])
+    good = _ranked(box_candidates[2:], [True], [0.8])
+    s1 = OneIBSPerView(_Rounded([bad, good, bad]), "best_fc", rounds=3)
+    (c,) = s1.propose(None)
+    assert c.ibs is box_candidates[2].ibs and s1.inner.asked == [0, 1]
+    assert s1.record["chosen"] == 2 and s1.record["rounds"] == 2 and s1.record["candidates"] == 3
+    one = OneIBSPerView(_Rounded([bad, good]), "best_fc")  # the official one round
+    assert one.propose(None) == [] and one.inner.asked == [0] and one.record["rounds"] == 1
+    first = OneIBSPerView(_Rounded([bad, good]), "first", rounds=3)  # w/o IBS ranking: no rounds
+    assert len(first.propose(None)) == 1 and first.inner.asked == []
+    with pytest.raises(ConfigError, match="rounds"):
+        OneIBSPerView(_Fixed(bad), "best_fc", rounds=0)
+
+
 def test_choose_ibs_takes_the_valid_candidate_with_the_largest_q(box_candidates):
     c = _ranked(box_candidates, [False, True, True], [0.9, 0.6, 0.6])
     assert choose_ibs(c, "best_fc") == 1  # 0 scores higher but fails the filter; 1 and 2 tie: the first
@@ -304,7 +333,14 @@ def test_one_ibs_per_view_then_the_best_of_k_particles(box_candidates):
     first = OneIBSPerView(_Fixed(box_candidates), "first")
     (c0,) = first.propose(None)
     assert c0.ibs is box_candidates[0].ibs and c0.kept_other is None and c0.fc_score is None
-    assert first.record == {"rule": "first", "candidates": 3, "fc_score": [None] * 3, "valid": [None] * 3, "chosen": 0}
+    assert first.record == {
+        "rule": "first",
+        "candidates": 3,
+        "fc_score": [None] * 3,
+        "valid": [None] * 3,
+        "chosen": 0,
+        "rounds": 1,
+    }
     kept = GraspPipeline("leap", first, PipelineConfig(optimizer=cfg.optimizer, skip_invalid=False)).run(None)
     assert len(kept.grasps) == 1 and len(GraspPipeline("leap", first, cfg).run(None).grasps) == 0
     # a first IBS too thin for stage 2 gives no grasp and says so; no candidate at all, likewise

@@ -23,7 +23,7 @@ from cadgrasp.models.pretrained import MissingWeightsError
 from cadgrasp.models.scene_net import SceneNet, SceneNetOutput
 from cadgrasp.optimize import OptimizerConfig
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
-from cadgrasp.stage1 import LearnedStage1, LearnedStage1Config, OracleViewConfig, Stage1, oracle_view
+from cadgrasp.stage1 import LearnedStage1, LearnedStage1Config, OracleViewConfig, RoundedStage1, Stage1, oracle_view
 from cadgrasp.stage1.learned import TIMING_KEYS
 from cadgrasp.structures import IBSCandidate, Observation, RankedGrasps, SparseIBS, WristPoseCandidates
 
@@ -279,3 +279,84 @@ def test_concurrent_ibs_samples_are_the_sequential_ones_at_the_same_threads(stag
                 np.testing.assert_array_equal(getattr(alone, k), getattr(c.ibs, k))
     with pytest.raises(ConfigError, match="ibs_workers"):
         LearnedStage1Config(ibs_workers=0)
+
+
+def test_later_rounds_are_the_next_wrist_poses_with_their_own_noise(stage1, obs, proposed):
+    """Round r of ``propose_round`` is the IBS of the wrist poses ranked r K .. (r + 1) K - 1; round 0 is
+    ``propose``; a later round reuses the round-0 wrist samples (no second scene-network pass) and candidate j
+    (over all rounds) is the IBS that candidate j of one big round of 2 K wrist poses gets."""
+    assert isinstance(stage1, RoundedStage1)
+    r0 = stage1.propose_round(obs, 0)
+    t0 = dict(stage1.last_timings)
+    r1 = stage1.propose_round(obs, 1)
+    t1 = dict(stage1.last_timings)
+    K = SMALL.wrist_top_k
+    assert [c.wrist_index for c in r1] == list(range(K, 2 * K))
+    for a, b in zip(r0, proposed[0], strict=True):
+        np.testing.assert_array_equal(a.ibs.occupancy, b.ibs.occupancy)
+    s = stage1.sample_wrists(obs)
+    np.testing.assert_array_equal(np.stack([c.ibs.T_table_ibs for c in r1]), s.slice(K, 2 * K).T_table_ibs())
+    # the scene network and wrist sampler ran once; the IBS time adds up over the rounds
+    assert t1["scene_network"] == t0["scene_network"] and t1["wrist_sampling"] == t0["wrist_sampling"]
+    assert t1["ibs_generation"] > t0["ibs_generation"]
+    big = LearnedStage1(stage1.scene_net, stage1.wrist, stage1.ibs, dataclasses.replace(SMALL, wrist_top_k=2 * K))
+    both = big.propose(obs)
+    for a, b in zip(r0 + r1, both, strict=True):
+        for k in ("occupancy", "other", "thumb"):
+            np.testing.assert_array_equal(getattr(a.ibs, k), getattr(b.ibs, k))
+    # past the last wrist pose: nothing; a bad round index: a clear error
+    assert len(stage1.propose_round(obs, SMALL.n_seeds // K)) == SMALL.n_seeds % K  # the last, short round
+    assert stage1.propose_round(obs, -(-SMALL.n_seeds // K)) == []
+    with pytest.raises(InputError, match="round_index"):
+        stage1.propose_round(obs, -1)
+
+
+class _Rounds:
+    """A stage 1 whose round r holds one candidate, valid from round ``first_valid`` on."""
+
+    def __init__(self, cands, first_valid):
+        self.cands, self.first_valid, self.asked = cands, first_valid, []
+
+    def propose(self, observation):
+        return self.propose_round(observation, 0)
+
+    def propose_round(self, observation, r):
+        self.asked.append(r)
+        if r >= len(self.cands):
+            return []
+        c = self.cands[r]
+        return [dataclasses.replace(c, valid=r >= self.first_valid, fc_score=0.9 if r >= self.first_valid else 0.1)]
+
+
+def test_propose_ranked_stops_at_the_first_round_with_a_valid_ibs(proposed):
+    from cadgrasp.ibs.ranking import FCConfig
+    from cadgrasp.pipeline import propose_ranked
+
+    base = [
+        dataclasses.replace(c, kept_other=np.zeros(0, np.int64), kept_thumb=np.zeros(0, np.int64)) for c in proposed[0]
+    ]
+    s = _Rounds(base, first_valid=2)
+    out, t, n = propose_ranked(s, None, 5, FCConfig())
+    assert s.asked == [0, 1, 2] and n == 3 and len(out) == 3 and [c.valid for c in out] == [False, False, True]
+    assert t["stage1"] >= 0 and t["ibs_ranking"] >= 0
+    s = _Rounds(base, first_valid=2)
+    out, _, n = propose_ranked(s, None, 2, FCConfig())  # the rounds run out first: no valid IBS
+    assert s.asked == [0, 1] and n == 2 and not any(c.valid for c in out)
+    s = _Rounds(base[:1], first_valid=9)
+    out, _, n = propose_ranked(s, None, 4, FCConfig())  # stage 1 runs out of wrist poses
+    assert s.asked == [0, 1] and n == 1 and len(out) == 1
+    with pytest.raises(ConfigError, match="ibs_rounds"):
+        PipelineConfig(ibs_rounds=0)
+
+
+def test_the_pipeline_asks_for_more_rounds_only_while_none_is_valid(stage1, obs):
+    fast = LearnedStage1(stage1.scene_net, stage1.wrist, stage1.ibs, dataclasses.replace(SMALL, wrist_top_k=1))
+    # an impossible force-closure filter: no candidate of any round passes, so every round is asked for
+    from cadgrasp.ibs.ranking import FCConfig
+
+    never = FCConfig(min_kept=10**9)
+    cfg = PipelineConfig(optimizer=OptimizerConfig(iterations=2, particles=1), force_closure=never, ibs_rounds=3)
+    res = GraspPipeline("leap", fast, cfg).run(obs)
+    assert [c.wrist_index for c in res.candidates] == [0, 1, 2] and len(res) == 0 and len(res.skipped) == 3
+    res1 = GraspPipeline("leap", fast, dataclasses.replace(cfg, ibs_rounds=1)).run(obs)
+    assert [c.wrist_index for c in res1.candidates] == [0]

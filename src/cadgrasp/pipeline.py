@@ -2,8 +2,10 @@
 
 ``GraspPipeline(hand, stage1, config).run(observation)`` asks stage 1 for IBS candidates, scores each
 against its own cloud by force closure (``cadgrasp.ibs.ranking``; the official pipeline makes no grasp from
-an IBS that fails the filter, ``PipelineConfig.skip_invalid``), builds stage 2's inputs from the candidates
-(``cadgrasp.optimize.prepare_inputs``) and optimizes every kept candidate in one batch. The result is a
+an IBS that fails the filter, ``PipelineConfig.skip_invalid``), asks a stage 1 that has further wrist poses
+(``RoundedStage1``, the learned one) for the next ones while none passed (``PipelineConfig.ibs_rounds``),
+builds stage 2's inputs from the candidates (``cadgrasp.optimize.prepare_inputs``) and optimizes every kept
+candidate in one batch. The result is a
 ``RankedGrasps``: grasps in the table frame, best (lowest final energy) first, each with the candidate it
 came from and the seconds each stage took. ``rank`` and ``optimize`` are the two halves, for callers that
 batch candidates of several scenes (the oracle benchmark).
@@ -18,7 +20,7 @@ from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.ranking import FCConfig, score_candidate
 from cadgrasp.optimize.inputs import InputConfig, prepare_inputs
 from cadgrasp.optimize.optimizer import IBSGraspOptimizer, OptimizerConfig
-from cadgrasp.stage1.base import Stage1
+from cadgrasp.stage1.base import RoundedStage1, Stage1
 from cadgrasp.structures import GraspSet, IBSCandidate, Observation, RankedGrasps
 
 
@@ -34,12 +36,46 @@ class PipelineConfig:
     """The force-closure filter of the IBS ranking."""
     skip_invalid: bool = True
     """Make no grasp from a candidate that fails the force-closure filter (the official pipeline)."""
+    ibs_rounds: int = 1
+    """Rounds of candidates asked of a stage 1 that has more wrist poses (``RoundedStage1``: the learned one's
+    round r is its wrist poses ranked r K .. (r + 1) K - 1, K = ``wrist_top_k``): while no candidate of the rounds
+    so far passes the force-closure filter, the next round is proposed and ranked. 1: the official one round (a
+    view whose K IBS all fail makes no grasp). Other stage 1s propose once."""
     device: str = "cpu"
     """Torch device of stage 2 (``cpu`` or ``cuda[:N]``)."""
 
     def __post_init__(self) -> None:
         if not (self.device == "cpu" or self.device.startswith("cuda")):
             raise ConfigError("PipelineConfig", "device", self.device, "use cpu or cuda[:N]")
+        r = self.ibs_rounds
+        if isinstance(r, bool) or not isinstance(r, int) or r < 1:
+            raise ConfigError("PipelineConfig", "ibs_rounds", r, "must be an integer >= 1 (1: the official one round)")
+
+
+def propose_ranked(
+    stage1: Stage1, observation: Observation | None, rounds: int, force_closure: FCConfig
+) -> tuple[list[IBSCandidate], dict[str, float], int]:
+    """Stage 1's candidates ranked by force closure, round after round (``PipelineConfig.ibs_rounds``) until one
+    passes the filter or ``rounds`` were proposed (a stage 1 without rounds: once), all rounds' candidates in
+    order; the seconds of ``stage1`` (every round's proposal) and ``ibs_ranking``; and the rounds proposed."""
+    timings = {"stage1": 0.0, "ibs_ranking": 0.0}
+    rounded = isinstance(stage1, RoundedStage1)
+    out: list[IBSCandidate] = []
+    done = 0
+    for r in range(rounds if rounded else 1):
+        t0 = time.perf_counter()
+        cands = stage1.propose_round(observation, r) if rounded else stage1.propose(observation)
+        t1 = time.perf_counter()
+        ranked = [c if c.ranked else score_candidate(c, force_closure) for c in cands]
+        timings["stage1"] += t1 - t0
+        timings["ibs_ranking"] += time.perf_counter() - t1
+        if not cands:
+            break
+        out += ranked
+        done += 1
+        if any(c.valid for c in ranked):
+            break
+    return out, timings, done
 
 
 class GraspPipeline:
@@ -87,15 +123,10 @@ class GraspPipeline:
         )
 
     def run(self, observation: Observation | None) -> RankedGrasps:
-        """Stage 1 on one observation, then ``optimize``."""
+        """Stage 1 on one observation (``propose_ranked``: ``ibs_rounds`` rounds at most), then ``optimize``."""
         if self.stage1 is None:
             raise InputError("this GraspPipeline has no stage 1; pass one, or call optimize(candidates)")
-        t0 = time.perf_counter()
-        candidates = self.stage1.propose(observation)
-        timings = {"stage1": time.perf_counter() - t0}
-        t0 = time.perf_counter()
-        ranked = self.rank(candidates)
-        timings["ibs_ranking"] = time.perf_counter() - t0
+        ranked, timings, _ = propose_ranked(self.stage1, observation, self.cfg.ibs_rounds, self.cfg.force_closure)
         return self.optimize(ranked, timings)
 
     def _empty(self, ranked: list[IBSCandidate], skipped: np.ndarray, timings: dict[str, float]) -> RankedGrasps:

@@ -24,9 +24,9 @@ from scipy.spatial import cKDTree
 
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.formats import load_grasps
-from cadgrasp.ibs.ranking import FCConfig, score_candidate
+from cadgrasp.ibs.ranking import FCConfig
 from cadgrasp.kinematics.registry import get_hand
-from cadgrasp.pipeline import GraspPipeline, PipelineConfig
+from cadgrasp.pipeline import GraspPipeline, PipelineConfig, propose_ranked
 from cadgrasp.predict import CADGrasp, PredictConfig
 from cadgrasp.predict.one_stage import OneStageBaseline
 from cadgrasp.seeds import derive_seed
@@ -94,13 +94,17 @@ class OneIBSPerView:
 
     ``best_fc`` scores the candidates by force closure first (seconds in ``ranking_s``); ``first`` scores
     nothing: its candidate goes to stage 2 marked as ranked but not shown valid (``valid`` False, no kept
-    contacts), so a pipeline with ``skip_invalid`` False optimizes it against all its predicted contacts. After
-    each ``propose``: ``record`` (``ibs_record``) and ``why`` (why there is no IBS, or None)."""
+    contacts), so a pipeline with ``skip_invalid`` False optimizes it against all its predicted contacts.
+    ``best_fc`` asks ``inner`` for up to ``rounds`` rounds of candidates (``cadgrasp.pipeline.propose_ranked``),
+    ``first`` for one. After each ``propose``: ``record`` (``ibs_record``, with ``rounds``: how many were
+    proposed) and ``why`` (why there is no IBS, or None)."""
 
-    def __init__(self, inner, rule: str, force_closure: FCConfig | None = None) -> None:
+    def __init__(self, inner, rule: str, force_closure: FCConfig | None = None, rounds: int = 1) -> None:
         if rule not in IBS_CHOICES:
             raise ConfigError("OneIBSPerView", "rule", rule, f"use one of {', '.join(IBS_CHOICES)}")
-        self.inner, self.rule, self.fc = inner, rule, force_closure or FCConfig()
+        if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 1:
+            raise ConfigError("OneIBSPerView", "rounds", rounds, "must be an integer >= 1")
+        self.inner, self.rule, self.fc, self.rounds = inner, rule, force_closure or FCConfig(), rounds
         self.ranking_s = 0.0
         self.record: dict | None = None
         self.why: str | None = None
@@ -114,13 +118,14 @@ class OneIBSPerView:
         return getattr(self.inner, "last_timings", {})
 
     def propose(self, observation: Observation | None) -> list[IBSCandidate]:
-        cands = self.inner.propose(observation)
-        t0 = time.perf_counter()
         if self.rule == "best_fc":
-            cands = [c if c.ranked else score_candidate(c, self.fc) for c in cands]
-        self.ranking_s = time.perf_counter() - t0
+            cands, t, rounds = propose_ranked(self.inner, observation, self.rounds, self.fc)
+            self.ranking_s = t["ibs_ranking"]
+        else:
+            cands, self.ranking_s, rounds = self.inner.propose(observation), 0.0, 1
         i = choose_ibs(cands, self.rule)
         self.record = ibs_record(cands, self.rule, i)
+        self.record["rounds"] = rounds
         self.why = None
         if i is None:
             n_valid = sum(bool(c.valid) for c in cands)
@@ -184,7 +189,8 @@ class CADGraspRow:
     def predictor(self, seed: int) -> CADGrasp:
         """One CADGrasp per seed, reused over the views (building stage 2 samples the hand's point sets)."""
         if seed not in self._by_seed:
-            s1 = OneIBSPerView(self.models.stage1(seed), self.ibs_choice, self.pipeline.force_closure)
+            p = self.pipeline
+            s1 = OneIBSPerView(self.models.stage1(seed), self.ibs_choice, p.force_closure, p.ibs_rounds)
             cfg = PredictConfig(
                 hand=self.hand, top=1, device=s1.cfg.device, seed=seed, stage1=s1.cfg, pipeline=self.pipeline
             )

@@ -71,6 +71,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_config_arguments(p, PipelineConfig, include=["device"], defaults=DemoConfig().pipeline)
     learned = "learned demo"
     add_config_arguments(p, PredictConfig, include=["top", "seed", "threads"], defaults=DEMO_PREDICT, group=learned)
+    add_config_arguments(p, PipelineConfig, include=["ibs_rounds"], defaults=DEMO_PREDICT.pipeline, group=learned)
     add_config_arguments(
         p,
         LearnedStage1Config,

@@ -69,13 +69,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_config_arguments(p, PredictConfig, include=["hand", "top", "device", "seed", "threads"])
     add_config_arguments(p, LearnedStage1Config, include=STAGE1_FLAGS, group="stage 1")
     add_stage2_arguments(p, group="stage 2")
+    add_config_arguments(p, PipelineConfig, include=["ibs_rounds"], group="stage 1")
     add_json_flag(p)
     p.set_defaults(func=run)
 
 
 def config_from(args: argparse.Namespace) -> PredictConfig:
     """The ``PredictConfig`` the flags describe (defaults from the dataclasses)."""
-    pipeline = PipelineConfig(optimizer=optimizer_from_args(args))
+    pipeline = config_from_args(PipelineConfig, args, optimizer=optimizer_from_args(args))
     stage1 = config_from_args(LearnedStage1Config, args)
     return config_from_args(PredictConfig, args, stage1=stage1, pipeline=pipeline)
 

@@ -23,3 +23,14 @@ class Stage1(Protocol):
         complete-scene cloud).
         """
         ...
+
+
+@runtime_checkable
+class RoundedStage1(Stage1, Protocol):
+    """A stage 1 with further candidates for the same observation, round by round (the learned stage 1: each
+    round the next ``wrist_top_k`` wrist poses); ``propose(o)`` is ``propose_round(o, 0)``."""
+
+    def propose_round(self, observation: Observation | None, round_index: int) -> list[IBSCandidate]:
+        """Round ``round_index`` (0, 1, ...) of IBS candidates (unranked) for ``observation``; [] when stage 1 has
+        no more. A later round of the observation last proposed reuses what round 0 computed."""
+        ...

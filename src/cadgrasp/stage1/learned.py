@@ -170,7 +170,11 @@ class LearnedWristSamples:
 
     def top(self, k: int) -> LearnedWristSamples:
         """The ``k`` best samples (all when fewer)."""
-        return LearnedWristSamples(**{f: getattr(self, f)[:k] for f in self.__dataclass_fields__})
+        return self.slice(0, k)
+
+    def slice(self, start: int, stop: int) -> LearnedWristSamples:
+        """The samples ranked ``start`` .. ``stop`` - 1 (fewer, or none, past the last)."""
+        return LearnedWristSamples(**{f: getattr(self, f)[start:stop] for f in self.__dataclass_fields__})
 
     def T_table_ibs(self) -> np.ndarray:
         """(S, 4, 4) the IBS frames [R_table_ibs | seed point]."""
@@ -308,6 +312,8 @@ class LearnedStage1:
         self.grid = IBSGrid(ibs.config.resolution, ibs.config.extent_m)
         self.last_timings: dict[str, float] = {}
         """Seconds of the last call per stage (:data:`TIMING_KEYS`; ``sample_wrists`` fills the first two)."""
+        self._wrists: tuple[Observation | None, LearnedWristSamples] | None = None
+        """The observation of the last round 0 and its wrist samples (``propose_round``'s later rounds)."""
 
     @classmethod
     def from_pretrained(
@@ -484,12 +490,42 @@ class LearnedStage1:
 
     def propose(self, observation: Observation | None) -> list[IBSCandidate]:
         """``wrist_top_k`` x ``ibs_per_wrist`` unranked IBS candidates, wrist by wrist (best first), each with the
-        observation's table-frame cloud (``observed``) and ``wrist_index`` = its wrist pose's rank."""
-        wrists = self.sample_wrists(observation).top(self.cfg.wrist_top_k)
+        observation's table-frame cloud (``observed``) and ``wrist_index`` = its wrist pose's rank: round 0 of
+        ``propose_round``."""
+        return self.propose_round(observation, 0)
+
+    def propose_round(self, observation: Observation | None, round_index: int) -> list[IBSCandidate]:
+        """The candidates of the wrist poses ranked r K .. (r + 1) K - 1 (r = ``round_index``, K = ``wrist_top_k``),
+        ``ibs_per_wrist`` each (a ``RoundedStage1``; ``cadgrasp.pipeline.propose_ranked`` asks for round r + 1
+        while none of rounds 0..r passed the force-closure filter). Round 0 runs the scene network and the wrist
+        sampler (and resets ``last_timings``); a later round of the same observation object reuses its wrist
+        samples and adds its seconds to ``last_timings["ibs_generation"]``. Candidate j of round r (j counted over
+        all rounds) draws its noise from the same seed whichever rounds are asked for. []: no wrist poses left."""
+        if isinstance(round_index, bool) or not isinstance(round_index, int) or round_index < 0:
+            raise InputError(f"round_index must be an integer >= 0, got {round_index!r}")
+        cached = self._wrists
+        if round_index == 0 or cached is None or cached[0] is not observation:
+            cached = (observation, self.sample_wrists(observation))  # resets last_timings
+            self._wrists = cached
+        K = self.cfg.wrist_top_k
+        wrists = cached[1].slice(round_index * K, (round_index + 1) * K)
+        if not len(wrists):
+            return []
+        before = self.last_timings.get("ibs_generation", 0.0)
+        out = self._ibs_candidates(observation, wrists, first_wrist=round_index * K)
+        self.last_timings["ibs_generation"] += before
+        return out
+
+    def _ibs_candidates(
+        self, observation: Observation, wrists: LearnedWristSamples, first_wrist: int
+    ) -> list[IBSCandidate]:
+        """IBS candidates for ``wrists`` (ranked ``first_wrist``, ``first_wrist`` + 1, ...), ``ibs_per_wrist`` each;
+        sets ``last_timings["ibs_generation"]``."""
         cfg, dev = self.cfg, self.cfg.device
         _sync(dev)
         t0 = time.perf_counter()
         m = cfg.ibs_per_wrist
+        first = first_wrist * m  # the first candidate's index over all rounds: its noise seed
         T = np.repeat(wrists.T_table_ibs(), m, axis=0)  # (K m, 4, 4) wrist by wrist
         cond = torch.from_numpy(self.condition_grids(observation, T[::m])).to(dev).repeat_interleave(m, dim=0)
         sampler = "fast" if self.ibs_sampler == "single_pass" else self.ibs_sampler  # a single-pass model: one pass
@@ -501,7 +537,7 @@ class LearnedStage1:
                 cond[j : j + 1],
                 sampler=sampler,
                 steps=cfg.ibs_steps,
-                generator=torch.Generator(device=dev).manual_seed(self._seed("ibs", j)),
+                generator=torch.Generator(device=dev).manual_seed(self._seed("ibs", first + j)),
                 occupancy_budget=cfg.ibs_occupancy_budget,
                 start_t=cfg.ibs_template_start_t if sampler == "template" else None,
             )
@@ -521,7 +557,7 @@ class LearnedStage1:
         out = []
         for j, ibs in enumerate(sparse):
             ibs.scene = observation.source or None
-            out.append(IBSCandidate(ibs, cloud, "observed", wrist_index=j // m, viewpoint=eye))
+            out.append(IBSCandidate(ibs, cloud, "observed", wrist_index=first_wrist + j // m, viewpoint=eye))
         return out
 
 
