@@ -372,3 +372,53 @@ def test_the_table_term_keeps_the_hand_above_the_table(box_case):
     assert zmin[100.0] > 0.0  # above the table top (the margin is 5 mm; the sum allows a few points into it)
     with pytest.raises(ConfigError, match="table_margin_m"):
         OptimizerConfig(table_margin_m=-0.001)
+
+
+def test_step_adamw_is_torch_adamw_with_steplr_step_for_step():
+    """StepAdamW = torch.optim.AdamW(weight_decay 0.01, foreach) + StepLR, equal parameters after every step
+    (NaN-free gradients of a non-quadratic loss, three parameter tensors of different shapes, two lr decays)."""
+    from cadgrasp.optimize.adamw import StepAdamW
+
+    g = torch.Generator().manual_seed(0)
+    start = [torch.randn(5, 3, generator=g), torch.randn(5, 6, generator=g), torch.randn(5, 16, generator=g)]
+    ours = [x.clone().requires_grad_(True) for x in start]
+    ref = [x.clone().requires_grad_(True) for x in start]
+    a = StepAdamW(ours, lr=5e-3, lr_step=7, lr_decay=0.9, weight_decay=0.01)
+    b = torch.optim.AdamW(ref, lr=5e-3, weight_decay=0.01, foreach=True)
+    sched = torch.optim.lr_scheduler.StepLR(b, step_size=7, gamma=0.9)
+
+    def loss(ps):
+        return sum((torch.sin(3 * p) * p.pow(2)).sum() + p.abs().sum() for p in ps)
+
+    for _ in range(20):
+        loss(ours).backward()
+        a.step()
+        b.zero_grad()
+        loss(ref).backward()
+        b.step()
+        sched.step()
+        for x, y in zip(ours, ref, strict=True):
+            assert torch.equal(x, y)
+        assert all(p.grad is None for p in ours)
+    assert a.lr == pytest.approx(b.param_groups[0]["lr"], rel=0, abs=0)
+    with pytest.raises(RuntimeError, match="gradient"):
+        a.step()
+
+
+def test_stage2_does_not_import_torch_dynamo():
+    """torch.optim's first step imports torch._dynamo (1.5-2 s once per process); stage 2 must not pay it."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np, torch\n"
+        "from cadgrasp.optimize import IBSGraspOptimizer, IBSInputs, OptimizerConfig\n"
+        "g = torch.Generator().manual_seed(0)\n"
+        "n = torch.nn.functional.normalize(torch.randn(1, 64, 3, generator=g), dim=-1)\n"
+        "inp = IBSInputs(0.03 * torch.randn(1, 64, 3, generator=g), n, 0.03 * torch.randn(1, 8, 3, generator=g),\n"
+        "                0.03 * torch.randn(1, 4, 3, generator=g), np.eye(4)[None])\n"
+        "r = IBSGraspOptimizer('leap', OptimizerConfig(iterations=4, particles=2)).optimize(inp)\n"
+        "assert np.isfinite(r.energy).all()\n"
+        "assert 'torch._dynamo' not in sys.modules, 'stage 2 imported torch._dynamo'\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

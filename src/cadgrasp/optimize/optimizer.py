@@ -38,6 +38,7 @@ from cadgrasp.kinematics.energies import joint_limit_energy, self_penetration_en
 from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.point_sets import sample_hand_point_sets
 from cadgrasp.kinematics.registry import get_hand
+from cadgrasp.optimize.adamw import StepAdamW
 from cadgrasp.optimize.energies import (
     contact_energy,
     ibs_penetration_energy,
@@ -349,20 +350,17 @@ class IBSGraspOptimizer:
         bounds = [round(cfg.iterations * i / n_phase) for i in range(n_phase + 1)]
         for ph, scales in enumerate(cfg.phase_scales):
             params = [(xi * s).detach().requires_grad_(True) for xi, s in zip(x, scales)]
-            # foreach: one multi-tensor update for the three parameter groups (the CPU default loops over them);
-            # the same arithmetic (identical poses), 7-13 % faster for one IBS
-            opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.01, foreach=True)
-            sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_decay)
+            # torch.optim.AdamW(foreach=True) + StepLR, step for step, without torch.optim's one-off import of
+            # torch._dynamo (1.5-2 s on the first call of a process; optimize/adamw.py)
+            opt = StepAdamW(params, cfg.lr, cfg.lr_step, cfg.lr_decay, weight_decay=0.01)
             for it in range(bounds[ph], bounds[ph + 1]):
                 e = self._energies(*(p / s for p, s in zip(params, scales)), inp, rep, step=it)["total"]
                 loss = torch.nan_to_num(e, nan=0.0, posinf=0.0).mean()
-                opt.zero_grad()
                 loss.backward()
                 for p in params:  # a NaN gradient must not poison the other particles
                     if p.grad is not None:
                         torch.nan_to_num_(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
                 opt.step()
-                sched.step()
             x = [(p / s).detach() for p, s in zip(params, scales)]
         with torch.no_grad():
             e = self._energies(*x, inp, rep)  # step None: fresh nearest points
