@@ -131,7 +131,11 @@ def test_main_ibs_rows_optimize_the_valid_ibs_with_the_largest_q(run):
         assert g["ibs"]["rule"] == "best_fc"
         _check_ibs_choice(g)
     cad = [g for g in ibs_rows if g["row"] == "cadgrasp"]
-    assert all(g["ibs"]["candidates"] == 1 for g in cad)  # --wrist-top-k 1: one candidate per view
+    for g in cad:  # --wrist-top-k 1: one candidate per round; another round only while none passed the filter
+        rec = g["ibs"]
+        assert rec["candidates"] == rec["rounds"] and 1 <= rec["rounds"] <= PipelineConfig().ibs_rounds
+        assert not any(rec["valid"][:-1])
+        assert rec["valid"][-1] or rec["rounds"] == PipelineConfig().ibs_rounds
     assert all(g["ibs"] is None for g in grasps if g["row"] == "one_stage")
 
 

@@ -106,7 +106,8 @@ def test_same_seed_same_candidates_other_seed_other(stage1, obs, proposed):
 
 def test_pipeline_end_to_end(stage1, obs):
     fast = LearnedStage1(stage1.scene_net, stage1.wrist, stage1.ibs, dataclasses.replace(SMALL, wrist_top_k=2))
-    pipe = GraspPipeline("leap", fast, PipelineConfig(optimizer=OptimizerConfig(iterations=5, particles=2)))
+    one = PipelineConfig(optimizer=OptimizerConfig(iterations=5, particles=2), ibs_rounds=1)
+    pipe = GraspPipeline("leap", fast, one)
     res = pipe.run(obs)
     assert isinstance(res, RankedGrasps) and len(res.candidates) == 2
     assert all(c.ranked for c in res.candidates)

@@ -36,11 +36,12 @@ class PipelineConfig:
     """The force-closure filter of the IBS ranking."""
     skip_invalid: bool = True
     """Make no grasp from a candidate that fails the force-closure filter (the official pipeline)."""
-    ibs_rounds: int = 1
+    ibs_rounds: int = 3
     """Rounds of candidates asked of a stage 1 that has more wrist poses (``RoundedStage1``: the learned one's
     round r is its wrist poses ranked r K .. (r + 1) K - 1, K = ``wrist_top_k``): while no candidate of the rounds
     so far passes the force-closure filter, the next round is proposed and ranked. 1: the official one round (a
-    view whose K IBS all fail makes no grasp). Other stage 1s propose once."""
+    view whose K IBS all fail makes no grasp; on the full test set 42 of 180 views, against 10 of 180 with 3 rounds
+    at the same success rate per grasp, docs/benchmark.md). Other stage 1s propose once."""
     device: str = "cpu"
     """Torch device of stage 2 (``cpu`` or ``cuda[:N]``)."""
 
