@@ -184,6 +184,25 @@ def box_case(box_scene, box_grasps):
     return GraspPipeline("leap", None, PipelineConfig(optimizer=OptimizerConfig(iterations=1))).rank(cands)[0]
 
 
+def test_stage2_normals_are_the_all_voxel_normals_at_the_drawn_points(box_case):
+    """prepare_inputs computes normals only at the drawn IBS voxels: the same as orienting every voxel's normal
+    and then drawing (the official order), point for point; the draw itself is unchanged."""
+    from cadgrasp.ibs.encoding import grid_of
+    from cadgrasp.ibs.ranking import orient_towards_hand, pca_normals
+
+    cfg = InputConfig(seed=3)
+    inp = prepare_inputs([box_case], cfg)
+    g = grid_of(box_case.ibs)
+    surf = g.centre_of(box_case.ibs.occupancy)
+    pick = np.random.default_rng(cfg.seed).integers(len(surf), size=cfg.n_surface)
+    every = orient_towards_hand(
+        surf, pca_normals(surf, surf, 2.0 * g.voxel_m + 1e-9), box_case.cloud, box_case.ibs.T_table_ibs
+    )
+    np.testing.assert_array_equal(inp.surface[0].numpy(), surf[pick].astype(np.float32))
+    np.testing.assert_array_equal(inp.normals[0].numpy(), every[pick].astype(np.float32))
+    assert len(np.unique(pick)) < len(surf)  # the case the shortcut is for
+
+
 def _pipeline(hand: str, cfg: OptimizerConfig | None = None) -> GraspPipeline:
     return GraspPipeline(hand, None, PipelineConfig(optimizer=cfg or OptimizerConfig()))
 

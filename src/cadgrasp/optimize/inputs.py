@@ -99,19 +99,24 @@ def prepare_inputs(
                 f"IBS {i} has {len(ibs.occupancy)} surface voxels; at least 4 are needed (drop the candidate)"
             )
         surf = g.centre_of(ibs.occupancy)
-        nrm = pca_normals(surf, surf, 2.0 * g.voxel_m + 1e-9)
-        if len(cand.cloud):
-            nrm = orient_towards_hand(surf, nrm, cand.cloud, ibs.T_table_ibs)
-        elif nrm[:, 2].mean() < 0:
-            nrm = -nrm
         kept = cand.kept_other
         other_idx = kept if kept is not None and len(kept) else ibs.other
         thumb_idx = cand.kept_thumb if cand.kept_thumb is not None else ibs.thumb
         other = g.centre_of(other_idx) if len(other_idx) else surf[: cfg.n_other]
         thumb = g.centre_of(thumb_idx) if len(thumb_idx) else other[: cfg.n_thumb]
         pick = rng.integers(len(surf), size=cfg.n_surface)
+        radius = 2.0 * g.voxel_m + 1e-9
+        if len(cand.cloud):
+            # normals only where drawn: a point's normal and its orientation depend on that point alone, and the
+            # 1,024 draws with replacement hit about a third of a typical IBS's ~3,000 voxels (the same normals)
+            drawn, back = np.unique(pick, return_inverse=True)
+            nrm = pca_normals(surf[drawn], surf, radius)
+            nrm = orient_towards_hand(surf[drawn], nrm, cand.cloud, ibs.T_table_ibs)[back]
+        else:  # the official rule flips them all by the mean z of every voxel's normal
+            nrm = pca_normals(surf, surf, radius)
+            nrm = (-nrm if nrm[:, 2].mean() < 0 else nrm)[pick]
         S.append(surf[pick])
-        N.append(nrm[pick])
+        N.append(nrm)
         O.append(other[rng.integers(len(other), size=cfg.n_other)])
         T.append(thumb[rng.integers(len(thumb), size=cfg.n_thumb)])
         pts, nrm = _scene_points(cand, cfg, scene_rng) if observed else (None, None)
