@@ -361,3 +361,6 @@ def test_the_pipeline_asks_for_more_rounds_only_while_none_is_valid(stage1, obs)
     assert [c.wrist_index for c in res.candidates] == [0, 1, 2] and len(res) == 0 and len(res.skipped) == 3
     res1 = GraspPipeline("leap", fast, dataclasses.replace(cfg, ibs_rounds=1)).run(obs)
     assert [c.wrist_index for c in res1.candidates] == [0]
+    # a pipeline that optimizes invalid candidates too proposes one round
+    every = GraspPipeline("leap", fast, dataclasses.replace(cfg, skip_invalid=False)).run(obs)
+    assert [c.wrist_index for c in every.candidates] == [0] and len(every) == 1

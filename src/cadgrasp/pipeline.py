@@ -41,7 +41,8 @@ class PipelineConfig:
     round r is its wrist poses ranked r K .. (r + 1) K - 1, K = ``wrist_top_k``): while no candidate of the rounds
     so far passes the force-closure filter, the next round is proposed and ranked. 1: the official one round (a
     view whose K IBS all fail makes no grasp; on the full test set 42 of 180 views, against 10 of 180 with 3 rounds
-    at the same success rate per grasp, docs/benchmark.md). Other stage 1s propose once."""
+    at the same success rate per grasp, docs/benchmark.md). Other stage 1s, and a pipeline with ``skip_invalid``
+    False (it optimizes the invalid candidates too), propose once."""
     device: str = "cpu"
     """Torch device of stage 2 (``cpu`` or ``cuda[:N]``)."""
 
@@ -127,7 +128,9 @@ class GraspPipeline:
         """Stage 1 on one observation (``propose_ranked``: ``ibs_rounds`` rounds at most), then ``optimize``."""
         if self.stage1 is None:
             raise InputError("this GraspPipeline has no stage 1; pass one, or call optimize(candidates)")
-        ranked, timings, _ = propose_ranked(self.stage1, observation, self.cfg.ibs_rounds, self.cfg.force_closure)
+        # a pipeline that optimizes invalid candidates too has nothing to look further for
+        rounds = self.cfg.ibs_rounds if self.cfg.skip_invalid else 1
+        ranked, timings, _ = propose_ranked(self.stage1, observation, rounds, self.cfg.force_closure)
         return self.optimize(ranked, timings)
 
     def _empty(self, ranked: list[IBSCandidate], skipped: np.ndarray, timings: dict[str, float]) -> RankedGrasps:
