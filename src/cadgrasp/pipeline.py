@@ -54,6 +54,11 @@ class PipelineConfig:
             raise ConfigError("PipelineConfig", "ibs_rounds", r, "must be an integer >= 1 (1: the official one round)")
 
 
+def rank_by_force_closure(candidates: list[IBSCandidate], force_closure: FCConfig) -> list[IBSCandidate]:
+    """The candidates with their force-closure fields filled (ranked ones are kept as they are), in order."""
+    return [c if c.ranked else score_candidate(c, force_closure) for c in candidates]
+
+
 def propose_ranked(
     stage1: Stage1, observation: Observation | None, rounds: int, force_closure: FCConfig
 ) -> tuple[list[IBSCandidate], dict[str, float], int]:
@@ -68,7 +73,7 @@ def propose_ranked(
         t0 = time.perf_counter()
         cands = stage1.propose_round(observation, r) if rounded else stage1.propose(observation)
         t1 = time.perf_counter()
-        ranked = [c if c.ranked else score_candidate(c, force_closure) for c in cands]
+        ranked = rank_by_force_closure(cands, force_closure)
         timings["stage1"] += t1 - t0
         timings["ibs_ranking"] += time.perf_counter() - t1
         if not cands:
@@ -93,8 +98,8 @@ class GraspPipeline:
         return self.optimizer.spec.name
 
     def rank(self, candidates: list[IBSCandidate]) -> list[IBSCandidate]:
-        """The candidates with their force-closure fields filled (ranked ones are kept as they are), in order."""
-        return [c if c.ranked else score_candidate(c, self.cfg.force_closure) for c in candidates]
+        """``rank_by_force_closure`` with this pipeline's filter."""
+        return rank_by_force_closure(candidates, self.cfg.force_closure)
 
     def optimize(self, candidates: list[IBSCandidate], timings: dict[str, float] | None = None) -> RankedGrasps:
         """Stage 2 on the candidates (ranked first if they are not), one batch; see ``RankedGrasps``."""

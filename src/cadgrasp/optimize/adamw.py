@@ -33,8 +33,8 @@ class StepAdamW:
 
     @torch.no_grad()
     def step(self) -> None:
-        params = [p for p in self.params if p.grad is not None]
-        if len(params) != len(self.params):
+        params = self.params
+        if any(p.grad is None for p in params):
             raise RuntimeError("StepAdamW.step: every parameter needs a gradient (call backward first)")
         grads = [p.grad for p in params]
         beta1, beta2 = self.betas

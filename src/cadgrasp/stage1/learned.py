@@ -511,16 +511,13 @@ class LearnedStage1:
         wrists = cached[1].slice(round_index * K, (round_index + 1) * K)
         if not len(wrists):
             return []
-        before = self.last_timings.get("ibs_generation", 0.0)
-        out = self._ibs_candidates(observation, wrists, first_wrist=round_index * K)
-        self.last_timings["ibs_generation"] += before
-        return out
+        return self._ibs_candidates(observation, wrists, first_wrist=round_index * K)
 
     def _ibs_candidates(
         self, observation: Observation, wrists: LearnedWristSamples, first_wrist: int
     ) -> list[IBSCandidate]:
         """IBS candidates for ``wrists`` (ranked ``first_wrist``, ``first_wrist`` + 1, ...), ``ibs_per_wrist`` each;
-        sets ``last_timings["ibs_generation"]``."""
+        adds their seconds to ``last_timings["ibs_generation"]`` (``sample_wrists`` resets it)."""
         cfg, dev = self.cfg, self.cfg.device
         _sync(dev)
         t0 = time.perf_counter()
@@ -551,7 +548,7 @@ class LearnedStage1:
             x0 = torch.cat([sample(j) for j in range(len(cond))])
         sparse = self.ibs.to_sparse_ibs(x0, torch.from_numpy(T))
         _sync(dev)
-        self.last_timings["ibs_generation"] = time.perf_counter() - t0
+        self.last_timings["ibs_generation"] = self.last_timings.get("ibs_generation", 0.0) + time.perf_counter() - t0
         cloud = np.asarray(observation.points_table, dtype=np.float64)
         eye = observation.camera_centre_table
         out = []
