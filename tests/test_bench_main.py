@@ -122,6 +122,25 @@ def test_main_quick_json_has_the_documented_keys(run):
     assert set(r["thumb_diversity"]["one_stage"]["joints"]) == {"th_cmc", "th_axl", "th_mcp", "th_ipl"}
 
 
+def test_ahead_of_one_stage_is_strictly_ahead_in_every_cell(run):
+    from cadgrasp.bench.main_bench import ahead_of_one_stage
+
+    def res(pairs):
+        return {
+            d: {m: {"cadgrasp": {"success_rate": a}, "one_stage": {"success_rate": b}} for m, (a, b) in modes.items()}
+            for d, modes in pairs.items()
+        }
+
+    ahead = {"dense": {"protocol": (0.5, 0.2), "strict": (0.4, 0.1)}, "loose": {"protocol": (0.3, 0.29)}}
+    assert ahead_of_one_stage(res(ahead))["met"] is True
+    tie = {"dense": {"protocol": (0.5, 0.2), "strict": (0.2, 0.2)}}  # equal is not ahead
+    g = ahead_of_one_stage(res(tie))
+    assert g["met"] is False and g["cells"]["dense"]["strict"]["ahead"] is False
+    assert ahead_of_one_stage(res({"dense": {"protocol": (None, 0.2)}}))["met"] is None  # no grasp: no verdict
+    r, _ = run
+    assert r["goals"]["ahead_of_one_stage"] == ahead_of_one_stage(r["results"])
+
+
 def test_main_ibs_rows_optimize_the_valid_ibs_with_the_largest_q(run):
     _, out = run
     grasps = json.loads((out / "main_grasps.json").read_text())

@@ -34,6 +34,9 @@ def test_learned_demo_reports_what_it_measured(capsys, tmp_path):
     rep = json.loads((tmp_path / "report.json").read_text())
     assert rep["extra"]["evaluation"]["n"] == n and rep["extra"]["scene"] == "loose_00000"
     assert (tmp_path / "prediction.png").is_file() and (tmp_path / "prediction.html").is_file()
+    w = out["demo_wall"]  # issue 14's one-minute goal, reported beside the measured time (not asserted on)
+    assert w["goal_s"] == 60.0 and w["wall_s"] > 0 and w["goal_met"] == (w["wall_s"] <= 60.0)
+    assert rep["extra"]["demo_wall"] == w
     assert main(["demo", "--ibs-source", "complete"]) == 2  # an oracle-demo flag without --oracle
     assert "--oracle" in capsys.readouterr().err
 

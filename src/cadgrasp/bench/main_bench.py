@@ -277,6 +277,22 @@ def penetration_summary(records: list[dict], rows: list[str]) -> dict:
     return out
 
 
+def ahead_of_one_stage(results: dict) -> dict:
+    """Issue 14's goal "CADGrasp ahead of the one-stage baseline on every density, in the same run, in both modes":
+    per density and mode both rates and ``ahead`` (cadgrasp's success rate strictly above one_stage's; None where
+    either row has no rate), and ``met`` (every cell ahead; None when no cell has both rates)."""
+    cells: dict = {}
+    for density, modes in results.items():
+        for mode, rows in modes.items():
+            a = (rows.get("cadgrasp") or {}).get("success_rate")
+            b = (rows.get("one_stage") or {}).get("success_rate")
+            ahead = None if a is None or b is None else bool(a > b)
+            cells.setdefault(density, {})[mode] = {"cadgrasp": a, "one_stage": b, "ahead": ahead}
+    verdicts = [c["ahead"] for m in cells.values() for c in m.values()]
+    met = None if any(v is None for v in verdicts) or not verdicts else all(verdicts)
+    return {"cells": cells, "met": met}
+
+
 GOAL_S_PER_GRASP = 2.0
 """Issue 14's goal: end to end at most this many seconds per returned grasp on 2 CPU cores."""
 
@@ -431,6 +447,7 @@ def bench_main(
     _null_rows(results, skipped)
     r = _header("main", layout, c, files, list(c.rows), code) | {
         "results": results,
+        "goals": {"ahead_of_one_stage": ahead_of_one_stage(results)},
         "penetration": penetration_summary(records, ran),
         "thumb_diversity": thumb_diversity(records, c.hand, ran),
         "runtime": runtime_table(records, ran),

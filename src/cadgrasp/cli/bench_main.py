@@ -176,6 +176,10 @@ def run_main(args: argparse.Namespace) -> int:
         paper = r["paper"]["main"].get(r["config"]["hand"], {})
         for row, v in paper.items():
             print(f"    paper {row:14s} " + " | ".join(f"{100 * v[d]:.1f}" for d in r["config"]["densities"]))
+        goal = r["goals"]["ahead_of_one_stage"]["met"]
+        if goal is not None:
+            verdict = "met" if goal else "NOT met"
+            print(f"  goal: cadgrasp ahead of one_stage on every density in both modes: {verdict}")
         for row, v in r["penetration"].items():
             if v["n"]:
                 print(f"  penetration {row}: mean {v['mean_mm']:.2f} / max {v['max_mm']:.2f} mm")

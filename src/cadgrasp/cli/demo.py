@@ -18,6 +18,7 @@ the IBS with the optimized hand (PNG and interactive HTML) and the optimized gra
 """
 
 import argparse
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -33,6 +34,11 @@ from cadgrasp.pipeline import PipelineConfig
 from cadgrasp.predict import PredictConfig
 from cadgrasp.sim_eval import EvalConfig, EvalResult, evaluate_grasps
 from cadgrasp.stage1.learned import LearnedStage1Config
+
+DEMO_GOAL_S = 60.0
+"""Issue 14's goal for the learned demo: at most this many seconds on 2 CPU cores (from the command's start in
+``run_learned``: model loading, view, prediction and simulation; the interpreter's start, imports and the pictures
+written after it not counted)."""
 
 DEMO_PREDICT = PredictConfig(top=5, threads=1)
 """The learned demo's settings: the paper's 5 wrist poses per view, 5 grasps at most, one torch thread (on a
@@ -120,6 +126,7 @@ def run_learned(args: argparse.Namespace) -> int:
     from cadgrasp.predict import DEFAULT_WEIGHTS_NOTE, CADGrasp, save_prediction
     from cadgrasp.stage1 import OracleViewConfig, oracle_view
 
+    t_start = time.perf_counter()
     cfg, pcfg = learned_config(args)
     scene = load_scene(DEMO_SCENE)
     ov = oracle_view(scene, config=OracleViewConfig(seed=pcfg.seed))
@@ -145,6 +152,8 @@ def run_learned(args: argparse.Namespace) -> int:
         }
         for i in range(len(pred))
     ]
+    wall = {"wall_s": time.perf_counter() - t_start, "goal_s": DEMO_GOAL_S}
+    wall["goal_met"] = bool(wall["wall_s"] <= DEMO_GOAL_S)
     evaluation = {
         "n": len(pred),
         "protocol_successes": n_ok["protocol"],
@@ -171,6 +180,7 @@ def run_learned(args: argparse.Namespace) -> int:
             "view": {"try_index": ov.try_index, "target_pixels": ov.target_pixels, "backend": ov.view.backend},
             "weights_note": DEFAULT_WEIGHTS_NOTE,
             "evaluation": evaluation,
+            "demo_wall": wall,
         },
     )
     if args.json:
@@ -187,6 +197,7 @@ def run_learned(args: argparse.Namespace) -> int:
                 "evaluation": {m: r.to_dict() for m, r in results.items()},
                 "summary": evaluation,
                 "timings_s": pred.timings,
+                "demo_wall": wall,
                 "config": {"hand": pcfg.hand, "out": str(cfg.out), "top": pcfg.top, "seed": pcfg.seed},
                 "files": {k: str(v) for k, v in files.items()},
             }
@@ -217,6 +228,8 @@ def run_learned(args: argparse.Namespace) -> int:
         f"{len(pred)} strict (the target lifted and held); with these weights this says little about CADGrasp"
     )
     print("4) " + timing_line(pred))
+    verdict = "met" if wall["goal_met"] else "NOT met"
+    print(f"   the demo so far: {wall['wall_s']:.1f} s (goal <= {DEMO_GOAL_S:.0f} s on 2 CPU cores: {verdict})")
     print("5) wrote " + ", ".join(str(v) for v in files.values()))
     return 0
 
