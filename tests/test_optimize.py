@@ -118,6 +118,122 @@ def test_level_fk_and_point_carrier_match_hand_model(hand):
     torch.testing.assert_close(leaf.grad, ref.grad)
 
 
+def _reference_points(opt, t, r6, q):
+    """The optimizer's hand points by the autograd path: rot6d_to_matrix, LevelFK, PointCarrier."""
+    B = t.shape[0]
+    T = torch.eye(4, dtype=t.dtype).repeat(B, 1, 1)
+    T[:, :3, :3] = rot6d_to_matrix(r6)
+    T[:, :3, 3] = t
+    return torch.cat(opt._carry(opt._fk(q, T @ opt.T_palm_root)), 1)
+
+
+def _random_pose(opt, B, gen, dtype):
+    t = torch.randn(B, 3, generator=gen, dtype=dtype) * 0.1
+    r6 = torch.randn(B, 6, generator=gen, dtype=dtype)
+    m = opt.hand
+    q = m.q_lower.to(dtype) + (m.q_upper - m.q_lower).to(dtype) * torch.rand(
+        B, m.spec.num_joints, generator=gen, dtype=dtype
+    )
+    return t, r6, q
+
+
+@pytest.mark.parametrize("hand", ["leap", "allegro"])
+def test_fused_hand_points_match_the_autograd_path_in_value_and_gradient(hand):
+    # float32, as the optimizer runs: the same points and the same gradient w.r.t. (t, r6, q) for a random
+    # weighting of every point, at random poses and joints (all five particles at once)
+    opt = IBSGraspOptimizer(hand, OptimizerConfig())
+    gen = torch.Generator().manual_seed(3)
+    t, r6, q = _random_pose(opt, 5, gen, torch.float32)
+    w = torch.randn(5, sum(opt._carry.sizes), 3, generator=gen)
+    grads = []
+    for f in (lambda *x: _reference_points(opt, *x), opt._points):
+        x = [v.clone().requires_grad_(True) for v in (t, r6, q)]
+        pts = f(*x)
+        (pts * w).sum().backward()
+        grads.append((pts.detach(), [v.grad for v in x]))
+    torch.testing.assert_close(grads[1][0], grads[0][0], rtol=0, atol=1e-6)
+    for got, ref in zip(grads[1][1], grads[0][1]):
+        torch.testing.assert_close(got, ref, rtol=1e-4, atol=1e-4 * ref.abs().max().item())
+
+
+def test_fused_hand_points_gradient_matches_finite_differences():
+    # float64 gradcheck (central differences) of the hand-written backward through palm pose, tree and points
+    from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
+    from cadgrasp.optimize.hand_points import HandPoints
+
+    m = HandModel("leap", dtype=D)
+    ps = sample_hand_point_sets(m)
+    pick = torch.arange(0, len(ps.surface_points), 37)  # a spread of points on every link
+    carrier = PointCarrier([(ps.keypoints, ps.keypoint_link), (ps.surface_points[pick], ps.surface_link[pick])])
+    hp = HandPoints(LevelFK(m), carrier, torch.linalg.inv(m.T_root_palm))
+    gen = torch.Generator().manual_seed(5)
+    t = (torch.randn(2, 3, generator=gen, dtype=D) * 0.1).requires_grad_(True)
+    r6 = torch.randn(2, 6, generator=gen, dtype=D).requires_grad_(True)
+    q = (m.default_q(2) + 0.3 * torch.randn(2, m.spec.num_joints, generator=gen, dtype=D)).requires_grad_(True)
+    assert torch.autograd.gradcheck(hp, (t, r6, q), eps=1e-6, atol=1e-6, rtol=1e-4)
+
+
+def test_optimizer_with_fused_hand_points_reaches_the_autograd_paths_energies(box_case):
+    # the two paths differ only in float rounding: on a ground-truth IBS the same particles end at the same
+    # energies to within a small tolerance
+    inp = prepare_inputs([box_case])
+    cfg = OptimizerConfig(iterations=30)
+    fused = IBSGraspOptimizer("leap", cfg).optimize(inp)
+    ref_opt = IBSGraspOptimizer("leap", cfg)
+    ref_opt.fused_points = False
+    ref = ref_opt.optimize(inp)
+    np.testing.assert_allclose(fused.all_energy, ref.all_energy, rtol=1e-3, atol=1e-4)
+
+
+def test_split_nearest_search_is_the_single_search():
+    from scipy.spatial import cKDTree
+
+    from cadgrasp.optimize.optimizer import _query
+
+    rng = np.random.default_rng(0)
+    tree = cKDTree(rng.normal(size=(500, 3)) * 0.05)
+    q = rng.normal(size=(7501, 3)) * 0.1
+    for bound in (np.inf, 0.03):
+        d0, k0 = tree.query(q, k=1, distance_upper_bound=bound)
+        for threads in (1, 2, 3, 16):
+            d, k = _query(tree, q, bound, threads)
+            np.testing.assert_array_equal(d, d0)
+            np.testing.assert_array_equal(k, k0)
+    d, k = _query(tree, q[:10], 0.03, 2)  # too few to split
+    np.testing.assert_array_equal(k, tree.query(q[:10], k=1, distance_upper_bound=0.03)[1])
+
+
+def test_search_threads_default_to_torchs_and_do_not_change_results(box_case):
+    with pytest.raises(ConfigError, match="search_threads"):
+        OptimizerConfig(search_threads=0)
+    inp = prepare_inputs([box_case])
+    out = []
+    for n in (1, 2):
+        opt = IBSGraspOptimizer("leap", OptimizerConfig(iterations=8, search_threads=n))
+        out.append(opt.optimize(inp).all_energy)
+        assert opt._search_threads == n
+    np.testing.assert_array_equal(out[0], out[1])
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        opt = IBSGraspOptimizer("leap", OptimizerConfig(iterations=2))
+        opt.optimize(inp)
+        assert opt._search_threads == 2  # the caller's threads, not the one the small-batch rule then uses
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_numpy_argmin_is_torch_min_indices_with_ties_and_nan():
+    from cadgrasp.optimize.energies import _argmin
+
+    gen = torch.Generator().manual_seed(0)
+    D = torch.randint(0, 4, (3, 7, 5), generator=gen).float()  # many ties
+    D[1, 2, 3] = float("nan")
+    for dim in (-1, 1):
+        torch.testing.assert_close(_argmin(D, dim), D.min(dim).indices)
+
+
 def test_kd_tree_nearest_ibs_points_are_the_brute_force_ones():
     # the CPU path's trees (unbalanced, uncompacted) on IBS points drawn with replacement (duplicates, as the
     # inputs), queried from near and far: the same nearest distance as an exhaustive search, per particle's IBS

@@ -47,3 +47,17 @@ def test_waypoint_offsets_follow_the_protocol(box_grasps):
     T_side[0, :3, :3] = Rx @ T_side[0, :3, :3]
     wp2 = compute_waypoints(hm, T_side, g.q, cfg)
     np.testing.assert_allclose(wp2.T_lift[0, :3, 3] - T_side[0, :3, 3], [0, 0, 0.2], atol=1e-12)
+
+
+def test_fingertip_solve_kinematics_are_made_once_and_match_hand_model():
+    from cadgrasp.sim_eval.waypoints import _float64_kinematics
+
+    m = HandModel("leap")  # float32: the solve makes (once) a float64 model and its level-by-level FK
+    m64, fk = _float64_kinematics(m)
+    assert m64.dtype == torch.float64 and _float64_kinematics(m)[1] is fk
+    q = m64.default_q(4) + 0.2 * torch.randn(
+        4, m64.spec.num_joints, generator=torch.Generator().manual_seed(0), dtype=torch.float64
+    )
+    eye = torch.eye(4, dtype=torch.float64).expand(4, 4, 4)
+    for a, b in zip(m64.fingertips(fk(q, eye)), m64.fingertips(m64.forward_kinematics(q, eye))):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-12)

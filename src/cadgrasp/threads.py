@@ -1,9 +1,27 @@
-"""torch intra-op thread count for a block of work, restored afterwards."""
+"""torch intra-op thread count for a block of work, restored afterwards; a shared pool of helper threads."""
 
+import threading
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 
 import torch
+
+_POOL: ThreadPoolExecutor | None = None
+_POOL_SIZE = 0
+_POOL_LOCK = threading.Lock()
+
+
+def helper_pool(n: int) -> ThreadPoolExecutor:
+    """A process-wide pool of at least ``n`` helper threads, made on first use and kept (starting threads for
+    every call would cost more than the few milliseconds of work they are given)."""
+    global _POOL, _POOL_SIZE
+    with _POOL_LOCK:
+        if _POOL is None or _POOL_SIZE < n:
+            if _POOL is not None:
+                _POOL.shutdown(wait=False)
+            _POOL, _POOL_SIZE = ThreadPoolExecutor(n, thread_name_prefix="cadgrasp-helper"), n
+        return _POOL
 
 
 @contextmanager

@@ -21,6 +21,14 @@ from jaxtyping import Float
 from torch import Tensor
 
 
+def _argmin(D: Tensor, dim: int) -> Tensor:
+    """``D.min(dim).indices`` (the first of equal entries; a NaN wins, as in torch). On the CPU through NumPy,
+    whose argmin was 3-6x faster than torch's min with indices on the contact term's (5, 337, 80) distances."""
+    if D.device.type == "cpu":
+        return torch.from_numpy(D.detach().numpy().argmin(dim))
+    return D.min(dim).indices
+
+
 def _nearest(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor]:
     """Exact distance from each point of a (B, Na, 3) to its nearest point of b (B, Nb, 3), and its index.
 
@@ -28,7 +36,7 @@ def _nearest(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor]:
     constant); the distance itself is recomputed exactly, so values and gradients are precise.
     """
     with torch.no_grad():
-        j = torch.cdist(a, b).min(-1).indices  # (B, Na); min is several times faster than argmin on CPU
+        j = _argmin(torch.cdist(a, b), -1)  # (B, Na)
     return _distance_to(a, b, j), j
 
 
@@ -117,7 +125,7 @@ def contact_energy(
     # both directions between fingers and other-finger contacts from one distance matrix (half the cdist work)
     with torch.no_grad():
         D = torch.cdist(finger_points, other_contacts)  # (B, P, C)
-        j_fo, j_oc = D.min(-1).indices, D.min(1).indices  # (B, P), (B, C)
+        j_fo, j_oc = _argmin(D, -1), _argmin(D, 1)  # (B, P), (B, C)
     d_fo, d_oc = _distance_to(finger_points, other_contacts, j_fo), _distance_to(other_contacts, finger_points, j_oc)
     d_tc, _ = _nearest(thumb_contacts, thumb_points)
     return w_other * d_oc.mean(-1) + w_fingers * d_fo.mean(-1) + w_thumb * d_tc.mean(-1)

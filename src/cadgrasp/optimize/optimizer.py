@@ -46,9 +46,10 @@ from cadgrasp.optimize.energies import (
     table_penetration_energy,
 )
 from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
+from cadgrasp.optimize.hand_points import HandPoints
 from cadgrasp.optimize.inputs import IBSInputs
 from cadgrasp.structures import GraspSet
-from cadgrasp.threads import torch_threads
+from cadgrasp.threads import helper_pool, torch_threads
 
 
 @dataclass(frozen=True)
@@ -122,11 +123,17 @@ class OptimizerConfig:
     most ``small_batch`` particles in all), whose many small ops only pay the threads' synchronization (on a
     busy 2-core machine 2 threads made one IBS 3-10x slower), else torch's current setting."""
     small_batch: int = 40
+    search_threads: int | None = None
+    """Threads of the CPU nearest-point search (KD-tree queries run outside Python's lock, so a helper thread
+    searches part of the hand points while the optimizing thread searches the rest). None: as many as torch's
+    intra-op threads when ``optimize`` is called, before the small-batch rule above sets one (``cadgrasp
+    predict``: one per core; ``bench main``'s one-thread workers: 1). The results do not depend on it."""
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.threads is not None and self.threads < 1:
-            raise ConfigError("OptimizerConfig", "threads", self.threads, "must be >= 1 or None")
+        for name in ("threads", "search_threads"):
+            if getattr(self, name) is not None and getattr(self, name) < 1:
+                raise ConfigError("OptimizerConfig", name, getattr(self, name), "must be >= 1 or None")
         if self.nearest_radius_m is not None and not (np.isfinite(self.nearest_radius_m) and self.nearest_radius_m > 0):
             raise ConfigError("OptimizerConfig", "nearest_radius_m", self.nearest_radius_m, "must be > 0 [m] or None")
         for name in ("iterations", "particles", "lr_step", "surface_points", "nearest_refresh"):
@@ -156,6 +163,8 @@ class OptimizationResult:
 class IBSGraspOptimizer:
     """Optimizes one hand against batches of IBS (see module docstring)."""
 
+    fused_points = True
+
     def __init__(self, hand: str, config: OptimizerConfig | None = None, device: str | torch.device = "cpu") -> None:
         self.cfg = cfg = config or OptimizerConfig()
         self.device = torch.device(device)
@@ -181,11 +190,13 @@ class IBSGraspOptimizer:
         self.kp_pairs = ps.keypoint_pairs(self.hand)
         self.T_palm_root = torch.linalg.inv(self.hand.T_root_palm)
         self._rep_cache: tuple | None = None
+        self._search_threads = 1  # set by each optimize call
         self._fk = LevelFK(self.hand)
         sets = [(self.kp, self.kp_link), (self.finger_pts, self.finger_link), (self.thumb_pts, self.thumb_link)]
         if cfg.weights.penetration > 0 or cfg.weights.table > 0 or cfg.weights.observed > 0:
             sets.append((self.surf_pts, self.surf_link))
         self._carry = PointCarrier(sets)
+        self._points = HandPoints(self._fk, self._carry, self.T_palm_root)
         self._bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], device=self.device)
 
     def _energies(
@@ -199,8 +210,11 @@ class IBSGraspOptimizer:
     ) -> dict[str, torch.Tensor]:
         B = t.shape[0]
         r = self._rep_inputs(inp, rep)
-        T_palm = torch.cat([torch.cat([rot6d_to_matrix(r6), t.unsqueeze(-1)], -1), self._bottom.expand(B, 1, 4)], 1)
-        keypoints, fingers, thumb, *rest = self._carry(self._fk(q, T_palm @ self.T_palm_root))
+        if self.fused_points:
+            keypoints, fingers, thumb, *rest = torch.split(self._points(t, r6, q), self._carry.sizes, 1)
+        else:
+            T_palm = torch.cat([torch.cat([rot6d_to_matrix(r6), t.unsqueeze(-1)], -1), self._bottom.expand(B, 1, 4)], 1)
+            keypoints, fingers, thumb, *rest = self._carry(self._fk(q, T_palm @ self.T_palm_root))
         w = self.cfg.weights
         e = {
             "joint": joint_limit_energy(q, self.hand.q_lower, self.hand.q_upper),
@@ -298,9 +312,7 @@ class IBSGraspOptimizer:
             for i, (tree, first) in enumerate(self._trees[name]):
                 rows = np.flatnonzero(rep_np == i)
                 if len(rows):
-                    q = pts[rows].reshape(-1, 3)
-                    workers = -1 if len(q) > 50_000 else 1  # a thread pool costs ~8 ms per call
-                    d, k = tree.query(q, k=1, workers=workers, distance_upper_bound=bound)
+                    d, k = _query(tree, pts[rows].reshape(-1, 3), bound, self._search_threads)
                     found = np.isfinite(d)  # all of them for an unbounded search
                     idx[rows] = np.where(found, first[np.minimum(k, len(first) - 1)], 0).reshape(len(rows), -1)
                     near_np[rows] = found.reshape(len(rows), -1)
@@ -330,6 +342,7 @@ class IBSGraspOptimizer:
     def optimize(self, inp: IBSInputs, targets: list[str | None] | None = None) -> OptimizationResult:
         cfg = self.cfg
         n_ibs = inp.surface.shape[0]
+        self._search_threads = cfg.search_threads or torch.get_num_threads()
         threads = cfg.threads
         if threads is None and self.device.type == "cpu" and n_ibs * cfg.particles <= cfg.small_batch:
             threads = 1
@@ -392,6 +405,29 @@ class IBSGraspOptimizer:
             if n != "total"
         }
         return OptimizationResult(grasps, energy, terms, total.cpu().numpy(), time.perf_counter() - t_start)
+
+
+_MIN_SPLIT_QUERIES = 2_000
+"""Fewer hand points than this per thread are searched in one piece: a hand-off costs ~0.1 ms."""
+
+
+def _query(tree: Any, q: np.ndarray, bound: float, threads: int) -> tuple[np.ndarray, np.ndarray]:
+    """``tree.query(q, k=1, distance_upper_bound=bound)`` for points q (n, 3), dealt out row by row to up to
+    ``threads`` pieces (every t-th row: the hand's points near the IBS, the costly ones, are spread evenly), the
+    first searched here, the others by helper threads at the same time (scipy's own ``workers`` starts new threads
+    on every call, ~8 ms; it is used only for very large batches)."""
+    if len(q) > 50_000:
+        return tree.query(q, k=1, workers=-1, distance_upper_bound=bound)
+    parts = max(1, min(threads, len(q) // _MIN_SPLIT_QUERIES))
+    if parts == 1:
+        return tree.query(q, k=1, distance_upper_bound=bound)
+    pool = helper_pool(parts - 1)
+    futures = [pool.submit(tree.query, q[i::parts], k=1, distance_upper_bound=bound) for i in range(1, parts)]
+    d, k = np.empty(len(q)), np.empty(len(q), dtype=np.intp)
+    d[::parts], k[::parts] = tree.query(q[::parts], k=1, distance_upper_bound=bound)
+    for i, f in enumerate(futures, 1):
+        d[i::parts], k[i::parts] = f.result()
+    return d, k
 
 
 def _distinct_tree(points: torch.Tensor, normals: torch.Tensor | None) -> tuple[Any, np.ndarray]:
