@@ -86,7 +86,9 @@ def pca_normals(query: np.ndarray, surface: np.ndarray, radius: float, k: int = 
     cnt = np.maximum(w.sum(1), 1)
     mean = (nb * w).sum(1) / cnt
     c = (nb - mean[:, None]) * w
-    cov = (c.transpose(0, 2, 1) @ c) / cnt[..., None]  # batched matmul: 6x faster than einsum here
+    # einsum, not the 6x faster batched matmul: the smallest eigenvector of a nearly line-like neighbourhood is
+    # ill-conditioned, and the matmul's rounding flipped the force-closure verdict of 13 of 60 test views
+    cov = np.einsum("qki,qkj->qij", c, c) / cnt[..., None]
     _, vec = np.linalg.eigh(cov)
     return vec[..., 0]  # smallest eigenvalue
 

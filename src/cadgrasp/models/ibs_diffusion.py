@@ -503,7 +503,8 @@ class IBSDiffusion(PretrainedModel):
         if sampler not in SAMPLERS:
             raise ConfigError("IBSDiffusion.sample", "sampler", sampler, f"use one of {', '.join(SAMPLERS)}")
         was_training = self.training
-        self.eval()
+        if was_training:  # eval() and train() walk every module (~3 ms each): only when the flag must change
+            self.eval()
         try:
             if cfg.mode == "single_pass":
                 return project_x0(self.predict_single_pass(condition), 0.0, occupancy_budget)
@@ -539,7 +540,8 @@ class IBSDiffusion(PretrainedModel):
                     x = denoise_step(x, x0, t, s, eta, noise)
             return finish_projection(x0, grid[-2], occupancy_budget).contiguous()
         finally:
-            self.train(was_training)
+            if was_training:
+                self.train(True)
 
     @property
     def default_sampler(self) -> str:
