@@ -113,3 +113,23 @@ def test_oracle_bars_are_issue_12s_numbers():
     other = oracle_bars("allegro", {"success_protocol": 0.85, "success_strict": 0.0}, 200)
     assert other["met"] and "success_strict" not in other
     assert not oracle_bars("allegro", {"success_protocol": 0.849, "success_strict": 1.0}, 200)["met"]
+
+
+def test_force_closure_ranking_on_several_threads_is_the_one_thread_ranking(box_scene, box_grasps, view):
+    # candidates scored at once (helper threads) get exactly the scores of one thread, in their order; ranked
+    # candidates are kept as they are
+    import dataclasses
+
+    from cadgrasp.pipeline import rank_by_force_closure
+
+    cands = OracleStage1(box_scene, box_grasps["leap"], "observed").propose(view.observation)
+    cands = [dataclasses.replace(c, wrist_index=i) for i, c in enumerate(cands * 3)]  # several to share out
+    fc = FCConfig()
+    one = rank_by_force_closure(cands, fc, threads=1)
+    for n in (2, 3):
+        many = rank_by_force_closure(cands, fc, threads=n)
+        assert [c.wrist_index for c in many] == list(range(len(cands)))
+        for a, b in zip(one, many):
+            assert (a.valid, a.fc_score) == (b.valid, b.fc_score)
+            np.testing.assert_array_equal(a.kept_other, b.kept_other)
+    assert rank_by_force_closure(one, fc, threads=2)[0] is one[0]  # already ranked: untouched

@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.ranking import FCConfig, score_candidate
@@ -22,6 +23,7 @@ from cadgrasp.optimize.inputs import InputConfig, prepare_inputs
 from cadgrasp.optimize.optimizer import IBSGraspOptimizer, OptimizerConfig
 from cadgrasp.stage1.base import RoundedStage1, Stage1
 from cadgrasp.structures import GraspSet, IBSCandidate, Observation, RankedGrasps
+from cadgrasp.threads import helper_pool
 
 
 @dataclass(frozen=True)
@@ -54,9 +56,28 @@ class PipelineConfig:
             raise ConfigError("PipelineConfig", "ibs_rounds", r, "must be an integer >= 1 (1: the official one round)")
 
 
-def rank_by_force_closure(candidates: list[IBSCandidate], force_closure: FCConfig) -> list[IBSCandidate]:
-    """The candidates with their force-closure fields filled (ranked ones are kept as they are), in order."""
-    return [c if c.ranked else score_candidate(c, force_closure) for c in candidates]
+def rank_by_force_closure(
+    candidates: list[IBSCandidate], force_closure: FCConfig, threads: int | None = None
+) -> list[IBSCandidate]:
+    """The candidates with their force-closure fields filled (ranked ones are kept as they are), in order.
+
+    ``threads`` (None: torch's intra-op threads) score candidates at once: a score is NumPy and SciPy work (KD-tree
+    queries, eigen-decompositions, array arithmetic) that runs outside Python's lock, and each candidate's score
+    depends only on the candidate, so the results are those of one thread (tested)."""
+    todo = [i for i, c in enumerate(candidates) if not c.ranked]
+    n = max(1, min(len(todo), torch.get_num_threads() if threads is None else threads))
+    out = list(candidates)
+
+    def score(group: list[int]) -> None:
+        for i in group:
+            out[i] = score_candidate(candidates[i], force_closure)
+
+    groups = [todo[k::n] for k in range(n)]
+    futures = [helper_pool(n - 1).submit(score, g) for g in groups[1:]] if n > 1 else []
+    score(groups[0])
+    for f in futures:
+        f.result()
+    return out
 
 
 def propose_ranked(

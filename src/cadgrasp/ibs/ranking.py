@@ -23,6 +23,7 @@ hand at inference, and the rule also holds for contacts on the sides of an objec
 
 import dataclasses
 import hashlib
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,14 +99,19 @@ _SCENE_TREE: tuple[bytes, cKDTree] | None = None
 a tree), and their contacts are oriented against it clusters times per candidate."""
 
 
+_SCENE_TREE_LOCK = threading.Lock()
+
+
 def scene_tree(points_table: np.ndarray) -> cKDTree:
-    """A KD-tree over the scene points (N, 3) [m, table frame], reused while the same cloud comes back."""
+    """A KD-tree over the scene points (N, 3) [m, table frame], reused while the same cloud comes back (one
+    build when several threads score candidates of one cloud at once)."""
     global _SCENE_TREE
     pts = np.ascontiguousarray(points_table, dtype=np.float64)
     key = hashlib.blake2b(pts.tobytes(), digest_size=16).digest() + repr(pts.shape).encode()
-    if _SCENE_TREE is None or _SCENE_TREE[0] != key:
-        _SCENE_TREE = (key, cKDTree(pts))
-    return _SCENE_TREE[1]
+    with _SCENE_TREE_LOCK:
+        if _SCENE_TREE is None or _SCENE_TREE[0] != key:
+            _SCENE_TREE = (key, cKDTree(pts))
+        return _SCENE_TREE[1]
 
 
 def orient_towards_hand(
