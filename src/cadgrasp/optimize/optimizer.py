@@ -17,11 +17,13 @@ below the table plane raised by ``OptimizerConfig.table_margin_m`` pay their sum
 z = 0 of each IBS's ``T_table_ibs``; ``EnergyWeights.observed``, for IBS whose inputs carry observed-cloud points,
 hand surface points within ``OptimizerConfig.observed_shell_m`` behind that surface pay their summed depth.
 
-Speed (results unchanged): level-by-level FK (``fast_fk``), KD-tree nearest IBS points on CPU (each distinct
-point once), per-particle inputs repeated once per run, and one torch thread for small batches
-(``OptimizerConfig.threads``). One approximation, not official: while optimizing, the penetration terms count only
-hand points within ``OptimizerConfig.nearest_radius_m`` (3 cm) of the IBS (a bounded search, 2x cheaper); the
-final energies that rank the particles count every point (docs/optimize.md, "Speed").
+Speed (results unchanged up to float rounding): the palm pose, level-by-level FK and point transport as one
+autograd node with a written-out backward (``hand_points``), KD-tree nearest IBS points on CPU (each distinct point
+once, the search shared with a helper thread: ``OptimizerConfig.search_threads``), per-particle inputs repeated
+once per run, and one torch thread for small batches (``OptimizerConfig.threads``). One approximation, not
+official: while optimizing, the penetration terms count only hand points within ``OptimizerConfig.nearest_radius_m``
+(3 cm) of the IBS (a bounded search, 2x cheaper); the final energies that rank the particles count every point
+(docs/optimize.md, "Speed").
 """
 
 import time
@@ -164,6 +166,8 @@ class IBSGraspOptimizer:
     """Optimizes one hand against batches of IBS (see module docstring)."""
 
     fused_points = True
+    """The hand points by ``HandPoints`` (one autograd node); False: by ``rot6d_to_matrix`` + ``LevelFK`` +
+    ``PointCarrier`` on autograd, the reference the tests compare it with."""
 
     def __init__(self, hand: str, config: OptimizerConfig | None = None, device: str | torch.device = "cpu") -> None:
         self.cfg = cfg = config or OptimizerConfig()
