@@ -2,12 +2,12 @@
 
 Stage 2 optimizes one IBS at a time with 5 particles: its tensors are tiny, and each torch op costs its dispatch
 (several microseconds on a small CPU) twice, forward and in autograd's backward. The palm pose, the kinematic
-tree and the point transport took ~180 autograd nodes per step. Here they are one ``torch.autograd.Function``
+tree and the point transport were 120 of a step's 176 autograd nodes (LEAP). Here they are one autograd Function
 whose backward is written out: the gradient of every carried point is gathered per link (dE/dR_link, dE/dt_link),
 pushed up the tree level by level (T_child = T_parent T_local), through each joint's Rodrigues rotation to its
 angle, through ``T_palm_root`` to the palm pose and through the symmetric 6-D orthogonalization to its six
-numbers. Same values as ``rot6d_to_matrix`` + ``LevelFK`` + ``PointCarrier`` (their composition is the reference
-of the tests; gradients also checked against finite differences in float64).
+numbers. The values of ``rot6d_to_matrix`` + ``LevelFK`` + ``PointCarrier`` up to float rounding (their composition
+is the reference of the tests; gradients also checked against finite differences in float64).
 """
 
 import torch
