@@ -557,3 +557,13 @@ def test_stage2_does_not_import_torch_dynamo():
         "assert 'torch._dynamo' not in sys.modules, 'stage 2 imported torch._dynamo'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_share_out_runs_every_piece_once_in_order():
+    from cadgrasp.threads import share_out
+
+    items = list(range(23))
+    for n in (1, 2, 5):
+        pieces = share_out(lambda k, m: items[k::m], n)
+        assert len(pieces) == n and sorted(sum(pieces, [])) == items
+        assert pieces == [items[k::n] for k in range(n)]

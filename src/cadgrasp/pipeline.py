@@ -23,7 +23,7 @@ from cadgrasp.optimize.inputs import InputConfig, prepare_inputs
 from cadgrasp.optimize.optimizer import IBSGraspOptimizer, OptimizerConfig
 from cadgrasp.stage1.base import RoundedStage1, Stage1
 from cadgrasp.structures import GraspSet, IBSCandidate, Observation, RankedGrasps
-from cadgrasp.threads import helper_pool
+from cadgrasp.threads import share_out
 
 
 @dataclass(frozen=True)
@@ -68,15 +68,11 @@ def rank_by_force_closure(
     n = max(1, min(len(todo), torch.get_num_threads() if threads is None else threads))
     out = list(candidates)
 
-    def score(group: list[int]) -> None:
-        for i in group:
+    def score(k: int, n: int) -> None:
+        for i in todo[k::n]:
             out[i] = score_candidate(candidates[i], force_closure)
 
-    groups = [todo[k::n] for k in range(n)]
-    futures = [helper_pool(n - 1).submit(score, g) for g in groups[1:]] if n > 1 else []
-    score(groups[0])
-    for f in futures:
-        f.result()
+    share_out(score, n)
     return out
 
 

@@ -67,7 +67,12 @@ class LevelFK:
         bottom = torch.zeros(B, self.num_links, 1, 4, device=q.device, dtype=q.dtype)
         bottom[..., 3] = 1.0
         T_loc = torch.cat([torch.cat([R_loc, t_loc.unsqueeze(-1)], -1), bottom], -2)  # (B, L, 4, 4)
+        return self.compose(T_loc, T_world_root).index_select(1, self.inverse_order)
+
+    def compose(self, T_loc: Tensor, T_world_root: Tensor) -> Tensor:
+        """Poses (B, L, 4, 4) of every link in tree order (``order``: the root, then depth by depth) from local
+        transforms T_loc (B, L, 4, 4) by link index and root poses (B, 4, 4): one batched matmul per depth."""
         done = T_world_root.unsqueeze(1)  # (B, 1, 4, 4): poses in self.order so far
         for idx, parent_pos in self.levels:
             done = torch.cat([done, done.index_select(1, parent_pos) @ T_loc.index_select(1, idx)], 1)
-        return done.index_select(1, self.inverse_order)
+        return done

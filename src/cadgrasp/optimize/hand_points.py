@@ -96,9 +96,7 @@ class _HandPointsFn(torch.autograd.Function):
         T_loc[..., :3, :3] = hp.rotK * s[..., None, None] + hp.rotK2 * c1[..., None, None] + fk.rot
         T_loc[..., :3, 3] = hp.pos - hp.v1 * s[..., None] - hp.v2 * c1[..., None]
         T_loc[..., 3, 3] = 1.0
-        done = (T_palm @ hp.T_palm_root).unsqueeze(1)
-        for idx, parent_pos in fk.levels:
-            done = torch.cat([done, done.index_select(1, parent_pos) @ T_loc.index_select(1, idx)], 1)
+        done = fk.compose(T_loc, T_palm @ hp.T_palm_root)  # (B, L, 4, 4) in tree order
         T = done.index_select(1, fk.inverse_order)[:, :Lc].transpose(0, 1)  # (L', B, 4, 4) by link index
         R = T[..., :3, :3].reshape(Lc, B * 3, 3)
         world = torch.baddbmm(T[..., :3, 3].reshape(Lc, B * 3, 1), R, c.grouped)  # (L', 3 B, n_max)

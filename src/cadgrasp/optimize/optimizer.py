@@ -51,7 +51,7 @@ from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
 from cadgrasp.optimize.hand_points import HandPoints
 from cadgrasp.optimize.inputs import IBSInputs
 from cadgrasp.structures import GraspSet
-from cadgrasp.threads import helper_pool, torch_threads
+from cadgrasp.threads import share_out, torch_threads
 
 
 @dataclass(frozen=True)
@@ -425,12 +425,10 @@ def _query(tree: Any, q: np.ndarray, bound: float, threads: int) -> tuple[np.nda
     parts = max(1, min(threads, len(q) // _MIN_SPLIT_QUERIES))
     if parts == 1:
         return tree.query(q, k=1, distance_upper_bound=bound)
-    pool = helper_pool(parts - 1)
-    futures = [pool.submit(tree.query, q[i::parts], k=1, distance_upper_bound=bound) for i in range(1, parts)]
+    pieces = share_out(lambda i, n: tree.query(q[i::n], k=1, distance_upper_bound=bound), parts)
     d, k = np.empty(len(q)), np.empty(len(q), dtype=np.intp)
-    d[::parts], k[::parts] = tree.query(q[::parts], k=1, distance_upper_bound=bound)
-    for i, f in enumerate(futures, 1):
-        d[i::parts], k[i::parts] = f.result()
+    for i, (d_i, k_i) in enumerate(pieces):
+        d[i::parts], k[i::parts] = d_i, k_i
     return d, k
 
 
