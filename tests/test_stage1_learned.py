@@ -312,6 +312,55 @@ def test_later_rounds_are_the_next_wrist_poses_with_their_own_noise(stage1, obs,
         stage1.propose_round(obs, -1)
 
 
+def test_scored_rounds_are_the_rounds_with_their_scores(stage1, obs):
+    """``propose_round_scored`` on two workers scores each candidate as it is made: the candidates of
+    ``propose_round`` with the scores ``score_candidate`` gives them afterwards, whichever worker scored them; the
+    pipeline takes that path (``ScoringStage1``) and its ranking equals the score-after path's, with the seconds
+    split between the stage-1 and ranking timings."""
+    from cadgrasp.ibs.ranking import FCConfig, score_candidate
+    from cadgrasp.pipeline import propose_ranked
+    from cadgrasp.stage1 import ScoringStage1
+    from cadgrasp.threads import torch_threads
+
+    cfg = dataclasses.replace(SMALL, ibs_workers=2)
+    st = LearnedStage1(stage1.scene_net, stage1.wrist, stage1.ibs, cfg)
+    assert isinstance(st, ScoringStage1)
+    fc = FCConfig()
+    with torch_threads(2):
+        plain = st.propose_round(obs, 1)
+        scored, ranking_s = st.propose_round_scored(obs, 1, lambda c: score_candidate(c, fc))
+        gen_s = st.last_timings["ibs_generation"]
+    assert ranking_s >= 0 and gen_s > 0
+    assert len(scored) == len(plain) == SMALL.wrist_top_k and all(c.ranked for c in scored)
+    for a, b in zip(plain, scored, strict=True):
+        ref = score_candidate(a, fc)
+        assert (b.fc_score, b.valid, b.wrist_index) == (ref.fc_score, ref.valid, ref.wrist_index)
+        np.testing.assert_array_equal(b.kept_other, ref.kept_other)
+        for k in ("occupancy", "other", "thumb"):
+            np.testing.assert_array_equal(getattr(a.ibs, k), getattr(b.ibs, k))
+    # one worker (or a GPU): the candidates come back unranked, for the pipeline to rank
+    one = LearnedStage1(stage1.scene_net, stage1.wrist, stage1.ibs, dataclasses.replace(SMALL, ibs_workers=1))
+    cands, s1 = one.propose_round_scored(obs, 0, lambda c: score_candidate(c, fc))
+    assert s1 == 0.0 and not any(c.ranked for c in cands)
+
+    class _NotScoring:  # the same stage 1 seen through the plain rounded interface
+        def __init__(self, inner):
+            self.inner = inner
+
+        def propose(self, o):
+            return self.inner.propose(o)
+
+        def propose_round(self, o, r):
+            return self.inner.propose_round(o, r)
+
+    with torch_threads(2):
+        a, ta, na = propose_ranked(st, obs, 3, fc)
+        b, tb, nb = propose_ranked(_NotScoring(st), obs, 3, fc)
+    assert na == nb and [c.fc_score for c in a] == [c.fc_score for c in b]
+    assert [c.valid for c in a] == [c.valid for c in b]
+    assert all(t["stage1"] > 0 and t["ibs_ranking"] > 0 for t in (ta, tb))
+
+
 class _Rounds:
     """A stage 1 whose round r holds one candidate, valid from round ``first_valid`` on."""
 

@@ -21,7 +21,7 @@ from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.ranking import FCConfig, score_candidate
 from cadgrasp.optimize.inputs import InputConfig, prepare_inputs
 from cadgrasp.optimize.optimizer import IBSGraspOptimizer, OptimizerConfig
-from cadgrasp.stage1.base import RoundedStage1, Stage1
+from cadgrasp.stage1.base import RoundedStage1, ScoringStage1, Stage1
 from cadgrasp.structures import GraspSet, IBSCandidate, Observation, RankedGrasps
 from cadgrasp.threads import share_out
 
@@ -81,18 +81,27 @@ def propose_ranked(
 ) -> tuple[list[IBSCandidate], dict[str, float], int]:
     """Stage 1's candidates ranked by force closure, round after round (``PipelineConfig.ibs_rounds``) until one
     passes the filter or ``rounds`` were proposed (a stage 1 without rounds: once), all rounds' candidates in
-    order; the seconds of ``stage1`` (every round's proposal) and ``ibs_ranking``; and the rounds proposed."""
+    order; the seconds of ``stage1`` (every round's proposal) and ``ibs_ranking``; and the rounds proposed.
+
+    A ``ScoringStage1`` scores its candidates while it makes them (the learned one's idle CPU worker during its
+    last sampling wave): the same scores; the scoring it did while still sampling is counted in ``stage1``'s wall
+    time, the rest in ``ibs_ranking``."""
     timings = {"stage1": 0.0, "ibs_ranking": 0.0}
     rounded = isinstance(stage1, RoundedStage1)
+    scoring = isinstance(stage1, ScoringStage1)
     out: list[IBSCandidate] = []
     done = 0
     for r in range(rounds if rounded else 1):
         t0 = time.perf_counter()
-        cands = stage1.propose_round(observation, r) if rounded else stage1.propose(observation)
+        scored_s = 0.0  # of the proposal's seconds, those after its last candidate, spent only scoring
+        if scoring:
+            cands, scored_s = stage1.propose_round_scored(observation, r, lambda c: score_candidate(c, force_closure))
+        else:
+            cands = stage1.propose_round(observation, r) if rounded else stage1.propose(observation)
         t1 = time.perf_counter()
-        ranked = rank_by_force_closure(cands, force_closure)
-        timings["stage1"] += t1 - t0
-        timings["ibs_ranking"] += time.perf_counter() - t1
+        ranked = rank_by_force_closure(cands, force_closure)  # what stage 1 did not score
+        timings["stage1"] += t1 - t0 - scored_s
+        timings["ibs_ranking"] += time.perf_counter() - t1 + scored_s
         if not cands:
             break
         out += ranked

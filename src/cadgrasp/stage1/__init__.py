@@ -1,6 +1,6 @@
 """Stage 1: observation -> IBS candidates. The interface, the oracle (ground truth) and the learned models."""
 
-from cadgrasp.stage1.base import RoundedStage1, Stage1
+from cadgrasp.stage1.base import RoundedStage1, ScoringStage1, Stage1
 from cadgrasp.stage1.learned import LearnedStage1, LearnedStage1Config, LearnedWristSamples
 from cadgrasp.stage1.oracle import OracleStage1, OracleView, OracleViewConfig, oracle_view
 
@@ -12,6 +12,7 @@ __all__ = [
     "OracleView",
     "OracleViewConfig",
     "RoundedStage1",
+    "ScoringStage1",
     "Stage1",
     "oracle_view",
 ]

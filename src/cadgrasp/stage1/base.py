@@ -7,6 +7,7 @@ point cloud it was made from (the observation's, table frame). The IBS ranking (
 (``OracleStage1``, ground truth from simulation) today, the learned model next.
 """
 
+from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
 from cadgrasp.structures import IBSCandidate, Observation
@@ -33,4 +34,18 @@ class RoundedStage1(Stage1, Protocol):
     def propose_round(self, observation: Observation | None, round_index: int) -> list[IBSCandidate]:
         """Round ``round_index`` (0, 1, ...) of IBS candidates (unranked) for ``observation``; [] when stage 1 has
         no more. A later round of the observation last proposed reuses what round 0 computed."""
+        ...
+
+
+@runtime_checkable
+class ScoringStage1(RoundedStage1, Protocol):
+    """A rounded stage 1 that can score its candidates while it makes the others (the learned one on the CPU: its
+    last sampling wave leaves a worker idle, which scores the candidates already made)."""
+
+    def propose_round_scored(
+        self, observation: Observation | None, round_index: int, score: Callable[[IBSCandidate], IBSCandidate]
+    ) -> tuple[list[IBSCandidate], float]:
+        """``propose_round``, with ``score`` (candidate -> the candidate with its force-closure fields) applied to
+        some or all of the candidates as they are made (the others are returned unranked), and the seconds after
+        the last candidate was made that went only to scoring (the IBS ranking's share of the call's time)."""
         ...

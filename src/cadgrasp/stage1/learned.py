@@ -27,7 +27,8 @@ the same candidates.
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -501,6 +502,27 @@ class LearnedStage1:
         sampler (and resets ``last_timings``); a later round of the same observation object reuses its wrist
         samples and adds its seconds to ``last_timings["ibs_generation"]``. Candidate j of round r (j counted over
         all rounds) draws its noise from the same seed whichever rounds are asked for. []: no wrist poses left."""
+        return self._round(observation, round_index, None)[0]
+
+    def propose_round_scored(
+        self, observation: Observation | None, round_index: int, score: Callable[[IBSCandidate], IBSCandidate]
+    ) -> tuple[list[IBSCandidate], float]:
+        """``propose_round`` with ``score`` applied to every candidate as soon as its IBS is sampled, on the
+        sampling workers (a ``ScoringStage1``; the CPU with more than one worker, else the candidates come back
+        unranked). A score is queued behind the samples not yet started, so it only takes a worker that has no
+        sample left: with 2 workers the fifth candidate is sampled alone and the other worker scores the first
+        four meanwhile. The same candidates and scores as ``propose_round`` + ``score`` (each depends only on its
+        candidate). Also returns the seconds from the last sample's end to the last score's, which
+        ``last_timings["ibs_generation"]`` does not count (the ranking's; what it scored during sampling is
+        counted in the sampling's wall time)."""
+        return self._round(observation, round_index, score)
+
+    def _round(
+        self,
+        observation: Observation | None,
+        round_index: int,
+        score: Callable[[IBSCandidate], IBSCandidate] | None,
+    ) -> tuple[list[IBSCandidate], float]:
         if isinstance(round_index, bool) or not isinstance(round_index, int) or round_index < 0:
             raise InputError(f"round_index must be an integer >= 0, got {round_index!r}")
         cached = self._wrists
@@ -510,27 +532,35 @@ class LearnedStage1:
         K = self.cfg.wrist_top_k
         wrists = cached[1].slice(round_index * K, (round_index + 1) * K)
         if not len(wrists):
-            return []
-        return self._ibs_candidates(observation, wrists, first_wrist=round_index * K)
+            return [], 0.0
+        return self._ibs_candidates(observation, wrists, round_index * K, score)
 
     def _ibs_candidates(
-        self, observation: Observation, wrists: LearnedWristSamples, first_wrist: int
-    ) -> list[IBSCandidate]:
-        """IBS candidates for ``wrists`` (ranked ``first_wrist``, ``first_wrist`` + 1, ...), ``ibs_per_wrist`` each;
-        adds their seconds to ``last_timings["ibs_generation"]`` (``sample_wrists`` resets it)."""
+        self,
+        observation: Observation,
+        wrists: LearnedWristSamples,
+        first_wrist: int,
+        score: Callable[[IBSCandidate], IBSCandidate] | None = None,
+    ) -> tuple[list[IBSCandidate], float]:
+        """IBS candidates for ``wrists`` (ranked ``first_wrist``, ``first_wrist`` + 1, ...), ``ibs_per_wrist`` each,
+        scored by ``score`` on the CPU workers (``propose_round_scored``), and the seconds spent scoring after the
+        last sample; adds the sampling's seconds to ``last_timings["ibs_generation"]`` (``sample_wrists`` resets
+        it)."""
         cfg, dev = self.cfg, self.cfg.device
         _sync(dev)
         t0 = time.perf_counter()
         m = cfg.ibs_per_wrist
         first = first_wrist * m  # the first candidate's index over all rounds: its noise seed
-        T = np.repeat(wrists.T_table_ibs(), m, axis=0)  # (K m, 4, 4) wrist by wrist
-        cond = torch.from_numpy(self.condition_grids(observation, T[::m])).to(dev).repeat_interleave(m, dim=0)
+        T = torch.from_numpy(np.repeat(wrists.T_table_ibs(), m, axis=0))  # (K m, 4, 4) wrist by wrist
+        cond = torch.from_numpy(self.condition_grids(observation, T[::m].numpy())).to(dev).repeat_interleave(m, dim=0)
         sampler = "fast" if self.ibs_sampler == "single_pass" else self.ibs_sampler  # a single-pass model: one pass
+        cloud = np.asarray(observation.points_table, dtype=np.float64)
+        eye = observation.camera_centre_table
 
-        def sample(j: int) -> torch.Tensor:
+        def candidate(j: int) -> IBSCandidate:
             # one candidate at a time, each with its own noise stream: on the CPU a batch of 5 cost ~30 % more than
             # 5 single passes (measured, 1 thread), and a candidate's IBS does not depend on how many were asked for
-            return self.ibs.sample(
+            x0 = self.ibs.sample(
                 cond[j : j + 1],
                 sampler=sampler,
                 steps=cfg.ibs_steps,
@@ -538,24 +568,32 @@ class LearnedStage1:
                 occupancy_budget=cfg.ibs_occupancy_budget,
                 start_t=cfg.ibs_template_start_t if sampler == "template" else None,
             )
+            (ibs,) = self.ibs.to_sparse_ibs(x0, T[j : j + 1])
+            ibs.scene = observation.source or None
+            return IBSCandidate(ibs, cloud, "observed", wrist_index=first_wrist + j // m, viewpoint=eye)
 
+        n = len(cond)
         threads = torch.get_num_threads()
-        workers = min(len(cond), threads if cfg.ibs_workers is None else cfg.ibs_workers)
+        workers = min(n, threads if cfg.ibs_workers is None else cfg.ibs_workers)
+        ranking_s = 0.0
         if workers > 1 and torch.device(dev).type == "cpu":
             with torch_threads(max(1, threads // workers)), ThreadPoolExecutor(workers) as pool:
-                x0 = torch.cat(list(pool.map(sample, range(len(cond)))))
+                made = [pool.submit(candidate, j) for j in range(n)]
+                if score is None:
+                    out = [f.result() for f in made]
+                    t_made = time.perf_counter()
+                else:  # each score queued as its candidate is made: behind the samples not yet started
+                    which = {f: j for j, f in enumerate(made)}
+                    scored = {which[f]: pool.submit(score, f.result()) for f in as_completed(made)}
+                    t_made = time.perf_counter()
+                    out = [scored[j].result() for j in range(n)]
+                    ranking_s = time.perf_counter() - t_made
         else:
-            x0 = torch.cat([sample(j) for j in range(len(cond))])
-        sparse = self.ibs.to_sparse_ibs(x0, torch.from_numpy(T))
+            out = [candidate(j) for j in range(n)]
+            t_made = time.perf_counter()
         _sync(dev)
-        self.last_timings["ibs_generation"] = self.last_timings.get("ibs_generation", 0.0) + time.perf_counter() - t0
-        cloud = np.asarray(observation.points_table, dtype=np.float64)
-        eye = observation.camera_centre_table
-        out = []
-        for j, ibs in enumerate(sparse):
-            ibs.scene = observation.source or None
-            out.append(IBSCandidate(ibs, cloud, "observed", wrist_index=first_wrist + j // m, viewpoint=eye))
-        return out
+        self.last_timings["ibs_generation"] = self.last_timings.get("ibs_generation", 0.0) + t_made - t0
+        return out, ranking_s
 
 
 __all__ = [
