@@ -3,11 +3,14 @@
 Stage 2 optimizes one IBS at a time with 5 particles: its tensors are tiny, and each torch op costs its dispatch
 (several microseconds on a small CPU) twice, forward and in autograd's backward. The palm pose, the kinematic
 tree and the point transport were 120 of a step's 176 autograd nodes (LEAP). Here they are one autograd Function
-whose backward is written out: the gradient of every carried point is gathered per link (dE/dR_link, dE/dt_link),
-pushed up the tree level by level (T_child = T_parent T_local), through each joint's Rodrigues rotation to its
-angle, through ``T_palm_root`` to the palm pose and through the symmetric 6-D orthogonalization to its six
-numbers. The values of ``rot6d_to_matrix`` + ``LevelFK`` + ``PointCarrier`` up to float rounding (their composition
-is the reference of the tests; gradients also checked against finite differences in float64).
+whose backward is written out, as a rigid-body Jacobian transpose: per link the force f = sum g and the moment
+sum x X g of its points' gradients g (world frame), summed over each link's subtree with one product by a 0/1
+subtree matrix; a revolute joint with world axis w through p gets dE/da = w . (moment - p X force), the palm
+translation the total force, and the palm rotation the total torque about the palm origin, taken back through the
+symmetric 6-D orthogonalization (its three normalized pairs stacked) to its six numbers. Forward and backward are
+176 torch ops for LEAP (243 with the earlier level-by-level backward). The values of ``rot6d_to_matrix`` +
+``LevelFK`` + ``PointCarrier`` up to float rounding (their composition is the reference of the tests; gradients
+also checked against finite differences in float64).
 """
 
 import torch
@@ -44,10 +47,34 @@ class HandPoints:
         self.v1 = (self.rotK @ fk.anchor).squeeze(-1)  # (L, 3): t_loc = pos - sin(a) v1 - (1 - cos(a)) v2
         self.v2 = (self.rotK2 @ fk.anchor).squeeze(-1)
         self.pos = fk.t_fixed - (fk.rot @ fk.anchor).squeeze(-1)
-        self.ends = [1]
-        for idx, _ in fk.levels:
-            self.ends.append(self.ends[-1] + len(idx))
         self._maps: dict[int, tuple[Tensor, Tensor]] = {}
+        # subtree[i, d] = 1 when link d (of the carrier's) hangs below link i or is link i: a joint turns every
+        # point of its subtree
+        L, Lc = fk.num_links, carrier.num_links
+        order = fk.order.tolist()
+        parent = [-1] * L
+        for idx, parent_pos in fk.levels:
+            for i, pp in zip(idx.tolist(), parent_pos.tolist()):
+                parent[i] = order[pp]
+        subtree = torch.zeros(L, Lc, dtype=fk.rot.dtype, device=fk.rot.device)
+        for d in range(Lc):
+            i = d
+            while i >= 0:
+                subtree[i, d] = 1.0
+                i = parent[i]
+        self.subtree = subtree
+        # (C flattened (9), f (3)) -> (moment sum x X g, f): (x X g)_0 = C[2, 1] - C[1, 2], and so on
+        mf = torch.zeros(12, 6, dtype=fk.rot.dtype, device=fk.rot.device)
+        for k, (a, b) in enumerate(((2, 1), (0, 2), (1, 0))):
+            mf[3 * a + b, k], mf[3 * b + a, k] = 1.0, -1.0
+        mf[9:, 3:] = torch.eye(3)
+        self.moment_force = mf
+        dt = fk.rot.dtype
+        # (a, b) -> (a + b, a - b) on stacked pairs; (a, b) -> (a, -b)
+        self.sum_diff = torch.tensor([[1.0, 1.0], [1.0, -1.0]], dtype=dt, device=fk.rot.device)
+        self.cross_sign = torch.tensor([[1.0], [-1.0]], dtype=dt, device=fk.rot.device)
+        # (L, 3, 1) joint axes in the link frames, from K = [axis]_x (zero for fixed links)
+        self.axis = torch.stack([fk.K[:, 2, 1], fk.K[:, 0, 2], fk.K[:, 1, 0]], -1).unsqueeze(-1)
 
     def maps(self, B: int) -> tuple[Tensor, Tensor]:
         """For B particles: (B N 3,) positions in the flat (L', B, 3, n_max) moved groups of every output value,
@@ -78,12 +105,12 @@ class _HandPointsFn(torch.autograd.Function):
         fk, c = hp.fk, hp.carrier
         B, Lc = t.shape[0], c.num_links
         # symmetric 6-D orthogonalization, as geometry.rot6d.rot6d_to_matrix
-        x, nx = _unit(r6[:, :3])
-        y, ny = _unit(r6[:, 3:])
-        m, nm = _unit(x + y)
-        o, no = _unit(x - y)
-        x2, nx2 = _unit(m + o)
-        y2, ny2 = _unit(m - o)
+        # (pairs stacked as (B, 2, 3): x, y -> m, o = unit(x + y), unit(x - y) -> x2, y2 = unit(m + o), unit(m - o))
+        H = hp.sum_diff
+        xy, n_xy = _unit(r6.view(B, 2, 3))
+        mo, n_mo = _unit(H @ xy)
+        xy2, n_xy2 = _unit(H @ mo)
+        x2, y2 = xy2[:, 0], xy2[:, 1]
         z, nz = _unit(torch.linalg.cross(x2, y2, dim=-1))
         T_palm = torch.zeros(B, 4, 4, dtype=t.dtype, device=t.device)
         T_palm[:, :3, :3] = torch.stack([x2, y2, z], -1)
@@ -97,54 +124,50 @@ class _HandPointsFn(torch.autograd.Function):
         T_loc[..., :3, 3] = hp.pos - hp.v1 * s[..., None] - hp.v2 * c1[..., None]
         T_loc[..., 3, 3] = 1.0
         done = fk.compose(T_loc, T_palm @ hp.T_palm_root)  # (B, L, 4, 4) in tree order
-        T = done.index_select(1, fk.inverse_order)[:, :Lc].transpose(0, 1)  # (L', B, 4, 4) by link index
+        T_all = done.index_select(1, fk.inverse_order)  # (B, L, 4, 4) by link index
+        T = T_all[:, :Lc].transpose(0, 1)  # (L', B, 4, 4)
         R = T[..., :3, :3].reshape(Lc, B * 3, 3)
         world = torch.baddbmm(T[..., :3, 3].reshape(Lc, B * 3, 1), R, c.grouped)  # (L', 3 B, n_max)
         flat, _ = hp.maps(B)
         pts = world.reshape(-1).index_select(0, flat).view(B, -1, 3)
         ctx.hp, ctx.num_joints = hp, q.shape[1]
-        ctx.save_for_backward(x, nx, y, ny, m, nm, o, no, x2, nx2, y2, ny2, z, nz, T_loc, done, s, c1)
+        ctx.save_for_backward(xy, n_xy, mo, n_mo, xy2, n_xy2, z, nz, T_all, world, t)
         return pts
 
     @staticmethod
     def backward(ctx, g_pts: Tensor):  # type: ignore[override]
         hp = ctx.hp
         fk, c = hp.fk, hp.carrier
-        x, nx, y, ny, m, nm, o, no, x2, nx2, y2, ny2, z, nz, T_loc, done, s, c1 = ctx.saved_tensors
+        xy, n_xy, mo, n_mo, xy2, n_xy2, z, nz, T_all, world, t = ctx.saved_tensors
         B, L, Lc = g_pts.shape[0], fk.num_links, c.num_links
-        # points -> per-link dE/dR, dE/dt (p = R x_local + t), as (L', 3 B, n_max) groups
+        # points -> per link the force f = sum g and the moment sum x X g (world frame, x the point), from the
+        # (L', B, 3, n_max) groups (an empty slot has g = 0), then summed over each link's subtree
         _, inverse = hp.maps(B)
         zero = torch.zeros(1, dtype=g_pts.dtype, device=g_pts.device)
-        g_world = torch.cat([g_pts.reshape(-1), zero]).index_select(0, inverse).view(Lc, B * 3, c.n_max)
-        G_link = torch.zeros(L, B, 4, 4, dtype=g_pts.dtype, device=g_pts.device)
-        # against the transposed view of the (L', 3, n_max) points: 2x faster in MKL than a contiguous (L', n_max, 3)
-        G_link[:Lc, :, :3, :3] = torch.bmm(g_world, c.grouped.transpose(1, 2)).view(Lc, B, 3, 3)
-        G_link[:Lc, :, :3, 3] = g_world.sum(-1).view(Lc, B, 3)
-        # down the tree, deepest level first: T_child = T_parent T_loc
-        G = G_link.transpose(0, 1).index_select(1, fk.order)  # (B, L, 4, 4) in tree order, as ``done``
-        G_loc = torch.zeros(B, L, 4, 4, dtype=g_pts.dtype, device=g_pts.device)  # in link order
-        for lv in range(len(fk.levels) - 1, -1, -1):
-            idx, parent_pos = fk.levels[lv]
-            G_child = G[:, hp.ends[lv] : hp.ends[lv + 1]]
-            G_loc[:, idx] = done.index_select(1, parent_pos).transpose(-1, -2) @ G_child
-            G = G.index_add(1, parent_pos, G_child @ T_loc.index_select(1, idx).transpose(-1, -2))
-        # local transforms -> joint angles: R_loc = rot + sin(a) rot K + (1 - cos(a)) rot K^2,
-        # t_loc = pos - sin(a) v1 - (1 - cos(a)) v2
-        cos_a, sin_a = (1 - c1)[..., None], s[..., None]
-        dR = hp.rotK * cos_a[..., None] + hp.rotK2 * sin_a[..., None]  # dR_loc / da
-        dt = hp.v1 * cos_a + hp.v2 * sin_a  # -dt_loc / da
-        g_a = (G_loc[..., :3, :3] * dR).sum((-1, -2)) - (G_loc[..., :3, 3] * dt).sum(-1)
-        g_a = g_a * fk.jointed  # (B, L)
+        g_world = torch.cat([g_pts.reshape(-1), zero]).index_select(0, inverse).view(Lc, B, 3, c.n_max)
+        x_world = world.view(Lc, B, 3, c.n_max)
+        # sum g x^T per link as one batched product (C[j, i] = sum g_j x_i: the moment is its antisymmetric part)
+        C = (g_world @ x_world.transpose(-1, -2)).view(Lc, B, 9)
+        per_link = torch.cat([C, g_world.sum(-1)], -1) @ hp.moment_force  # (L', B, 6)
+        sub = (hp.subtree @ per_link.reshape(Lc, B * 6)).view(L, B, 6).transpose(0, 1)  # (B, L, 6)
+        moment, force = sub[..., :3], sub[..., 3:]
+        # a revolute joint moves a point x of its subtree by w X (x - p) per radian (w its world axis, p a point
+        # on it: the link's anchor): dE/da = w . (sum x X g - p X sum g)
+        R_link, t_link = T_all[..., :3, :3], T_all[..., :3, 3]
+        w = (R_link @ hp.axis).squeeze(-1)  # (B, L, 3)
+        p = (R_link @ fk.anchor).squeeze(-1) + t_link
+        g_a = (w * (moment - torch.linalg.cross(p, force, dim=-1))).sum(-1) * fk.jointed  # (B, L)
         g_q = torch.zeros(B, ctx.num_joints, dtype=g_a.dtype, device=g_a.device).index_add_(1, fk.q_index, g_a)
-        # root -> palm: T_root = T_palm T_palm_root
-        G_palm = G[:, 0] @ hp.T_palm_root.transpose(-1, -2)
-        g_t, gR = G_palm[:, :3, 3], G_palm[:, :3, :3]
-        g_cross = _unit_backward(gR[..., 2], z, nz)
-        g_x2 = gR[..., 0] + torch.linalg.cross(y2, g_cross, dim=-1)
-        g_y2 = gR[..., 1] + torch.linalg.cross(g_cross, x2, dim=-1)
-        g_m_plus_o, g_m_minus_o = _unit_backward(g_x2, x2, nx2), _unit_backward(g_y2, y2, ny2)
-        g_x_plus_y = _unit_backward(g_m_plus_o + g_m_minus_o, m, nm)
-        g_x_minus_y = _unit_backward(g_m_plus_o - g_m_minus_o, o, no)
-        g_x = _unit_backward(g_x_plus_y + g_x_minus_y, x, nx)
-        g_y = _unit_backward(g_x_plus_y - g_x_minus_y, y, ny)
-        return g_t, torch.cat([g_x, g_y], -1), g_q, None
+        # the palm pose: dE/dt = sum g; a rotation dR = [d] X R turns every point about t, dE = d . tau with
+        # tau = sum (x - t) X g, which dE/dR = 1/2 [tau]_x R reproduces on every rotation (r6 -> R lands on SO(3),
+        # so only these directions reach r6)
+        g_t, tau = force[:, 0], moment[:, 0] - torch.linalg.cross(t, force[:, 0], dim=-1)
+        R_palm = torch.cat([xy2, z.unsqueeze(1)], 1)  # (B, 3 columns, 3)
+        gR = 0.5 * torch.linalg.cross(tau.unsqueeze(1).expand_as(R_palm), R_palm, dim=-1)  # columns of dE/dR
+        # back through z = unit(x2 X y2), then the three stacked pairs (H is its own transpose)
+        g_cross = _unit_backward(gR[:, 2], z, nz).unsqueeze(1).expand(-1, 2, -1)
+        swapped = xy2.flip(1) * hp.cross_sign  # (y2, -x2): d(x2 X y2) . g = (y2 X g) . dx2 + (g X x2) . dy2
+        g_xy2 = gR[:, :2] + torch.linalg.cross(swapped, g_cross, dim=-1)
+        H = hp.sum_diff
+        g_xy = _unit_backward(H @ _unit_backward(H @ _unit_backward(g_xy2, xy2, n_xy2), mo, n_mo), xy, n_xy)
+        return g_t, g_xy.reshape(B, 6), g_q, None
