@@ -157,6 +157,49 @@ def test_grouped_sdf_and_scene_penetration_match_the_per_point_reference():
     assert (ref < 0).sum() > 10
 
 
+def test_reused_candidate_pairs_give_the_same_penetration():
+    """NearPairs (the scene penetration's candidate pairs carried across an optimizer's steps) against a full
+    search at every call: the same depths and gradients bit for bit, along a walk of small steps with one jump,
+    with fewer searches than calls."""
+    from cadgrasp.synthesis.scene_sdf import NearPairs
+
+    objs = [
+        _obj("box", "box", (0.02, 0.03, 0.04), (0, 0, 0.04), (0.92, 0, 0, 0.39)),
+        _obj("ball", "sphere", (0.03,), (0.06, 0.02, 0.03)),
+        _obj("can", "cylinder", (0.03, 0.05), (-0.05, 0.04, 0.05), (0.7071, 0.7071, 0, 0)),
+    ]
+    pieces = build_scene_pieces(Scene(objs), samples_per_object=50, device="cpu")
+    rng = np.random.default_rng(3)
+    pts = torch.as_tensor(rng.uniform([-0.1, -0.05, -0.01], [0.1, 0.1, 0.1], (4, 200, 3)), dtype=torch.float32)
+    near = NearPairs(slack_m=0.01)
+    for step in range(12):
+        # a hand-like step: the particle moves by ~1 mm as a whole, its points a little each; one jump of 8 cm
+        shift = rng.normal(0, 0.08 if step == 7 else 0.001, (4, 1, 3)) + rng.normal(0, 2e-4, pts.shape)
+        pts = pts + torch.as_tensor(shift, dtype=torch.float32)
+        a, b = pts.clone().requires_grad_(True), pts.clone().requires_grad_(True)
+        full = scene_penetration(pieces, a, margin_m=0.003)
+        reused = scene_penetration(pieces, b, margin_m=0.003, near=near)
+        assert torch.equal(full, reused)
+        (ga,) = torch.autograd.grad(full.square().sum(), a)
+        (gb,) = torch.autograd.grad(reused.square().sum(), b)
+        assert torch.equal(ga, gb)
+        assert (full > 0).sum() > 10  # the points do reach into the pieces
+    assert near.calls == 12 and 2 <= near.searches < 12
+
+
+def test_synthesis_is_the_same_with_and_without_reused_pairs(box_scene):
+    """A descent that reuses the penetration's candidate pairs (the default) makes the same candidates."""
+    cfg = SynthConfig(iterations=30)
+    out = []
+    for slack in (0.0, GraspSynthesizer.pair_slack_m):
+        syn = GraspSynthesizer("leap", cfg)
+        syn.pair_slack_m = slack
+        out.append(syn.synthesize(box_scene, 0, 8, seed=4).grasps)
+    assert np.array_equal(out[0].T_table_wrist, out[1].T_table_wrist)
+    assert np.array_equal(out[0].q, out[1].q)
+    assert np.array_equal(out[0].score, out[1].score)
+
+
 def test_hull_features_of_a_cube():
     cube = np.array(np.meshgrid(*[[-1, 1]] * 3)).reshape(3, -1).T * 0.01
     f = hull_feature_points(cube, spacing_m=0.005)

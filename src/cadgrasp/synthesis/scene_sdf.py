@@ -14,7 +14,7 @@ point inside the sphere are evaluated, so the cost follows the number of hand po
 points x pieces.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -275,26 +275,77 @@ def piece_sdf(pieces: ScenePieces, x: Float[Tensor, "M 3"], g: Tensor) -> Float[
     return grouped_sdf(pieces.kind, pieces.planes, pieces.size, g, x, pieces.centre, pieces.rotation)
 
 
+def _sphere_pairs(pieces: ScenePieces, flat: Tensor, radius: Tensor) -> tuple[Tensor, Tensor]:
+    """Every (point, piece) pair (i, g) with flat[i] (M, 3) within ``radius`` (G,) of the piece's centre, in
+    row-major order, found from the whole (M, G) table: the points outside the box around all spheres first (most
+    of a hand's points), then squared distances by one product (cdist's root and its (M, G) temporaries cost 10 %
+    of a synthesis step)."""
+    c = pieces.centre
+    inside = ((flat >= (c - radius[:, None]).min(0).values) & (flat <= (c + radius[:, None]).max(0).values)).all(1)
+    rows = inside.nonzero(as_tuple=True)[0]
+    f = flat[rows]
+    d2 = torch.addmm((c * c).sum(1), f, c.T, alpha=-2).add_((f * f).sum(1, keepdim=True))
+    i, g = (d2 < radius * radius).nonzero(as_tuple=True)
+    return rows[i], g
+
+
+_SEARCH_EPS_M = 1e-4
+
+
+@dataclass
+class NearPairs:
+    """The (point, piece) candidate pairs of one point set that moves a little per call (an optimizer's hand
+    points), found within the bounding spheres grown by ``slack_m`` and reused while no point has moved more than
+    half of that since: the whole (points x pieces) search was a third of a synthesis step, and an Adam step moves
+    the hand's points by about a millimetre. A reused list holds every pair the full search would find (a point
+    within r of a centre was within r + slack / 2 of it at the search), and :func:`scene_penetration` keeps only
+    the pairs inside the exact spheres, so the depths are the same with or without it (tested)."""
+
+    slack_m: float = 0.01
+    searches: int = 0
+    """Full searches made (a refresh when the points moved too far or their count changed)."""
+    calls: int = 0
+    _ref: Tensor | None = field(default=None, repr=False)
+    _i: Tensor | None = field(default=None, repr=False)
+    _g: Tensor | None = field(default=None, repr=False)
+
+    def candidates(self, pieces: ScenePieces, flat: Tensor, radius: Tensor) -> tuple[Tensor, Tensor]:
+        """A superset (i, g) of the pairs within ``radius`` (G,) for the points flat (M, 3) [m]."""
+        self.calls += 1
+        stale = self._ref is None or self._ref.shape != flat.shape
+        if not stale:
+            stale = bool((flat - self._ref).square().sum(1).max() >= (0.5 * self.slack_m) ** 2)
+        if stale:
+            self._ref = flat.clone()
+            self._i, self._g = _sphere_pairs(pieces, flat, radius + self.slack_m)
+            self.searches += 1
+        return self._i, self._g
+
+
 def scene_penetration(
-    pieces: ScenePieces, points: Float[Tensor, "B N 3"], margin_m: float = 0.0, exclude_table: bool = False
+    pieces: ScenePieces,
+    points: Float[Tensor, "B N 3"],
+    margin_m: float = 0.0,
+    exclude_table: bool = False,
+    near: NearPairs | None = None,
 ) -> Float[Tensor, "B N"]:
     """Penetration depth [m] (>= 0) of each point into the scene grown by ``margin_m``: the sum over
-    the pieces that it is within the margin of of (margin - sdf), plus (margin - z) below z = margin."""
+    the pieces that it is within the margin of of (margin - sdf), plus (margin - z) below z = margin.
+    A piece counts for the points within its bounding sphere grown by the margin. ``near`` reuses an earlier
+    call's candidate pairs (:class:`NearPairs`; the same depths)."""
     B, N, _ = points.shape
     flat = points.reshape(-1, 3)
     depth = torch.zeros(B * N, dtype=points.dtype, device=points.device)
     if len(pieces.kind):
         with torch.no_grad():
-            # the pairs within the pieces' bounding spheres, in row-major order: points outside the box around
-            # all spheres first (most of a hand's points), then squared distances (cdist's root and its
-            # (B N, G) temporaries cost 10 % of a synthesis step)
-            c, r = pieces.centre, pieces.bound_radius + margin_m
-            inside = ((flat >= (c - r[:, None]).min(0).values) & (flat <= (c + r[:, None]).max(0).values)).all(1)
-            rows = inside.nonzero(as_tuple=True)[0]
-            f = flat[rows]
-            d2 = torch.addmm((c * c).sum(1), f, c.T, alpha=-2).add_((f * f).sum(1, keepdim=True))
-            i, g = (d2 < r * r).nonzero(as_tuple=True)
-            i = rows[i]
+            r = pieces.bound_radius + margin_m
+            if near is None:  # a hair wider than the spheres: the product's rounding must not lose a pair
+                i, g = _sphere_pairs(pieces, flat, r + _SEARCH_EPS_M)
+            else:
+                i, g = near.candidates(pieces, flat.detach(), r)
+            # every pair decided by one elementwise formula, so a full and a reused search keep the same pairs
+            keep = ((flat[i] - pieces.centre[g]).square().sum(1) < (r * r)[g]).nonzero(as_tuple=True)[0]
+            i, g = i[keep], g[keep]
         if len(i):
             d = torch.relu(margin_m - piece_sdf(pieces, flat[i], g))
             depth = depth.index_add(0, i, d)

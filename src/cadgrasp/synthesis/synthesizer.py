@@ -44,7 +44,7 @@ from cadgrasp.synthesis.energies import (
     penetration_energy,
 )
 from cadgrasp.synthesis.hand_pieces import StaticPoints, build_hand_pieces, hand_collision_points, points_in_hand
-from cadgrasp.synthesis.scene_sdf import ScenePieces, build_scene_pieces, object_sdf, scene_penetration
+from cadgrasp.synthesis.scene_sdf import NearPairs, ScenePieces, build_scene_pieces, object_sdf, scene_penetration
 from cadgrasp.threads import torch_threads
 
 
@@ -202,6 +202,10 @@ def _random_rotations_about(axis: np.ndarray, rng: np.random.Generator) -> np.nd
 class GraspSynthesizer:
     """Synthesizes grasp candidates of one hand on scene objects (see module docstring)."""
 
+    pair_slack_m: float = 0.02
+    """Slack [m] of the scene penetration's reused candidate pairs during a descent (:class:`NearPairs`; 0: a
+    full search every step). Not a setting: the energies are the same either way (tested), only faster."""
+
     def __init__(self, hand: str, config: SynthConfig | None = None, device: str | torch.device = "cpu") -> None:
         self.cfg = cfg = config or SynthConfig()
         self.device = torch.device(device)
@@ -295,15 +299,18 @@ class GraspSynthesizer:
         centre: torch.Tensor,
         scene_points: StaticPoints,
         weights: SynthWeights | None = None,
+        near: dict[str, NearPairs] | None = None,
     ) -> dict[str, torch.Tensor]:
         """Every term (B,) and the weighted ``total`` for palm poses (t (B, 3), r6 (B, 6)) and joints
-        (``weights``: None = ``SynthConfig.weights``)."""
+        (``weights``: None = ``SynthConfig.weights``). ``near`` (keys ``surface``, ``approach``) carries the scene
+        penetration's candidate pairs from one call to the next (the same energies, fewer searches)."""
         w, cfg = weights or self.cfg.weights, self.cfg
+        near = near or {}
         poses = self._poses(t, rot6d_to_matrix(r6), q)
         tips, pad_n = self.hand.fingertips(poses)
         sdf, obj_n = object_sdf(pieces, tips, obj)
         surface = transform_link_points(poses, self.surf_pts, self.surf_link)
-        depth = scene_penetration(pieces, surface, cfg.margin_m)
+        depth = scene_penetration(pieces, surface, cfg.margin_m, near=near.get("surface"))
         in_hand = points_in_hand(self.hand_pieces, poses, scene_points, cfg.margin_m)
         e = {
             "force_closure": force_closure_energy(tips, obj_n, centre, mask, cfg.torque_scale_m),
@@ -321,7 +328,8 @@ class GraspSynthesizer:
         if w.approach > 0:  # the same joints, rigidly backed off: a cheap proxy of the evaluator's pre-grasp
             z = poses[:, :1, :3, :3] @ self.hand.T_root_palm[:3, 2]  # (B, 1, 3) palm +z of the root frame
             pre = surface[:, :: cfg.approach_point_stride] + cfg.approach_backoff_m * z
-            e["approach"] = penetration_energy(scene_penetration(pieces, pre, cfg.approach_clearance_m))
+            approach = scene_penetration(pieces, pre, cfg.approach_clearance_m, near=near.get("approach"))
+            e["approach"] = penetration_energy(approach)
             e["total"] = e["total"] + w.approach * e["approach"]
         deepest = torch.maximum(depth.max(-1).values, in_hand.max(-1).values)
         e["penetration_max_m"] = (deepest - cfg.margin_m).clamp_min(0).detach()
@@ -338,8 +346,9 @@ class GraspSynthesizer:
         steps = max(iterations, 1)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1 - (1 - cfg.lr_final_fraction) * i / steps)
         lo, hi = self.hand.q_lower, self.hand.q_upper
+        near = {k: NearPairs(self.pair_slack_m) for k in ("surface", "approach")} if self.pair_slack_m > 0 else None
         for _ in range(iterations):
-            e = self.energies(*params, *args, weights=weights)["total"]
+            e = self.energies(*params, *args, weights=weights, near=near)["total"]
             opt.zero_grad()
             torch.nan_to_num(e, nan=0.0, posinf=0.0).sum().backward()
             for p in params:  # a NaN gradient must not poison the other particles
