@@ -187,6 +187,36 @@ def test_reused_candidate_pairs_give_the_same_penetration():
     assert near.calls == 12 and 2 <= near.searches < 12
 
 
+def test_reused_pairs_give_the_same_points_in_hand():
+    """points_in_hand with NearPairs (the hand pieces' sphere search carried across steps) against a full search
+    at every call: the same depths and joint gradients bit for bit while the hand moves, fewer searches."""
+    from cadgrasp.synthesis.scene_sdf import NearPairs
+
+    hm = HandModel("leap")
+    hp = build_hand_pieces(hm)
+    rng = np.random.default_rng(5)
+    T = torch.eye(4).repeat(3, 1, 1)
+    q0 = hm.default_q(3)
+    origins = hm.forward_kinematics(q0, T)[0, :, :3, 3].numpy()
+    cloud = origins[rng.integers(0, len(origins), 4000)] + rng.normal(0, 0.02, (4000, 3))
+    pts = StaticPoints(cloud)
+    near = NearPairs(slack_m=0.01)
+    hits = 0
+    for step in range(10):
+        T[:, :3, 3] += torch.as_tensor(rng.normal(0, 0.04 if step == 6 else 0.001, (3, 3)), dtype=torch.float32)
+        q0 = q0 + torch.as_tensor(rng.normal(0, 0.005, q0.shape), dtype=torch.float32)
+        a, b = q0.clone().requires_grad_(True), q0.clone().requires_grad_(True)
+        full = points_in_hand(hp, hm.forward_kinematics(a, T), pts, 0.002)
+        reused = points_in_hand(hp, hm.forward_kinematics(b, T), pts, 0.002, near=near)
+        assert torch.equal(full, reused)
+        (ga,) = torch.autograd.grad(full.sum(), a)
+        (gb,) = torch.autograd.grad(reused.sum(), b)
+        assert torch.equal(ga, gb)
+        hits += int((full > 0).sum())
+    assert hits > 100  # the cloud does reach into the hand
+    assert near.calls == 10 and 2 <= near.searches < 10
+
+
 def test_synthesis_is_the_same_with_and_without_reused_pairs(box_scene):
     """A descent that reuses the penetration's candidate pairs (the default) makes the same candidates."""
     cfg = SynthConfig(iterations=30)

@@ -18,7 +18,15 @@ from cadgrasp.geometry.rotations import quat_to_matrix
 from cadgrasp.geometry.sampling import farthest_point_sampling
 from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.point_sets import HandPointSets
-from cadgrasp.synthesis.scene_sdf import convex_piece, grouped_sdf, hull_feature_points, pad_planes, polytope_vertices
+from cadgrasp.synthesis.scene_sdf import (
+    SEARCH_EPS_M,
+    NearPairs,
+    convex_piece,
+    grouped_sdf,
+    hull_feature_points,
+    pad_planes,
+    polytope_vertices,
+)
 
 
 @dataclass
@@ -82,21 +90,36 @@ class StaticPoints:
 
 
 def points_in_hand(
-    pieces: HandPieces, link_poses: Float[Tensor, "B L 4 4"], points: StaticPoints, margin_m: float = 0.0
+    pieces: HandPieces,
+    link_poses: Float[Tensor, "B L 4 4"],
+    points: StaticPoints,
+    margin_m: float = 0.0,
+    near: NearPairs | None = None,
 ) -> Float[Tensor, "B P"]:
     """Penetration depth [m] (>= 0) of fixed world points into the hand of each particle grown by
-    ``margin_m``, summed over the hand's convex pieces."""
+    ``margin_m``, summed over the hand's convex pieces; a piece counts for the points within its bounding sphere
+    grown by the margin. ``near`` reuses an earlier call's candidate pairs (:class:`NearPairs`; the same depths)."""
     T = link_poses[:, pieces.link]  # (B, G, 4, 4)
     R = T[..., :3, :3] @ pieces.rotation  # (B, G, 3, 3) geom frames in the world
     c = (T[..., :3, :3] @ pieces.position.unsqueeze(-1)).squeeze(-1) + T[..., :3, 3]  # (B, G, 3)
     B, G = c.shape[:2]
     P = points.points.shape[0]
-    r = (pieces.bound_radius + margin_m).expand(B, G)
-    q, i = points.pairs(c.detach().reshape(-1, 3).cpu().numpy(), r.reshape(-1).cpu().numpy())
     flat = torch.zeros(B * P, dtype=c.dtype, device=c.device)
+    with torch.no_grad():
+        centres = c.detach().reshape(-1, 3)
+        r = (pieces.bound_radius + margin_m).repeat(B)  # (B G,)
+
+        def search(slack: float) -> tuple[Tensor, Tensor]:
+            grown = (r + max(slack, SEARCH_EPS_M)).cpu().numpy()
+            q, i = points.pairs(centres.cpu().numpy(), grown)
+            return torch.as_tensor(q, device=c.device), torch.as_tensor(i, device=c.device)
+
+        q, i = search(0.0) if near is None else near.candidates(centres, search)
+        # every pair decided by one elementwise test, so a full and a reused search keep the same pairs
+        keep = ((points.points[i] - centres[q]).square().sum(1) < r[q].square()).nonzero(as_tuple=True)[0]
+        q, i = q[keep], i[keep]
     if len(q) == 0:
         return flat.reshape(B, P)
-    q, i = torch.as_tensor(q, device=c.device), torch.as_tensor(i, device=c.device)
     b, g = q // G, q % G
     local = (R[b, g].transpose(1, 2) @ (points.points[i] - c[b, g]).unsqueeze(-1)).squeeze(-1)
     d = torch.relu(margin_m - grouped_sdf(pieces.kind, pieces.planes, pieces.size, g, local))

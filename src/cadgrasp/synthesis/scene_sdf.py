@@ -14,6 +14,7 @@ point inside the sphere are evaluated, so the cost follows the number of hand po
 points x pieces.
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import mujoco
@@ -289,37 +290,42 @@ def _sphere_pairs(pieces: ScenePieces, flat: Tensor, radius: Tensor) -> tuple[Te
     return rows[i], g
 
 
-_SEARCH_EPS_M = 1e-4
+SEARCH_EPS_M = 1e-4
+"""[m] how much wider than its spheres a sphere search looks before the exact elementwise test."""
 
 
 @dataclass
 class NearPairs:
-    """The (point, piece) candidate pairs of one point set that moves a little per call (an optimizer's hand
-    points), found within the bounding spheres grown by ``slack_m`` and reused while no point has moved more than
-    half of that since: the whole (points x pieces) search was a third of a synthesis step, and an Adam step moves
-    the hand's points by about a millimetre. A reused list holds every pair the full search would find (a point
-    within r of a centre was within r + slack / 2 of it at the search), and :func:`scene_penetration` keeps only
-    the pairs inside the exact spheres, so the depths are the same with or without it (tested)."""
+    """Candidate pairs of a sphere search whose spheres or query points move a little per call (an optimizer's
+    hand), found with every sphere grown by ``slack_m`` and reused while nothing has moved more than half of that
+    since: the whole search was a third of a synthesis step, and an Adam step moves the hand by about a
+    millimetre. A reused list holds every pair the full search would find (what is within r now was within
+    r + slack / 2 at the search), and the caller keeps only the pairs inside the exact spheres by one elementwise
+    test, so its values are the same with or without the reuse (tested). Used for the scene penetration of the
+    hand's points (:func:`scene_penetration`) and the scene points in the hand (``points_in_hand``)."""
 
     slack_m: float = 0.01
     searches: int = 0
-    """Full searches made (a refresh when the points moved too far or their count changed)."""
+    """Full searches made (a refresh when something moved too far or the count changed)."""
     calls: int = 0
     _ref: Tensor | None = field(default=None, repr=False)
-    _i: Tensor | None = field(default=None, repr=False)
-    _g: Tensor | None = field(default=None, repr=False)
+    _pairs: tuple[Tensor, Tensor] | None = field(default=None, repr=False)
 
-    def candidates(self, pieces: ScenePieces, flat: Tensor, radius: Tensor) -> tuple[Tensor, Tensor]:
-        """A superset (i, g) of the pairs within ``radius`` (G,) for the points flat (M, 3) [m]."""
+    def candidates(
+        self, moving: Float[Tensor, "M 3"], search: Callable[[float], tuple[Tensor, Tensor]]
+    ) -> tuple[Tensor, Tensor]:
+        """A superset of the pairs ``search(0)`` would find: ``search(slack_m)``'s, made when ``moving`` (the
+        positions that move: query points or sphere centres [m]) has moved half the slack since the last one."""
         self.calls += 1
-        stale = self._ref is None or self._ref.shape != flat.shape
+        stale = self._ref is None or self._ref.shape != moving.shape
         if not stale:
-            stale = bool((flat - self._ref).square().sum(1).max() >= (0.5 * self.slack_m) ** 2)
+            stale = bool((moving - self._ref).square().sum(1).max() >= (0.5 * self.slack_m) ** 2)
         if stale:
-            self._ref = flat.clone()
-            self._i, self._g = _sphere_pairs(pieces, flat, radius + self.slack_m)
+            self._ref = moving.clone()
+            self._pairs = search(self.slack_m)
             self.searches += 1
-        return self._i, self._g
+        assert self._pairs is not None
+        return self._pairs
 
 
 def scene_penetration(
@@ -339,10 +345,12 @@ def scene_penetration(
     if len(pieces.kind):
         with torch.no_grad():
             r = pieces.bound_radius + margin_m
-            if near is None:  # a hair wider than the spheres: the product's rounding must not lose a pair
-                i, g = _sphere_pairs(pieces, flat, r + _SEARCH_EPS_M)
-            else:
-                i, g = near.candidates(pieces, flat.detach(), r)
+
+            def search(slack: float) -> tuple[Tensor, Tensor]:
+                # at least a hair wider than the spheres: the product's rounding must not lose a pair
+                return _sphere_pairs(pieces, flat, r + max(slack, SEARCH_EPS_M))
+
+            i, g = search(0.0) if near is None else near.candidates(flat.detach(), search)
             # every pair decided by one elementwise formula, so a full and a reused search keep the same pairs
             keep = ((flat[i] - pieces.centre[g]).square().sum(1) < (r * r)[g]).nonzero(as_tuple=True)[0]
             i, g = i[keep], g[keep]

@@ -302,8 +302,8 @@ class GraspSynthesizer:
         near: dict[str, NearPairs] | None = None,
     ) -> dict[str, torch.Tensor]:
         """Every term (B,) and the weighted ``total`` for palm poses (t (B, 3), r6 (B, 6)) and joints
-        (``weights``: None = ``SynthConfig.weights``). ``near`` (keys ``surface``, ``approach``) carries the scene
-        penetration's candidate pairs from one call to the next (the same energies, fewer searches)."""
+        (``weights``: None = ``SynthConfig.weights``). ``near`` (keys ``surface``, ``approach``, ``in_hand``) carries
+        the penetration terms' candidate pairs from one call to the next (the same energies, fewer searches)."""
         w, cfg = weights or self.cfg.weights, self.cfg
         near = near or {}
         poses = self._poses(t, rot6d_to_matrix(r6), q)
@@ -311,7 +311,7 @@ class GraspSynthesizer:
         sdf, obj_n = object_sdf(pieces, tips, obj)
         surface = transform_link_points(poses, self.surf_pts, self.surf_link)
         depth = scene_penetration(pieces, surface, cfg.margin_m, near=near.get("surface"))
-        in_hand = points_in_hand(self.hand_pieces, poses, scene_points, cfg.margin_m)
+        in_hand = points_in_hand(self.hand_pieces, poses, scene_points, cfg.margin_m, near=near.get("in_hand"))
         e = {
             "force_closure": force_closure_energy(tips, obj_n, centre, mask, cfg.torque_scale_m),
             "distance": contact_distance_energy(sdf, mask),
@@ -346,7 +346,9 @@ class GraspSynthesizer:
         steps = max(iterations, 1)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1 - (1 - cfg.lr_final_fraction) * i / steps)
         lo, hi = self.hand.q_lower, self.hand.q_upper
-        near = {k: NearPairs(self.pair_slack_m) for k in ("surface", "approach")} if self.pair_slack_m > 0 else None
+        near = None
+        if self.pair_slack_m > 0:
+            near = {k: NearPairs(self.pair_slack_m) for k in ("surface", "approach", "in_hand")}
         for _ in range(iterations):
             e = self.energies(*params, *args, weights=weights, near=near)["total"]
             opt.zero_grad()
