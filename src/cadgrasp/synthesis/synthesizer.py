@@ -32,7 +32,8 @@ import torch
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.geometry.rot6d import matrix_to_rot6d, rot6d_to_matrix
 from cadgrasp.kinematics.energies import joint_limit_energy, self_penetration_energy
-from cadgrasp.kinematics.hand_model import HandModel, transform_link_points
+from cadgrasp.kinematics.hand_model import HandModel
+from cadgrasp.kinematics.point_carrier import PointCarrier
 from cadgrasp.kinematics.point_sets import sample_hand_point_sets
 from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.structures import GraspSet, Scene
@@ -217,6 +218,11 @@ class GraspSynthesizer:
         )
         self.surf_pts, self.surf_link = pts.to(self.device), link.to(self.device)
         self.kp, self.kp_r, self.kp_link = ps.keypoints, ps.keypoint_radius, ps.keypoint_link
+        # the collision surface and the self-penetration keypoints carried by one product per link (the gather of
+        # a 4x4 pose per point and its backward were a third of a step: 3,507 LEAP points)
+        self._carry = PointCarrier(
+            [(self.surf_pts, self.surf_link), (self.kp.to(self.device), self.kp_link.to(self.device))]
+        )
         self.kp_pairs = ps.keypoint_pairs(self.hand)
         self.T_palm_root = torch.linalg.inv(self.hand.T_root_palm)
         self.hand_pieces = build_hand_pieces(self.hand)
@@ -285,7 +291,7 @@ class GraspSynthesizer:
         return self.hand.forward_kinematics(q, self._root(t, R))
 
     def _surface(self, t: torch.Tensor, R: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
-        return transform_link_points(self._poses(t, R, q), self.surf_pts, self.surf_link)
+        return self._carry(self._poses(t, R, q))[0]
 
     # -- energies -------------------------------------------------------------------------------------
     def energies(
@@ -309,7 +315,7 @@ class GraspSynthesizer:
         poses = self._poses(t, rot6d_to_matrix(r6), q)
         tips, pad_n = self.hand.fingertips(poses)
         sdf, obj_n = object_sdf(pieces, tips, obj)
-        surface = transform_link_points(poses, self.surf_pts, self.surf_link)
+        surface, keypoints = self._carry(poses)
         depth = scene_penetration(pieces, surface, cfg.margin_m, near=near.get("surface"))
         in_hand = points_in_hand(self.hand_pieces, poses, scene_points, cfg.margin_m, near=near.get("in_hand"))
         e = {
@@ -318,9 +324,7 @@ class GraspSynthesizer:
             "alignment": pad_alignment_energy(pad_n, obj_n, mask),
             "penetration": penetration_energy(depth),
             "scene_in_hand": penetration_energy(in_hand),
-            "self_penetration": self_penetration_energy(
-                transform_link_points(poses, self.kp, self.kp_link), self.kp_r, self.kp_pairs
-            ),
+            "self_penetration": self_penetration_energy(keypoints, self.kp_r, self.kp_pairs),
             "joint": joint_limit_energy(q, self.hand.q_lower, self.hand.q_upper),
         }
         e["total"] = sum(getattr(w, k) * v for k, v in e.items())
