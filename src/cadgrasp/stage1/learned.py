@@ -590,8 +590,8 @@ class LearnedStage1:
                     ranking_s = time.perf_counter() - t_made
         else:
             out = [candidate(j) for j in range(n)]
+            _sync(dev)  # a GPU's samples are done only when it says so
             t_made = time.perf_counter()
-        _sync(dev)
         self.last_timings["ibs_generation"] = self.last_timings.get("ibs_generation", 0.0) + t_made - t0
         return out, ranking_s
 

@@ -204,8 +204,9 @@ class GraspSynthesizer:
     """Synthesizes grasp candidates of one hand on scene objects (see module docstring)."""
 
     pair_slack_m: float = 0.02
-    """Slack [m] of the scene penetration's reused candidate pairs during a descent (:class:`NearPairs`; 0: a
-    full search every step). Not a setting: the energies are the same either way (tested), only faster."""
+    """Slack [m] of the penetration terms' reused candidate pairs during a descent (:class:`NearPairs`, for the
+    scene penetration, the approach term and the scene points in the hand; 0: a full search every step). Not a
+    setting: the energies are the same either way (tested), only faster."""
 
     def __init__(self, hand: str, config: SynthConfig | None = None, device: str | torch.device = "cpu") -> None:
         self.cfg = cfg = config or SynthConfig()
