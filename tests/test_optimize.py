@@ -19,6 +19,7 @@ from cadgrasp.optimize import (
     ibs_penetration_energy,
     prepare_inputs,
 )
+from cadgrasp.optimize.energies import rotation_prior_energy
 from cadgrasp.optimize.recovery import determined_inputs, recovery_errors
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
@@ -79,6 +80,31 @@ def test_contact_energy_zero_when_points_coincide_and_gradient():
     e = contact_energy(fingers, c, thumb, t)
     assert e.item() == pytest.approx(80 * 0.003 + 2 * 0.003 + 100 * 0.002)  # unsquared distances
     assert torch.autograd.gradcheck(lambda f, h: contact_energy(f, c, h, t), (fingers, thumb))
+
+
+def test_rotation_prior_is_one_minus_cos_of_the_angle_and_gradient():
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.random(16, random_state=0)
+    r6 = matrix_to_rot6d(torch.tensor(R.as_matrix(), dtype=D)).requires_grad_(True)
+    e = rotation_prior_energy(r6)
+    assert np.allclose(e.detach().numpy(), 1.0 - np.cos(R.magnitude()), atol=1e-12)  # scipy: the angle
+    assert rotation_prior_energy(matrix_to_rot6d(torch.eye(3, dtype=D)[None])).item() == pytest.approx(0.0, abs=1e-15)
+    assert torch.autograd.gradcheck(rotation_prior_energy, (r6,))
+
+
+def test_rotation_prior_keeps_the_palm_nearer_the_ibs_frame(box_case):
+    """Off by default (no term, the official energies); on, the chosen palms turn less from the IBS frame."""
+    inp = prepare_inputs([box_case], InputConfig(seed=1))
+    angle = {}
+    for w in (0.0, 30.0):
+        opt = IBSGraspOptimizer("leap", OptimizerConfig(iterations=40, weights=EnergyWeights(rotation=w)))
+        res = opt.optimize(inp)
+        assert ("rotation" in res.terms) == (w > 0)
+        T_ibs_wrist = np.linalg.inv(inp.T_table_ibs[0]) @ res.grasps.T_table_wrist[0]
+        T_ibs_palm = T_ibs_wrist @ np.linalg.inv(opt.T_palm_root.cpu().double().numpy())
+        angle[w] = np.arccos(np.clip((np.trace(T_ibs_palm[:3, :3]) - 1) / 2, -1, 1))
+    assert angle[30.0] < angle[0.0]
 
 
 def test_weights_are_validated():

@@ -1,7 +1,8 @@
 """Stage-2 flags shared by ``predict``, ``demo``, ``bench main|ablation|runtime`` and ``bench oracle``: the optimizer's
 iterations, learning rate and its step, particles and penetration search radius (``--nearest-radius-m``; ``none``:
 unbounded), the IBS penetration weight (``--penetration-weight``), the table term (``--table-weight``,
-``--table-margin-m``) and the observed-surface term (``--observed-weight``, ``--observed-shell-m``).
+``--table-margin-m``), the observed-surface term (``--observed-weight``, ``--observed-shell-m``) and the wrist-rotation
+prior (``--rotation-weight``).
 
 ``cadgrasp.optimize`` (torch) is imported inside the functions, as the other subcommands do, so that building
 the parser stays cheap."""
@@ -26,8 +27,13 @@ def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None) -
     add_config_arguments(
         target,
         EnergyWeights,
-        include=["penetration", "table", "observed"],
-        rename={"penetration": "penetration_weight", "table": "table_weight", "observed": "observed_weight"},
+        include=["penetration", "table", "observed", "rotation"],
+        rename={
+            "penetration": "penetration_weight",
+            "table": "table_weight",
+            "observed": "observed_weight",
+            "rotation": "rotation_weight",
+        },
     )
 
 

@@ -20,6 +20,8 @@ import torch
 from jaxtyping import Float
 from torch import Tensor
 
+from cadgrasp.geometry.rot6d import rot6d_to_matrix
+
 
 def _argmin(D: Tensor, dim: int) -> Tensor:
     """``D.min(dim).indices`` (the first of equal entries; a NaN wins, as in torch). On the CPU through NumPy,
@@ -129,3 +131,11 @@ def contact_energy(
     d_fo, d_oc = _distance_to(finger_points, other_contacts, j_fo), _distance_to(other_contacts, finger_points, j_oc)
     d_tc, _ = _nearest(thumb_contacts, thumb_points)
     return w_other * d_oc.mean(-1) + w_fingers * d_fo.mean(-1) + w_thumb * d_tc.mean(-1)
+
+
+def rotation_prior_energy(r6: Float[Tensor, "B 6"]) -> Float[Tensor, " B"]:
+    """1 - cos(angle) of the palm rotation given by its 6-D representation r6 (the first two columns of R_ibs_palm,
+    normalized as ``rot6d_to_matrix``) from the identity, the IBS frame's own rotation: (1 - (tr R - 1) / 2).
+    Smooth at the identity (~ angle^2 / 2), unlike the angle itself."""
+    R = rot6d_to_matrix(r6)
+    return 1.0 - (R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0

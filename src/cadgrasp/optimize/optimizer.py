@@ -12,10 +12,12 @@ StepLR (lr 5e-3, x0.9 every 20 steps); 100 iterations; k = 5 particles per IBS, 
 Per IBS the particle with the lowest final energy wins (NaN/inf count as 1e10). No clamping, pre-grasp or
 squeeze here: the evaluator adds those.
 
-Two terms beyond the official energies (each weight 0 turns it off): ``EnergyWeights.table``, hand surface points
+Terms beyond the official energies (each weight 0 turns it off): ``EnergyWeights.table``, hand surface points
 below the table plane raised by ``OptimizerConfig.table_margin_m`` pay their summed depth, the table plane being
 z = 0 of each IBS's ``T_table_ibs``; ``EnergyWeights.observed``, for IBS whose inputs carry observed-cloud points,
-hand surface points within ``OptimizerConfig.observed_shell_m`` behind that surface pay their summed depth.
+hand surface points within ``OptimizerConfig.observed_shell_m`` behind that surface pay their summed depth. A third
+term, on by default: ``EnergyWeights.rotation``, the wrist-rotation prior 1 - cos(angle of the palm from the IBS frame's
+rotation), the wrist the IBS was made for.
 
 Speed (results unchanged up to float rounding): the palm pose, level-by-level FK and point transport as one
 autograd node with a written-out backward (``hand_points``), KD-tree nearest IBS points on CPU (each distinct point
@@ -45,6 +47,7 @@ from cadgrasp.optimize.energies import (
     contact_energy,
     ibs_penetration_energy,
     observed_penetration_energy,
+    rotation_prior_energy,
     table_penetration_energy,
 )
 from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
@@ -75,6 +78,11 @@ class EnergyWeights:
     ``OptimizerConfig.observed_shell_m`` behind the observed cloud's surface, for candidates that carry a
     viewpoint): not an official term, off by default. On bench main 30 cut the hands' penetration from 13.6 to
     5.3 mm (mean) but not their success (docs/optimize.md)."""
+    rotation: float = 30.0
+    """Wrist-rotation prior: 1 - cos of the palm's angle from the IBS frame's rotation (the wrist rotation stage 1
+    conditioned the IBS on), per particle; not an official term (the official code has such a regularizer at weight
+    0; 0 gives the official energies). 30 was the best of 3-100 on data/train (oracle 82.8 -> 89.6 % protocol,
+    77.8 -> 85.9 % strict) and lifted data/test's oracle from 86.0 to 92 % (docs/optimize.md)."""
 
     def __post_init__(self) -> None:
         for k, v in self.__dict__.items():
@@ -227,6 +235,8 @@ class IBSGraspOptimizer:
         hand_surface = rest[0] if rest else None
         fresh = step is None or step % self.cfg.nearest_refresh == 0
         bound = None if step is None else self.cfg.nearest_radius_m  # the final ranking searches everything
+        if w.rotation > 0:
+            e["rotation"] = rotation_prior_energy(r6)
         if w.table > 0:
             e["table"] = table_penetration_energy(hand_surface, r["plane_n"], r["plane_d"], self.cfg.table_margin_m)
         if w.observed > 0 and inp.scene is not None:
@@ -254,7 +264,7 @@ class IBSGraspOptimizer:
             + w.penetration * e.get("penetration", torch.zeros_like(e["joint"]))
             + w.contact * e["contact"]
         )
-        for name in ("table", "observed"):
+        for name in ("table", "observed", "rotation"):
             if name in e:
                 e["total"] = e["total"] + getattr(w, name) * e[name]
 
