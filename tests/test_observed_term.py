@@ -104,7 +104,8 @@ def test_the_term_keeps_the_hand_out_of_what_the_camera_sees(box_scene, observed
     depth = {}
     for w in (0.0, 100.0):
         for r in (None, 0.03):
-            cfg = OptimizerConfig(weights=EnergyWeights(observed=w), nearest_radius_m=r)
+            # the rotation prior off, so that the term is measured against the energies it was measured with
+            cfg = OptimizerConfig(weights=EnergyWeights(observed=w, rotation=0.0), nearest_radius_m=r)
             res = IBSGraspOptimizer("leap", cfg).optimize(inp)
             assert ("observed" in res.terms) == (w > 0)
             depth[w, r] = -ev.clearance(res.grasps.T_table_wrist[0], res.grasps.q[0], distmax=0.05)

@@ -523,7 +523,8 @@ def test_the_table_term_keeps_the_hand_above_the_table(box_case):
     inp = prepare_inputs([IBSCandidate(flipped, box_case.cloud[:0], "complete")], InputConfig(seed=0))
     zmin = {}
     for w in (0.0, 100.0):
-        opt = IBSGraspOptimizer("leap", OptimizerConfig(weights=EnergyWeights(table=w)))
+        # the rotation prior off: it would hold this flipped frame's palm too, and the term is measured alone
+        opt = IBSGraspOptimizer("leap", OptimizerConfig(weights=EnergyWeights(table=w, rotation=0.0)))
         res = opt.optimize(inp)
         assert ("table" in res.terms) == (w > 0)
         q = torch.as_tensor(res.grasps.q, dtype=torch.float32)
