@@ -82,7 +82,8 @@ class EnergyWeights:
     """Wrist-rotation prior: 1 - cos of the palm's angle from the IBS frame's rotation (the wrist rotation stage 1
     conditioned the IBS on), per particle; not an official term (the official code has such a regularizer at weight
     0; 0 gives the official energies). 30 was the best of 3-100 on data/train (oracle 82.8 -> 89.6 % protocol,
-    77.8 -> 85.9 % strict) and lifted data/test's oracle from 86.0 to 92 % (docs/optimize.md)."""
+    77.8 -> 85.9 % strict) and lifted data/test's oracle from 86.0 to 90.9 % protocol, 79.8 -> 83.1 % strict; for
+    Allegro on LEAP IBS it measured lower than without (docs/optimize.md)."""
 
     def __post_init__(self) -> None:
         for k, v in self.__dict__.items():
