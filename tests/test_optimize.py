@@ -94,7 +94,8 @@ def test_rotation_prior_is_one_minus_cos_of_the_angle_and_gradient():
 
 
 def test_rotation_prior_keeps_the_palm_nearer_the_ibs_frame(box_case):
-    """Off by default (no term, the official energies); on, the chosen palms turn less from the IBS frame."""
+    """Weight 0 adds no term (the official energies); with the prior (default 30) the chosen palm turns less from the
+    IBS frame."""
     inp = prepare_inputs([box_case], InputConfig(seed=1))
     angle = {}
     for w in (0.0, 30.0):
