@@ -5,6 +5,7 @@ without the flag reports the dataclass value.
 """
 
 import argparse
+import dataclasses
 import json
 import re
 import shutil
@@ -77,11 +78,14 @@ def test_bench_eval_tiny(capsys):
 
 
 def test_bench_oracle_on_the_bundled_boxes(capsys):
+    from cadgrasp.optimize import EnergyWeights
+
     argv = ["bench", "oracle", str(BOXES), "--max-grasps", "2", "--iterations", "4", "--no-ablations"]
-    assert main([*argv, "--no-recovery", "--ibs-source", "complete", "--json"]) == 0
+    assert main([*argv, "--no-recovery", "--ibs-source", "complete", "--stage2-seed", "1", "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     c = r["config"]
     assert c["grasps"] == 2 and c["iterations"] == 4 and c["particles"] == 5 and c["dataset"] == str(BOXES)
+    assert c["stage2_seed"] == 1 and c["energy_weights"] == dataclasses.asdict(EnergyWeights())  # what ran
     assert c["invalid_ibs"] == 0 and c["include_invalid_ibs"] is False  # numbers stay numbers
     assert c["ibs_sources"] == ["complete"] and set(r["ibs_source"]) == {"complete"}
     full = r["ibs_source"]["complete"]["results"]

@@ -217,3 +217,18 @@ def test_stage2_flags_reach_the_optimizer_and_keep_the_rest():
     assert opt.table_margin_m == 0.01 and opt.weights == EnergyWeights()
     args = build_parser(["predict"]).parse_args(["predict", "--cloud", "c.npy", "--penetration-weight", "3000"])
     assert config_from(args).pipeline.optimizer.weights == EnergyWeights(penetration=3000.0)
+
+
+def test_contact_weight_and_stage2_seed_flags_reach_the_optimizer():
+    from cadgrasp.cli._stage2_args import optimizer_from_args
+    from cadgrasp.cli.main import build_parser
+    from cadgrasp.cli.predict import config_from
+    from cadgrasp.optimize import EnergyWeights, OptimizerConfig
+
+    args = build_parser(["predict"]).parse_args(["predict", "--cloud", "c.npy", "--contact-weight", "2", "--seed", "3"])
+    opt = config_from(args).pipeline.optimizer
+    assert opt.weights == EnergyWeights(contact=2.0) and opt.seed == 3  # predict's --seed seeds stage 2 as well
+    assert opt.particles == OptimizerConfig().particles
+    # bench oracle has no seed of its own: --stage2-seed
+    args = build_parser(["bench"]).parse_args(["bench", "oracle", "data/test", "--stage2-seed", "2"])
+    assert optimizer_from_args(args) == OptimizerConfig(seed=2)

@@ -383,6 +383,8 @@ def bench_oracle(
             "attempts": c.attempts,
             "particles": base.optimizer.particles,
             "iterations": base.optimizer.iterations,
+            "stage2_seed": base.optimizer.seed,
+            "energy_weights": dataclasses.asdict(base.optimizer.weights),
             "device": device,
             "ibs": "ground truth (labelled from the complete scene geometry)",
             "ibs_sources": list(sources),

@@ -1,8 +1,9 @@
 """Stage-2 flags shared by ``predict``, ``demo``, ``bench main|ablation|runtime`` and ``bench oracle``: the optimizer's
 iterations, learning rate and its step, particles and penetration search radius (``--nearest-radius-m``; ``none``:
-unbounded), the IBS penetration weight (``--penetration-weight``), the table term (``--table-weight``,
-``--table-margin-m``), the observed-surface term (``--observed-weight``, ``--observed-shell-m``) and the wrist-rotation
-prior (``--rotation-weight``).
+unbounded), the IBS penetration and contact weights (``--penetration-weight``, ``--contact-weight``), the table term
+(``--table-weight``, ``--table-margin-m``), the observed-surface term (``--observed-weight``, ``--observed-shell-m``)
+and the wrist-rotation prior (``--rotation-weight``); for ``bench oracle`` also the seed of the particles'
+initialization (``--stage2-seed``).
 
 ``cadgrasp.optimize`` (torch) is imported inside the functions, as the other subcommands do, so that building
 the parser stays cheap."""
@@ -18,18 +19,22 @@ if TYPE_CHECKING:
     from cadgrasp.optimize import OptimizerConfig
 
 
-def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None) -> None:
+def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None, seed: bool = False) -> None:
+    """``seed``: also ``--stage2-seed`` (``OptimizerConfig.seed``), for commands without a seed of their own
+    (``predict`` and ``demo`` have ``--seed``, which seeds stage 2 too)."""
     from cadgrasp.optimize import EnergyWeights, OptimizerConfig
 
     target = p.add_argument_group(group) if group else p  # one group for the flags of both classes
     include = ["iterations", "lr", "lr_step", "particles", "nearest_radius_m", "table_margin_m", "observed_shell_m"]
-    add_config_arguments(target, OptimizerConfig, include=include)
+    include += ["seed"] if seed else []
+    add_config_arguments(target, OptimizerConfig, include=include, rename={"seed": "stage2_seed"})
     add_config_arguments(
         target,
         EnergyWeights,
-        include=["penetration", "table", "observed", "rotation"],
+        include=["penetration", "contact", "table", "observed", "rotation"],
         rename={
             "penetration": "penetration_weight",
+            "contact": "contact_weight",
             "table": "table_weight",
             "observed": "observed_weight",
             "rotation": "rotation_weight",

@@ -102,7 +102,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_config_arguments(
         op, OracleBenchConfig, exclude=["pipeline", "view"], rename={"include_invalid_ibs": "invalid_ibs"}
     )
-    add_stage2_arguments(op)
+    add_stage2_arguments(op, seed=True)
     add_config_arguments(op, PipelineConfig, include=["device"])
     op.add_argument(
         "--ray",

@@ -65,6 +65,7 @@ class EnergyWeights:
     """IBS penetration (mean depth [m] of the hand surface points on the object side of the IBS), official 1000.
     3000 cut the oracle's penetration (data/test, mean 5.9 -> 4.4 mm) but not its failures (docs/optimize.md)."""
     contact: float = 1.0
+    """Scale of the three contact terms (``contact_other``, ``contact_fingers``, ``contact_thumb``); official 1."""
     contact_other: float = 80.0
     contact_fingers: float = 2.0
     contact_thumb: float = 100.0
@@ -140,6 +141,9 @@ class OptimizerConfig:
     intra-op threads when ``optimize`` is called, before the small-batch rule above sets one (``cadgrasp
     predict``: one per core; ``bench main``'s one-thread workers: 1). The results do not depend on it."""
     seed: int = 0
+    """Seed of the particles' initial perturbations and the hand surface-point sample. Results are deterministic
+    for one seed; across seeds the oracle's success moves by a few points on a few hundred grasps
+    (docs/optimize.md, "How much of a difference is noise"), which bounds what one run can show."""
 
     def __post_init__(self) -> None:
         for name in ("threads", "search_threads"):
