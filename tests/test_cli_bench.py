@@ -81,11 +81,19 @@ def test_bench_oracle_on_the_bundled_boxes(capsys):
     from cadgrasp.optimize import EnergyWeights
 
     argv = ["bench", "oracle", str(BOXES), "--max-grasps", "2", "--iterations", "4", "--no-ablations"]
-    assert main([*argv, "--no-recovery", "--ibs-source", "complete", "--stage2-seed", "1", "--json"]) == 0
+    seeds = ["--stage2-seed", "1", "--stage2-seeds", "2"]
+    assert main([*argv, "--no-recovery", "--ibs-source", "complete", *seeds, "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     c = r["config"]
     assert c["grasps"] == 2 and c["iterations"] == 4 and c["particles"] == 5 and c["dataset"] == str(BOXES)
     assert c["stage2_seed"] == 1 and c["energy_weights"] == dataclasses.asdict(EnergyWeights())  # what ran
+    sd = r["ibs_source"]["complete"]["seeds"]  # the bars are judged on the mean over the stage-2 seeds
+    assert [x["seed"] for x in sd["per_seed"]] == [1, 2] and c["stage2_seeds"] == 2
+    assert sd["per_seed"][0]["success_strict"] == r["ibs_source"]["complete"]["results"]["full"]["success_strict"]
+    for mode in ("protocol", "strict"):
+        mean = np.mean([x[f"success_{mode}"] for x in sd["per_seed"]])
+        assert sd["mean"][f"success_{mode}"] == pytest.approx(mean)
+        assert r["ibs_source"]["complete"]["bars"][f"success_{mode}"]["value"] == pytest.approx(mean)
     assert c["invalid_ibs"] == 0 and c["include_invalid_ibs"] is False  # numbers stay numbers
     assert c["ibs_sources"] == ["complete"] and set(r["ibs_source"]) == {"complete"}
     full = r["ibs_source"]["complete"]["results"]

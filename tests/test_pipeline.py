@@ -115,6 +115,30 @@ def test_oracle_bars_are_issue_12s_numbers():
     assert not oracle_bars("allegro", {"success_protocol": 0.849, "success_strict": 1.0}, 200)["met"]
 
 
+def test_oracle_bars_are_judged_on_the_mean_over_stage2_seeds(monkeypatch):
+    # one seed can land a rate on either side of a bar; the bars read the mean of the seeds' runs
+    import cadgrasp.bench.oracle as oracle
+    from cadgrasp.optimize import OptimizerConfig
+    from cadgrasp.pipeline import PipelineConfig
+
+    rates = {3: (0.92, 0.86), 4: (0.87, 0.83), 5: (0.89, 0.84)}  # per seed: above both bars, then below them
+
+    def fake_run(hand, cfg, cases, source, executor=None):
+        p, s = rates[cfg.optimizer.seed]
+        return {"success_protocol": p, "success_strict": s}, None
+
+    monkeypatch.setattr(oracle, "_run_variant", fake_run)
+    cfg = PipelineConfig(optimizer=OptimizerConfig(seed=3))
+    first = fake_run("leap", cfg, [], "complete")[0]
+    seeds = oracle._seed_runs("leap", cfg, [], "complete", first, 3)
+    assert [x["seed"] for x in seeds["per_seed"]] == [3, 4, 5]
+    assert seeds["mean"]["success_protocol"] == pytest.approx((0.92 + 0.87 + 0.89) / 3)
+    assert seeds["mean"]["success_strict"] == pytest.approx((0.86 + 0.83 + 0.84) / 3)
+    assert seeds["range"]["success_protocol"] == pytest.approx(0.05)
+    assert oracle.oracle_bars("leap", first, 605)["met"]  # the first seed alone would pass
+    assert not oracle.oracle_bars("leap", seeds["mean"], 605)["met"]  # the mean does not
+
+
 def test_force_closure_ranking_on_several_threads_is_the_one_thread_ranking(box_scene, box_grasps, view):
     # candidates scored at once (helper threads) get exactly the scores of one thread, in their order; ranked
     # candidates are kept as they are

@@ -81,6 +81,10 @@ class OracleBenchConfig:
     initialization and IBS point sample) and report the success of one attempt, of the best of them (an oracle
     choice: the bound a physics-free choice among that many particles could reach) and of the lowest-energy one
     (stage 2's own choice); ``attempts`` results per source (0: off)."""
+    stage2_seeds: int = 1
+    """Run the full variant with this many stage-2 seeds (``OptimizerConfig.seed`` and the ones after it) and judge
+    the bars on their mean: on a few hundred grasps one seed moves the success by a few points (docs/optimize.md,
+    "How much of a difference is noise"). ``results.full`` is the first seed's run; ``seeds`` lists every one."""
     view: OracleViewConfig = field(default_factory=OracleViewConfig)
     """The observed view of each scene."""
 
@@ -91,6 +95,8 @@ class OracleBenchConfig:
             raise ConfigError("OracleBenchConfig", "max_grasps", self.max_grasps, "must be an integer >= 1, or None")
         if isinstance(self.attempts, bool) or not isinstance(self.attempts, int) or self.attempts < 0:
             raise ConfigError("OracleBenchConfig", "attempts", self.attempts, "must be an integer >= 0 (0: off)")
+        if isinstance(self.stage2_seeds, bool) or not isinstance(self.stage2_seeds, int) or self.stage2_seeds < 1:
+            raise ConfigError("OracleBenchConfig", "stage2_seeds", self.stage2_seeds, "must be an integer >= 1")
 
     @property
     def sources(self) -> tuple[str, ...]:
@@ -296,6 +302,24 @@ def _attempts(
     return r
 
 
+def _seed_runs(
+    hand: str, cfg: PipelineConfig, cases: list[_Case], source: str, first: dict, n: int, executor=None
+) -> dict:
+    """The full variant's success per stage-2 seed (``first``: the run of ``cfg``'s own seed) and their mean."""
+    seed0 = cfg.optimizer.seed
+    runs = [first]
+    for k in range(1, n):
+        other = dataclasses.replace(cfg, optimizer=dataclasses.replace(cfg.optimizer, seed=seed0 + k))
+        runs.append(_run_variant(hand, other, cases, source, executor)[0])
+    per = [
+        {"seed": seed0 + k, "success_protocol": r["success_protocol"], "success_strict": r["success_strict"]}
+        for k, r in enumerate(runs)
+    ]
+    mean = {m: float(np.mean([p[m] for p in per])) for m in ("success_protocol", "success_strict")}
+    spread = {m: float(np.ptp([p[m] for p in per])) for m in ("success_protocol", "success_strict")}
+    return {"per_seed": per, "mean": mean, "range": spread}
+
+
 def _reference(hand: str, cases: list[_Case]) -> GraspSet:
     refs = [c.grasp for c in cases]
     return GraspSet(
@@ -352,10 +376,12 @@ def bench_oracle(
     for source in sources:
         runs = {name: _run_variant(hand, cfg, cases, source, executor) for name, cfg in variants.items()}
         full_grasps[source] = runs["full"][1]
+        seeds = _seed_runs(hand, full, cases, source, runs["full"][0], c.stage2_seeds, executor)
         per_source[source] = {
             "invalid_ibs_among_grasps": int(sum(not c.candidates[source].valid for c in cases)),
             "results": {name: r[0] for name, r in runs.items()},
-            "bars": oracle_bars(hand, runs["full"][0], len(cases)),
+            "seeds": seeds,
+            "bars": oracle_bars(hand, seeds["mean"], len(cases)),
         }
         if c.attempts:
             per_source[source]["attempts"] = _attempts(hand, full, cases, source, c.attempts, executor)
@@ -384,6 +410,7 @@ def bench_oracle(
             "particles": base.optimizer.particles,
             "iterations": base.optimizer.iterations,
             "stage2_seed": base.optimizer.seed,
+            "stage2_seeds": c.stage2_seeds,
             "energy_weights": dataclasses.asdict(base.optimizer.weights),
             "device": device,
             "ibs": "ground truth (labelled from the complete scene geometry)",

@@ -254,6 +254,19 @@ def run_oracle(args: argparse.Namespace) -> int:
                 f"penetration mean {p['mean']:.1f} / max {p['max']:.1f} mm ({p['fraction_over_2mm']:.0%} > 2 mm); "
                 f"{v['seconds_per_grasp_batched']:.2f} s/grasp batched, {v['seconds_single_ibs']:.2f} s single"
             )
+        sd = block["seeds"]
+        if len(sd["per_seed"]) > 1:
+            each = ", ".join(
+                f"{x['seed']}: {x['success_protocol']:.1%} / {x['success_strict']:.1%}" for x in sd["per_seed"]
+            )
+            print(f"    full, per stage-2 seed (protocol / strict): {each}")
+        bars = block["bars"]
+        judged = ", ".join(
+            f"{k.removeprefix('success_')} {v['value']:.1%} (bar {v['bar']:.0%}: {'met' if v['met'] else 'not met'})"
+            for k, v in bars.items()
+            if k.startswith("success_")
+        )
+        print(f"    issue 12's bars on the mean of {len(sd['per_seed'])} seed(s): {judged}")
         if "attempts" in block:
             a = block["attempts"]
             for mode in ("protocol", "strict"):
