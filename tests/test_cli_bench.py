@@ -86,7 +86,7 @@ def test_bench_oracle_on_the_bundled_boxes(capsys):
     r = json.loads(capsys.readouterr().out)
     c = r["config"]
     assert c["grasps"] == 2 and c["iterations"] == 4 and c["particles"] == 5 and c["dataset"] == str(BOXES)
-    assert c["stage2_seed"] == 1 and c["energy_weights"] == dataclasses.asdict(EnergyWeights())  # what ran
+    assert c["stage2_seed"] == 1 and c["energy_weights"] == dataclasses.asdict(EnergyWeights(rotation=30.0))  # what ran
     sd = r["ibs_source"]["complete"]["seeds"]  # the bars are judged on the mean over the stage-2 seeds
     assert [x["seed"] for x in sd["per_seed"]] == [1, 2] and c["stage2_seeds"] == 2
     assert sd["per_seed"][0]["success_strict"] == r["ibs_source"]["complete"]["results"]["full"]["success_strict"]

@@ -94,8 +94,8 @@ def test_rotation_prior_is_one_minus_cos_of_the_angle_and_gradient():
 
 
 def test_rotation_prior_keeps_the_palm_nearer_the_ibs_frame(box_case):
-    """Weight 0 adds no term (the official energies); with the prior (default 30) the chosen palm turns less from the
-    IBS frame."""
+    """Weight 0 adds no term (the official energies); with the prior (LEAP's default 30) the chosen palm turns less
+    from the IBS frame."""
     inp = prepare_inputs([box_case], InputConfig(seed=1))
     angle = {}
     for w in (0.0, 30.0):
@@ -106,6 +106,19 @@ def test_rotation_prior_keeps_the_palm_nearer_the_ibs_frame(box_case):
         T_ibs_palm = T_ibs_wrist @ np.linalg.inv(opt.T_palm_root.cpu().double().numpy())
         angle[w] = np.arccos(np.clip((np.trace(T_ibs_palm[:3, :3]) - 1) / 2, -1, 1))
     assert angle[30.0] < angle[0.0]
+
+
+def test_rotation_prior_default_is_per_hand():
+    """rotation = None (the default) is 30 for LEAP, whose wrist the IBS frames carry, and 0 (no term) for another
+    hand; a number given is kept for any hand."""
+    from cadgrasp.optimize import ROTATION_PRIOR_WEIGHTS
+
+    assert EnergyWeights().rotation is None and ROTATION_PRIOR_WEIGHTS == {"leap": 30.0}
+    assert EnergyWeights().for_hand("leap") == EnergyWeights(rotation=30.0)
+    assert EnergyWeights().for_hand("allegro") == EnergyWeights(rotation=0.0)
+    assert EnergyWeights(rotation=10.0).for_hand("allegro").rotation == 10.0
+    assert IBSGraspOptimizer("allegro", OptimizerConfig()).cfg.weights.rotation == 0.0
+    assert IBSGraspOptimizer("leap", OptimizerConfig()).cfg.weights.rotation == 30.0
 
 
 def test_weights_are_validated():

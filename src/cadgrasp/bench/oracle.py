@@ -411,7 +411,7 @@ def bench_oracle(
             "iterations": base.optimizer.iterations,
             "stage2_seed": base.optimizer.seed,
             "stage2_seeds": c.stage2_seeds,
-            "energy_weights": dataclasses.asdict(base.optimizer.weights),
+            "energy_weights": dataclasses.asdict(base.optimizer.weights.for_hand(hand)),
             "device": device,
             "ibs": "ground truth (labelled from the complete scene geometry)",
             "ibs_sources": list(sources),

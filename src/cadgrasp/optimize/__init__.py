@@ -7,9 +7,16 @@ from cadgrasp.optimize.energies import (
     table_penetration_energy,
 )
 from cadgrasp.optimize.inputs import IBSInputs, InputConfig, prepare_inputs
-from cadgrasp.optimize.optimizer import EnergyWeights, IBSGraspOptimizer, OptimizationResult, OptimizerConfig
+from cadgrasp.optimize.optimizer import (
+    ROTATION_PRIOR_WEIGHTS,
+    EnergyWeights,
+    IBSGraspOptimizer,
+    OptimizationResult,
+    OptimizerConfig,
+)
 
 __all__ = [
+    "ROTATION_PRIOR_WEIGHTS",
     "EnergyWeights",
     "IBSGraspOptimizer",
     "IBSInputs",

@@ -16,8 +16,8 @@ Terms beyond the official energies (each weight 0 turns it off): ``EnergyWeights
 below the table plane raised by ``OptimizerConfig.table_margin_m`` pay their summed depth, the table plane being
 z = 0 of each IBS's ``T_table_ibs``; ``EnergyWeights.observed``, for IBS whose inputs carry observed-cloud points,
 hand surface points within ``OptimizerConfig.observed_shell_m`` behind that surface pay their summed depth. A third
-term, on by default: ``EnergyWeights.rotation``, the wrist-rotation prior 1 - cos(angle of the palm from the IBS frame's
-rotation), the wrist the IBS was made for.
+term, on by default for LEAP: ``EnergyWeights.rotation``, the wrist-rotation prior 1 - cos(angle of the palm from the
+IBS frame's rotation), the wrist the IBS was made for (``ROTATION_PRIOR_WEIGHTS``).
 
 Speed (results unchanged up to float rounding): the palm pose, level-by-level FK and point transport as one
 autograd node with a written-out backward (``hand_points``), KD-tree nearest IBS points on CPU (each distinct point
@@ -28,6 +28,7 @@ official: while optimizing, the penetration terms count only hand points within 
 (docs/optimize.md, "Speed").
 """
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -79,17 +80,33 @@ class EnergyWeights:
     ``OptimizerConfig.observed_shell_m`` behind the observed cloud's surface, for candidates that carry a
     viewpoint): not an official term, off by default. On bench main 30 cut the hands' penetration from 13.6 to
     5.3 mm (mean) but not their success (docs/optimize.md)."""
-    rotation: float = 30.0
+    rotation: float | None = None
     """Wrist-rotation prior: 1 - cos of the palm's angle from the IBS frame's rotation (the wrist rotation stage 1
     conditioned the IBS on), per particle; not an official term (the official code has such a regularizer at weight
-    0; 0 gives the official energies). 30 was the best of 3-100 on data/train (oracle 82.8 -> 89.6 % protocol,
-    77.8 -> 85.9 % strict) and lifted data/test's oracle from 86.0 to 90.9 % protocol, 79.8 -> 83.1 % strict; for
-    Allegro on LEAP IBS it measured lower than without (docs/optimize.md)."""
+    0; 0 gives the official energies). None (none): the hand's default, ``ROTATION_PRIOR_WEIGHTS`` (30 for LEAP, 0 for
+    other hands: the IBS frames carry LEAP's wrist). 30 was the best of 3-100 on data/train (oracle 82.8 -> 89.6 %
+    protocol, 77.8 -> 85.9 % strict); on data/test it lifted LEAP's oracle from 86.0 / 79.8 % to 89.6 / 84.5 %
+    (protocol / strict, the mean of three stage-2 seeds) and cost Allegro 3.7 / 5.1 points (docs/optimize.md)."""
 
     def __post_init__(self) -> None:
         for k, v in self.__dict__.items():
+            if k == "rotation" and v is None:
+                continue
             if not np.isfinite(v) or v < 0:
                 raise ConfigError("EnergyWeights", k, v, "must be finite and >= 0")
+
+    def for_hand(self, hand: str) -> "EnergyWeights":
+        """These weights with ``rotation`` = None resolved to ``hand``'s default (:data:`ROTATION_PRIOR_WEIGHTS`)."""
+        if self.rotation is not None:
+            return self
+        return dataclasses.replace(self, rotation=ROTATION_PRIOR_WEIGHTS.get(hand, 0.0))
+
+
+ROTATION_PRIOR_WEIGHTS: dict[str, float] = {"leap": 30.0}
+"""``EnergyWeights.rotation`` of each hand when it is None (other hands: 0). The prior pulls the palm towards the IBS
+frame's rotation, which is the wrist of the hand stage 1 and the datasets were made with: LEAP's. For another hand
+that is a wrist it was not made for: Allegro on data/test's LEAP IBS (seed 0) 72.7 % protocol / 62.3 % strict with
+weight 30, 76.4 % / 67.4 % with 0 (docs/optimize.md, "The wrist-rotation prior")."""
 
 
 @dataclass(frozen=True)
@@ -183,7 +200,8 @@ class IBSGraspOptimizer:
     ``PointCarrier`` on autograd, the reference the tests compare it with."""
 
     def __init__(self, hand: str, config: OptimizerConfig | None = None, device: str | torch.device = "cpu") -> None:
-        self.cfg = cfg = config or OptimizerConfig()
+        cfg = config or OptimizerConfig()
+        self.cfg = cfg = dataclasses.replace(cfg, weights=cfg.weights.for_hand(hand))  # a number from here on
         self.device = torch.device(device)
         self.spec = get_hand(hand)
         self.hand = HandModel(self.spec, device=self.device, dtype=torch.float32)
