@@ -303,7 +303,13 @@ def _attempts(
 
 
 def _seed_runs(
-    hand: str, cfg: PipelineConfig, cases: list[_Case], source: str, first: dict, n: int, executor=None
+    hand: str,
+    cfg: PipelineConfig,
+    cases: list[_Case],
+    source: str,
+    first: dict,
+    n: int,
+    executor: Executor | None = None,
 ) -> dict:
     """The full variant's success per stage-2 seed (``first``: the run of ``cfg``'s own seed) and their mean."""
     seed0 = cfg.optimizer.seed

@@ -85,8 +85,9 @@ class EnergyWeights:
     conditioned the IBS on), per particle; not an official term (the official code has such a regularizer at weight
     0; 0 gives the official energies). None (none): the hand's default, ``ROTATION_PRIOR_WEIGHTS`` (30 for LEAP, 0 for
     other hands: the IBS frames carry LEAP's wrist). 30 was the best of 3-100 on data/train (oracle 82.8 -> 89.6 %
-    protocol, 77.8 -> 85.9 % strict); on data/test it lifted LEAP's oracle from 86.0 / 79.8 % to 89.6 / 84.5 %
-    (protocol / strict, the mean of three stage-2 seeds) and cost Allegro 3.7 / 5.1 points (docs/optimize.md)."""
+    protocol, 77.8 -> 85.9 % strict); on data/test (protocol / strict) LEAP's oracle went from 86.0 / 79.8 % to
+    90.9 / 83.1 % at seed 0 (89.6 / 84.5 % the mean of three seeds with it), Allegro's from 76.4 / 67.4 % to 72.7 /
+    62.3 % (docs/optimize.md)."""
 
     def __post_init__(self) -> None:
         for k, v in self.__dict__.items():
