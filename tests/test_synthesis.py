@@ -288,6 +288,19 @@ def test_synthesis_on_a_box_yields_validated_grasps(box_scene):
     assert np.all(v.strict_held[v.keep]) and np.all(v.strict_target_lifted[v.keep])  # the evaluator's own fields
     assert np.all(v.perturb_success_strict[v.keep] == 2) and np.all(v.perturb_success_protocol[v.keep] <= 2)
     assert all(r.success for r in evaluate_grasps(box_scene, kept, EvalConfig()).records)  # re-evaluation agrees
+    # in chunks, stopping at the first kept one: the same first grasp, the same verdicts up to its chunk, the rest
+    # skipped (not simulated); each candidate's verdict (perturbations included) depends on it alone
+    from cadgrasp.synthesis.validate import SKIPPED
+
+    first = int(np.flatnonzero(v.keep)[0])
+    end = (first // 2 + 1) * 2  # the end of the chunk of 2 that holds it
+    v1 = GraspValidator(box_scene, "leap", two).validate_first(res.grasps, 1, res.contact_mask, 0, 0, chunk=2)
+    assert np.flatnonzero(v1.keep)[:1].tolist() == [first] and v1.reason[end:] == [SKIPPED] * (6 - end)
+    assert v1.reason[:end] == v.reason[:end] and v1.simulated <= v.simulated
+    same = ("contact_gap_m", "penetration_m", "lift_height_m", "perturb_success_strict", "perturb_success_protocol")
+    for name in same:
+        np.testing.assert_array_equal(getattr(v1, name)[:end], getattr(v, name)[:end])
+    assert np.all(v1.perturb_success_strict[end:] == -1) and not v1.keep[end:].any()
 
 
 def test_synthesis_rejects_bad_targets(box_scene):
@@ -365,6 +378,22 @@ def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
     assert ca[1] == cb[1]
     for name in ca[0]:
         for x, y in zip(ca[0][name], cb[0][name]):
+            if isinstance(x, np.ndarray):
+                np.testing.assert_array_equal(x, y)
+            else:
+                assert x == y
+    # validating one candidate at a time and stopping at each object's cap keeps the same grasps as validating all
+    from cadgrasp.synthesis.validate import GraspValidator
+
+    c = _folder(tmp_path / "c", box_scene)
+    chunked = GraspValidator.validate_first
+    one_by_one = lambda self, *a, **kw: chunked(self, *a, **{**kw, "chunk": 1})  # noqa: E731
+    monkeypatch.setattr(GraspValidator, "validate_first", one_by_one)
+    s3 = synthesize_dataset(c, TINY)
+    assert s3["skipped"] > 0 and s3["kept"] == s["kept"] and s3["candidates"] == s["candidates"]
+    cc = _content(c)
+    for name in ca[0]:
+        for x, y in zip(ca[0][name], cc[0][name]):
             if isinstance(x, np.ndarray):
                 np.testing.assert_array_equal(x, y)
             else:

@@ -325,11 +325,13 @@ def run_synth(args: argparse.Namespace) -> int:
     print(_device_line(d, "torch", "mujoco"))
     rej = ", ".join(f"{k} {v}" for k, v in r["rejected"].items() if v)
     print(
-        f"  {r['validated']} validated of {r['candidates']} candidates ({r['success_fraction']:.0%}; rejected: {rej}); "
+        f"  {r['validated']} validated of {r['candidates']} candidates ({r['success_fraction']:.0%} of those tested; "
+        f"rejected: {rej}; {r['skipped']} not tested, their object had enough); "
         f"{r['strict_success']} also pass strict mode; {r['objects_with_a_grasp']}/{r['objects_total']} objects"
     )
     print(
-        f"  {r['wall_s']:.0f} s wall -> {r['validated_per_hour']:.0f} validated grasps/hour "
+        f"  {r['wall_s']:.0f} s wall -> {r['validated_per_hour']:.0f} validated, "
+        f"{r['kept_per_hour']:.0f} kept grasps/hour "
         f"({r['candidates_per_hour']:.0f} candidates/hour); summed: optimize {r['optimize_s_total']:.0f} s, "
         f"simulate {r['simulate_s_total']:.0f} s"
     )

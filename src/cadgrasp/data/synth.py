@@ -9,8 +9,11 @@ refuses a folder made with other settings. Round ``r`` of object ``o`` of scene 
 would have, whatever scenes it was given.
 
 Per object, rounds of ``batch`` candidates run until ``grasps_per_object`` are validated or
-``max_rounds`` rounds are spent; the first ``grasps_per_object`` validated ones are kept (stored). The
-manifest counts candidates, validated (passed every filter) and kept grasps separately.
+``max_rounds`` rounds are spent; the first ``grasps_per_object`` validated ones are kept (stored). A round is
+validated in chunks in candidate order (:meth:`GraspValidator.validate_first`) and stops once the object has
+enough: the candidates after that chunk are not simulated (``skipped``), which keeps the same grasps as
+validating them all. The manifest counts candidates, skipped, validated (passed every filter) and kept grasps
+separately.
 """
 
 import json
@@ -34,7 +37,7 @@ from cadgrasp.seeds import derive_seed
 from cadgrasp.structures import GraspSet, Scene
 from cadgrasp.synthesis.scene_sdf import build_scene_pieces
 from cadgrasp.synthesis.synthesizer import GraspSynthesizer, SynthConfig
-from cadgrasp.synthesis.validate import REJECTIONS, GraspValidator, ValidationConfig
+from cadgrasp.synthesis.validate import REJECTIONS, SKIPPED, GraspValidator, ValidationConfig
 
 JOB_VERSION = 1
 """Bump when the same request would give other grasps (the seed rule of version 1 is today's)."""
@@ -113,12 +116,13 @@ def synthesize_scene(
             res = synth.synthesize(scene, o, request.batch, round_seed(request.seed, scene.name, name, rnd), pieces)
             t_opt += res.seconds
             t0 = time.perf_counter()
-            v = validator.validate(res.grasps, res.contact_mask, request.seed, rnd)
+            need = request.grasps_per_object - got
+            v = validator.validate_first(res.grasps, need, res.contact_mask, request.seed, rnd)
             t_sim += time.perf_counter() - t0
             stats["candidates"] += request.batch
             stats["simulated"] += v.simulated
             reasons.update(r for r in v.reason if r is not None)
-            idx = np.flatnonzero(v.keep)[: request.grasps_per_object - got]
+            idx = np.flatnonzero(v.keep)[:need]
             if len(idx):
                 g = res.grasps.subset(idx)
                 c, a = palm_axis(synth.hand, g.T_table_wrist, g.q)
@@ -154,6 +158,7 @@ def synthesize_scene(
     stats.update(kept_stats(grasps, names))
     stats["code_version"] = code_version()
     stats["rejected"] = {r: int(reasons.get(r, 0)) for r in REJECTIONS}
+    stats["skipped"] = int(reasons.get(SKIPPED, 0))
     stats["optimize_s"], stats["simulate_s"] = round(t_opt, 3), round(t_sim, 3)
     return grasps, stats
 
@@ -282,12 +287,16 @@ def synth_totals(scenes: dict[str, dict], hand: str) -> dict:
         rejected.update(s["rejected"])
     opt = sum(s["optimize_s"] for s in scenes.values())
     sim = sum(s["simulate_s"] for s in scenes.values())
-    validated = cand - sum(rejected.values())  # every candidate is either rejected (with a reason) or validated
+    skipped = sum(s.get("skipped", 0) for s in scenes.values())
+    # every candidate is rejected (with a reason), skipped (its object had enough before it) or validated
+    validated = cand - sum(rejected.values()) - skipped
+    tested = cand - skipped
     return {
         "hand": hand,
         "scenes": len(scenes),
         "objects": sum(s["objects"] for s in scenes.values()),
         "candidates": cand,
+        "skipped": skipped,
         "validated": validated,
         "kept": kept,
         "strict_success": sum(s["strict_success"] for s in scenes.values()),
@@ -295,11 +304,12 @@ def synth_totals(scenes: dict[str, dict], hand: str) -> dict:
         "ibs_rejected": sum(s.get("ibs_rejected", 0) for s in scenes.values()),
         "contact_gap_mm": _median_p90([x for s in scenes.values() for x in s.get("contact_gap_max_mm", [])]),
         "objects_with_a_grasp": sum(sum(v > 0 for v in s["kept_per_object"].values()) for s in scenes.values()),
-        "success_fraction": validated / cand if cand else 0.0,
+        "success_fraction": validated / tested if tested else 0.0,
         "rejected": dict(rejected),
         "optimize_s": round(opt, 2),
         "simulate_s": round(sim, 2),
         "validated_per_cpu_hour": 3600 * validated / (opt + sim) if opt + sim > 0 else 0.0,
+        "kept_per_cpu_hour": 3600 * kept / (opt + sim) if opt + sim > 0 else 0.0,
         "code_versions": sorted({s.get("code_version", "unknown") for s in scenes.values()}),
     }
 

@@ -14,9 +14,13 @@ Per candidate, in order (the first failing test names the rejection, one of ``RE
 6. ``not_robust``: fewer than ``robustness.k`` of ``robustness.n`` perturbed copies (wrist moved up to
    ``translation_m`` and turned up to ``rotation_deg``) succeed in strict mode (and are held); only with
    ``robustness.require`` (the counts are recorded for every grasp that reached the test).
+
+:meth:`GraspValidator.validate_first` validates in chunks, in candidate order, and stops once enough are kept:
+the candidates after that point are ``SKIPPED`` (not tested). Each candidate's verdict depends on it alone (its
+perturbation stream is named by its index), so the first ``need`` kept ones are those :meth:`validate` keeps.
 """
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
@@ -38,6 +42,8 @@ REJECTIONS = (
     "strict",
     "not_robust",
 )
+SKIPPED = "skipped"
+"""The reason of a candidate :meth:`GraspValidator.validate_first` did not test (enough were kept before it)."""
 
 
 @dataclass(frozen=True)
@@ -121,6 +127,29 @@ class Validation:
     """Candidates that reached the protocol simulation."""
 
 
+def _skipped(n: int, n_fingers: int) -> Validation:
+    """A :class:`Validation` of n untested candidates (reason ``SKIPPED``)."""
+    nan, no, minus = np.full(n, np.nan), np.zeros(n, bool), np.full(n, -1)
+    return Validation(
+        no, [SKIPPED] * n, np.full((n, n_fingers), np.nan), nan, nan, nan, no, [""] * n, no, no, minus, minus, no, 0
+    )
+
+
+def _concat_validations(parts: list[Validation]) -> Validation:
+    """The candidates of ``parts`` in order, as one :class:`Validation`."""
+    lists = ("reason", "strict_reason")
+    kw = {}
+    for f in fields(Validation):
+        vals = [getattr(p, f.name) for p in parts]
+        if f.name == "simulated":
+            kw[f.name] = int(sum(vals))
+        elif f.name in lists:
+            kw[f.name] = [x for v in vals for x in v]
+        else:
+            kw[f.name] = np.concatenate(vals)
+    return Validation(**kw)
+
+
 def perturb_wrists(T_table_wrist: np.ndarray, n: int, rng: np.random.Generator, cfg: RobustnessConfig) -> np.ndarray:
     """n perturbed copies (n, 4, 4) of one wrist pose T_table_wrist (4, 4): offset uniform in the ball of
     radius ``translation_m`` (table frame), rotated about a uniform axis through the wrist origin by an
@@ -166,6 +195,35 @@ class GraspValidator:
         cand = int(ex["candidate"][i]) if "candidate" in ex else i
         r = seeded_rng(seed, self.scene.name, grasps.target[i], "perturb", rnd, cand)
         return perturb_wrists(grasps.T_table_wrist[i], self.cfg.robustness.n, r, self.cfg.robustness)
+
+    def validate_first(
+        self,
+        grasps: GraspSet,
+        need: int,
+        fingers: np.ndarray | None = None,
+        seed: int = 0,
+        round: int = 0,
+        chunk: int = 16,
+    ) -> Validation:
+        """:meth:`validate` on chunks of ``chunk`` candidates in order, stopping once ``need`` are kept; the rest
+        are ``SKIPPED``. ``np.flatnonzero(keep)[:need]`` is what it is for :meth:`validate` (each verdict depends
+        on its candidate alone), at the cost of simulating only up to the chunk that fills ``need``."""
+        n = len(grasps)
+        if chunk < 1:
+            raise ConfigError("GraspValidator", "chunk", chunk, "must be an integer >= 1")
+        active = self.contact.active(grasps, fingers)
+        named = grasps.subset(np.arange(n))  # a copy whose extras name every candidate's index and round
+        named.extras.setdefault("candidate", np.arange(n))
+        named.extras.setdefault("round", np.full(n, round))
+        parts, kept, start = [], 0, 0
+        while start < n and kept < need:
+            idx = np.arange(start, min(n, start + chunk))
+            parts.append(self.validate(named.subset(idx), active[idx], seed, round))
+            kept += int(parts[-1].keep.sum())
+            start = int(idx[-1]) + 1
+        if start < n:
+            parts.append(_skipped(n - start, int(active.shape[1])))
+        return _concat_validations(parts) if parts else _skipped(0, int(active.shape[1]))
 
     def validate(
         self, grasps: GraspSet, fingers: np.ndarray | None = None, seed: int = 0, round: int = 0
