@@ -3,13 +3,16 @@
 Subcommands: demo, predict, scenes, synth, data, ibs, train, eval, hands, assets, bench. ``cadgrasp <cmd> --help``
 for each.
 Exit codes: 0 done, 1 a check found problems, 2 bad input (one line on stderr naming the flag or file and
-the fix), 130 interrupted.
+the fix), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM; a job's worker processes are stopped with it).
 """
 
 import argparse
 import importlib
 import os
+import signal
 import sys
+import threading
+from collections.abc import Callable
 
 from cadgrasp.cli._common import CliParser, input_error_message
 
@@ -66,11 +69,15 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:  # --help, --version (0) and one-line usage errors (2)
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     prog = getattr(args, "_prog", "cadgrasp")
+    restore = terminate_as_interrupt()
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print(f"{prog}: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except BrokenPipeError:  # `cadgrasp ... | head`: the reader left; exit quietly, as Unix tools do
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
@@ -80,6 +87,27 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"{prog}: error: {msg}", file=sys.stderr)
         return 2
+    finally:
+        restore()
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived (``kill``, a scheduler's stop): raised in the main thread, so every ``with`` and ``finally``
+    on the way out runs, as for Ctrl-C: a job's pool of worker processes is terminated and files already written
+    stay (a rerun resumes). A BaseException, like KeyboardInterrupt, so ``except Exception`` does not swallow it."""
+
+
+def terminate_as_interrupt() -> Callable[[], None]:
+    """Make SIGTERM raise :class:`Terminated` in the main thread; returns the function that puts the old handler
+    back (a no-op outside the main thread, where Python cannot install handlers)."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def handler(signum: int, frame: object) -> None:
+        raise Terminated()
+
+    old = signal.signal(signal.SIGTERM, handler)
+    return lambda: signal.signal(signal.SIGTERM, old if old is not None else signal.SIG_DFL)
 
 
 def entrypoint() -> None:

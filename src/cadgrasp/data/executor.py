@@ -87,9 +87,30 @@ class SerialExecutor:
             yield it, fn(it)
 
 
-def _pool_init(threads: int) -> None:
+PARENT_POLL_S = 1.0
+"""How often a pool worker checks that the process that started it is alive [s]."""
+
+
+def _exit_with_parent(parent: int, poll_s: float = PARENT_POLL_S) -> None:
+    """Start a daemon thread that ends this process once ``parent`` is gone. A driver killed outright (SIGKILL, or
+    SIGTERM before its handler runs) cannot terminate its pool; without this its workers would go on computing
+    scenes whose results nobody records, holding the cores a resumed run needs."""
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="cadgrasp-parent-watch", daemon=True).start()
+
+
+def _pool_init(threads: int, parent: int | None = None) -> None:
     import torch
 
+    if parent is not None:
+        _exit_with_parent(parent)
     for k in THREAD_ENV:
         os.environ[k] = str(threads)
     torch.set_num_threads(threads)
@@ -122,7 +143,8 @@ class ProcessPoolExecutor:
         if not items:
             return
         ctx = mp.get_context("spawn")  # no forked torch/OpenMP state
-        with ctx.Pool(min(self.workers, len(items)), initializer=_pool_init, initargs=(self.threads,)) as pool:
+        init = (self.threads, os.getpid())
+        with ctx.Pool(min(self.workers, len(items)), initializer=_pool_init, initargs=init) as pool:
             yield from pool.imap_unordered(_pool_call, [(fn, it, self.threads) for it in items])
 
 
