@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -217,9 +219,10 @@ def test_an_airborne_object_is_not_held(box_scene):
 
 
 def test_an_object_that_falls_during_the_hold_slipped(box_scene, box_grasps):
-    """The bundled grasp on a 0.3 kg box: still 15 cm up when the lift ends, out of the hand after the hold.
-    Protocol keeps the official verdict (lifted = success) and reports it is not held."""
-    heavy = {"object_mass": 0.3}
+    """The bundled grasp on a 0.3 kg box with the stiff wrist (the jerk at the start of the lift loosens it): still
+    15 cm up when the lift ends, out of the hand after the hold. Protocol keeps the official verdict (lifted =
+    success) and reports it is not held."""
+    heavy = {"object_mass": 0.3, "wrist_stiffness_n_m": None}
     p = evaluate_grasps(box_scene, box_grasps["leap"], EvalConfig(**heavy)).records[0]
     assert p.success and p.target_lifted and p.lift_height_m["box"] > 0.1
     assert not p.held and p.hold_slip_m["box"] > 0.05 and p.hold_parts["box"] == []
@@ -227,13 +230,65 @@ def test_an_object_that_falls_during_the_hold_slipped(box_scene, box_grasps):
     assert not s.success and s.reason == "slipped" and s.target_lifted and not s.held
 
 
+def test_the_pd_driven_wrist_lifts_smoothly_and_holds_what_the_stiff_one_shakes_loose(box_scene, box_grasps):
+    """The wrist follows a carriage of the hand's mass on the original's drive (800 N/m, 20 N s/m): it starts the
+    lift over tens of milliseconds instead of jumping to 0.2 m/s, and the bundled grasp holds a 0.3 kg box that the
+    stiff wrist (``wrist_stiffness_n_m`` None) loses in the hold."""
+    heavy = EvalConfig(mode="strict", object_mass=0.3)
+    assert heavy.wrist_stiffness_n_m == 800.0 and heavy.wrist_damping_n_s_m == 20.0
+    pd = evaluate_grasps(box_scene, box_grasps["leap"], heavy).records[0]
+    stiff = evaluate_grasps(box_scene, box_grasps["leap"], replace(heavy, wrist_stiffness_n_m=None)).records[0]
+    assert pd.success and pd.held and not stiff.success and stiff.reason == "slipped"
+    # the wrist itself: the carriage trails the lift by a few millimetres and settles within the hold
+    ev = Evaluator(box_scene, "leap", EvalConfig())
+    assert 0.5 < ev.world.hand_mass_kg < 1.0  # LEAP: 0.75 kg
+    T = box_grasps["leap"].T_table_wrist[0]
+    carriage = ev._carriage(T)
+    goal = T[:3, 3].copy()
+    lag, speed = [], []
+    for _ in range(60):  # the lift's 60 control steps, 0.2 m in 1 s, 8 physics steps each
+        goal = goal + [0, 0, 0.2 / 60]
+        lag.append(goal[2] - [carriage.step(goal) for _ in range(8)][-1][2])
+        speed.append(carriage.v[2])
+    assert 0.003 < lag[-1] < 0.008  # a ramp's steady lag v c / k = 5 mm
+    assert speed[0] < 0.1 and 0.15 < speed[5] < 0.3  # from rest to the lift's 0.2 m/s over ~0.1 s
+    for _ in range(30 * 8):  # the hold
+        x = carriage.step(goal)
+    assert abs(x[2] - goal[2]) < 1e-3
+
+
+def test_the_wrist_carriage_matches_the_damped_oscillator():
+    """Exact per-step integration against the closed-form step response of m x'' = -k (x - 1) - c x'."""
+    from cadgrasp.sim_eval.wrist import WristCarriage
+
+    m, k, c, dt = 0.746, 800.0, 20.0, 1 / 480
+    w = WristCarriage(np.zeros(3), m, k, c, dt)
+    x = np.array([w.step(np.array([1.0, 0.0, 0.0]))[0] for _ in range(300)])
+    t = dt * np.arange(1, 301)
+    om, z = np.sqrt(k / m), c / (2 * np.sqrt(k * m))
+    od = om * np.sqrt(1 - z * z)
+    ref = 1 - np.exp(-z * om * t) * (np.cos(od * t) + z * om / od * np.sin(od * t))
+    np.testing.assert_allclose(x, ref, atol=1e-12)
+    with pytest.raises(CadGraspError, match="stiffness > 0"):
+        WristCarriage(np.zeros(3), m, 0.0, c, dt)
+    with pytest.raises(CadGraspError, match="wrist_stiffness_n_m"):
+        EvalConfig(wrist_stiffness_n_m=-1.0)
+
+
 def test_without_a_hold_the_held_check_runs_at_the_end_of_the_lift(box_scene, box_grasps):
-    """hold_s = 0 checks the state the lift ends in: nothing could slip yet, and the box still lags
-    the stopping hand by centimetres per second (why the default holds 0.5 s before judging)."""
-    rec = evaluate_grasps(box_scene, box_grasps["leap"], EvalConfig(hold_s=0.0)).records[0]
-    held = evaluate_grasps(box_scene, box_grasps["leap"]).records[0]
-    assert rec.success and rec.hold_slip_m["box"] == 0.0 and len(rec.hold_parts["box"]) >= 2
-    assert rec.hold_speed_m_s["box"] > 10 * held.hold_speed_m_s["box"]
+    """hold_s = 0 checks the state the lift ends in: nothing could slip yet. With the stiff wrist, which stops
+    dead, the box still lags the hand by centimetres per second then (why the default holds 0.5 s before judging);
+    the PD-driven wrist slows down smoothly, so there it is already nearly at rest."""
+    for stiff in (None, 800.0):
+        cfg = EvalConfig(wrist_stiffness_n_m=stiff)
+        rec = evaluate_grasps(box_scene, box_grasps["leap"], replace(cfg, hold_s=0.0)).records[0]
+        held = evaluate_grasps(box_scene, box_grasps["leap"], cfg).records[0]
+        assert rec.success and rec.hold_slip_m["box"] == 0.0 and len(rec.hold_parts["box"]) >= 2
+        assert held.hold_speed_m_s["box"] < 0.001
+        if stiff is None:
+            assert rec.hold_speed_m_s["box"] > 10 * held.hold_speed_m_s["box"]
+        else:
+            assert rec.hold_speed_m_s["box"] < 0.02
 
 
 def test_the_fingertip_check_flags_a_finger_moving_the_wrong_way():

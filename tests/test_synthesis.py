@@ -435,6 +435,29 @@ def test_committed_training_set_is_consistent():
     assert total == m["summary"]["kept"] == 509
 
 
+def test_data_train_resumes_under_todays_defaults():
+    """data/train and data/test were synthesized before the evaluator's PD-driven wrist (stop 34): their validation
+    ran the stiff wrist, which the synthesis defaults keep, and a field added since at its legacy value stays out
+    of the settings hash, so `cadgrasp synth data/train --batch 64 --max-rounds 1` still resumes there."""
+    from pathlib import Path
+
+    from cadgrasp.configs import config_from_dict, config_to_dict
+    from cadgrasp.data.synth import SynthRequest as Req
+
+    request = Req(batch=64, max_rounds=1)
+    assert request.validation.protocol.wrist_stiffness_n_m is None and EvalConfig().wrist_stiffness_n_m == 800.0
+    for name in ("train", "test"):
+        m = json.loads((Path(__file__).parents[1] / "data" / name / "grasps" / "manifest.json").read_text())
+        assert m["config_sha256"] == config_sha256("synth", SYNTH_JOB_VERSION, request), name
+        assert "wrist_stiffness_n_m" not in m["config"]["validation"]["protocol"]  # written before the field
+        assert config_from_dict(Req, m["config"]).validation.strict.wrist_stiffness_n_m is None  # read as legacy
+    # the legacy value is left out, any other written; a dict without the field reads as the legacy value
+    assert "wrist_stiffness_n_m" not in config_to_dict(EvalConfig(wrist_stiffness_n_m=None))
+    assert config_to_dict(EvalConfig())["wrist_stiffness_n_m"] == 800.0
+    assert config_from_dict(EvalConfig, config_to_dict(EvalConfig())) == EvalConfig()
+    assert config_from_dict(EvalConfig, {"mode": "strict"}).wrist_stiffness_n_m is None
+
+
 @pytest.mark.gpu
 def test_synthesis_on_cuda_matches_the_cpu_path(box_scene):
     res = GraspSynthesizer("leap", SynthConfig(iterations=20), device="cuda").synthesize(box_scene, 0, 4, seed=1)

@@ -56,11 +56,36 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
+LEGACY = "legacy"
+"""``field(metadata={LEGACY: value})``: a field added after configs were written and hashed, whose ``value``
+is the behaviour before it existed. :func:`config_to_dict` leaves the field out while it holds that value, and
+:func:`config_from_dict` reads a dict without it as that value, so every config written before keeps its meaning
+and its hash (a dataset made then still resumes), while the field's default may be new behaviour."""
+
+
 def config_to_dict(cfg: Any) -> dict[str, Any]:
-    """Plain JSON-able dict of a config dataclass (nested dataclasses become dicts, tuples lists, paths str)."""
+    """Plain JSON-able dict of a config dataclass (nested dataclasses become dicts, tuples lists, paths str;
+    a field at its :data:`LEGACY` value is left out)."""
     if not dataclasses.is_dataclass(cfg) or isinstance(cfg, type):
         raise TypeError(f"config_to_dict: expected a config dataclass instance, got {type(cfg).__name__}")
-    return _plain(dataclasses.asdict(cfg))
+    return _plain(_asdict(cfg))
+
+
+def _asdict(v: Any) -> Any:
+    """:func:`dataclasses.asdict` that skips fields at their :data:`LEGACY` value."""
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        out = {}
+        for f in dataclasses.fields(v):
+            x = getattr(v, f.name)
+            if LEGACY in f.metadata and x == f.metadata[LEGACY] and type(x) is type(f.metadata[LEGACY]):
+                continue
+            out[f.name] = _asdict(x)
+        return out
+    if isinstance(v, dict):
+        return {k: _asdict(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return type(v)(_asdict(x) for x in v)
+    return v
 
 
 def _plain(v: Any) -> Any:
@@ -118,6 +143,9 @@ def config_from_dict(cls: type[C], data: Any, *, source: str | None = None) -> C
             raise ConfigError(owner, str(k), data[k], f"not a field; valid fields: {', '.join(fields)}")
     hints = typing.get_type_hints(cls)
     kwargs = {k: _from_plain(hints.get(k, Any), v, owner, k) for k, v in data.items()}
+    for name, f in fields.items():  # written before the field existed (or at its legacy value): that behaviour
+        if name not in kwargs and LEGACY in f.metadata:
+            kwargs[name] = f.metadata[LEGACY]
     return build_config(cls, kwargs, source=source)
 
 

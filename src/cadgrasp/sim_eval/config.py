@@ -1,6 +1,6 @@
 """Evaluator settings. Defaults mirror the DexGraspNet 2.0 lift protocol used for the paper's numbers."""
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 from cadgrasp.errors import ConfigError
 
@@ -67,6 +67,17 @@ class EvalConfig:
     """Every object's mass [kg]; None keeps the scene file's masses."""
     solref_timeconst: float = 0.005
     """Contact and weld stiffness time constant [s] (MuJoCo solref[0])."""
+    wrist_stiffness_n_m: float | None = field(default=800.0, metadata={"legacy": None})
+    """The wrist follows its waypoints as the original's PD-driven base does (IsaacGym drive stiffness 800,
+    damping 20 on its 6 virtual joints): the weld's mocap target is a carriage of the hand's mass pulled towards
+    the interpolated waypoint by this spring [N/m] (``wrist_damping_n_s_m``: its damper), so the wrist starts and
+    stops each phase smoothly (LEAP: 33 rad/s, damping ratio 0.41; it trails a 0.2 m/s lift by ~5 mm). The
+    rotation, the same at every waypoint, stays stiff, as the original's 800 N·m/rad on the hand's small
+    inertia. None: the mocap target is the waypoint itself (a stiff 5 ms weld: the wrist jumps to 0.2 m/s at the
+    start of the lift, which shakes out borderline grasps; the evaluator before stop 34, and what synthesis
+    validation still uses, docs/evaluator.md)."""
+    wrist_damping_n_s_m: float = field(default=20.0, metadata={"legacy": 20.0})
+    """The carriage's damper [N·s/m] (the original's drive damping); unused when ``wrist_stiffness_n_m`` is None."""
     n_workers: int | None = None
     """Threads for batch evaluation; None = all cores."""
 
@@ -91,6 +102,12 @@ class EvalConfig:
         for k in ("substeps", "steps_cover", "steps_close", "steps_squeeze", "steps_lift", "held_min_parts"):
             if getattr(self, k) < 1:
                 raise ConfigError("EvalConfig", k, getattr(self, k), "must be an integer >= 1")
+        if self.wrist_stiffness_n_m is not None and not self.wrist_stiffness_n_m > 0:
+            raise ConfigError(
+                "EvalConfig", "wrist_stiffness_n_m", self.wrist_stiffness_n_m, "must be > 0 [N/m], or None (stiff)"
+            )
+        if not self.wrist_damping_n_s_m >= 0:
+            raise ConfigError("EvalConfig", "wrist_damping_n_s_m", self.wrist_damping_n_s_m, "must be >= 0 [N s/m]")
         if self.object_mass is not None and self.object_mass <= 0:
             raise ConfigError(
                 "EvalConfig", "object_mass", self.object_mass, "must be > 0 [kg], or None to keep the scene's masses"

@@ -26,6 +26,7 @@ from cadgrasp.sim_eval.config import EvalConfig
 from cadgrasp.sim_eval.hold import HoldCheck, check_hold, object_in_hand
 from cadgrasp.sim_eval.waypoints import Waypoints, compute_waypoints
 from cadgrasp.sim_eval.world import EvalWorld, build_world
+from cadgrasp.sim_eval.wrist import WristCarriage
 from cadgrasp.structures import GraspSet, Scene
 
 REASONS = ("pregrasp_collision", "unstable", "not_lifted", "dropped", "wrong_object", "slipped", "not_held")
@@ -238,15 +239,15 @@ class Evaluator:
         ]
         z0 = self.object_z0
         max_rise = np.zeros(len(ob))
+        wrist = self._carriage(wp.T_pre[i])
         for k, (n, Ta, Tb, qa, qb) in enumerate(phases):
             lifting = k == 3
             if protocol:
                 d.xfrc_applied[ob] = 0.0 if lifting else lift_force
             for s in range(1, n + 1):
                 a = s / n
-                d.mocap_pos[w.mocap_id] = (1 - a) * Ta[:3, 3] + a * Tb[:3, 3]
                 d.ctrl[w.hand_actuators] = (1 - a) * qa + a * qb
-                mujoco.mj_step(m, d, cfg.substeps)
+                self._control_step(d, wrist, (1 - a) * Ta[:3, 3] + a * Tb[:3, 3])
                 if protocol and not lifting:
                     d.qvel[dofs] = 0.0
                 if lifting:
@@ -261,7 +262,7 @@ class Evaluator:
         rec.lift_height_m = {nm: float(r) for nm, r in zip(names, rise)}
         rec.lifted_objects = [nm for nm, r in zip(names, rise) if r > cfg.success_height_m]
         rec.target_lifted = target in rec.lifted_objects
-        checks = self._hold(d, wp.T_lift[i], wp.q_squeeze[i], rec) if rec.lifted_objects else {}
+        checks = self._hold(d, wp.T_lift[i], wp.q_squeeze[i], rec, wrist) if rec.lifted_objects else {}
         if protocol and rec.target_inferred:
             rec.held = bool(rec.held_objects)
         else:
@@ -291,8 +292,34 @@ class Evaluator:
     def _diverged(self, d: mujoco.MjData) -> bool:
         return not np.all(np.isfinite(d.qpos)) or any(d.warning[k].number > 0 for k in _INSTABILITY_WARNINGS)
 
+    def _carriage(self, T_start: np.ndarray) -> WristCarriage | None:
+        """The PD-driven path of the wrist (``EvalConfig.wrist_stiffness_n_m``), at rest at ``T_start``; None: the
+        wrist's mocap target is the interpolated waypoint itself."""
+        cfg = self.config
+        if cfg.wrist_stiffness_n_m is None:
+            return None
+        return WristCarriage(
+            T_start[:3, 3], self.world.hand_mass_kg, cfg.wrist_stiffness_n_m, cfg.wrist_damping_n_s_m, cfg.timestep
+        )
+
+    def _control_step(self, d: mujoco.MjData, wrist: WristCarriage | None, goal: np.ndarray) -> None:
+        """One control step (``substeps`` physics steps) with the wrist driven towards ``goal`` (3,) [m]."""
+        m, mid = self.world.model, self.world.mocap_id
+        if wrist is None:
+            d.mocap_pos[mid] = goal
+            mujoco.mj_step(m, d, self.config.substeps)
+            return
+        for _ in range(self.config.substeps):
+            d.mocap_pos[mid] = wrist.step(goal)
+            mujoco.mj_step(m, d)
+
     def _hold(
-        self, d: mujoco.MjData, T_lift: np.ndarray, q: np.ndarray, rec: GraspRecord
+        self,
+        d: mujoco.MjData,
+        T_lift: np.ndarray,
+        q: np.ndarray,
+        rec: GraspRecord,
+        wrist: WristCarriage | None = None,
     ) -> dict[str, HoldCheck] | None:
         """Hold at the lifted pose, then run the held check on every lifted object and fill the
         record's hold fields. Returns the checks by name, or None when the simulation diverged
@@ -302,10 +329,9 @@ class Evaluator:
         idx = [names.index(nm) for nm in rec.lifted_objects]
         mujoco.mj_forward(m, d)  # poses of the current state (mj_step leaves them one step behind)
         start = {o: object_in_hand(w, d, o) for o in idx}
-        d.mocap_pos[w.mocap_id] = T_lift[:3, 3]
         d.ctrl[w.hand_actuators] = q
         for _ in range(cfg.steps_hold):
-            mujoco.mj_step(m, d, cfg.substeps)
+            self._control_step(d, wrist, T_lift[:3, 3])
         if self._diverged(d):
             return None
         mujoco.mj_forward(m, d)  # contacts and velocities of the final state

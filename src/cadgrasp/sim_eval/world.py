@@ -2,8 +2,9 @@
 
 The hand's root keeps its free joint and is welded to a mocap body (identity relative pose);
 moving the mocap body drives the wrist, so any wrist rotation works without Euler-angle
-joints. Hand bodies get gravity compensation (no gravity on the hand). Finger joints are
-driven by position servos with the spec's gains and torque limit.
+joints. The evaluator moves the mocap body along a PD-driven carriage (``sim_eval.wrist``), as the
+original's PD base follows its waypoints. Hand bodies get gravity compensation (no gravity on the
+hand). Finger joints are driven by position servos with the spec's gains and torque limit.
 
 Collision bits (contype / conaffinity): table 1 / 6, hand 2 / 5, objects 4 / 3 in protocol
 mode (objects ignore each other, as in the original) and 4 / 7 in strict mode. The hand never
@@ -59,6 +60,8 @@ class EvalWorld:
     hand_actuators: np.ndarray
     """(J,) actuator ids in the spec's joint order."""
     mocap_id: int
+    hand_mass_kg: float = 0.0
+    """Total mass of the hand's bodies [kg]: the PD-driven wrist's carriage (``EvalConfig.wrist_stiffness_n_m``)."""
 
     @property
     def object_names(self) -> list[str]:
@@ -175,4 +178,5 @@ def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
         hand_joint_qpos_adr=jq,
         hand_actuators=np.array(acts, dtype=int),
         mocap_id=int(m.body_mocapid[m.body("hand_target").id]),
+        hand_mass_kg=float(sum(m.body_mass[b] for b in range(m.nbody) if m.body(b).name.startswith(HAND_PREFIX))),
     )

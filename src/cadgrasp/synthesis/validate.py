@@ -82,8 +82,13 @@ class ValidationConfig:
     require_strict: bool = True
     """Reject grasps that fail in strict mode (``strict``): a stored grasp for X lifts (and holds) X."""
     robustness: RobustnessConfig = field(default_factory=RobustnessConfig)
-    protocol: EvalConfig = EvalConfig(mode="protocol")
-    strict: EvalConfig = EvalConfig(mode="strict")
+    protocol: EvalConfig = EvalConfig(mode="protocol", wrist_stiffness_n_m=None)
+    """The protocol-mode simulation. Its wrist is the stiff one (``wrist_stiffness_n_m`` None) that validated
+    every stored dataset grasp before the evaluator's PD-driven wrist (stop 34): harsher at the start of the lift,
+    so a kept grasp also holds with the gentler default (re-evaluated: docs/data.md), and the settings hash of the
+    datasets made before stays the same."""
+    strict: EvalConfig = EvalConfig(mode="strict", wrist_stiffness_n_m=None)
+    """The strict-mode simulation (the same wrist)."""
 
     def __post_init__(self) -> None:
         for k in ("penetration_max_m", "contact_gap_max_m", "contact_penetration_max_m", "pregrasp_clearance_min_m"):
