@@ -139,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{s['kept']} {req.hand} grasps kept in {s['out']}; {s['validated']} of {s['candidates']} candidates "
         f"validated ({s['success_fraction']:.0%} of those tested; rejected: {rej or 'none'}; "
-        f"{s.get('skipped', 0)} not tested, their object already had enough); {s['strict_success']} kept ones also "
+        f"{s['skipped']} not tested, their object already had enough); {s['strict_success']} kept ones also "
         f"pass strict mode; {s.get('ibs_rejected', 0)} dropped by the IBS force-closure filter"
     )
     print(

@@ -178,5 +178,5 @@ def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
         hand_joint_qpos_adr=jq,
         hand_actuators=np.array(acts, dtype=int),
         mocap_id=int(m.body_mocapid[m.body("hand_target").id]),
-        hand_mass_kg=float(sum(m.body_mass[b] for b in range(m.nbody) if m.body(b).name.startswith(HAND_PREFIX))),
+        hand_mass_kg=float(m.body_subtreemass[root]),
     )

@@ -16,13 +16,14 @@ original's rotational drives (800 N·m/rad on the hand's ~2e-3 kg·m²) are stif
 """
 
 import numpy as np
+import torch
 
 from cadgrasp.errors import ConfigError
 
 
 def step_matrix(mass_kg: float, stiffness_n_m: float, damping_n_s_m: float, dt_s: float) -> np.ndarray:
     """(2, 2) exact map of [x - target, v] over ``dt_s`` for m x'' = -k (x - target) - c x' with the target fixed:
-    expm(A dt), A = [[0, 1], [-k/m, -c/m]] (scaling and squaring of its Taylor series)."""
+    expm(A dt), A = [[0, 1], [-k/m, -c/m]]."""
     if not (mass_kg > 0 and stiffness_n_m > 0 and damping_n_s_m >= 0 and dt_s > 0):
         raise ConfigError(
             "WristCarriage",
@@ -31,15 +32,7 @@ def step_matrix(mass_kg: float, stiffness_n_m: float, damping_n_s_m: float, dt_s
             "need mass > 0 [kg], stiffness > 0 [N/m], damping >= 0 [N s/m], dt > 0 [s]",
         )
     A = np.array([[0.0, 1.0], [-stiffness_n_m / mass_kg, -damping_n_s_m / mass_kg]]) * dt_s
-    squarings = max(0, int(np.ceil(np.log2(max(np.abs(A).sum(1).max(), 1e-300) / 0.25))))
-    A = A / 2**squarings
-    out, term = np.eye(2), np.eye(2)
-    for i in range(1, 16):
-        term = term @ A / i
-        out = out + term
-    for _ in range(squarings):
-        out = out @ out
-    return out
+    return torch.linalg.matrix_exp(torch.from_numpy(A)).numpy()
 
 
 class WristCarriage:

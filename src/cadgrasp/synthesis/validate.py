@@ -226,9 +226,8 @@ class GraspValidator:
             parts.append(self.validate(named.subset(idx), active[idx], seed, round))
             kept += int(parts[-1].keep.sum())
             start = int(idx[-1]) + 1
-        if start < n:
-            parts.append(_skipped(n - start, int(active.shape[1])))
-        return _concat_validations(parts) if parts else _skipped(0, int(active.shape[1]))
+        parts.append(_skipped(n - start, int(active.shape[1])))  # empty when every candidate was tested
+        return _concat_validations(parts)
 
     def validate(
         self, grasps: GraspSet, fingers: np.ndarray | None = None, seed: int = 0, round: int = 0
