@@ -61,7 +61,8 @@ def _files(root: Path) -> dict:
 def _scene_stats(root: Path) -> dict:
     scenes = json.loads((root / "grasps" / "manifest.json").read_text())["scenes"]
     return {
-        s: {k: v for k, v in e["stats"].items() if k not in ("optimize_s", "simulate_s")} | {"outputs": e["outputs"]}
+        s: {k: v for k, v in e["stats"].items() if k not in ("optimize_s", "simulate_s", "ibs_check_s")}
+        | {"outputs": e["outputs"]}
         for s, e in scenes.items()
     }
 

@@ -2,6 +2,7 @@
 
 import json
 import shutil
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -161,3 +162,59 @@ def test_ibs_visibility_of_a_view_does_not_depend_on_the_selection(tmp_path, ibs
     assert names_a == [f"view_{k:04d}.npz" for k in range(4)] and names_b == ["view_0000.npz", "view_0003.npz"]
     np.testing.assert_array_equal(vis_b, vis_a[[0, 3]])
     assert IBSDatasetConfig(views="3, 0,3").views == "0,3"
+
+
+@dataclass(frozen=True)
+class _Toy:
+    n: int = 1
+    name: str = "a"
+
+
+def _toy_grows(old: dict, new: dict) -> bool:
+    return old["name"] == new["name"] and new["n"] >= old["n"]
+
+
+def test_a_config_that_grows_the_set_keeps_the_finished_scenes(tmp_path):
+    lay = DatasetLayout(tmp_path)
+    done = []
+
+    def work(scene):
+        done.append(scene)
+        p = lay.job_dir("synth") / f"{scene}.txt"
+        p.write_text(scene)
+        return [p], {"n": 1}
+
+    def runner(cfg, scenes, grow=False):
+        return jobs.JobRunner(lay, "synth", 1, cfg, scenes, grows=_toy_grows, grow=grow)
+
+    r = runner(_Toy(1), ["s0"])
+    r.run(work)
+    r.finish({})
+    with pytest.raises(
+        CadGraspError, match=r"differing: n\); these settings only grow the set: pass --grow to keep its 1"
+    ):
+        runner(_Toy(2), ["s0", "s1"])
+    with pytest.raises(CadGraspError, match=r"differing: n, name\); rerun") as e:  # not a growth: no --grow hint
+        runner(_Toy(2, "b"), ["s0"], grow=True)
+    assert "--grow" not in str(e.value)
+    r = runner(_Toy(2), ["s0", "s1"], grow=True)
+    assert (r.todo, r.skipped) == (["s1"], ["s0"])
+    r.run(work)
+    r.finish({})
+    assert done == ["s0", "s1"]  # s0 was not redone
+    sha1, sha2 = config_sha256("synth", 1, _Toy(1)), config_sha256("synth", 1, _Toy(2))
+    m = json.loads(lay.manifest("synth").read_text())
+    assert m["config_sha256"] == sha2 and load_job_config(lay.config("synth"), _Toy) == _Toy(2)
+    assert m["scenes"]["s0"]["config_sha256"] == sha1 and "config_sha256" not in m["scenes"]["s1"]
+    assert m["earlier_configs"] == {sha1: {"job_version": 1, "config": {"n": 1, "name": "a"}}}
+    # the grown folder resumes under its new config without --grow, refuses to shrink back, and grows again
+    assert runner(_Toy(2), ["s0", "s1"]).todo == []
+    with pytest.raises(CadGraspError, match=r"differing: n\); rerun"):
+        runner(_Toy(1), ["s0"], grow=True)
+    runner(_Toy(3), ["s0", "s1"], grow=True).flush()
+    m = json.loads(lay.manifest("synth").read_text())
+    assert set(m["earlier_configs"]) == {sha1, sha2}
+    assert (m["scenes"]["s0"]["config_sha256"], m["scenes"]["s1"]["config_sha256"]) == (sha1, sha2)
+    # a job without a growth rule refuses as before
+    with pytest.raises(CadGraspError, match=r"differing: n\); rerun"):
+        jobs.JobRunner(lay, "synth", 1, _Toy(4), ["s0"], grow=True)

@@ -8,7 +8,7 @@ import torch
 
 from cadgrasp.data.jobs import file_sha256
 from cadgrasp.data.synth import JOB_VERSION as SYNTH_JOB_VERSION
-from cadgrasp.data.synth import SynthRequest, synthesize_dataset
+from cadgrasp.data.synth import SynthRequest, request_grows, synthesize_dataset
 from cadgrasp.errors import CadGraspError
 from cadgrasp.formats import load_grasps, save_scene
 from cadgrasp.formats.manifest import config_sha256
@@ -342,7 +342,7 @@ def _content(folder):
         out[f.name] = (g.T_table_wrist, g.q, g.point, g.target, {k: v.tolist() for k, v in g.extras.items()})
     scenes = json.loads((folder / "grasps" / "manifest.json").read_text())["scenes"]
     for s in scenes.values():
-        for k in ("optimize_s", "simulate_s"):
+        for k in ("optimize_s", "simulate_s", "ibs_check_s"):
             s["stats"].pop(k)
     return out, scenes
 
@@ -404,6 +404,57 @@ def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
         synthesize_dataset(b, SynthRequest("leap", grasps_per_object=3, batch=3, max_rounds=1))
 
 
+def test_a_grown_folder_keeps_its_scenes_whose_grasps_are_among_the_larger_requests(tmp_path, box_scene):
+    from dataclasses import replace
+
+    small, large = replace(TINY, grasps_per_object=1), replace(TINY, grasps_per_object=3)
+    d = SynthRequest.to_dict
+    assert request_grows(d(small), d(large)) and request_grows(d(small), d(replace(small, max_rounds=2)))
+    assert not request_grows(d(large), d(small)) and not request_grows(d(small), d(replace(large, seed=4)))
+    assert not request_grows(d(small), d(replace(large, synth=SynthConfig(iterations=41))))
+    assert not request_grows({"hand": "leap", "batch": "x"}, d(large))  # unreadable: no growth
+    a = _folder(tmp_path / "a", box_scene)
+    (a / "box_a.json").rename(tmp_path / "box_a.json")
+    s1 = synthesize_dataset(a, small)
+    before = (a / "grasps" / "two_b.npz").read_bytes()
+    (tmp_path / "box_a.json").rename(a / "box_a.json")
+    with pytest.raises(CadGraspError, match="pass --grow to keep its 1 finished scenes"):
+        synthesize_dataset(a, large)
+    s2 = synthesize_dataset(a, large, grow=True)
+    assert (s2["scenes_skipped"], s2["scenes_done"]) == (1, 1)
+    assert (a / "grasps" / "two_b.npz").read_bytes() == before  # kept, not redone
+    m = json.loads((a / "grasps" / "manifest.json").read_text())
+    sha_small = config_sha256("synth", SYNTH_JOB_VERSION, small)
+    assert m["config_sha256"] == config_sha256("synth", SYNTH_JOB_VERSION, large)
+    assert m["scenes"]["two_b"]["config_sha256"] == sha_small and "config_sha256" not in m["scenes"]["box_a"]
+    assert list(m["earlier_configs"]) == [sha_small]
+    from cadgrasp.data.info import InfoConfig, dataset_info
+
+    info = dataset_info(a, InfoConfig(ibs=False))
+    assert [(r["scenes"], r["grasps_per_object"], r["current"]) for r in info["synth_requests"]] == [
+        (1, 1, False),
+        (1, 3, True),
+    ]
+    assert any("grown" in n for n in info["notes"])
+    # the same scenes made with the larger request from the start: the grown scene is the same, and the kept
+    # one's grasps are among the larger request's (same round, candidate, pose and joints)
+    b = _folder(tmp_path / "b", box_scene)
+    s3 = synthesize_dataset(b, large)
+    assert s2["kept"] == s1["kept"] + len(load_grasps(b / "grasps" / "box_a.npz"))
+    assert (a / "grasps" / "box_a.npz").read_bytes() == (b / "grasps" / "box_a.npz").read_bytes()
+    ga, gb = load_grasps(a / "grasps" / "two_b.npz"), load_grasps(b / "grasps" / "two_b.npz")
+    assert 1 <= len(ga) < len(gb) <= s3["kept"]
+
+    def key(g, i):
+        return (g.target[i], int(g.extras["round"][i]), int(g.extras["candidate"][i]))
+
+    in_b = {key(gb, j): j for j in range(len(gb))}
+    for i in range(len(ga)):
+        j = in_b[key(ga, i)]
+        np.testing.assert_array_equal(ga.T_table_wrist[i], gb.T_table_wrist[j])
+        np.testing.assert_array_equal(ga.q[i], gb.q[j])
+
+
 def test_dataset_errors(tmp_path):
     with pytest.raises(CadGraspError, match="no scene files"):
         synthesize_dataset(tmp_path, TINY)
@@ -447,11 +498,17 @@ def test_data_train_resumes_under_todays_defaults():
 
     request = Req(batch=64, max_rounds=1)
     assert request.validation.protocol.wrist_stiffness_n_m is None and EvalConfig().wrist_stiffness_n_m == 800.0
+    # data/train was grown (stop 35) from that request to one keeping every grasp that passes (64 per object)
+    grown = {"test": request, "train": Req(batch=64, max_rounds=1, grasps_per_object=64)}
     for name in ("train", "test"):
         m = json.loads((Path(__file__).parents[1] / "data" / name / "grasps" / "manifest.json").read_text())
-        assert m["config_sha256"] == config_sha256("synth", SYNTH_JOB_VERSION, request), name
+        assert m["config_sha256"] == config_sha256("synth", SYNTH_JOB_VERSION, grown[name]), name
         assert "wrist_stiffness_n_m" not in m["config"]["validation"]["protocol"]  # written before the field
         assert config_from_dict(Req, m["config"]).validation.strict.wrist_stiffness_n_m is None  # read as legacy
+        made_with = {e.get("config_sha256", m["config_sha256"]) for e in m["scenes"].values()}
+        assert made_with <= {m["config_sha256"], *m.get("earlier_configs", {})}
+    m = json.loads((Path(__file__).parents[1] / "data" / "train" / "grasps" / "manifest.json").read_text())
+    assert list(m["earlier_configs"]) == [config_sha256("synth", SYNTH_JOB_VERSION, request)]
     # the legacy value is left out, any other written; a dict without the field reads as the legacy value
     assert "wrist_stiffness_n_m" not in config_to_dict(EvalConfig(wrist_stiffness_n_m=None))
     assert config_to_dict(EvalConfig())["wrist_stiffness_n_m"] == 800.0

@@ -100,6 +100,7 @@ def bench_synth(config: SynthBenchConfig | None = None, folder: str | Path | Non
         "candidates_per_hour": 3600 * s["candidates"] / wall if wall > 0 else 0.0,
         "optimize_s_total": s["optimize_s"],
         "simulate_s_total": s["simulate_s"],
+        "ibs_check_s_total": s["ibs_check_s"],
         "reevaluation_agreement": agree / total if total else float("nan"),
         "reevaluated": total,
         "objects_total": s["objects"],

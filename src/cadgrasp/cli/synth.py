@@ -65,6 +65,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="recompute every scene even if DIR/grasps was made with other settings (default: refuse)",
     )
+    p.add_argument(
+        "--grow",
+        action="store_true",
+        help="grow a finished folder: with more --grasps-per-object or --max-rounds than DIR/grasps was made with, "
+        "keep its finished scenes (their grasps are among what the new settings keep) and make the others with "
+        "the new settings (default: refuse other settings)",
+    )
     add_ray_flag(p)
     add_json_flag(p)
     p.set_defaults(func=run)
@@ -120,7 +127,14 @@ def run(args: argparse.Namespace) -> int:
     with ray or contextlib.nullcontext():  # one Ray connection for both jobs
         with progress_bar(0, "synth", enabled=not args.json, unit="scene") as bar:
             s = synthesize_dataset(
-                folder, req, device=device, progress=bar, workers=workers, overwrite=args.overwrite, executor=ray
+                folder,
+                req,
+                device=device,
+                progress=bar,
+                workers=workers,
+                overwrite=args.overwrite,
+                executor=ray,
+                grow=args.grow,
             )
         out = {"grasps": s}
         layout = DatasetLayout(folder)
@@ -144,7 +158,8 @@ def run(args: argparse.Namespace) -> int:
     )
     print(
         f"  {s['scenes']} scenes ({s['scenes_skipped']} already done), {s['objects']} objects; optimize "
-        f"{s['optimize_s']:.0f} s, simulate {s['simulate_s']:.0f} s (summed over {where}) on {device}; "
+        f"{s['optimize_s']:.0f} s, simulate {s['simulate_s']:.0f} s, IBS check {s['ibs_check_s']:.0f} s "
+        f"(summed over {where}) on {device}; {s['kept_per_cpu_hour']:.0f} kept per CPU-hour; "
         f"this run: {s['wall_s']:.0f} s wall"
     )
     if "graspness" in out:

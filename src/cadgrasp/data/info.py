@@ -17,7 +17,9 @@ Everything is read, nothing is recomputed except the force-closure check of stor
   filter (:func:`cadgrasp.ibs.ranking.force_closure_score`, default :class:`FCConfig`) read against the
   complete-scene point set the labels were made from: ``ScenePoints(scene, labels.scene_points)
   .scene_set(grasp point xy)`` with the IBS job's stored ``IBSLabelConfig`` (the rule of
-  ``cadgrasp.stage1.OracleStage1`` and ``bench oracle``'s ``complete`` source). None without IBS labels.
+  ``cadgrasp.stage1.OracleStage1`` and ``bench oracle``'s ``complete`` source). None without IBS labels;
+- ``synth_requests``: the synthesis requests of the grasp job's manifest and how many scenes each made (more
+  than one once the folder was grown with ``cadgrasp synth --grow``).
 """
 
 import time
@@ -99,6 +101,37 @@ def _generate_splits(layout: DatasetLayout, notes: list[str]) -> dict[str, str]:
             out[job] = load_job_config(layout.config(job), GenerateConfig).split
         except (CadGraspError, OSError) as exc:
             notes.append(f"{layout.config(job).name} unreadable ({exc}); split taken from the scene files")
+    return out
+
+
+def _synth_requests(layout: DatasetLayout, notes: list[str]) -> list[dict]:
+    """The synthesis requests the grasp files were made with (one, unless the folder was grown with
+    ``cadgrasp synth --grow``): per request its config hash, the scenes it made and its growing fields."""
+    from cadgrasp.data.synth import GROWING_FIELDS
+
+    path = layout.manifest("synth")
+    if not path.is_file():
+        return []
+    from cadgrasp.formats.manifest import load_job_manifest
+
+    m = load_job_manifest(path, "synth")
+    configs = {sha: e["config"] for sha, e in m.get("earlier_configs", {}).items()} | {m["config_sha256"]: m["config"]}
+    made = Counter(e.get("config_sha256", m["config_sha256"]) for e in m["scenes"].values())
+    out = [
+        {"config_sha256": sha, "scenes": made[sha], "current": sha == m["config_sha256"]}
+        | {k: configs[sha].get(k) for k in GROWING_FIELDS}
+        for sha in configs
+        if made[sha] or sha == m["config_sha256"]
+    ]
+    if len(out) > 1:
+        notes.append(
+            "grasps: the folder was grown (`cadgrasp synth --grow`); "
+            + "; ".join(
+                f"{r['scenes']} scenes made with {'the current' if r['current'] else 'an earlier'} request "
+                + ", ".join(f"{k} {r[k]}" for k in GROWING_FIELDS)
+                for r in out
+            )
+        )
     return out
 
 
@@ -222,6 +255,7 @@ def dataset_info(root: str | Path, config: InfoConfig | None = None) -> dict:
     report["grasps_counted"] = {GAP_COLUMN: int(sum(len(x) for x in gaps)), **counted}
     report.update(ibs_counts)
     report["generate_jobs"] = sorted(job_splits)
+    report["synth_requests"] = _synth_requests(layout, notes)
     report["root"] = str(layout.root)
     report["wall_s"] = round(time.perf_counter() - t0, 3)
     report["notes"] = notes

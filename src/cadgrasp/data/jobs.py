@@ -14,6 +14,12 @@ a new dataset folder. Within one config, a scene is redone when any of its outpu
 or any of its inputs changed (a re-rendered view, new grasps), so derived labels never outlive what they
 were made from.
 
+**Growing a set** (``grow=True``, ``--grow``) is the one exception, for a job that declares a ``grows(old, new)``
+rule (``synth``: more grasps per object, more rounds): when the new config only grows the folder's one, each
+finished scene's outputs are part of what the new config makes of it, so they stay done, their manifest entry
+keeps the ``config_sha256`` they were made with, the earlier config is kept under ``earlier_configs``, and the
+scenes still to do are made with the new config.
+
 Outputs are written atomically by the format modules before the manifest lists them, so an interrupted job
 redoes at most the scenes it was in, and because every random stream is seeded from (seed, scene, ...)
 (:mod:`cadgrasp.seeds`) the resumed job writes the bytes an uninterrupted one would have.
@@ -93,7 +99,11 @@ class JobRunner:
         overwrite: bool = False,
         progress: Progress | None = None,
         flush_s: float = 1.0,
+        grows: Callable[[dict, dict], bool] | None = None,
+        grow: bool = False,
     ) -> None:
+        """``grows(old_config, new_config)`` (config dicts as the manifest stores them) is the job's rule for
+        configs that only grow a folder's (see the module's docstring); ``grow`` accepts such a config."""
         self.layout, self.job, self.job_version, self.config = layout, job, job_version, config
         self.scenes = list(scenes)
         self._inputs = inputs or (lambda scene: ())
@@ -105,17 +115,36 @@ class JobRunner:
         fresh = new_manifest(job, job_version, config, code_version())
         if self.manifest_path.is_file() and not overwrite:
             old = load_job_manifest(self.manifest_path, job)
-            if old["config_sha256"] != sha:
+            growth = (
+                old["config_sha256"] != sha
+                and grows is not None
+                and old["job_version"] == job_version
+                and grows(old["config"], fresh["config"])
+            )
+            if old["config_sha256"] != sha and not (grow and growth):
                 diff = config_diff(
                     {"job_version": old["job_version"], **old["config"]},
                     {"job_version": job_version, **fresh["config"]},
                 )
+                hint = (
+                    f"; these settings only grow the set: pass --grow to keep its {len(old['scenes'])} finished "
+                    "scenes and make the others with them"
+                    if growth
+                    else ""
+                )
                 raise CadGraspError(
                     f"{layout.job_dir(job)} holds {job} outputs made with other settings (differing: "
-                    f"{', '.join(diff) or 'code version'}); rerun with the same options to resume, pass "
+                    f"{', '.join(diff) or 'code version'}){hint}; rerun with the same options to resume, pass "
                     "--overwrite to recompute them, or write to a new dataset folder"
                 )
             fresh["scenes"] = old["scenes"]
+            earlier = dict(old.get("earlier_configs", {}))
+            if old["config_sha256"] != sha:  # grown: the finished scenes name the config they were made with
+                earlier[old["config_sha256"]] = {"job_version": old["job_version"], "config": old["config"]}
+                for entry in fresh["scenes"].values():
+                    entry.setdefault("config_sha256", old["config_sha256"])
+            if earlier:
+                fresh["earlier_configs"] = earlier
         self.manifest = fresh
         self.manifest_path.parent.mkdir(parents=True, exist_ok=True)
         save_job_config(layout.config(job), job, job_version, config)
@@ -146,7 +175,8 @@ class JobRunner:
             self._progress(self.done_count, len(self.scenes), note)
 
     def record(self, scene: str, outputs: Iterable[Path], stats: dict | None = None) -> None:
-        """Mark ``scene`` done with the files it wrote (already on disk) and its stats."""
+        """Mark ``scene`` done with the files it wrote (already on disk) and its stats (made with the current
+        config: the entry has no ``config_sha256`` of its own)."""
         self.manifest["scenes"][scene] = {
             "status": "done",
             "inputs": self._hashes(self._inputs(scene)),

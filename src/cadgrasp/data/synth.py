@@ -14,6 +14,11 @@ validated in chunks in candidate order (:meth:`GraspValidator.validate_first`) a
 enough: the candidates after that chunk are not simulated (``skipped``), which keeps the same grasps as
 validating them all. The manifest counts candidates, skipped, validated (passed every filter) and kept grasps
 separately.
+
+A finished folder grows with ``grow=True`` (``cadgrasp synth DIR --grow --grasps-per-object N``): a request
+that differs only in more ``grasps_per_object`` or more ``max_rounds`` (:func:`request_grows`) keeps every
+finished scene, whose grasps are among those the larger request keeps (its rounds take the validated candidates
+in the same order, a prefix), and makes the scenes still to do with it.
 """
 
 import json
@@ -29,7 +34,7 @@ from cadgrasp.data.executor import Executor, ProcessPoolExecutor, SerialExecutor
 from cadgrasp.data.ibs_check import IBSCheckConfig, IBSChecker
 from cadgrasp.data.jobs import JobRunner, Progress, code_version
 from cadgrasp.data.layout import DatasetLayout
-from cadgrasp.errors import ConfigError
+from cadgrasp.errors import CadGraspError, ConfigError
 from cadgrasp.formats import load_scene, save_grasps
 from cadgrasp.ibs.grasp_point import grasp_point_from_surface, palm_axis
 from cadgrasp.kinematics.registry import get_hand
@@ -83,6 +88,26 @@ SYNTH_PRESETS = {
 one round of 8 short candidates per object, minutes instead of hours; its grasps are fewer and looser)."""
 
 
+GROWING_FIELDS = ("grasps_per_object", "max_rounds")
+"""The request's fields a folder may grow in (:func:`request_grows`)."""
+
+
+def request_grows(old: dict, new: dict) -> bool:
+    """Whether the request ``new`` only grows ``old`` (both as a manifest stores them): every field equal but
+    :data:`GROWING_FIELDS`, none of which is smaller. Then each object's kept grasps under ``old`` are among its
+    kept grasps under ``new`` (same code): round r validates the same candidates in the same order and keeps a
+    longer prefix of those that pass, and a round ``old`` ran, ``new`` runs too."""
+    from cadgrasp.configs import config_from_dict
+
+    try:
+        a, b = config_from_dict(SynthRequest, old), config_from_dict(SynthRequest, new)
+    except CadGraspError:  # a request this version cannot read does not grow into one it can
+        return False
+    if replace(a, **{k: getattr(b, k) for k in GROWING_FIELDS}) != b:
+        return False
+    return all(getattr(b, k) >= getattr(a, k) for k in GROWING_FIELDS)
+
+
 def round_seed(seed: int, scene: str, obj: str, rnd: int) -> int:
     """Seed of one synthesis round: the stream (seed, scene, object, round)."""
     return derive_seed(seed, scene, obj, rnd)
@@ -108,7 +133,7 @@ def synthesize_scene(
     reasons: Counter = Counter()
     stats = {"objects": len(scene.objects), "candidates": 0, "simulated": 0, "kept": 0, "strict_success": 0}
     stats["robust"] = stats["ibs_rejected"] = 0
-    t_opt = t_sim = 0.0
+    t_opt = t_sim = t_ibs = 0.0
     names = scene.object_names()
     for o, name in enumerate(names):
         got = 0
@@ -148,7 +173,9 @@ def synthesize_scene(
                     "candidate": idx,
                 }
                 if checker is not None:
+                    t0 = time.perf_counter()
                     g, dropped = checker.keep(g)
+                    t_ibs += time.perf_counter() - t0
                     stats["ibs_rejected"] += dropped
                 kept.append(g)
                 got += len(g)
@@ -160,6 +187,7 @@ def synthesize_scene(
     stats["rejected"] = {r: int(reasons.get(r, 0)) for r in REJECTIONS}
     stats["skipped"] = int(reasons.get(SKIPPED, 0))
     stats["optimize_s"], stats["simulate_s"] = round(t_opt, 3), round(t_sim, 3)
+    stats["ibs_check_s"] = round(t_ibs, 3)
     return grasps, stats
 
 
@@ -242,11 +270,13 @@ def synthesize_dataset(
     workers: int = 1,
     overwrite: bool = False,
     executor: Executor | None = None,
+    grow: bool = False,
 ) -> dict:
     """Synthesize and validate grasps for every scene of the dataset ``folder`` into its ``grasps/``;
     returns the totals (also the manifest's summary). ``workers`` > 1 runs scenes in that many processes
     (one torch thread each); ``executor`` (:mod:`cadgrasp.data.executor`, e.g. Ray) runs them there instead.
-    The files do not depend on either. The device is recorded, not hashed: it changes speed, not the request."""
+    The files do not depend on either. The device is recorded, not hashed: it changes speed, not the request.
+    ``grow`` accepts a request that only grows the folder's (:func:`request_grows`): finished scenes stay."""
     layout = DatasetLayout(Path(folder))
     request = request or SynthRequest()
     names = layout.scene_names()
@@ -259,6 +289,8 @@ def synthesize_dataset(
         inputs=lambda s: [layout.scene(s)],
         overwrite=overwrite,
         progress=progress,
+        grows=request_grows,
+        grow=grow,
     )
     if isinstance(executor, SerialExecutor):
         executor = None
@@ -287,6 +319,8 @@ def synth_totals(scenes: dict[str, dict], hand: str) -> dict:
         rejected.update(s["rejected"])
     opt = sum(s["optimize_s"] for s in scenes.values())
     sim = sum(s["simulate_s"] for s in scenes.values())
+    ibs = sum(s.get("ibs_check_s", 0.0) for s in scenes.values())  # not recorded before stop 35
+    cpu = opt + sim + ibs
     skipped = sum(s.get("skipped", 0) for s in scenes.values())
     # every candidate is rejected (with a reason), skipped (its object had enough before it) or validated
     validated = cand - sum(rejected.values()) - skipped
@@ -308,8 +342,9 @@ def synth_totals(scenes: dict[str, dict], hand: str) -> dict:
         "rejected": dict(rejected),
         "optimize_s": round(opt, 2),
         "simulate_s": round(sim, 2),
-        "validated_per_cpu_hour": 3600 * validated / (opt + sim) if opt + sim > 0 else 0.0,
-        "kept_per_cpu_hour": 3600 * kept / (opt + sim) if opt + sim > 0 else 0.0,
+        "ibs_check_s": round(ibs, 2),
+        "validated_per_cpu_hour": 3600 * validated / cpu if cpu > 0 else 0.0,
+        "kept_per_cpu_hour": 3600 * kept / cpu if cpu > 0 else 0.0,
         "code_versions": sorted({s.get("code_version", "unknown") for s in scenes.values()}),
     }
 
