@@ -117,6 +117,7 @@ def test_main_quick_json_has_the_documented_keys(run):
     # the paper's numbers are a separate, labelled object; the run says what it ran on
     assert "another benchmark" in r["paper"]["benchmark"] and r["paper"]["main"]["leap"]["cadgrasp"]["dense"] == 0.865
     assert r["device"]["cpu_count"] >= 1 and r["effective"]["seeds"] == [0, 1]
+    assert r["effective"]["evaluator"]["strict"]["wrist_stiffness_n_m"] == 800.0  # what judged the grasps
     assert {m["sha256"] for m in r["models"].values()} and r["weights_note"]
     assert len(r["data"]["scenes_and_grasps_sha256"]) == 64 and "revision" in r["code"]
     assert set(r["thumb_diversity"]["one_stage"]["joints"]) == {"th_cmc", "th_axl", "th_mcp", "th_ipl"}

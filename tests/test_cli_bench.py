@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from cadgrasp.cli.main import build_parser, main
+from cadgrasp.sim_eval import EvalConfig
 
 BOXES = Path(__file__).resolve().parents[1] / "examples" / "oracle_boxes"
 BENCHES = ("eval", "scenes", "ibs", "synth", "oracle", "models")
@@ -95,6 +96,9 @@ def test_bench_oracle_on_the_bundled_boxes(capsys):
         assert sd["mean"][f"success_{mode}"] == pytest.approx(mean)
         assert r["ibs_source"]["complete"]["bars"][f"success_{mode}"]["value"] == pytest.approx(mean)
     assert c["invalid_ibs"] == 0 and c["include_invalid_ibs"] is False  # numbers stay numbers
+    ev = c["evaluator"]  # what judged the grasps: both modes, the PD-driven wrist of today's evaluator included
+    assert ev["protocol"]["mode"] == "protocol" and ev["strict"]["mode"] == "strict"
+    assert ev["strict"]["wrist_stiffness_n_m"] == EvalConfig().wrist_stiffness_n_m == 800.0
     assert c["ibs_sources"] == ["complete"] and set(r["ibs_source"]) == {"complete"}
     full = r["ibs_source"]["complete"]["results"]
     assert set(full) == {"full"} and 0.0 <= full["full"]["success_protocol"] <= 1.0

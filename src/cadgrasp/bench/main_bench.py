@@ -49,6 +49,7 @@ from cadgrasp.pipeline import PipelineConfig
 from cadgrasp.predict import model_info
 from cadgrasp.predict.model import DEFAULT_WEIGHTS_NOTE
 from cadgrasp.scenes.generate import DENSITIES
+from cadgrasp.sim_eval import eval_settings
 from cadgrasp.stage1.learned import LearnedStage1Config
 
 ABLATIONS = ("full", "no_ibs_ranking", "no_grasp_ranking_k1", "no_decomposition")
@@ -342,6 +343,7 @@ def _header(
             "seeds": c.seed_values,
             "rows": rows,
             "torch_threads": part_threads(bench, c),
+            "evaluator": eval_settings(),
         },
         "device": device_info(c.device),
         "models": models,

@@ -49,7 +49,7 @@ from cadgrasp.formats import load_grasps, load_scene
 from cadgrasp.optimize import EnergyWeights
 from cadgrasp.optimize.recovery import determined_inputs, recovery_errors
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
-from cadgrasp.sim_eval import EvalConfig, Evaluator
+from cadgrasp.sim_eval import EvalConfig, Evaluator, eval_settings
 from cadgrasp.stage1 import OracleStage1, OracleViewConfig, oracle_view
 from cadgrasp.structures import IBS_CLOUD_SOURCES, GraspSet, IBSCandidate, Scene
 
@@ -422,6 +422,7 @@ def bench_oracle(
             "ibs": "ground truth (labelled from the complete scene geometry)",
             "ibs_sources": list(sources),
             "observed_view": dataclasses.asdict(c.view) if "observed" in sources else None,
+            "evaluator": eval_settings(),
         },
         "device": device_info(device),
         "reference_penetration_mm": _pen_stats(np.array([c.reference_penetration_m for c in cases])),

@@ -1,6 +1,6 @@
 """MuJoCo grasp evaluator mirroring the DexGraspNet 2.0 lift protocol (the only judge of success)."""
 
-from cadgrasp.sim_eval.config import EvalConfig
+from cadgrasp.sim_eval.config import EvalConfig, eval_settings
 from cadgrasp.sim_eval.evaluator import REASONS, EvalResult, Evaluator, GraspRecord, evaluate_grasps
 from cadgrasp.sim_eval.hold import HoldCheck, check_hold
 from cadgrasp.sim_eval.waypoints import (
@@ -27,6 +27,7 @@ __all__ = [
     "Waypoints",
     "build_world",
     "compute_waypoints",
+    "eval_settings",
     "evaluate_grasps",
     "move_fingertips",
 ]

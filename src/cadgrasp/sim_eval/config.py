@@ -125,3 +125,17 @@ class EvalConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def eval_settings(config: "EvalConfig | None" = None) -> dict:
+    """The evaluator's settings as a benchmark records them: ``{mode: every field}`` for both modes of ``config``
+    (default :class:`EvalConfig`), the wrist included; ``n_workers`` is left out (it changes speed, not verdicts)."""
+    from dataclasses import replace
+
+    base = config or EvalConfig()
+    out = {}
+    for mode in MODES:
+        d = asdict(replace(base, mode=mode))
+        d.pop("n_workers", None)
+        out[mode] = d
+    return out
