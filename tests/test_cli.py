@@ -265,7 +265,13 @@ def test_synth_json_then_eval_confirms(tmp_path, capsys):
     assert main(args) == 0  # resumed: nothing to do
     assert "1 already done" in capsys.readouterr().out
     assert main([*args[:3], "2", *args[4:]]) == 2  # other settings in the same folder
-    assert "other settings" in capsys.readouterr().err
+    assert "pass --grow to keep its 1 finished scenes" in capsys.readouterr().err  # ... that only grow the set
+    assert main([*args[:3], "2", *args[4:], "--grow"]) == 0  # grown: the finished scene stays
+    assert "1 already done" in capsys.readouterr().out
+    m = json.loads((tmp_path / "grasps" / "manifest.json").read_text())
+    assert m["config"]["grasps_per_object"] == 2 and set(m["earlier_configs"]) == {m["scenes"]["box"]["config_sha256"]}
+    assert main([*args[:3], "2", "--preset", "quick", "--batch", "4", "--workers", "1", "--grow"]) == 2
+    assert "other settings (differing: batch)" in capsys.readouterr().err  # not a growth
 
 
 def test_help_does_not_import_the_library():
