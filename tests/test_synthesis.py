@@ -455,6 +455,66 @@ def test_a_grown_folder_keeps_its_scenes_whose_grasps_are_among_the_larger_reque
         np.testing.assert_array_equal(ga.q[i], gb.q[j])
 
 
+def test_merging_a_side_folder_gives_what_one_run_in_place_gives(tmp_path, box_scene):
+    from dataclasses import replace
+
+    from cadgrasp.data.jobs import JobRunner
+    from cadgrasp.data.layout import DatasetLayout
+    from cadgrasp.data.merge import merge_synth
+    from cadgrasp.data.synth import request_grows
+    from cadgrasp.formats.manifest import save_job_manifest
+
+    full = _folder(tmp_path / "full", box_scene)
+    synthesize_dataset(full, TINY)
+    mf = json.loads((full / "grasps" / "manifest.json").read_text())
+
+    def dest_without_two_b(name):  # DEST finished box_a itself; two_b is still to do there
+        d = tmp_path / name
+        shutil.copytree(full, d)
+        m = json.loads((d / "grasps" / "manifest.json").read_text())
+        del m["scenes"]["two_b"]
+        save_job_manifest(d / "grasps" / "manifest.json", m)
+        (d / "grasps" / "two_b.npz").unlink()
+        return d
+
+    side = tmp_path / "side"  # a side folder with copies of the scene files that finished both
+    shutil.copytree(full, side)
+    dest = dest_without_two_b("dest")
+    assert merge_synth(side, dest, dry_run=True)["merged"] == ["two_b"] and not (dest / "grasps/two_b.npz").exists()
+    out = merge_synth(side, dest)
+    assert (out["merged"], out["already"], out["refused"]) == (["two_b"], ["box_a"], {})
+    md = json.loads((dest / "grasps" / "manifest.json").read_text())
+    assert md["scenes"] == mf["scenes"] and md["summary"] == mf["summary"] and out["grasps"] == mf["summary"]["kept"]
+    assert (dest / "grasps/two_b.npz").read_bytes() == (full / "grasps/two_b.npz").read_bytes()
+    assert merge_synth(side, dest)["merged"] == []  # rerun: nothing more
+    # refused, with the reason: another scene file in DEST, a changed grasp file in SRC, other settings
+    for case in ("scene", "output", "settings"):
+        d, s = dest_without_two_b(f"dest_{case}"), tmp_path / f"side_{case}"
+        shutil.copytree(side, s)
+        if case == "scene":
+            (d / "two_b.json").write_text((d / "two_b.json").read_text().replace('"can"', '"tin"'))
+        elif case == "output":
+            (s / "grasps/two_b.npz").write_bytes(b"junk")
+        else:
+            m = json.loads((s / "grasps/manifest.json").read_text())
+            m["scenes"]["two_b"]["config_sha256"] = "0" * 64
+            save_job_manifest(s / "grasps/manifest.json", m)
+        out = merge_synth(s, d)
+        assert out["merged"] == [] and not (d / "grasps/two_b.npz").exists()
+        why = {"scene": "not the scene SRC synthesized", "output": "missing or changed", "settings": "never"}
+        assert why[case] in out["refused"]["two_b"], out["refused"]
+    # DEST grown since SRC was made: SRC's scenes merge, named with the request they were made with
+    d = dest_without_two_b("dest_grown")
+    large = replace(TINY, grasps_per_object=3)
+    lay = DatasetLayout(d)
+    JobRunner(lay, "synth", SYNTH_JOB_VERSION, large, [], grows=request_grows, grow=True).flush()
+    assert merge_synth(side, d)["merged"] == ["two_b"]
+    m = json.loads((d / "grasps/manifest.json").read_text())
+    assert m["scenes"]["two_b"]["config_sha256"] == mf["config_sha256"] == m["scenes"]["box_a"]["config_sha256"]
+    with pytest.raises(CadGraspError, match="no synthesized grasps"):
+        merge_synth(tmp_path / "nowhere", d)
+
+
 def test_dataset_errors(tmp_path):
     with pytest.raises(CadGraspError, match="no scene files"):
         synthesize_dataset(tmp_path, TINY)

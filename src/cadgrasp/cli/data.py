@@ -1,5 +1,6 @@
 """``cadgrasp data info DIR``: what a dataset folder holds, read from its files (``docs/data.md``);
-``cadgrasp data ibs-filter DIR``: apply synthesis's IBS force-closure filter to a folder made before it.
+``cadgrasp data ibs-filter DIR``: apply synthesis's IBS force-closure filter to a folder made before it;
+``cadgrasp data merge SRC DEST``: bring the grasps of scenes synthesized in another folder into a dataset.
 
 Scenes per density, distinct objects, grasps and hand, the object split, the kept grasps' contact gaps and
 held / target-lifted / robust fractions (from the grasp files' columns), and the share of stored IBS labels
@@ -17,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     from cadgrasp.data.info import InfoConfig
 
     p = sub.add_parser("data", help="dataset folders: `data info DIR` reports what one holds", description=__doc__)
-    s = p.add_subparsers(dest="data_command", required=True, metavar="{info,ibs-filter}")
+    s = p.add_subparsers(dest="data_command", required=True, metavar="{info,ibs-filter,merge}")
     i = s.add_parser(
         "info", help="counts, split, contact gaps and label fractions of a dataset folder", description=__doc__
     )
@@ -35,6 +36,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     f.add_argument("dir", metavar="DIR", help="the dataset folder (DIR/grasps/ from `cadgrasp synth`)")
     add_json_flag(f)
     f.set_defaults(func=run_ibs_filter)
+    g = s.add_parser(
+        "merge",
+        help="copy the grasps of scenes synthesized in another folder (same settings) into a dataset",
+        description="For every scene SRC finished with DEST's synthesis settings (or settings DEST was grown from), "
+        "whose grasp file still checks and whose scene file is DEST's: copies SRC/grasps/<scene>.npz and its "
+        "manifest entry into DEST, unless DEST finished the scene itself; reports why any other scene was not "
+        "merged (cadgrasp.data.merge). Rerun as it is after an interruption.",
+    )
+    g.add_argument(
+        "src", metavar="SRC", help="a folder synthesized with `cadgrasp synth SRC` (copies of DEST's scenes)"
+    )
+    g.add_argument("dest", metavar="DEST", help="the dataset folder to merge into")
+    g.add_argument("--dry-run", action="store_true", help="check and report, write nothing (default: off)")
+    add_json_flag(g)
+    g.set_defaults(func=run_merge)
 
 
 def run_info(args: argparse.Namespace) -> int:
@@ -61,4 +77,22 @@ def run_ibs_filter(args: argparse.Namespace) -> int:
             f"{out['after']} of {out['before']} grasps in {out['scenes']} scenes kept; {out['ibs_rejected']} dropped "
             "(their IBS fails the force-closure filter)"
         )
+    return 0
+
+
+def run_merge(args: argparse.Namespace) -> int:
+    from cadgrasp.data.merge import merge_synth
+
+    out = merge_synth(dataset_folder(args.src), dataset_folder(args.dest), dry_run=args.dry_run)
+    if args.json:
+        print_json(out)
+        return 0
+    verb = "would merge" if args.dry_run else "merged"
+    names = ", ".join(out["merged"]) or "-"
+    print(
+        f"{verb} {len(out['merged'])} scenes ({out['kept']} grasps) into {args.dest}: {names}; "
+        f"{len(out['already'])} already there; {out['grasps']} grasps in {args.dest} after the merge"
+    )
+    for scene, why in out["refused"].items():
+        print(f"  not merged: {scene}: {why}")
     return 0
