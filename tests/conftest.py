@@ -5,6 +5,7 @@ import os
 # As `import cadgrasp` does: test modules that import mujoco first must still get headless EGL.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import numpy as np
 import pytest
 import torch
 
@@ -100,3 +101,14 @@ def box_root(tmp_path_factory, turned_box_grasps):
     render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
     compute_dataset_graspness(r)
     return r
+
+
+def assert_same_grasps(a: dict, b: dict) -> None:
+    """Two ``{file name: [arrays and values]}`` digests of grasp files are equal, arrays bit for bit."""
+    assert a.keys() == b.keys()
+    for name in a:
+        for x, y in zip(a[name], b[name]):
+            if isinstance(x, np.ndarray):
+                np.testing.assert_array_equal(x, y)
+            else:
+                assert x == y

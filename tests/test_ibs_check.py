@@ -17,6 +17,7 @@ from cadgrasp.ibs.ranking import FCConfig
 from cadgrasp.structures import PrimitiveAsset, Scene, SceneObject
 from cadgrasp.synthesis.synthesizer import SynthConfig
 from cadgrasp.synthesis.validate import RobustnessConfig, ValidationConfig
+from conftest import assert_same_grasps
 
 TEST = Path(__file__).parents[1] / "data" / "test"
 
@@ -76,14 +77,7 @@ def test_filtering_a_folder_made_without_the_filter_writes_what_a_run_with_it_wr
     with_filter = synthesize_dataset(b, TINY)
     assert out["before"] == before and out["after"] == with_filter["kept"]
     assert out["ibs_rejected"] == with_filter["ibs_rejected"] > 0  # the narrow cone dropped some
-    fa, fb = _files(a), _files(b)
-    assert fa.keys() == fb.keys()
-    for name in fa:
-        for x, y in zip(fa[name], fb[name]):
-            if isinstance(x, np.ndarray):
-                np.testing.assert_array_equal(x, y)
-            else:
-                assert x == y
+    assert_same_grasps(_files(a), _files(b))
     assert _scene_stats(a) == _scene_stats(b)
     ma, mb = (json.loads((r / "grasps" / "manifest.json").read_text()) for r in (a, b))
     assert ma["config_sha256"] == mb["config_sha256"] and ma["config"] == mb["config"]

@@ -31,6 +31,7 @@ from cadgrasp.synthesis.scene_sdf import (
 )
 from cadgrasp.synthesis.synthesizer import GraspSynthesizer, SynthConfig
 from cadgrasp.synthesis.validate import RobustnessConfig, ValidationConfig
+from conftest import assert_same_grasps
 
 D = torch.float64
 ONE = np.array([1.0, 0, 0, 0])
@@ -347,17 +348,6 @@ def _content(folder):
     return out, scenes
 
 
-def _assert_same_grasps(a: dict, b: dict) -> None:
-    """The grasp files' contents (``_content(folder)[0]``) are equal, arrays bit for bit."""
-    assert a.keys() == b.keys()
-    for name in a:
-        for x, y in zip(a[name], b[name]):
-            if isinstance(x, np.ndarray):
-                np.testing.assert_array_equal(x, y)
-            else:
-                assert x == y
-
-
 def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
     a = _folder(tmp_path / "a", box_scene)
     s = synthesize_dataset(a, TINY)
@@ -387,7 +377,7 @@ def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
     assert s2["scenes_skipped"] == 1
     ca, cb = _content(a), _content(b)
     assert ca[1] == cb[1]
-    _assert_same_grasps(ca[0], cb[0])
+    assert_same_grasps(ca[0], cb[0])
     # validating one candidate at a time and stopping at each object's cap keeps the same grasps as validating all
     from cadgrasp.synthesis.validate import GraspValidator
 
@@ -398,7 +388,7 @@ def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
     s3 = synthesize_dataset(c, TINY)
     assert s3["skipped"] > 0 and s3["kept"] == s["kept"] and s3["candidates"] == s["candidates"]
     cc = _content(c)
-    _assert_same_grasps(ca[0], cc[0])
+    assert_same_grasps(ca[0], cc[0])
     # other settings in the same folder: a clear error, nothing overwritten
     with pytest.raises(CadGraspError, match="other settings .*grasps_per_object.*--overwrite"):
         synthesize_dataset(b, SynthRequest("leap", grasps_per_object=3, batch=3, max_rounds=1))

@@ -108,12 +108,11 @@ def _synth_requests(layout: DatasetLayout, notes: list[str]) -> list[dict]:
     """The synthesis requests the grasp files were made with (one, unless the folder was grown with
     ``cadgrasp synth --grow``): per request its config hash, the scenes it made and its growing fields."""
     from cadgrasp.data.synth import GROWING_FIELDS
+    from cadgrasp.formats.manifest import load_job_manifest
 
     path = layout.manifest("synth")
     if not path.is_file():
         return []
-    from cadgrasp.formats.manifest import load_job_manifest
-
     m = load_job_manifest(path, "synth")
     configs = {sha: e["config"] for sha, e in m.get("earlier_configs", {}).items()} | {m["config_sha256"]: m["config"]}
     made = Counter(e.get("config_sha256", m["config_sha256"]) for e in m["scenes"].values())

@@ -14,9 +14,9 @@ Everything else is reported per scene with the reason, never copied. Files are c
 written last (with the summary recomputed), so an interrupted merge is rerun as it is.
 """
 
-import shutil
 from pathlib import Path
 
+from cadgrasp.atomic import atomic_write_bytes
 from cadgrasp.data.jobs import file_sha256
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError
@@ -44,21 +44,17 @@ def merge_synth(src: str | Path, dest: str | Path, dry_run: bool = False) -> dic
     known = {md["config_sha256"], *md.get("earlier_configs", {})}
     out: dict = {"merged": [], "kept": 0, "refused": {}, "already": []}
     for scene, entry in sorted(ms["scenes"].items()):
-        sha = entry.get("config_sha256", ms["config_sha256"])
-        why = _refusal(ls, ld, scene, entry, sha, known)
         if scene in md["scenes"]:
             out["already"].append(scene)
             continue
+        sha = entry.get("config_sha256", ms["config_sha256"])
+        why = _refusal(ls, ld, entry, sha, known)
         if why:
             out["refused"][scene] = why
             continue
         if not dry_run:
             for rel in entry["outputs"]:
-                target = ld.root / rel
-                target.parent.mkdir(parents=True, exist_ok=True)
-                tmp = target.with_name(target.name + ".tmp")
-                shutil.copyfile(ls.root / rel, tmp)
-                tmp.replace(target)
+                atomic_write_bytes(ld.root / rel, (ls.root / rel).read_bytes())
         merged = {k: v for k, v in entry.items() if k != "config_sha256"}
         if sha != md["config_sha256"]:  # made with a request DEST was grown from: say which
             merged["config_sha256"] = sha
@@ -75,8 +71,8 @@ def merge_synth(src: str | Path, dest: str | Path, dry_run: bool = False) -> dic
     return out
 
 
-def _refusal(ls: DatasetLayout, ld: DatasetLayout, scene: str, entry: dict, sha: str, known: set) -> str | None:
-    """Why SRC's finished ``scene`` cannot be merged into DEST (None: it can)."""
+def _refusal(ls: DatasetLayout, ld: DatasetLayout, entry: dict, sha: str, known: set) -> str | None:
+    """Why SRC's scene (its manifest ``entry``) cannot be merged into DEST (None: it can)."""
     if entry.get("status") != "done":
         return "not finished in SRC"
     if sha not in known:
