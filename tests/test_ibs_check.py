@@ -10,7 +10,7 @@ import pytest
 
 from cadgrasp.data.ibs_check import IBSCheckConfig, IBSChecker
 from cadgrasp.data.ibs_filter import filter_dataset
-from cadgrasp.data.synth import SynthRequest, synthesize_dataset
+from cadgrasp.data.synth import TIMING_KEYS, SynthRequest, synthesize_dataset
 from cadgrasp.errors import CadGraspError
 from cadgrasp.formats import load_grasps, load_scene, save_scene
 from cadgrasp.ibs.ranking import FCConfig
@@ -62,8 +62,7 @@ def _files(root: Path) -> dict:
 def _scene_stats(root: Path) -> dict:
     scenes = json.loads((root / "grasps" / "manifest.json").read_text())["scenes"]
     return {
-        s: {k: v for k, v in e["stats"].items() if k not in ("optimize_s", "simulate_s", "ibs_check_s")}
-        | {"outputs": e["outputs"]}
+        s: {k: v for k, v in e["stats"].items() if k not in TIMING_KEYS} | {"outputs": e["outputs"]}
         for s, e in scenes.items()
     }
 

@@ -8,7 +8,7 @@ import torch
 
 from cadgrasp.data.jobs import file_sha256
 from cadgrasp.data.synth import JOB_VERSION as SYNTH_JOB_VERSION
-from cadgrasp.data.synth import SynthRequest, request_grows, synthesize_dataset
+from cadgrasp.data.synth import TIMING_KEYS, SynthRequest, request_grows, synthesize_dataset
 from cadgrasp.errors import CadGraspError
 from cadgrasp.formats import load_grasps, save_scene
 from cadgrasp.formats.manifest import config_sha256
@@ -343,9 +343,26 @@ def _content(folder):
         out[f.name] = (g.T_table_wrist, g.q, g.point, g.target, {k: v.tolist() for k, v in g.extras.items()})
     scenes = json.loads((folder / "grasps" / "manifest.json").read_text())["scenes"]
     for s in scenes.values():
-        for k in ("optimize_s", "simulate_s", "ibs_check_s"):
+        for k in TIMING_KEYS:
             s["stats"].pop(k)
     return out, scenes
+
+
+def test_synth_totals_count_cpu_seconds_only_over_the_scenes_that_recorded_them():
+    from cadgrasp.data.synth import synth_totals
+
+    def scene(kept, rejected, **t):
+        base = {"candidates": 10, "kept": kept, "objects": 1, "strict_success": kept, "kept_per_object": {"o": kept}}
+        return base | {"rejected": {"dropped": rejected}, "optimize_s": 1.0, "simulate_s": 1.0} | t
+
+    old = scene(4, 2)  # made before cpu_s was recorded
+    new = [scene(3, 5, cpu_s=1.5), scene(6, 4, cpu_s=3.0)]
+    t = synth_totals({"a": old, "b": new[0], "c": new[1]}, "leap")
+    assert t["kept"] == 13 and t["cpu_s_scenes"] == 2 and t["cpu_s"] == 4.5
+    assert t["kept_per_process_cpu_hour"] == pytest.approx(3600 * 9 / 4.5)
+    assert t["validated_per_process_cpu_hour"] == pytest.approx(3600 * (5 + 6) / 4.5)
+    assert t["kept_per_cpu_hour"] == pytest.approx(3600 * 13 / 6.0)  # wall seconds, every scene
+    assert synth_totals({"a": old}, "leap")["kept_per_process_cpu_hour"] is None
 
 
 def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
@@ -355,6 +372,10 @@ def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
     m = json.loads((a / "grasps" / "manifest.json").read_text())
     assert m["format"] == "cadgrasp.job" and m["job"] == "synth" and m["config"]["hand"] == "leap"
     assert m["summary"]["code_versions"] and (a / "grasps" / "config.json").is_file()
+    # every scene records its CPU seconds (process time, all threads), and the summary rates count them
+    assert all(e["stats"]["cpu_s"] > 0 for e in m["scenes"].values())
+    assert m["summary"]["cpu_s_scenes"] == 2 and m["summary"]["cpu_s"] > 0
+    assert m["summary"]["kept_per_process_cpu_hour"] == pytest.approx(3600 * s["kept"] / m["summary"]["cpu_s"], 0.01)
     # interrupted after the first scene, then resumed
     b = _folder(tmp_path / "b", box_scene)
     import cadgrasp.data.synth as ds

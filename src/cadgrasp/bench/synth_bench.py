@@ -101,6 +101,8 @@ def bench_synth(config: SynthBenchConfig | None = None, folder: str | Path | Non
         "optimize_s_total": s["optimize_s"],
         "simulate_s_total": s["simulate_s"],
         "ibs_check_s_total": s["ibs_check_s"],
+        "cpu_s_total": s["cpu_s"],
+        "kept_per_process_cpu_hour": s["kept_per_process_cpu_hour"],
         "reevaluation_agreement": agree / total if total else float("nan"),
         "reevaluated": total,
         "objects_total": s["objects"],

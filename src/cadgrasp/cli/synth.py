@@ -159,9 +159,15 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"  {s['scenes']} scenes ({s['scenes_skipped']} already done), {s['objects']} objects; optimize "
         f"{s['optimize_s']:.0f} s, simulate {s['simulate_s']:.0f} s, IBS check {s['ibs_check_s']:.0f} s "
-        f"(summed over {where}) on {device}; {s['kept_per_cpu_hour']:.0f} kept per CPU-hour; "
+        f"(summed over {where}) on {device}; {s['kept_per_cpu_hour']:.0f} kept per worker-hour of wall; "
         f"this run: {s['wall_s']:.0f} s wall"
     )
+    if s.get("kept_per_process_cpu_hour") is not None:
+        print(
+            f"  {s['cpu_s']:.0f} CPU seconds over the {s['cpu_s_scenes']} scenes that record them: "
+            f"{s['validated_per_process_cpu_hour']:.0f} validated and {s['kept_per_process_cpu_hour']:.0f} kept "
+            "per CPU-hour"
+        )
     if "graspness" in out:
         g = out["graspness"]
         print(f"  graspness labels: {g['views_labelled']} views labelled, {g['views_skipped']} up to date")

@@ -89,6 +89,8 @@ one round of 8 short candidates per object, minutes instead of hours; its grasps
 
 
 GROWING_FIELDS = ("grasps_per_object", "max_rounds")
+# per-scene stats that measure time, not content: they differ between runs that write identical grasps
+TIMING_KEYS = ("optimize_s", "simulate_s", "ibs_check_s", "cpu_s")
 """The request's fields a folder may grow in (:func:`request_grows`)."""
 
 
@@ -134,6 +136,7 @@ def synthesize_scene(
     stats = {"objects": len(scene.objects), "candidates": 0, "simulated": 0, "kept": 0, "strict_success": 0}
     stats["robust"] = stats["ibs_rejected"] = 0
     t_opt = t_sim = t_ibs = 0.0
+    cpu0 = time.process_time()  # CPU seconds of this process, all its threads: not inflated by a busy machine
     names = scene.object_names()
     for o, name in enumerate(names):
         got = 0
@@ -188,6 +191,7 @@ def synthesize_scene(
     stats["skipped"] = int(reasons.get(SKIPPED, 0))
     stats["optimize_s"], stats["simulate_s"] = round(t_opt, 3), round(t_sim, 3)
     stats["ibs_check_s"] = round(t_ibs, 3)
+    stats["cpu_s"] = round(time.process_time() - cpu0, 3)
     return grasps, stats
 
 
@@ -321,6 +325,12 @@ def synth_totals(scenes: dict[str, dict], hand: str) -> dict:
     sim = sum(s["simulate_s"] for s in scenes.values())
     ibs = sum(s.get("ibs_check_s", 0.0) for s in scenes.values())  # not recorded before stop 35
     cpu = opt + sim + ibs
+    # CPU seconds proper (recorded since stop 36): the rates above count wall seconds per scene, which a paused or
+    # contended worker inflates; these count only the scenes that recorded it
+    timed = [s for s in scenes.values() if "cpu_s" in s]
+    cpu_proper = sum(s["cpu_s"] for s in timed)
+    kept_timed = sum(s["kept"] for s in timed)
+    validated_timed = sum(s["candidates"] - sum(s["rejected"].values()) - s.get("skipped", 0) for s in timed)
     skipped = sum(s.get("skipped", 0) for s in scenes.values())
     # every candidate is rejected (with a reason), skipped (its object had enough before it) or validated
     validated = cand - sum(rejected.values()) - skipped
@@ -345,6 +355,10 @@ def synth_totals(scenes: dict[str, dict], hand: str) -> dict:
         "ibs_check_s": round(ibs, 2),
         "validated_per_cpu_hour": 3600 * validated / cpu if cpu > 0 else 0.0,
         "kept_per_cpu_hour": 3600 * kept / cpu if cpu > 0 else 0.0,
+        "cpu_s": round(cpu_proper, 2),
+        "cpu_s_scenes": len(timed),
+        "validated_per_process_cpu_hour": 3600 * validated_timed / cpu_proper if cpu_proper > 0 else None,
+        "kept_per_process_cpu_hour": 3600 * kept_timed / cpu_proper if cpu_proper > 0 else None,
         "code_versions": sorted({s.get("code_version", "unknown") for s in scenes.values()}),
     }
 
