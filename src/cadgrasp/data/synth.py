@@ -89,9 +89,10 @@ one round of 8 short candidates per object, minutes instead of hours; its grasps
 
 
 GROWING_FIELDS = ("grasps_per_object", "max_rounds")
-# per-scene stats that measure time, not content: they differ between runs that write identical grasps
-TIMING_KEYS = ("optimize_s", "simulate_s", "ibs_check_s", "cpu_s")
 """The request's fields a folder may grow in (:func:`request_grows`)."""
+
+TIMING_KEYS = ("optimize_s", "simulate_s", "ibs_check_s", "cpu_s")
+"""The per-scene stats that measure time, not content: they differ between runs that write identical grasps."""
 
 
 def request_grows(old: dict, new: dict) -> bool:
