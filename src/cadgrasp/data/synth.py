@@ -326,16 +326,15 @@ def synth_totals(scenes: dict[str, dict], hand: str) -> dict:
     sim = sum(s["simulate_s"] for s in scenes.values())
     ibs = sum(s.get("ibs_check_s", 0.0) for s in scenes.values())  # not recorded before stop 35
     cpu = opt + sim + ibs
+    skipped = sum(s.get("skipped", 0) for s in scenes.values())
+    validated = sum(_validated(s) for s in scenes.values())
+    tested = cand - skipped
     # CPU seconds proper (recorded since stop 36): the rates above count wall seconds per scene, which a paused or
     # contended worker inflates; these count only the scenes that recorded it
     timed = [s for s in scenes.values() if "cpu_s" in s]
     cpu_proper = sum(s["cpu_s"] for s in timed)
     kept_timed = sum(s["kept"] for s in timed)
-    validated_timed = sum(s["candidates"] - sum(s["rejected"].values()) - s.get("skipped", 0) for s in timed)
-    skipped = sum(s.get("skipped", 0) for s in scenes.values())
-    # every candidate is rejected (with a reason), skipped (its object had enough before it) or validated
-    validated = cand - sum(rejected.values()) - skipped
-    tested = cand - skipped
+    validated_timed = sum(_validated(s) for s in timed)
     return {
         "hand": hand,
         "scenes": len(scenes),
@@ -362,6 +361,12 @@ def synth_totals(scenes: dict[str, dict], hand: str) -> dict:
         "kept_per_process_cpu_hour": 3600 * kept_timed / cpu_proper if cpu_proper > 0 else None,
         "code_versions": sorted({s.get("code_version", "unknown") for s in scenes.values()}),
     }
+
+
+def _validated(stats: dict) -> int:
+    """A scene's validated candidates: every candidate is rejected (with a reason), skipped (its object had
+    enough before it) or validated."""
+    return stats["candidates"] - sum(stats["rejected"].values()) - stats.get("skipped", 0)
 
 
 def _median_p90(values: list[float]) -> dict:
