@@ -4,8 +4,9 @@ in protocol mode), in protocol and strict mode, one scene at a time.
     python scripts/reevaluate_grasps.py DIR --out RUN [--modes protocol,strict] [--workers N]
 
 Per scene the verdicts go to ``RUN/<scene>.<mode>.json`` (atomic; a rerun skips scenes already done), the totals
-to ``RUN/summary.json`` and stdout. A stored grasp passed synthesis' validation (strict lift, target held,
-perturbation-robust), so anything below 100 % here measures how reproducible a verdict is.
+to ``RUN/summary.json`` and stdout, protocol mode with the bar (``bar``, ``met``). A stored grasp passed synthesis'
+validation (strict lift, target held, perturbation-robust), so anything below 100 % here measures how reproducible
+a verdict is.
 """
 
 import argparse
@@ -17,6 +18,8 @@ from cadgrasp.atomic import atomic_write_json
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.formats import load_grasps, load_scene
 from cadgrasp.sim_eval import EvalConfig, evaluate_grasps
+
+PROTOCOL_BAR = 0.99
 
 
 def main() -> None:
@@ -51,8 +54,11 @@ def main() -> None:
             t["held"] += sum(bool(r.get("held")) for r in recs)
             t["failed"] += [f"{scene_name}#{r['index']}: {r.get('reason')}" for r in recs if not r["success"]]
             print(f"{scene_name} {mode}: {sum(bool(r['success']) for r in recs)}/{len(recs)}", flush=True)
-    for t in totals.values():
+    for mode, t in totals.items():
         t["success_rate"] = t["success"] / max(t["grasps"], 1)
+        if mode == "protocol":  # issue 12's bar for re-evaluated stored grasps
+            t["bar"] = PROTOCOL_BAR
+            t["met"] = t["success_rate"] >= PROTOCOL_BAR
     summary = {"data": str(a.data), "modes": totals, "wall_s": time.perf_counter() - t0}
     atomic_write_json(a.out / "summary.json", summary)
     print(json.dumps({m: {k: v for k, v in t.items() if k != "failed"} for m, t in totals.items()}, indent=1))
