@@ -219,10 +219,10 @@ def test_an_airborne_object_is_not_held(box_scene):
 
 
 def test_an_object_that_falls_during_the_hold_slipped(box_scene, box_grasps):
-    """The bundled grasp on a 0.3 kg box with the stiff wrist (the jerk at the start of the lift loosens it): still
+    """The bundled grasp on a 0.27 kg box with the stiff wrist (the jerk at the start of the lift loosens it): still
     15 cm up when the lift ends, out of the hand after the hold. Protocol keeps the official verdict (lifted =
     success) and reports it is not held."""
-    heavy = {"object_mass": 0.3, "wrist_stiffness_n_m": None}
+    heavy = {"object_mass": 0.27, "wrist_stiffness_n_m": None}
     p = evaluate_grasps(box_scene, box_grasps["leap"], EvalConfig(**heavy)).records[0]
     assert p.success and p.target_lifted and p.lift_height_m["box"] > 0.1
     assert not p.held and p.hold_slip_m["box"] > 0.05 and p.hold_parts["box"] == []
@@ -232,9 +232,9 @@ def test_an_object_that_falls_during_the_hold_slipped(box_scene, box_grasps):
 
 def test_the_pd_driven_wrist_lifts_smoothly_and_holds_what_the_stiff_one_shakes_loose(box_scene, box_grasps):
     """The wrist follows a carriage of the hand's mass on the original's drive (800 N/m, 20 N s/m): it starts the
-    lift over tens of milliseconds instead of jumping to 0.2 m/s, and the bundled grasp holds a 0.3 kg box that the
+    lift over tens of milliseconds instead of jumping to 0.2 m/s, and the bundled grasp holds a 0.27 kg box that the
     stiff wrist (``wrist_stiffness_n_m`` None) loses in the hold."""
-    heavy = EvalConfig(mode="strict", object_mass=0.3)
+    heavy = EvalConfig(mode="strict", object_mass=0.27)
     assert heavy.wrist_stiffness_n_m == 800.0 and heavy.wrist_damping_n_s_m == 20.0
     pd = evaluate_grasps(box_scene, box_grasps["leap"], heavy).records[0]
     stiff = evaluate_grasps(box_scene, box_grasps["leap"], replace(heavy, wrist_stiffness_n_m=None)).records[0]

@@ -28,8 +28,12 @@ def test_width_mapper_opens_and_squeezes(hand, box_grasps):
     assert np.all(q_sq >= hm.q_lower.numpy() - 1e-12) and np.all(q_sq <= hm.q_upper.numpy() + 1e-12)
     z_palm = torch.as_tensor(hm.spec.T_root_palm_np[:3, 2])
     n_par = n0 - (n0 @ z_palm).unsqueeze(-1) * z_palm
+    # a straight finger whose pad faces along palm -z (the bundled Allegro grasp's idle ring finger) has no
+    # direction parallel to the palm to squeeze along; every other fingertip moves inward, parallel to the palm
+    squeezes = n_par.norm(dim=-1) > 0.1
+    assert squeezes.sum() >= 3
     n_par = n_par / n_par.norm(dim=-1, keepdim=True)
-    assert torch.all(((p2 - p0) * n_par).sum(-1) > 0.01)  # moved inward, parallel to the palm
+    assert torch.all(((p2 - p0) * n_par).sum(-1)[squeezes] > 0.01)
 
 
 def test_waypoint_offsets_follow_the_protocol(box_grasps):

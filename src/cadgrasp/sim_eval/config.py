@@ -2,6 +2,8 @@
 
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
+
 from cadgrasp.errors import ConfigError
 
 MODES = ("protocol", "strict")
@@ -78,6 +80,20 @@ class EvalConfig:
     validation still uses, docs/evaluator.md)."""
     wrist_damping_n_s_m: float = field(default=20.0, metadata={"legacy": 20.0})
     """The carriage's damper [N·s/m] (the original's drive damping); unused when ``wrist_stiffness_n_m`` is None."""
+    grasp_penetration_max_m: float | None = field(default=0.002, metadata={"legacy": None})
+    """Strict mode fails a grasp whose hand, at the commanded grasp pose, penetrates an object or the table by
+    more than this [m] (reason ``grasp_penetration``; measured on geometry covering the real links,
+    ``sim_eval.pose_check``). Protocol mode only reports the depth. None: not checked (the rule before)."""
+    self_penetration_max_m: float | None = field(default=0.001, metadata={"legacy": None})
+    """Strict mode fails a grasp whose links of different fingers, or a finger and the palm, penetrate each other
+    by more than this [m] at the commanded grasp pose (reason ``self_collision``). None: not checked."""
+    finger_collision: bool = field(default=True, metadata={"legacy": False})
+    """Strict mode's simulation lets links of different fingers collide with each other (protocol mode never
+    does, as the original). False: the hand passes through itself (the rule before)."""
+    finger_effort_scale: float = field(default=1.0, metadata={"legacy": 1.0})
+    """Every finger servo's torque limit is the hand's ``ActuatorGains.effort`` times this. The squeeze force is set
+    by that limit (the servos saturate), so :data:`GENTLE_EFFORT_SCALE` asks whether a grasp still holds when the
+    hand squeezes gently."""
     n_workers: int | None = None
     """Threads for batch evaluation; None = all cores."""
 
@@ -108,6 +124,12 @@ class EvalConfig:
             )
         if not self.wrist_damping_n_s_m >= 0:
             raise ConfigError("EvalConfig", "wrist_damping_n_s_m", self.wrist_damping_n_s_m, "must be >= 0 [N s/m]")
+        for k in ("grasp_penetration_max_m", "self_penetration_max_m"):
+            v = getattr(self, k)
+            if v is not None and not (np.isfinite(v) and v >= 0):
+                raise ConfigError("EvalConfig", k, v, "must be a finite depth >= 0 [m], or None (not checked)")
+        if not (np.isfinite(self.finger_effort_scale) and self.finger_effort_scale > 0):
+            raise ConfigError("EvalConfig", "finger_effort_scale", self.finger_effort_scale, "must be > 0")
         if self.object_mass is not None and self.object_mass <= 0:
             raise ConfigError(
                 "EvalConfig", "object_mass", self.object_mass, "must be > 0 [kg], or None to keep the scene's masses"
@@ -125,6 +147,26 @@ class EvalConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+GENTLE_EFFORT_SCALE = 0.4
+"""``finger_effort_scale`` of a gentle squeeze: LEAP's 0.95 N m limit becomes 0.38 N m, about 4 N at a fingertip
+0.1 m from its knuckle (a firm squeeze is the full limit, about 9 N there)."""
+
+
+def gentle_squeeze(config: "EvalConfig") -> "EvalConfig":
+    """``config`` with the fingers squeezing gently (:data:`GENTLE_EFFORT_SCALE`)."""
+    from dataclasses import replace
+
+    return replace(config, finger_effort_scale=GENTLE_EFFORT_SCALE)
+
+
+def legacy_rules(config: "EvalConfig") -> "EvalConfig":
+    """``config`` under the judge's rules before the grasp-pose checks: no penetration or self-collision limit at
+    the grasp pose, fingers passing through each other in strict mode. Benchmarks report both rules side by side."""
+    from dataclasses import replace
+
+    return replace(config, grasp_penetration_max_m=None, self_penetration_max_m=None, finger_collision=False)
 
 
 def eval_settings(config: "EvalConfig | None" = None) -> dict:

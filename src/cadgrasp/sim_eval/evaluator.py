@@ -1,6 +1,8 @@
 """Run grasps through the lift protocol in MuJoCo. The only place that decides success.
 
-Per grasp: the pre-grasp must be collision-free (analytic check), then the hand is driven
+Per grasp: the commanded grasp pose is measured (penetration into the scene, self-penetration,
+``sim_eval.pose_check``; strict mode fails it beyond its limits), the pre-grasp must be collision-free
+(analytic check), then the hand is driven
 pre-grasp -> cover -> grasp -> squeeze -> lift -> hold at ``control_hz``. An object is *lifted*
 when it ends the lift ``success_height_m`` above its start, *held* when at the end of the hold
 it is still up, at rest in the hand and touches >= 2 hand parts (``sim_eval.hold``).
@@ -24,18 +26,32 @@ from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.sim_eval.collision import hand_scene_clearance
 from cadgrasp.sim_eval.config import EvalConfig
 from cadgrasp.sim_eval.hold import HoldCheck, check_hold, object_in_hand
+from cadgrasp.sim_eval.pose_check import PoseCheck, deepest_pair, table_distance
 from cadgrasp.sim_eval.waypoints import Waypoints, compute_waypoints
-from cadgrasp.sim_eval.world import EvalWorld, build_world
+from cadgrasp.sim_eval.world import HAND_PREFIX, EvalWorld, build_world
 from cadgrasp.sim_eval.wrist import WristCarriage
 from cadgrasp.structures import GraspSet, Scene
 
-REASONS = ("pregrasp_collision", "unstable", "not_lifted", "dropped", "wrong_object", "slipped", "not_held")
-"""Failure reasons, first that applies: ``pregrasp_collision``; ``unstable`` (the simulation diverged);
+REASONS = (
+    "grasp_penetration",
+    "self_collision",
+    "pregrasp_collision",
+    "unstable",
+    "not_lifted",
+    "dropped",
+    "wrong_object",
+    "slipped",
+    "not_held",
+)
+"""Failure reasons, first that applies: strict only: ``grasp_penetration`` (the hand at the commanded grasp pose
+penetrates an object or the table by more than ``EvalConfig.grasp_penetration_max_m``) and ``self_collision``
+(links of different fingers, or a finger and the palm, penetrate each other by more than
+``EvalConfig.self_penetration_max_m``); ``pregrasp_collision``; ``unstable`` (the simulation diverged);
 ``not_lifted`` (the judged object never rose 1 cm); ``dropped`` (it rose >= 1 cm in the lift but ended
 it below ``success_height_m``); ``wrong_object`` (strict: another object was lifted, the target not);
 ``slipped`` (strict: the target was lifted but fell or slid out of the hand during the hold);
 ``not_held`` (strict: lifted and still up, but touching < ``held_min_parts`` hand parts or moving
-relative to the hand). Protocol failures are only the first four."""
+relative to the hand). Protocol failures are only ``pregrasp_collision`` to ``dropped``."""
 _INSTABILITY_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQACC,
     mujoco.mjtWarning.mjWARN_BADQVEL,
@@ -54,6 +70,14 @@ class GraspRecord:
     target: str | None
     pregrasp_clearance_m: float
     """Smallest hand-scene distance at the pre-grasp, capped at 0.01 m."""
+    grasp_penetration_m: float = 0.0
+    """Deepest hand-scene penetration at the commanded grasp pose [m] (0 when apart; ``sim_eval.pose_check``)."""
+    grasp_penetration_with: str | None = None
+    """What the hand penetrates most there (an object's name or ``"table"``), None when nothing."""
+    self_penetration_m: float = 0.0
+    """Deepest penetration between links of different fingers, or a finger and the palm, at the grasp pose [m]."""
+    self_penetration_links: list[str] = field(default_factory=list)
+    """The two hand bodies of that penetration (empty when none)."""
     lift_height_m: dict[str, float] = field(default_factory=dict)
     """Final z minus initial z of every object [m]."""
     target_inferred: bool = False
@@ -195,6 +219,30 @@ class Evaluator:
         mujoco.mj_kinematics(self.world.model, d)
         return hand_scene_clearance(self.world, d, distmax)
 
+    def check_pose(self, T_table_wrist: np.ndarray, q: np.ndarray) -> PoseCheck:
+        """The grasp-pose check (``sim_eval.pose_check``) of the hand at this wrist pose (4, 4) with joints q (J,)
+        [rad], clamped to their limits, objects at their scene poses."""
+        w, m = self.world, self.world.model
+        d = self._data()
+        lo, hi = self.hand_model.q_lower.numpy(), self.hand_model.q_upper.numpy()
+        self._reset(d, np.asarray(T_table_wrist, float), np.clip(q, lo, hi))
+        mujoco.mj_kinematics(m, d)
+        d_obj, k = deepest_pair(m, d, w.object_pairs)
+        d_tab, _ = table_distance(m, d, w.check_geoms, w.table_geom)
+        pen, what = 0.0, None
+        if min(d_obj, d_tab) < 0:
+            if d_tab < d_obj:
+                pen, what = -d_tab, "table"
+            else:
+                body = m.geom_bodyid[w.object_pairs[k, 1]]
+                pen, what = -d_obj, w.object_names[int(np.flatnonzero(w.object_body == body)[0])]
+        d_self, k = deepest_pair(m, d, w.self_pairs)
+        links = None
+        if d_self < 0:
+            a, b = w.self_pairs[k]
+            links = tuple(m.body(m.geom_bodyid[g]).name[len(HAND_PREFIX) :] for g in (a, b))
+        return PoseCheck(float(pen), what, float(max(0.0, -d_self)), links)
+
     def _reset(self, d: mujoco.MjData, T: np.ndarray, q: np.ndarray) -> None:
         w, m = self.world, self.world.model
         mujoco.mj_resetData(m, d)
@@ -206,22 +254,49 @@ class Evaluator:
 
     def _trial(self, wp: Waypoints, i: int, target: str | None, target_given: bool = True) -> GraspRecord:
         cfg, w, m = self.config, self.world, self.world.model
+        pose = self.check_pose(wp.T_grasp[i], wp.q_grasp[i])
         d = self._data()
         names = w.object_names
         self._reset(d, wp.T_pre[i], wp.q_pre[i])
         mujoco.mj_kinematics(m, d)
         clearance = hand_scene_clearance(w, d)
-        rec = GraspRecord(i, False, None, cfg.mode, target, clearance, target_inferred=not target_given)
+        rec = GraspRecord(
+            i,
+            False,
+            None,
+            cfg.mode,
+            target,
+            clearance,
+            grasp_penetration_m=pose.penetration_m,
+            grasp_penetration_with=pose.penetration_with,
+            self_penetration_m=pose.self_penetration_m,
+            self_penetration_links=list(pose.self_pair or ()),
+            target_inferred=not target_given,
+        )
         lo, hi = cfg.fingertip_ratio_min, cfg.fingertip_ratio_max
         rec.open_along_m = wp.open_move.along_m[i].tolist()
         rec.open_ok = bool(np.all(wp.open_move.ok(lo, hi)[i]))
         rec.squeeze_along_m = wp.squeeze_move.along_m[i].tolist()
         rec.squeeze_error_m = wp.squeeze_move.error_m[i].tolist()
         rec.squeeze_ok = bool(np.all(wp.squeeze_move.ok(lo, hi)[i]))
+        protocol = cfg.mode == "protocol"
+        if (
+            not protocol
+            and cfg.grasp_penetration_max_m is not None
+            and pose.penetration_m > cfg.grasp_penetration_max_m
+        ):
+            rec.reason = "grasp_penetration"
+            return rec
+        if (
+            not protocol
+            and cfg.self_penetration_max_m is not None
+            and pose.self_penetration_m > cfg.self_penetration_max_m
+        ):
+            rec.reason = "self_collision"
+            return rec
         if clearance < cfg.pregrasp_clearance_m:
             rec.reason = "pregrasp_collision"
             return rec
-        protocol = cfg.mode == "protocol"
         # As the original: set the state, step twice, set it again.
         mujoco.mj_forward(m, d)
         mujoco.mj_step(m, d, 2)

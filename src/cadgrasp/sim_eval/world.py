@@ -7,20 +7,27 @@ original's PD base follows its waypoints. Hand bodies get gravity compensation (
 hand). Finger joints are driven by position servos with the spec's gains and torque limit.
 
 Collision bits (contype / conaffinity): table 1 / 6, hand 2 / 5, objects 4 / 3 in protocol
-mode (objects ignore each other, as in the original) and 4 / 7 in strict mode. The hand never
-collides with itself (self-collision is off in the original too).
+mode (objects ignore each other, as in the original) and 4 / 7 in strict mode. In protocol mode the hand
+never collides with itself (self-collision is off in the original too); in strict mode with
+``EvalConfig.finger_collision`` links of different fingers collide (hand bit 8, every other pair of hand bodies
+excluded).
+
+The hand also carries ``kinematics.cover``'s hull geoms (contype = conaffinity = 0: never simulated), which the
+grasp-pose check (``sim_eval.pose_check``) measures on.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 
 from cadgrasp.errors import SimulationError
+from cadgrasp.kinematics.cover import COVER_PREFIX, add_cover_geoms
 from cadgrasp.kinematics.mjcf import load_hand_spec
 from cadgrasp.kinematics.spec import HandSpec
 from cadgrasp.scenes.mjcf_scene import add_objects, add_table, object_bodies, set_object_masses
 from cadgrasp.sim_eval.config import EvalConfig
+from cadgrasp.sim_eval.pose_check import rest_overlaps, self_collision_pairs
 from cadgrasp.structures import Scene
 
 HAND_PREFIX = "hand/"
@@ -62,6 +69,12 @@ class EvalWorld:
     mocap_id: int
     hand_mass_kg: float = 0.0
     """Total mass of the hand's bodies [kg]: the PD-driven wrist's carriage (``EvalConfig.wrist_stiffness_n_m``)."""
+    check_geoms: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    """Hand geoms of the grasp-pose check: the collision geoms and the cover hulls (``kinematics.cover``)."""
+    object_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), int))
+    """(P, 2) (check geom, object geom) pairs of the grasp-pose penetration check."""
+    self_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), int))
+    """(P, 2) check-geom pairs of the self-collision check (``pose_check.self_collision_pairs``)."""
 
     @property
     def object_names(self) -> list[str]:
@@ -95,12 +108,36 @@ def _prepare_hand(hand: HandSpec, cfg: EvalConfig) -> mujoco.MjSpec:
         a.gainprm = [g.kp] + [0.0] * 9
         a.biasprm = [0.0, -g.kp, -g.kv] + [0.0] * 7
         a.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        a.forcerange = [-g.effort, g.effort]
+        a.forcerange = [-g.effort * cfg.finger_effort_scale, g.effort * cfg.finger_effort_scale]
     for s in list(hs.sensors):
         hs.delete(s)
     for k in list(hs.keys):
         hs.delete(k)
+    if cfg.mode == "strict" and cfg.finger_collision:
+        _let_fingers_collide(hs, hand)
+    add_cover_geoms(hs, hand)
     return hs
+
+
+def finger_groups(hand: HandSpec, body_names: list[str]) -> dict[str, int]:
+    """Per hand body, the index of the finger chain (``HandSpec.finger_chains``) it is on, -1 for the palm
+    (every body on no chain)."""
+    chain_of = {b: k for k, chain in enumerate(hand.finger_chains) for b in chain}
+    return {b: chain_of.get(b, -1) for b in body_names}
+
+
+def _let_fingers_collide(hs: mujoco.MjSpec, hand: HandSpec) -> None:
+    """Links of different fingers collide (bit 8 on every hand geom; MuJoCo already skips parent and child), and
+    every other pair of hand bodies (the same finger, or the palm) is excluded."""
+    for g in hs.geoms:
+        g.contype |= 8
+        g.conaffinity |= 8
+    names = [b.name for b in hs.bodies if b.name != "world"]
+    group = finger_groups(hand, names)
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            if group[a] == group[b] or group[a] < 0 or group[b] < 0:
+                hs.add_exclude(bodyname1=a, bodyname2=b)
 
 
 def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
@@ -145,7 +182,11 @@ def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
     if root_j < 0 or m.jnt_type[root_j] != mujoco.mjtJoint.mjJNT_FREE:
         raise SimulationError(f"hand {hand.name!r}: root body {hand.root_body!r} must have a free joint")
     hand_bodies = {b for b in range(m.nbody) if m.body(b).name.startswith(HAND_PREFIX)}
-    hand_geoms = np.flatnonzero(np.isin(m.geom_bodyid, list(hand_bodies)))
+    check_geoms = np.flatnonzero(np.isin(m.geom_bodyid, list(hand_bodies)))
+    cover = np.array([m.geom(g).name.startswith(HAND_PREFIX + COVER_PREFIX) for g in check_geoms], dtype=bool)
+    hand_geoms = check_geoms[~cover]
+    group = finger_groups(hand, [m.body(b).name[len(HAND_PREFIX) :] for b in sorted(hand_bodies)])
+    group_of_body = {b: group[m.body(b).name[len(HAND_PREFIX) :]] for b in hand_bodies}
     part_of_link = {n: 0 for n in hand.palm_links} | {n: 1 for n in hand.thumb_links}
     part_of_link |= {n: 2 for n in hand.finger_links}
     geom_part = np.full(m.ngeom, -1, dtype=int)
@@ -159,6 +200,13 @@ def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
         if j not in act_of_joint:
             raise SimulationError(f"hand {hand.name!r}: joint {n!r} has no position actuator in the MJCF")
         acts.append(act_of_joint[j])
+    self_pairs = self_collision_pairs(m, check_geoms, group_of_body)
+    lo, hi = m.jnt_range[[m.joint(HAND_PREFIX + n).id for n in hand.joint_names]].T
+    rest = [np.clip(np.zeros(len(jq)), lo, hi), np.clip(np.asarray(hand.default_open_q), lo, hi)]
+    self_pairs = self_pairs[~rest_overlaps(m, self_pairs, jq, rest)]
+    object_geoms = [np.flatnonzero(m.geom_bodyid == b) for b in ob]
+    scene_geoms = np.concatenate(object_geoms) if object_geoms else np.zeros(0, int)
+    object_pairs = np.stack(np.meshgrid(check_geoms, scene_geoms, indexing="ij"), -1).reshape(-1, 2)
     return EvalWorld(
         model=m,
         scene=scene,
@@ -168,7 +216,7 @@ def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
         object_qpos_adr=np.array([m.jnt_qposadr[j] for j in jnt], dtype=int),
         object_dof_adr=np.array([m.jnt_dofadr[j] for j in jnt], dtype=int),
         object_mass=np.array(masses),
-        object_geoms=[np.flatnonzero(m.geom_bodyid == b) for b in ob],
+        object_geoms=object_geoms,
         table_geom=m.geom("table").id,
         hand_geoms=hand_geoms,
         geom_part=geom_part,
@@ -179,4 +227,7 @@ def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
         hand_actuators=np.array(acts, dtype=int),
         mocap_id=int(m.body_mocapid[m.body("hand_target").id]),
         hand_mass_kg=float(m.body_subtreemass[root]),
+        check_geoms=check_geoms,
+        object_pairs=object_pairs,
+        self_pairs=self_pairs,
     )

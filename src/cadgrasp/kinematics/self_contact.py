@@ -1,0 +1,170 @@
+"""A differentiable self-penetration energy on geometry that covers the hand's links.
+
+Each link is a set of convex polytopes: the pieces of its cover (``kinematics.cover``: its collision geoms, each
+grown to contain its part of the visual mesh). A point p is inside a polytope
+with outward planes (n_i, d_i) when every n_i . p + d_i <= 0, and its depth there is -max_i (n_i . p + d_i):
+exact inside a convex polytope. The energy sums the depths of every link's points (its polytopes' vertices and
+face centres) inside the polytopes of links on other fingers or the palm (links joined by a joint are left out,
+as in the judge's check, ``sim_eval.pose_check``). A bounding-sphere test first keeps only the (point,
+polytope) pairs that can touch, so a batch costs little when the fingers are apart.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from jaxtyping import Float
+from scipy.spatial import ConvexHull
+from torch import Tensor
+
+from cadgrasp.kinematics.cover import cover_pieces
+from cadgrasp.kinematics.hand_model import HandModel
+
+
+@dataclass
+class LinkPolytopes:
+    """Convex pieces of every link and the points that probe them, in link frames (tensors on the model's
+    device and dtype)."""
+
+    planes: Tensor
+    """(Q, F, 4) outward planes (n, d) of each polytope, padded with (0, 0, 0, -1) (never the max)."""
+    centre: Tensor
+    """(Q, 3) centre of each polytope's bounding sphere [m]."""
+    radius: Tensor
+    """(Q,) its radius [m]."""
+    link: Tensor
+    """(Q,) long link index of each polytope."""
+    points: Tensor
+    """(N, 3) probe points [m]: every polytope's vertices and face centres."""
+    point_link: Tensor
+    """(N,) long."""
+    allowed: Tensor
+    """(L, L) bool: link pairs whose penetration counts (different fingers or finger and palm, not joined)."""
+
+
+def _planes_of(points: np.ndarray, probes_per_edge: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Outward unit planes (F, 4) of the hull of points (V, 3), and probe points: its vertices, face centres and,
+    with ``probes_per_edge``, points along its edges (two boxes crossed like an X have no vertex inside each
+    other; their edges are)."""
+    h = ConvexHull(points, qhull_options="Pp")
+    eq = h.equations  # n . p + d <= 0 inside, |n| = 1
+    # merge coplanar facets (triangulated faces repeat their plane)
+    eq = np.unique(np.round(eq, 9), axis=0)
+    probes = [points[h.vertices], points[h.simplices].mean(1)]
+    if probes_per_edge:
+        edges = {
+            tuple(sorted((int(a), int(b))))
+            for tri in h.simplices
+            for a, b in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[0], tri[2]))
+        }
+        t = np.linspace(0, 1, probes_per_edge + 2)[1:-1, None]
+        for a, b in edges:
+            if abs(np.dot(_normal_of(h, a, b)[0], _normal_of(h, a, b)[1])) > 1 - 1e-9:
+                continue  # a triangulation's diagonal across a flat face, not an edge
+            probes.append(points[a] + t * (points[b] - points[a]))
+    return eq, np.concatenate(probes)
+
+
+def _normal_of(h: ConvexHull, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+    """The normals of the (two) hull facets sharing the edge a-b."""
+    faces = [k for k, tri in enumerate(h.simplices) if a in tri and b in tri]
+    return h.equations[faces[0], :3], h.equations[faces[-1], :3]
+
+
+def link_polytopes(model: HandModel, exact: bool = False) -> LinkPolytopes:
+    """The convex pieces of the cover (``kinematics.cover``: every collision geom grown to contain its part of
+    the visual mesh) of every link of ``model``: each piece's bounding box in its collision geom's axes (6 planes,
+    8 corners and 6 face centres: fast, a few millimetres larger than a rounded piece), or with ``exact`` the
+    piece's hull itself (hundreds of planes: what the judge measures on)."""
+    spec = model.spec
+    by_name = {lk.name: i for i, lk in enumerate(model.links)}
+    planes, centre, radius, link, probes, probe_link = [], [], [], [], [], []
+    for piece in cover_pieces(spec):
+        if piece.body not in by_name:
+            continue
+        if exact:
+            p = piece.points()
+        else:
+            c, R, h = piece.bounding_box()
+            corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * h
+            p = corners @ R.T + c
+        eq, pr = _planes_of(p, 0 if exact else 5)
+        c = (p.min(0) + p.max(0)) / 2
+        planes.append(eq)
+        centre.append(c)
+        radius.append(np.linalg.norm(p - c, axis=1).max())
+        link.append(by_name[piece.body])
+        probes.append(pr)
+        probe_link.append(np.full(len(pr), by_name[piece.body]))
+    F = max(len(e) for e in planes)
+    pad = np.zeros((len(planes), F, 4))
+    pad[..., 3] = -1.0
+    for k, e in enumerate(planes):
+        pad[k, : len(e)] = e
+    chain_of = {b: k for k, chain in enumerate(spec.finger_chains) for b in chain}
+    group = np.array([chain_of.get(lk.name, -1) for lk in model.links])
+    parent = np.array([lk.parent for lk in model.links])
+    L = len(model.links)
+    ii, jj = np.meshgrid(np.arange(L), np.arange(L), indexing="ij")
+    allowed = (group[ii] != group[jj]) & (parent[ii] != jj) & (parent[jj] != ii)
+    kw = {"device": model.device, "dtype": model.dtype}
+    polys = LinkPolytopes(
+        planes=torch.tensor(pad, **kw),
+        centre=torch.tensor(np.array(centre), **kw),
+        radius=torch.tensor(np.array(radius), **kw),
+        link=torch.tensor(np.array(link), device=model.device, dtype=torch.long),
+        points=torch.tensor(np.concatenate(probes), **kw),
+        point_link=torch.tensor(np.concatenate(probe_link), device=model.device, dtype=torch.long),
+        allowed=torch.tensor(allowed, device=model.device),
+    )
+    # link pairs that overlap at the hand's rest poses are the model's own (its collision geometry meeting at a
+    # joint), not a grasp's: as the judge, leave them out (``sim_eval.pose_check.rest_overlaps``)
+    q_rest = torch.stack([model.default_q()[0].clamp(model.q_lower, model.q_upper), torch.zeros_like(model.q_lower)])
+    q_rest = q_rest.clamp(model.q_lower, model.q_upper)
+    T = torch.eye(4, **kw).expand(2, 4, 4)
+    with torch.no_grad():
+        _, _, n, q = self_penetration_depths(model.forward_kinematics(q_rest, T), polys)
+    polys.allowed[polys.point_link[n], polys.link[q]] = False
+    polys.allowed[polys.link[q], polys.point_link[n]] = False
+    return polys
+
+
+def self_penetration_depths(
+    link_poses: Float[Tensor, "B L 4 4"], polys: LinkPolytopes, margin_m: float = 0.0
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Depths [m] of probe points inside polytopes of other fingers or the palm, grown by ``margin_m``: (depth
+    (P,), batch index (P,), point index (P,), polytope index (P,)) over the (point, polytope) pairs that are
+    inside (depth > 0)."""
+    R, t = link_poses[..., :3, :3], link_poses[..., :3, 3]
+    pts = (R[:, polys.point_link] @ polys.points[..., None]).squeeze(-1) + t[:, polys.point_link]  # (B, N, 3)
+    cen = (R[:, polys.link] @ polys.centre[..., None]).squeeze(-1) + t[:, polys.link]  # (B, Q, 3)
+    with torch.no_grad():
+        near = torch.cdist(pts, cen) < polys.radius + margin_m  # (B, N, Q)
+        near &= polys.allowed[polys.point_link][:, polys.link]
+        b, n, q = torch.nonzero(near, as_tuple=True)
+    if len(b) == 0:
+        return link_poses.new_zeros(0), b, n, q
+    Rq, tq = R[b, polys.link[q]], t[b, polys.link[q]]  # poses of the polytopes' links
+    local = ((pts[b, n] - tq)[:, None, :] @ Rq).squeeze(1)  # (P, 3) point in the polytope's link frame
+    pl = polys.planes[q]  # (P, F, 4)
+    s = (pl[..., :3] @ local[..., None]).squeeze(-1) + pl[..., 3]  # (P, F)
+    depth = margin_m - s.max(-1).values
+    inside = depth > 0
+    return depth[inside], b[inside], n[inside], q[inside]
+
+
+def self_penetration_energy_exact(
+    link_poses: Float[Tensor, "B L 4 4"], polys: LinkPolytopes, margin_m: float = 0.0
+) -> Float[Tensor, " B"]:
+    """Per grasp, the sum of probe-point depths [m] inside other fingers' or the palm's polytopes grown by
+    ``margin_m`` (0 when the hand clears itself by the margin); differentiable in the link poses."""
+    depth, b, _, _ = self_penetration_depths(link_poses, polys, margin_m)
+    return link_poses.new_zeros(link_poses.shape[0]).index_add(0, b, depth)
+
+
+def max_self_penetration(link_poses: Float[Tensor, "B L 4 4"], polys: LinkPolytopes) -> Float[Tensor, " B"]:
+    """Per grasp, the deepest probe point [m] inside another finger's or the palm's polytope (a lower bound on
+    the pair's penetration depth, exact for vertex-in-face contact)."""
+    depth, b, _, _ = self_penetration_depths(link_poses, polys)
+    out = link_poses.new_zeros(link_poses.shape[0])
+    return out.scatter_reduce(0, b, depth, "amax", include_self=True)
