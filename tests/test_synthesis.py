@@ -598,14 +598,16 @@ def test_synthesis_on_cuda_matches_the_cpu_path(box_scene):
 # -- issue 12: touching contacts, exact gaps, robustness -------------------------------------------------------
 
 
-def _opened_box_grasp(box_scene, box_grasps, opening_rad):
-    """The bundled LEAP box grasp with the index finger opened by ``opening_rad`` at MCP and PIP."""
+def _opened_box_grasp(box_scene, box_grasps, opening_rad, thumb_press_rad=0.0):
+    """The bundled LEAP box grasp with the index finger opened by ``opening_rad`` at MCP and PIP, and the thumb's
+    last joint closed by ``thumb_press_rad`` (0.2 rad presses its pad 3.8 mm into the box)."""
     g = box_grasps["leap"].subset([0])
     g.target = ["box"]
     q = g.q.copy()
     names = list(g.joint_names)
     for j in ("if_mcp", "if_pip"):
         q[0, names.index(j)] -= opening_rad
+    q[0, names.index("th_ipl")] += thumb_press_rad
     g.q = q
     return g
 
@@ -617,10 +619,10 @@ def test_contact_phase_closes_an_open_finger_onto_the_box(box_scene, box_grasps)
     from cadgrasp.synthesis.contact import ContactModel
 
     cm = ContactModel(box_scene, "leap")
-    g = _opened_box_grasp(box_scene, box_grasps, 0.15)
+    g = _opened_box_grasp(box_scene, box_grasps, 0.1, thumb_press_rad=0.2)
     before = cm.gaps(g, FINGERS)[0]
     assert 0.003 < before[1] < 0.02  # the index finger starts millimetres away
-    assert before[0] < -0.002  # and the bundled grasp's thumb is > 2 mm inside the box
+    assert before[0] < -0.002  # and the thumb > 2 mm inside the box
     q, after = cm.close(g, FINGERS)
     assert np.all(after[0, :3] <= 0.002) and np.all(after[0, :3] >= -0.002), after
     assert np.isnan(after[0, 3])  # the ring finger is not active ...
@@ -663,8 +665,8 @@ def test_validator_rejects_a_grasp_that_does_not_touch(box_scene, box_grasps):
     v = val.validate(far, np.array([[False, True, True, False]]))  # the index finger is > 2 mm away
     assert v.reason == ["contact_gap"] and "contact_gap" in REJECTIONS and not v.keep[0]
     assert v.contact_gap_m[0, 1] > 0.002 and v.simulated == 0
-    # with the thumb active: the bundled grasp's thumb is 2.7 mm inside the box (the first test that fails)
-    v = val.validate(far, FINGERS)
+    # with the thumb active and pressed 3.8 mm into the box (the first test that fails)
+    v = val.validate(_opened_box_grasp(box_scene, box_grasps, 0.3, thumb_press_rad=0.2), FINGERS)
     assert v.reason == ["contact_penetration"]
 
 

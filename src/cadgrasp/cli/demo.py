@@ -32,7 +32,7 @@ from cadgrasp.examples import BOX_GRASPS, BOX_SCENE, DEMO_SCENE
 from cadgrasp.formats import load_grasps, load_scene, save_grasps
 from cadgrasp.pipeline import PipelineConfig
 from cadgrasp.predict import PredictConfig
-from cadgrasp.sim_eval import EvalConfig, EvalResult, evaluate_grasps
+from cadgrasp.sim_eval import EvalConfig, EvalResult, evaluate_grasps, legacy_rules
 from cadgrasp.stage1.learned import LearnedStage1Config
 
 DEMO_GOAL_S = 60.0
@@ -254,6 +254,7 @@ def run_oracle(args: argparse.Namespace) -> int:
     cand = res.candidates[0]
     ibs, cloud = cand.ibs, cand.cloud
     after = [evaluate_grasps(scene, res.grasps, EvalConfig(mode=m)) for m in ("protocol", "strict")]
+    before_rule = evaluate_grasps(scene, res.grasps, legacy_rules(EvalConfig(mode="strict")))
     out = cfg.out
     out.mkdir(parents=True, exist_ok=True)
     save_grasps(res.grasps, out / f"optimized_{cfg.hand}.json")
@@ -279,6 +280,7 @@ def run_oracle(args: argparse.Namespace) -> int:
                     "ibs_source": cfg.ibs_source,
                 },
                 "optimized": [r.to_dict() for r in after],
+                "optimized_strict_before": before_rule.to_dict(),
                 "optimization_s": res.timings["optimization"],
                 "timings_s": res.timings,
                 "energy": float(res.energy[0]),
@@ -310,5 +312,7 @@ def run_oracle(args: argparse.Namespace) -> int:
     print("4) the optimized grasp:")
     for r in after:
         print(format_result(r))
+    print("   strict by the rule before the grasp-pose checks (no penetration or self-collision limit):")
+    print(format_result(before_rule))
     print(f"5) wrote {out / f'optimized_{cfg.hand}.json'}, {pics[0]}, {pics[1]}")
     return 0

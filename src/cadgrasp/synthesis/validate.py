@@ -26,7 +26,7 @@ import numpy as np
 
 from cadgrasp.errors import ConfigError
 from cadgrasp.seeds import rng as seeded_rng
-from cadgrasp.sim_eval import EvalConfig, Evaluator
+from cadgrasp.sim_eval import EvalConfig, Evaluator, legacy_rules
 from cadgrasp.structures import GraspSet, Scene
 from cadgrasp.synthesis.contact import ContactModel
 
@@ -82,13 +82,17 @@ class ValidationConfig:
     require_strict: bool = True
     """Reject grasps that fail in strict mode (``strict``): a stored grasp for X lifts (and holds) X."""
     robustness: RobustnessConfig = field(default_factory=RobustnessConfig)
-    protocol: EvalConfig = EvalConfig(mode="protocol", wrist_stiffness_n_m=None)
+    protocol: EvalConfig = legacy_rules(EvalConfig(mode="protocol", wrist_stiffness_n_m=None))
     """The protocol-mode simulation. Its wrist is the stiff one (``wrist_stiffness_n_m`` None) that validated
     every stored dataset grasp before the evaluator's PD-driven wrist (stop 34): harsher at the start of the lift,
     so a kept grasp also holds with the gentler default (re-evaluated: docs/data.md), and the settings hash of the
-    datasets made before stays the same."""
-    strict: EvalConfig = EvalConfig(mode="strict", wrist_stiffness_n_m=None)
-    """The strict-mode simulation (the same wrist)."""
+    datasets made before stays the same (``legacy_rules`` too: protocol mode applies no grasp-pose rule, and the
+    fields at their legacy values keep the hash)."""
+    strict: EvalConfig = legacy_rules(EvalConfig(mode="strict", wrist_stiffness_n_m=None))
+    """The strict-mode simulation (the same wrist), under the judge's rules before its grasp-pose checks
+    (``sim_eval.legacy_rules``: no penetration or self-collision limit at the grasp pose, fingers passing through
+    each other), with which every stored grasp was validated; the synthesizer has no self-penetration term on the
+    real links yet, so the new rule would reject most of its candidates (docs/synthesis.md)."""
 
     def __post_init__(self) -> None:
         for k in ("penetration_max_m", "contact_gap_max_m", "contact_penetration_max_m", "pregrasp_clearance_min_m"):
