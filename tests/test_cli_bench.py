@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from cadgrasp.cli.main import build_parser, main
-from cadgrasp.sim_eval import EvalConfig
+from cadgrasp.sim_eval import REASONS, EvalConfig
 
 BOXES = Path(__file__).resolve().parents[1] / "examples" / "oracle_boxes"
 BENCHES = ("eval", "scenes", "ibs", "synth", "oracle", "models")
@@ -76,6 +76,29 @@ def test_bench_eval_tiny(capsys):
     assert main(["bench", "eval", "--trials", "1", "--num-objects", "1", "--workers", "1"]) == 0
     out = capsys.readouterr().out
     assert "evaluator benchmark: hand leap, 1 objects, 1 trials" in out and "device:" in out
+    assert r["us_per_physics_step"] > 0 and "verdict_agreement" not in r
+
+
+def test_bench_eval_judges_a_datasets_stored_grasps_again(capsys, tmp_path):
+    """--verdicts DIR: every stored grasp of DIR judged again; the bundled grasp, stored twice, still succeeds and a
+    copy far from the box does not."""
+    from cadgrasp.data.layout import DatasetLayout
+    from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
+    from cadgrasp.formats import load_grasps, save_grasps
+
+    root = tmp_path / "d"
+    root.mkdir()
+    shutil.copy(BOX_SCENE, root / "box.json")
+    g = load_grasps(BOX_GRASPS["leap"]).subset(np.zeros(3, int))
+    g.target = ["box"] * 3
+    g.T_table_wrist[2, :3, 3] += [0.5, 0.5, 0.0]
+    save_grasps(g, DatasetLayout(root).grasps("box"))
+    argv = ["bench", "eval", "--trials", "1", "--num-objects", "1", "--workers", "1", "--verdicts", str(root)]
+    assert main([*argv, "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["verdicts_judged"] == 3 and r["verdict_agreement"] == pytest.approx(2 / 3)
+    assert main(argv) == 0
+    assert "judged again: 66.7% of 3 still succeed" in capsys.readouterr().out
 
 
 def test_bench_oracle_on_the_bundled_boxes(capsys):
@@ -130,6 +153,12 @@ def test_bench_oracle_per_grasp_records_and_attempts(capsys):
         assert a["fraction_all_attempts_succeed"] <= a["success_one_attempt"]
     assert block["attempts"]["protocol"]["success_best_of_n"] > 0  # the box grasps are easy: real grasps came out
     assert all(g["scene"] and g["penetration_mm"] >= 0 and np.isfinite(g["energy"]) for g in full["grasps"])
+    # both strict rules in the same run, with the grasp-pose check's numbers
+    rows = full["grasps"]
+    assert np.mean([g["success_strict_before"] for g in rows]) == pytest.approx(full["success_strict_before"])
+    assert all(g["grasp_penetration_mm"] >= 0 and g["self_penetration_mm"] >= 0 for g in rows)
+    assert full["self_penetration_mm"]["p90"] >= full["self_penetration_mm"]["median"] >= 0
+    assert set(full["failures_strict"]) <= set(REASONS) and set(full["failures_strict_before"]) <= set(REASONS)
 
 
 def test_oracle_config_refuses_negative_attempts():

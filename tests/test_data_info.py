@@ -92,7 +92,7 @@ def test_data_info_cli_json_and_errors(mixed, capsys, tmp_path):
 
 def test_train_small_info_reads_the_files_and_writes_nothing():
     before = sorted(p.relative_to(TRAIN_SMALL) for p in TRAIN_SMALL.rglob("*"))
-    info = dataset_info(TRAIN_SMALL)
+    info = dataset_info(TRAIN_SMALL, InfoConfig(physics=False))  # the judge's figures: the test below
     assert sorted(p.relative_to(TRAIN_SMALL) for p in TRAIN_SMALL.rglob("*")) == before
     lay = DatasetLayout(TRAIN_SMALL)
     grasps = [load_grasps(lay.find_grasps(s)) for s in lay.scene_names()]
@@ -183,3 +183,28 @@ def test_issue12_bars_are_checked_at_their_numbers():
         data_bars({**test, "densities": {"dense": 9, "random": 11, "loose": 10}})["scenes_per_density"]["met"] is False
     )
     assert data_bars({**at, "ibs_valid_fraction": None})["ibs_valid_fraction"]["met"] is None
+
+
+def test_judge_figures_measure_the_stored_grasps_now(tmp_path):
+    """``penetration_mm``, ``self_penetration_mm`` and ``gentle_squeeze_fraction`` come from the judge, run on the
+    stored grasps (the bundled grasp: no penetration either way, held under a gentle squeeze); a grasp pushed into
+    the box shows its depth; --no-physics measures nothing."""
+    from cadgrasp.sim_eval import EvalConfig, Evaluator, gentle_squeeze
+
+    (g,) = _box_dataset(tmp_path / "d", {"box": None})
+    info = dataset_info(tmp_path / "d", InfoConfig(ibs=False))
+    assert info["penetration_mm"] == {"median": 0.0, "p90": 0.0}
+    assert info["self_penetration_mm"] == {"median": 0.0, "p90": 0.0}
+    assert info["judge_bars"]["penetration_p90_mm"]["met"] and info["judge_bars"]["self_penetration_p90_mm"]["met"]
+    gentle = Evaluator(load_scene(BOX_SCENE), "leap", gentle_squeeze(EvalConfig(mode="strict"))).evaluate(g)
+    assert info["gentle_squeeze_fraction"] == gentle.success_rate and info["gentle_squeeze_counted"] == 2
+    pushed = g.subset([0, 1])
+    pushed.T_table_wrist[1, 0, 3] -= 0.01  # 1 cm towards the box: its pads go into the +x face
+    save_grasps(pushed, DatasetLayout(tmp_path / "d").grasps("box"))
+    info = dataset_info(tmp_path / "d", InfoConfig(ibs=False))
+    depth = Evaluator(load_scene(BOX_SCENE), "leap").check_pose(pushed.T_table_wrist[1], pushed.q[1]).penetration_m
+    assert depth > 0.002 and info["penetration_mm"]["p90"] == pytest.approx(0.9 * 1000 * depth, abs=0.01)
+    assert info["judge_bars"]["penetration_p90_mm"]["met"] is False
+    none = dataset_info(tmp_path / "d", InfoConfig(ibs=False, physics=False))
+    assert none["penetration_mm"] is None and none["gentle_squeeze_fraction"] is None
+    assert none["judge_bars"]["penetration_p90_mm"]["met"] is None

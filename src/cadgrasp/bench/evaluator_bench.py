@@ -3,7 +3,11 @@
 The scene is a ring of N copies of the bundled box (radius 0.25 m); each trial runs the
 bundled hand-designed grasp translated onto one of the boxes, so every trial simulates the
 full pre-grasp -> lift sequence (hand plus N objects). Wall time includes waypoint
-computation and the pre-grasp collision check.
+computation, the grasp-pose check and the pre-grasp collision check. ``us_per_physics_step`` times
+``mj_step`` alone on the same world (one thread), so a slow machine shows whether the physics itself is slow.
+With ``verdicts`` (a dataset folder) every stored grasp there is judged again in the benchmark's mode: a stored
+grasp was kept as a success, so the fraction that still succeeds is the judge's agreement with the verdicts it
+was kept under.
 """
 
 import time
@@ -12,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cadgrasp.bench.device import device_info
-from cadgrasp.errors import ConfigError
+from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
 from cadgrasp.formats import load_grasps, load_scene
 from cadgrasp.sim_eval import EvalConfig, Evaluator
@@ -33,6 +37,9 @@ class EvalBenchConfig:
     """Radius of the ring of boxes [m]."""
     evaluator: EvalConfig = field(default_factory=EvalConfig)
     """The evaluator (mode, worker threads, protocol)."""
+    verdicts: str | None = None
+    """A dataset folder (e.g. data/test) whose stored grasps are judged again: ``verdict_agreement`` is the
+    fraction that still succeeds. None: not measured."""
 
     def __post_init__(self) -> None:
         for name in ("num_objects", "trials"):
@@ -78,7 +85,7 @@ def bench_evaluator(config: EvalBenchConfig | None = None) -> dict:
     res = ev.evaluate(grasps)
     wall = time.perf_counter() - t0
     simulated = sum(r.reason != "pregrasp_collision" for r in res.records)
-    return {
+    out = {
         "benchmark": "evaluator",
         "config": {
             "hand": hand,
@@ -97,4 +104,52 @@ def bench_evaluator(config: EvalBenchConfig | None = None) -> dict:
         "trials_per_hour": 3600 * trials / wall,
         "fully_simulated_fraction": simulated / trials,
         "success_rate": res.success_rate,
+        "us_per_physics_step": _us_per_step(ev, grasps),
+    }
+    if c.verdicts is not None:
+        out.update(verdict_agreement(c.verdicts, cfg))
+    return out
+
+
+def _us_per_step(ev: Evaluator, grasps: GraspSet, steps: int = 2000) -> float:
+    """Microseconds per ``mj_step`` of the benchmark's world with the hand at the first grasp's pre-grasp."""
+    import mujoco
+
+    from cadgrasp.sim_eval import compute_waypoints
+
+    wp = compute_waypoints(ev.hand_model, grasps.T_table_wrist[:1], grasps.q[:1], ev.config)
+    d = mujoco.MjData(ev.world.model)
+    ev._reset(d, wp.T_pre[0], wp.q_pre[0])
+    mujoco.mj_forward(ev.world.model, d)
+    t0 = time.perf_counter()
+    mujoco.mj_step(ev.world.model, d, steps)
+    return 1e6 * (time.perf_counter() - t0) / steps
+
+
+def verdict_agreement(root: str, cfg: EvalConfig) -> dict:
+    """Every stored grasp of the dataset folder ``root`` judged again under ``cfg``: how many still succeed."""
+    from cadgrasp.data.layout import DatasetLayout
+
+    from pathlib import Path
+
+    layout = DatasetLayout(Path(root))
+    if not layout.root.is_dir():
+        raise InputError(f"--verdicts {root}: no such dataset folder; pass one with stored grasps, e.g. data/test")
+    n = ok = 0
+    t0 = time.perf_counter()
+    for name in layout.scene_names():
+        gf = layout.find_grasps(name)
+        if gf is None:
+            continue
+        g = load_grasps(gf)
+        if not len(g):
+            continue
+        recs = Evaluator(load_scene(layout.scene(name)), g.hand, cfg).evaluate(g).records
+        n += len(recs)
+        ok += sum(r.success for r in recs)
+    return {
+        "verdicts": str(root),
+        "verdicts_judged": n,
+        "verdict_agreement": ok / n if n else None,
+        "verdicts_wall_s": time.perf_counter() - t0,
     }

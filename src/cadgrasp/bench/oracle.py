@@ -49,7 +49,7 @@ from cadgrasp.formats import load_grasps, load_scene
 from cadgrasp.optimize import EnergyWeights
 from cadgrasp.optimize.recovery import determined_inputs, recovery_errors
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
-from cadgrasp.sim_eval import EvalConfig, Evaluator, eval_settings
+from cadgrasp.sim_eval import EvalConfig, Evaluator, eval_settings, legacy_rules
 from cadgrasp.stage1 import OracleStage1, OracleViewConfig, oracle_view
 from cadgrasp.structures import IBS_CLOUD_SOURCES, GraspSet, IBSCandidate, Scene
 
@@ -113,6 +113,7 @@ def _pen_stats(pen: np.ndarray) -> dict:
     return {
         "mean": float(pen.mean() * 1000),
         "median": float(np.median(pen) * 1000),
+        "p90": float(np.percentile(pen, 90) * 1000),
         "max": float(pen.max() * 1000),
         "fraction_over_2mm": float(np.mean(pen > 0.002)),
     }
@@ -140,6 +141,22 @@ class _ConfirmScene:
         return [r.success for r in Evaluator(scene, grasps.hand, EvalConfig()).evaluate(grasps).records]
 
 
+_OUTCOMES = (
+    "protocol",
+    "strict",
+    "strict_before",
+    "reason_protocol",
+    "reason_strict",
+    "reason_strict_before",
+    "penetration_m",
+    "grasp_penetration_m",
+    "self_penetration_m",
+)
+"""Per optimized grasp: its verdict and reason under each judge (protocol; strict; strict by the rule before the
+grasp-pose checks, ``sim_eval.legacy_rules``), its penetration on the collision geometry (``penetration_m``, as
+before) and the judge's grasp-pose check (``grasp_penetration_m``, ``self_penetration_m``: on the cover)."""
+
+
 @dataclass(frozen=True)
 class _EvaluateScene:
     """Simulation run 2, per scene: the optimized grasps of its cases in both modes, and their penetration."""
@@ -148,13 +165,21 @@ class _EvaluateScene:
 
     def __call__(self, name: str) -> dict[str, list]:
         scene, grasps = self.groups[name]
-        out = {"protocol": [], "strict": [], "reason_protocol": [], "reason_strict": [], "penetration_m": []}
+        out = {k: [] for k in _OUTCOMES}
+        judges = {
+            "protocol": EvalConfig(),
+            "strict": EvalConfig(mode="strict"),
+            "strict_before": legacy_rules(EvalConfig(mode="strict")),  # the rule before the grasp-pose checks
+        }
         for i in range(len(grasps)):  # one at a time, as the serial bench always did
             g = grasps.subset([i])
-            for mode in ("protocol", "strict"):
-                rec = Evaluator(scene, g.hand, EvalConfig(mode=mode)).evaluate(g).records[0]
+            for mode, cfg in judges.items():
+                rec = Evaluator(scene, g.hand, cfg).evaluate(g).records[0]
                 out[mode].append(rec.success)
                 out[f"reason_{mode}"].append(None if rec.success else (rec.reason or "failed"))
+                if mode == "protocol":
+                    out["grasp_penetration_m"].append(rec.grasp_penetration_m)
+                    out["self_penetration_m"].append(rec.self_penetration_m)
             out["penetration_m"].extend(_penetration(scene, g))
         return out
 
@@ -213,8 +238,7 @@ def _evaluate(cases: list[_Case], grasps: GraspSet, executor: Executor | None = 
         rows.setdefault(c.scene.name, []).append(i)
     groups = {n: (cases[idx[0]].scene, grasps.subset(idx)) for n, idx in rows.items()}
     per_scene = _by_scene(executor, _EvaluateScene(groups), list(groups))
-    keys = ("protocol", "strict", "reason_protocol", "reason_strict", "penetration_m")
-    out: dict[str, list] = {k: [None] * len(cases) for k in keys}
+    out: dict[str, list] = {k: [None] * len(cases) for k in _OUTCOMES}
     for n, idx in rows.items():
         for k, v in per_scene[n].items():
             for j, i in enumerate(idx):
@@ -258,9 +282,13 @@ def _run_variant(
     summary = {
         "success_protocol": float(np.mean(out["protocol"])),
         "success_strict": float(np.mean(out["strict"])),
+        "success_strict_before": float(np.mean(out["strict_before"])),
         "penetration_mm": _pen_stats(np.array(out["penetration_m"])),
+        "grasp_penetration_mm": _pen_stats(np.array(out["grasp_penetration_m"])),
+        "self_penetration_mm": _pen_stats(np.array(out["self_penetration_m"])),
         "failures_protocol": dict(Counter(r for r in out["reason_protocol"] if r is not None)),
         "failures_strict": dict(Counter(r for r in out["reason_strict"] if r is not None)),
+        "failures_strict_before": dict(Counter(r for r in out["reason_strict_before"] if r is not None)),
         "seconds_per_grasp_batched": res.timings["optimization"] / len(cases),
         "seconds_single_ibs": one.timings["optimization"],
         "mean_final_energy": float(np.mean(res.energy)),
@@ -272,7 +300,10 @@ def _run_variant(
                 "success_strict": bool(out["strict"][i]),
                 "reason_protocol": out["reason_protocol"][i],
                 "reason_strict": out["reason_strict"][i],
+                "success_strict_before": bool(out["strict_before"][i]),
                 "penetration_mm": float(out["penetration_m"][i] * 1000),
+                "grasp_penetration_mm": float(out["grasp_penetration_m"][i] * 1000),
+                "self_penetration_mm": float(out["self_penetration_m"][i] * 1000),
                 "energy": float(energy[i]),
             }
             for i, c in enumerate(cases)

@@ -154,8 +154,14 @@ def run_eval(args: argparse.Namespace) -> int:
     print(_device_line(d, "mujoco", "torch"))
     print(
         f"  {r['s_per_trial'] * 1000:.1f} ms per trial -> {r['trials_per_hour']:.0f} trials/hour "
-        f"(fully simulated {r['fully_simulated_fraction']:.0%}, success {r['success_rate']:.0%})"
+        f"(fully simulated {r['fully_simulated_fraction']:.0%}, success {r['success_rate']:.0%}); "
+        f"{r['us_per_physics_step']:.1f} us per physics step"
     )
+    if r.get("verdicts_judged"):
+        print(
+            f"  stored grasps of {r['verdicts']} judged again: {r['verdict_agreement']:.1%} of "
+            f"{r['verdicts_judged']} still succeed ({r['verdicts_wall_s']:.0f} s)"
+        )
     return 0
 
 

@@ -23,7 +23,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "info", help="counts, split, contact gaps and label fractions of a dataset folder", description=__doc__
     )
     i.add_argument("dir", metavar="DIR", help="the dataset folder (scene files from `cadgrasp scenes generate DIR`)")
-    add_config_arguments(i, InfoConfig, include=["ibs"])
+    add_config_arguments(i, InfoConfig, include=["ibs", "physics"])
     add_json_flag(i)
     i.set_defaults(func=run_info)
     f = s.add_parser(

@@ -19,7 +19,12 @@ Everything is read, nothing is recomputed except the force-closure check of stor
   .scene_set(grasp point xy)`` with the IBS job's stored ``IBSLabelConfig`` (the rule of
   ``cadgrasp.stage1.OracleStage1`` and ``bench oracle``'s ``complete`` source). None without IBS labels;
 - ``synth_requests``: the synthesis requests of the grasp job's manifest and how many scenes each made (more
-  than one once the folder was grown with ``cadgrasp synth --grow``).
+  than one once the folder was grown with ``cadgrasp synth --grow``);
+- ``penetration_mm`` and ``self_penetration_mm`` (median, p90 over the grasps): the judge's grasp-pose check
+  (``cadgrasp.sim_eval.pose_check``) of every stored grasp, measured now; ``gentle_squeeze_fraction``: the share
+  of stored grasps that succeed in strict mode when the hand squeezes gently
+  (:func:`cadgrasp.sim_eval.gentle_squeeze`), simulated now. ``judge_bars`` checks the p90s against 1 mm.
+  ``--no-physics`` skips all three (None).
 """
 
 import time
@@ -45,6 +50,9 @@ INFO_KEYS = (
     "target_fraction",
     "robust_fraction",
     "ibs_valid_fraction",
+    "penetration_mm",
+    "self_penetration_mm",
+    "gentle_squeeze_fraction",
 )
 """The keys every report has (more follow: counts behind each fraction, ``notes``)."""
 
@@ -58,12 +66,16 @@ class InfoConfig:
     ibs: bool = True
     """Score every stored IBS label with the force-closure filter against its complete scene (about a second
     per scene with labels); --no-ibs reports ``ibs_valid_fraction`` as None."""
+    physics: bool = True
+    """Measure every stored grasp with the judge now: its grasp-pose penetration and self-penetration, and a strict
+    simulation with a gentle squeeze (about 0.1 s per grasp on 2 cores); --no-physics reports them as None."""
     fc: FCConfig = field(default_factory=FCConfig)
     """The force-closure filter's settings (the defaults are the ones stage 2 and ``bench oracle`` use)."""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.ibs, bool):
-            raise ConfigError("InfoConfig", "ibs", self.ibs, "must be true or false")
+        for k in ("ibs", "physics"):
+            if not isinstance(getattr(self, k), bool):
+                raise ConfigError("InfoConfig", k, getattr(self, k), "must be true or false")
 
 
 def _density(name: str, meta: dict) -> str:
@@ -170,6 +182,38 @@ def _ibs_valid(layout: DatasetLayout, cfg: InfoConfig, scenes: dict, notes: list
     return (counts["ibs_valid"] / counts["ibs"] if counts["ibs"] else None), counts
 
 
+def _judge_figures(layout: DatasetLayout, scenes: dict, cfg: InfoConfig, notes: list[str]) -> dict:
+    """``penetration_mm``, ``self_penetration_mm`` and ``gentle_squeeze_fraction`` of every stored grasp (module
+    docstring), and ``gentle_squeeze_counted``."""
+    out = {"penetration_mm": None, "self_penetration_mm": None, "gentle_squeeze_fraction": None}
+    if not cfg.physics:
+        notes.append("penetration_mm, self_penetration_mm, gentle_squeeze_fraction: not measured (--no-physics)")
+        return out
+    from cadgrasp.formats import load_grasps
+    from cadgrasp.sim_eval import EvalConfig, Evaluator, gentle_squeeze
+
+    pen, self_pen, gentle = [], [], []
+    for name, scene in scenes.items():
+        gf = layout.find_grasps(name)
+        if gf is None:
+            continue
+        g = load_grasps(gf)
+        if not len(g):
+            continue
+        ev = Evaluator(scene, g.hand, gentle_squeeze(EvalConfig(mode="strict")))
+        for rec in ev.evaluate(g).records:  # the records carry the grasp-pose check
+            pen.append(rec.grasp_penetration_m)
+            self_pen.append(rec.self_penetration_m)
+            gentle.append(rec.success)
+    if not pen:
+        return out
+    out["penetration_mm"] = _median_p90_mm([np.array(pen)])
+    out["self_penetration_mm"] = _median_p90_mm([np.array(self_pen)])
+    out["gentle_squeeze_fraction"] = float(np.mean(gentle))
+    out["gentle_squeeze_counted"] = len(gentle)
+    return out
+
+
 def dataset_info(root: str | Path, config: InfoConfig | None = None) -> dict:
     """The report of the dataset folder ``root`` (keys :data:`INFO_KEYS`, then counts and ``notes``)."""
     from cadgrasp.formats import load_grasps, load_scene
@@ -249,6 +293,7 @@ def dataset_info(root: str | Path, config: InfoConfig | None = None) -> dict:
         counted[c] = int(len(v))
     ibs_frac, ibs_counts = _ibs_valid(layout, cfg, scenes, notes)
     report["ibs_valid_fraction"] = ibs_frac
+    report.update(_judge_figures(layout, scenes, cfg, notes))
     report["object_instances"] = sum(len(sc.objects) for sc in scenes.values())
     report["scenes_with_grasps"] = scenes_with_grasps
     report["grasps_counted"] = {GAP_COLUMN: int(sum(len(x) for x in gaps)), **counted}
@@ -259,6 +304,7 @@ def dataset_info(root: str | Path, config: InfoConfig | None = None) -> dict:
     report["wall_s"] = round(time.perf_counter() - t0, 3)
     report["notes"] = notes
     report["issue12_bars"] = data_bars(report)
+    report["judge_bars"] = judge_bars(report)
     return report
 
 
@@ -302,6 +348,26 @@ def data_bars(report: dict) -> dict:
     return out
 
 
+JUDGE_BARS = {"penetration_p90_mm_max": 1.0, "self_penetration_p90_mm_max": 1.0}
+"""The data bars of the judge's grasp-pose check: stored grasps penetrate neither the scene nor themselves."""
+
+
+def judge_bars(report: dict) -> dict:
+    """:data:`JUDGE_BARS` beside the report's values (``met`` None where not measured)."""
+    out = {}
+    for key, bar in (
+        ("penetration_mm", "penetration_p90_mm_max"),
+        ("self_penetration_mm", "self_penetration_p90_mm_max"),
+    ):
+        v = (report.get(key) or {}).get("p90")
+        out[key.replace("_mm", "_p90_mm")] = {
+            "value": v,
+            "bar": JUDGE_BARS[bar],
+            "met": None if v is None else v <= JUDGE_BARS[bar],
+        }
+    return out
+
+
 def info_table(report: dict) -> str:
     """The report as a short two-column table (what ``cadgrasp data info`` prints without ``--json``)."""
 
@@ -321,6 +387,9 @@ def info_table(report: dict) -> str:
     bars = report.get("issue12_bars") or {}
     missed = [k for k, v in bars.items() if v["met"] is False]
     rows.append(("issue 12 bars", "all met" if not missed else "NOT met: " + ", ".join(missed)))
+    judge = report.get("judge_bars") or {}
+    missed = [k for k, v in judge.items() if v["met"] is False]
+    rows.append(("judge bars", "all met" if not missed else "NOT met: " + ", ".join(missed)))
     w = max(len(k) for k, _ in rows)
     lines = [f"{report['root']}"] + [f"  {k.ljust(w)}  {v}" for k, v in rows]
     lines += [f"  note: {n}" for n in report["notes"]]
