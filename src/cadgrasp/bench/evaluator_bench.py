@@ -128,9 +128,9 @@ def _us_per_step(ev: Evaluator, grasps: GraspSet, steps: int = 2000) -> float:
 
 def verdict_agreement(root: str, cfg: EvalConfig) -> dict:
     """Every stored grasp of the dataset folder ``root`` judged again under ``cfg``: how many still succeed."""
-    from cadgrasp.data.layout import DatasetLayout
-
     from pathlib import Path
+
+    from cadgrasp.data.layout import DatasetLayout
 
     layout = DatasetLayout(Path(root))
     if not layout.root.is_dir():
