@@ -198,6 +198,7 @@ def test_judge_figures_measure_the_stored_grasps_now(tmp_path):
     assert info["judge_bars"]["penetration_p90_mm"]["met"] and info["judge_bars"]["self_penetration_p90_mm"]["met"]
     gentle = Evaluator(load_scene(BOX_SCENE), "leap", gentle_squeeze(EvalConfig(mode="strict"))).evaluate(g)
     assert info["gentle_squeeze_fraction"] == gentle.success_rate and info["gentle_squeeze_counted"] == 2
+    assert info["gentle_squeeze_fraction_before"] >= info["gentle_squeeze_fraction"]
     pushed = g.subset([0, 1])
     pushed.T_table_wrist[1, 0, 3] -= 0.01  # 1 cm towards the box: its pads go into the +x face
     save_grasps(pushed, DatasetLayout(tmp_path / "d").grasps("box"))

@@ -171,3 +171,17 @@ def test_force_closure_ranking_on_several_threads_is_the_one_thread_ranking(box_
             assert (a.valid, a.fc_score) == (b.valid, b.fc_score)
             np.testing.assert_array_equal(a.kept_other, b.kept_other)
     assert rank_by_force_closure(one, fc, threads=2)[0] is one[0]  # already ranked: untouched
+
+
+def test_the_cover_self_penetration_term_uncrosses_stage_2s_fingers(box_scene, stage1, view):
+    """``EnergyWeights.self_cover`` (off by default): stage 2 on the bundled box's IBS crosses two fingers by
+    10-16 mm without it (seeds 0-2) and not at all with it at 10, and the grasp still lifts the box."""
+    from cadgrasp.optimize.optimizer import EnergyWeights
+
+    out = {}
+    for w in (0.0, 10.0):
+        cfg = PipelineConfig(optimizer=OptimizerConfig(iterations=100, weights=EnergyWeights(self_cover=w)))
+        res = GraspPipeline("leap", stage1, cfg).run(view.observation)
+        out[w] = evaluate_grasps(box_scene, res.grasps).records[0]
+    assert out[0.0].self_penetration_m > 0.005 and out[10.0].self_penetration_m <= 0.001
+    assert out[10.0].success

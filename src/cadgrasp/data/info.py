@@ -23,7 +23,9 @@ Everything is read, nothing is recomputed except the force-closure check of stor
 - ``penetration_mm`` and ``self_penetration_mm`` (median, p90 over the grasps): the judge's grasp-pose check
   (``cadgrasp.sim_eval.pose_check``) of every stored grasp, measured now; ``gentle_squeeze_fraction``: the share
   of stored grasps that succeed in strict mode when the hand squeezes gently
-  (:func:`cadgrasp.sim_eval.gentle_squeeze`), simulated now. ``judge_bars`` checks the p90s against 1 mm.
+  (:func:`cadgrasp.sim_eval.gentle_squeeze`), simulated now (``gentle_squeeze_fraction_before``: the same by the
+  strict rule before the grasp-pose checks, what the squeeze alone costs). ``judge_bars`` checks the p90s
+  against 1 mm.
   ``--no-physics`` skips all three (None).
 """
 
@@ -190,9 +192,9 @@ def _judge_figures(layout: DatasetLayout, scenes: dict, cfg: InfoConfig, notes: 
         notes.append("penetration_mm, self_penetration_mm, gentle_squeeze_fraction: not measured (--no-physics)")
         return out
     from cadgrasp.formats import load_grasps
-    from cadgrasp.sim_eval import EvalConfig, Evaluator, gentle_squeeze
+    from cadgrasp.sim_eval import EvalConfig, Evaluator, gentle_squeeze, legacy_rules
 
-    pen, self_pen, gentle = [], [], []
+    pen, self_pen, gentle, gentle_before = [], [], [], []
     for name, scene in scenes.items():
         gf = layout.find_grasps(name)
         if gf is None:
@@ -205,11 +207,14 @@ def _judge_figures(layout: DatasetLayout, scenes: dict, cfg: InfoConfig, notes: 
             pen.append(rec.grasp_penetration_m)
             self_pen.append(rec.self_penetration_m)
             gentle.append(rec.success)
+        before = Evaluator(scene, g.hand, legacy_rules(gentle_squeeze(EvalConfig(mode="strict"))))
+        gentle_before.extend(r.success for r in before.evaluate(g).records)
     if not pen:
         return out
     out["penetration_mm"] = _median_p90_mm([np.array(pen)])
     out["self_penetration_mm"] = _median_p90_mm([np.array(self_pen)])
     out["gentle_squeeze_fraction"] = float(np.mean(gentle))
+    out["gentle_squeeze_fraction_before"] = float(np.mean(gentle_before))
     out["gentle_squeeze_counted"] = len(gentle)
     return out
 

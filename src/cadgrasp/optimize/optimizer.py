@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from cadgrasp.configs import LEGACY
 from cadgrasp.errors import ConfigError
 from cadgrasp.geometry.rot6d import matrix_to_rot6d, rot6d_to_matrix
 from cadgrasp.geometry.sampling import euler_zyx_to_matrix_torch, farthest_point_sampling
@@ -43,6 +44,7 @@ from cadgrasp.kinematics.energies import joint_limit_energy, self_penetration_en
 from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.point_sets import sample_hand_point_sets
 from cadgrasp.kinematics.registry import get_hand
+from cadgrasp.kinematics.self_contact import link_polytopes, self_penetration_energy_exact
 from cadgrasp.optimize.adamw import StepAdamW
 from cadgrasp.optimize.energies import (
     contact_energy,
@@ -88,6 +90,12 @@ class EnergyWeights:
     protocol, 77.8 -> 85.9 % strict); on data/test (protocol / strict) LEAP's oracle went from 86.0 / 79.8 % to
     90.9 / 83.1 % at seed 0 (89.6 / 84.5 % the mean of three seeds with it), Allegro's from 76.4 / 67.4 % to 72.7 /
     62.3 % (docs/optimize.md)."""
+
+    self_cover: float = dataclasses.field(default=0.0, metadata={LEGACY: 0.0})
+    """Self-penetration on the hand's cover (``kinematics.self_contact``: summed depth [m] of cover probe points
+    inside the cover of another finger or the palm, 1 mm margin), the geometry the judge's self-collision check
+    measures on; the keypoint spheres of ``self_penetration`` miss most crossings. Not an official term; off by
+    default until the benchmarks are measured with it (docs/optimize.md)."""
 
     def __post_init__(self) -> None:
         for k, v in self.__dict__.items():
@@ -232,6 +240,7 @@ class IBSGraspOptimizer:
         if cfg.weights.penetration > 0 or cfg.weights.table > 0 or cfg.weights.observed > 0:
             sets.append((self.surf_pts, self.surf_link))
         self._carry = PointCarrier(sets)
+        self._cover = link_polytopes(self.hand) if cfg.weights.self_cover > 0 else None
         self._points = HandPoints(self._fk, self._carry, self.T_palm_root)
         self._bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], device=self.device)
 
@@ -256,6 +265,10 @@ class IBSGraspOptimizer:
             "joint": joint_limit_energy(q, self.hand.q_lower, self.hand.q_upper),
             "self_penetration": self_penetration_energy(keypoints, self.kp_r, self.kp_pairs),
         }
+        if self._cover is not None:  # link poses in the palm frame: self-contact does not depend on the wrist
+            e["self_cover"] = self_penetration_energy_exact(
+                self._fk(q, self.T_palm_root.expand(B, 4, 4)), self._cover, 0.001
+            )
         hand_surface = rest[0] if rest else None
         fresh = step is None or step % self.cfg.nearest_refresh == 0
         bound = None if step is None else self.cfg.nearest_radius_m  # the final ranking searches everything
@@ -288,7 +301,7 @@ class IBSGraspOptimizer:
             + w.penetration * e.get("penetration", torch.zeros_like(e["joint"]))
             + w.contact * e["contact"]
         )
-        for name in ("table", "observed", "rotation"):
+        for name in ("table", "observed", "rotation", "self_cover"):
             if name in e:
                 e["total"] = e["total"] + getattr(w, name) * e[name]
 
