@@ -185,3 +185,22 @@ def test_the_cover_self_penetration_term_uncrosses_stage_2s_fingers(box_scene, s
         out[w] = evaluate_grasps(box_scene, res.grasps).records[0]
     assert out[0.0].self_penetration_m > 0.005 and out[10.0].self_penetration_m <= 0.001
     assert out[10.0].success
+
+
+def test_stage2_on_the_cover_penetrates_less(box_scene, stage1, view):
+    """Both opt-in cover settings together (``self_cover`` 10, penetration points on the cover, penetration weight
+    3000) against the defaults on the bundled box's IBS: no crossed fingers and at least a third less penetration
+    on the cover (4.5 -> 1.3-2.6 mm over seeds and views: around the judge's 2 mm, so strict success is not yet
+    assured), and the grasp still lifts the box."""
+    from cadgrasp.optimize.optimizer import EnergyWeights
+
+    weights = EnergyWeights(self_cover=10.0, penetration=3000.0)
+    out = {}
+    for name, oc in (
+        ("default", OptimizerConfig(iterations=100)),
+        ("cover", OptimizerConfig(iterations=100, cover_surface=True, weights=weights)),
+    ):
+        res = GraspPipeline("leap", stage1, PipelineConfig(optimizer=oc)).run(view.observation)
+        out[name] = evaluate_grasps(box_scene, res.grasps).records[0]
+    assert out["cover"].success and out["cover"].self_penetration_m <= 0.001
+    assert out["cover"].grasp_penetration_m < 0.67 * out["default"].grasp_penetration_m

@@ -147,6 +147,10 @@ class OptimizerConfig:
     (deeper ones are taken to be in the surface's shadow, e.g. a finger round the back of an object)."""
     surface_points: int = 1500
     """Hand surface points for the penetration term (FPS of the collision-surface samples)."""
+    cover_surface: bool = field(default=False, metadata={LEGACY: False})
+    """Sample the penetration term's surface points on the hand's cover (``kinematics.cover``: the collision geoms
+    grown to contain the visual meshes, what the judge's penetration check measures on) instead of the collision
+    geometry alone. Off by default until the benchmarks are measured with it."""
     nearest_refresh: int = 4
     """Recompute each hand point's nearest IBS point every this many iterations (1 = every step); it moves
     little between steps and the search is the costliest part. The final ranking always uses fresh ones."""
@@ -215,8 +219,13 @@ class IBSGraspOptimizer:
         self.spec = get_hand(hand)
         self.hand = HandModel(self.spec, device=self.device, dtype=torch.float32)
         self.point_sets = ps = sample_hand_point_sets(self.hand)
-        fps = farthest_point_sampling(ps.surface_points.cpu(), cfg.surface_points, cfg.seed).to(self.device)
-        self.surf_pts, self.surf_link = ps.surface_points[fps], ps.surface_link[fps]
+        surf_pts, surf_link = ps.surface_points, ps.surface_link
+        if cfg.cover_surface:  # the cover's hull vertices and face centres join the collision-surface samples
+            cover = link_polytopes(self.hand, exact=True)
+            surf_pts = torch.cat([surf_pts, cover.points.to(surf_pts.dtype)])
+            surf_link = torch.cat([surf_link, cover.point_link])
+        fps = farthest_point_sampling(surf_pts.cpu(), cfg.surface_points, cfg.seed).to(self.device)
+        self.surf_pts, self.surf_link = surf_pts[fps], surf_link[fps]
         # Contact points: palmar points of every finger link but each chain's first (the knuckle), as the
         # official LEAP meta (pip, dip, fingertip; thumb_dip, thumb_fingertip).
         knuckles = {chain[0] for chain in self.spec.finger_chains} | {self.spec.thumb_links[0]}
