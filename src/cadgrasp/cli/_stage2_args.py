@@ -2,7 +2,8 @@
 iterations, learning rate and its step, particles and penetration search radius (``--nearest-radius-m``; ``none``:
 unbounded), the IBS penetration and contact weights (``--penetration-weight``, ``--contact-weight``), the table term
 (``--table-weight``, ``--table-margin-m``), the observed-surface term (``--observed-weight``, ``--observed-shell-m``)
-and the wrist-rotation prior (``--rotation-weight``); for ``bench oracle`` also the seed of the particles'
+the wrist-rotation prior (``--rotation-weight``), and the cover (``--self-cover-weight``, ``--cover-surface``: the
+geometry the judge's grasp-pose checks measure on); for ``bench oracle`` also the seed of the particles'
 initialization (``--stage2-seed``).
 
 ``cadgrasp.optimize`` (torch) is imported inside the functions, as the other subcommands do, so that building
@@ -26,13 +27,15 @@ def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None, s
 
     target = p.add_argument_group(group) if group else p  # one group for the flags of both classes
     include = ["iterations", "lr", "lr_step", "particles", "nearest_radius_m", "table_margin_m", "observed_shell_m"]
+    include += ["cover_surface"]
     include += ["seed"] if seed else []
     add_config_arguments(target, OptimizerConfig, include=include, rename={"seed": "stage2_seed"})
     add_config_arguments(
         target,
         EnergyWeights,
-        include=["penetration", "contact", "table", "observed", "rotation"],
+        include=["penetration", "contact", "table", "observed", "rotation", "self_cover"],
         rename={
+            "self_cover": "self_cover_weight",
             "penetration": "penetration_weight",
             "contact": "contact_weight",
             "table": "table_weight",

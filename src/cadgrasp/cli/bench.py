@@ -260,6 +260,13 @@ def run_oracle(args: argparse.Namespace) -> int:
                 f"penetration mean {p['mean']:.1f} / max {p['max']:.1f} mm ({p['fraction_over_2mm']:.0%} > 2 mm); "
                 f"{v['seconds_per_grasp_batched']:.2f} s/grasp batched, {v['seconds_single_ibs']:.2f} s single"
             )
+            if "success_strict_before" in v:
+                gp, sp = v["grasp_penetration_mm"], v["self_penetration_mm"]
+                print(
+                    f"    {'':17s} strict by the rule before the grasp-pose checks {v['success_strict_before']:.0%}; "
+                    f"on the cover: penetration median {gp['median']:.1f} / p90 {gp['p90']:.1f} mm, "
+                    f"self-penetration median {sp['median']:.1f} / p90 {sp['p90']:.1f} mm"
+                )
         sd = block["seeds"]
         if len(sd["per_seed"]) > 1:
             each = ", ".join(
