@@ -220,6 +220,14 @@ def test_run_folder_holds_json_markdown_and_pictures(run):
     assert len(grasps) == 2 * 1 * 2 * 3  # scenes x views x seeds x rows, one record per view even without a grasp
     made = [g for g in grasps if g["grasp"]]
     assert made and all(set(g["success"]) == set(MODES) and "penetration_mm" in g for g in made)
+    # the strict rule before the grasp-pose checks beside today's, and the judge's own figures, per grasp and row
+    assert all(isinstance(g["success_strict_before"], bool) and g["self_penetration_mm"] >= 0 for g in made)
+    for row, j in r["judge"].items():
+        mine = [g for g in made if g["row"] == row]
+        assert j["n"] == len(mine)
+        if mine:
+            assert j["success_strict_before"] == pytest.approx(np.mean([g["success_strict_before"] for g in mine]))
+            assert j["grasp_penetration_mm"]["p90"] >= j["grasp_penetration_mm"]["median"] >= 0
     assert all(np.asarray(g["T_table_wrist"]).shape == (4, 4) and len(g["q"]) == 16 for g in made)
     n = sum(v["n_grasps"] for d in r["results"].values() for k, v in d["protocol"].items())
     assert n == len(made)

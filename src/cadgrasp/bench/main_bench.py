@@ -278,6 +278,23 @@ def penetration_summary(records: list[dict], rows: list[str]) -> dict:
     return out
 
 
+def judge_summary(records: list[dict], rows: list[str]) -> dict:
+    """Per row: strict success by the rule before the grasp-pose checks (``success_strict_before``) and the judge's
+    grasp-pose figures on the cover (``grasp_penetration_mm``, ``self_penetration_mm``: median, p90), over the
+    simulated grasps; ``{"n": 0}`` for a row without any."""
+    out = {}
+    for row in rows:
+        recs = [r for r in records if r["row"] == row and "success_strict_before" in r]
+        if not recs:
+            out[row] = {"n": 0}
+            continue
+        out[row] = {"n": len(recs), "success_strict_before": float(np.mean([r["success_strict_before"] for r in recs]))}
+        for k in ("grasp_penetration_mm", "self_penetration_mm"):
+            v = np.array([r[k] for r in recs])
+            out[row][k] = {"median": float(np.median(v)), "p90": float(np.percentile(v, 90))}
+    return out
+
+
 def ahead_of_one_stage(results: dict) -> dict:
     """Issue 14's goal "CADGrasp ahead of the one-stage baseline on every density, in the same run, in both modes":
     per density and mode both rates and ``ahead`` (cadgrasp's success rate strictly above one_stage's; None where
@@ -451,6 +468,7 @@ def bench_main(
         "results": results,
         "goals": {"ahead_of_one_stage": ahead_of_one_stage(results)},
         "penetration": penetration_summary(records, ran),
+        "judge": judge_summary(records, ran),
         "thumb_diversity": thumb_diversity(records, c.hand, ran),
         "runtime": runtime_table(records, ran),
         "scenes": scenes,

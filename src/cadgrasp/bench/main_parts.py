@@ -36,7 +36,7 @@ from cadgrasp.configs import config_hash, config_to_dict
 from cadgrasp.data.executor import Executor, require_cpu_device
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.formats import load_scene
-from cadgrasp.sim_eval import EvalConfig, Evaluator
+from cadgrasp.sim_eval import EvalConfig, Evaluator, legacy_rules
 from cadgrasp.structures import GraspSet
 from cadgrasp.threads import torch_threads
 
@@ -104,8 +104,14 @@ def scene_part(scene, density: str, grasps_file: Path | None, c, rows: dict[str,
                 if mode == "protocol":
                     r["evaluated_target"] = gr.target
             if mode == "protocol":
-                for i, (r, _) in enumerate(have):
+                for i, ((r, _), gr) in enumerate(zip(have, res)):
                     r["penetration_mm"] = 1000 * max(0.0, -ev.clearance(allg.T_table_wrist[i], allg.q[i]))
+                    r["grasp_penetration_mm"] = 1000 * gr.grasp_penetration_m  # the judge's check, on the cover
+                    r["self_penetration_mm"] = 1000 * gr.self_penetration_m
+        # strict by the rule before the grasp-pose checks, beside today's (the records' "success" keep MODES)
+        before = Evaluator(scene, hand, legacy_rules(EvalConfig(mode="strict", n_workers=c.workers)))
+        for (r, _), gr in zip(have, before.evaluate(allg).records):
+            r["success_strict_before"] = bool(gr.success)
     for r, g in have:
         r.update(_grasp_json(g))
     return {"records": [r for r, _ in made], "views": len(views), "backend": views[0].renderer_backend}
