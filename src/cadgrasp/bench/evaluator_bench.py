@@ -137,13 +137,7 @@ def verdict_agreement(root: str, cfg: EvalConfig) -> dict:
         raise InputError(f"--verdicts {root}: no such dataset folder; pass one with stored grasps, e.g. data/test")
     n = ok = 0
     t0 = time.perf_counter()
-    for name in layout.scene_names():
-        gf = layout.find_grasps(name)
-        if gf is None:
-            continue
-        g = load_grasps(gf)
-        if not len(g):
-            continue
+    for name, g in layout.stored_grasps():
         recs = Evaluator(load_scene(layout.scene(name)), g.hand, cfg).evaluate(g).records
         n += len(recs)
         ok += sum(r.success for r in recs)

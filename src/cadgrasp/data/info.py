@@ -191,17 +191,11 @@ def _judge_figures(layout: DatasetLayout, scenes: dict, cfg: InfoConfig, notes: 
     if not cfg.physics:
         notes.append("penetration_mm, self_penetration_mm, gentle_squeeze_fraction: not measured (--no-physics)")
         return out
-    from cadgrasp.formats import load_grasps
     from cadgrasp.sim_eval import EvalConfig, Evaluator, gentle_squeeze, legacy_rules
 
     pen, self_pen, gentle, gentle_before = [], [], [], []
-    for name, scene in scenes.items():
-        gf = layout.find_grasps(name)
-        if gf is None:
-            continue
-        g = load_grasps(gf)
-        if not len(g):
-            continue
+    for name, g in layout.stored_grasps(list(scenes)):
+        scene = scenes[name]
         ev = Evaluator(scene, g.hand, gentle_squeeze(EvalConfig(mode="strict")))
         for rec in ev.evaluate(g).records:  # the records carry the grasp-pose check
             pen.append(rec.grasp_penetration_m)

@@ -108,6 +108,18 @@ class DatasetLayout:
                 return p
         return None
 
+    def stored_grasps(self, scenes: list[str] | None = None):
+        """``(scene, GraspSet)`` of every scene (of ``scenes``, default all) whose grasp file holds grasps."""
+        from cadgrasp.formats import load_grasps
+
+        for name in self.scene_names() if scenes is None else scenes:
+            gf = self.find_grasps(name)
+            if gf is None:
+                continue
+            g = load_grasps(gf)
+            if len(g):
+                yield name, g
+
     # views ----------------------------------------------------------------------------------------
     @property
     def views_dir(self) -> Path:
