@@ -166,21 +166,22 @@ class _EvaluateScene:
     def __call__(self, name: str) -> dict[str, list]:
         scene, grasps = self.groups[name]
         out = {k: [] for k in _OUTCOMES}
-        judges = {
-            "protocol": EvalConfig(),
-            "strict": EvalConfig(mode="strict"),
-            "strict_before": legacy_rules(EvalConfig(mode="strict")),  # the rule before the grasp-pose checks
+        judges = {  # built once per scene: every trial starts from a fresh state, so verdicts do not depend on it
+            "protocol": Evaluator(scene, grasps.hand, EvalConfig()),
+            "strict": Evaluator(scene, grasps.hand, EvalConfig(mode="strict")),
+            "strict_before": Evaluator(scene, grasps.hand, legacy_rules(EvalConfig(mode="strict"))),
         }
         for i in range(len(grasps)):  # one at a time, as the serial bench always did
             g = grasps.subset([i])
-            for mode, cfg in judges.items():
-                rec = Evaluator(scene, g.hand, cfg).evaluate(g).records[0]
+            for mode, ev in judges.items():
+                rec = ev.evaluate(g).records[0]
                 out[mode].append(rec.success)
                 out[f"reason_{mode}"].append(None if rec.success else (rec.reason or "failed"))
                 if mode == "protocol":
                     out["grasp_penetration_m"].append(rec.grasp_penetration_m)
                     out["self_penetration_m"].append(rec.self_penetration_m)
-            out["penetration_m"].extend(_penetration(scene, g))
+            clearance = judges["protocol"].clearance(g.T_table_wrist[0], g.q[0])  # as _penetration
+            out["penetration_m"].append(max(0.0, -clearance))
         return out
 
 

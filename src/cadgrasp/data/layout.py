@@ -19,10 +19,15 @@ A dataset holds the grasps of one hand (the hand is stored in each grasp file an
 """
 
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from cadgrasp.errors import CadGraspError
+
+if TYPE_CHECKING:
+    from cadgrasp.structures import GraspSet
 
 MANIFEST = "manifest.json"
 CONFIG = "config.json"
@@ -108,7 +113,7 @@ class DatasetLayout:
                 return p
         return None
 
-    def stored_grasps(self, scenes: list[str] | None = None):
+    def stored_grasps(self, scenes: list[str] | None = None) -> Iterator[tuple[str, "GraspSet"]]:
         """``(scene, GraspSet)`` of every scene (of ``scenes``, default all) whose grasp file holds grasps."""
         from cadgrasp.formats import load_grasps
 

@@ -57,9 +57,13 @@ class CoverPiece:
         """(V, 3) points whose convex hull is the piece [m] (a box: its 8 corners)."""
         if self.hull is not None:
             return self.hull
-        c, R, h = self.box
-        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * h
-        return corners @ R.T + c
+        return box_corners(*self.box)
+
+
+def box_corners(centre: np.ndarray, rotation: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """(8, 3) corners of the box (centre (3,), rotation (3, 3) frame <- box, half-size (3,)) in its frame [m]."""
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    return (signs * half) @ rotation.T + centre
 
 
 @functools.lru_cache(maxsize=8)
@@ -73,7 +77,7 @@ def cover_pieces(spec: HandSpec) -> tuple[CoverPiece, ...]:
     for b in range(1, m.nbody):
         colliders = np.flatnonzero(~visual & (m.geom_bodyid == b))
         meshes = [int(g) for g in np.flatnonzero(visual & (m.geom_bodyid == b)) if m.geom_type[g] == _G.mjGEOM_MESH]
-        p = np.concatenate([_mesh_points(m, g) for g in meshes]) if meshes else np.zeros((0, 3))
+        p = np.concatenate([geom_points(m, g) for g in meshes]) if meshes else np.zeros((0, 3))
         owner = np.zeros(len(p), int)
         outside = np.zeros(len(p))
         if len(colliders) and len(p):
@@ -103,9 +107,10 @@ def geom_points(m: mujoco.MjModel, g: int) -> np.ndarray | None:
     t = int(m.geom_type[g])
     G = mujoco.mjtGeom
     s = m.geom_size[g]
+    R, pos = quat_to_matrix(m.geom_quat[g]), m.geom_pos[g]
     if t == int(G.mjGEOM_BOX):
-        local = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * s
-    elif t == int(G.mjGEOM_MESH):
+        return box_corners(pos, R, s)
+    if t == int(G.mjGEOM_MESH):
         mid = m.geom_dataid[g]
         local = m.mesh_vert[m.mesh_vertadr[mid] : m.mesh_vertadr[mid] + m.mesh_vertnum[mid]].astype(float)
     elif t in (int(G.mjGEOM_CAPSULE), int(G.mjGEOM_CYLINDER), int(G.mjGEOM_SPHERE), int(G.mjGEOM_ELLIPSOID)):
@@ -122,14 +127,7 @@ def geom_points(m: mujoco.MjModel, g: int) -> np.ndarray | None:
             local = np.concatenate([u * r + [0, 0, half], u * r - [0, 0, half]])
     else:
         return None
-    return local @ quat_to_matrix(m.geom_quat[g]).T + m.geom_pos[g]
-
-
-def _mesh_points(m: mujoco.MjModel, g: int) -> np.ndarray:
-    """The vertices (V, 3) of mesh geom g in its body's frame [m]."""
-    mid = m.geom_dataid[g]
-    v = m.mesh_vert[m.mesh_vertadr[mid] : m.mesh_vertadr[mid] + m.mesh_vertnum[mid]].astype(np.float64)
-    return v @ quat_to_matrix(m.geom_quat[g]).T + m.geom_pos[g]
+    return local @ R.T + pos
 
 
 def _distance_to_geom(m: mujoco.MjModel, g: int, p: np.ndarray) -> np.ndarray:

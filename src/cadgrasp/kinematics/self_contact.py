@@ -1,12 +1,14 @@
 """A differentiable self-penetration energy on geometry that covers the hand's links.
 
 Each link is a set of convex polytopes: the pieces of its cover (``kinematics.cover``: its collision geoms, each
-grown to contain its part of the visual mesh). A point p is inside a polytope
-with outward planes (n_i, d_i) when every n_i . p + d_i <= 0, and its depth there is -max_i (n_i . p + d_i):
-exact inside a convex polytope. The energy sums the depths of every link's points (its polytopes' vertices and
-face centres) inside the polytopes of links on other fingers or the palm (links joined by a joint are left out,
-as in the judge's check, ``sim_eval.pose_check``). A bounding-sphere test first keeps only the (point,
-polytope) pairs that can touch, so a batch costs little when the fingers are apart.
+grown to contain its part of the visual mesh), by default each piece's bounding box in its collision geom's axes,
+with ``exact`` the piece's hull. A point p is inside a polytope with outward planes (n_i, d_i) when every
+n_i . p + d_i <= 0, and its depth there is -max_i (n_i . p + d_i): exact inside a convex polytope. The energy sums
+the depths of every link's probe points (its polytopes' vertices, face centres and, for the boxes, points along
+their edges) inside the polytopes of links on other fingers or the palm (links joined by a joint, and link pairs
+that overlap at the rest poses, are left out, as in the judge's check, ``sim_eval.pose_check``). A bounding-sphere
+test first keeps only the (point, polytope) pairs that can touch, so a batch costs little when the fingers are
+apart.
 """
 
 from dataclasses import dataclass
@@ -17,7 +19,7 @@ from jaxtyping import Float
 from scipy.spatial import ConvexHull
 from torch import Tensor
 
-from cadgrasp.kinematics.cover import cover_pieces
+from cadgrasp.kinematics.cover import box_corners, cover_pieces
 from cadgrasp.kinematics.hand_model import HandModel
 
 
@@ -52,23 +54,16 @@ def _planes_of(points: np.ndarray, probes_per_edge: int = 0) -> tuple[np.ndarray
     eq = np.unique(np.round(eq, 9), axis=0)
     probes = [points[h.vertices], points[h.simplices].mean(1)]
     if probes_per_edge:
-        edges = {
-            tuple(sorted((int(a), int(b))))
-            for tri in h.simplices
-            for a, b in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[0], tri[2]))
-        }
+        facets: dict[tuple[int, int], list[int]] = {}  # each edge's (two) facets
+        for f, tri in enumerate(h.simplices):
+            for a, b in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[0], tri[2])):
+                facets.setdefault((min(a, b), max(a, b)), []).append(f)
         t = np.linspace(0, 1, probes_per_edge + 2)[1:-1, None]
-        for a, b in edges:
-            if abs(np.dot(_normal_of(h, a, b)[0], _normal_of(h, a, b)[1])) > 1 - 1e-9:
+        for (a, b), (f0, *rest) in facets.items():
+            if abs(np.dot(h.equations[f0, :3], h.equations[rest[-1] if rest else f0, :3])) > 1 - 1e-9:
                 continue  # a triangulation's diagonal across a flat face, not an edge
             probes.append(points[a] + t * (points[b] - points[a]))
     return eq, np.concatenate(probes)
-
-
-def _normal_of(h: ConvexHull, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
-    """The normals of the (two) hull facets sharing the edge a-b."""
-    faces = [k for k, tri in enumerate(h.simplices) if a in tri and b in tri]
-    return h.equations[faces[0], :3], h.equations[faces[-1], :3]
 
 
 def link_polytopes(model: HandModel, exact: bool = False) -> LinkPolytopes:
@@ -82,12 +77,7 @@ def link_polytopes(model: HandModel, exact: bool = False) -> LinkPolytopes:
     for piece in cover_pieces(spec):
         if piece.body not in by_name:
             continue
-        if exact:
-            p = piece.points()
-        else:
-            c, R, h = piece.bounding_box()
-            corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * h
-            p = corners @ R.T + c
+        p = piece.points() if exact else box_corners(*piece.bounding_box())
         eq, pr = _planes_of(p, 0 if exact else 5)
         c = (p.min(0) + p.max(0)) / 2
         planes.append(eq)
@@ -101,8 +91,7 @@ def link_polytopes(model: HandModel, exact: bool = False) -> LinkPolytopes:
     pad[..., 3] = -1.0
     for k, e in enumerate(planes):
         pad[k, : len(e)] = e
-    chain_of = {b: k for k, chain in enumerate(spec.finger_chains) for b in chain}
-    group = np.array([chain_of.get(lk.name, -1) for lk in model.links])
+    group = np.array([spec.finger_index(lk.name) for lk in model.links])
     parent = np.array([lk.parent for lk in model.links])
     L = len(model.links)
     ii, jj = np.meshgrid(np.arange(L), np.arange(L), indexing="ij")
@@ -119,8 +108,7 @@ def link_polytopes(model: HandModel, exact: bool = False) -> LinkPolytopes:
     )
     # link pairs that overlap at the hand's rest poses are the model's own (its collision geometry meeting at a
     # joint), not a grasp's: as the judge, leave them out (``sim_eval.pose_check.rest_overlaps``)
-    q_rest = torch.stack([model.default_q()[0].clamp(model.q_lower, model.q_upper), torch.zeros_like(model.q_lower)])
-    q_rest = q_rest.clamp(model.q_lower, model.q_upper)
+    q_rest = torch.stack([model.default_q()[0], torch.zeros_like(model.q_lower)]).clamp(model.q_lower, model.q_upper)
     T = torch.eye(4, **kw).expand(2, 4, 4)
     with torch.no_grad():
         _, _, n, q = self_penetration_depths(model.forward_kinematics(q_rest, T), polys)

@@ -112,6 +112,13 @@ class HandSpec:
             return Path(self.mjcf)
         return ensure_asset(self.asset) / self.mjcf
 
+    def finger_index(self, body: str) -> int:
+        """Index of the finger chain (``finger_chains``) the body is on, -1 for the palm (a body on no chain)."""
+        for k, chain in enumerate(self.finger_chains):
+            if body in chain:
+                return k
+        return -1
+
     def joint_index(self, name: str) -> int:
         try:
             return self.joint_names.index(name)

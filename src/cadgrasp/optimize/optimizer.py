@@ -91,7 +91,7 @@ class EnergyWeights:
     90.9 / 83.1 % at seed 0 (89.6 / 84.5 % the mean of three seeds with it), Allegro's from 76.4 / 67.4 % to 72.7 /
     62.3 % (docs/optimize.md)."""
 
-    self_cover: float = dataclasses.field(default=0.0, metadata={LEGACY: 0.0})
+    self_cover: float = field(default=0.0, metadata={LEGACY: 0.0})
     """Self-penetration on the hand's cover (``kinematics.self_contact``: summed depth [m] of cover probe points
     inside the cover of another finger or the palm, 1 mm margin), the geometry the judge's self-collision check
     measures on; the keypoint spheres of ``self_penetration`` miss most crossings. Not an official term; off by
@@ -275,9 +275,8 @@ class IBSGraspOptimizer:
             "self_penetration": self_penetration_energy(keypoints, self.kp_r, self.kp_pairs),
         }
         if self._cover is not None:  # link poses in the palm frame: self-contact does not depend on the wrist
-            e["self_cover"] = self_penetration_energy_exact(
-                self._fk(q, self.T_palm_root.expand(B, 4, 4)), self._cover, 0.001
-            )
+            poses = self._fk(q, self.T_palm_root.expand(B, 4, 4))
+            e["self_cover"] = self_penetration_energy_exact(poses, self._cover, margin_m=0.001)
         hand_surface = rest[0] if rest else None
         fresh = step is None or step % self.cfg.nearest_refresh == 0
         bound = None if step is None else self.cfg.nearest_radius_m  # the final ranking searches everything

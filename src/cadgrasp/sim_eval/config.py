@@ -1,6 +1,6 @@
 """Evaluator settings. Defaults mirror the DexGraspNet 2.0 lift protocol used for the paper's numbers."""
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -156,24 +156,18 @@ GENTLE_EFFORT_SCALE = 0.4
 
 def gentle_squeeze(config: "EvalConfig") -> "EvalConfig":
     """``config`` with the fingers squeezing gently (:data:`GENTLE_EFFORT_SCALE`)."""
-    from dataclasses import replace
-
     return replace(config, finger_effort_scale=GENTLE_EFFORT_SCALE)
 
 
 def legacy_rules(config: "EvalConfig") -> "EvalConfig":
     """``config`` under the judge's rules before the grasp-pose checks: no penetration or self-collision limit at
     the grasp pose, fingers passing through each other in strict mode. Benchmarks report both rules side by side."""
-    from dataclasses import replace
-
     return replace(config, grasp_penetration_max_m=None, self_penetration_max_m=None, finger_collision=False)
 
 
 def eval_settings(config: "EvalConfig | None" = None) -> dict:
     """The evaluator's settings as a benchmark records them: ``{mode: every field}`` for both modes of ``config``
     (default :class:`EvalConfig`), the wrist included; ``n_workers`` is left out (it changes speed, not verdicts)."""
-    from dataclasses import replace
-
     base = config or EvalConfig()
     out = {}
     for mode in MODES:

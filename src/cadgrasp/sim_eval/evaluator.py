@@ -280,20 +280,14 @@ class Evaluator:
         rec.squeeze_error_m = wp.squeeze_move.error_m[i].tolist()
         rec.squeeze_ok = bool(np.all(wp.squeeze_move.ok(lo, hi)[i]))
         protocol = cfg.mode == "protocol"
-        if (
-            not protocol
-            and cfg.grasp_penetration_max_m is not None
-            and pose.penetration_m > cfg.grasp_penetration_max_m
-        ):
-            rec.reason = "grasp_penetration"
-            return rec
-        if (
-            not protocol
-            and cfg.self_penetration_max_m is not None
-            and pose.self_penetration_m > cfg.self_penetration_max_m
-        ):
-            rec.reason = "self_collision"
-            return rec
+        limits = (
+            ("grasp_penetration", pose.penetration_m, cfg.grasp_penetration_max_m),
+            ("self_collision", pose.self_penetration_m, cfg.self_penetration_max_m),
+        )
+        for reason, depth, limit in limits if not protocol else ():
+            if limit is not None and depth > limit:
+                rec.reason = reason
+                return rec
         if clearance < cfg.pregrasp_clearance_m:
             rec.reason = "pregrasp_collision"
             return rec

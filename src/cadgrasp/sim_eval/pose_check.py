@@ -1,7 +1,7 @@
 """What the judge checks at the commanded grasp pose, before any simulation.
 
 Two numbers, both exact MuJoCo signed distances (``mj_geomDistance``) on geometry that covers the hand's real
-links (its collision geoms plus the convex hulls of its visual meshes, ``kinematics.cover``):
+links (its collision geoms, each grown to contain the part of the visual mesh nearest it, ``kinematics.cover``):
 
 * ``penetration_m``: the deepest penetration of the hand into any object or the table;
 * ``self_penetration_m``: the deepest penetration between links of different fingers, or between a finger and
@@ -36,7 +36,7 @@ class PoseCheck:
 
 def self_collision_pairs(m: mujoco.MjModel, geoms: np.ndarray, group_of_body: dict[int, int]) -> np.ndarray:
     """(P, 2) geom pairs of the self-collision check: geoms on bodies of different groups (a finger chain each,
-    -1 for the palm), not joined by a joint (parent and child)."""
+    -1 for the palm: ``HandSpec.finger_index``), not joined by a joint (parent and child)."""
     pairs = []
     for i, a in enumerate(geoms):
         ba = int(m.geom_bodyid[a])

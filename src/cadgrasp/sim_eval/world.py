@@ -12,10 +12,11 @@ never collides with itself (self-collision is off in the original too); in stric
 ``EvalConfig.finger_collision`` links of different fingers collide (hand bit 8, every other pair of hand bodies
 excluded).
 
-The hand also carries ``kinematics.cover``'s hull geoms (contype = conaffinity = 0: never simulated), which the
-grasp-pose check (``sim_eval.pose_check``) measures on.
+The hand also carries ``kinematics.cover``'s geoms (its collision geoms grown to contain the visual meshes;
+contype = conaffinity = 0: never simulated), which the grasp-pose check (``sim_eval.pose_check``) measures on.
 """
 
+import functools
 from dataclasses import dataclass, field
 
 import mujoco
@@ -70,7 +71,7 @@ class EvalWorld:
     hand_mass_kg: float = 0.0
     """Total mass of the hand's bodies [kg]: the PD-driven wrist's carriage (``EvalConfig.wrist_stiffness_n_m``)."""
     check_geoms: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
-    """Hand geoms of the grasp-pose check: the collision geoms and the cover hulls (``kinematics.cover``)."""
+    """Hand geoms of the grasp-pose check: the collision geoms and the cover geoms (``kinematics.cover``)."""
     object_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), int))
     """(P, 2) (check geom, object geom) pairs of the grasp-pose penetration check."""
     self_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), int))
@@ -119,13 +120,6 @@ def _prepare_hand(hand: HandSpec, cfg: EvalConfig) -> mujoco.MjSpec:
     return hs
 
 
-def finger_groups(hand: HandSpec, body_names: list[str]) -> dict[str, int]:
-    """Per hand body, the index of the finger chain (``HandSpec.finger_chains``) it is on, -1 for the palm
-    (every body on no chain)."""
-    chain_of = {b: k for k, chain in enumerate(hand.finger_chains) for b in chain}
-    return {b: chain_of.get(b, -1) for b in body_names}
-
-
 def _let_fingers_collide(hs: mujoco.MjSpec, hand: HandSpec) -> None:
     """Links of different fingers collide (bit 8 on every hand geom; MuJoCo already skips parent and child), and
     every other pair of hand bodies (the same finger, or the palm) is excluded."""
@@ -133,11 +127,25 @@ def _let_fingers_collide(hs: mujoco.MjSpec, hand: HandSpec) -> None:
         g.contype |= 8
         g.conaffinity |= 8
     names = [b.name for b in hs.bodies if b.name != "world"]
-    group = finger_groups(hand, names)
+    finger = {n: hand.finger_index(n) for n in names}
     for i, a in enumerate(names):
         for b in names[i + 1 :]:
-            if group[a] == group[b] or group[a] < 0 or group[b] < 0:
+            if finger[a] == finger[b] or finger[a] < 0 or finger[b] < 0:
                 hs.add_exclude(bodyname1=a, bodyname2=b)
+
+
+@functools.lru_cache(maxsize=8)
+def _hand_self_pairs(hand: HandSpec) -> np.ndarray:
+    """(P, 2) self-collision pairs (``pose_check.self_collision_pairs``, less the rest-pose overlaps) in the hand's
+    own geom numbering: they depend on the hand alone, so they are found once, on the hand compiled by itself, and
+    every evaluation world shifts them to where its hand's geoms start."""
+    m = _prepare_hand(hand, EvalConfig()).compile()
+    finger_of_body = {b: hand.finger_index(m.body(b).name) for b in range(1, m.nbody)}
+    pairs = self_collision_pairs(m, np.arange(m.ngeom), finger_of_body)
+    joints = [m.joint(n).id for n in hand.joint_names]
+    lo, hi = m.jnt_range[joints].T
+    rest = [np.clip(np.zeros(len(joints)), lo, hi), np.clip(np.asarray(hand.default_open_q), lo, hi)]
+    return pairs[~rest_overlaps(m, pairs, m.jnt_qposadr[joints], rest)]
 
 
 def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
@@ -185,8 +193,6 @@ def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
     check_geoms = np.flatnonzero(np.isin(m.geom_bodyid, list(hand_bodies)))
     cover = np.array([m.geom(g).name.startswith(HAND_PREFIX + COVER_PREFIX) for g in check_geoms], dtype=bool)
     hand_geoms = check_geoms[~cover]
-    group = finger_groups(hand, [m.body(b).name[len(HAND_PREFIX) :] for b in sorted(hand_bodies)])
-    group_of_body = {b: group[m.body(b).name[len(HAND_PREFIX) :]] for b in hand_bodies}
     part_of_link = {n: 0 for n in hand.palm_links} | {n: 1 for n in hand.thumb_links}
     part_of_link |= {n: 2 for n in hand.finger_links}
     geom_part = np.full(m.ngeom, -1, dtype=int)
@@ -200,10 +206,9 @@ def build_world(scene: Scene, hand: HandSpec, cfg: EvalConfig) -> EvalWorld:
         if j not in act_of_joint:
             raise SimulationError(f"hand {hand.name!r}: joint {n!r} has no position actuator in the MJCF")
         acts.append(act_of_joint[j])
-    self_pairs = self_collision_pairs(m, check_geoms, group_of_body)
-    lo, hi = m.jnt_range[[m.joint(HAND_PREFIX + n).id for n in hand.joint_names]].T
-    rest = [np.clip(np.zeros(len(jq)), lo, hi), np.clip(np.asarray(hand.default_open_q), lo, hi)]
-    self_pairs = self_pairs[~rest_overlaps(m, self_pairs, jq, rest)]
+    if np.any(np.diff(check_geoms) != 1):  # attach() appends the hand's geoms in its own order
+        raise SimulationError(f"hand {hand.name!r}: its geoms are not contiguous in the evaluation world")
+    self_pairs = _hand_self_pairs(hand) + check_geoms[0]
     object_geoms = [np.flatnonzero(m.geom_bodyid == b) for b in ob]
     scene_geoms = np.concatenate(object_geoms) if object_geoms else np.zeros(0, int)
     object_pairs = np.stack(np.meshgrid(check_geoms, scene_geoms, indexing="ij"), -1).reshape(-1, 2)
