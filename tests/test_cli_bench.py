@@ -77,6 +77,9 @@ def test_bench_eval_tiny(capsys):
     out = capsys.readouterr().out
     assert "evaluator benchmark: hand leap, 1 objects, 1 trials" in out and "device:" in out
     assert r["us_per_physics_step"] > 0 and "verdict_agreement" not in r
+    bars = r["bars"]  # the judge's speed bar at its number; the agreement bar unmeasured without --verdicts
+    assert bars["trials_per_hour"]["bar"] == 30_000 and bars["verdict_agreement"]["met"] is None
+    assert bars["trials_per_hour"]["met"] == (r["trials_per_hour"] >= 30_000)
 
 
 def test_bench_eval_judges_a_datasets_stored_grasps_again(capsys, tmp_path):
@@ -97,6 +100,7 @@ def test_bench_eval_judges_a_datasets_stored_grasps_again(capsys, tmp_path):
     assert main([*argv, "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["verdicts_judged"] == 3 and r["verdict_agreement"] == pytest.approx(2 / 3)
+    assert r["bars"]["verdict_agreement"] == {"value": pytest.approx(2 / 3), "bar": 0.99, "met": False}
     assert main(argv) == 0
     assert "judged again: 66.7% of 3 still succeed" in capsys.readouterr().out
 
@@ -159,6 +163,8 @@ def test_bench_oracle_per_grasp_records_and_attempts(capsys):
     assert all(g["grasp_penetration_mm"] >= 0 and g["self_penetration_mm"] >= 0 for g in rows)
     assert full["self_penetration_mm"]["p90"] >= full["self_penetration_mm"]["median"] >= 0
     assert set(full["failures_strict"]) <= set(REASONS) and set(full["failures_strict_before"]) <= set(REASONS)
+    pen_bar = block["bars"]["grasp_penetration_median_mm"]
+    assert pen_bar["bar"] == 2.0 and pen_bar["value"] == full["grasp_penetration_mm"]["median"]
 
 
 def test_oracle_config_refuses_negative_attempts():

@@ -196,6 +196,10 @@ def test_judge_figures_measure_the_stored_grasps_now(tmp_path):
     assert info["penetration_mm"] == {"median": 0.0, "p90": 0.0}
     assert info["self_penetration_mm"] == {"median": 0.0, "p90": 0.0}
     assert info["judge_bars"]["penetration_p90_mm"]["met"] and info["judge_bars"]["self_penetration_p90_mm"]["met"]
+    assert "grasps" not in info["judge_bars"]  # the >= 500 grasps bar is a test split's
+    from cadgrasp.data.info import judge_bars
+
+    assert judge_bars({"split": "test", "grasps": 499})["grasps"] == {"value": 499, "bar": 500, "met": False}
     gentle = Evaluator(load_scene(BOX_SCENE), "leap", gentle_squeeze(EvalConfig(mode="strict"))).evaluate(g)
     assert info["gentle_squeeze_fraction"] == gentle.success_rate and info["gentle_squeeze_counted"] == 2
     assert info["gentle_squeeze_fraction_before"] >= info["gentle_squeeze_fraction"]

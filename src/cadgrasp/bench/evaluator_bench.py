@@ -108,6 +108,21 @@ def bench_evaluator(config: EvalBenchConfig | None = None) -> dict:
     }
     if c.verdicts is not None:
         out.update(verdict_agreement(c.verdicts, cfg))
+    out["bars"] = eval_bars(out)
+    return out
+
+
+EVAL_BARS = {"trials_per_hour_min": 30_000, "verdict_agreement_min": 0.99}
+"""The judge's speed and stability bars: >= 30,000 trials per hour on 2 cores with the grasp-pose checks on, and
+>= 99 % of a dataset's stored grasps still succeeding (``--verdicts``)."""
+
+
+def eval_bars(r: dict) -> dict:
+    """:data:`EVAL_BARS` beside the benchmark's values (``met`` None where not measured)."""
+    out = {}
+    for key, bar in (("trials_per_hour", "trials_per_hour_min"), ("verdict_agreement", "verdict_agreement_min")):
+        v = r.get(key)
+        out[key] = {"value": v, "bar": EVAL_BARS[bar], "met": None if v is None else bool(v >= EVAL_BARS[bar])}
     return out
 
 

@@ -256,9 +256,15 @@ def _optimize_and_evaluate(pipe: GraspPipeline, cases: list[_Case], source: str,
     return res, grasps, energy, _evaluate(cases, grasps, executor)
 
 
-ORACLE_BARS = {"leap": {"protocol": 0.90, "strict": 0.85}, "other": {"protocol": 0.85}, "grasps": 200}
-"""Issue 12's bars on ``bench oracle data/test``: LEAP >= 90 % protocol and >= 85 % strict, another hand (Allegro)
->= 85 % protocol, on >= 200 grasps."""
+ORACLE_BARS = {
+    "leap": {"protocol": 0.90, "strict": 0.85},
+    "other": {"protocol": 0.85},
+    "grasps": 200,
+    "grasp_penetration_median_mm": 2.0,
+}
+"""The bars on ``bench oracle data/test``: LEAP >= 90 % protocol and >= 85 % strict (today's strict rule, with the
+grasp-pose checks), another hand (Allegro) >= 85 % protocol, on >= 200 grasps, and the hands' penetration on the
+cover at most 2 mm at the median."""
 
 
 def oracle_bars(hand: str, full: dict, n_grasps: int) -> dict:
@@ -270,6 +276,9 @@ def oracle_bars(hand: str, full: dict, n_grasps: int) -> dict:
         for mode, bar in rates.items()
     }
     out["grasps"] = {"value": n_grasps, "bar": ORACLE_BARS["grasps"], "met": n_grasps >= ORACLE_BARS["grasps"]}
+    if "grasp_penetration_mm" in full:
+        v, bar = full["grasp_penetration_mm"]["median"], ORACLE_BARS["grasp_penetration_median_mm"]
+        out["grasp_penetration_median_mm"] = {"value": v, "bar": bar, "met": bool(v <= bar)}
     out["met"] = all(v["met"] for v in out.values())
     return out
 
@@ -419,7 +428,9 @@ def bench_oracle(
             "invalid_ibs_among_grasps": int(sum(not c.candidates[source].valid for c in cases)),
             "results": {name: r[0] for name, r in runs.items()},
             "seeds": seeds,
-            "bars": oracle_bars(hand, seeds["mean"], len(cases)),
+            "bars": oracle_bars(
+                hand, {**seeds["mean"], "grasp_penetration_mm": runs["full"][0]["grasp_penetration_mm"]}, len(cases)
+            ),
         }
         if c.attempts:
             per_source[source]["attempts"] = _attempts(hand, full, cases, source, c.attempts, executor)

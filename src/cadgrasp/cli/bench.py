@@ -162,6 +162,12 @@ def run_eval(args: argparse.Namespace) -> int:
             f"  stored grasps of {r['verdicts']} judged again: {r['verdict_agreement']:.1%} of "
             f"{r['verdicts_judged']} still succeed ({r['verdicts_wall_s']:.0f} s)"
         )
+    bars = ", ".join(
+        f"{k} {'met' if v['met'] else 'not met'} (bar {v['bar']:g})"
+        for k, v in r["bars"].items()
+        if v["met"] is not None
+    )
+    print(f"  bars: {bars}")
     return 0
 
 

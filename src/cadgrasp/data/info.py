@@ -347,8 +347,9 @@ def data_bars(report: dict) -> dict:
     return out
 
 
-JUDGE_BARS = {"penetration_p90_mm_max": 1.0, "self_penetration_p90_mm_max": 1.0}
-"""The data bars of the judge's grasp-pose check: stored grasps penetrate neither the scene nor themselves."""
+JUDGE_BARS = {"penetration_p90_mm_max": 1.0, "self_penetration_p90_mm_max": 1.0, "test_grasps_min": 500}
+"""The data bars of the judge's grasp-pose check: stored grasps penetrate neither the scene nor themselves (p90
+<= 1 mm), and a ``test`` split keeps >= 500 of them."""
 
 
 def judge_bars(report: dict) -> dict:
@@ -364,6 +365,9 @@ def judge_bars(report: dict) -> dict:
             "bar": JUDGE_BARS[bar],
             "met": None if v is None else v <= JUDGE_BARS[bar],
         }
+    if report.get("split") == "test":
+        n = report.get("grasps")
+        out["grasps"] = {"value": n, "bar": JUDGE_BARS["test_grasps_min"], "met": n >= JUDGE_BARS["test_grasps_min"]}
     return out
 
 
