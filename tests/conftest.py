@@ -42,6 +42,17 @@ def write_bench_dataset(root, grasps):
 
 
 def pytest_collection_modifyitems(config, items):
+    """Test tiers: ``long`` and ``gpu`` tests run only when a ``-m`` expression names them (``pytest -m long``);
+    every other test runs in ``pytest`` (CI, ``make test``: the fast and the ``slow`` tier), and ``pytest -m "not
+    slow"`` is the fast tier of the edit-test loop."""
+    expr = config.option.markexpr or ""
+    keep, dropped = [], []
+    for item in items:
+        named = [m for m in ("long", "gpu") if m in item.keywords and m not in expr]
+        (dropped if named else keep).append(item)
+    if dropped:
+        config.hook.pytest_deselected(items=dropped)
+        items[:] = keep
     if not torch.cuda.is_available():
         skip = pytest.mark.skip(reason="CUDA not available")
         for item in items:

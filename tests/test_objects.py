@@ -290,7 +290,7 @@ def test_non_convex_mesh_over_its_time_budget_falls_back_to_its_hull(tmp_path, h
         PrepareConfig(max_parts=0)
 
 
-@pytest.mark.slow
+@pytest.mark.long
 def test_non_convex_mesh_is_decomposed_by_coacd_within_the_part_cap(tmp_path, home):
     """About 20 s on 2 shared cores (CoACD on an L-shaped prism)."""
     pytest.importorskip("coacd")

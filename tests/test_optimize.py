@@ -623,3 +623,47 @@ def test_share_out_runs_every_piece_once_in_order():
         pieces = share_out(lambda k, m: items[k::m], n)
         assert len(pieces) == n and sorted(sum(pieces, [])) == items
         assert pieces == [items[k::n] for k in range(n)]
+
+
+def test_ibs_shortfall_energy_is_the_summed_shortfall_from_the_margin_and_its_gradient():
+    from cadgrasp.optimize.energies import ibs_shortfall_energy
+
+    ibs = torch.tensor(
+        [[[x, y, 0.0] for x in np.linspace(-0.05, 0.05, 11) for y in np.linspace(-0.05, 0.05, 11)]], dtype=D
+    )
+    n = torch.zeros_like(ibs)
+    n[..., 2] = 1.0  # hand side is +z
+    pts = torch.tensor([[[0.01, 0.0, 0.02], [0.0, 0.02, 0.001], [0.02, 0.01, -0.004]]], dtype=D, requires_grad=True)
+    j = torch.cdist(pts, ibs).argmin(-1)
+    # 2 mm margin: 0 for the far point, 1 mm short for the one 1 mm above, 6 mm for the one 4 mm below
+    assert ibs_shortfall_energy(pts, ibs, n, 0.002, j).item() == pytest.approx(0.007)
+    near = torch.tensor([[True, True, False]])
+    assert ibs_shortfall_energy(pts, ibs, n, 0.002, j, near).item() == pytest.approx(0.001)
+    assert torch.autograd.gradcheck(lambda x: ibs_shortfall_energy(x, ibs, n, 0.002, j), (pts,))
+
+
+def test_the_settling_phase_backs_the_hand_off_the_ibs(box_case):
+    """The box grasp's own IBS: after the official phases hand points sit past the IBS; the settling phase
+    (SettleConfig) leaves fewer of them there, and less deep, while the contacts hold the hand on the box."""
+    from cadgrasp.optimize import SettleConfig
+    from cadgrasp.optimize.energies import ibs_shortfall_energy
+
+    inp = prepare_inputs([box_case], InputConfig(seed=0))
+    out = {}
+    for it in (0, 30):
+        opt = IBSGraspOptimizer("leap", OptimizerConfig(settle=SettleConfig(iterations=it, margin_m=0.002)))
+        res = opt.optimize(inp)
+        T_ibs_wrist = invert_transform(inp.T_table_ibs[0]) @ res.grasps.T_table_wrist[0]
+        poses = opt.hand.forward_kinematics(
+            torch.as_tensor(res.grasps.q, dtype=torch.float32), torch.as_tensor(T_ibs_wrist[None], dtype=torch.float32)
+        )
+        pts = transform_link_points(poses, opt.surf_pts, opt.surf_link)
+        d, j = torch.cdist(pts, inp.surface).min(-1)
+        depth = -((pts - inp.surface[0, j[0]]) * inp.normals[0, j[0]]).sum(-1)
+        on_patch = d < 0.01  # a point centimetres beside the IBS patch is not behind it, whatever its plane says
+        out[it] = (depth[on_patch].max().item(), ibs_shortfall_energy(pts, inp.surface, inp.normals, 0.002, j).item())
+        assert ("contact" in res.terms) and np.isfinite(res.energy).all()
+    assert out[30][1] < 0.5 * out[0][1], out
+    assert out[30][0] < out[0][0], out
+    with pytest.raises(ConfigError, match="margin_m"):
+        SettleConfig(margin_m=-0.001)

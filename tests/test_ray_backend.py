@@ -159,7 +159,7 @@ def test_jobs_on_ray_write_the_local_files(tmp_path, ray_address):
     assert len(list(root.glob("loose_*.json"))) == 2 and len(list((root / "grasps").glob("*.npz"))) == 2
 
 
-@pytest.mark.slow
+@pytest.mark.long
 def test_synthesis_graspness_and_ibs_on_ray_write_the_local_files(tmp_path, ray_address):
     root = _same_as_local(tmp_path, ray_address, request=TINY, seed=4)  # seed 4: both scenes keep a grasp
     assert len(list((root / "graspness").rglob("*.npz"))) == 2 and len(list((root / "ibs").glob("*.npz"))) == 2
@@ -234,7 +234,7 @@ def _without_timings(d):
     return d
 
 
-@pytest.mark.slow
+@pytest.mark.long
 def test_bench_oracle_on_ray_reports_the_local_results(ray_address, capsys):
     data = Path(__file__).resolve().parents[1] / "examples" / "oracle_boxes"
     args = ["bench", "oracle", str(data), "--max-grasps", "2", "--iterations", "4", "--no-ablations", "--json"]
@@ -319,7 +319,7 @@ def test_bench_main_on_an_executor_reports_the_local_results(bench_local, tmp_pa
     assert len(err) == 1 and "runs without --ray" in err[0] and not (tmp_path / "rt").exists(), err
 
 
-@pytest.mark.slow
+@pytest.mark.long
 def test_bench_main_on_ray_reports_the_local_results(bench_local, tmp_path, ray_address, capsys):
     data, local = bench_local
     on_ray = _bench_run_folder(data, tmp_path / "run", "--ray", ray_address, capsys=capsys)

@@ -8,7 +8,7 @@ import torch
 
 from cadgrasp.data.jobs import file_sha256
 from cadgrasp.data.synth import JOB_VERSION as SYNTH_JOB_VERSION
-from cadgrasp.data.synth import TIMING_KEYS, SynthRequest, request_grows, synthesize_dataset
+from cadgrasp.data.synth import TIMING_KEYS, SynthRequest, request_grows, rules_before, synthesize_dataset
 from cadgrasp.errors import CadGraspError
 from cadgrasp.formats import load_grasps, save_scene
 from cadgrasp.formats.manifest import config_sha256
@@ -275,11 +275,18 @@ def test_synthesis_on_a_box_yields_validated_grasps(box_scene):
     res = syn.synthesize(box_scene, "box", 6, seed=0)
     assert len(res.grasps) == 6 and res.grasps.target == ["box"] * 6
     assert np.all(np.isfinite(res.terms["total"]))
+    # the contact phase: active fingers end within 2 mm of the box, none deeper than 2 mm, unless closing further
+    # would push them into another finger (the guard, ContactConfig.self_penetration_max_m): then the hand clears
+    # itself
+    from cadgrasp.synthesis.contact import ContactModel
     from cadgrasp.synthesis.validate import GraspValidator
 
-    # the contact phase: every active finger ends within 2 mm of the box, none deeper than 2 mm
-    active = res.contact_gap_m[res.contact_mask]
-    assert np.all(np.isnan(res.contact_gap_m[~res.contact_mask])) and np.all(np.abs(active) <= 0.002)
+    assert np.all(np.isnan(res.contact_gap_m[~res.contact_mask]))
+    touching = np.all(np.where(res.contact_mask, np.abs(res.contact_gap_m) <= 0.002, True), axis=1)
+    assert touching.sum() >= 3, res.contact_gap_m
+    cm = ContactModel(box_scene, "leap")
+    for i in np.flatnonzero(~touching):
+        assert cm.self_penetration(res.grasps.T_table_wrist[i], res.grasps.q[i]) <= 0.001
     two = ValidationConfig(robustness=RobustnessConfig(n=2, k=2))  # the default n = 4 doubles this test's time
     v = GraspValidator(box_scene, "leap", two).validate(res.grasps, res.contact_mask, seed=0, round=0)
     assert v.keep.sum() >= 1
@@ -325,14 +332,16 @@ def _folder(tmp_path, box_scene):
     return tmp_path
 
 
-TINY = SynthRequest(
-    "leap",
-    grasps_per_object=2,
-    seed=3,
-    batch=3,
-    max_rounds=1,
-    synth=SynthConfig(iterations=40),
-    validation=ValidationConfig(robustness=RobustnessConfig(n=1, k=1)),  # one perturbed copy: seconds, not minutes
+TINY = rules_before(  # the job's bookkeeping, on the rules these tiny runs were made to keep grasps under
+    SynthRequest(
+        "leap",
+        grasps_per_object=2,
+        seed=3,
+        batch=3,
+        max_rounds=1,
+        synth=SynthConfig(iterations=40),
+        validation=ValidationConfig(robustness=RobustnessConfig(n=1, k=1)),  # one perturbed copy: seconds
+    )
 )
 
 
@@ -558,28 +567,33 @@ def test_committed_training_set_is_consistent():
     assert total == m["summary"]["kept"] == 509
 
 
-def test_data_train_resumes_under_todays_defaults():
-    """data/train and data/test were synthesized before the evaluator's PD-driven wrist (stop 34): their validation
-    ran the stiff wrist, which the synthesis defaults keep, and a field added since at its legacy value stays out
-    of the settings hash, so `cadgrasp synth data/train --batch 64 --max-rounds 1` still resumes there."""
+def test_data_train_and_test_were_brought_under_todays_rules():
+    """data/train and data/test were synthesized before the judge's grasp-pose rules (``rules_before``; their
+    validation ran the stiff wrist, which the synthesis defaults keep) and brought under them by ``cadgrasp data
+    repair``: the job's config is now that request with today's validation and synthesizer, so ``cadgrasp synth
+    data/train --batch 64 --max-rounds 1 --grasps-per-object 64 --grow`` continues it; the request they were made
+    with is kept, and every scene names it and its repair."""
     from pathlib import Path
 
     from cadgrasp.configs import config_from_dict, config_to_dict
+    from cadgrasp.data.repair import RepairConfig, repaired_request
     from cadgrasp.data.synth import SynthRequest as Req
 
-    request = Req(batch=64, max_rounds=1)
-    assert request.validation.protocol.wrist_stiffness_n_m is None and EvalConfig().wrist_stiffness_n_m == 800.0
-    # data/train was grown (stop 35) from that request to one keeping every grasp that passes (64 per object)
-    grown = {"test": request, "train": Req(batch=64, max_rounds=1, grasps_per_object=64)}
+    made = {
+        "test": rules_before(Req(batch=64, max_rounds=1)),
+        "train": rules_before(Req(batch=64, max_rounds=1, grasps_per_object=64)),  # grown from the test request
+    }
     for name in ("train", "test"):
         m = json.loads((Path(__file__).parents[1] / "data" / name / "grasps" / "manifest.json").read_text())
-        assert m["config_sha256"] == config_sha256("synth", SYNTH_JOB_VERSION, grown[name]), name
-        assert "wrist_stiffness_n_m" not in m["config"]["validation"]["protocol"]  # written before the field
-        assert config_from_dict(Req, m["config"]).validation.strict.wrist_stiffness_n_m is None  # read as legacy
-        made_with = {e.get("config_sha256", m["config_sha256"]) for e in m["scenes"].values()}
-        assert made_with <= {m["config_sha256"], *m.get("earlier_configs", {})}
-    m = json.loads((Path(__file__).parents[1] / "data" / "train" / "grasps" / "manifest.json").read_text())
-    assert list(m["earlier_configs"]) == [config_sha256("synth", SYNTH_JOB_VERSION, request)]
+        old = config_sha256("synth", SYNTH_JOB_VERSION, made[name])
+        assert m["repair"]["made_with"] == old and old in m["earlier_configs"], name
+        assert config_from_dict(Req, m["config"]) == repaired_request(made[name], RepairConfig())
+        assert m["config_sha256"] == config_sha256(
+            "synth", SYNTH_JOB_VERSION, Req(batch=64, max_rounds=1, grasps_per_object=made[name].grasps_per_object)
+        )
+        assert all("repair" in e for e in m["scenes"].values())
+        assert {e["config_sha256"] for e in m["scenes"].values()} <= set(m["earlier_configs"])
+        assert config_from_dict(Req, m["config"]).validation.strict.wrist_stiffness_n_m is None
     # the legacy value is left out, any other written; a dict without the field reads as the legacy value
     assert "wrist_stiffness_n_m" not in config_to_dict(EvalConfig(wrist_stiffness_n_m=None))
     assert config_to_dict(EvalConfig())["wrist_stiffness_n_m"] == 800.0

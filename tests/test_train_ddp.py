@@ -126,7 +126,7 @@ def test_torchrun_two_processes_continue_a_one_process_run(box_root, one_process
     _assert_same_run(run, one_process)
 
 
-@pytest.mark.slow
+@pytest.mark.long
 def test_torchrun_two_processes_train_as_one(box_root, one_process, tmp_path):
     run = tmp_path / "run2"
     summary = _torchrun(box_root, run)
@@ -152,7 +152,7 @@ def _rank_main(rank: int, world: int, port: int, data: str, out: str, stop_rank:
         Path(out, f"stopped_{rank}.json").write_text(json.dumps({"step": exc.step}))
 
 
-@pytest.mark.slow
+@pytest.mark.long
 def test_two_processes_stop_together_and_resume_on_one(box_root, tmp_path):
     """Ctrl-C on rank 1 only: both ranks stop after step 2 and rank 0 checkpoints; one process resumes it.
     The views have unequal valid-grasp counts (``_StopAt.uneven``), so the ranks' losses must be weighted."""
@@ -323,7 +323,7 @@ def test_ibs_two_processes_train_as_one(ibs_root, tmp_path):
     _assert_same_run(tmp_path / "run", ref, (2,))
 
 
-@pytest.mark.slow
+@pytest.mark.long
 def test_scene_with_group_norm_two_processes_train_as_one(box_root, tmp_path):
     """GroupNorm normalises each view alone: the sharing rule alone makes 2 ranks train as one (measured: terms
     within 1.8e-7 relative, weights within 5.6e-8)."""

@@ -279,7 +279,9 @@ def penetration_summary(records: list[dict], rows: list[str]) -> dict:
 
 
 def judge_summary(records: list[dict], rows: list[str]) -> dict:
-    """Per row: strict success by the rule before the grasp-pose checks (``success_strict_before``) and the judge's
+    """Per row: strict success by the rule before the grasp-pose checks (``success_strict_before``), the robustness
+    figures (strict under a gentle squeeze, ``success_strict_gentle``; the share of wrist-jittered copies held,
+    ``success_strict_jitter``) and the judge's
     grasp-pose figures on the cover (``grasp_penetration_mm``, ``self_penetration_mm``: median, p90), over the
     simulated grasps; ``{"n": 0}`` for a row without any."""
     out = {}
@@ -289,6 +291,9 @@ def judge_summary(records: list[dict], rows: list[str]) -> dict:
             out[row] = {"n": 0}
             continue
         out[row] = {"n": len(recs), "success_strict_before": float(np.mean([r["success_strict_before"] for r in recs]))}
+        for k in ("success_strict_gentle", "success_strict_jitter"):  # robustness figures (strict)
+            if all(k in r for r in recs):
+                out[row][k] = float(np.mean([r[k] for r in recs]))
         for k in ("grasp_penetration_mm", "self_penetration_mm"):
             v = np.array([r[k] for r in recs])
             out[row][k] = {"median": float(np.median(v)), "p90": float(np.percentile(v, 90))}
@@ -296,7 +301,7 @@ def judge_summary(records: list[dict], rows: list[str]) -> dict:
 
 
 def ahead_of_one_stage(results: dict) -> dict:
-    """Issue 14's goal "CADGrasp ahead of the one-stage baseline on every density, in the same run, in both modes":
+    """The goal "CADGrasp ahead of the one-stage baseline on every density, in the same run, in both modes":
     per density and mode both rates and ``ahead`` (cadgrasp's success rate strictly above one_stage's; None where
     either row has no rate), and ``met`` (every cell ahead; None when no cell has both rates)."""
     cells: dict = {}
@@ -312,7 +317,7 @@ def ahead_of_one_stage(results: dict) -> dict:
 
 
 GOAL_S_PER_GRASP = 2.0
-"""Issue 14's goal: end to end at most this many seconds per returned grasp on 2 CPU cores."""
+"""The goal: end to end at most this many seconds per returned grasp on 2 CPU cores."""
 
 
 def runtime_table(records: list[dict], rows: list[str]) -> dict:

@@ -32,11 +32,12 @@ import numpy as np
 
 from cadgrasp.atomic import atomic_write_json
 from cadgrasp.bench.main_views import render_views, scene_density, select_scenes
+from cadgrasp.bench.robustness import JITTER, jittered
 from cadgrasp.configs import config_hash, config_to_dict
 from cadgrasp.data.executor import Executor, require_cpu_device
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.formats import load_scene
-from cadgrasp.sim_eval import EvalConfig, Evaluator, legacy_rules
+from cadgrasp.sim_eval import EvalConfig, Evaluator, gentle_squeeze, legacy_rules
 from cadgrasp.structures import GraspSet
 from cadgrasp.threads import torch_threads
 
@@ -112,6 +113,15 @@ def scene_part(scene, density: str, grasps_file: Path | None, c, rows: dict[str,
         before = Evaluator(scene, hand, legacy_rules(EvalConfig(mode="strict", n_workers=c.workers)))
         for (r, _), gr in zip(have, before.evaluate(allg).records):
             r["success_strict_before"] = bool(gr.success)
+        # robustness figures, strict: under a gentle squeeze, and the share of jittered copies (2 mm, 2 deg) held
+        gentle = Evaluator(scene, hand, gentle_squeeze(EvalConfig(mode="strict", n_workers=c.workers)))
+        for (r, _), gr in zip(have, gentle.evaluate(allg).records):
+            r["success_strict_gentle"] = bool(gr.success)
+        strict = Evaluator(scene, hand, EvalConfig(mode="strict", n_workers=c.workers))
+        copies = jittered(allg, scene.name)
+        held = np.array([gr.success for gr in strict.evaluate(copies).records]).reshape(len(allg), JITTER.n)
+        for (r, _), k in zip(have, held.mean(1)):
+            r["success_strict_jitter"] = float(k)
     for r, g in have:
         r.update(_grasp_json(g))
     return {"records": [r for r, _ in made], "views": len(views), "backend": views[0].renderer_backend}

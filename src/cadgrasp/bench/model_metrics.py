@@ -3,7 +3,7 @@
 Pure functions on arrays, each tested against a slow obvious implementation (``tests/test_model_metrics.py``).
 The benchmark that runs the models (``cadgrasp bench models``) feeds them; nothing here loads a model.
 
-Metrics (issue 13, item 5):
+Metrics:
 
 * objectness accuracy: fraction of cloud points whose predicted class (object / table) is right;
 * graspness rank correlation: Spearman's rho between predicted and ground-truth graspness over the

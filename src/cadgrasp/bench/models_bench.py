@@ -1,5 +1,5 @@
 """Offline benchmark of the stage-1 models: ``cadgrasp bench models DATA``, each metric beside its non-learned
-baseline on the same views, with the samplers, steps and time per item (issue 13, items 5 and 7).
+baseline on the same views, with the samplers, steps and time per item.
 
 Every view of DATA (or ``max_views`` of them, evenly spread over the sorted views) is sampled once, without
 augmentation, at epoch 0 (``ViewCloudDataset`` / ``GraspPoseDataset`` / ``IBSGridDataset`` with the bench
@@ -253,7 +253,7 @@ def _nanmean(values: list[float]) -> float | None:
 
 
 SPEED_TARGETS_S = {"scene_net_s_per_view": 0.3, "wrist_s_per_view": 0.5, "ibs_s_per_item": 0.3}
-"""Issue 13's speed targets [s] (2 CPU cores): scene network per view, wrist sampling of 1,024 seeds to top 5 per
+"""The speed targets [s] (2 CPU cores): scene network per view, wrist sampling of 1,024 seeds to top 5 per
 view (fast sampler), one IBS with the fast default sampler."""
 
 

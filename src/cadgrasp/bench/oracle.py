@@ -42,6 +42,7 @@ import numpy as np
 
 from cadgrasp.bench.device import device_info
 from cadgrasp.bench.inputs import MAKE_GRASPS, dataset_layout
+from cadgrasp.bench.robustness import jittered
 from cadgrasp.data.executor import Executor
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError, ConfigError
@@ -49,7 +50,7 @@ from cadgrasp.formats import load_grasps, load_scene
 from cadgrasp.optimize import EnergyWeights
 from cadgrasp.optimize.recovery import determined_inputs, recovery_errors
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
-from cadgrasp.sim_eval import EvalConfig, Evaluator, eval_settings, legacy_rules
+from cadgrasp.sim_eval import EvalConfig, Evaluator, eval_settings, gentle_squeeze, legacy_rules
 from cadgrasp.stage1 import OracleStage1, OracleViewConfig, oracle_view
 from cadgrasp.structures import IBS_CLOUD_SOURCES, GraspSet, IBSCandidate, Scene
 
@@ -151,10 +152,16 @@ _OUTCOMES = (
     "penetration_m",
     "grasp_penetration_m",
     "self_penetration_m",
+    "strict_gentle",
+    "reason_strict_gentle",
+    "strict_jitter",
 )
 """Per optimized grasp: its verdict and reason under each judge (protocol; strict; strict by the rule before the
 grasp-pose checks, ``sim_eval.legacy_rules``), its penetration on the collision geometry (``penetration_m``, as
-before) and the judge's grasp-pose check (``grasp_penetration_m``, ``self_penetration_m``: on the cover)."""
+before) and the judge's grasp-pose check (``grasp_penetration_m``, ``self_penetration_m``: on the cover); and two
+robustness figures in strict mode: under a gentle squeeze (``strict_gentle``, ``sim_eval.gentle_squeeze``) and the
+share of ``bench.robustness.JITTER`` copies of the grasp with the wrist moved up to 2 mm and turned up to 2 degrees that
+succeed (``strict_jitter``, ``bench.robustness``)."""
 
 
 @dataclass(frozen=True)
@@ -170,9 +177,12 @@ class _EvaluateScene:
             "protocol": Evaluator(scene, grasps.hand, EvalConfig()),
             "strict": Evaluator(scene, grasps.hand, EvalConfig(mode="strict")),
             "strict_before": Evaluator(scene, grasps.hand, legacy_rules(EvalConfig(mode="strict"))),
+            "strict_gentle": Evaluator(scene, grasps.hand, gentle_squeeze(EvalConfig(mode="strict"))),
         }
         for i in range(len(grasps)):  # one at a time, as the serial bench always did
             g = grasps.subset([i])
+            copies = jittered(g, f"{name}/{i}")
+            out["strict_jitter"].append(float(np.mean([r.success for r in judges["strict"].evaluate(copies).records])))
             for mode, ev in judges.items():
                 rec = ev.evaluate(g).records[0]
                 out[mode].append(rec.success)
@@ -268,7 +278,7 @@ cover at most 2 mm at the median."""
 
 
 def oracle_bars(hand: str, full: dict, n_grasps: int) -> dict:
-    """Issue 12's bars (:data:`ORACLE_BARS`) beside the full variant's success rates: ``{name: {"value", "bar",
+    """The oracle's bars (:data:`ORACLE_BARS`) beside the full variant's success rates: ``{name: {"value", "bar",
     "met"}}`` and ``met`` (all of them)."""
     rates = ORACLE_BARS["leap"] if hand == "leap" else ORACLE_BARS["other"]
     out = {
@@ -293,6 +303,8 @@ def _run_variant(
         "success_protocol": float(np.mean(out["protocol"])),
         "success_strict": float(np.mean(out["strict"])),
         "success_strict_before": float(np.mean(out["strict_before"])),
+        "success_strict_gentle": float(np.mean(out["strict_gentle"])),
+        "success_strict_jitter": float(np.mean(out["strict_jitter"])),
         "penetration_mm": _pen_stats(np.array(out["penetration_m"])),
         "grasp_penetration_mm": _pen_stats(np.array(out["grasp_penetration_m"])),
         "self_penetration_mm": _pen_stats(np.array(out["self_penetration_m"])),
@@ -311,6 +323,8 @@ def _run_variant(
                 "reason_protocol": out["reason_protocol"][i],
                 "reason_strict": out["reason_strict"][i],
                 "success_strict_before": bool(out["strict_before"][i]),
+                "success_strict_gentle": bool(out["strict_gentle"][i]),
+                "success_strict_jitter": float(out["strict_jitter"][i]),
                 "penetration_mm": float(out["penetration_m"][i] * 1000),
                 "grasp_penetration_mm": float(out["grasp_penetration_m"][i] * 1000),
                 "self_penetration_mm": float(out["self_penetration_m"][i] * 1000),

@@ -3,7 +3,8 @@ iterations, learning rate and its step, particles and penetration search radius 
 unbounded), the IBS penetration and contact weights (``--penetration-weight``, ``--contact-weight``), the table term
 (``--table-weight``, ``--table-margin-m``), the observed-surface term (``--observed-weight``, ``--observed-shell-m``)
 the wrist-rotation prior (``--rotation-weight``), and the cover (``--self-cover-weight``, ``--cover-surface``: the
-geometry the judge's grasp-pose checks measure on); for ``bench oracle`` also the seed of the particles'
+geometry the judge's grasp-pose checks measure on), the settling phase (``--settle-iterations``, ``--settle-margin-m``,
+``--settle-weight``, ``--settle-contact-scale``); for ``bench oracle`` also the seed of the particles'
 initialization (``--stage2-seed``).
 
 ``cadgrasp.optimize`` (torch) is imported inside the functions, as the other subcommands do, so that building
@@ -23,7 +24,7 @@ if TYPE_CHECKING:
 def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None, seed: bool = False) -> None:
     """``seed``: also ``--stage2-seed`` (``OptimizerConfig.seed``), for commands without a seed of their own
     (``predict`` and ``demo`` have ``--seed``, which seeds stage 2 too)."""
-    from cadgrasp.optimize import EnergyWeights, OptimizerConfig
+    from cadgrasp.optimize import EnergyWeights, OptimizerConfig, SettleConfig
 
     target = p.add_argument_group(group) if group else p  # one group for the flags of both classes
     include = ["iterations", "lr", "lr_step", "particles", "nearest_radius_m", "table_margin_m", "observed_shell_m"]
@@ -43,12 +44,19 @@ def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None, s
             "rotation": "rotation_weight",
         },
     )
+    add_config_arguments(
+        target,
+        SettleConfig,
+        include=["iterations", "margin_m", "weight", "contact_scale", "self_cover"],
+        rename={k: f"settle_{k}" for k in ("iterations", "margin_m", "weight", "contact_scale", "self_cover")},
+    )
 
 
 def optimizer_from_args(args: argparse.Namespace, base: OptimizerConfig | None = None) -> OptimizerConfig:
     """The ``OptimizerConfig`` of ``base`` (default: the dataclass defaults) with the flags given."""
-    from cadgrasp.optimize import EnergyWeights, OptimizerConfig
+    from cadgrasp.optimize import EnergyWeights, OptimizerConfig, SettleConfig
 
     base = base or OptimizerConfig()
     weights = config_from_args(EnergyWeights, args, base=base.weights)
-    return config_from_args(OptimizerConfig, args, base=base, weights=weights)
+    settle = config_from_args(SettleConfig, args, base=base.settle)
+    return config_from_args(OptimizerConfig, args, base=base, weights=weights, settle=settle)

@@ -273,6 +273,11 @@ def run_oracle(args: argparse.Namespace) -> int:
                     f"on the cover: penetration median {gp['median']:.1f} / p90 {gp['p90']:.1f} mm, "
                     f"self-penetration median {sp['median']:.1f} / p90 {sp['p90']:.1f} mm"
                 )
+            if "success_strict_gentle" in v:
+                print(
+                    f"    {'':17s} robustness, strict: under a gentle squeeze {v['success_strict_gentle']:.0%}, "
+                    f"wrist jittered 2 mm / 2 deg {v['success_strict_jitter']:.0%} of the copies"
+                )
         sd = block["seeds"]
         if len(sd["per_seed"]) > 1:
             each = ", ".join(
@@ -285,7 +290,7 @@ def run_oracle(args: argparse.Namespace) -> int:
             for k, v in bars.items()
             if k.startswith("success_")
         )
-        print(f"    issue 12's bars on the mean of {len(sd['per_seed'])} seed(s): {judged}")
+        print(f"    the data bars on the mean of {len(sd['per_seed'])} seed(s): {judged}")
         if "attempts" in block:
             a = block["attempts"]
             for mode in ("protocol", "strict"):
@@ -412,7 +417,7 @@ def run_models(args: argparse.Namespace) -> int:
     )
     met = {True: "met", False: "NOT met", None: "not measured"}
     print(
-        "  speed targets (issue 13, 2 CPU cores): "
+        "  speed targets (2 CPU cores): "
         + ", ".join(f"{k} <= {v['target_s']} s {met[v['met']]}" for k, v in t["targets"].items())
     )
     for note, names in notes.items():

@@ -132,6 +132,23 @@ def _print_results(r: dict) -> None:
         print(f"  success rate [%] {mode}: " + " | ".join(dens))
         for row in r["effective"]["rows"]:
             print(f"    {row:20s} " + " | ".join(success_cell(r["results"][d][mode].get(row)) for d in dens))
+    judge = r.get("judge", {})
+    if judge:
+        print(
+            "  the judge, all densities: strict by the rule before | penetration / self-penetration median, p90 "
+            "[mm] | strict under a gentle squeeze | jittered copies held"
+        )
+        for row, j in judge.items():
+            if not j.get("n"):
+                continue
+            gp, sp = j["grasp_penetration_mm"], j["self_penetration_mm"]
+            robust = " | ".join(
+                f"{j[k]:.0%}" if k in j else "-" for k in ("success_strict_gentle", "success_strict_jitter")
+            )
+            print(
+                f"    {row:20s} {j['success_strict_before']:.0%} | {gp['median']:.1f}, {gp['p90']:.1f} / "
+                f"{sp['median']:.1f}, {sp['p90']:.1f} | {robust}"
+            )
     print(f"  {r['paper']['benchmark']}")
 
 

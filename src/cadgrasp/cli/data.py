@@ -1,6 +1,7 @@
 """``cadgrasp data info DIR``: what a dataset folder holds, read from its files (``docs/data.md``);
 ``cadgrasp data ibs-filter DIR``: apply synthesis's IBS force-closure filter to a folder made before it;
-``cadgrasp data merge SRC DEST``: bring the grasps of scenes synthesized in another folder into a dataset.
+``cadgrasp data merge SRC DEST``: bring the grasps of scenes synthesized in another folder into a dataset;
+``cadgrasp data repair DIR``: bring a folder validated before the judge's grasp-pose rules under them.
 
 Scenes per density, distinct objects, grasps and hand, the object split, the kept grasps' contact gaps and
 held / target-lifted / robust fractions (from the grasp files' columns), and the share of stored IBS labels
@@ -18,7 +19,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     from cadgrasp.data.info import InfoConfig
 
     p = sub.add_parser("data", help="dataset folders: `data info DIR` reports what one holds", description=__doc__)
-    s = p.add_subparsers(dest="data_command", required=True, metavar="{info,ibs-filter,merge}")
+    s = p.add_subparsers(dest="data_command", required=True, metavar="{info,ibs-filter,merge,repair}")
     i = s.add_parser(
         "info", help="counts, split, contact gaps and label fractions of a dataset folder", description=__doc__
     )
@@ -51,6 +52,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--dry-run", action="store_true", help="check and report, write nothing (default: off)")
     add_json_flag(g)
     g.set_defaults(func=run_merge)
+    r = s.add_parser(
+        "repair",
+        help="validate stored grasps under today's judge rules, refine failing ones (crossed fingers), drop the rest",
+        description="Validates every stored grasp again under today's rules (strict mode fails self_collision and "
+        "grasp_penetration); one that fails is refined (its fingers moved off each other, its contacts kept) and "
+        "validated again, and dropped when it still fails (cadgrasp.data.repair). The job's config then records "
+        "today's validation, so `cadgrasp synth DIR --grow` continues the folder. Rerun as it is after an "
+        "interruption: repaired scenes are skipped.",
+    )
+    r.add_argument("dir", metavar="DIR", help="the dataset folder (DIR/grasps/ from `cadgrasp synth`)")
+    r.add_argument("--workers", type=int, default=1, help="worker processes, one scene each (default: 1)")
+    add_json_flag(r)
+    r.set_defaults(func=run_repair)
 
 
 def run_info(args: argparse.Namespace) -> int:
@@ -95,4 +109,21 @@ def run_merge(args: argparse.Namespace) -> int:
     )
     for scene, why in out["refused"].items():
         print(f"  not merged: {scene}: {why}")
+    return 0
+
+
+def run_repair(args: argparse.Namespace) -> int:
+    from cadgrasp.data.repair import repair_dataset
+
+    if args.workers < 1:
+        raise SystemExit(f"--workers must be >= 1 (got {args.workers})")
+    with progress_bar(0, "repair", enabled=not args.json, unit="scene") as bar:
+        out = repair_dataset(dataset_folder(args.dir), progress=bar, workers=args.workers)
+    if args.json:
+        print_json(out)
+    else:
+        print(
+            f"{out['after']} of {out['before']} grasps in {out['scenes']} scenes kept: {out['kept_as_is']} as they "
+            f"were, {out['refined_kept']} refined; dropped: {out['rejected']} ({out['cpu_s']} CPU s)"
+        )
     return 0

@@ -36,7 +36,7 @@ from cadgrasp.sim_eval import EvalConfig, EvalResult, evaluate_grasps, legacy_ru
 from cadgrasp.stage1.learned import LearnedStage1Config
 
 DEMO_GOAL_S = 60.0
-"""Issue 14's goal for the learned demo: at most this many seconds on 2 CPU cores (from the command's start in
+"""The goal for the learned demo: at most this many seconds on 2 CPU cores (from the command's start in
 ``run_learned``: model loading, view, prediction and simulation; the interpreter's start, imports and the pictures
 written after it not counted)."""
 

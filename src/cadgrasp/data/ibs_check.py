@@ -1,4 +1,4 @@
-"""Synthesis's last filter: a kept grasp's IBS label must pass the force-closure filter (issue 12).
+"""Synthesis's last filter: a kept grasp's IBS label must pass the force-closure filter.
 
 The paper's pipeline makes no grasp from an IBS that fails the force-closure filter (``cadgrasp.ibs.ranking``:
 thumb and an other-finger cluster antipodal within mu = 1): such a candidate is dropped at inference, in the

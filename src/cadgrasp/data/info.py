@@ -315,12 +315,12 @@ DATA_BARS = {
     "train": {"scenes_min": 100, "grasps_min": 5000},
     "test": {"scenes_min": 30, "scenes_per_density_min": 10},
 }
-"""Issue 12's bars on a dataset: contact gaps, held / target / robust fractions, IBS validity, and the counts of
+"""The data bars on a dataset: contact gaps, held / target / robust fractions, IBS validity, and the counts of
 ``data/train`` (split ``train``) and ``data/test`` (split ``test``)."""
 
 
 def data_bars(report: dict) -> dict:
-    """Each of issue 12's bars (:data:`DATA_BARS`) beside the report's value: ``{name: {"value", "bar", "met"}}``
+    """Each of the data bars (:data:`DATA_BARS`) beside the report's value: ``{name: {"value", "bar", "met"}}``
     (``met`` None where the value is missing); the counts only for a ``train`` or ``test`` split."""
     b = DATA_BARS
     gap = report.get("contact_gap_mm") or {}
@@ -389,7 +389,7 @@ def info_table(report: dict) -> str:
     rows.append(("ibs", f"{report['ibs_valid']} valid of {report['ibs']}"))
     bars = report.get("issue12_bars") or {}
     missed = [k for k, v in bars.items() if v["met"] is False]
-    rows.append(("issue 12 bars", "all met" if not missed else "NOT met: " + ", ".join(missed)))
+    rows.append(("data bars", "all met" if not missed else "NOT met: " + ", ".join(missed)))
     judge = report.get("judge_bars") or {}
     missed = [k for k, v in judge.items() if v["met"] is False]
     rows.append(("judge bars", "all met" if not missed else "NOT met: " + ", ".join(missed)))

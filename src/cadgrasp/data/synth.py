@@ -39,10 +39,11 @@ from cadgrasp.formats import load_scene, save_grasps
 from cadgrasp.ibs.grasp_point import grasp_point_from_surface, palm_axis
 from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.seeds import derive_seed
+from cadgrasp.sim_eval import legacy_rules
 from cadgrasp.structures import GraspSet, Scene
 from cadgrasp.synthesis.scene_sdf import build_scene_pieces
 from cadgrasp.synthesis.synthesizer import GraspSynthesizer, SynthConfig
-from cadgrasp.synthesis.validate import REJECTIONS, SKIPPED, GraspValidator, ValidationConfig
+from cadgrasp.synthesis.validate import REJECTIONS, SKIPPED, GraspValidator, Validation, ValidationConfig
 
 JOB_VERSION = 1
 """Bump when the same request would give other grasps (the seed rule of version 1 is today's)."""
@@ -86,6 +87,20 @@ SYNTH_PRESETS = {
 }
 """Named requests of ``cadgrasp synth --preset``: ``default`` (the dataset settings) and ``quick`` (a smoke run:
 one round of 8 short candidates per object, minutes instead of hours; its grasps are fewer and looser)."""
+
+
+def rules_before(request: SynthRequest) -> SynthRequest:
+    """``request`` as synthesis ran before the judge's grasp-pose rules: no cover self-penetration term, fingers
+    closed onto the target through each other, and validation by the strict rule before
+    (:func:`cadgrasp.sim_eval.legacy_rules`). ``data/train`` and ``data/test`` were made so before
+    ``cadgrasp data repair`` brought them under today's rules."""
+    s, v = request.synth, request.validation
+    synth = replace(
+        s,
+        weights=replace(s.weights, self_cover=0.0),
+        contact=replace(s.contact, self_penetration_max_m=None, drop_blocked=False),
+    )
+    return replace(request, synth=synth, validation=replace(v, strict=legacy_rules(v.strict)))
 
 
 GROWING_FIELDS = ("grasps_per_object", "max_rounds")
@@ -154,28 +169,9 @@ def synthesize_scene(
             idx = np.flatnonzero(v.keep)[:need]
             if len(idx):
                 g = res.grasps.subset(idx)
-                c, a = palm_axis(synth.hand, g.T_table_wrist, g.q)
-                surface = pieces.surface_points[o]
-                g.point = np.stack([grasp_point_from_surface(c[k], a[k], surface) for k in range(len(g))])
-                g.extras = {
-                    "success_protocol": np.ones(len(idx), bool),
-                    "success_strict": v.strict_success[idx],
-                    "strict_reason": np.array(v.strict_reason)[idx].astype(str),
-                    "lift_height_m": np.nan_to_num(v.lift_height_m[idx]),
-                    "penetration_m": v.penetration_m[idx],
-                    "pregrasp_clearance_m": v.pregrasp_clearance_m[idx],
-                    "energy": res.terms["total"][idx],
-                    "contact_gap_max_m": np.nanmax(np.abs(v.contact_gap_m[idx]), axis=1),
-                    "contact_gap_min_m": np.nanmin(v.contact_gap_m[idx], axis=1),
-                    "perturb_success_protocol": v.perturb_success_protocol[idx],
-                    "perturb_success_strict": v.perturb_success_strict[idx],
-                    "robust": v.robust[idx],
-                    "held": v.strict_held[idx],
-                    "target_lifted": v.strict_target_lifted[idx],
-                    "fingers": (res.contact_mask[idx] * (1 << np.arange(res.contact_mask.shape[1]))).sum(1),
-                    "round": np.full(len(idx), rnd),
-                    "candidate": idx,
-                }
+                g.point = grasp_points(synth, g, pieces.surface_points[o])
+                bits = (res.contact_mask[idx] * (1 << np.arange(res.contact_mask.shape[1]))).sum(1)
+                g.extras = grasp_columns(v, idx, res.terms["total"][idx], bits, np.full(len(idx), rnd), idx)
                 if checker is not None:
                     t0 = time.perf_counter()
                     g, dropped = checker.keep(g)
@@ -194,6 +190,39 @@ def synthesize_scene(
     stats["ibs_check_s"] = round(t_ibs, 3)
     stats["cpu_s"] = round(time.process_time() - cpu0, 3)
     return grasps, stats
+
+
+def grasp_points(synth: GraspSynthesizer, grasps: GraspSet, surface: np.ndarray) -> np.ndarray:
+    """(N, 3) grasp points [m, table frame] of grasps on one object: where the palm's axis meets its surface
+    samples ``surface`` (M, 3)."""
+    c, a = palm_axis(synth.hand, grasps.T_table_wrist, grasps.q)
+    return np.stack([grasp_point_from_surface(c[k], a[k], surface) for k in range(len(grasps))]).reshape(-1, 3)
+
+
+def grasp_columns(
+    v: Validation, idx: np.ndarray, energy: np.ndarray, fingers: np.ndarray, rounds: np.ndarray, candidate: np.ndarray
+) -> dict[str, np.ndarray]:
+    """The stored columns (grasp-file ``extras``) of the validated candidates ``idx`` of ``v``: their verdicts and
+    measures, with the energy, active-finger bits (thumb = bit 0), round and candidate index of each (N,)."""
+    return {
+        "success_protocol": np.ones(len(idx), bool),
+        "success_strict": v.strict_success[idx],
+        "strict_reason": np.array(v.strict_reason)[idx].astype(str),
+        "lift_height_m": np.nan_to_num(v.lift_height_m[idx]),
+        "penetration_m": v.penetration_m[idx],
+        "pregrasp_clearance_m": v.pregrasp_clearance_m[idx],
+        "energy": np.asarray(energy),
+        "contact_gap_max_m": np.nanmax(np.abs(v.contact_gap_m[idx]), axis=1),
+        "contact_gap_min_m": np.nanmin(v.contact_gap_m[idx], axis=1),
+        "perturb_success_protocol": v.perturb_success_protocol[idx],
+        "perturb_success_strict": v.perturb_success_strict[idx],
+        "robust": v.robust[idx],
+        "held": v.strict_held[idx],
+        "target_lifted": v.strict_target_lifted[idx],
+        "fingers": np.asarray(fingers),
+        "round": np.asarray(rounds),
+        "candidate": np.asarray(candidate),
+    }
 
 
 def kept_stats(grasps: GraspSet, names: list[str]) -> dict:
@@ -324,13 +353,13 @@ def synth_totals(scenes: dict[str, dict], hand: str) -> dict:
         rejected.update(s["rejected"])
     opt = sum(s["optimize_s"] for s in scenes.values())
     sim = sum(s["simulate_s"] for s in scenes.values())
-    ibs = sum(s.get("ibs_check_s", 0.0) for s in scenes.values())  # not recorded before stop 35
+    ibs = sum(s.get("ibs_check_s", 0.0) for s in scenes.values())  # not recorded by the earliest runs
     cpu = opt + sim + ibs
     skipped = sum(s.get("skipped", 0) for s in scenes.values())
     validated = sum(_validated(s) for s in scenes.values())
     tested = cand - skipped
-    # CPU seconds proper (recorded since stop 36): the rates above count wall seconds per scene, which a paused or
-    # contended worker inflates; these count only the scenes that recorded it
+    # CPU seconds proper (not recorded by the earliest runs): the rates above count wall seconds per scene, which a
+    # paused or contended worker inflates; these count only the scenes that recorded it
     timed = [s for s in scenes.values() if "cpu_s" in s]
     cpu_proper = sum(s["cpu_s"] for s in timed)
     kept_timed = sum(s["kept"] for s in timed)

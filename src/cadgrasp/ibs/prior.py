@@ -4,7 +4,7 @@ The IBS is the bisector between the hand and the scene, and in the IBS frame (or
 axes) the hand is nearly fixed: over the 655 grasps of ``data/train`` the root's offset from the grasp point
 varies by 1.0-1.3 cm (std per axis) and the joints around their mean. The bisector of the observed cloud and
 one *mean hand* placed there already overlaps the true IBS (voxel IoU 0.147 on 96 ``data/test`` IBS, against
-0.104 for the nearest training IBS and 0.014 for the CPU-trained model of stop 23; ``docs/stage1.md``), so the
+0.104 for the nearest training IBS and 0.014 for the first CPU-trained IBS model; ``docs/stage1.md``), so the
 model is given what that bisector is made of, as extra condition channels (:func:`prior_channels`), and only has
 to learn how the real hand and the occluded scene differ from it.
 

@@ -7,7 +7,7 @@ and the image size (H, W) (``ViewCloudDataset`` keys ``points``, ``pixel_index``
 Output per point: a feature (C), 2 objectness logits (table, object) and graspness in log(g + 1e-3) space.
 
 **Departure from the official backbone (MinkUNet14D on 5 mm voxels).** No sparse-convolution package works on
-CPU-only torch here (issue 13: spconv's CPU build is a debug build whose backward fails, MinkowskiEngine does
+CPU-only torch here (spconv's CPU build is a debug build whose backward fails, MinkowskiEngine does
 not build, torchsparse is not on PyPI), and dense 3D convolutions over the workspace are far too slow. The cloud
 is a single depth view, so its pixel grid already *is* its neighbourhood structure: points are scattered into a
 range image, ``pixel_stride`` x coarser than the view (mean camera' xyz per cell + a validity channel; empty

@@ -13,6 +13,7 @@ from cadgrasp.optimize.optimizer import (
     IBSGraspOptimizer,
     OptimizationResult,
     OptimizerConfig,
+    SettleConfig,
 )
 
 __all__ = [
@@ -23,6 +24,7 @@ __all__ = [
     "InputConfig",
     "OptimizationResult",
     "OptimizerConfig",
+    "SettleConfig",
     "contact_energy",
     "ibs_penetration_energy",
     "observed_penetration_energy",

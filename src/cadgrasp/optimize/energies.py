@@ -69,6 +69,26 @@ def ibs_penetration_energy(
     return depth.mean(-1)
 
 
+def ibs_shortfall_energy(
+    hand_points: Float[Tensor, "B N 3"],
+    ibs_points: Float[Tensor, "B M 3"],
+    ibs_normals: Float[Tensor, "B M 3"],
+    margin_m: float,
+    nearest_index: Tensor,
+    near: Tensor | None = None,
+) -> Float[Tensor, " B"]:
+    """Summed shortfall [m] of hand points from a clearance ``margin_m`` on the hand side of the IBS:
+    relu(margin - (p - p*) . n*), p* the nearest IBS point (``nearest_index`` (B, N) long) and n* its normal (to the
+    hand side); only ``near`` (B, N) bool points count, when given. Zero for a hand that keeps ``margin_m`` off the
+    IBS everywhere; a point past the IBS pays its depth plus the margin."""
+    p_star = torch.gather(ibs_points, 1, nearest_index.unsqueeze(-1).expand(-1, -1, 3))
+    n_star = torch.gather(ibs_normals, 1, nearest_index.unsqueeze(-1).expand(-1, -1, 3))
+    shortfall = torch.relu(margin_m - ((hand_points - p_star) * n_star).sum(-1))
+    if near is not None:
+        shortfall = shortfall * near
+    return shortfall.sum(-1)
+
+
 def table_penetration_energy(
     hand_points: Float[Tensor, "B N 3"],
     plane_normal: Float[Tensor, "B 3"],

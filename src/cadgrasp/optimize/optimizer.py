@@ -49,6 +49,7 @@ from cadgrasp.optimize.adamw import StepAdamW
 from cadgrasp.optimize.energies import (
     contact_energy,
     ibs_penetration_energy,
+    ibs_shortfall_energy,
     observed_penetration_energy,
     rotation_prior_energy,
     table_penetration_energy,
@@ -119,6 +120,41 @@ weight 30, 76.4 % / 67.4 % with 0 (docs/optimize.md, "The wrist-rotation prior")
 
 
 @dataclass(frozen=True)
+class SettleConfig:
+    """A last phase that settles the hand just outside the IBS, after the official two.
+
+    The official penetration term is a mean over 1,500 hand points of their depth past the IBS: a fingertip 6 mm
+    into the object moves it by a few micrometres, and the contact terms pull the palmar points onto contact voxels
+    5 mm wide, so the oracle's grasps penetrate the complete scene by a median 6 mm (the judge fails beyond 2).
+    This phase continues from the optimized particles with a fresh AdamW and the penetration term as a sum with a
+    margin: every hand point closer than ``margin_m`` to the IBS on the hand side, or past it, pays
+    ``weight`` x that shortfall [m]; the contact terms keep ``contact_scale`` of their weight, so the hand stays on
+    its contacts while it backs off them. The evaluator's squeeze closes the fingers onto the object afterwards."""
+
+    iterations: int = field(default=0, metadata={LEGACY: 0})
+    """Steps of the phase (0: off, the official optimizer)."""
+    margin_m: float = 0.002
+    """Clearance [m] asked for between the hand's points and the IBS."""
+    weight: float = 100.0
+    """Weight of the summed shortfall [m]."""
+    contact_scale: float = 0.5
+    """The contact terms' weight in this phase relative to the main phases'."""
+    lr_scale: float = 0.5
+    """Learning rate relative to ``OptimizerConfig.lr``."""
+    self_cover: float = 0.0
+    """Weight of the cover's self-penetration term in this phase (``EnergyWeights.self_cover`` in the main phases):
+    fingers crossed in the main phases are moved apart here, at a fraction of the term's cost over every step."""
+
+    def __post_init__(self) -> None:
+        if self.iterations < 0:
+            raise ConfigError("SettleConfig", "iterations", self.iterations, "must be an integer >= 0")
+        for name in ("margin_m", "weight", "contact_scale", "lr_scale", "self_cover"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ConfigError("SettleConfig", name, v, "must be finite and >= 0")
+
+
+@dataclass(frozen=True)
 class OptimizerConfig:
     iterations: int = 100
     """Gradient steps per IBS (the official 100), split into the two phases below."""
@@ -151,6 +187,8 @@ class OptimizerConfig:
     """Sample the penetration term's surface points on the hand's cover (``kinematics.cover``: the collision geoms
     grown to contain the visual meshes, what the judge's penetration check measures on) instead of the collision
     geometry alone. Off by default until the benchmarks are measured with it."""
+    settle: SettleConfig = field(default_factory=SettleConfig)
+    """The settling phase after the official two (``SettleConfig``; off by default)."""
     nearest_refresh: int = 4
     """Recompute each hand point's nearest IBS point every this many iterations (1 = every step); it moves
     little between steps and the search is the costliest part. The final ranking always uses fresh ones."""
@@ -249,7 +287,7 @@ class IBSGraspOptimizer:
         if cfg.weights.penetration > 0 or cfg.weights.table > 0 or cfg.weights.observed > 0:
             sets.append((self.surf_pts, self.surf_link))
         self._carry = PointCarrier(sets)
-        self._cover = link_polytopes(self.hand) if cfg.weights.self_cover > 0 else None
+        self._cover = link_polytopes(self.hand) if cfg.weights.self_cover > 0 or cfg.settle.self_cover > 0 else None
         self._points = HandPoints(self._fk, self._carry, self.T_palm_root)
         self._bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], device=self.device)
 
@@ -261,6 +299,7 @@ class IBSGraspOptimizer:
         inp: IBSInputs,
         rep: torch.Tensor,
         step: int | None = None,
+        settle: SettleConfig | None = None,
     ) -> dict[str, torch.Tensor]:
         B = t.shape[0]
         r = self._rep_inputs(inp, rep)
@@ -274,7 +313,8 @@ class IBSGraspOptimizer:
             "joint": joint_limit_energy(q, self.hand.q_lower, self.hand.q_upper),
             "self_penetration": self_penetration_energy(keypoints, self.kp_r, self.kp_pairs),
         }
-        if self._cover is not None:  # link poses in the palm frame: self-contact does not depend on the wrist
+        w_cover = w.self_cover if settle is None or settle.self_cover == 0 else settle.self_cover
+        if self._cover is not None and w_cover > 0:  # link poses in the palm frame: independent of the wrist
             poses = self._fk(q, self.T_palm_root.expand(B, 4, 4))
             e["self_cover"] = self_penetration_energy_exact(poses, self._cover, margin_m=0.001)
         hand_surface = rest[0] if rest else None
@@ -289,9 +329,11 @@ class IBSGraspOptimizer:
             e["observed"] = r["has_scene"] * observed_penetration_energy(
                 hand_surface, r["scene"], r["scene_normals"], self.cfg.observed_shell_m, j, near=near
             )
-        if w.penetration > 0:
+        if w.penetration > 0 or settle is not None:
             j, near = self._nearest("ibs", hand_surface, inp.surface, r["surface"], rep, fresh, inp.normals, bound)
             e["penetration"] = ibs_penetration_energy(hand_surface, r["surface"], r["normals"], j, near)
+            if settle is not None:
+                e["settle"] = ibs_shortfall_energy(hand_surface, r["surface"], r["normals"], settle.margin_m, j, near)
         other, thumb_c = r["other"], r["thumb"]
         if self.cfg.decomposition:
             e["contact"] = contact_energy(
@@ -303,15 +345,20 @@ class IBSGraspOptimizer:
             e["contact"] = contact_energy(
                 both_pts, both_c, both_pts[:, :1], both_c[:, :1], w.contact_other, w.contact_fingers, 0.0
             )
+        contact_w = w.contact * (1.0 if settle is None else settle.contact_scale)
         e["total"] = (
             w.joint * e["joint"]
             + w.self_penetration * e["self_penetration"]
             + w.penetration * e.get("penetration", torch.zeros_like(e["joint"]))
-            + w.contact * e["contact"]
+            + contact_w * e["contact"]
         )
-        for name in ("table", "observed", "rotation", "self_cover"):
+        if settle is not None:
+            e["total"] = e["total"] + settle.weight * e["settle"]
+        for name in ("table", "observed", "rotation"):
             if name in e:
                 e["total"] = e["total"] + getattr(w, name) * e[name]
+        if "self_cover" in e:
+            e["total"] = e["total"] + w_cover * e["self_cover"]
 
         return e
 
@@ -430,6 +477,19 @@ class IBSGraspOptimizer:
                 loss = torch.nan_to_num(e, nan=0.0, posinf=0.0).mean()
                 loss.backward()
                 for p in params:  # a NaN gradient must not poison the other particles
+                    if p.grad is not None:
+                        torch.nan_to_num_(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
+                opt.step()
+            x = [(p / s).detach() for p, s in zip(params, scales)]
+        st = cfg.settle
+        if st.iterations > 0:  # the last phase's scales, a fresh AdamW
+            scales = cfg.phase_scales[-1]
+            params = [(xi * s).detach().requires_grad_(True) for xi, s in zip(x, scales)]
+            opt = StepAdamW(params, cfg.lr * st.lr_scale, cfg.lr_step, cfg.lr_decay, weight_decay=0.01)
+            for it in range(st.iterations):
+                e = self._energies(*(p / s for p, s in zip(params, scales)), inp, rep, step=it, settle=st)["total"]
+                torch.nan_to_num(e, nan=0.0, posinf=0.0).mean().backward()
+                for p in params:
                     if p.grad is not None:
                         torch.nan_to_num_(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
                 opt.step()

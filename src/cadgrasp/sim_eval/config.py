@@ -76,7 +76,7 @@ class EvalConfig:
     stops each phase smoothly (LEAP: 33 rad/s, damping ratio 0.41; it trails a 0.2 m/s lift by ~5 mm). The
     rotation, the same at every waypoint, stays stiff, as the original's 800 N·m/rad on the hand's small
     inertia. None: the mocap target is the waypoint itself (a stiff 5 ms weld: the wrist jumps to 0.2 m/s at the
-    start of the lift, which shakes out borderline grasps; the evaluator before stop 34, and what synthesis
+    start of the lift, which shakes out borderline grasps; the evaluator's wrist before the PD drive, and what synthesis
     validation still uses, docs/evaluator.md)."""
     wrist_damping_n_s_m: float = field(default=20.0, metadata={"legacy": 20.0})
     """The carriage's damper [N·s/m] (the original's drive damping); unused when ``wrist_stiffness_n_m`` is None."""

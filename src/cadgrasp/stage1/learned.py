@@ -12,8 +12,8 @@ The official inference chain (``shared/reference/official-implementation.md`` se
 3. **IBS diffusion**: per frame ``ibs_per_wrist`` samples conditioned on the observed cloud voxelized in the
    frame; each becomes an ``IBSCandidate`` against the observation's table-frame cloud.
 
-Inputs are built by the training datasets' own functions (:func:`cadgrasp.data.datasets.cloud.scene_net_inputs`,
-:func:`cadgrasp.data.datasets.ibs_grid.condition_grids`). Training drew ``n_points`` pixels with replacement
+Inputs are built by the training datasets' own functions (:func:`cadgrasp.models.inputs.scene_net_inputs`,
+:func:`cadgrasp.models.inputs.condition_grids`). Training drew ``n_points`` pixels with replacement
 from the cropped view (20,000 for the shipped scene net, 40,000 for the IBS conditions); an observation is such a
 draw (``view_to_observation``: 40,000), so each model sees the observation's points, cut without replacement to
 the size its model was trained with when there are more (a uniform subset of a with-replacement draw is again
@@ -36,12 +36,17 @@ from typing import Any
 import numpy as np
 import torch
 
-from cadgrasp.data.datasets.cloud import ViewCloudConfig, scene_net_inputs
-from cadgrasp.data.datasets.ibs_grid import IBSGridConfig, condition_grids
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.grid import IBSGrid
 from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.models.ibs_diffusion import IBSDiffusion, sampling_layout
+from cadgrasp.models.inputs import (
+    IBS_CONDITION_POINTS,
+    SCENE_NET_POINTS,
+    condition_grids,
+    frozen_scene_net,
+    scene_net_inputs,
+)
 from cadgrasp.models.pretrained import MissingWeightsError, default_weights_dir, load_default, read_model_config
 from cadgrasp.models.scene_net import SceneNet
 from cadgrasp.models.scene_seeds import inference_graspness, select_seeds
@@ -302,13 +307,9 @@ class LearnedStage1:
         # here instead of there and back on every sample call (~14 ms per IBS candidate; the same numbers)
         self.ibs.to(memory_format=sampling_layout(torch.device(dev)))
         records = records or {}
-        self.scene_points = _trained_points(
-            records.get("scene_net", {}), self.cfg.scene_points, ViewCloudConfig().n_points
-        )
+        self.scene_points = _trained_points(records.get("scene_net", {}), self.cfg.scene_points, SCENE_NET_POINTS)
         """Points the scene network sees at most (its training cloud size)."""
-        self.ibs_points = _trained_points(
-            records.get("ibs_diffusion", {}), self.cfg.ibs_points, IBSGridConfig().n_points
-        )
+        self.ibs_points = _trained_points(records.get("ibs_diffusion", {}), self.cfg.ibs_points, IBS_CONDITION_POINTS)
         """Points voxelized into an IBS condition at most (the IBS model's training cloud size)."""
         self.grid = IBSGrid(ibs.config.resolution, ibs.config.extent_m)
         self.last_timings: dict[str, float] = {}
@@ -354,19 +355,22 @@ class LearnedStage1:
     def _recorded(record: dict, device: str) -> tuple[SceneNet, dict]:
         """The scene network (and its record) a wrist model's training record names."""
         from cadgrasp.configs import config_from_dict
-        from cadgrasp.training.wrist_task import WristDataConfig, load_scene_net
+        from cadgrasp.models.scene_net import SceneNetConfig
 
         data = record.get("data")
-        if not isinstance(data, dict):
+        if not isinstance(data, dict) or (data.get("scene_weights") is None) == (data.get("random_scene") is None):
             raise InputError(
                 f"scene='{RECORDED}': the wrist model records no scene network it was trained on; pass scene=FOLDER"
             )
-        dc = config_from_dict(WristDataConfig, data, source="the wrist model's training record")
         folder = _recorded_folder(record)
         if folder is not None:
             s, _, rec = _load("scene_net", SceneNet, folder, "scene (recorded by the wrist model)", device)
             return s, rec
-        return load_scene_net(dc).to(device), {}
+        random = data.get("random_scene")
+        if random is not None:
+            random = config_from_dict(SceneNetConfig, random, source="the wrist model's training record")
+        net = frozen_scene_net(data.get("scene_weights"), random, int(data.get("random_scene_seed", 0)))
+        return net.to(device), {}
 
     # ------------------------------------------------------------------------------------------ checks
     def check_observation(self, observation: Observation | None) -> Observation:

@@ -1,9 +1,9 @@
 """Exact fingertip-object gaps, and closing the active fingers until they touch.
 
 The synthesizer's energies measure contact on sampled, conservative geometry (``scene_sdf.py``), and the
-candidates it returns leave the active fingertips a median 12.8 mm from the object (``data/train_small``,
-issue 12): the evaluator's squeeze closes that gap, so the stored pose does not touch and its IBS often has
-no contacts. This module measures the gap exactly and closes it:
+candidates it returns leave the active fingertips a median 12.8 mm from the object (``data/train_small``, the
+first synthesized data): the evaluator's squeeze closes that gap, so the stored pose does not touch and its IBS
+often has no contacts. This module measures the gap exactly and closes it:
 
 * :class:`ContactModel` is the evaluation world of one scene and hand (``sim_eval.world``: the same
   geoms the evaluator collides) used statically: the hand is placed at a pose, kinematics computed, and
@@ -20,15 +20,17 @@ in docs/synthesis.md (the optimizer's distance is on sampled, inflated geometry 
 the penetration terms, so it stalls millimetres away; the exact search does not).
 """
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import mujoco
 import numpy as np
 
+from cadgrasp.configs import LEGACY
 from cadgrasp.errors import ConfigError
 from cadgrasp.geometry.rotations import matrix_to_quat
 from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.sim_eval import EvalConfig
+from cadgrasp.sim_eval.pose_check import deepest_pair
 from cadgrasp.sim_eval.world import HAND_PREFIX, build_world
 from cadgrasp.structures import GraspSet, Scene
 
@@ -37,7 +39,7 @@ from cadgrasp.structures import GraspSet, Scene
 class ContactConfig:
     enabled: bool = True
     """Close the active fingers onto the target after the optimization (False: store the optimizer's
-    joints as they are, the behaviour before issue 12)."""
+    joints as they are, the first synthesized data's behaviour)."""
     target_gap_m: float = 0.0005
     """Distance the search aims at between a finger's distal link and the target [m]: just off the
     surface, so float noise cannot push it past the penetration filter."""
@@ -56,6 +58,16 @@ class ContactConfig:
     """A step is refused when it pushes any link of the finger deeper than this into an object or the
     table [m] (or deeper than it already was): a finger whose middle phalanx would have to enter the
     target, or a neighbour, to touch stays open, and validation rejects the grasp."""
+    self_penetration_max_m: float | None = field(default=0.0005, metadata={LEGACY: None})
+    """A step is also refused when it pushes any link of the finger deeper than this into another finger or the
+    palm [m] (or deeper than it already was), on the geometry that covers the real links (the judge's
+    ``self_collision`` rule, 1 mm). None: not checked (the search before that rule, which closed fingers
+    through each other)."""
+    drop_blocked: bool = field(default=True, metadata={LEGACY: False})
+    """After closing, an active finger that did not reach the target (stopped by the guard above: a middle finger
+    between index and ring that would cross one of them) leaves the active set when the thumb and
+    ``min_other_fingers`` others touch (within ``select_gap_m``); else the set stays, and validation rejects the
+    grasp by its gap. False: the set stays as the optimizer chose it."""
     select: bool = False
     """Choose the active fingers after closing: every finger (active or not) is closed onto the target,
     and the active set becomes the fingers that touch (within ``select_gap_m``), when that set holds
@@ -65,7 +77,7 @@ class ContactConfig:
     """A finger touches when its distal link is at most this far from the target [m] (and no deeper
     inside it): below the validation's 2 mm, so a selected finger passes it."""
     min_other_fingers: int = 2
-    """Fingers besides the thumb a selected set needs (issue 12: thumb + at least two others)."""
+    """Fingers besides the thumb a selected set needs (a stored grasp: thumb + at least two others)."""
     distmax_m: float = 0.2
     """Distances are exact up to this [m] (mj_geomDistance's cap); farther fingers report it."""
 
@@ -121,6 +133,8 @@ class ContactModel:
             np.flatnonzero(np.isin(m.geom_bodyid, [m.body(HAND_PREFIX + b).id for b in chain]))
             for chain in spec.finger_chains
         ]
+        # per finger, the judge's self-collision pairs (cover geoms) that involve its chain
+        self.finger_self_pairs = [w.self_pairs[np.isin(w.self_pairs, g).any(1)] for g in self.chain_geoms]
         self.scene_geoms = np.concatenate([*w.object_geoms, [w.table_geom]]).astype(int)
         lo, hi = m.jnt_range[[m.joint(HAND_PREFIX + n).id for n in spec.joint_names]].T
         self.q_lower, self.q_upper = lo.copy(), hi.copy()
@@ -160,6 +174,11 @@ class ContactModel:
             best = min(best, mujoco.mj_geomDistance(m, d, int(a[i]), int(b[j]), best, None))
         return float(best)
 
+    def _self_clearance(self, f: int) -> float:
+        """Smallest signed distance [m] of finger f's links to other fingers' links and the palm (placed
+        configuration; the judge's self-collision pairs), capped at 1 cm."""
+        return deepest_pair(self.model, self.data, self.finger_self_pairs[f], 0.01)[0]
+
     def finger_gaps(self, T_table_wrist: np.ndarray, q: np.ndarray, target: str) -> np.ndarray:
         """(F,) signed distance [m] of every finger's distal link to ``target`` (negative = penetration),
         hand at this wrist pose with joints ``q`` (J,) clamped to their limits; capped at ``distmax_m``."""
@@ -196,9 +215,38 @@ class ContactModel:
         q_out = np.clip(np.array(grasps.q, dtype=float), self.q_lower, self.q_upper)
         gaps = np.full(active.shape, np.nan)
         for i in range(len(grasps)):
-            q_out[i], g = self._close_one(grasps.T_table_wrist[i], q_out[i], grasps.target[i], active[i])
+            q_out[i], g = self._close_guarded(grasps.T_table_wrist[i], q_out[i], grasps.target[i], active[i])
             gaps[i, active[i]] = g[active[i]]
         return q_out, gaps
+
+    def without_blocked(self, gaps: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """(N, F) bool: the active fingers ``active`` that touch (``gaps`` (N, F) [m] within ``select_gap_m``, no
+        deeper than ``chain_penetration_max_m``) where the thumb and ``min_other_fingers`` others do
+        (``drop_blocked``), else ``active`` as it is."""
+        cfg, out = self.cfg, np.array(active, dtype=bool)
+        if not cfg.drop_blocked:
+            return out
+        with np.errstate(invalid="ignore"):
+            touch = out & (gaps <= cfg.select_gap_m) & (gaps >= -cfg.chain_penetration_max_m)
+        ok = touch[:, 0] & (touch[:, 1:].sum(1) >= cfg.min_other_fingers)
+        out[ok] = touch[ok]
+        return out
+
+    def _close_guarded(self, T: np.ndarray, q: np.ndarray, target: str, active: np.ndarray):
+        """:meth:`_close_one` free of the self-penetration guard first; when that leaves fingers in each other
+        deeper than ``self_penetration_max_m``, again with the guard. The guard alone stops fingers that brush a
+        neighbour's cover on their way to the target (measured: more grasps then fail by their contact gap)."""
+        q_free, g_free = self._close_one(T, q, target, active, guard_self=False)
+        limit = self.cfg.self_penetration_max_m
+        if limit is None or self.self_penetration(T, q_free) <= limit:
+            return q_free, g_free
+        return self._close_one(T, q, target, active, guard_self=True)
+
+    def self_penetration(self, T_table_wrist: np.ndarray, q: np.ndarray) -> float:
+        """Deepest penetration [m] between links of different fingers, or a finger and the palm (the judge's
+        self-collision pairs on the cover geometry), hand at this pose with joints ``q`` clamped."""
+        self._place(np.asarray(T_table_wrist, float), np.clip(q, self.q_lower, self.q_upper))
+        return max(0.0, -deepest_pair(self.model, self.data, self.world.self_pairs, 0.01)[0])
 
     def close_and_select(self, grasps: GraspSet, fingers: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Joints (N, J), gaps (N, F) and active fingers (N, F) bool after closing every finger onto the
@@ -220,7 +268,7 @@ class ContactModel:
             gaps[i, out[i]] = self.finger_gaps(grasps.T_table_wrist[i], q, grasps.target[i])[out[i]]
         return q_out, gaps, out
 
-    def _close_one(self, T: np.ndarray, q: np.ndarray, target: str, active: np.ndarray):
+    def _close_one(self, T: np.ndarray, q: np.ndarray, target: str, active: np.ndarray, guard_self: bool = False):
         cfg, tg = self.cfg, self._target_geoms(target)
         T = np.asarray(T, float)
         q = q.copy()
@@ -248,8 +296,14 @@ class ContactModel:
                 # without pushing the finger's chain deeper into the scene than allowed (or than it was)
                 self._place(T, q)
                 floor = min(-cfg.chain_penetration_max_m, self._chain_clearance(f))
+                guard_self = guard_self and cfg.self_penetration_max_m is not None
+                self_floor = min(-cfg.self_penetration_max_m, self._self_clearance(f)) if guard_self else 0.0
                 for _ in range(4):
-                    if abs(dist(f, q_new) - cfg.target_gap_m) < abs(err) and self._chain_clearance(f) >= floor:
+                    if (
+                        abs(dist(f, q_new) - cfg.target_gap_m) < abs(err)
+                        and self._chain_clearance(f) >= floor
+                        and (not guard_self or self._self_clearance(f) >= self_floor)
+                    ):
                         break
                     q_new[js] = 0.5 * (q_new[js] + q[js])
                 else:

@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 import torch
 
+from cadgrasp.configs import LEGACY
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.geometry.rot6d import matrix_to_rot6d, rot6d_to_matrix
 from cadgrasp.kinematics.energies import joint_limit_energy, self_penetration_energy
@@ -36,6 +37,7 @@ from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.point_carrier import PointCarrier
 from cadgrasp.kinematics.point_sets import sample_hand_point_sets
 from cadgrasp.kinematics.registry import get_hand
+from cadgrasp.kinematics.self_contact import LinkPolytopes, link_polytopes, self_penetration_energy_exact
 from cadgrasp.structures import GraspSet, Scene
 from cadgrasp.synthesis.contact import ContactConfig, ContactModel
 from cadgrasp.synthesis.energies import (
@@ -62,6 +64,10 @@ class SynthWeights:
     joint: float = 1.0
     approach: float = 100.0
     """Hand points at the pre-grasp (backed off along palm +z) closer than the clearance to the scene."""
+    self_cover: float = field(default=1000.0, metadata={LEGACY: 0.0})
+    """Penetration between links of different fingers (and fingers and the palm) on geometry that covers the real
+    links (``kinematics.self_contact``), what the judge's ``self_collision`` rule measures. ``self_penetration``
+    above only keeps keypoint spheres apart, which lets fingers cross by 13 mm (median of the stored grasps)."""
 
     def __post_init__(self) -> None:
         for k, v in asdict(self).items():
@@ -100,6 +106,34 @@ class FinalPhase:
             v = getattr(self, k)
             if not np.isfinite(v) or v < 0:
                 raise ConfigError("FinalPhase", k, v, "must be finite and >= 0")
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Refining given grasps (:meth:`GraspSynthesizer.refine`): a short descent from each grasp's pose with the
+    final phase's weights and the cover's self-penetration term, then the contact phase. It keeps a grasp's
+    contacts and moves the fingers off each other: how the stored grasps, validated before the judge's
+    ``self_collision`` rule, are brought under it (``cadgrasp data repair``)."""
+
+    iterations: int = 60
+    """Adam steps from each grasp's pose."""
+    self_cover: float = 1000.0
+    """Weight of the cover's self-penetration term (``SynthWeights.self_cover``)."""
+    distance: float = 1000.0
+    """Weight of the active contacts' distance to the target: they stay on it."""
+    alignment: float = 10.0
+    penetration: float = 1000.0
+    """Weight of the penetration, scene-in-hand and approach terms."""
+    lr_scale: float = 0.5
+    """Step sizes relative to ``SynthConfig``'s (decayed linearly as there)."""
+
+    def __post_init__(self) -> None:
+        if self.iterations < 0:
+            raise ConfigError("RefineConfig", "iterations", self.iterations, "must be an integer >= 0")
+        for k in ("self_cover", "distance", "alignment", "penetration", "lr_scale"):
+            v = getattr(self, k)
+            if not np.isfinite(v) or v < 0:
+                raise ConfigError("RefineConfig", k, v, "must be finite and >= 0")
 
 
 @dataclass(frozen=True)
@@ -229,6 +263,14 @@ class GraspSynthesizer:
         self.hand_pieces = build_hand_pieces(self.hand)
         self.n_fingers = len(self.spec.fingertips)
         self._contact: ContactModel | None = None
+        self._cover: LinkPolytopes | None = None
+
+    @property
+    def cover(self) -> LinkPolytopes:
+        """The links' cover polytopes of the ``self_cover`` term (built on first use: it parses the visual meshes)."""
+        if self._cover is None:
+            self._cover = link_polytopes(self.hand)
+        return self._cover
 
     def contact_model(self, scene: Scene) -> ContactModel:
         """The exact-distance model of ``scene`` (compiled once per scene object, then reused)."""
@@ -328,6 +370,8 @@ class GraspSynthesizer:
             "self_penetration": self_penetration_energy(keypoints, self.kp_r, self.kp_pairs),
             "joint": joint_limit_energy(q, self.hand.q_lower, self.hand.q_upper),
         }
+        if w.self_cover > 0:
+            e["self_cover"] = self_penetration_energy_exact(poses, self.cover, cfg.margin_m)
         e["total"] = sum(getattr(w, k) * v for k, v in e.items())
         e["contact_gap_max_m"] = (sdf.abs() * mask).max(-1).values.detach()
         if w.approach > 0:  # the same joints, rigidly backed off: a cheap proxy of the evaluator's pre-grasp
@@ -413,6 +457,81 @@ class GraspSynthesizer:
             grasps.q, gaps, mask_np = self.contact_model(scene).close_and_select(grasps, mask_np)
             terms["contact_gap_max_m"] = np.nanmax(np.abs(gaps), axis=1)
         elif cfg.contact.enabled:
-            grasps.q, gaps = self.contact_model(scene).close(grasps, mask_np)
+            cm = self.contact_model(scene)
+            grasps.q, gaps = cm.close(grasps, mask_np)
+            mask_np = cm.without_blocked(gaps, mask_np)
+            gaps = np.where(mask_np, gaps, np.nan)
             terms["contact_gap_max_m"] = np.nanmax(np.abs(gaps), axis=1)
         return SynthResult(grasps, terms, mask_np, time.perf_counter() - t0, gaps)
+
+    def refine(
+        self,
+        scene: Scene,
+        grasps: GraspSet,
+        fingers: np.ndarray,
+        config: RefineConfig | None = None,
+        pieces: ScenePieces | None = None,
+    ) -> tuple[GraspSet, np.ndarray, np.ndarray]:
+        """``grasps`` (N, of this hand, table frame) refined (:class:`RefineConfig`), with their active fingers
+        ``fingers`` (N, F) bool closed onto their targets; returns the refined copy (same order, extras kept), the
+        active fingers' exact gaps (N, F) [m] (nan for inactive ones) and the active fingers (N, F) bool (fewer
+        where the contact phase dropped a blocked one, ``ContactConfig.drop_blocked``)."""
+        with torch_threads(self.cfg.threads if self.device.type == "cpu" else None):
+            return self._refine(scene, grasps, np.asarray(fingers, bool), config or RefineConfig(), pieces)
+
+    def _refine(
+        self, scene: Scene, grasps: GraspSet, fingers: np.ndarray, rc: RefineConfig, pieces: ScenePieces | None
+    ) -> tuple[GraspSet, np.ndarray, np.ndarray]:
+        cfg, names = self.cfg, scene.object_names()
+        if grasps.hand != self.spec.name:
+            raise InputError(f"grasps of hand {grasps.hand!r} cannot be refined by a {self.spec.name!r} synthesizer")
+        unknown = sorted(set(grasps.target) - set(names))
+        if unknown:
+            raise InputError(f"grasp targets {unknown} are not objects of scene {scene.name!r}")
+        pieces = pieces or build_scene_pieces(scene, cfg.object_samples, 0, self.device, cfg.object_feature_spacing_m)
+        out = grasps.subset(np.arange(len(grasps)))
+        w = replace(
+            cfg.weights,
+            distance=rc.distance,
+            alignment=rc.alignment,
+            penetration=rc.penetration,
+            scene_in_hand=rc.penetration,
+            approach=rc.penetration,
+            self_cover=rc.self_cover,
+        )
+        lrs = tuple(rc.lr_scale * lr for lr in (cfg.lr_translation_m, cfg.lr_rotation, cfg.lr_joints))
+        f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=self.device)  # noqa: E731
+        T_root_palm = self.hand.T_root_palm.detach().cpu().double().numpy()
+        for obj, name in enumerate(names):
+            idx = np.flatnonzero(np.asarray(grasps.target) == name)
+            if len(idx) == 0 or rc.iterations == 0:
+                continue
+            S = pieces.surface_points[obj]
+            centre = f(0.5 * (S.min(0) + S.max(0)))
+            T_palm = grasps.T_table_wrist[idx] @ T_root_palm
+            q = np.clip(grasps.q[idx], self.hand.q_lower.cpu().numpy(), self.hand.q_upper.cpu().numpy())
+            params = [
+                f(T_palm[:, :3, 3]).requires_grad_(True),
+                matrix_to_rot6d(f(T_palm[:, :3, :3])).requires_grad_(True),
+                f(q).requires_grad_(True),
+            ]
+            args = (
+                pieces,
+                obj,
+                torch.as_tensor(fingers[idx], device=self.device),
+                centre,
+                self._scene_points(pieces, obj),
+            )
+            self._descend(params, args, rc.iterations, lrs, w)
+            tp, r6, qq = (p.detach() for p in params)
+            T = self._root(tp, rot6d_to_matrix(r6)).cpu().double().numpy()
+            U, _, Vt = np.linalg.svd(T[:, :3, :3])
+            T[:, :3, :3] = U @ Vt
+            out.T_table_wrist[idx], out.q[idx] = T, qq.cpu().double().numpy()
+        gaps, active = np.full(fingers.shape, np.nan), fingers.copy()
+        if cfg.contact.enabled:
+            cm = self.contact_model(scene)
+            out.q, gaps = cm.close(out, fingers)
+            active = cm.without_blocked(gaps, fingers)
+            gaps = np.where(active, gaps, np.nan)
+        return out, gaps, active

@@ -3,7 +3,7 @@
 Per candidate, in order (the first failing test names the rejection, one of ``REJECTIONS``):
 1. ``contact_penetration``: an active finger's distal link is more than ``contact_penetration_max_m``
    inside the target; ``contact_gap``: one is farther than ``contact_gap_max_m`` from it (exact MuJoCo
-   distances, ``contact.py``). Issue 12: a stored grasp must touch, so its IBS has contacts;
+   distances, ``contact.py``). A stored grasp must touch, so its IBS has contacts;
 2. ``penetration``: the hand at the grasp pose penetrates the scene by ``penetration_max_m`` or more
    (exact MuJoCo geom distances, joints clamped);
 3. the foundation evaluator in protocol mode (its reasons: ``pregrasp_collision``, ``unstable``,
@@ -84,15 +84,15 @@ class ValidationConfig:
     robustness: RobustnessConfig = field(default_factory=RobustnessConfig)
     protocol: EvalConfig = legacy_rules(EvalConfig(mode="protocol", wrist_stiffness_n_m=None))
     """The protocol-mode simulation. Its wrist is the stiff one (``wrist_stiffness_n_m`` None) that validated
-    every stored dataset grasp before the evaluator's PD-driven wrist (stop 34): harsher at the start of the lift,
+    every stored dataset grasp before the evaluator's PD-driven wrist: harsher at the start of the lift,
     so a kept grasp also holds with the gentler default (re-evaluated: docs/data.md), and the settings hash of the
     datasets made before stays the same (``legacy_rules`` too: protocol mode applies no grasp-pose rule, and the
     fields at their legacy values keep the hash)."""
-    strict: EvalConfig = legacy_rules(EvalConfig(mode="strict", wrist_stiffness_n_m=None))
-    """The strict-mode simulation (the same wrist), under the judge's rules before its grasp-pose checks
-    (``sim_eval.legacy_rules``: no penetration or self-collision limit at the grasp pose, fingers passing through
-    each other), with which every stored grasp was validated; the synthesizer has no self-penetration term on the
-    real links yet, so the new rule would reject most of its candidates (docs/synthesis.md)."""
+    strict: EvalConfig = EvalConfig(mode="strict", wrist_stiffness_n_m=None)
+    """The strict-mode simulation (the same wrist) under the judge's rules: a grasp penetrating the scene by more
+    than 2 mm or itself by more than 1 mm at the grasp pose fails (``grasp_penetration``, ``self_collision``), and
+    fingers collide with each other. Folders validated before those rules (``sim_eval.legacy_rules``) read back
+    with them; ``cadgrasp data repair`` brings one under today's."""
 
     def __post_init__(self) -> None:
         for k in ("penetration_max_m", "contact_gap_max_m", "contact_penetration_max_m", "pregrasp_clearance_min_m"):

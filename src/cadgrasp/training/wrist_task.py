@@ -31,6 +31,7 @@ import torch
 
 from cadgrasp.data.datasets import GraspPoseConfig, GraspPoseDataset, ViewCloudConfig
 from cadgrasp.errors import ConfigError, InputError
+from cadgrasp.models.inputs import frozen_scene_net
 from cadgrasp.models.scene_net import SceneNet, SceneNetConfig
 from cadgrasp.models.wrist_diffusion import WristDiffusion, WristDiffusionConfig
 from cadgrasp.training.presets import TrainPreset
@@ -237,17 +238,7 @@ def per_view_loss(
 
 def load_scene_net(config: WristDataConfig) -> SceneNet:
     """The frozen scene network of ``config``: loaded (or randomly initialised), eval mode, no gradients."""
-    if config.scene_weights is not None:
-        net = SceneNet.from_pretrained(config.scene_weights)
-    else:
-        assert config.random_scene is not None
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(config.random_scene_seed)
-            net = SceneNet(config.random_scene)
-    net.eval()
-    for p in net.parameters():
-        p.requires_grad_(False)
-    return net
+    return frozen_scene_net(config.scene_weights, config.random_scene, config.random_scene_seed)
 
 
 TASK = WristTask()

@@ -31,12 +31,14 @@ from cadgrasp.data.graspness import labels_for_observation
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import ConfigError
 from cadgrasp.geometry.transforms import invert_transform
-from cadgrasp.structures import Observation
+from cadgrasp.models.inputs import SCENE_NET_POINTS, scene_net_inputs
+
+__all__ = ["ViewCloudConfig", "ViewCloudDataset", "scene_net_inputs"]
 
 
 @dataclass(frozen=True)
 class ViewCloudConfig:
-    n_points: int = 20_000
+    n_points: int = SCENE_NET_POINTS
     """Points per sample, drawn with replacement from the cropped view (DexGraspNet 2.0 uses 40,000)."""
     crop_margin_m: float = 0.2
     """Workspace crop: the foreground's table-frame bounding box grown by this [m] (as ``CloudConfig``)."""
@@ -61,23 +63,6 @@ class ViewCloudConfig:
             raise ConfigError("ViewCloudConfig", "graspness_eps", self.graspness_eps, "must be > 0 (log(g + eps))")
         if self.scenes is not None:
             object.__setattr__(self, "scenes", tuple(self.scenes))
-
-
-def scene_net_inputs(
-    obs: Observation, image_hw: tuple[int, int], R_aug: np.ndarray | None = None
-) -> dict[str, np.ndarray]:
-    """The scene network's inputs from a view cloud, as training builds them (and inference, with ``R_aug`` None):
-    ``points`` (N, 3) float32 [m] in camera' (the camera frame turned by ``R_aug`` (3, 3); identity when None),
-    ``pixel_index`` (N,) int64 (v W + u), ``image_hw`` (2,) int64 [px] and ``height`` (N,) float32 [m], the
-    points' table-frame z (for a network with a height head). ``obs`` needs ``T_table_camera``."""
-    points_camera = obs.points_camera.astype(np.float64)
-    R = np.eye(3) if R_aug is None else R_aug
-    return {
-        "points": (points_camera @ R.T).astype(np.float32),
-        "pixel_index": np.asarray(obs.pixel_index, dtype=np.int64),
-        "image_hw": np.array(image_hw, dtype=np.int64),
-        "height": np.asarray(obs.points_table, dtype=np.float64)[:, 2].astype(np.float32),
-    }
 
 
 class ViewCloudDataset(Dataset):

@@ -38,15 +38,16 @@ from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import ConfigError
 from cadgrasp.formats.ibs import load_ibs
 from cadgrasp.geometry.transforms import invert_transform
-from cadgrasp.ibs.encoding import condition_grid, grid_of, to_network_target
+from cadgrasp.ibs.encoding import grid_of, to_network_target
 from cadgrasp.ibs.grid import IBSGrid
+from cadgrasp.models.inputs import IBS_CONDITION_POINTS, condition_grids
 from cadgrasp.seeds import derive_seed
 from cadgrasp.structures import Observation, SparseIBS
 
 
 @dataclass(frozen=True)
 class IBSGridConfig:
-    n_points: int = 40_000
+    n_points: int = IBS_CONDITION_POINTS
     """Cloud points per sample voxelized into the condition (the official single-view 40,000)."""
     crop_margin_m: float = 0.2
     """Workspace crop of the cloud [m] (as ``CloudConfig``)."""
@@ -75,17 +76,6 @@ class IBSGridConfig:
             raise ConfigError("IBSGridConfig", "visibility_radius_m", self.visibility_radius_m, "must be > 0 [m]")
         if self.scenes is not None:
             object.__setattr__(self, "scenes", tuple(self.scenes))
-
-
-def condition_grids(points_table: np.ndarray, T_table_ibs: np.ndarray, grid: IBSGrid) -> np.ndarray:
-    """(M, 1, R, R, R) float32 condition grids of one cloud (N, 3) [m] (table frame) in M IBS frames
-    ``T_table_ibs`` (M, 4, 4): the IBS model's input, built alike in training and at inference
-    (:func:`cadgrasp.ibs.encoding.condition_grid` per frame)."""
-    T = np.asarray(T_table_ibs, dtype=np.float64).reshape(-1, 4, 4)
-    R = grid.resolution
-    if not len(T):
-        return np.zeros((0, 1, R, R, R), np.float32)
-    return np.stack([condition_grid(points_table, t, grid) for t in T])
 
 
 class IBSGridDataset(Dataset):

@@ -1,0 +1,60 @@
+"""The house rules that a reader of the code relies on: inference stands alone, and the code carries no
+project-management history."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+SRC = Path(__file__).parents[1] / "src" / "cadgrasp"
+
+BLOCKED = ("cadgrasp.training", "cadgrasp.data", "cadgrasp.synthesis", "cadgrasp.bench")
+
+_PREDICT_BLOCKED = f"""
+import importlib.abc, sys
+BLOCKED = {BLOCKED!r}
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name in BLOCKED or name.startswith(tuple(b + "." for b in BLOCKED)):
+            raise ImportError(f"blocked: inference imported {{name}}")
+        return None
+sys.meta_path.insert(0, Block())
+import dataclasses
+from cadgrasp.examples import DEMO_SCENE
+from cadgrasp.formats import load_scene
+from cadgrasp.optimize import OptimizerConfig
+from cadgrasp.pipeline import PipelineConfig
+from cadgrasp.predict import CADGrasp, PredictConfig
+from cadgrasp.stage1 import OracleViewConfig, oracle_view
+from cadgrasp.stage1.learned import LearnedStage1Config
+scene = load_scene(DEMO_SCENE)
+ov = oracle_view(scene, config=OracleViewConfig(tries=4))
+obs = dataclasses.replace(ov.observation, image_hw=(ov.view.height, ov.view.width))
+cfg = PredictConfig(top=1, threads=1, stage1=LearnedStage1Config(n_seeds=256, wrist_top_k=1),
+    pipeline=PipelineConfig(skip_invalid=False, optimizer=OptimizerConfig(iterations=5, particles=1)))
+pred = CADGrasp.from_pretrained(config=cfg)(obs, object_names=scene.object_names())
+assert len(pred.grasp_set()) >= 1, pred
+loaded = sorted(m for m in sys.modules if m.startswith(BLOCKED))
+assert not loaded, loaded
+print("ok", len(pred.grasp_set()))
+"""
+
+
+def test_predict_runs_with_the_training_data_synthesis_and_bench_packages_blocked():
+    """A robot that only predicts imports no dataset, job, synthesis or benchmark code (the import contract says
+    so statically; this runs it: the shipped weights load, a view is predicted)."""
+    out = subprocess.run([sys.executable, "-c", _PREDICT_BLOCKED], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-3000:]
+
+
+def test_the_code_names_no_issue_or_stop_numbers():
+    """History belongs in CHANGELOG.md: ``grep -rn "stop [0-9]\\|issue [0-9]" src`` finds nothing."""
+    pattern = re.compile(r"\b(stop|issue)s?\s+\d", re.IGNORECASE)
+    hits = [
+        f"{p.relative_to(SRC)}:{n}"
+        for p in SRC.rglob("*")
+        if p.suffix in (".py", ".md", ".json", ".txt") and p.is_file()
+        for n, line in enumerate(p.read_text(errors="replace").splitlines(), 1)
+        if pattern.search(line)
+    ]
+    assert not hits, hits
