@@ -11,7 +11,7 @@ STAMP := $(VENV)/.installed
 # Headless OpenGL (EGL) for depth rendering; Chromium only for the HTML-view browser test.
 APT_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri chromium
 
-.PHONY: setup system-packages demo demo-oracle test lint bench
+.PHONY: test-fast setup system-packages demo demo-oracle test lint bench
 
 setup: $(STAMP)
 
@@ -47,6 +47,9 @@ lint: $(STAMP)
 
 test: lint
 	$(BIN)/python -m pytest
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/cadgrasp bench eval --trials 100

@@ -92,6 +92,7 @@ def _check_ibs_choice(g: dict) -> None:
     assert g["grasp"] == (ibs["chosen"] is not None), g
 
 
+@pytest.mark.slow
 def test_main_quick_json_has_the_documented_keys(run):
     r, _ = run
     assert r["effective"]["torch_threads"] == 1
@@ -159,6 +160,7 @@ def test_main_ibs_rows_optimize_the_valid_ibs_with_the_largest_q(run):
     assert all(g["ibs"] is None for g in grasps if g["row"] == "one_stage")
 
 
+@pytest.mark.slow
 def test_ablation_quick_json_tables_and_per_view_choice(ablation):
     r, out = ablation
     variants = ["full", "no_ibs_ranking", "no_grasp_ranking_k1", "no_decomposition"]
@@ -185,6 +187,7 @@ def test_ablation_quick_json_tables_and_per_view_choice(ablation):
     )
 
 
+@pytest.mark.slow
 def test_runtime_quick_json_has_the_stages_beside_the_papers(runtime):
     r, out = runtime
     assert set(r["runtime"]) == {"cadgrasp", "one_stage"} and r["effective"]["seeds"] == [0]
@@ -315,6 +318,7 @@ class _Rounded(_Fixed):
         return list(self.rounds[r]) if r < len(self.rounds) else []
 
 
+@pytest.mark.slow
 def test_one_ibs_per_view_asks_for_another_round_while_none_is_valid(box_candidates):
     """With ``rounds`` > 1 a view whose round-0 IBS all fail gets the next round's; the choice is the best valid one
     over the rounds proposed, and the record says how many were."""

@@ -64,6 +64,7 @@ def _check_layout(r: dict) -> None:
     json.dumps(r, allow_nan=False)  # plain JSON, no NaN
 
 
+@pytest.mark.slow
 def test_report_with_ci_models_and_a_missing_one(root, runs):
     cfg = ModelsBenchConfig(
         scene_weights=str(runs / "scene"), wrist_weights=str(runs / "wrist"), ibs_weights=None, train=root, **FAST
@@ -121,6 +122,7 @@ def test_everything_missing_reports_baselines_only(root, tmp_path):
     assert r["timing"]["wrist_s_per_view"] is None and r["timing"]["wrist_steps"] is None
 
 
+@pytest.mark.slow
 def test_ibs_model_beside_its_baselines(root, tmp_path):
     # a fresh tiny IBS model whose record names its training data (as the trainer writes it): the default --train
     cfg = IBSDiffusionConfig(base_channels=4, fast_steps=2, sample_steps=3)

@@ -8,6 +8,7 @@ from cadgrasp.cli.main import main
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
 
 
+@pytest.mark.slow
 def test_demo_json(capsys, tmp_path):
     assert main(["demo", "--oracle", "--json", "--out", str(tmp_path)]) == 0
     out = json.loads(capsys.readouterr().out)
@@ -23,6 +24,7 @@ def test_demo_json(capsys, tmp_path):
     assert (tmp_path / "optimized_leap.json").is_file() and (tmp_path / "ibs_optimized.png").is_file()
 
 
+@pytest.mark.slow
 def test_learned_demo_reports_what_it_measured(capsys, tmp_path):
     small = ["--n-seeds", "256", "--wrist-top-k", "2", "--top", "2", "--iterations", "10", "--particles", "2"]
     assert main(["demo", "--json", "--out", str(tmp_path), *small]) == 0
@@ -185,6 +187,7 @@ def test_bench_scenes_reports_rates(capsys):
     assert r["scenes_per_minute"] > 0 and r["views_per_second"] > 0 and r["config"]["backend"] == "raycast"
 
 
+@pytest.mark.slow
 def test_ibs_compute_and_show(tmp_path, capsys):
     import shutil
 
@@ -220,6 +223,7 @@ def test_bench_ibs(capsys):
     assert r["labels_per_second"] > 0 and r["config"]["resolution"] == 20
 
 
+@pytest.mark.slow
 def test_bench_oracle_smoke(capsys):
     from pathlib import Path
 
@@ -252,6 +256,7 @@ def test_bench_oracle_smoke(capsys):
     assert 0 <= rec["labelled_ibs"]["complete"]["fraction_wrist_within_1cm"] <= 1
 
 
+@pytest.mark.slow
 def test_synth_json_then_eval_confirms(tmp_path, capsys):
     import shutil
 

@@ -82,6 +82,7 @@ def test_bench_eval_tiny(capsys):
     assert bars["trials_per_hour"]["met"] == (r["trials_per_hour"] >= 30_000)
 
 
+@pytest.mark.slow
 def test_bench_eval_judges_a_datasets_stored_grasps_again(capsys, tmp_path):
     """--verdicts DIR: every stored grasp of DIR judged again; the bundled grasp, stored twice, still succeeds and a
     copy far from the box does not."""
@@ -105,6 +106,7 @@ def test_bench_eval_judges_a_datasets_stored_grasps_again(capsys, tmp_path):
     assert "judged again: 66.7% of 3 still succeed" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_bench_oracle_on_the_bundled_boxes(capsys):
     from cadgrasp.optimize import EnergyWeights
 
@@ -138,6 +140,7 @@ def test_bench_oracle_on_the_bundled_boxes(capsys):
     assert r["device"]["device"] == "cpu"
 
 
+@pytest.mark.slow
 def test_bench_oracle_per_grasp_records_and_attempts(capsys):
     """Each grasp's outcome is reported, and --attempts N measures one particle's success against the best of N."""
     argv = ["bench", "oracle", str(BOXES), "--max-grasps", "3", "--no-ablations", "--no-recovery"]
@@ -175,6 +178,7 @@ def test_oracle_config_refuses_negative_attempts():
         OracleBenchConfig(attempts=-1)
 
 
+@pytest.mark.slow
 def test_bench_oracle_observed_only_with_recovery(capsys):
     """Regression: recovery read the complete source's candidates, which --ibs-source observed does not make."""
     argv = ["bench", "oracle", str(BOXES), "--max-grasps", "1", "--iterations", "2", "--particles", "1"]
@@ -184,6 +188,7 @@ def test_bench_oracle_observed_only_with_recovery(capsys):
     assert r["recovery"]["determined_ibs"]["wrist_cm_median"] >= 0
 
 
+@pytest.mark.slow
 def test_bench_oracle_text_names_configuration_and_device(capsys):
     argv = ["bench", "oracle", str(BOXES), "--max-grasps", "1", "--iterations", "2", "--particles", "1"]
     assert main([*argv, "--no-ablations", "--no-recovery", "--ibs-source", "complete"]) == 0
@@ -234,6 +239,7 @@ def test_bad_bench_input_is_one_line(tmp_path, capsys, argv, fragment):
     assert lines[0].startswith("cadgrasp") and fragment.format(**paths) in lines[0], lines[0]
 
 
+@pytest.mark.slow
 def test_demo_json(capsys, tmp_path):
     assert main(["demo", "--oracle", "--json", "--out", str(tmp_path), "--iterations", "20", "--particles", "2"]) == 0
     out = json.loads(capsys.readouterr().out)

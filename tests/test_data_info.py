@@ -124,6 +124,7 @@ def _box_dataset(root: Path, scenes: dict[str, dict | None]) -> list:
     return out
 
 
+@pytest.mark.slow
 def test_fractions_come_from_the_grasp_columns(tmp_path):
     extras = {
         "held": [True, True, False, True],
@@ -141,6 +142,7 @@ def test_fractions_come_from_the_grasp_columns(tmp_path):
     assert info["densities"]["other"] == 2 and info["split"] is None  # hand-made scenes: no split recorded
 
 
+@pytest.mark.slow
 def test_ibs_valid_fraction_uses_the_complete_scene_rule(tmp_path):
     from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
     from cadgrasp.ibs.ranking import score_candidate

@@ -45,6 +45,7 @@ def root(tmp_path_factory, turned_box_grasps):
     return r
 
 
+@pytest.mark.slow
 def test_view_cloud_shapes_labels_and_frames(root):
     ds = ViewCloudDataset(root, ViewCloudConfig(n_points=N))
     assert len(ds) == 2

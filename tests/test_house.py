@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 SRC = Path(__file__).parents[1] / "src" / "cadgrasp"
 
 BLOCKED = ("cadgrasp.training", "cadgrasp.data", "cadgrasp.synthesis", "cadgrasp.bench")
@@ -40,6 +42,7 @@ print("ok", len(pred.grasp_set()))
 """
 
 
+@pytest.mark.slow
 def test_predict_runs_with_the_training_data_synthesis_and_bench_packages_blocked():
     """A robot that only predicts imports no dataset, job, synthesis or benchmark code (the import contract says
     so statically; this runs it: the shipped weights load, a view is predicted)."""

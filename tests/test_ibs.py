@@ -106,6 +106,7 @@ def box_ibs(box_scene, box_grasps):
     return lab, lab.label(box_grasps["leap"])[0]
 
 
+@pytest.mark.slow
 def test_labels_cpu_kdtree_and_chunked_torch_agree(box_scene, box_grasps, box_ibs):
     _, a = box_ibs
     b = IBSLabeler(box_scene, "leap", IBSLabelConfig(nn_backend="torch", chunk=1000)).label(box_grasps["leap"])[0]

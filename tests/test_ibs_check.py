@@ -69,6 +69,7 @@ def _scene_stats(root: Path) -> dict:
     }
 
 
+@pytest.mark.slow
 def test_filtering_a_folder_made_without_the_filter_writes_what_a_run_with_it_writes(tmp_path, box_scene):
     a, b = _folder(tmp_path / "a", box_scene), _folder(tmp_path / "b", box_scene)
     plain = synthesize_dataset(a, replace(TINY, ibs_check=replace(NARROW, require=False)))
@@ -92,6 +93,7 @@ def test_filtering_a_folder_made_without_the_filter_writes_what_a_run_with_it_wr
         filter_dataset(a, NARROW)
 
 
+@pytest.mark.slow
 def test_committed_test_grasps_pass_and_a_hand_that_leaves_does_not():
     scene = load_scene(TEST / "loose_00000.json")
     g = load_grasps(TEST / "grasps" / "loose_00000.npz").subset([0, 1])

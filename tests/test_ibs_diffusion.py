@@ -412,6 +412,7 @@ def train(model: IBSDiffusion, target: torch.Tensor, cond: torch.Tensor, steps: 
     return losses
 
 
+@pytest.mark.slow
 def test_tiny_set_overfit_and_both_samplers_recover_the_target():
     """One constant target (the known answer): the loss falls >= 5x in 60 steps and both samplers decode to it."""
     torch.manual_seed(0)
@@ -427,6 +428,7 @@ def test_tiny_set_overfit_and_both_samplers_recover_the_target():
         assert (m["iou"] > 0.9).all() and (m["f1_thumb"] > 0.8).all(), (sampler, m)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("full_res_skip", [True, False])
 def test_samples_follow_their_condition_not_the_marginal(full_res_skip):
     """Targets that differ per sample (planes at four depths, each with its own condition grid): a model that
@@ -486,6 +488,7 @@ def test_skip_preconditioning_copies_x_t_at_low_noise_and_is_mu_plus_s_f_at_high
         small(data_std=0.0)
 
 
+@pytest.mark.slow
 def test_skip_preconditioning_trains_and_samples():
     torch.manual_seed(0)
     model = IBSDiffusion(small(resolution=8, base_channels=4, dropout=0.0, preconditioning="skip"))
@@ -497,6 +500,7 @@ def test_skip_preconditioning_trains_and_samples():
     assert (own > 0.8).all(), own
 
 
+@pytest.mark.slow
 def test_single_pass_variant_trains():
     torch.manual_seed(0)
     model = IBSDiffusion(small(resolution=8, base_channels=4, dropout=0.0, mode="single_pass"))
@@ -596,6 +600,7 @@ def ibs_root(tmp_path_factory, box_scene, box_grasps):
     return r
 
 
+@pytest.mark.slow
 def test_ci_preset_trains_end_to_end(ibs_root, tmp_path):
     summary = train_run(TASK, ibs_root, "ci", tmp_path / "run")
     assert summary["steps"] == TASK.presets["ci"][2].steps

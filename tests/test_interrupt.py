@@ -69,6 +69,7 @@ def _gone_within(pids: list[int], seconds: float) -> bool:
     return False
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads process states from /proc (Linux)")
 def test_sigterm_unwinds_the_driver_and_stops_its_workers(tmp_path):
     proc, pids = _start(tmp_path)
@@ -82,6 +83,7 @@ def test_sigterm_unwinds_the_driver_and_stops_its_workers(tmp_path):
                 os.kill(p, signal.SIGKILL)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads process states from /proc (Linux)")
 def test_workers_exit_when_their_driver_is_killed(tmp_path):
     proc, pids = _start(tmp_path)

@@ -134,6 +134,7 @@ def ibs_folder(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_ibs_labels_are_not_reused_after_a_grid_change(tmp_path, ibs_folder):
     root = tmp_path / "d"
     shutil.copytree(ibs_folder, root)
@@ -150,6 +151,7 @@ def test_ibs_labels_are_not_reused_after_a_grid_change(tmp_path, ibs_folder):
     assert item.resolution == 16
 
 
+@pytest.mark.slow
 def test_ibs_visibility_of_a_view_does_not_depend_on_the_selection(tmp_path, ibs_folder):
     a, b = tmp_path / "a", tmp_path / "b"
     shutil.copytree(ibs_folder, a)

@@ -60,6 +60,7 @@ def observed_case(box_scene, box_grasps):
     return pipe.rank(cands)[0], view.observation
 
 
+@pytest.mark.slow
 def test_inputs_hold_nearby_observed_points_with_normals_towards_the_camera(observed_case):
     case, obs = observed_case
     np.testing.assert_allclose(case.viewpoint, obs.T_table_camera[:3, 3])
@@ -93,6 +94,7 @@ def test_viewpoint_and_config_are_checked(observed_case):
         InputConfig(n_scene=0)
 
 
+@pytest.mark.slow
 def test_the_term_keeps_the_hand_out_of_what_the_camera_sees(box_scene, observed_case):
     """A weak IBS (only its contact voxels, as the learned one) lets the official energies push the hand into
     the box; with the term the hand's deepest penetration, by MuJoCo's exact distances, is much smaller."""

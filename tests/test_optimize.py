@@ -93,6 +93,7 @@ def test_rotation_prior_is_one_minus_cos_of_the_angle_and_gradient():
     assert torch.autograd.gradcheck(rotation_prior_energy, (r6,))
 
 
+@pytest.mark.slow
 def test_rotation_prior_keeps_the_palm_nearer_the_ibs_frame(box_case):
     """Weight 0 adds no term (the official energies); with the prior (LEAP's default 30) the chosen palm turns less
     from the IBS frame."""
@@ -196,6 +197,7 @@ def test_fused_hand_points_match_the_autograd_path_in_value_and_gradient(hand):
         torch.testing.assert_close(got, ref, rtol=1e-4, atol=1e-4 * ref.abs().max().item())
 
 
+@pytest.mark.slow
 def test_fused_hand_points_gradient_matches_finite_differences():
     # float64 gradcheck (central differences) of the hand-written backward through palm pose, tree and points
     from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
@@ -372,6 +374,7 @@ def _contact_distances(hand: str, grasps, ibs):
     return {k: np.linalg.norm(sets[k][:, None] - pts[None], axis=-1).min(1) for k in ("other", "thumb")}
 
 
+@pytest.mark.slow
 def test_leap_recovers_the_grasp_from_its_own_ibs(box_scene, box_grasps, box_case):
     ibs = box_case.ibs
     assert box_case.valid and len(box_case.kept_other) >= 10
@@ -465,6 +468,7 @@ def test_recovery_errors_of_known_offsets(box_grasps):
         recovery_errors(g0, box_grasps["allegro"])
 
 
+@pytest.mark.slow
 def test_determined_inputs_have_their_minimum_at_the_grasp(box_scene, box_grasps):
     g0 = _with_point(box_scene, box_grasps["leap"])
     opt = IBSGraspOptimizer("leap")
@@ -493,6 +497,7 @@ def test_determined_inputs_have_their_minimum_at_the_grasp(box_scene, box_grasps
         determined_inputs(opt, _with_point(box_scene, box_grasps["allegro"]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("hand", HANDS)
 def test_recovers_a_known_grasp_from_an_ibs_that_determines_it(box_scene, box_grasps, hand):
     """The issue's bar (wrist within 1 cm, fingertip contacts within 5 mm) for the optimizer itself."""
@@ -596,6 +601,7 @@ def test_step_adamw_is_torch_adamw_with_steplr_step_for_step():
         a.step()
 
 
+@pytest.mark.slow
 def test_stage2_does_not_import_torch_dynamo():
     """torch.optim's first step imports torch._dynamo (1.5-2 s once per process); stage 2 must not pay it."""
     import subprocess
@@ -642,6 +648,7 @@ def test_ibs_shortfall_energy_is_the_summed_shortfall_from_the_margin_and_its_gr
     assert torch.autograd.gradcheck(lambda x: ibs_shortfall_energy(x, ibs, n, 0.002, j), (pts,))
 
 
+@pytest.mark.slow
 def test_the_settling_phase_backs_the_hand_off_the_ibs(box_case):
     """The box grasp's own IBS: after the official phases hand points sit past the IBS; the settling phase
     (SettleConfig) leaves fewer of them there, and less deep, while the contacts hold the hand on the box."""

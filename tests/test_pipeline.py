@@ -53,6 +53,7 @@ def test_the_partial_cloud_sees_only_one_side(box_scene, stage1, view):
     assert far_side(obs_c.cloud) < 0.5 * far_side(full_c.cloud)
 
 
+@pytest.mark.slow
 def test_pipeline_end_to_end_on_both_sources(box_scene, box_grasps, stage1, view):
     assert isinstance(stage1, Stage1)
     wp = stage1.wrist_poses()
@@ -153,6 +154,7 @@ def test_oracle_bars_are_judged_on_the_mean_over_stage2_seeds(monkeypatch):
     assert not oracle.oracle_bars("leap", seeds["mean"], 605)["met"]  # the mean does not
 
 
+@pytest.mark.slow
 def test_force_closure_ranking_on_several_threads_is_the_one_thread_ranking(box_scene, box_grasps, view):
     # candidates scored at once (helper threads) get exactly the scores of one thread, in their order; ranked
     # candidates are kept as they are
@@ -173,6 +175,7 @@ def test_force_closure_ranking_on_several_threads_is_the_one_thread_ranking(box_
     assert rank_by_force_closure(one, fc, threads=2)[0] is one[0]  # already ranked: untouched
 
 
+@pytest.mark.slow
 def test_the_cover_self_penetration_term_uncrosses_stage_2s_fingers(box_scene, stage1, view):
     """``EnergyWeights.self_cover`` (off by default): stage 2 on the bundled box's IBS crosses two fingers by
     10-16 mm without it (seeds 0-2) and not at all with it at 10, and the grasp still lifts the box."""
@@ -187,6 +190,7 @@ def test_the_cover_self_penetration_term_uncrosses_stage_2s_fingers(box_scene, s
     assert out[10.0].success
 
 
+@pytest.mark.slow
 def test_stage2_on_the_cover_penetrates_less(box_scene, stage1, view):
     """Both opt-in cover settings together (``self_cover`` 10, penetration points on the cover, penetration weight
     3000) against the defaults on the bundled box's IBS: no crossed fingers and at least a third less penetration

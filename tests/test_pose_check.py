@@ -62,6 +62,7 @@ def test_the_bundled_grasps_pass_both_rules(box_scene, box_grasps, hand):
         assert rec.grasp_penetration_m <= 0.001 and rec.self_penetration_m <= 0.001
 
 
+@pytest.mark.slow
 def test_adversarial_grasps_fail_in_strict_mode_with_their_reason(box_scene, box_grasps):
     g = box_grasps["leap"]
     open_q = np.array(get_hand("leap").default_open_q)
@@ -138,6 +139,7 @@ def _world_points(ev: Evaluator, d: mujoco.MjData, g: int) -> np.ndarray:
     return local @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("hand", HANDS)
 def test_the_fast_measure_agrees_with_a_minkowski_reference(box_scene, box_grasps, hand):
     """Every penetration the pose check reports equals, within 0.5 mm, the exact depth of the same two convex

@@ -154,6 +154,7 @@ def _same_as_local(tmp_path: Path, ray_address: str, **kw) -> Path:
     return on_ray
 
 
+@pytest.mark.slow
 def test_jobs_on_ray_write_the_local_files(tmp_path, ray_address):
     root = _same_as_local(tmp_path, ray_address)
     assert len(list(root.glob("loose_*.json"))) == 2 and len(list((root / "grasps").glob("*.npz"))) == 2
@@ -184,6 +185,7 @@ def _render_runner(root: Path) -> JobRunner:
     return JobRunner(layout, "render", RENDER_VERSION, RENDER, layout.scene_names(), lambda s: [layout.scene(s)])
 
 
+@pytest.mark.slow
 def test_a_killed_worker_loses_only_its_scene_which_is_rerun(tmp_path, ray_address):
     import ray.cloudpickle
 
@@ -303,6 +305,7 @@ class ReversedPickled(SerialExecutor):
             yield it, work(it)
 
 
+@pytest.mark.slow
 def test_bench_main_on_an_executor_reports_the_local_results(bench_local, tmp_path, monkeypatch, capsys):
     import cadgrasp.cli.bench_main as cli
 

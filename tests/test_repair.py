@@ -43,6 +43,7 @@ def _crossed_on_the_box(g):
     return out
 
 
+@pytest.mark.slow
 def test_refine_uncrosses_an_idle_finger_and_keeps_the_contacts(box_scene, box_grasps):
     g = _crossed_on_the_box(box_grasps["leap"])
     fingers = np.array([[True, True, True, False]])  # thumb, index, middle (the design), ring idle
@@ -98,6 +99,7 @@ def _copy(src, dst):
     return dst
 
 
+@pytest.mark.slow
 def test_a_repaired_folder_holds_only_grasps_that_pass_todays_rules_and_resumes(tmp_path, old_folder, box_scene):
     root = _copy(old_folder, tmp_path / "f")
     gf = root / "grasps" / "box_a.npz"

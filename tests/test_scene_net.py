@@ -334,6 +334,7 @@ def test_height_head_starts_as_the_loaded_network_and_needs_heights(batch):
         SceneNetConfig(height_head=True, height_scales_m=(0.0,))
 
 
+@pytest.mark.slow
 def test_frozen_backbone_trains_only_the_height_head_and_learns_a_height_rule(batch):
     """Labels that only the height tells apart (above 1 cm: object): the frozen network cannot move its features
     or BatchNorm statistics, and the head learns the rule (objectness accuracy >= 0.99 in 150 steps)."""

@@ -21,6 +21,7 @@ def scenes():
     return out
 
 
+@pytest.mark.slow
 def test_object_counts_follow_the_density(scenes):
     for (_, density), lst in scenes.items():
         lo, hi = DENSITIES[density]

@@ -49,6 +49,7 @@ def proposed(stage1, obs):
     return stage1.propose(obs), dict(stage1.last_timings)
 
 
+@pytest.mark.slow
 def test_propose_gives_top_k_candidates_in_the_observed_frame(stage1, obs, proposed):
     cands, timings = proposed
     assert isinstance(stage1, Stage1)
@@ -282,6 +283,7 @@ def test_concurrent_ibs_samples_are_the_sequential_ones_at_the_same_threads(stag
         LearnedStage1Config(ibs_workers=0)
 
 
+@pytest.mark.slow
 def test_later_rounds_are_the_next_wrist_poses_with_their_own_noise(stage1, obs, proposed):
     """Round r of ``propose_round`` is the IBS of the wrist poses ranked r K .. (r + 1) K - 1; round 0 is
     ``propose``; a later round reuses the round-0 wrist samples (no second scene-network pass) and candidate j
@@ -312,6 +314,7 @@ def test_later_rounds_are_the_next_wrist_poses_with_their_own_noise(stage1, obs,
         stage1.propose_round(obs, -1)
 
 
+@pytest.mark.slow
 def test_scored_rounds_are_the_rounds_with_their_scores(stage1, obs):
     """``propose_round_scored`` on two workers scores each candidate as it is made: the candidates of
     ``propose_round`` with the scores ``score_candidate`` gives them afterwards, whichever worker scored them; the
@@ -399,6 +402,7 @@ def test_propose_ranked_stops_at_the_first_round_with_a_valid_ibs(proposed):
         PipelineConfig(ibs_rounds=0)
 
 
+@pytest.mark.slow
 def test_the_pipeline_asks_for_more_rounds_only_while_none_is_valid(stage1, obs):
     fast = LearnedStage1(stage1.scene_net, stage1.wrist, stage1.ibs, dataclasses.replace(SMALL, wrist_top_k=1))
     # an impossible force-closure filter: no candidate of any round passes, so every round is asked for

@@ -188,6 +188,7 @@ def test_reused_candidate_pairs_give_the_same_penetration():
     assert near.calls == 12 and 2 <= near.searches < 12
 
 
+@pytest.mark.slow
 def test_reused_pairs_give_the_same_points_in_hand():
     """points_in_hand with NearPairs (the hand pieces' sphere search carried across steps) against a full search
     at every call: the same depths and joint gradients bit for bit while the hand moves, fewer searches."""
@@ -218,6 +219,7 @@ def test_reused_pairs_give_the_same_points_in_hand():
     assert near.calls == 10 and 2 <= near.searches < 10
 
 
+@pytest.mark.slow
 def test_synthesis_is_the_same_with_and_without_reused_pairs(box_scene):
     """A descent that reuses the penetration's candidate pairs (the default) makes the same candidates."""
     cfg = SynthConfig(iterations=30)
@@ -270,6 +272,7 @@ def test_points_in_hand_match_mujoco(hand):
     assert np.all(mine[deep] >= -ref[deep] - 1e-4)  # depth summed over pieces: at least the true depth
 
 
+@pytest.mark.slow
 def test_synthesis_on_a_box_yields_validated_grasps(box_scene):
     syn = GraspSynthesizer("leap", SynthConfig(iterations=100))
     res = syn.synthesize(box_scene, "box", 6, seed=0)
@@ -374,6 +377,7 @@ def test_synth_totals_count_cpu_seconds_only_over_the_scenes_that_recorded_them(
     assert synth_totals({"a": old}, "leap")["kept_per_process_cpu_hour"] is None
 
 
+@pytest.mark.slow
 def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
     a = _folder(tmp_path / "a", box_scene)
     s = synthesize_dataset(a, TINY)
@@ -424,6 +428,7 @@ def test_dataset_resume_gives_the_same_files(tmp_path, box_scene, monkeypatch):
         synthesize_dataset(b, SynthRequest("leap", grasps_per_object=3, batch=3, max_rounds=1))
 
 
+@pytest.mark.slow
 def test_a_grown_folder_keeps_its_scenes_whose_grasps_are_among_the_larger_requests(tmp_path, box_scene):
     from dataclasses import replace
 
@@ -475,6 +480,7 @@ def test_a_grown_folder_keeps_its_scenes_whose_grasps_are_among_the_larger_reque
         np.testing.assert_array_equal(ga.q[i], gb.q[j])
 
 
+@pytest.mark.slow
 def test_merging_a_side_folder_gives_what_one_run_in_place_gives(tmp_path, box_scene):
     from dataclasses import replace
 
@@ -567,12 +573,13 @@ def test_committed_training_set_is_consistent():
     assert total == m["summary"]["kept"] == 509
 
 
-def test_data_train_and_test_were_brought_under_todays_rules():
+def test_data_train_and_test_are_brought_under_todays_rules():
     """data/train and data/test were synthesized before the judge's grasp-pose rules (``rules_before``; their
-    validation ran the stiff wrist, which the synthesis defaults keep) and brought under them by ``cadgrasp data
-    repair``: the job's config is now that request with today's validation and synthesizer, so ``cadgrasp synth
-    data/train --batch 64 --max-rounds 1 --grasps-per-object 64 --grow`` continues it; the request they were made
-    with is kept, and every scene names it and its repair."""
+    validation ran the stiff wrist, which the synthesis defaults keep) and are brought under them by ``cadgrasp data
+    repair``, scene by scene (resumable). A repaired scene's entry names the request it was made with and its
+    repair; once every scene is repaired the job's config is that request with today's validation and synthesizer,
+    so ``cadgrasp synth data/train --batch 64 --max-rounds 1 --grasps-per-object 64 --grow`` continues it. data/test
+    is repaired; data/train may still be on its way (its unrepaired scenes keep the files they had)."""
     from pathlib import Path
 
     from cadgrasp.configs import config_from_dict, config_to_dict
@@ -584,16 +591,23 @@ def test_data_train_and_test_were_brought_under_todays_rules():
         "train": rules_before(Req(batch=64, max_rounds=1, grasps_per_object=64)),  # grown from the test request
     }
     for name in ("train", "test"):
-        m = json.loads((Path(__file__).parents[1] / "data" / name / "grasps" / "manifest.json").read_text())
+        root = Path(__file__).parents[1] / "data" / name
+        m = json.loads((root / "grasps" / "manifest.json").read_text())
         old = config_sha256("synth", SYNTH_JOB_VERSION, made[name])
         assert m["repair"]["made_with"] == old and old in m["earlier_configs"], name
-        assert config_from_dict(Req, m["config"]) == repaired_request(made[name], RepairConfig())
-        assert m["config_sha256"] == config_sha256(
-            "synth", SYNTH_JOB_VERSION, Req(batch=64, max_rounds=1, grasps_per_object=made[name].grasps_per_object)
-        )
-        assert all("repair" in e for e in m["scenes"].values())
-        assert {e["config_sha256"] for e in m["scenes"].values()} <= set(m["earlier_configs"])
-        assert config_from_dict(Req, m["config"]).validation.strict.wrist_stiffness_n_m is None
+        assert m["repair"]["config_sha256"] == config_sha256("repair", 1, RepairConfig())
+        repaired = [s for s, e in m["scenes"].items() if "repair" in e]
+        assert repaired and all(m["scenes"][s]["config_sha256"] in m["earlier_configs"] for s in repaired)
+        for s, e in m["scenes"].items():  # every file is the one its entry names, repaired or not
+            assert e["outputs"] == {f"grasps/{s}.npz": file_sha256(root / "grasps" / f"{s}.npz")}, (name, s)
+        if len(repaired) == len(m["scenes"]):
+            new = repaired_request(made[name], RepairConfig())
+            assert config_from_dict(Req, m["config"]) == new and m["config_sha256"] == config_sha256(
+                "synth", SYNTH_JOB_VERSION, Req(batch=64, max_rounds=1, grasps_per_object=made[name].grasps_per_object)
+            )
+            assert config_from_dict(Req, m["config"]).validation.strict.wrist_stiffness_n_m is None
+        else:  # on its way: the config is still the one it was made with
+            assert name == "train" and m["config_sha256"] == old
     # the legacy value is left out, any other written; a dict without the field reads as the legacy value
     assert "wrist_stiffness_n_m" not in config_to_dict(EvalConfig(wrist_stiffness_n_m=None))
     assert config_to_dict(EvalConfig())["wrist_stiffness_n_m"] == 800.0
@@ -708,6 +722,7 @@ def test_perturbation_draw_is_deterministic_and_bounded(box_scene, box_grasps):
     assert not np.allclose(a, val.perturbations(g, 0, seed=1, round=1))
 
 
+@pytest.mark.slow
 def test_final_phase_pulls_the_pads_onto_the_surface(box_scene):
     from cadgrasp.synthesis.contact import ContactConfig
     from cadgrasp.synthesis.synthesizer import FinalPhase

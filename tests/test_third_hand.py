@@ -67,6 +67,7 @@ def test_eval_a_grasp_file_of_the_hand(capsys, tmp_path):
     assert rep["records"] == rep_leap["records"]  # same spec, same physics, same verdicts and heights
 
 
+@pytest.mark.slow
 def test_synth_on_a_box(capsys, dataset):
     argv = ["synth", str(dataset), "--hand", HAND, "--preset", "quick", "--grasps-per-object", "2"]
     rc, rep = _run(capsys, [*argv, "--iterations", "30", "--no-graspness", "--json"])
@@ -75,6 +76,7 @@ def test_synth_on_a_box(capsys, dataset):
     assert g.hand == HAND and g.q.shape[1] == 16 and np.all(np.isfinite(g.T_table_wrist))
 
 
+@pytest.mark.slow  # after test_synth_on_a_box, whose grasps it labels
 def test_render_then_ibs(capsys, dataset):
     if not (dataset / "grasps" / "scene_0000.npz").is_file():
         pytest.fail("needs the grasps of test_synth_on_a_box, which failed")
@@ -87,6 +89,7 @@ def test_render_then_ibs(capsys, dataset):
     assert (dataset / "ibs" / "scene_0000.npz").is_file()
 
 
+@pytest.mark.slow
 def test_bench_oracle(capsys, dataset):
     if not (dataset / "ibs" / "scene_0000.npz").is_file():
         pytest.fail("needs the IBS labels of test_render_then_ibs, which failed")

@@ -112,6 +112,7 @@ class _StopAt(WristTask):
         return super().loss(model, batch)
 
 
+@pytest.mark.slow
 def test_torchrun_two_processes_continue_a_one_process_run(box_root, one_process, tmp_path):
     """1 process for 2 steps (Ctrl-C), then ``torchrun`` 2 processes ``--resume`` to the end: the same log
     and weights as the uninterrupted one-process run (steps 3-6 come from the 2-process half)."""
@@ -311,6 +312,7 @@ def test_ibs_loss_of_two_shares_is_the_loss_of_the_batch():
         torch.testing.assert_close(a, b, rtol=RTOL, atol=ATOL)
 
 
+@pytest.mark.slow
 def test_ibs_two_processes_train_as_one(ibs_root, tmp_path):
     """The ibs ci preset, 2 items a step, dropout on: 2 spawned ranks log the terms and end with the weights of
     the one-process run."""
@@ -341,6 +343,7 @@ summation order of the statistics and their gradients). Measured after 4 steps: 
 weights within 4.3e-6; per-rank BatchNorm statistics (no sync) are off by 8 % and 1.4e-2."""
 
 
+@pytest.mark.slow
 def test_scene_with_batch_norm_two_processes_train_as_one(box_root, tmp_path):
     """The scene task's default BatchNorm, synchronised over the ranks: 2 ranks of one view each train as one
     process normalising both views."""

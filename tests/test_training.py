@@ -180,6 +180,7 @@ def test_crash_then_resume_equals_an_uninterrupted_run(tmp_path):
     _same_run(tmp_path / "a", tmp_path / "b")
 
 
+@pytest.mark.slow
 def test_ctrl_c_checkpoints_mid_epoch_and_resume_is_bit_identical(tmp_path):
     # One data worker process (started per epoch), 160 samples = 10 batches per epoch.
     kw = {"overrides": {"data.n": 160}}
@@ -197,6 +198,7 @@ def test_ctrl_c_checkpoints_mid_epoch_and_resume_is_bit_identical(tmp_path):
     assert s["steps_this_run"] == 0 and (tmp_path / "b" / "model.safetensors").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_same_seed_same_weights_other_seed_other_weights(tmp_path):
     _run(tmp_path, "a", ToyTask(steps=10))
     _run(tmp_path, "b", ToyTask(steps=10))

@@ -309,6 +309,7 @@ def _tiny_set(n=32, seed=0):
     return f[i], p[i], R[i], t[i], q[i]
 
 
+@pytest.mark.slow
 def test_tiny_set_overfit_and_the_learned_pose():
     """400 Adam steps (lr 1e-2, cosine) on 64 copies of two (feature, pose) pairs: the loss falls > 5x (measured
     7.5x) and the fast sampler returns the memorized poses (measured 0.13 / 0.10 rad, 10 / 21 mm)."""

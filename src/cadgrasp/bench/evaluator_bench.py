@@ -19,6 +19,7 @@ from cadgrasp.bench.device import device_info
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
 from cadgrasp.formats import load_grasps, load_scene
+from cadgrasp.kinematics.registry import DEFAULT_HAND
 from cadgrasp.sim_eval import EvalConfig, Evaluator
 from cadgrasp.structures import GraspSet, Scene, SceneObject
 
@@ -27,7 +28,7 @@ from cadgrasp.structures import GraspSet, Scene, SceneObject
 class EvalBenchConfig:
     """Settings of ``cadgrasp bench eval``."""
 
-    hand: str = "leap"
+    hand: str = DEFAULT_HAND
     """Hand whose bundled box grasp is simulated (a hand with a grasp in cadgrasp.examples.BOX_GRASPS)."""
     num_objects: int = 10
     """Boxes in the ring scene (each trial grasps one; all are simulated)."""

@@ -45,6 +45,7 @@ from cadgrasp.data.executor import Executor
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import ConfigError
 from cadgrasp.kinematics.hand_model import HandModel
+from cadgrasp.kinematics.registry import DEFAULT_HAND
 from cadgrasp.pipeline import PipelineConfig
 from cadgrasp.predict import model_info
 from cadgrasp.predict.model import DEFAULT_WEIGHTS_NOTE
@@ -61,7 +62,7 @@ STAGE_KEYS = ("scene_network", "wrist_sampling", "ibs_generation", "ibs_ranking"
 class MainBenchConfig:
     """Settings of ``cadgrasp bench main|ablation|runtime`` (module docstring)."""
 
-    hand: str = "leap"
+    hand: str = DEFAULT_HAND
     """Hand of stage 2 and of the simulation (``allegro``: zero-shot from the LEAP-trained models)."""
     rows: tuple[str, ...] = ROWS
     """Methods to run (main): cadgrasp, one_stage, oracle."""
@@ -94,7 +95,7 @@ class MainBenchConfig:
     """Wrist diffusion: a run folder or ``default``."""
     ibs_weights: str = "default"
     """IBS diffusion: a run folder or ``default``."""
-    one_stage_hand: str = "leap"
+    one_stage_hand: str = DEFAULT_HAND
     """Hand the wrist model's joint head was trained on (the shipped weights: LEAP); one_stage runs only for it."""
     oracle_ibs: int = 5
     """Oracle row: ground-truth IBS drawn per view among the visible stored grasps (as m = 5)."""

@@ -47,6 +47,7 @@ from cadgrasp.data.executor import Executor
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError, ConfigError
 from cadgrasp.formats import load_grasps, load_scene
+from cadgrasp.kinematics.registry import DEFAULT_HAND
 from cadgrasp.optimize import EnergyWeights
 from cadgrasp.optimize.recovery import determined_inputs, recovery_errors
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
@@ -62,7 +63,7 @@ ABLATIONS = ("no_decomposition", "no_ranking_k1", "no_penetration")
 class OracleBenchConfig:
     """Settings of ``cadgrasp bench oracle``."""
 
-    hand: str = "leap"
+    hand: str = DEFAULT_HAND
     """Hand optimized on the IBS (any registered hand; the IBS come from the dataset's grasps)."""
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
     """Stage 2 (optimizer iterations and particles, device); the bench sets ``skip_invalid`` itself."""

@@ -30,6 +30,7 @@ from cadgrasp.cli.evaluate import format_result
 from cadgrasp.errors import InputError
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE, DEMO_SCENE
 from cadgrasp.formats import load_grasps, load_scene, save_grasps
+from cadgrasp.kinematics.registry import DEFAULT_HAND
 from cadgrasp.pipeline import PipelineConfig
 from cadgrasp.predict import PredictConfig
 from cadgrasp.sim_eval import EvalConfig, EvalResult, evaluate_grasps, legacy_rules
@@ -49,7 +50,7 @@ shared 2-core machine one thread was the faster for every model, docs/stage1.md)
 class DemoConfig:
     """Settings of ``cadgrasp demo``."""
 
-    hand: str = "leap"
+    hand: str = DEFAULT_HAND
     """Hand of stage 2 (any registered hand; the LEAP-trained IBS drives it, e.g. allegro zero-shot)."""
     oracle: bool = False
     """Run the oracle demo instead: ground-truth IBS of a hand-designed box grasp, no learned model."""

@@ -130,13 +130,19 @@ def _synth_requests(layout: DatasetLayout, notes: list[str]) -> list[dict]:
     m = load_job_manifest(path, "synth")
     configs = {sha: e["config"] for sha, e in m.get("earlier_configs", {}).items()} | {m["config_sha256"]: m["config"]}
     made = Counter(e.get("config_sha256", m["config_sha256"]) for e in m["scenes"].values())
+    repaired = Counter(e.get("config_sha256", m["config_sha256"]) for e in m["scenes"].values() if "repair" in e)
     out = [
-        {"config_sha256": sha, "scenes": made[sha], "current": sha == m["config_sha256"]}
+        {"config_sha256": sha, "scenes": made[sha], "repaired": repaired[sha], "current": sha == m["config_sha256"]}
         | {k: configs[sha].get(k) for k in GROWING_FIELDS}
         for sha in configs
         if made[sha] or sha == m["config_sha256"]
     ]
-    if len(out) > 1:
+    if "repair" in m:
+        notes.append(
+            f"grasps: {sum(repaired.values())} of {len(m['scenes'])} scenes made with an earlier request were brought "
+            "under today's rules by `cadgrasp data repair` (grasps that fail them refined or dropped; docs/data.md)"
+        )
+    elif len(out) > 1:
         notes.append(
             "grasps: the folder was grown (`cadgrasp synth --grow`); "
             + "; ".join(

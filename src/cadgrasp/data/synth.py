@@ -37,7 +37,7 @@ from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError, ConfigError
 from cadgrasp.formats import load_scene, save_grasps
 from cadgrasp.ibs.grasp_point import grasp_point_from_surface, palm_axis
-from cadgrasp.kinematics.registry import get_hand
+from cadgrasp.kinematics.registry import DEFAULT_HAND, get_hand
 from cadgrasp.seeds import derive_seed
 from cadgrasp.sim_eval import legacy_rules
 from cadgrasp.structures import GraspSet, Scene
@@ -51,7 +51,7 @@ JOB_VERSION = 1
 
 @dataclass(frozen=True)
 class SynthRequest:
-    hand: str = "leap"
+    hand: str = DEFAULT_HAND
     """A registered hand (:func:`cadgrasp.kinematics.list_hands`); a dataset holds one hand's grasps."""
     grasps_per_object: int = 8
     """Validated grasps kept per object (rounds stop once this many passed every filter)."""

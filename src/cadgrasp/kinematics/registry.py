@@ -15,6 +15,9 @@ from cadgrasp.errors import CadGraspError, UnknownNameError
 from cadgrasp.kinematics.hands import allegro, leap
 from cadgrasp.kinematics.spec import HandSpec
 
+DEFAULT_HAND = "leap"
+"""The hand every command and config uses unless told otherwise (the one the shipped weights and datasets are
+made for)."""
 ENTRY_POINT_GROUP = "cadgrasp.hands"
 
 _REGISTRY: dict[str, Callable[[], HandSpec]] = {}

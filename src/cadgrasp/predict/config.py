@@ -4,7 +4,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from cadgrasp.errors import CadGraspError, ConfigError
-from cadgrasp.kinematics.registry import get_hand
+from cadgrasp.kinematics.registry import DEFAULT_HAND, get_hand
 from cadgrasp.pipeline import PipelineConfig
 from cadgrasp.sim_eval.config import EvalConfig
 from cadgrasp.stage1.learned import LearnedStage1Config
@@ -18,7 +18,7 @@ class PredictConfig:
     pipeline configs (the seeds of stage 1, of stage 2's IBS-point draws and of its particle start), so
     one seed reproduces the whole call."""
 
-    hand: str = "leap"
+    hand: str = DEFAULT_HAND
     """Hand of stage 2 (any registered hand; the LEAP-trained IBS drives every hand, e.g. ``allegro``
     zero-shot)."""
     top: int = 5

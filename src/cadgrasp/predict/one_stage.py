@@ -27,7 +27,7 @@ from jaxtyping import Float
 
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.geometry.transforms import transform_points
-from cadgrasp.kinematics.registry import get_hand
+from cadgrasp.kinematics.registry import DEFAULT_HAND, get_hand
 from cadgrasp.kinematics.spec import HandSpec
 from cadgrasp.structures import GraspSet, Observation
 
@@ -120,7 +120,7 @@ class OneStageBaseline:
     returns every raw wrist sample of the view, table frame (R_table_ibs = R_table_camera R_camera_ibs and the
     root translation mapped the same way), with the joint head's joints and the scores."""
 
-    def __init__(self, stage1: Any, hand: str = "leap", config: OneStageConfig | None = None) -> None:
+    def __init__(self, stage1: Any, hand: str = DEFAULT_HAND, config: OneStageConfig | None = None) -> None:
         self.stage1, self.cfg = stage1, config or OneStageConfig()
         self.spec = get_hand(hand)
 
@@ -130,7 +130,7 @@ class OneStageBaseline:
         scene: str = "default",
         wrist: str = "default",
         ibs: str = "default",
-        hand: str = "leap",
+        hand: str = DEFAULT_HAND,
         stage1_config: Any = None,
         config: OneStageConfig | None = None,
     ) -> "OneStageBaseline":
