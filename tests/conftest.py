@@ -26,6 +26,28 @@ BENCH_TINY = [
 """The smallest `cadgrasp bench main|ablation|runtime` settings the tests run (add ``--seeds``)."""
 
 
+def tiny_synth_request(**overrides):
+    """The tiny synthesis request of the job tests (40 steps, 3 candidates per object, one round, one perturbed
+    copy), under the rules before the judge's grasp-pose checks (``rules_before``): it tests the job's bookkeeping,
+    and these runs keep a few grasps under those rules within seconds. ``overrides``: fields of the request."""
+    from dataclasses import replace
+
+    from cadgrasp.data.synth import SynthRequest, rules_before
+    from cadgrasp.synthesis.synthesizer import SynthConfig
+    from cadgrasp.synthesis.validate import RobustnessConfig, ValidationConfig
+
+    base = SynthRequest(
+        "leap",
+        grasps_per_object=2,
+        seed=3,
+        batch=3,
+        max_rounds=1,
+        synth=SynthConfig(iterations=40),
+        validation=ValidationConfig(robustness=RobustnessConfig(n=1, k=1)),
+    )
+    return replace(rules_before(base), **overrides)
+
+
 def write_bench_dataset(root, grasps):
     """The tiny bench dataset of the bench tests in ``root``: the box scene as a loose scene with ``grasps``
     stored (for the oracle row) and as a dense one without."""

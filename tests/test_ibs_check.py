@@ -10,31 +10,18 @@ import pytest
 
 from cadgrasp.data.ibs_check import IBSCheckConfig, IBSChecker
 from cadgrasp.data.ibs_filter import filter_dataset
-from cadgrasp.data.synth import TIMING_KEYS, SynthRequest, rules_before, synthesize_dataset
+from cadgrasp.data.synth import TIMING_KEYS, SynthRequest, synthesize_dataset
 from cadgrasp.errors import CadGraspError
 from cadgrasp.formats import load_grasps, load_scene, save_scene
 from cadgrasp.ibs.ranking import FCConfig
 from cadgrasp.structures import PrimitiveAsset, Scene, SceneObject
-from cadgrasp.synthesis.synthesizer import SynthConfig
-from cadgrasp.synthesis.validate import RobustnessConfig, ValidationConfig
-from conftest import assert_same_grasps
+from conftest import assert_same_grasps, tiny_synth_request
 
 TEST = Path(__file__).parents[1] / "data" / "test"
 
 # a narrow friction cone (mu 0.5: 26.6 degrees) so that the filter bites on the tiny run's box and can grasps
 NARROW = IBSCheckConfig(fc=FCConfig(mu=0.5))
-TINY = rules_before(  # the filter's bookkeeping, on the rules this tiny run was made to keep grasps under
-    SynthRequest(
-        "leap",
-        grasps_per_object=3,
-        seed=3,
-        batch=4,
-        max_rounds=1,
-        synth=SynthConfig(iterations=40),
-        validation=ValidationConfig(robustness=RobustnessConfig(n=1, k=1)),
-        ibs_check=NARROW,
-    )
-)
+TINY = tiny_synth_request(grasps_per_object=3, batch=4, ibs_check=NARROW)
 
 
 def _folder(root: Path, box_scene: Scene) -> Path:

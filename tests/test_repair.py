@@ -10,26 +10,17 @@ import pytest
 
 from cadgrasp.data.jobs import file_sha256
 from cadgrasp.data.repair import RepairConfig, repair_dataset, repaired_request
-from cadgrasp.data.synth import JOB_VERSION, SynthRequest, rules_before, synthesize_dataset
+from cadgrasp.data.synth import JOB_VERSION, SynthRequest, synthesize_dataset
 from cadgrasp.errors import CadGraspError
 from cadgrasp.formats import load_grasps, save_grasps, save_scene
 from cadgrasp.formats.manifest import config_from_dict, config_sha256
 from cadgrasp.sim_eval import EvalConfig, Evaluator
 from cadgrasp.synthesis.contact import ContactConfig, ContactModel, fingers_from_bits
-from cadgrasp.synthesis.synthesizer import GraspSynthesizer, RefineConfig, SynthConfig
+from cadgrasp.synthesis.synthesizer import GraspSynthesizer, RefineConfig
 from cadgrasp.synthesis.validate import GraspValidator, RobustnessConfig, ValidationConfig
+from conftest import tiny_synth_request
 
-OLD = rules_before(  # as the stored datasets were made: before the judge's grasp-pose rules
-    SynthRequest(
-        "leap",
-        grasps_per_object=3,
-        seed=3,
-        batch=4,
-        max_rounds=1,
-        synth=SynthConfig(iterations=40),
-        validation=ValidationConfig(robustness=RobustnessConfig(n=1, k=1)),
-    )
-)
+OLD = tiny_synth_request(grasps_per_object=3, batch=4)  # as the stored datasets were made: the rules before
 TODAY = RepairConfig(validation=replace(ValidationConfig(), robustness=RobustnessConfig(n=1, k=1)))
 
 

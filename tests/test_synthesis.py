@@ -31,7 +31,7 @@ from cadgrasp.synthesis.scene_sdf import (
 )
 from cadgrasp.synthesis.synthesizer import GraspSynthesizer, SynthConfig
 from cadgrasp.synthesis.validate import RobustnessConfig, ValidationConfig
-from conftest import assert_same_grasps
+from conftest import assert_same_grasps, tiny_synth_request
 
 D = torch.float64
 ONE = np.array([1.0, 0, 0, 0])
@@ -335,17 +335,7 @@ def _folder(tmp_path, box_scene):
     return tmp_path
 
 
-TINY = rules_before(  # the job's bookkeeping, on the rules these tiny runs were made to keep grasps under
-    SynthRequest(
-        "leap",
-        grasps_per_object=2,
-        seed=3,
-        batch=3,
-        max_rounds=1,
-        synth=SynthConfig(iterations=40),
-        validation=ValidationConfig(robustness=RobustnessConfig(n=1, k=1)),  # one perturbed copy: seconds
-    )
-)
+TINY = tiny_synth_request()
 
 
 def _content(folder):

@@ -28,7 +28,15 @@ from cadgrasp.data.executor import Executor, ProcessPoolExecutor
 from cadgrasp.data.ibs_check import IBSChecker
 from cadgrasp.data.jobs import code_version, file_sha256
 from cadgrasp.data.layout import DatasetLayout
-from cadgrasp.data.synth import JOB_VERSION, SynthRequest, grasp_columns, grasp_points, kept_stats, synth_totals
+from cadgrasp.data.synth import (
+    JOB_VERSION,
+    SynthRequest,
+    concat_grasps,
+    grasp_columns,
+    grasp_points,
+    kept_stats,
+    synth_totals,
+)
 from cadgrasp.errors import CadGraspError
 from cadgrasp.formats import load_grasps, load_scene, save_grasps
 from cadgrasp.formats.manifest import (
@@ -123,26 +131,16 @@ def repair_grasps(
             parts.append(g)
     stats["kept_as_is"] = len(ok0)
     stats["refined_kept"] = sum(len(p) for p in parts) - len(ok0)
-    out = _in_stored_order(parts, grasps)
+    out = _in_stored_order(parts, grasps, synth)
     stats["cpu_s"] = round(time.process_time() - cpu0, 3)
     return out, stats
 
 
-def _in_stored_order(parts: list[GraspSet], like: GraspSet) -> GraspSet:
-    """The kept grasps of ``parts`` as one set, ordered as they were stored (by round, then candidate)."""
-    if not parts:
-        return like.subset(np.zeros(0, int))
-    keys = sorted({k for p in parts for k in p.extras} & set.intersection(*(set(p.extras) for p in parts)))
-    g = GraspSet(
-        like.hand,
-        like.joint_names,
-        np.concatenate([p.T_table_wrist for p in parts]),
-        np.concatenate([p.q for p in parts]),
-        np.concatenate([p.score for p in parts]),
-        [t for p in parts for t in p.target],
-        np.concatenate([p.point for p in parts]),
-        {k: np.concatenate([p.extras[k] for p in parts]) for k in keys},
-    )
+def _in_stored_order(parts: list[GraspSet], like: GraspSet, synth: GraspSynthesizer) -> GraspSet:
+    """The kept grasps of ``parts`` as one set, ordered as they were stored (by object, round, candidate)."""
+    g = concat_grasps(parts, synth)
+    if not len(g):
+        return g
     names = list(dict.fromkeys(like.target))  # objects in stored order
     obj = np.array([names.index(t) for t in g.target])
     return g.subset(np.lexsort((g.extras["candidate"], g.extras["round"], obj)))

@@ -181,7 +181,7 @@ def synthesize_scene(
                 got += len(g)
             if got >= request.grasps_per_object:
                 break
-    grasps = _concat(kept, synth)
+    grasps = concat_grasps(kept, synth)
     stats.update(kept_stats(grasps, names))
     stats["code_version"] = code_version()
     stats["rejected"] = {r: int(reasons.get(r, 0)) for r in REJECTIONS}
@@ -239,7 +239,8 @@ def kept_stats(grasps: GraspSet, names: list[str]) -> dict:
     }
 
 
-def _concat(parts: list[GraspSet], synth: GraspSynthesizer) -> GraspSet:
+def concat_grasps(parts: list[GraspSet], synth: GraspSynthesizer) -> GraspSet:
+    """The grasps of ``parts`` (same extras columns) as one set, in order; an empty set of the hand when none."""
     spec = synth.spec
     if not parts:
         return GraspSet(
