@@ -16,6 +16,7 @@ scene's grasp file before its entry, the manifest after each scene; rerun as it 
 scenes are skipped, and a repaired file repairs to itself).
 """
 
+import contextlib
 import time
 from collections import Counter
 from dataclasses import dataclass, field, replace
@@ -36,6 +37,7 @@ from cadgrasp.data.synth import (
     grasp_points,
     kept_stats,
     synth_totals,
+    synthesizer_for,
 )
 from cadgrasp.errors import CadGraspError
 from cadgrasp.formats import load_grasps, load_scene, save_grasps
@@ -47,7 +49,7 @@ from cadgrasp.formats.manifest import (
     save_job_manifest,
 )
 from cadgrasp.structures import GraspSet
-from cadgrasp.synthesis.contact import fingers_from_bits
+from cadgrasp.synthesis.contact import fingers_from_bits, fingers_to_bits
 from cadgrasp.synthesis.scene_sdf import build_scene_pieces
 from cadgrasp.synthesis.synthesizer import GraspSynthesizer, RefineConfig, SynthConfig
 from cadgrasp.synthesis.validate import GraspValidator, ValidationConfig
@@ -75,13 +77,7 @@ def repair_grasps(
 ) -> tuple[GraspSet, dict]:
     """One scene's stored ``grasps`` under today's rules (see the module doc), and the repair's counts."""
     cpu0 = time.process_time()
-    val = cfg.validation
-    if eval_workers is not None:
-        val = replace(
-            val,
-            protocol=replace(val.protocol, n_workers=eval_workers),
-            strict=replace(val.strict, n_workers=eval_workers),
-        )
+    val = cfg.validation.with_eval_workers(eval_workers)
     n = len(grasps)
     stats = {"stored": n, "kept_as_is": 0, "refined_kept": 0, "ibs_rejected": 0, "rejected": {}}
     if n == 0:
@@ -99,7 +95,7 @@ def repair_grasps(
     refined = grasps.subset(fail)
     if len(fail):
         refined, _, active = synth.refine(scene, refined, fingers[fail], cfg.refine, pieces)
-        refined.extras["fingers"] = (active * (1 << np.arange(active.shape[1]))).sum(1)
+        refined.extras["fingers"] = fingers_to_bits(active)
         v1 = validator.validate(refined, active, request.seed)
     names = scene.object_names()
     cols = lambda v, idx, src: grasp_columns(  # noqa: E731
@@ -146,9 +142,6 @@ def _in_stored_order(parts: list[GraspSet], like: GraspSet, synth: GraspSynthesi
     return g.subset(np.lexsort((g.extras["candidate"], g.extras["round"], obj)))
 
 
-_SYNTH: dict[tuple, GraspSynthesizer] = {}
-
-
 @dataclass(frozen=True)
 class RepairWork:
     """One scene's repair: ``work(name) -> (grasps, repair stats)`` (picklable, for any executor)."""
@@ -160,13 +153,10 @@ class RepairWork:
 
     def __call__(self, name: str) -> tuple[GraspSet, dict]:
         layout = DatasetLayout(self.root)
-        key = (self.request.hand, repr(self.config.synth))
-        if key not in _SYNTH:
-            _SYNTH.clear()
-            _SYNTH[key] = GraspSynthesizer(self.request.hand, self.config.synth)
+        synth = synthesizer_for(repaired_request(self.request, self.config), "cpu")
         scene = load_scene(layout.scene(name))
         return repair_grasps(
-            scene, load_grasps(layout.grasps(name)), self.request, self.config, _SYNTH[key], self.eval_workers
+            scene, load_grasps(layout.grasps(name)), self.request, self.config, synth, self.eval_workers
         )
 
 
@@ -205,7 +195,7 @@ def repair_dataset(
     if executor is None and workers > 1 and len(todo) > 1:
         executor = ProcessPoolExecutor(workers)
     work = RepairWork(layout.root, old, cfg, None if executor is None else 1)
-    with executor if executor is not None else _Null():
+    with executor if executor is not None else contextlib.nullcontext():
         results = executor.map_unordered(work, todo) if executor is not None else ((s, work(s)) for s in todo)
         for k, (name, (grasps, rstats)) in enumerate(results):
             entry = man["scenes"][name]
@@ -229,14 +219,6 @@ def repair_dataset(
         save_job_config(layout.config("synth"), "synth", JOB_VERSION, new)
         save_job_manifest(path, man)
     return totals
-
-
-class _Null:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return None
 
 
 def _repair_totals(man: dict, done: list[str]) -> dict:

@@ -41,6 +41,7 @@ from cadgrasp.kinematics.registry import DEFAULT_HAND, get_hand
 from cadgrasp.seeds import derive_seed
 from cadgrasp.sim_eval import legacy_rules
 from cadgrasp.structures import GraspSet, Scene
+from cadgrasp.synthesis.contact import fingers_to_bits
 from cadgrasp.synthesis.scene_sdf import build_scene_pieces
 from cadgrasp.synthesis.synthesizer import GraspSynthesizer, SynthConfig
 from cadgrasp.synthesis.validate import REJECTIONS, SKIPPED, GraspValidator, Validation, ValidationConfig
@@ -138,13 +139,7 @@ def synthesize_scene(
     the simulation thread count (results do not depend on it)."""
     cfg = request.synth
     pieces = build_scene_pieces(scene, cfg.object_samples, 0, synth.device, cfg.object_feature_spacing_m)
-    val = request.validation
-    if eval_workers is not None:
-        val = replace(
-            val,
-            protocol=replace(val.protocol, n_workers=eval_workers),
-            strict=replace(val.strict, n_workers=eval_workers),
-        )
+    val = request.validation.with_eval_workers(eval_workers)
     validator = GraspValidator(scene, request.hand, val)
     checker = IBSChecker(scene, request.hand, request.ibs_check) if request.ibs_check.require else None
     kept: list[GraspSet] = []
@@ -170,7 +165,7 @@ def synthesize_scene(
             if len(idx):
                 g = res.grasps.subset(idx)
                 g.point = grasp_points(synth, g, pieces.surface_points[o])
-                bits = (res.contact_mask[idx] * (1 << np.arange(res.contact_mask.shape[1]))).sum(1)
+                bits = fingers_to_bits(res.contact_mask[idx])
                 g.extras = grasp_columns(v, idx, res.terms["total"][idx], bits, np.full(len(idx), rnd), idx)
                 if checker is not None:
                     t0 = time.perf_counter()
@@ -269,7 +264,8 @@ _SYNTHESIZER: dict[tuple, GraspSynthesizer] = {}
 """This process's synthesizer (one: a worker runs one job's scenes), kept across its scenes."""
 
 
-def _synthesizer(request: SynthRequest, device: str) -> GraspSynthesizer:
+def synthesizer_for(request: SynthRequest, device: str) -> GraspSynthesizer:
+    """This process's synthesizer of ``request`` on ``device``, made once and kept across scenes."""
     key = (request.hand, repr(request.synth), device)
     if key not in _SYNTHESIZER:
         _SYNTHESIZER.clear()
@@ -290,7 +286,7 @@ class SynthWork:
 
     def __call__(self, name: str) -> tuple[list[Path], dict]:
         layout = DatasetLayout(self.root)
-        synth = _synthesizer(self.request, self.device)
+        synth = synthesizer_for(self.request, self.device)
         grasps, stats = synthesize_scene(load_scene(layout.scene(name)), synth, self.request, self.eval_workers)
         path = layout.grasps(name)
         save_grasps(grasps, path)  # atomic; the driver's manifest lists it once this returns

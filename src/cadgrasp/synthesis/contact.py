@@ -100,6 +100,12 @@ class ContactConfig:
         return asdict(self)
 
 
+def fingers_to_bits(fingers: np.ndarray) -> np.ndarray:
+    """(N,) int bit masks of the grasp files' ``fingers`` column (thumb = bit 0) from (N, F) bool active fingers."""
+    fingers = np.asarray(fingers, dtype=bool)
+    return (fingers * (1 << np.arange(fingers.shape[1]))).sum(1)
+
+
 def fingers_from_bits(bits: np.ndarray, n_fingers: int) -> np.ndarray:
     """(N, F) bool active fingers from the grasp files' ``fingers`` bit masks (N,) (thumb = bit 0)."""
     return (np.asarray(bits, dtype=np.int64)[:, None] >> np.arange(n_fingers)) & 1 == 1

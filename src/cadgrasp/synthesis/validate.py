@@ -20,7 +20,7 @@ the candidates after that point are ``SKIPPED`` (not tested). Each candidate's v
 perturbation stream is named by its index), so the first ``need`` kept ones are those :meth:`validate` keeps.
 """
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 
@@ -101,6 +101,15 @@ class ValidationConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def with_eval_workers(self, workers: int | None) -> "ValidationConfig":
+        """These filters with both simulations on ``workers`` threads (None: as they are; verdicts do not
+        depend on it)."""
+        if workers is None:
+            return self
+        return replace(
+            self, protocol=replace(self.protocol, n_workers=workers), strict=replace(self.strict, n_workers=workers)
+        )
 
 
 @dataclass
