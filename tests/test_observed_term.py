@@ -14,6 +14,7 @@ from cadgrasp.optimize import (
     InputConfig,
     OptimizerConfig,
     observed_penetration_energy,
+    optimizer_before,
     prepare_inputs,
 )
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
@@ -107,7 +108,8 @@ def test_the_term_keeps_the_hand_out_of_what_the_camera_sees(box_scene, observed
     for w in (0.0, 100.0):
         for r in (None, 0.03):
             # the rotation prior off, so that the term is measured against the energies it was measured with
-            cfg = OptimizerConfig(weights=EnergyWeights(observed=w, rotation=0.0), nearest_radius_m=r)
+            # and the collision-aware terms off: the official energies with the observed term alone
+            cfg = optimizer_before(OptimizerConfig(weights=EnergyWeights(observed=w, rotation=0.0), nearest_radius_m=r))
             res = IBSGraspOptimizer("leap", cfg).optimize(inp)
             assert ("observed" in res.terms) == (w > 0)
             depth[w, r] = -ev.clearance(res.grasps.T_table_wrist[0], res.grasps.q[0], distmax=0.05)

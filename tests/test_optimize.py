@@ -15,8 +15,10 @@ from cadgrasp.optimize import (
     IBSGraspOptimizer,
     InputConfig,
     OptimizerConfig,
+    SettleConfig,
     contact_energy,
     ibs_penetration_energy,
+    optimizer_before,
     prepare_inputs,
 )
 from cadgrasp.optimize.energies import rotation_prior_energy
@@ -327,12 +329,12 @@ def test_nearest_radius_is_validated_and_none_searches_everything(box_case):
     opt._nearest = lambda *a, **k: calls.append(k.get("bound_m", a[7] if len(a) > 7 else None)) or orig(*a, **k)
     opt.optimize(inp)
     assert calls and all(b is None for b in calls)
-    opt = IBSGraspOptimizer("leap", OptimizerConfig(iterations=4))
+    opt = IBSGraspOptimizer("leap", OptimizerConfig(iterations=4, settle=SettleConfig(iterations=2)))
     calls.clear()
     orig = opt._nearest
     opt._nearest = lambda *a, **k: calls.append(a[7] if len(a) > 7 else k.get("bound_m")) or orig(*a, **k)
     opt.optimize(inp)
-    assert calls[:-1] == [0.03] * 4 and calls[-1] is None  # the final ranking searches everything
+    assert calls[:-1] == [0.03] * 6 and calls[-1] is None  # both phases and the settling; the final ranking: all
 
 
 @pytest.fixture(scope="module")
@@ -379,14 +381,14 @@ def test_leap_recovers_the_grasp_from_its_own_ibs(box_scene, box_grasps, box_cas
     ibs = box_case.ibs
     assert box_case.valid and len(box_case.kept_other) >= 10
     threads = torch.get_num_threads()
-    pipe = _pipeline("leap")
+    # the official energies (the collision-aware defaults trade contact distance for clearance: the test below)
+    pipe = _pipeline("leap", optimizer_before())
     ranked = pipe.optimize([box_case])
     res = pipe.optimizer.optimize(prepare_inputs([box_case]), ["box"])  # the pipeline's stage 2, unwrapped
     assert ranked.energy[0] == res.energy[0] and ranked.candidate_index.tolist() == [0]
     assert torch.get_num_threads() == threads  # the small-batch thread setting is restored
     g, g0 = res.grasps, box_grasps["leap"]
-    # it holds (strict by the rule before the grasp-pose checks: stage 2 does not pass them yet, see
-    # tests/test_pipeline.py::test_stage2_grasp_passes_the_grasp_pose_checks)
+    # it holds (strict by the rule before the grasp-pose checks, which the official energies do not pass)
     for cfg in (EvalConfig(), legacy_rules(EvalConfig(mode="strict"))):
         assert evaluate_grasps(box_scene, g, cfg).records[0].success
     # the IBS contacts are realized by the hand as closely as by the original grasp
@@ -401,6 +403,30 @@ def test_leap_recovers_the_grasp_from_its_own_ibs(box_scene, box_grasps, box_cas
     assert np.degrees(np.arccos(np.clip((np.trace(dT[:3, :3]) - 1) / 2, -1, 1))) < 25
     assert res.terms["penetration"][0] < 1e-3 and res.terms["joint"][0] < 1e-3
     assert np.all(np.isfinite(res.all_energy)) and res.energy[0] == res.all_energy.min()
+
+
+def test_collision_aware_defaults_pass_the_grasp_pose_checks(box_scene, box_case):
+    """From the box's ground-truth IBS (complete cloud, seed 0) the official energies sink the fingertips 4.8 mm into
+    the box and cross two fingers by 11.8 mm; the defaults (cover self-penetration, joints-only settling) give a
+    grasp that passes today's strict judge. (Seed 1 still sinks the middle fingertip 6.4 mm: docs/optimize.md.)"""
+    strict = EvalConfig(mode="strict")
+    before = _pipeline("leap", optimizer_before()).optimize([box_case]).grasps
+    rec = evaluate_grasps(box_scene, before, strict).records[0]
+    assert rec.grasp_penetration_m > 0.002 and rec.self_penetration_m > 0.001 and not rec.success
+    res = _pipeline("leap").optimize([box_case])
+    rec = evaluate_grasps(box_scene, res.grasps, strict).records[0]
+    assert rec.grasp_penetration_m <= 0.002 and rec.self_penetration_m <= 0.001 and rec.success, rec.reason
+    assert evaluate_grasps(box_scene, res.grasps, EvalConfig()).records[0].success
+
+
+def test_settling_moves_only_the_joints_unless_asked(box_case):
+    inp = prepare_inputs([box_case])
+    main = IBSGraspOptimizer("leap", OptimizerConfig(iterations=20, settle=SettleConfig(iterations=0))).optimize(inp)
+    for move, same in ((False, True), (True, False)):
+        cfg = OptimizerConfig(iterations=20, settle=SettleConfig(iterations=10, move_wrist=move))
+        g = IBSGraspOptimizer("leap", cfg).optimize(inp).grasps
+        assert np.allclose(g.T_table_wrist, main.grasps.T_table_wrist, atol=1e-6) == same
+        assert not np.allclose(g.q, main.grasps.q, atol=1e-4)
 
 
 def test_allegro_optimizes_against_the_same_leap_ibs(box_scene, box_case):
@@ -558,7 +584,7 @@ def test_the_table_term_keeps_the_hand_above_the_table(box_case):
     zmin = {}
     for w in (0.0, 100.0):
         # the rotation prior off: it would hold this flipped frame's palm too, and the term is measured alone
-        opt = IBSGraspOptimizer("leap", OptimizerConfig(weights=EnergyWeights(table=w, rotation=0.0)))
+        opt = IBSGraspOptimizer("leap", optimizer_before(OptimizerConfig(weights=EnergyWeights(table=w, rotation=0.0))))
         res = opt.optimize(inp)
         assert ("table" in res.terms) == (w > 0)
         q = torch.as_tensor(res.grasps.q, dtype=torch.float32)

@@ -84,8 +84,8 @@ def test_pipeline_end_to_end_on_both_sources(box_scene, box_grasps, stage1, view
 
 @pytest.mark.xfail(
     strict=True,
-    reason="stage 2 has no self-penetration term on the real links yet: its box grasp crosses the middle and ring "
-    "fingers by ~20 mm and penetrates the box by ~4.5 mm (docs/optimize.md); passes once it does",
+    reason="from one view stage 2 still sinks a fingertip 3-13 mm into the box (seeds 0-2; no finger crossing): "
+    "the IBS normals on the box's unseen side are oriented by the partial cloud (docs/optimize.md); passes once not",
 )
 def test_stage2_grasp_passes_the_grasp_pose_checks(box_scene, stage1, view):
     pipe = GraspPipeline("leap", stage1, PipelineConfig(optimizer=OptimizerConfig(iterations=60)))
@@ -192,17 +192,18 @@ def test_the_cover_self_penetration_term_uncrosses_stage_2s_fingers(box_scene, s
 
 @pytest.mark.slow
 def test_stage2_on_the_cover_penetrates_less(box_scene, stage1, view):
-    """Both opt-in cover settings together (``self_cover`` 10, penetration points on the cover, penetration weight
-    3000) against the defaults on the bundled box's IBS: no crossed fingers and at least a third less penetration
+    """Both cover settings together (``self_cover`` 10, penetration points on the cover, penetration weight 3000)
+    against the official optimizer on the bundled box's IBS: no crossed fingers and at least a third less penetration
     on the cover (4.5 -> 1.3-2.6 mm over seeds and views: around the judge's 2 mm, so strict success is not yet
     assured), and the grasp still lifts the box."""
-    from cadgrasp.optimize.optimizer import EnergyWeights
+    from cadgrasp.optimize.optimizer import EnergyWeights, SettleConfig, optimizer_before
 
     weights = EnergyWeights(self_cover=10.0, penetration=3000.0)
+    no_settle = SettleConfig(iterations=0)
     out = {}
-    for name, oc in (
-        ("default", OptimizerConfig(iterations=100)),
-        ("cover", OptimizerConfig(iterations=100, cover_surface=True, weights=weights)),
+    for name, oc in (  # against the official optimizer, without the settling phase of today's defaults
+        ("default", optimizer_before(OptimizerConfig(iterations=100))),
+        ("cover", OptimizerConfig(iterations=100, cover_surface=True, weights=weights, settle=no_settle)),
     ):
         res = GraspPipeline("leap", stage1, PipelineConfig(optimizer=oc)).run(view.observation)
         out[name] = evaluate_grasps(box_scene, res.grasps).records[0]

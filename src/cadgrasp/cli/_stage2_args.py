@@ -4,8 +4,8 @@ unbounded), the IBS penetration and contact weights (``--penetration-weight``, `
 (``--table-weight``, ``--table-margin-m``), the observed-surface term (``--observed-weight``, ``--observed-shell-m``)
 the wrist-rotation prior (``--rotation-weight``), and the cover (``--self-cover-weight``, ``--cover-surface``: the
 geometry the judge's grasp-pose checks measure on), the settling phase (``--settle-iterations``, ``--settle-margin-m``,
-``--settle-weight``, ``--settle-contact-scale``); for ``bench oracle`` also the seed of the particles'
-initialization (``--stage2-seed``).
+``--settle-weight``, ``--settle-contact-scale``, ``--settle-self-cover``, ``--[no-]settle-move-wrist``); for
+``bench oracle`` also the seed of the particles' initialization (``--stage2-seed``).
 
 ``cadgrasp.optimize`` (torch) is imported inside the functions, as the other subcommands do, so that building
 the parser stays cheap."""
@@ -47,8 +47,10 @@ def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None, s
     add_config_arguments(
         target,
         SettleConfig,
-        include=["iterations", "margin_m", "weight", "contact_scale", "self_cover"],
-        rename={k: f"settle_{k}" for k in ("iterations", "margin_m", "weight", "contact_scale", "self_cover")},
+        include=["iterations", "margin_m", "weight", "contact_scale", "self_cover", "move_wrist"],
+        rename={
+            k: f"settle_{k}" for k in ("iterations", "margin_m", "weight", "contact_scale", "self_cover", "move_wrist")
+        },
     )
 
 

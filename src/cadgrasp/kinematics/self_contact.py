@@ -6,9 +6,10 @@ with ``exact`` the piece's hull. A point p is inside a polytope with outward pla
 n_i . p + d_i <= 0, and its depth there is -max_i (n_i . p + d_i): exact inside a convex polytope. The energy sums
 the depths of every link's probe points (its polytopes' vertices, face centres and, for the boxes, points along
 their edges) inside the polytopes of links on other fingers or the palm (links joined by a joint, and link pairs
-that overlap at the rest poses, are left out, as in the judge's check, ``sim_eval.pose_check``). A bounding-sphere
-test first keeps only the (point, polytope) pairs that can touch, so a batch costs little when the fingers are
-apart.
+that overlap at the rest poses, are left out, as in the judge's check, ``sim_eval.pose_check``). Bounding spheres
+first keep only the (piece, polytope) pairs that can touch, then the (point, polytope) pairs among their points: a
+closed hand has its fingers side by side, but only a few dozen of its ~5,000 piece pairs within reach, so the
+points of the others are never moved.
 """
 
 from dataclasses import dataclass
@@ -42,6 +43,10 @@ class LinkPolytopes:
     """(N,) long."""
     allowed: Tensor
     """(L, L) bool: link pairs whose penetration counts (different fingers or finger and palm, not joined)."""
+    piece_start: Tensor
+    """(Q,) long: index of each polytope's first probe point (a polytope's points are contiguous)."""
+    piece_count: Tensor
+    """(Q,) long: its number of probe points."""
 
 
 def _planes_of(points: np.ndarray, probes_per_edge: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -97,6 +102,7 @@ def link_polytopes(model: HandModel, exact: bool = False) -> LinkPolytopes:
     ii, jj = np.meshgrid(np.arange(L), np.arange(L), indexing="ij")
     allowed = (group[ii] != group[jj]) & (parent[ii] != jj) & (parent[jj] != ii)
     kw = {"device": model.device, "dtype": model.dtype}
+    count = np.array([len(pr) for pr in probes])
     polys = LinkPolytopes(
         planes=torch.tensor(pad, **kw),
         centre=torch.tensor(np.array(centre), **kw),
@@ -105,6 +111,8 @@ def link_polytopes(model: HandModel, exact: bool = False) -> LinkPolytopes:
         points=torch.tensor(np.concatenate(probes), **kw),
         point_link=torch.tensor(np.concatenate(probe_link), device=model.device, dtype=torch.long),
         allowed=torch.tensor(allowed, device=model.device),
+        piece_start=torch.tensor(np.cumsum(count) - count, device=model.device, dtype=torch.long),
+        piece_count=torch.tensor(count, device=model.device, dtype=torch.long),
     )
     # link pairs that overlap at the hand's rest poses are the model's own (its collision geometry meeting at a
     # joint), not a grasp's: as the judge, leave them out (``sim_eval.pose_check.rest_overlaps``)
@@ -124,21 +132,56 @@ def self_penetration_depths(
     (P,), batch index (P,), point index (P,), polytope index (P,)) over the (point, polytope) pairs that are
     inside (depth > 0)."""
     R, t = link_poses[..., :3, :3], link_poses[..., :3, 3]
-    pts = (R[:, polys.point_link] @ polys.points[..., None]).squeeze(-1) + t[:, polys.point_link]  # (B, N, 3)
-    cen = (R[:, polys.link] @ polys.centre[..., None]).squeeze(-1) + t[:, polys.link]  # (B, Q, 3)
+    lk = polys.link
+    cen = (R[:, lk] @ polys.centre[..., None]).squeeze(-1) + t[:, lk]  # (B, Q, 3)
     with torch.no_grad():
-        near = torch.cdist(pts, cen) < polys.radius + margin_m  # (B, N, Q)
-        near &= polys.allowed[polys.point_link][:, polys.link]
-        b, n, q = torch.nonzero(near, as_tuple=True)
+        # (piece a, polytope b) within reach: a's probe points lie within radius_a of its centre
+        reach = polys.radius[:, None] + polys.radius[None, :] + margin_m
+        near = (torch.cdist(cen, cen) < reach) & polys.allowed[lk][:, lk]  # (B, Q, Q)
+        b, qa, q = torch.nonzero(near, as_tuple=True)
+        count = polys.piece_count.index_select(0, qa)
+        pair = torch.repeat_interleave(torch.arange(len(b), device=b.device), count)
+        first = torch.cumsum(count, 0) - count  # each pair's first row
+        row = torch.arange(len(pair), device=b.device)
+        n = (polys.piece_start.index_select(0, qa) - first).index_select(0, pair) + row
+        b, q = b.index_select(0, pair), q.index_select(0, pair)
+        # then the (point, polytope) pairs: which points are inside, found without the graph. Rows are gathered
+        # with index_select on flattened tensors: torch's multi-index gather was 70 % of the cost on the CPU.
+        Rd, td = R.detach(), t.detach()
+        lp = polys.point_link
+        every = (Rd.index_select(1, lp) @ polys.points[..., None]).squeeze(-1) + td.index_select(1, lp)  # (B, N, 3)
+        pts = _rows(every, b, n)  # (P, 3)
+        keep = (pts - _rows(cen.detach(), b, q)).norm(dim=-1) < polys.radius.index_select(0, q) + margin_m
+        b, n, q, pts = b[keep], n[keep], q[keep], pts[keep]
+        lq = polys.link.index_select(0, q)
+        depth = margin_m - _plane_max(pts, _rows(Rd, b, lq), _rows(td, b, lq), polys.planes.index_select(0, q))
+        inside = depth > 0
+        b, n, q = b[inside], n[inside], q[inside]
     if len(b) == 0:
         return link_poses.new_zeros(0), b, n, q
-    Rq, tq = R[b, polys.link[q]], t[b, polys.link[q]]  # poses of the polytopes' links
-    local = ((pts[b, n] - tq)[:, None, :] @ Rq).squeeze(1)  # (P, 3) point in the polytope's link frame
-    pl = polys.planes[q]  # (P, F, 4)
-    s = (pl[..., :3] @ local[..., None]).squeeze(-1) + pl[..., 3]  # (P, F)
-    depth = margin_m - s.max(-1).values
-    inside = depth > 0
-    return depth[inside], b[inside], n[inside], q[inside]
+    # the depths of the points inside, differentiable in the link poses
+    lq = polys.link.index_select(0, q)
+    pts = _world(R, t, polys, b, n)
+    return margin_m - _plane_max(pts, _rows(R, b, lq), _rows(t, b, lq), polys.planes.index_select(0, q)), b, n, q
+
+
+def _rows(x: Tensor, b: Tensor, i: Tensor) -> Tensor:
+    """``x[b, i]`` for x (B, L, ...) and index vectors b, i (P,) long, as one index_select on the flattened rows."""
+    return x.reshape(-1, *x.shape[2:]).index_select(0, b * x.shape[1] + i)
+
+
+def _world(R: Tensor, t: Tensor, polys: "LinkPolytopes", b: Tensor, n: Tensor) -> Tensor:
+    """(P, 3) probe points n (P,) long of grasps b (P,) long in the world, the links at R (B, L, 3, 3), t (B, L, 3)."""
+    lp = polys.point_link.index_select(0, n)
+    p = polys.points.index_select(0, n)
+    return (_rows(R, b, lp) @ p[..., None]).squeeze(-1) + _rows(t, b, lp)
+
+
+def _plane_max(pts: Tensor, Rq: Tensor, tq: Tensor, planes: Tensor) -> Tensor:
+    """(P,) max over each polytope's planes (P, F, 4) of n . p + d for points pts (P, 3) [m] in the world, the
+    polytopes' links at rotations Rq (P, 3, 3) and positions tq (P, 3): minus the depth inside (negative inside)."""
+    local = ((pts - tq)[:, None, :] @ Rq).squeeze(1)  # (P, 3) point in the polytope's link frame
+    return ((planes[..., :3] @ local[..., None]).squeeze(-1) + planes[..., 3]).max(-1).values
 
 
 def self_penetration_energy_exact(

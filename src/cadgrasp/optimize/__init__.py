@@ -14,6 +14,7 @@ from cadgrasp.optimize.optimizer import (
     OptimizationResult,
     OptimizerConfig,
     SettleConfig,
+    optimizer_before,
 )
 
 __all__ = [
@@ -28,6 +29,7 @@ __all__ = [
     "contact_energy",
     "ibs_penetration_energy",
     "observed_penetration_energy",
+    "optimizer_before",
     "table_penetration_energy",
     "prepare_inputs",
 ]

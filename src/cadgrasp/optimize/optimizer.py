@@ -19,6 +19,11 @@ hand surface points within ``OptimizerConfig.observed_shell_m`` behind that surf
 term, on by default for LEAP: ``EnergyWeights.rotation``, the wrist-rotation prior 1 - cos(angle of the palm from the
 IBS frame's rotation), the wrist the IBS was made for (``ROTATION_PRIOR_WEIGHTS``).
 
+Two more, on by default, for the judge's grasp-pose checks (penetration over 2 mm, fingers crossed by over 1 mm):
+``EnergyWeights.self_cover``, the fingers' self-penetration on the cover, in every step; and a settling phase
+(``SettleConfig``) after the official two, in which the joints open the fingers to a millimetre outside the IBS.
+:func:`optimizer_before` gives the optimizer without them (docs/optimize.md, "Collision-aware defaults").
+
 Speed (results unchanged up to float rounding): the palm pose, level-by-level FK and point transport as one
 autograd node with a written-out backward (``hand_points``), KD-tree nearest IBS points on CPU (each distinct point
 once, the search shared with a helper thread: ``OptimizerConfig.search_threads``), per-particle inputs repeated
@@ -92,11 +97,11 @@ class EnergyWeights:
     90.9 / 83.1 % at seed 0 (89.6 / 84.5 % the mean of three seeds with it), Allegro's from 76.4 / 67.4 % to 72.7 /
     62.3 % (docs/optimize.md)."""
 
-    self_cover: float = field(default=0.0, metadata={LEGACY: 0.0})
+    self_cover: float = field(default=10.0, metadata={LEGACY: 0.0})
     """Self-penetration on the hand's cover (``kinematics.self_contact``: summed depth [m] of cover probe points
     inside the cover of another finger or the palm, 1 mm margin), the geometry the judge's self-collision check
-    measures on; the keypoint spheres of ``self_penetration`` miss most crossings. Not an official term; off by
-    default until the benchmarks are measured with it (docs/optimize.md)."""
+    measures on; the keypoint spheres of ``self_penetration`` miss most crossings (the official optimizer's grasps
+    from ground-truth IBS cross two fingers by a median 15 mm). Not an official term (0: the official energies)."""
 
     def __post_init__(self) -> None:
         for k, v in self.__dict__.items():
@@ -121,29 +126,34 @@ weight 30, 76.4 % / 67.4 % with 0 (docs/optimize.md, "The wrist-rotation prior")
 
 @dataclass(frozen=True)
 class SettleConfig:
-    """A last phase that settles the hand just outside the IBS, after the official two.
+    """A last phase that settles the hand's fingers just outside the IBS, after the official two.
 
     The official penetration term is a mean over 1,500 hand points of their depth past the IBS: a fingertip 6 mm
     into the object moves it by a few micrometres, and the contact terms pull the palmar points onto contact voxels
-    5 mm wide, so the oracle's grasps penetrate the complete scene by a median 6 mm (the judge fails beyond 2).
-    This phase continues from the optimized particles with a fresh AdamW and the penetration term as a sum with a
-    margin: every hand point closer than ``margin_m`` to the IBS on the hand side, or past it, pays
-    ``weight`` x that shortfall [m]; the contact terms keep ``contact_scale`` of their weight, so the hand stays on
-    its contacts while it backs off them. The evaluator's squeeze closes the fingers onto the object afterwards."""
+    5 mm wide, so the official optimizer's grasps from ground-truth IBS penetrate the complete scene by a median 5 mm
+    (the judge fails beyond 2), nearly all of it at the fingertips. This phase continues from the optimized particles
+    with a fresh AdamW and the penetration term as a sum with a margin: every hand point closer than ``margin_m`` to
+    the IBS on the hand side, or past it, pays ``weight`` x that shortfall [m], while the contact terms keep
+    ``contact_scale`` of their weight. By default only the joints move: a hand whose wrist backed off its contacts
+    lost its hold (docs/optimize.md), one that opens its fingers by a millimetre is closed onto the object again by
+    the evaluator's squeeze."""
 
-    iterations: int = field(default=0, metadata={LEGACY: 0})
+    iterations: int = field(default=30, metadata={LEGACY: 0})
     """Steps of the phase (0: off, the official optimizer)."""
-    margin_m: float = 0.002
+    margin_m: float = 0.001
     """Clearance [m] asked for between the hand's points and the IBS."""
     weight: float = 100.0
     """Weight of the summed shortfall [m]."""
-    contact_scale: float = 0.5
+    contact_scale: float = 2.0
     """The contact terms' weight in this phase relative to the main phases'."""
     lr_scale: float = 0.5
     """Learning rate relative to ``OptimizerConfig.lr``."""
     self_cover: float = 0.0
-    """Weight of the cover's self-penetration term in this phase (``EnergyWeights.self_cover`` in the main phases):
-    fingers crossed in the main phases are moved apart here, at a fraction of the term's cost over every step."""
+    """Weight of the cover's self-penetration term in this phase (0: ``EnergyWeights.self_cover``, the main
+    phases' weight)."""
+    move_wrist: bool = field(default=False, metadata={LEGACY: True})
+    """Let the wrist move in this phase; False: the joints alone settle (the wrist stays where the main phases put
+    it), so a hand sunk into its object opens its fingers instead of backing its palm off the contacts."""
 
     def __post_init__(self) -> None:
         if self.iterations < 0:
@@ -188,7 +198,7 @@ class OptimizerConfig:
     grown to contain the visual meshes, what the judge's penetration check measures on) instead of the collision
     geometry alone. Off by default until the benchmarks are measured with it."""
     settle: SettleConfig = field(default_factory=SettleConfig)
-    """The settling phase after the official two (``SettleConfig``; off by default)."""
+    """The settling phase after the official two (``SettleConfig``; ``iterations`` 0: the official optimizer)."""
     nearest_refresh: int = 4
     """Recompute each hand point's nearest IBS point every this many iterations (1 = every step); it moves
     little between steps and the search is the costliest part. The final ranking always uses fresh ones."""
@@ -228,6 +238,16 @@ class OptimizerConfig:
             raise ConfigError("OptimizerConfig", "observed_shell_m", self.observed_shell_m, "must be in (0, 0.1] m")
         if not (np.isfinite(self.table_margin_m) and 0 <= self.table_margin_m < 0.05):
             raise ConfigError("OptimizerConfig", "table_margin_m", self.table_margin_m, "must be in [0, 0.05) m")
+
+
+def optimizer_before(config: "OptimizerConfig | None" = None) -> "OptimizerConfig":
+    """``config`` (default: the defaults) without the collision-aware terms that came with the judge's grasp-pose
+    checks: no cover self-penetration (``EnergyWeights.self_cover`` 0) and no settling phase (``SettleConfig``
+    iterations 0), the optimizer every figure before them was measured with."""
+    c = config or OptimizerConfig()
+    return dataclasses.replace(
+        c, weights=dataclasses.replace(c.weights, self_cover=0.0), settle=dataclasses.replace(c.settle, iterations=0)
+    )
 
 
 @dataclass
@@ -484,12 +504,14 @@ class IBSGraspOptimizer:
         st = cfg.settle
         if st.iterations > 0:  # the last phase's scales, a fresh AdamW
             scales = cfg.phase_scales[-1]
-            params = [(xi * s).detach().requires_grad_(True) for xi, s in zip(x, scales)]
-            opt = StepAdamW(params, cfg.lr * st.lr_scale, cfg.lr_step, cfg.lr_decay, weight_decay=0.01)
+            moves = (st.move_wrist, st.move_wrist, True)  # t, r6, q
+            params = [(xi * s).detach().requires_grad_(m) for xi, s, m in zip(x, scales, moves)]
+            free = [p for p in params if p.requires_grad]
+            opt = StepAdamW(free, cfg.lr * st.lr_scale, cfg.lr_step, cfg.lr_decay, weight_decay=0.01)
             for it in range(st.iterations):
                 e = self._energies(*(p / s for p, s in zip(params, scales)), inp, rep, step=it, settle=st)["total"]
                 torch.nan_to_num(e, nan=0.0, posinf=0.0).mean().backward()
-                for p in params:
+                for p in free:
                     if p.grad is not None:
                         torch.nan_to_num_(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
                 opt.step()
