@@ -568,8 +568,9 @@ def test_data_train_and_test_are_brought_under_todays_rules():
     validation ran the stiff wrist, which the synthesis defaults keep) and are brought under them by ``cadgrasp data
     repair``, scene by scene (resumable). A repaired scene's entry names the request it was made with and its
     repair; once every scene is repaired the job's config is that request with today's validation and synthesizer,
-    so ``cadgrasp synth data/train --batch 64 --max-rounds 1 --grasps-per-object 64 --grow`` continues it. data/test
-    is repaired; data/train may still be on its way (its unrepaired scenes keep the files they had)."""
+    so ``cadgrasp synth data/train --batch 64 --max-rounds 1 --grasps-per-object 64 --grow`` continues it, and the
+    scenes it makes name no other request. data/test is repaired; data/train may still be on its way (its unrepaired
+    scenes keep the files they had)."""
     from pathlib import Path
 
     from cadgrasp.configs import config_from_dict, config_to_dict
@@ -590,7 +591,9 @@ def test_data_train_and_test_are_brought_under_todays_rules():
         assert repaired and all(m["scenes"][s]["config_sha256"] in m["earlier_configs"] for s in repaired)
         for s, e in m["scenes"].items():  # every file is the one its entry names, repaired or not
             assert e["outputs"] == {f"grasps/{s}.npz": file_sha256(root / "grasps" / f"{s}.npz")}, (name, s)
-        if len(repaired) == len(m["scenes"]):
+        # scenes synthesized since, with the folder's request (today's rules): an entry names no other request
+        current = [s for s, e in m["scenes"].items() if "repair" not in e and "config_sha256" not in e]
+        if len(repaired) + len(current) == len(m["scenes"]):
             new = repaired_request(made[name], RepairConfig())
             assert config_from_dict(Req, m["config"]) == new and m["config_sha256"] == config_sha256(
                 "synth", SYNTH_JOB_VERSION, Req(batch=64, max_rounds=1, grasps_per_object=made[name].grasps_per_object)
