@@ -25,10 +25,10 @@ from cadgrasp.cli.main import build_parser, main
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.examples import BOX_SCENE
 from cadgrasp.formats import load_scene
-from cadgrasp.optimize import OptimizerConfig
-from cadgrasp.optimize.inputs import prepare_inputs
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.stage1 import OracleStage1
+from cadgrasp.stage2 import OptimizerConfig
+from cadgrasp.stage2.inputs import prepare_inputs
 from conftest import BENCH_TINY, write_bench_dataset
 
 TINY = [*BENCH_TINY, "--seeds", "2"]

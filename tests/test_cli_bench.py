@@ -51,7 +51,7 @@ def _help(command: tuple[str, ...], flag: str) -> str:
 def test_bench_defaults_are_the_jobs_defaults():
     from cadgrasp.data.synth import SynthRequest
     from cadgrasp.ibs.grid import IBSGrid
-    from cadgrasp.optimize import OptimizerConfig
+    from cadgrasp.stage2 import OptimizerConfig
 
     # `bench synth` measures the `cadgrasp synth` job: the same rounds and iterations, shown in the help
     synth = ("bench", "synth")
@@ -108,7 +108,7 @@ def test_bench_eval_judges_a_datasets_stored_grasps_again(capsys, tmp_path):
 
 @pytest.mark.slow
 def test_bench_oracle_on_the_bundled_boxes(capsys):
-    from cadgrasp.optimize import EnergyWeights
+    from cadgrasp.stage2 import EnergyWeights
 
     argv = ["bench", "oracle", str(BOXES), "--max-grasps", "2", "--iterations", "4", "--no-ablations"]
     seeds = ["--stage2-seed", "1", "--stage2-seeds", "2"]

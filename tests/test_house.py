@@ -24,7 +24,7 @@ sys.meta_path.insert(0, Block())
 import dataclasses
 from cadgrasp.examples import DEMO_SCENE
 from cadgrasp.formats import load_scene
-from cadgrasp.optimize import OptimizerConfig
+from cadgrasp.stage2 import OptimizerConfig
 from cadgrasp.pipeline import PipelineConfig
 from cadgrasp.predict import CADGrasp, PredictConfig
 from cadgrasp.stage1 import OracleViewConfig, oracle_view
@@ -61,3 +61,19 @@ def test_the_code_names_no_issue_or_stop_numbers():
         if pattern.search(line)
     ]
     assert not hits, hits
+
+
+def test_stage2s_old_name_still_imports_with_a_warning():
+    """``cadgrasp.optimize`` was renamed ``cadgrasp.stage2``; the old name (and its submodules) works for one
+    release and says so."""
+    import importlib
+    import sys
+
+    import cadgrasp.stage2 as stage2
+    import cadgrasp.stage2.optimizer as optimizer
+
+    sys.modules.pop("cadgrasp.optimize", None)
+    with pytest.warns(DeprecationWarning, match="cadgrasp.stage2"):
+        old = importlib.import_module("cadgrasp.optimize")
+    assert old.OptimizerConfig is stage2.OptimizerConfig
+    assert importlib.import_module("cadgrasp.optimize.optimizer") is optimizer

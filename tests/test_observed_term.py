@@ -8,7 +8,10 @@ import pytest
 import torch
 
 from cadgrasp.errors import ConfigError, InputError
-from cadgrasp.optimize import (
+from cadgrasp.pipeline import GraspPipeline, PipelineConfig
+from cadgrasp.sim_eval import Evaluator
+from cadgrasp.stage1 import OracleStage1, OracleViewConfig, oracle_view
+from cadgrasp.stage2 import (
     EnergyWeights,
     IBSGraspOptimizer,
     InputConfig,
@@ -17,9 +20,6 @@ from cadgrasp.optimize import (
     optimizer_before,
     prepare_inputs,
 )
-from cadgrasp.pipeline import GraspPipeline, PipelineConfig
-from cadgrasp.sim_eval import Evaluator
-from cadgrasp.stage1 import OracleStage1, OracleViewConfig, oracle_view
 from cadgrasp.structures import SparseIBS
 
 D = torch.float64

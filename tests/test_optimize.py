@@ -10,7 +10,10 @@ from cadgrasp.geometry.rot6d import matrix_to_rot6d, rot6d_to_matrix
 from cadgrasp.ibs import IBSLabeler, ibs_point_sets
 from cadgrasp.kinematics import HandModel, sample_hand_point_sets, transform_link_points
 from cadgrasp.kinematics.energies import joint_limit_energy, self_penetration_energy
-from cadgrasp.optimize import (
+from cadgrasp.pipeline import GraspPipeline, PipelineConfig
+from cadgrasp.sim_eval import EvalConfig, evaluate_grasps, legacy_rules
+from cadgrasp.stage1 import OracleStage1
+from cadgrasp.stage2 import (
     EnergyWeights,
     IBSGraspOptimizer,
     InputConfig,
@@ -21,11 +24,8 @@ from cadgrasp.optimize import (
     optimizer_before,
     prepare_inputs,
 )
-from cadgrasp.optimize.energies import rotation_prior_energy
-from cadgrasp.optimize.recovery import determined_inputs, recovery_errors
-from cadgrasp.pipeline import GraspPipeline, PipelineConfig
-from cadgrasp.sim_eval import EvalConfig, evaluate_grasps, legacy_rules
-from cadgrasp.stage1 import OracleStage1
+from cadgrasp.stage2.energies import rotation_prior_energy
+from cadgrasp.stage2.recovery import determined_inputs, recovery_errors
 from cadgrasp.structures import IBSCandidate, SparseIBS
 from conftest import HANDS
 
@@ -114,7 +114,7 @@ def test_rotation_prior_keeps_the_palm_nearer_the_ibs_frame(box_case):
 def test_rotation_prior_default_is_per_hand():
     """rotation = None (the default) is 30 for LEAP, whose wrist the IBS frames carry, and 0 (no term) for another
     hand; a number given is kept for any hand."""
-    from cadgrasp.optimize import ROTATION_PRIOR_WEIGHTS
+    from cadgrasp.stage2 import ROTATION_PRIOR_WEIGHTS
 
     assert EnergyWeights().rotation is None and ROTATION_PRIOR_WEIGHTS == {"leap": 30.0}
     assert EnergyWeights().for_hand("leap") == EnergyWeights(rotation=30.0)
@@ -137,7 +137,7 @@ def test_weights_are_validated():
 
 @pytest.mark.parametrize("hand", ["leap", "allegro"])
 def test_level_fk_and_point_carrier_match_hand_model(hand):
-    from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
+    from cadgrasp.stage2.fast_fk import LevelFK, PointCarrier
 
     m = HandModel(hand, dtype=D)
     gen = torch.Generator().manual_seed(0)
@@ -202,8 +202,8 @@ def test_fused_hand_points_match_the_autograd_path_in_value_and_gradient(hand):
 @pytest.mark.slow
 def test_fused_hand_points_gradient_matches_finite_differences():
     # float64 gradcheck (central differences) of the hand-written backward through palm pose, tree and points
-    from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
-    from cadgrasp.optimize.hand_points import HandPoints
+    from cadgrasp.stage2.fast_fk import LevelFK, PointCarrier
+    from cadgrasp.stage2.hand_points import HandPoints
 
     m = HandModel("leap", dtype=D)
     ps = sample_hand_point_sets(m)
@@ -232,7 +232,7 @@ def test_optimizer_with_fused_hand_points_reaches_the_autograd_paths_energies(bo
 def test_split_nearest_search_is_the_single_search():
     from scipy.spatial import cKDTree
 
-    from cadgrasp.optimize.optimizer import _query
+    from cadgrasp.stage2.optimizer import _query
 
     rng = np.random.default_rng(0)
     tree = cKDTree(rng.normal(size=(500, 3)) * 0.05)
@@ -269,7 +269,7 @@ def test_search_threads_default_to_torchs_and_do_not_change_results(box_case):
 
 
 def test_numpy_argmin_is_torch_min_indices_with_ties_and_nan():
-    from cadgrasp.optimize.energies import _argmin
+    from cadgrasp.stage2.energies import _argmin
 
     gen = torch.Generator().manual_seed(0)
     D = torch.randint(0, 4, (3, 7, 5), generator=gen).float()  # many ties
@@ -555,7 +555,7 @@ def test_recovers_a_known_grasp_from_an_ibs_that_determines_it(box_scene, box_gr
 
 
 def test_table_penetration_energy_is_the_summed_depth_below_the_raised_plane_and_its_gradient():
-    from cadgrasp.optimize import table_penetration_energy
+    from cadgrasp.stage2 import table_penetration_energy
 
     R = torch.linalg.qr(torch.randn(3, 3, dtype=D, generator=torch.Generator().manual_seed(0)))[0]
     n, d = R[2], torch.tensor(0.03, dtype=D)  # plane height(p) = n . p + d, any orientation
@@ -599,7 +599,7 @@ def test_the_table_term_keeps_the_hand_above_the_table(box_case):
 def test_step_adamw_is_torch_adamw_with_steplr_step_for_step():
     """StepAdamW = torch.optim.AdamW(weight_decay 0.01, foreach) + StepLR, equal parameters after every step
     (NaN-free gradients of a non-quadratic loss, three parameter tensors of different shapes, two lr decays)."""
-    from cadgrasp.optimize.adamw import StepAdamW
+    from cadgrasp.stage2.adamw import StepAdamW
 
     g = torch.Generator().manual_seed(0)
     start = [torch.randn(5, 3, generator=g), torch.randn(5, 6, generator=g), torch.randn(5, 16, generator=g)]
@@ -635,7 +635,7 @@ def test_stage2_does_not_import_torch_dynamo():
 
     code = (
         "import sys, numpy as np, torch\n"
-        "from cadgrasp.optimize import IBSGraspOptimizer, IBSInputs, OptimizerConfig\n"
+        "from cadgrasp.stage2 import IBSGraspOptimizer, IBSInputs, OptimizerConfig\n"
         "g = torch.Generator().manual_seed(0)\n"
         "n = torch.nn.functional.normalize(torch.randn(1, 64, 3, generator=g), dim=-1)\n"
         "inp = IBSInputs(0.03 * torch.randn(1, 64, 3, generator=g), n, 0.03 * torch.randn(1, 8, 3, generator=g),\n"
@@ -658,7 +658,7 @@ def test_share_out_runs_every_piece_once_in_order():
 
 
 def test_ibs_shortfall_energy_is_the_summed_shortfall_from_the_margin_and_its_gradient():
-    from cadgrasp.optimize.energies import ibs_shortfall_energy
+    from cadgrasp.stage2.energies import ibs_shortfall_energy
 
     ibs = torch.tensor(
         [[[x, y, 0.0] for x in np.linspace(-0.05, 0.05, 11) for y in np.linspace(-0.05, 0.05, 11)]], dtype=D
@@ -678,8 +678,8 @@ def test_ibs_shortfall_energy_is_the_summed_shortfall_from_the_margin_and_its_gr
 def test_the_settling_phase_backs_the_hand_off_the_ibs(box_case):
     """The box grasp's own IBS: after the official phases hand points sit past the IBS; the settling phase
     (SettleConfig) leaves fewer of them there, and less deep, while the contacts hold the hand on the box."""
-    from cadgrasp.optimize import SettleConfig
-    from cadgrasp.optimize.energies import ibs_shortfall_energy
+    from cadgrasp.stage2 import SettleConfig
+    from cadgrasp.stage2.energies import ibs_shortfall_energy
 
     inp = prepare_inputs([box_case], InputConfig(seed=0))
     out = {}

@@ -5,10 +5,10 @@ import pytest
 
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs import FCConfig
-from cadgrasp.optimize import OptimizerConfig
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.sim_eval import EvalConfig, evaluate_grasps, legacy_rules
 from cadgrasp.stage1 import OracleStage1, OracleViewConfig, Stage1, oracle_view
+from cadgrasp.stage2 import OptimizerConfig
 from cadgrasp.structures import RankedGrasps, WristPoseCandidates
 
 FAST = OracleViewConfig(width=320, height=240)
@@ -133,8 +133,8 @@ def test_oracle_bars_are_issue_12s_numbers():
 def test_oracle_bars_are_judged_on_the_mean_over_stage2_seeds(monkeypatch):
     # one seed can land a rate on either side of a bar; the bars read the mean of the seeds' runs
     import cadgrasp.bench.oracle as oracle
-    from cadgrasp.optimize import OptimizerConfig
     from cadgrasp.pipeline import PipelineConfig
+    from cadgrasp.stage2 import OptimizerConfig
 
     rates = {3: (0.92, 0.86), 4: (0.87, 0.83), 5: (0.89, 0.84)}  # per seed: above both bars, then below them
 
@@ -179,7 +179,7 @@ def test_force_closure_ranking_on_several_threads_is_the_one_thread_ranking(box_
 def test_the_cover_self_penetration_term_uncrosses_stage_2s_fingers(box_scene, stage1, view):
     """``EnergyWeights.self_cover`` (off by default): stage 2 on the bundled box's IBS crosses two fingers by
     10-16 mm without it (seeds 0-2) and not at all with it at 10, and the grasp still lifts the box."""
-    from cadgrasp.optimize.optimizer import EnergyWeights
+    from cadgrasp.stage2.optimizer import EnergyWeights
 
     out = {}
     for w in (0.0, 10.0):
@@ -196,7 +196,7 @@ def test_stage2_on_the_cover_penetrates_less(box_scene, stage1, view):
     against the official optimizer on the bundled box's IBS: no crossed fingers and at least a third less penetration
     on the cover (4.5 -> 1.3-2.6 mm over seeds and views: around the judge's 2 mm, so strict success is not yet
     assured), and the grasp still lifts the box."""
-    from cadgrasp.optimize.optimizer import EnergyWeights, SettleConfig, optimizer_before
+    from cadgrasp.stage2.optimizer import EnergyWeights, SettleConfig, optimizer_before
 
     weights = EnergyWeights(self_cover=10.0, penetration=3000.0)
     no_settle = SettleConfig(iterations=0)

@@ -12,12 +12,12 @@ from cadgrasp.camera import CameraSpec, save_camera_json, write_ply_points
 from cadgrasp.cli.main import main
 from cadgrasp.examples import DEMO_SCENE
 from cadgrasp.formats import load_grasps, load_scene
-from cadgrasp.optimize import OptimizerConfig
 from cadgrasp.pipeline import PipelineConfig
 from cadgrasp.predict import STAGES, CADGrasp, PredictConfig, prediction_columns, save_prediction
 from cadgrasp.rendering import backproject
 from cadgrasp.stage1 import OracleViewConfig, oracle_view
 from cadgrasp.stage1.learned import LearnedStage1Config
+from cadgrasp.stage2 import OptimizerConfig
 
 SMALL = PredictConfig(
     top=2,
@@ -206,7 +206,7 @@ def test_every_predict_flag_shows_its_default():
 def test_stage2_flags_reach_the_optimizer_and_keep_the_rest():
     from cadgrasp.cli.main import build_parser
     from cadgrasp.cli.predict import config_from
-    from cadgrasp.optimize import EnergyWeights, OptimizerConfig
+    from cadgrasp.stage2 import EnergyWeights, OptimizerConfig
 
     args = build_parser(["predict"]).parse_args(["predict", "--cloud", "c.npy", "--table-weight", "0"])
     opt = config_from(args).pipeline.optimizer
@@ -223,7 +223,7 @@ def test_contact_weight_and_stage2_seed_flags_reach_the_optimizer():
     from cadgrasp.cli._stage2_args import optimizer_from_args
     from cadgrasp.cli.main import build_parser
     from cadgrasp.cli.predict import config_from
-    from cadgrasp.optimize import EnergyWeights, OptimizerConfig
+    from cadgrasp.stage2 import EnergyWeights, OptimizerConfig
 
     args = build_parser(["predict"]).parse_args(["predict", "--cloud", "c.npy", "--contact-weight", "2", "--seed", "3"])
     opt = config_from(args).pipeline.optimizer

@@ -21,10 +21,10 @@ from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.models.ibs_diffusion import IBSDiffusion, IBSDiffusionConfig
 from cadgrasp.models.pretrained import MissingWeightsError
 from cadgrasp.models.scene_net import SceneNet, SceneNetOutput
-from cadgrasp.optimize import OptimizerConfig
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.stage1 import LearnedStage1, LearnedStage1Config, OracleViewConfig, RoundedStage1, Stage1, oracle_view
 from cadgrasp.stage1.learned import TIMING_KEYS
+from cadgrasp.stage2 import OptimizerConfig
 from cadgrasp.structures import IBSCandidate, Observation, RankedGrasps, SparseIBS, WristPoseCandidates
 
 # the shipped scene network was trained on 640 x 480 views: at 320 x 240 its seeds fall on the table

@@ -4,7 +4,7 @@
 against its own cloud by force closure (``cadgrasp.ibs.ranking``; the official pipeline makes no grasp from
 an IBS that fails the filter, ``PipelineConfig.skip_invalid``), asks a stage 1 that has further wrist poses
 (``RoundedStage1``, the learned one) for the next ones while none passed (``PipelineConfig.ibs_rounds``),
-builds stage 2's inputs from the candidates (``cadgrasp.optimize.prepare_inputs``) and optimizes every kept
+builds stage 2's inputs from the candidates (``cadgrasp.stage2.prepare_inputs``) and optimizes every kept
 candidate in one batch. The result is a
 ``RankedGrasps``: grasps in the table frame, best (lowest final energy) first, each with the candidate it
 came from and the seconds each stage took. ``rank`` and ``optimize`` are the two halves, for callers that
@@ -19,9 +19,9 @@ import torch
 
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.ranking import FCConfig, score_candidate
-from cadgrasp.optimize.inputs import InputConfig, prepare_inputs
-from cadgrasp.optimize.optimizer import IBSGraspOptimizer, OptimizerConfig
 from cadgrasp.stage1.base import RoundedStage1, ScoringStage1, Stage1
+from cadgrasp.stage2.inputs import InputConfig, prepare_inputs
+from cadgrasp.stage2.optimizer import IBSGraspOptimizer, OptimizerConfig
 from cadgrasp.structures import GraspSet, IBSCandidate, Observation, RankedGrasps
 from cadgrasp.threads import share_out
 

@@ -42,7 +42,7 @@ IBS_CHOICES = ("best_fc", "first")
 (the paper's "w/o IBS ranking")."""
 
 MIN_SURFACE_VOXELS = 4
-"""Stage 2 reads normals off at least this many IBS-surface voxels (``cadgrasp.optimize.prepare_inputs``)."""
+"""Stage 2 reads normals off at least this many IBS-surface voxels (``cadgrasp.stage2.prepare_inputs``)."""
 
 
 @dataclass

@@ -18,7 +18,7 @@ mode, penetration, final energy), and the same for the ablations: ``no_decomposi
 thumb / other-finger decomposition), ``no_ranking_k1`` (k = 1), ``no_penetration`` (no penetration term).
 When the IBS come from grasps of the optimized hand, ``recovery`` also says how far the results lie from the
 thrown-away grasps (wrist, fingertips), from the labelled IBS and from IBS that determine the grasps
-(``cadgrasp.optimize.recovery``): the first measures how much the IBS pins a grasp, the second the
+(``cadgrasp.stage2.recovery``): the first measures how much the IBS pins a grasp, the second the
 optimizer's convergence.
 
 ``attempts = N`` runs every IBS N more times as independent single-particle attempts and reports how often one
@@ -48,11 +48,11 @@ from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError, ConfigError
 from cadgrasp.formats import load_grasps, load_scene
 from cadgrasp.kinematics.registry import DEFAULT_HAND
-from cadgrasp.optimize import EnergyWeights
-from cadgrasp.optimize.recovery import determined_inputs, recovery_errors
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.sim_eval import EvalConfig, Evaluator, eval_settings, gentle_squeeze, legacy_rules
 from cadgrasp.stage1 import OracleStage1, OracleViewConfig, oracle_view
+from cadgrasp.stage2 import EnergyWeights
+from cadgrasp.stage2.recovery import determined_inputs, recovery_errors
 from cadgrasp.structures import IBS_CLOUD_SOURCES, GraspSet, IBSCandidate, Scene
 
 ABLATIONS = ("no_decomposition", "no_ranking_k1", "no_penetration")

@@ -7,7 +7,7 @@ geometry the judge's grasp-pose checks measure on), the settling phase (``--sett
 ``--settle-weight``, ``--settle-contact-scale``, ``--settle-self-cover``, ``--[no-]settle-move-wrist``); for
 ``bench oracle`` also the seed of the particles' initialization (``--stage2-seed``).
 
-``cadgrasp.optimize`` (torch) is imported inside the functions, as the other subcommands do, so that building
+``cadgrasp.stage2`` (torch) is imported inside the functions, as the other subcommands do, so that building
 the parser stays cheap."""
 
 from __future__ import annotations
@@ -18,13 +18,13 @@ from typing import TYPE_CHECKING
 from cadgrasp.cli._config_args import add_config_arguments, config_from_args
 
 if TYPE_CHECKING:
-    from cadgrasp.optimize import OptimizerConfig
+    from cadgrasp.stage2 import OptimizerConfig
 
 
 def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None, seed: bool = False) -> None:
     """``seed``: also ``--stage2-seed`` (``OptimizerConfig.seed``), for commands without a seed of their own
     (``predict`` and ``demo`` have ``--seed``, which seeds stage 2 too)."""
-    from cadgrasp.optimize import EnergyWeights, OptimizerConfig, SettleConfig
+    from cadgrasp.stage2 import EnergyWeights, OptimizerConfig, SettleConfig
 
     target = p.add_argument_group(group) if group else p  # one group for the flags of both classes
     include = ["iterations", "lr", "lr_step", "particles", "nearest_radius_m", "table_margin_m", "observed_shell_m"]
@@ -56,7 +56,7 @@ def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None, s
 
 def optimizer_from_args(args: argparse.Namespace, base: OptimizerConfig | None = None) -> OptimizerConfig:
     """The ``OptimizerConfig`` of ``base`` (default: the dataclass defaults) with the flags given."""
-    from cadgrasp.optimize import EnergyWeights, OptimizerConfig, SettleConfig
+    from cadgrasp.stage2 import EnergyWeights, OptimizerConfig, SettleConfig
 
     base = base or OptimizerConfig()
     weights = config_from_args(EnergyWeights, args, base=base.weights)

@@ -1,13 +1,13 @@
 """Stage 2: IBS-constrained grasp-pose optimization (energies, batched AdamW, ranking by final energy)."""
 
-from cadgrasp.optimize.energies import (
+from cadgrasp.stage2.energies import (
     contact_energy,
     ibs_penetration_energy,
     observed_penetration_energy,
     table_penetration_energy,
 )
-from cadgrasp.optimize.inputs import IBSInputs, InputConfig, prepare_inputs
-from cadgrasp.optimize.optimizer import (
+from cadgrasp.stage2.inputs import IBSInputs, InputConfig, prepare_inputs
+from cadgrasp.stage2.optimizer import (
     ROTATION_PRIOR_WEIGHTS,
     EnergyWeights,
     IBSGraspOptimizer,

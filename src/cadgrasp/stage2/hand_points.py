@@ -17,7 +17,7 @@ import torch
 from jaxtyping import Float
 from torch import Tensor
 
-from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
+from cadgrasp.stage2.fast_fk import LevelFK, PointCarrier
 
 _EPS = 1e-12  # torch.nn.functional.normalize's
 

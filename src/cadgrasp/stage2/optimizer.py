@@ -50,8 +50,8 @@ from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.point_sets import sample_hand_point_sets
 from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.kinematics.self_contact import link_polytopes, self_penetration_energy_exact
-from cadgrasp.optimize.adamw import StepAdamW
-from cadgrasp.optimize.energies import (
+from cadgrasp.stage2.adamw import StepAdamW
+from cadgrasp.stage2.energies import (
     contact_energy,
     ibs_penetration_energy,
     ibs_shortfall_energy,
@@ -59,9 +59,9 @@ from cadgrasp.optimize.energies import (
     rotation_prior_energy,
     table_penetration_energy,
 )
-from cadgrasp.optimize.fast_fk import LevelFK, PointCarrier
-from cadgrasp.optimize.hand_points import HandPoints
-from cadgrasp.optimize.inputs import IBSInputs
+from cadgrasp.stage2.fast_fk import LevelFK, PointCarrier
+from cadgrasp.stage2.hand_points import HandPoints
+from cadgrasp.stage2.inputs import IBSInputs
 from cadgrasp.structures import GraspSet
 from cadgrasp.threads import share_out, torch_threads
 
@@ -490,7 +490,7 @@ class IBSGraspOptimizer:
         for ph, scales in enumerate(cfg.phase_scales):
             params = [(xi * s).detach().requires_grad_(True) for xi, s in zip(x, scales)]
             # torch.optim.AdamW(foreach=True) + StepLR, step for step, without torch.optim's one-off import of
-            # torch._dynamo (1.5-2 s on the first call of a process; optimize/adamw.py)
+            # torch._dynamo (1.5-2 s on the first call of a process; stage2/adamw.py)
             opt = StepAdamW(params, cfg.lr, cfg.lr_step, cfg.lr_decay, weight_decay=0.01)
             for it in range(bounds[ph], bounds[ph + 1]):
                 e = self._energies(*(p / s for p, s in zip(params, scales)), inp, rep, step=it)["total"]

@@ -19,8 +19,8 @@ from cadgrasp.errors import CadGraspError
 from cadgrasp.geometry import invert_transform
 from cadgrasp.ibs.frame import ibs_frame
 from cadgrasp.kinematics.hand_model import HandModel, rotate_link_vectors, transform_link_points
-from cadgrasp.optimize.inputs import IBSInputs
-from cadgrasp.optimize.optimizer import IBSGraspOptimizer
+from cadgrasp.stage2.inputs import IBSInputs
+from cadgrasp.stage2.optimizer import IBSGraspOptimizer
 from cadgrasp.structures import GraspSet
 
 

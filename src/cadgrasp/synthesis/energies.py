@@ -2,7 +2,7 @@
 
 In the line of DexGraspNet (official reference, appendix A): force closure of the contact points,
 contact distance to the object surface and penetration; the self-penetration and joint-limit terms are
-shared with stage 2 (``cadgrasp.optimize.energies``). ``mask`` (B, F) bool selects the contacts in use
+shared with stage 2 (``cadgrasp.stage2.energies``). ``mask`` (B, F) bool selects the contacts in use
 per particle (the thumb and a random subset of the other fingers), so grasps use different fingers.
 """
 
