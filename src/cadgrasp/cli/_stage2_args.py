@@ -44,14 +44,8 @@ def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None, s
             "rotation": "rotation_weight",
         },
     )
-    add_config_arguments(
-        target,
-        SettleConfig,
-        include=["iterations", "margin_m", "weight", "contact_scale", "self_cover", "move_wrist"],
-        rename={
-            k: f"settle_{k}" for k in ("iterations", "margin_m", "weight", "contact_scale", "self_cover", "move_wrist")
-        },
-    )
+    settle = ["iterations", "margin_m", "weight", "contact_scale", "self_cover", "move_wrist"]
+    add_config_arguments(target, SettleConfig, include=settle, rename={k: f"settle_{k}" for k in settle})
 
 
 def optimizer_from_args(args: argparse.Namespace, base: OptimizerConfig | None = None) -> OptimizerConfig:

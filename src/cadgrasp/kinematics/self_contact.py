@@ -43,10 +43,8 @@ class LinkPolytopes:
     """(N,) long."""
     allowed: Tensor
     """(L, L) bool: link pairs whose penetration counts (different fingers or finger and palm, not joined)."""
-    piece_start: Tensor
-    """(Q,) long: index of each polytope's first probe point (a polytope's points are contiguous)."""
     piece_count: Tensor
-    """(Q,) long: its number of probe points."""
+    """(Q,) long: each polytope's number of probe points (a polytope's points are contiguous, in polytope order)."""
 
 
 def _planes_of(points: np.ndarray, probes_per_edge: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -102,7 +100,6 @@ def link_polytopes(model: HandModel, exact: bool = False) -> LinkPolytopes:
     ii, jj = np.meshgrid(np.arange(L), np.arange(L), indexing="ij")
     allowed = (group[ii] != group[jj]) & (parent[ii] != jj) & (parent[jj] != ii)
     kw = {"device": model.device, "dtype": model.dtype}
-    count = np.array([len(pr) for pr in probes])
     polys = LinkPolytopes(
         planes=torch.tensor(pad, **kw),
         centre=torch.tensor(np.array(centre), **kw),
@@ -111,8 +108,7 @@ def link_polytopes(model: HandModel, exact: bool = False) -> LinkPolytopes:
         points=torch.tensor(np.concatenate(probes), **kw),
         point_link=torch.tensor(np.concatenate(probe_link), device=model.device, dtype=torch.long),
         allowed=torch.tensor(allowed, device=model.device),
-        piece_start=torch.tensor(np.cumsum(count) - count, device=model.device, dtype=torch.long),
-        piece_count=torch.tensor(count, device=model.device, dtype=torch.long),
+        piece_count=torch.tensor([len(pr) for pr in probes], device=model.device, dtype=torch.long),
     )
     # link pairs that overlap at the hand's rest poses are the model's own (its collision geometry meeting at a
     # joint), not a grasp's: as the judge, leave them out (``sim_eval.pose_check.rest_overlaps``)
@@ -132,26 +128,27 @@ def self_penetration_depths(
     (P,), batch index (P,), point index (P,), polytope index (P,)) over the (point, polytope) pairs that are
     inside (depth > 0)."""
     R, t = link_poses[..., :3, :3], link_poses[..., :3, 3]
-    lk = polys.link
-    cen = (R[:, lk] @ polys.centre[..., None]).squeeze(-1) + t[:, lk]  # (B, Q, 3)
-    with torch.no_grad():
+    with torch.no_grad():  # which (point, polytope) pairs are inside, found without the graph
+        Rd, td, lk = R.detach(), t.detach(), polys.link
+        cen = (Rd[:, lk] @ polys.centre[..., None]).squeeze(-1) + td[:, lk]  # (B, Q, 3)
         # (piece a, polytope b) within reach: a's probe points lie within radius_a of its centre
         reach = polys.radius[:, None] + polys.radius[None, :] + margin_m
         near = (torch.cdist(cen, cen) < reach) & polys.allowed[lk][:, lk]  # (B, Q, Q)
         b, qa, q = torch.nonzero(near, as_tuple=True)
-        count = polys.piece_count.index_select(0, qa)
+        # every probe point of each such piece a: its points are contiguous, from the running count's start
+        count_all = polys.piece_count
+        start = (torch.cumsum(count_all, 0) - count_all).index_select(0, qa)
+        count = count_all.index_select(0, qa)
         pair = torch.repeat_interleave(torch.arange(len(b), device=b.device), count)
         first = torch.cumsum(count, 0) - count  # each pair's first row
-        row = torch.arange(len(pair), device=b.device)
-        n = (polys.piece_start.index_select(0, qa) - first).index_select(0, pair) + row
+        n = (start - first).index_select(0, pair) + torch.arange(len(pair), device=b.device)
         b, q = b.index_select(0, pair), q.index_select(0, pair)
-        # then the (point, polytope) pairs: which points are inside, found without the graph. Rows are gathered
-        # with index_select on flattened tensors: torch's multi-index gather was 70 % of the cost on the CPU.
-        Rd, td = R.detach(), t.detach()
+        # rows are gathered with index_select on flattened tensors: torch's multi-index gather was 70 % of the
+        # cost on the CPU
         lp = polys.point_link
         every = (Rd.index_select(1, lp) @ polys.points[..., None]).squeeze(-1) + td.index_select(1, lp)  # (B, N, 3)
         pts = _rows(every, b, n)  # (P, 3)
-        keep = (pts - _rows(cen.detach(), b, q)).norm(dim=-1) < polys.radius.index_select(0, q) + margin_m
+        keep = (pts - _rows(cen, b, q)).norm(dim=-1) < polys.radius.index_select(0, q) + margin_m
         b, n, q, pts = b[keep], n[keep], q[keep], pts[keep]
         lq = polys.link.index_select(0, q)
         depth = margin_m - _plane_max(pts, _rows(Rd, b, lq), _rows(td, b, lq), polys.planes.index_select(0, q))

@@ -47,6 +47,13 @@ def _distance_to(a: Tensor, b: Tensor, j: Tensor) -> Tensor:
     return (a - torch.gather(b, 1, j.unsqueeze(-1).expand(-1, -1, 3))).norm(dim=-1)
 
 
+def _height_above(points: Tensor, ibs_points: Tensor, ibs_normals: Tensor, j: Tensor) -> Tensor:
+    """(B, N) signed height [m] of points (B, N, 3) over their IBS point j (B, N) long along its normal (to the hand
+    side): (p - p*) . n*, negative past the IBS."""
+    idx = j.unsqueeze(-1).expand(-1, -1, 3)
+    return ((points - torch.gather(ibs_points, 1, idx)) * torch.gather(ibs_normals, 1, idx)).sum(-1)
+
+
 def ibs_penetration_energy(
     hand_points: Float[Tensor, "B N 3"],
     ibs_points: Float[Tensor, "B M 3"],
@@ -61,9 +68,7 @@ def ibs_penetration_energy(
     have no IBS point within the search radius; the mean still divides by N).
     """
     j = _nearest(hand_points, ibs_points)[1] if nearest_index is None else nearest_index  # (B, N)
-    p_star = torch.gather(ibs_points, 1, j.unsqueeze(-1).expand(-1, -1, 3))
-    n_star = torch.gather(ibs_normals, 1, j.unsqueeze(-1).expand(-1, -1, 3))
-    depth = torch.relu(-((hand_points - p_star) * n_star).sum(-1))
+    depth = torch.relu(-_height_above(hand_points, ibs_points, ibs_normals, j))
     if near is not None:
         depth = depth * near
     return depth.mean(-1)
@@ -81,9 +86,7 @@ def ibs_shortfall_energy(
     relu(margin - (p - p*) . n*), p* the nearest IBS point (``nearest_index`` (B, N) long) and n* its normal (to the
     hand side); only ``near`` (B, N) bool points count, when given. Zero for a hand that keeps ``margin_m`` off the
     IBS everywhere; a point past the IBS pays its depth plus the margin."""
-    p_star = torch.gather(ibs_points, 1, nearest_index.unsqueeze(-1).expand(-1, -1, 3))
-    n_star = torch.gather(ibs_normals, 1, nearest_index.unsqueeze(-1).expand(-1, -1, 3))
-    shortfall = torch.relu(margin_m - ((hand_points - p_star) * n_star).sum(-1))
+    shortfall = torch.relu(margin_m - _height_above(hand_points, ibs_points, ibs_normals, nearest_index))
     if near is not None:
         shortfall = shortfall * near
     return shortfall.sum(-1)

@@ -465,6 +465,34 @@ class IBSGraspOptimizer:
         q = self.hand.default_q(B).cpu()
         return t.to(self.device), matrix_to_rot6d(R).to(self.device), q.to(self.device)
 
+    def _descend(
+        self,
+        x: list[torch.Tensor],
+        scales: tuple[float, float, float],
+        lr: float,
+        steps: range,
+        inp: IBSInputs,
+        rep: torch.Tensor,
+        settle: SettleConfig | None = None,
+        moves: tuple[bool, bool, bool] = (True, True, True),
+    ) -> list[torch.Tensor]:
+        """One phase: a fresh AdamW over the scaled parameters [t, r6, q] (those ``moves`` frees) for ``steps``
+        (the step numbers pace the nearest-point refresh); returns the parameters, unscaled and detached."""
+        cfg = self.cfg
+        params = [(xi * s).detach().requires_grad_(m) for xi, s, m in zip(x, scales, moves)]
+        free = [p for p in params if p.requires_grad]
+        # torch.optim.AdamW(foreach=True) + StepLR, step for step, without torch.optim's one-off import of
+        # torch._dynamo (1.5-2 s on the first call of a process; stage2/adamw.py)
+        opt = StepAdamW(free, lr, cfg.lr_step, cfg.lr_decay, weight_decay=0.01)
+        for it in steps:
+            e = self._energies(*(p / s for p, s in zip(params, scales)), inp, rep, step=it, settle=settle)["total"]
+            torch.nan_to_num(e, nan=0.0, posinf=0.0).mean().backward()
+            for p in free:  # a NaN gradient must not poison the other particles
+                if p.grad is not None:
+                    torch.nan_to_num_(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
+            opt.step()
+        return [(p / s).detach() for p, s in zip(params, scales)]
+
     def optimize(self, inp: IBSInputs, targets: list[str | None] | None = None) -> OptimizationResult:
         cfg = self.cfg
         n_ibs = inp.surface.shape[0]
@@ -488,34 +516,11 @@ class IBSGraspOptimizer:
         n_phase = len(cfg.phase_scales)
         bounds = [round(cfg.iterations * i / n_phase) for i in range(n_phase + 1)]
         for ph, scales in enumerate(cfg.phase_scales):
-            params = [(xi * s).detach().requires_grad_(True) for xi, s in zip(x, scales)]
-            # torch.optim.AdamW(foreach=True) + StepLR, step for step, without torch.optim's one-off import of
-            # torch._dynamo (1.5-2 s on the first call of a process; stage2/adamw.py)
-            opt = StepAdamW(params, cfg.lr, cfg.lr_step, cfg.lr_decay, weight_decay=0.01)
-            for it in range(bounds[ph], bounds[ph + 1]):
-                e = self._energies(*(p / s for p, s in zip(params, scales)), inp, rep, step=it)["total"]
-                loss = torch.nan_to_num(e, nan=0.0, posinf=0.0).mean()
-                loss.backward()
-                for p in params:  # a NaN gradient must not poison the other particles
-                    if p.grad is not None:
-                        torch.nan_to_num_(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
-                opt.step()
-            x = [(p / s).detach() for p, s in zip(params, scales)]
+            x = self._descend(x, scales, cfg.lr, range(bounds[ph], bounds[ph + 1]), inp, rep)
         st = cfg.settle
-        if st.iterations > 0:  # the last phase's scales, a fresh AdamW
-            scales = cfg.phase_scales[-1]
-            moves = (st.move_wrist, st.move_wrist, True)  # t, r6, q
-            params = [(xi * s).detach().requires_grad_(m) for xi, s, m in zip(x, scales, moves)]
-            free = [p for p in params if p.requires_grad]
-            opt = StepAdamW(free, cfg.lr * st.lr_scale, cfg.lr_step, cfg.lr_decay, weight_decay=0.01)
-            for it in range(st.iterations):
-                e = self._energies(*(p / s for p, s in zip(params, scales)), inp, rep, step=it, settle=st)["total"]
-                torch.nan_to_num(e, nan=0.0, posinf=0.0).mean().backward()
-                for p in free:
-                    if p.grad is not None:
-                        torch.nan_to_num_(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
-                opt.step()
-            x = [(p / s).detach() for p, s in zip(params, scales)]
+        if st.iterations > 0:  # the last phase's scales, a fresh AdamW; the wrist only when asked
+            moves = (st.move_wrist, st.move_wrist, True)
+            x = self._descend(x, cfg.phase_scales[-1], cfg.lr * st.lr_scale, range(st.iterations), inp, rep, st, moves)
         with torch.no_grad():
             e = self._energies(*x, inp, rep)  # step None: fresh nearest points
         total = torch.nan_to_num(e["total"], nan=1e10, posinf=1e10).reshape(n_ibs, k)
