@@ -62,3 +62,22 @@ def test_check_rotation_rejects_bad_matrices():
         check_rotation(np.diag([1.0, 1.0, -1.0]), "R")  # reflection
     with pytest.raises(FormatError, match="finite"):
         check_rotation(np.full((3, 3), np.nan), "R")
+
+
+def test_one_pose_validator_names_each_fault():
+    from cadgrasp.errors import FormatError
+    from cadgrasp.geometry.rotations import check_rigid
+
+    T = np.eye(4)
+    T[:3, 3] = [0.1, -0.2, 0.3]
+    assert np.array_equal(check_rigid(T, "pose"), T)
+    bad_row, skew, mm = T.copy(), T.copy(), T.copy()
+    bad_row[3, 0] = 0.5
+    skew[0, 1] = 0.2
+    mm[:3, 3] = [100.0, 200.0, 300.0]
+    for T_bad, words in ((bad_row, "last row"), (skew, "orthonormal"), (mm, "looks like millimetres")):
+        with pytest.raises(FormatError, match=words):
+            check_rigid(T_bad, "pose")
+    assert check_rigid(mm, "pose", max_translation_m=None)[0, 3] == 100.0
+    with pytest.raises(FormatError, match="4x4"):
+        check_rigid(np.eye(3), "pose")

@@ -13,14 +13,13 @@ from cadgrasp.data.datasets import ViewCloudConfig, ViewCloudDataset
 from cadgrasp.data.graspness import compute_dataset_graspness
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.examples import BOX_SCENE
-from cadgrasp.geometry.sampling import farthest_point_sampling
+from cadgrasp.geometry.sampling import farthest_point_indices
 from cadgrasp.models.pretrained import PretrainedModel
 from cadgrasp.models.scene_net import SceneNet, SceneNetConfig, SceneNetOutput, grid_size
 from cadgrasp.models.scene_seeds import (
     LOG_CANDIDATE,
     LOG_FLOOR,
     candidate_mask,
-    farthest_point_indices,
     inference_graspness,
     select_seeds,
 )
@@ -28,6 +27,18 @@ from cadgrasp.threads import torch_threads
 from cadgrasp.training import TASKS, train
 
 N = 2000
+
+
+def _slow_fps(points: np.ndarray, k: int, start: int) -> np.ndarray:
+    """The obvious farthest-point sampling, a reference for the package's fast one."""
+    out = [start]
+    dist = np.full(len(points), np.inf)
+    for _ in range(k - 1):
+        dist = np.minimum(dist, ((points - points[out[-1]]) ** 2).sum(1))
+        out.append(int(dist.argmax()))
+    return np.array(out)
+
+
 TINY = SceneNetConfig(width=8, depth=3, feature_dim=16, pixel_stride=2)
 
 
@@ -230,11 +241,9 @@ def test_seeds_are_fps_of_candidates_and_deterministic():
     assert bool(cand[seeds].all()) and len(set(seeds.tolist())) == 256  # FPS: distinct candidates
     assert torch.equal(seeds, select_seeds(points, out, n_seeds=256, seed=3))
     assert not torch.equal(seeds, select_seeds(points, out, n_seeds=256, seed=4))  # another random start
-    # the fast FPS is the geometry module's FPS from the same start
-    sub = points[cand]
-    start = int(torch.randint(len(sub), (1,), generator=torch.Generator().manual_seed(5)))
-    ref = farthest_point_sampling(sub, 64, seed=5).numpy()
-    assert np.array_equal(farthest_point_indices(sub.numpy(), 64, start), ref)
+    # the fast FPS is the obvious one, from the same start
+    sub = points[cand].numpy()
+    assert np.array_equal(farthest_point_indices(sub, 64, 5), _slow_fps(sub, 64, 5))
 
     # FPS spreads: the seeds cover the candidates better than the first 256 candidates do
     def coverage(idx):

@@ -12,8 +12,9 @@ import numpy as np
 
 from cadgrasp.camera.ply import read_ply_points
 from cadgrasp.errors import FormatError, InputError
+from cadgrasp.units import MAX_CAMERA_DISTANCE_M, millimetres_message
 
-MAX_MEDIAN_DEPTH_M = 10.0
+MAX_MEDIAN_DEPTH_M = MAX_CAMERA_DISTANCE_M
 """A median depth beyond this is taken as a unit error (millimetres read as metres)."""
 MIN_MEDIAN_DEPTH_M = 0.02
 """A median depth below this is taken as a unit error (metres scaled by 0.001 again)."""
@@ -96,7 +97,7 @@ def check_depth(depth: np.ndarray, where: str, floating: bool = True, depth_scal
             if floating
             else f"set depth_scale 0.001 in the camera JSON (it is {depth_scale:g})"
         )
-        raise InputError(f"{where}: median depth {med:.1f} m looks like millimetres read as metres; {fix}")
+        raise InputError(millimetres_message(where, f"median depth {med:.1f} m", fix))
     if med < MIN_MEDIAN_DEPTH_M:
         fix = (
             "save float depth in metres"

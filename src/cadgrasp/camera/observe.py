@@ -31,8 +31,9 @@ from cadgrasp.geometry.transforms import invert_transform
 from cadgrasp.rendering.camera import CameraIntrinsics, look_at
 from cadgrasp.rendering.pointcloud import backproject, to_table
 from cadgrasp.structures import DepthView, Observation
+from cadgrasp.units import MAX_CAMERA_DISTANCE_M, millimetres_message
 
-MAX_CLOUD_MEDIAN_M = 10.0
+MAX_CLOUD_MEDIAN_M = MAX_CAMERA_DISTANCE_M
 """A cloud whose median distance from its frame origin exceeds this is taken as millimetres."""
 
 
@@ -237,9 +238,8 @@ def observation_from_cloud(
     p = p[finite]
     med = float(np.median(np.linalg.norm(p - (0 if frame == "camera" else np.median(p, 0)), axis=1)))
     if med > MAX_CLOUD_MEDIAN_M:
-        raise InputError(
-            f"the cloud's median distance is {med:.0f} units, which looks like millimetres; divide the points by 1000"
-        )
+        what = f"the cloud's median distance, {med:.0f} units,"
+        raise InputError(millimetres_message("point cloud", what, "divide the points by 1000"))
     if K is None:
         intr = CameraIntrinsics()
         if image_size is not None:

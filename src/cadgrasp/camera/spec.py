@@ -24,13 +24,14 @@ from typing import Any
 import numpy as np
 
 from cadgrasp.errors import FormatError, InputError
-from cadgrasp.geometry.rotations import check_rotation
+from cadgrasp.geometry.rotations import check_rigid
 from cadgrasp.rendering.camera import CameraIntrinsics
+from cadgrasp.units import MAX_CAMERA_DISTANCE_M
 
 KNOWN_KEYS = ("K", "fx", "fy", "cx", "cy", "width", "height", "depth_scale", "T_table_camera", "meta", "format")
 DEFAULT_DEPTH_SCALE = 0.001
 """[m per unit]: millimetres, the unit of RealSense, Kinect and most 16-bit depth PNGs."""
-MAX_POSE_TRANSLATION_M = 10.0
+MAX_POSE_TRANSLATION_M = MAX_CAMERA_DISTANCE_M
 """A camera farther than this from the table origin is taken as a pose written in millimetres."""
 
 
@@ -114,21 +115,10 @@ def check_pose(T: Any, where: str) -> np.ndarray:
         T = np.asarray(T, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise InputError(f"{where} must be a 4x4 matrix of numbers, got {T!r}") from exc
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise InputError(f"{where} must be a finite 4x4 matrix, got shape {T.shape}")
-    if np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-9:
-        raise InputError(f"{where} must be a rigid transform with last row 0 0 0 1, got {T[3].tolist()}")
-    try:
-        check_rotation(T[:3, :3], where, tol=1e-3)
+    try:  # a hand-written calibration is rounded: a looser rotation tolerance than the files'
+        return check_rigid(T, where, tol=1e-3, max_translation_m=MAX_POSE_TRANSLATION_M)
     except FormatError as exc:
         raise InputError(str(exc)) from exc
-    dist = float(np.linalg.norm(T[:3, 3]))
-    if dist > MAX_POSE_TRANSLATION_M:
-        raise InputError(
-            f"{where}: the camera is {dist:.0f} units from the table origin, which looks like millimetres; "
-            "write the translation in metres"
-        )
-    return T
 
 
 def load_camera_json(path: str | Path) -> CameraSpec:

@@ -23,13 +23,14 @@ from cadgrasp.formats._io import (
     require,
     scalar,
 )
-from cadgrasp.geometry.rotations import check_rotation
+from cadgrasp.geometry.rotations import check_rigid
 from cadgrasp.kinematics.registry import get_hand
 from cadgrasp.structures import GraspSet
+from cadgrasp.units import MAX_GRASP_TRANSLATION_M, millimetres_message
 
 FORMAT = "cadgrasp.grasps"
 VERSION = 1
-MAX_TRANSLATION_M = 5.0
+MAX_TRANSLATION_M = MAX_GRASP_TRANSLATION_M
 
 
 def validate_grasp_set(g: GraspSet, where: str = "grasps") -> GraspSet:
@@ -49,11 +50,7 @@ def validate_grasp_set(g: GraspSet, where: str = "grasps") -> GraspSet:
         )
     for i in range(n):
         w = f"{where}[{i}].T_table_wrist"
-        if not np.allclose(T[i, 3], [0, 0, 0, 1]):
-            raise FormatError(f"{w}: last row must be [0, 0, 0, 1], got {T[i, 3].tolist()}")
-        check_rotation(T[i, :3, :3], w)
-        if np.any(np.abs(T[i, :3, 3]) > MAX_TRANSLATION_M):
-            raise FormatError(f"{w}: translation {T[i, :3, 3].tolist()} looks like millimetres; use metres")
+        check_rigid(T[i], w, max_translation_m=MAX_TRANSLATION_M)
         big = np.abs(q[i]) > 2 * np.pi
         if big.any():
             j = spec.joint_names[int(np.argmax(big))]
@@ -64,7 +61,7 @@ def validate_grasp_set(g: GraspSet, where: str = "grasps") -> GraspSet:
         raise FormatError(f"{where}.target: expected {n} entries, got {len(target)}")
     point = None if g.point is None else finite_array(g.point, (n, 3), f"{where}.point")
     if point is not None and np.any(np.abs(point) > MAX_TRANSLATION_M):
-        raise FormatError(f"{where}.point: looks like millimetres; use metres")
+        raise FormatError(millimetres_message(f"{where}.point", "a grasp point", "use metres"))
     return GraspSet(spec.name, spec.joint_names, T, q, score, target, point, _valid_extras(g.extras, n, where))
 
 

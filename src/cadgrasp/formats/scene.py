@@ -19,16 +19,16 @@ from cadgrasp.formats._io import (
     require,
 )
 from cadgrasp.structures import BUILTIN_OBJECT_SETS, PRIMITIVE_KINDS, MeshAsset, PrimitiveAsset, Scene, SceneObject
+from cadgrasp.units import MAX_GRASP_TRANSLATION_M, MAX_OBJECT_SIZE_M, millimetres_message
 
 FORMAT = "cadgrasp.scene"
 VERSION = 1
 _SIZE_LEN = {"box": 3, "ellipsoid": 3, "cylinder": 2, "capsule": 2, "sphere": 1}
-MAX_EXTENT_M = 1.0
-"""No graspable object has a size parameter above 1 m; bigger values are almost surely millimetres."""
+MAX_EXTENT_M = MAX_OBJECT_SIZE_M
 
 
 def _mm_hint(where: str, value: object) -> str:
-    return f"{where}: {value} looks like millimetres; cadgrasp lengths are metres (e.g. 30 mm -> 0.03)"
+    return millimetres_message(where, str(value), "cadgrasp lengths are metres (e.g. 30 mm -> 0.03)")
 
 
 def _asset_from_dict(a: dict, where: str, base: Path | None) -> PrimitiveAsset | MeshAsset:
@@ -167,7 +167,7 @@ def scene_from_dict(obj: dict, base: Path | None = None, where: str = "scene") -
         if not isinstance(pose, dict):
             raise FormatError(f"{w}.pose: expected an object with 'position' and 'quat_wxyz'")
         pos = finite_array(require(pose, "position", f"{w}.pose"), (3,), f"{w}.pose.position")
-        if np.any(np.abs(pos[:2]) > 5.0) or not -0.5 <= pos[2] <= 5.0:
+        if np.any(np.abs(pos[:2]) > MAX_GRASP_TRANSLATION_M) or not -0.5 <= pos[2] <= MAX_GRASP_TRANSLATION_M:
             raise FormatError(_mm_hint(f"{w}.pose.position", pos.tolist()))
         quat = finite_array(require(pose, "quat_wxyz", f"{w}.pose"), (4,), f"{w}.pose.quat_wxyz")
         if abs(np.linalg.norm(quat) - 1.0) > 1e-3:

@@ -17,12 +17,13 @@ from cadgrasp.formats._io import (
     reading,
     scalar,
 )
-from cadgrasp.geometry.rotations import check_rotation
+from cadgrasp.geometry.rotations import check_rigid
 from cadgrasp.structures import DepthView
+from cadgrasp.units import MAX_CAMERA_DISTANCE_M, looks_like_millimetres, millimetres_message
 
 FORMAT = "cadgrasp.view"
 VERSION = 1
-MAX_DEPTH_M = 10.0
+MAX_DEPTH_M = MAX_CAMERA_DISTANCE_M
 
 
 def save_view(view: DepthView, path: str | Path) -> None:
@@ -70,18 +71,17 @@ def _validated(view: DepthView, where: str) -> DepthView:
         raise FormatError(f"{where}: depth must be a 2-D image, got shape {view.depth.shape}")
     finite_array(view.K, (3, 3), f"{where}: K")
     T = finite_array(view.T_table_camera, (4, 4), f"{where}: T_table_camera")
-    check_rotation(T[:3, :3], f"{where}: T_table_camera")
+    check_rigid(T, f"{where}: T_table_camera", max_translation_m=MAX_CAMERA_DISTANCE_M)
     d = view.depth
     if not np.all(np.isfinite(d)):
         raise FormatError(f"{where}: depth has NaN or infinite pixels; store missing depth as 0")
     valid = d[d > 0]
     if valid.size == 0:
         raise FormatError(f"{where}: depth image is empty (no pixel > 0)")
-    if np.median(valid) > MAX_DEPTH_M:
-        raise FormatError(
-            f"{where}: median depth {np.median(valid):.1f} looks like millimetres; depth is in "
-            "metres (check depth_scale, e.g. 0.001 for a PNG in mm)"
-        )
+    if looks_like_millimetres(float(np.median(valid)), MAX_DEPTH_M):
+        what = f"median depth {np.median(valid):.1f}"
+        fix = "depth is in metres (check depth_scale, e.g. 0.001 for a PNG in mm)"
+        raise FormatError(millimetres_message(where, what, fix))
     if view.segmentation is not None and view.segmentation.shape != d.shape:
         raise FormatError(f"{where}: segmentation shape {view.segmentation.shape} differs from depth {d.shape}")
     return view

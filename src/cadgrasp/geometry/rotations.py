@@ -9,6 +9,7 @@ import torch
 from torch import Tensor
 
 from cadgrasp.errors import FormatError
+from cadgrasp.units import MAX_GRASP_TRANSLATION_M, looks_like_millimetres, millimetres_message
 
 
 def quat_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
@@ -46,6 +47,26 @@ def check_rotation(R: np.ndarray, what: str, tol: float = 1e-4) -> None:
             f"{what}: rotation is not orthonormal (max |R^T R - I| = {err:.2e}, "
             f"det = {np.linalg.det(R):.3f}); re-orthonormalize it (e.g. by SVD) before saving"
         )
+
+
+def check_rigid(
+    T: np.ndarray, where: str, tol: float = 1e-4, max_translation_m: float | None = MAX_GRASP_TRANSLATION_M
+) -> np.ndarray:
+    """(4, 4) float64 rigid transform [m], or a FormatError naming the fix: a finite 4x4 matrix with last row
+    0 0 0 1, a proper rotation within ``tol`` (``check_rotation``) and a translation within ``max_translation_m``
+    of the origin (farther: millimetres, ``cadgrasp.units``; None: unchecked). The one pose validator: grasp and
+    view files call it as it is, the camera's inputs with their own tolerance and error type."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise FormatError(f"{where} must be a finite 4x4 matrix, got shape {T.shape}")
+    if np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-8:
+        raise FormatError(f"{where}: a rigid transform's last row is [0, 0, 0, 1], got {T[3].tolist()}")
+    check_rotation(T[:3, :3], where, tol)
+    dist = float(np.linalg.norm(T[:3, 3]))
+    if max_translation_m is not None and looks_like_millimetres(dist, max_translation_m):
+        what = f"translation {T[:3, 3].tolist()} ({dist:.0f} units from the origin)"
+        raise FormatError(millimetres_message(where, what, "write the translation in metres"))
+    return T
 
 
 def quat_to_matrix_torch(quat_wxyz: Tensor) -> Tensor:

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from cadgrasp.errors import InputError
+from cadgrasp.geometry.sampling import farthest_point_indices
 from cadgrasp.models.scene_net import SceneNetOutput
 
 LOG_FLOOR = math.log(1e-3)
@@ -57,26 +58,6 @@ def candidate_mask(graspness: torch.Tensor) -> torch.Tensor:
         threshold = graspness.sort(descending=True).values[k]
         cand = graspness >= threshold
     return cand
-
-
-def farthest_point_indices(points: np.ndarray, k: int, start: int) -> np.ndarray:
-    """Indices (k,) of ``k`` farthest-point samples of ``points`` (M, 3), M >= k, from index ``start``.
-
-    Same result as :func:`cadgrasp.geometry.sampling.farthest_point_sampling` for the same start; per-axis float32
-    arrays make it ~10x faster (1,024 of 20,000 points: ~0.09 s on 2 cores, against ~1 s).
-    """
-    x, y, z = (np.ascontiguousarray(points[:, i], dtype=np.float32) for i in range(3))
-    dist = np.full(len(x), np.inf, dtype=np.float32)
-    out = np.empty(k, dtype=np.int64)
-    i = int(start)
-    for j in range(k):
-        out[j] = i
-        d = (x - x[i]) ** 2
-        d += (y - y[i]) ** 2
-        d += (z - z[i]) ** 2
-        np.minimum(dist, d, out=dist)
-        i = int(dist.argmax())
-    return out
 
 
 def select_seeds(
