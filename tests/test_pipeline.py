@@ -59,7 +59,7 @@ def test_pipeline_end_to_end_on_both_sources(box_scene, box_grasps, stage1, view
     wp = stage1.wrist_poses()
     assert isinstance(wp, WristPoseCandidates) and wp.frame == "table" and wp.rotation.shape == (1, 3, 3)
     np.testing.assert_allclose(wp.T_frame_ibs()[0], stage1.labels[0].T_table_ibs)
-    pipe = GraspPipeline("leap", stage1, PipelineConfig(optimizer=OptimizerConfig(iterations=60)))
+    pipe = GraspPipeline("leap", stage1, PipelineConfig())
     out = {}
     for source in ("observed", "complete"):
         stage1.cloud_source = source

@@ -4,7 +4,8 @@ unbounded), the IBS penetration and contact weights (``--penetration-weight``, `
 (``--table-weight``, ``--table-margin-m``), the observed-surface term (``--observed-weight``, ``--observed-shell-m``)
 the wrist-rotation prior (``--rotation-weight``), and the cover (``--self-cover-weight``, ``--cover-surface``: the
 geometry the judge's grasp-pose checks measure on), the settling phase (``--settle-iterations``, ``--settle-margin-m``,
-``--settle-weight``, ``--settle-contact-scale``, ``--settle-self-cover``, ``--[no-]settle-move-wrist``); for
+``--settle-weight``, ``--settle-contact-scale``, ``--settle-self-cover``, ``--[no-]settle-move-wrist``,
+``--settle-rank-weight``); for
 ``bench oracle`` also the seed of the particles' initialization (``--stage2-seed``).
 
 ``cadgrasp.stage2`` (torch) is imported inside the functions, as the other subcommands do, so that building
@@ -44,7 +45,7 @@ def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None, s
             "rotation": "rotation_weight",
         },
     )
-    settle = ["iterations", "margin_m", "weight", "contact_scale", "self_cover", "move_wrist"]
+    settle = ["iterations", "margin_m", "weight", "contact_scale", "self_cover", "move_wrist", "rank_weight"]
     add_config_arguments(target, SettleConfig, include=settle, rename={k: f"settle_{k}" for k in settle})
 
 

@@ -154,11 +154,18 @@ class SettleConfig:
     move_wrist: bool = field(default=False, metadata={LEGACY: True})
     """Let the wrist move in this phase; False: the joints alone settle (the wrist stays where the main phases put
     it), so a hand sunk into its object opens its fingers instead of backing its palm off the contacts."""
+    rank_weight: float = field(default=100.0, metadata={LEGACY: 0.0})
+    """Weight of this phase's summed shortfall [m] (from ``margin_m`` outside the IBS) in the final energy that ranks
+    each IBS's particles (0: the main phases' total alone, as the official optimizer). The lowest main-phase energy
+    picks a particle that fails the judge's penetration check more often than its siblings: on the two validation
+    splits (111 grasps) weight 100 took strict successes from 65.8 to 71.2 % (protocol 89.2 -> 87.4 %;
+    docs/optimize.md). The shortfall is reported per particle either way (``OptimizationResult.all_terms``) when
+    the phase runs."""
 
     def __post_init__(self) -> None:
         if self.iterations < 0:
             raise ConfigError("SettleConfig", "iterations", self.iterations, "must be an integer >= 0")
-        for name in ("margin_m", "weight", "contact_scale", "lr_scale", "self_cover"):
+        for name in ("margin_m", "weight", "contact_scale", "lr_scale", "self_cover", "rank_weight"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ConfigError("SettleConfig", name, v, "must be finite and >= 0")
@@ -261,6 +268,11 @@ class OptimizationResult:
     all_energy: np.ndarray
     """(I, k) final energies of every particle."""
     seconds: float
+    particles: GraspSet | None = None
+    """Every particle's grasp, IBS-major (I x k: particle j of IBS i is row i * k + j), in the table frame; scores
+    are minus the final energies."""
+    all_terms: dict[str, np.ndarray] = field(default_factory=dict)
+    """Per energy term, (I, k) for every particle."""
 
 
 class IBSGraspOptimizer:
@@ -320,7 +332,11 @@ class IBSGraspOptimizer:
         rep: torch.Tensor,
         step: int | None = None,
         settle: SettleConfig | None = None,
+        rank: SettleConfig | None = None,
     ) -> dict[str, torch.Tensor]:
+        """Energy terms and their weighted ``total`` (B,) of B particles; ``settle``: in the settling phase;
+        ``rank``: the final ranking energies, with that settling phase's shortfall as the term ``shortfall``
+        (weighted in ``total`` by its ``rank_weight``)."""
         B = t.shape[0]
         r = self._rep_inputs(inp, rep)
         if self.fused_points:
@@ -349,11 +365,14 @@ class IBSGraspOptimizer:
             e["observed"] = r["has_scene"] * observed_penetration_energy(
                 hand_surface, r["scene"], r["scene_normals"], self.cfg.observed_shell_m, j, near=near
             )
-        if w.penetration > 0 or settle is not None:
+        if w.penetration > 0 or settle is not None or rank is not None:
             j, near = self._nearest("ibs", hand_surface, inp.surface, r["surface"], rep, fresh, inp.normals, bound)
-            e["penetration"] = ibs_penetration_energy(hand_surface, r["surface"], r["normals"], j, near)
+            if w.penetration > 0 or settle is not None:
+                e["penetration"] = ibs_penetration_energy(hand_surface, r["surface"], r["normals"], j, near)
             if settle is not None:
                 e["settle"] = ibs_shortfall_energy(hand_surface, r["surface"], r["normals"], settle.margin_m, j, near)
+            if rank is not None:
+                e["shortfall"] = ibs_shortfall_energy(hand_surface, r["surface"], r["normals"], rank.margin_m, j, near)
         other, thumb_c = r["other"], r["thumb"]
         if self.cfg.decomposition:
             e["contact"] = contact_energy(
@@ -374,6 +393,8 @@ class IBSGraspOptimizer:
         )
         if settle is not None:
             e["total"] = e["total"] + settle.weight * e["settle"]
+        if rank is not None and rank.rank_weight > 0:
+            e["total"] = e["total"] + rank.rank_weight * e["shortfall"]
         for name in ("table", "observed", "rotation"):
             if name in e:
                 e["total"] = e["total"] + getattr(w, name) * e[name]
@@ -521,36 +542,43 @@ class IBSGraspOptimizer:
         if st.iterations > 0:  # the last phase's scales, a fresh AdamW; the wrist only when asked
             moves = (st.move_wrist, st.move_wrist, True)
             x = self._descend(x, cfg.phase_scales[-1], cfg.lr * st.lr_scale, range(st.iterations), inp, rep, st, moves)
-        with torch.no_grad():
-            e = self._energies(*x, inp, rep)  # step None: fresh nearest points
+        with torch.no_grad():  # step None: fresh nearest points
+            e = self._energies(*x, inp, rep, rank=st if st.iterations > 0 else None)
         total = torch.nan_to_num(e["total"], nan=1e10, posinf=1e10).reshape(n_ibs, k)
         best = total.argmin(1)
         idx = torch.arange(n_ibs, device=self.device) * k + best
-        t, r6, q = (xi[idx] for xi in x)
-        T_palm = torch.eye(4, device=self.device).repeat(n_ibs, 1, 1)
+        every = self._grasp_set(x, rep, inp, -total.reshape(-1).cpu().numpy(), targets)
+        energy = total.gather(1, best[:, None]).squeeze(1).cpu().numpy()
+        all_terms = {n: v.reshape(n_ibs, k).cpu().numpy() for n, v in e.items() if n != "total"}
+        terms = {n: v[np.arange(n_ibs), best.cpu().numpy()] for n, v in all_terms.items()}
+        grasps = every.subset(idx.cpu().numpy())
+        seconds = time.perf_counter() - t_start
+        return OptimizationResult(grasps, energy, terms, total.cpu().numpy(), seconds, every, all_terms)
+
+    def _grasp_set(
+        self, x: list[torch.Tensor], rep: torch.Tensor, inp: IBSInputs, scores: np.ndarray, targets: list | None
+    ) -> GraspSet:
+        """The B particles' grasps [t, r6, q] (IBS frame of IBS ``rep`` (B,)) as a GraspSet in the table frame."""
+        t, r6, q = x
+        B = t.shape[0]
+        T_palm = torch.eye(4, device=self.device).repeat(B, 1, 1)
         T_palm[:, :3, :3] = rot6d_to_matrix(r6)
         T_palm[:, :3, 3] = t
         T_ibs_root = (T_palm @ self.T_palm_root).detach().cpu().double().numpy()
-        T_table_wrist = inp.T_table_ibs @ T_ibs_root
+        ibs = rep.cpu().numpy()
+        T_table_wrist = np.asarray(inp.T_table_ibs)[ibs] @ T_ibs_root
         # re-orthonormalize (float32 rounding) so the grasp file validates
         U, _, Vt = np.linalg.svd(T_table_wrist[:, :3, :3])
         T_table_wrist[:, :3, :3] = U @ Vt
-        energy = total.gather(1, best[:, None]).squeeze(1).cpu().numpy()
-        grasps = GraspSet(
+        return GraspSet(
             self.spec.name,
             self.spec.joint_names,
             T_table_wrist,
-            q.cpu().double().numpy(),
-            -energy,
-            targets,
-            inp.T_table_ibs[:, :3, 3].copy(),
+            q.detach().cpu().double().numpy(),
+            scores,
+            None if targets is None else [targets[i] for i in ibs],
+            np.asarray(inp.T_table_ibs)[ibs, :3, 3].copy(),
         )
-        terms = {
-            n: v.reshape(n_ibs, k).gather(1, best[:, None]).squeeze(1).cpu().numpy()
-            for n, v in e.items()
-            if n != "total"
-        }
-        return OptimizationResult(grasps, energy, terms, total.cpu().numpy(), time.perf_counter() - t_start)
 
 
 _MIN_SPLIT_QUERIES = 2_000
