@@ -174,15 +174,15 @@ def test_missing_inputs_name_the_command(tmp_path, root):
     with pytest.raises(CadGraspError, match="cadgrasp scenes generate"):
         ViewCloudDataset(tmp_path)
     shutil.copy(BOX_SCENE, tmp_path / "box_scene.json")
-    with pytest.raises(DatasetError, match="cadgrasp scenes render DIR"):
+    with pytest.raises(DatasetError, match="cadgrasp data prepare DIR"):
         ViewCloudDataset(tmp_path)
     shutil.copytree(root / "views", tmp_path / "views")
-    with pytest.raises(DatasetError, match="cadgrasp synth DIR"):
+    with pytest.raises(DatasetError, match="cadgrasp data prepare DIR"):
         ViewCloudDataset(tmp_path)
     assert len(ViewCloudDataset(tmp_path, ViewCloudConfig(labels=False))) == 2
     with pytest.raises(DatasetError, match="cadgrasp synth DIR"):
         GraspPoseDataset(tmp_path, GraspPoseConfig(ViewCloudConfig(labels=False)))
-    with pytest.raises(DatasetError, match="cadgrasp ibs DIR"):
+    with pytest.raises(DatasetError, match="cadgrasp data prepare DIR"):
         IBSGridDataset(tmp_path)
     g = load_grasps(DatasetLayout(root).grasps("box_scene"))
     g.point = None

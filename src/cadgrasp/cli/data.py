@@ -1,7 +1,8 @@
 """``cadgrasp data info DIR``: what a dataset folder holds, read from its files (``docs/data.md``);
 ``cadgrasp data ibs-filter DIR``: apply synthesis's IBS force-closure filter to a folder made before it;
 ``cadgrasp data merge SRC DEST``: bring the grasps of scenes synthesized in another folder into a dataset;
-``cadgrasp data repair DIR``: bring a folder validated before the judge's grasp-pose rules under them.
+``cadgrasp data repair DIR``: bring a folder validated before the judge's grasp-pose rules under them;
+``cadgrasp data prepare DIR``: views, graspness and IBS labels of a synthesized folder, for training and benchmarks.
 
 Scenes per density, distinct objects, grasps and hand, the object split, the kept grasps' contact gaps and
 held / target-lifted / robust fractions (from the grasp files' columns), and the share of stored IBS labels
@@ -11,7 +12,16 @@ reported as none, with a note saying why.
 
 import argparse
 
-from cadgrasp.cli._common import add_json_flag, dataset_folder, print_json, progress_bar
+from cadgrasp.cli._common import (
+    add_json_flag,
+    add_ray_flag,
+    dataset_folder,
+    device_name,
+    executor_from_args,
+    int_at_least,
+    print_json,
+    progress_bar,
+)
 from cadgrasp.cli._config_args import add_config_arguments, config_from_args
 
 
@@ -19,7 +29,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     from cadgrasp.data.info import InfoConfig
 
     p = sub.add_parser("data", help="dataset folders: `data info DIR` reports what one holds", description=__doc__)
-    s = p.add_subparsers(dest="data_command", required=True, metavar="{info,ibs-filter,merge,repair}")
+    s = p.add_subparsers(dest="data_command", required=True, metavar="{info,prepare,ibs-filter,merge,repair}")
     i = s.add_parser(
         "info", help="counts, split, contact gaps and label fractions of a dataset folder", description=__doc__
     )
@@ -27,6 +37,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_config_arguments(i, InfoConfig, include=["ibs", "physics"])
     add_json_flag(i)
     i.set_defaults(func=run_info)
+    pr = s.add_parser(
+        "prepare",
+        help="views, graspness and IBS labels of a synthesized folder: what training and the benchmarks read",
+        description="Renders every scene's views, labels their graspness from the stored grasps and labels every "
+        "stored grasp's IBS (with every view's visibility flags), each step a resumable job that skips what is "
+        "done and reuses the settings the folder was made with (cadgrasp.data.prepare). The grasps come from "
+        "`cadgrasp synth DIR` first. Rerun as it is after an interruption.",
+    )
+    pr.add_argument("dir", metavar="DIR", help="the dataset folder (scene files and DIR/grasps/ from `cadgrasp synth`)")
+    pr.add_argument(
+        "--views",
+        type=int_at_least(1),
+        default=None,
+        help="views per scene for a folder not rendered yet (default: the folder's own count, else 16)",
+    )
+    pr.add_argument(
+        "--device", type=device_name, default="cpu", help="cpu or cuda[:N] for the IBS labels (default: cpu)"
+    )
+    add_ray_flag(pr)
+    add_json_flag(pr)
+    pr.set_defaults(func=run_prepare)
     f = s.add_parser(
         "ibs-filter",
         help="drop stored grasps whose IBS fails the force-closure filter (folders synthesized before it)",
@@ -76,6 +107,33 @@ def run_info(args: argparse.Namespace) -> int:
         print_json(report)
     else:
         print(info_table(report))
+    return 0
+
+
+def run_prepare(args: argparse.Namespace) -> int:
+    import contextlib
+
+    from cadgrasp.data.prepare import prepare_dataset
+
+    executor = executor_from_args(args)
+    with contextlib.ExitStack() as stack:
+
+        def bar(step: str):
+            return stack.enter_context(progress_bar(0, step, enabled=not args.json, unit="scene"))
+
+        out = prepare_dataset(dataset_folder(args.dir), args.views, args.device, progress=bar, executor=executor)
+    if args.json:
+        print_json(out.to_dict())
+        return 0
+    r, g, i = out.render, out.graspness, out.ibs
+    print(f"{args.dir}: ready for training and the benchmarks")
+    per_scene = out.configs["render"].views
+    print(f"  views: {r['views_written']} rendered, {r['views_skipped']} up to date ({per_scene} per scene)")
+    print(f"  graspness labels: {g['views_labelled']} views labelled, {g['views_skipped']} up to date")
+    print(
+        f"  IBS labels: {i['ibs_written']} written, {i['scenes_skipped']} scenes already done, "
+        f"{i['scenes_without_grasps']} scenes without grasps"
+    )
     return 0
 
 

@@ -21,10 +21,11 @@ from cadgrasp.rendering.pointcloud import workspace_points
 from cadgrasp.seeds import derive_seed
 from cadgrasp.structures import DepthView, Observation
 
-RENDER_FIX = "render them with `cadgrasp scenes render DIR`"
-GRASPNESS_FIX = "label them with `cadgrasp synth DIR` (it runs the graspness job after synthesis)"
-GRASPS_FIX = "make them with `cadgrasp synth DIR`"
-IBS_FIX = "make them with `cadgrasp ibs DIR`"
+PREPARE = "`cadgrasp data prepare DIR` (views, graspness and IBS labels, resumable, with the folder's settings)"
+RENDER_FIX = f"make them with {PREPARE}"
+GRASPNESS_FIX = f"make them with {PREPARE}"
+GRASPS_FIX = "make them with `cadgrasp synth DIR`, then run `cadgrasp data prepare DIR`"
+IBS_FIX = f"make them with {PREPARE}"
 
 
 class DatasetError(CadGraspError):
