@@ -346,3 +346,18 @@ def test_synth_flags_come_from_the_request():
     assert request_from_args(parse(["synth", "D", "--preset", "quick"])) == SYNTH_PRESETS["quick"]
     r = request_from_args(parse(["synth", "D", "--preset", "quick", "--iterations", "7", "--seed", "3"]))
     assert (r.synth.iterations, r.seed, r.batch) == (7, 3, SYNTH_PRESETS["quick"].batch)
+
+
+def test_progress_is_one_line_per_item_where_stderr_is_a_log(capsys):
+    from cadgrasp.cli._common import progress_bar
+
+    with progress_bar(0, "render", unit="scene") as bar:  # capsys' stderr is not a terminal
+        bar(0, 3)  # the job announcing its total: nothing done yet
+        bar(1, 3)
+        bar(1, 3, "again")  # the same count: no new line
+        bar(3, 3, "done")
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 2 and lines[0].startswith("render: 1/3 scene, ") and lines[1].endswith(", done")
+    with progress_bar(0, "render", enabled=False) as bar:  # --json: nothing
+        bar(1, 3)
+    assert capsys.readouterr().err == ""

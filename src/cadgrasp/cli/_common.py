@@ -7,6 +7,7 @@ torch device that exists here (:func:`device_name`), ``--json`` always "print on
 import argparse
 import json
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -150,13 +151,17 @@ class ProgressBar:
     ``bar(n_done, n_total, note)`` sets the bar to ``n_done`` of ``n_total`` (the total may change while the
     job learns it) with ``note`` shown after the counts. Use as a context manager to close it.
 
-    The bar is drawn only on a terminal (a log file gets no carriage-return noise) and only from the job's
-    first report on, so an input error found before the job starts is the only thing on stderr; a job that
-    fails mid-way clears its bar, leaving the one error line."""
+    The bar is drawn only on a terminal and only from the job's first report on, so an input error found before
+    the job starts is the only thing on stderr; a job that fails mid-way clears its bar, leaving the one error
+    line. Where stderr is not a terminal (a log file, a batch job) each item done is one plain line instead,
+    ``desc: n/total unit, s elapsed[, note]``, with no carriage-return noise."""
 
     def __init__(self, total: int, desc: str, *, enabled: bool = True, unit: str = "it") -> None:
         self._total, self._desc, self._unit = total, desc, unit
         self._enabled = enabled and _isatty(sys.stderr)
+        self._log = enabled and not self._enabled
+        self._logged = -1
+        self._t0 = time.perf_counter()
         self._bar = None
 
     def _start(self, total: int):
@@ -165,6 +170,11 @@ class ProgressBar:
         return tqdm(total=total, desc=self._desc, unit=self._unit, file=sys.stderr, dynamic_ncols=True)
 
     def __call__(self, n_done: int, n_total: int, note: str = "") -> None:
+        if self._log and n_done > 0 and n_done != self._logged:  # items done, not the job announcing its total
+            self._logged = n_done
+            tail = f", {note}" if note else ""
+            elapsed = time.perf_counter() - self._t0
+            print(f"{self._desc}: {n_done}/{n_total} {self._unit}, {elapsed:.0f} s{tail}", file=sys.stderr, flush=True)
         if not self._enabled:
             return
         if self._bar is None:
@@ -202,7 +212,7 @@ def progress_bar(total: int, desc: str, *, enabled: bool = True, unit: str = "it
 
     Example: ``with progress_bar(0, "synth", enabled=not args.json, unit="scene") as bar:
     synthesize_dataset(..., progress=bar)``; the job calls ``progress(i, n, "")`` after each item. With
-    ``enabled=False`` (``--json``) or stderr not a terminal nothing is printed."""
+    ``enabled=False`` (``--json``) nothing is printed; with stderr not a terminal, one line per item done."""
     return ProgressBar(total, desc, enabled=enabled, unit=unit)
 
 
