@@ -4,10 +4,9 @@ import dataclasses
 import json
 import shutil
 
-import numpy as np
 import pytest
 
-from cadgrasp.bench.models_bench import ModelsBenchConfig, bench_models, decode_grids, pick_views, speed_targets
+from cadgrasp.bench.models_bench import ModelsBenchConfig, bench_models, pick_views, speed_targets
 from cadgrasp.cli.main import main
 from cadgrasp.data.graspness import compute_dataset_graspness
 from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
@@ -196,12 +195,6 @@ def test_config_checks_and_helpers():
     assert ModelsBenchConfig(scene_weights="none").scene_weights is None
     assert pick_views(10, None).tolist() == list(range(10))
     assert pick_views(10, 3).tolist() == [0, 4, 9] and pick_views(2, 5).tolist() == [0, 1]
-    x = np.zeros((1, 2, 2, 2, 2), np.float32)
-    x[0, 0] = [[[1, -1], [1, -1]], [[-1, -1], [-1, -1]]]
-    x[0, 1] = [[[1, 2], [-1, 1.4]], [[1.6, -1], [0.4, 1.0]]]
-    occ, other, thumb = decode_grids(x)
-    assert occ.sum() == 2 and other[0].tolist() == [[[True, False], [False, True]], [[False, False], [False, True]]]
-    assert thumb[0].tolist() == [[[False, True], [False, False]], [[True, False], [False, False]]]
 
 
 def test_speed_targets_are_the_issues_numbers():

@@ -325,3 +325,20 @@ def test_bad_inputs():
         IBSGrid(1, 0.2)
     with pytest.raises(ValueError, match="backend"):
         PointSet(torch.zeros(3, 3), backend="faiss")
+
+
+def test_one_channel_decoding_for_arrays_and_tensors():
+    import torch
+
+    from cadgrasp.ibs.encoding import decode_channels
+
+    x = np.zeros((1, 2, 2, 2, 2), np.float32)
+    x[0, 0] = [[[1, -1], [1, -1]], [[-1, -1], [-1, -1]]]
+    x[0, 1] = [[[1, 2], [-1, 1.4]], [[1.6, -1], [0.4, 1.0]]]
+    occ, other, thumb = decode_channels(x)
+    assert occ.sum() == 2 and other[0].tolist() == [[[True, False], [False, True]], [[False, False], [False, True]]]
+    assert thumb[0].tolist() == [[[False, True], [False, False]], [[True, False], [False, False]]]
+    for a, b in zip(decode_channels(torch.from_numpy(x)), (occ, other, thumb)):
+        assert np.array_equal(a.numpy(), b)
+    for a, b in zip(decode_channels(x[0]), (occ, other, thumb)):  # one grid (2, R, R, R)
+        assert np.array_equal(a, b[0])

@@ -180,6 +180,13 @@ class Observation:
         return int(self.points_table.shape[0])
 
 
+IBS_RESOLUTION = 40
+"""Voxels per axis of the IBS grid (the paper's 40), declared once: the grid, the label files, the IBS model and its
+UNet default to it."""
+IBS_EXTENT_M = 0.2
+"""Edge of the IBS cube [m] (0.2 m / 40 = 5 mm voxels)."""
+
+
 @dataclass
 class SparseIBS:
     """A sparse IBS in its grasp's IBS frame: three sets of flat voxel indices (see ``cadgrasp.ibs.grid``).
@@ -196,8 +203,8 @@ class SparseIBS:
     """(L,) int64 thumb contact voxels."""
     T_table_ibs: np.ndarray
     """(4, 4) IBS frame in the table frame: [R_table_palm | grasp point]."""
-    resolution: int = 40
-    extent_m: float = 0.2
+    resolution: int = IBS_RESOLUTION
+    extent_m: float = IBS_EXTENT_M
     grasp_index: int = -1
     target: str | None = None
     scene: str | None = None

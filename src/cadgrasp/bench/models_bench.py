@@ -55,6 +55,7 @@ from cadgrasp.data.datasets import (
 )
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.geometry.transforms import transform_points
+from cadgrasp.ibs.encoding import decode_channels
 from cadgrasp.models.pretrained import (
     MissingWeightsError,
     PretrainedModel,
@@ -294,13 +295,6 @@ def pick_views(n: int, max_views: int | None) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, max_views).round().astype(int))
 
 
-def decode_grids(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(occupancy, other finger, thumb) bool (B, R, R, R) from network-encoded grids (B, 2, R, R, R):
-    ch0 > 0; 0.5 < ch1 < 1.5; ch1 > 1.5 (the official decoding, for targets and samples alike)."""
-    c0, c1 = x[:, 0], x[:, 1]
-    return c0 > 0, (c1 > 0.5) & (c1 < 1.5), c1 > 1.5
-
-
 def _trained_points(m: LoadedModel, given: int | None, default: int) -> int:
     """``given``, else the cloud size the model was trained with (its config extra's ``data.n_points``)."""
     if given is not None:
@@ -522,7 +516,7 @@ def _training_ibs(train: Path, cfg: ModelsBenchConfig, resolution: int | None) -
             if key in seen:  # drawn twice for a view with few IBS (from another view it is another sample)
                 continue
             seen.add(key)
-            o, a, t = decode_grids(s["target"][j : j + 1].numpy())
+            o, a, t = decode_channels(s["target"][j : j + 1].numpy())
             occ.append(o[0])
             oth.append(a[0])
             thu.append(t[0])
@@ -602,7 +596,7 @@ def _ibs_section(
         _, first = np.unique(s["ibs_index"].numpy(), return_index=True)
         first = np.sort(first)  # each visible IBS once (the draw repeats them when the view has few)
         target, cond = s["target"][first], s["condition"][first]
-        g_occ, g_oth, g_thu = decode_grids(target.numpy())
+        g_occ, g_oth, g_thu = decode_channels(target.numpy())
         c_bool = cond[:, 0].numpy() > 0.5
         for j in range(len(first)):
             score("mean", *tr["mean"], g_occ[j], g_oth[j], g_thu[j])
@@ -623,7 +617,7 @@ def _ibs_section(
         x0, dt = _timed(dev, run)
         times.append(dt)
         count += len(first)
-        p_occ, p_oth, p_thu = decode_grids(x0.float().cpu().numpy())
+        p_occ, p_oth, p_thu = decode_channels(x0.float().cpu().numpy())
         for j in range(len(first)):
             score("model", p_occ[j], p_oth[j], p_thu[j], g_occ[j], g_oth[j], g_thu[j])
     n_ibs = len(scores["ibs_voxel_iou"]["mean"])
@@ -694,7 +688,6 @@ __all__ = [
     "SPEED_TARGETS_S",
     "ModelsBenchConfig",
     "bench_models",
-    "decode_grids",
     "load_model",
     "pick_views",
     "speed_targets",

@@ -9,6 +9,8 @@ Condition (1, R, R, R) float32 {0, 1}: voxels containing at least one observed p
 IBS frame), points strictly inside the cube.
 """
 
+from typing import Any
+
 import numpy as np
 
 from cadgrasp.errors import ConfigError, InputError
@@ -31,18 +33,26 @@ def to_network_target(ibs: SparseIBS) -> np.ndarray:
     return x.reshape(2, R, R, R)
 
 
+def decode_channels(x: Any) -> tuple[Any, Any, Any]:
+    """(occupancy, other-finger, thumb) boolean grids (..., R, R, R) of network-encoded grids (..., 2, R, R, R), a
+    NumPy array or a torch tensor alike: ch0 > 0; 0.5 < ch1 < 1.5; ch1 > 1.5 (the one decoding of targets and
+    samples; module docstring)."""
+    c0, c1 = x[..., 0, :, :, :], x[..., 1, :, :, :]
+    return c0 > 0, (c1 > 0.5) & (c1 < 1.5), c1 > 1.5
+
+
 def from_network_output(x: np.ndarray, T_table_ibs: np.ndarray, grid: IBSGrid | None = None, **meta) -> SparseIBS:
-    """Decode a (2, R, R, R) target or network sample into a ``SparseIBS``."""
+    """Decode a (2, R, R, R) target or network sample into a ``SparseIBS`` (:func:`decode_channels`)."""
     x = np.asarray(x)
     R = x.shape[-1]
     if x.shape != (2, R, R, R):
         raise InputError(f"expected a (2, R, R, R) IBS tensor, got shape {tuple(x.shape)}")
     g = grid or IBSGrid(R)
-    c0, c1 = x[0].reshape(-1), x[1].reshape(-1)
+    occupancy, other, thumb = (np.flatnonzero(v.reshape(-1)) for v in decode_channels(x))
     return SparseIBS(
-        occupancy=np.flatnonzero(c0 > 0),
-        other=np.flatnonzero((c1 > 0.5) & (c1 < 1.5)),
-        thumb=np.flatnonzero(c1 > 1.5),
+        occupancy=occupancy,
+        other=other,
+        thumb=thumb,
         T_table_ibs=np.asarray(T_table_ibs),
         resolution=g.resolution,
         extent_m=g.extent_m,

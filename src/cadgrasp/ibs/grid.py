@@ -11,13 +11,14 @@ import numpy as np
 import torch
 
 from cadgrasp.errors import ConfigError
+from cadgrasp.structures import IBS_EXTENT_M, IBS_RESOLUTION
 
 
 @dataclass(frozen=True)
 class IBSGrid:
-    resolution: int = 40
+    resolution: int = IBS_RESOLUTION
     """Voxels per axis (R)."""
-    extent_m: float = 0.2
+    extent_m: float = IBS_EXTENT_M
     """Edge length of the cube [m]; 0.2 m / 40 = 5 mm voxels (the paper's ablation: 2.5 / 5 / 10 mm)."""
 
     def __post_init__(self) -> None:

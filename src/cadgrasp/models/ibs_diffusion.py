@@ -46,7 +46,7 @@ from jaxtyping import Bool, Float
 from torch import Tensor
 
 from cadgrasp.errors import ConfigError, InputError
-from cadgrasp.ibs.encoding import from_network_output
+from cadgrasp.ibs.encoding import decode_channels, from_network_output
 from cadgrasp.ibs.grid import IBSGrid
 from cadgrasp.ibs.prior import (
     LEAP_MEAN_Q,
@@ -58,7 +58,7 @@ from cadgrasp.ibs.prior import (
 )
 from cadgrasp.models.ibs_unet import NORMS, IBSUNet
 from cadgrasp.models.pretrained import PretrainedModel
-from cadgrasp.structures import SparseIBS
+from cadgrasp.structures import IBS_EXTENT_M, IBS_RESOLUTION, SparseIBS
 
 MODES = ("diffusion", "single_pass")
 PRECONDITIONINGS = ("none", "skip")
@@ -210,9 +210,9 @@ class IBSVoxels(NamedTuple):
 
 @dataclass(frozen=True)
 class IBSDiffusionConfig:
-    resolution: int = 40
+    resolution: int = IBS_RESOLUTION
     """Voxels per axis R of the target and condition grids (the label grid; a multiple of 8)."""
-    extent_m: float = 0.2
+    extent_m: float = IBS_EXTENT_M
     """Edge of the IBS cube [m] (the label grid's; used by ``to_sparse_ibs``)."""
     base_channels: int = 8
     """UNet width C (channels C, 2C, 4C, 8C per level): 8 is the CPU default (1.16 M parameters); the paper's 32
@@ -578,9 +578,9 @@ class IBSDiffusion(PretrainedModel):
 
     @staticmethod
     def decode(x0: Float[Tensor, "B 2 R R R"]) -> IBSVoxels:
-        """occupancy = ch0 > 0, other-finger = 0.5 < ch1 < 1.5, thumb = ch1 > 1.5 (official ``generate.py``)."""
-        c0, c1 = x0[:, 0], x0[:, 1]
-        return IBSVoxels(c0 > 0, (c1 > 0.5) & (c1 < 1.5), c1 > 1.5)
+        """occupancy = ch0 > 0, other-finger = 0.5 < ch1 < 1.5, thumb = ch1 > 1.5 (official ``generate.py``;
+        ``ibs.encoding.decode_channels``)."""
+        return IBSVoxels(*decode_channels(x0))
 
     def to_sparse_ibs(self, x0: Float[Tensor, "B 2 R R R"], T_table_ibs: Float[Tensor, "B 4 4"]) -> list[SparseIBS]:
         """One ``SparseIBS`` per sample (IBS frame ``T_table_ibs`` [m]), decoded as :meth:`decode`."""

@@ -32,6 +32,7 @@ from torch import Tensor, nn
 
 from cadgrasp.errors import ConfigError
 from cadgrasp.ibs.prior import PRIOR_CHANNELS, hand_distance, prior_channels
+from cadgrasp.structures import IBS_RESOLUTION
 
 NORMS = ("group", "batch", "none")
 LEVELS = 4
@@ -171,7 +172,7 @@ class IBSUNet(nn.Module):
 
     def __init__(
         self,
-        resolution: int = 40,
+        resolution: int = IBS_RESOLUTION,
         base_channels: int = 32,
         norm: str = "group",
         dropout: float = 0.1,

@@ -44,6 +44,7 @@ import torch
 
 from cadgrasp.data.datasets import IBSGridConfig, IBSGridDataset
 from cadgrasp.errors import InputError
+from cadgrasp.kinematics.registry import DEFAULT_HAND
 from cadgrasp.models.ibs_diffusion import IBSDiffusion, IBSDiffusionConfig, combine_ibs_loss
 from cadgrasp.seeds import derive_seed
 from cadgrasp.training.presets import TrainPreset
@@ -66,12 +67,14 @@ class IBSTask:
 
     presets: dict[str, tuple[IBSDiffusionConfig, IBSGridConfig, TrainPreset]] = {
         "ci": (
-            IBSDiffusionConfig(base_channels=4, fast_steps=2, sample_steps=4, full_res_skip=True, hand_prior="leap"),
+            IBSDiffusionConfig(
+                base_channels=4, fast_steps=2, sample_steps=4, full_res_skip=True, hand_prior=DEFAULT_HAND
+            ),
             IBSGridConfig(n_points=5000, ibs_per_item=2),
             TrainPreset(steps=4, batch_size=1, lr=1e-3, log_every=2, checkpoint_every=2),
         ),
         "cpu": (
-            IBSDiffusionConfig(base_channels=CPU_WIDTH, norm=CPU_NORM, full_res_skip=True, hand_prior="leap"),
+            IBSDiffusionConfig(base_channels=CPU_WIDTH, norm=CPU_NORM, full_res_skip=True, hand_prior=DEFAULT_HAND),
             IBSGridConfig(ibs_per_item=8),
             TrainPreset(
                 steps=1500,
