@@ -47,7 +47,7 @@ from cadgrasp.errors import InputError
 from cadgrasp.kinematics.registry import DEFAULT_HAND
 from cadgrasp.models.ibs_diffusion import IBSDiffusion, IBSDiffusionConfig, combine_ibs_loss
 from cadgrasp.seeds import derive_seed
-from cadgrasp.training.presets import TrainPreset
+from cadgrasp.training.presets import CI, CPU, GPU, TrainPreset
 
 CPU_WIDTH, CPU_NORM = 8, "group"
 """The CPU default UNet (measured with ``scripts/bench_ibs_unet.py unet``)."""
@@ -71,26 +71,18 @@ class IBSTask:
                 base_channels=4, fast_steps=2, sample_steps=4, full_res_skip=True, hand_prior=DEFAULT_HAND
             ),
             IBSGridConfig(n_points=5000, ibs_per_item=2),
-            TrainPreset(steps=4, batch_size=1, lr=1e-3, log_every=2, checkpoint_every=2),
+            replace(CI, steps=4, batch_size=1, checkpoint_every=2),
         ),
         "cpu": (
             IBSDiffusionConfig(base_channels=CPU_WIDTH, norm=CPU_NORM, full_res_skip=True, hand_prior=DEFAULT_HAND),
             IBSGridConfig(ibs_per_item=8),
-            TrainPreset(
-                steps=1500,
-                batch_size=1,
-                lr=1e-3,
-                warmup_steps=50,
-                lr_min=1e-5,
-                ema_decay=0.999,
-                log_every=10,
-                checkpoint_every=100,
-            ),
+            replace(CPU, steps=1500, batch_size=1, lr_min=1e-5, ema_decay=0.999, checkpoint_every=100),
         ),
         "gpu": (
             IBSDiffusionConfig(base_channels=32, norm="group"),
             IBSGridConfig(ibs_per_item=16),
-            TrainPreset(
+            replace(
+                GPU,
                 steps=3000,
                 batch_size=4,
                 lr=2e-4,
@@ -99,7 +91,6 @@ class IBSTask:
                 ema_decay=0.999,
                 log_every=20,
                 checkpoint_every=500,
-                num_workers=4,
                 precision="bf16",
                 seed=777,
             ),

@@ -74,6 +74,26 @@ def _number(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and float("-inf") < x < float("inf")
 
 
+CI = TrainPreset(steps=6, batch_size=2, lr=1e-3, log_every=2, checkpoint_every=3)
+"""The base of every task's ``ci`` preset (seconds); each task's presets are these bases with ``replace()``."""
+CPU = TrainPreset(steps=2000, batch_size=4, lr=1e-3, warmup_steps=50, lr_min=1e-6, log_every=10, checkpoint_every=250)
+"""The base of the ``cpu`` presets (the shipped default weights, trained on 2 cores)."""
+GPU = TrainPreset(
+    steps=20_000,
+    batch_size=8,
+    lr=1e-3,
+    warmup_steps=200,
+    lr_min=1e-7,
+    log_every=50,
+    checkpoint_every=1000,
+    num_workers=4,
+)
+"""The base of the ``gpu`` presets."""
+POINT_CLOUD = {"weight_decay": 0.0, "grad_clip": 10.0}
+"""What the point-cloud networks (scene network, wrist diffusion) train with on every preset: no weight decay (the
+official code's Adam) and a loose gradient clip."""
+
+
 @runtime_checkable
 class TrainTask(Protocol):
     """One model kind's training, as :func:`cadgrasp.training.train` drives it.

@@ -34,7 +34,7 @@ import torch
 from cadgrasp.data.datasets import ViewCloudConfig, ViewCloudDataset
 from cadgrasp.errors import InputError
 from cadgrasp.models.scene_net import SceneNet, SceneNetConfig
-from cadgrasp.training.presets import TrainPreset
+from cadgrasp.training.presets import CI, CPU, GPU, POINT_CLOUD, TrainPreset
 
 BATCH_KEYS = ("points", "pixel_index", "image_hw", "height", "objectness", "graspness", "has_graspness")
 """What a batch of the scene task holds (each stacked along a new first axis)."""
@@ -68,56 +68,22 @@ class SceneTask:
         "ci": (
             SceneNetConfig(width=4, depth=2, feature_dim=8),
             ViewCloudConfig(n_points=2000),
-            TrainPreset(
-                steps=6, batch_size=2, lr=1e-3, weight_decay=0.0, grad_clip=10.0, log_every=2, checkpoint_every=3
-            ),
+            replace(CI, **POINT_CLOUD),
         ),
         "cpu": (
             SceneNetConfig(width=16, depth=4, feature_dim=128),
             ViewCloudConfig(n_points=20_000),
-            TrainPreset(
-                steps=2000,
-                batch_size=4,
-                lr=1e-3,
-                weight_decay=0.0,
-                grad_clip=10.0,
-                warmup_steps=50,
-                lr_min=1e-6,
-                log_every=10,
-                checkpoint_every=250,
-            ),
+            replace(CPU, **POINT_CLOUD),
         ),
         "cpu_height": (
             SceneNetConfig(width=16, depth=4, feature_dim=128, height_head=True, freeze_backbone=True),
             ViewCloudConfig(n_points=20_000),
-            TrainPreset(
-                steps=300,
-                batch_size=4,
-                lr=3e-3,
-                weight_decay=0.0,
-                grad_clip=10.0,
-                warmup_steps=20,
-                lr_min=1e-5,
-                log_every=10,
-                checkpoint_every=100,
-            ),
+            replace(CPU, **POINT_CLOUD, steps=300, lr=3e-3, warmup_steps=20, lr_min=1e-5, checkpoint_every=100),
         ),
         "gpu": (
             SceneNetConfig(width=32, depth=4, feature_dim=512),
             ViewCloudConfig(n_points=40_000),
-            TrainPreset(
-                steps=20_000,
-                batch_size=8,
-                lr=1e-3,
-                weight_decay=0.0,
-                grad_clip=10.0,
-                warmup_steps=200,
-                lr_min=1e-7,
-                log_every=50,
-                checkpoint_every=1000,
-                num_workers=4,
-                precision="bf16",
-            ),
+            replace(GPU, **POINT_CLOUD, precision="bf16"),
         ),
     }
 

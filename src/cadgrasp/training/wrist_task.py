@@ -34,7 +34,7 @@ from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.models.inputs import frozen_scene_net
 from cadgrasp.models.scene_net import SceneNet, SceneNetConfig
 from cadgrasp.models.wrist_diffusion import WristDiffusion, WristDiffusionConfig
-from cadgrasp.training.presets import TrainPreset
+from cadgrasp.training.presets import CI, CPU, GPU, POINT_CLOUD, TrainPreset
 
 BATCH_KEYS = (
     "points",
@@ -87,40 +87,17 @@ class WristTask:
                 scene_weights=None,
                 random_scene=SceneNetConfig(width=4, depth=2, feature_dim=8),
             ),
-            TrainPreset(
-                steps=6, batch_size=2, lr=1e-3, weight_decay=0.0, grad_clip=10.0, log_every=2, checkpoint_every=3
-            ),
+            replace(CI, **POINT_CLOUD),
         ),
         "cpu": (
             WristDiffusionConfig(feature_dim=128),
             WristDataConfig(GraspPoseConfig(ViewCloudConfig(n_points=20_000)), scene_weights="scene_net"),
-            TrainPreset(
-                steps=3000,
-                batch_size=8,
-                lr=1e-3,
-                weight_decay=0.0,
-                grad_clip=10.0,
-                warmup_steps=50,
-                lr_min=1e-6,
-                log_every=10,
-                checkpoint_every=250,
-            ),
+            replace(CPU, **POINT_CLOUD, steps=3000, batch_size=8),
         ),
         "gpu": (
             WristDiffusionConfig(feature_dim=512),
             WristDataConfig(GraspPoseConfig(ViewCloudConfig(n_points=40_000)), scene_weights="scene_net"),
-            TrainPreset(
-                steps=20_000,
-                batch_size=8,
-                lr=1e-3,
-                weight_decay=0.0,
-                grad_clip=10.0,
-                warmup_steps=200,
-                lr_min=1e-7,
-                log_every=50,
-                checkpoint_every=1000,
-                num_workers=4,
-            ),
+            replace(GPU, **POINT_CLOUD),
         ),
     }
 
