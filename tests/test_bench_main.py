@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from cadgrasp.bench.main_bench import (
+from cadgrasp.bench.main.bench import (
     STAGE_KEYS,
     MainBenchConfig,
     ablation_variants,
@@ -18,9 +18,9 @@ from cadgrasp.bench.main_bench import (
     summarize,
     thumb_joints,
 )
-from cadgrasp.bench.main_parts import PART_THREADS
-from cadgrasp.bench.main_report import PAPER
-from cadgrasp.bench.main_rows import ROWS, OneIBSPerView, choose_ibs
+from cadgrasp.bench.main.parts import PART_THREADS
+from cadgrasp.bench.main.report import PAPER
+from cadgrasp.bench.main.rows import ROWS, OneIBSPerView, choose_ibs
 from cadgrasp.cli.main import build_parser, main
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.examples import BOX_SCENE
@@ -125,7 +125,7 @@ def test_main_quick_json_has_the_documented_keys(run):
 
 
 def test_ahead_of_one_stage_is_strictly_ahead_in_every_cell(run):
-    from cadgrasp.bench.main_bench import ahead_of_one_stage
+    from cadgrasp.bench.main.bench import ahead_of_one_stage
 
     def res(pairs):
         return {

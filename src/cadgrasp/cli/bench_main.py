@@ -1,4 +1,4 @@
-"""``cadgrasp bench main|ablation|runtime``: the paper's tables on our test scenes (``cadgrasp.bench.main_bench``,
+"""``cadgrasp bench main|ablation|runtime``: the paper's tables on our test scenes (``cadgrasp.bench.main.bench``,
 ``docs/benchmark.md``). Each prints its configuration, device, model checksums and data version first."""
 
 import argparse
@@ -37,7 +37,7 @@ RUNTIME_RAY_WHY = (
 
 
 def add_main_parsers(s: argparse._SubParsersAction) -> None:
-    from cadgrasp.bench.main_bench import MainBenchConfig
+    from cadgrasp.bench.main.bench import MainBenchConfig
     from cadgrasp.pipeline import PipelineConfig
     from cadgrasp.stage1.learned import LearnedStage1Config
 
@@ -89,7 +89,7 @@ def add_main_parsers(s: argparse._SubParsersAction) -> None:
 
 
 def _config(args: argparse.Namespace):
-    from cadgrasp.bench.main_bench import MainBenchConfig
+    from cadgrasp.bench.main.bench import MainBenchConfig
     from cadgrasp.pipeline import PipelineConfig
     from cadgrasp.stage1.learned import LearnedStage1Config
 
@@ -125,7 +125,7 @@ def _print_header(r: dict) -> None:
 
 
 def _print_results(r: dict) -> None:
-    from cadgrasp.bench.main_report import success_cell
+    from cadgrasp.bench.main.report import success_cell
 
     dens = r["config"]["densities"]
     for mode in ("protocol", "strict"):
@@ -184,7 +184,7 @@ def _run_bench(fn, args: argparse.Namespace) -> dict:
 
 
 def run_main(args: argparse.Namespace) -> int:
-    from cadgrasp.bench.main_bench import bench_main
+    from cadgrasp.bench.main.bench import bench_main
 
     r = _run_bench(bench_main, args)
 
@@ -211,14 +211,14 @@ def run_main(args: argparse.Namespace) -> int:
 
 
 def run_ablation(args: argparse.Namespace) -> int:
-    from cadgrasp.bench.main_bench import bench_ablation
+    from cadgrasp.bench.main.bench import bench_ablation
 
     r = _run_bench(bench_ablation, args)
     return _finish(r, args, _print_results)
 
 
 def run_runtime(args: argparse.Namespace) -> int:
-    from cadgrasp.bench.main_bench import bench_runtime
+    from cadgrasp.bench.main.bench import bench_runtime
 
     if args.ray is not None:
         raise CadGraspError(RUNTIME_RAY_WHY)

@@ -3,16 +3,16 @@
 Protocol (``docs/benchmark.md``):
 
 * **Scenes**: the scene files of a dataset folder (default ``data/test``, object-disjoint from training), per
-  density (dense / random / loose; ``main_views.scene_density``). ``--quick``: the first ``quick_scenes`` of
+  density (dense / random / loose; ``main.views.scene_density``). ``--quick``: the first ``quick_scenes`` of
   each density and ``quick_views`` view each.
 * **Views**: ``views_per_scene`` fixed views per scene (poses and cloud draws seeded by the scene name, the same
-  for every method and seed; ``main_views.render_views``).
+  for every method and seed; ``main.views.render_views``).
 * **Seeds**: ``seeds`` runs (seeds ``seed``, ``seed + 1``, ...) of every stochastic part (seed FPS start, wrist
   and IBS noise, stage-2 draws and start, the oracle's IBS subset); the views stay.
-* **Grasps**: each row makes at most one grasp per view and seed (``main_rows``; the official protocol: one grasp
+* **Grasps**: each row makes at most one grasp per view and seed (``main.rows``; the official protocol: one grasp
   per view; a view without a grasp is not counted, its count is reported as ``views_without_grasp``). The IBS
   rows optimize one IBS per view: the valid candidate with the largest force-closure score, the best of its k
-  particles by stage-2 energy (``main_rows.choose_ibs``; each record's ``ibs`` says which).
+  particles by stage-2 energy (``main.rows.choose_ibs``; each record's ``ibs`` says which).
 * **Simulation**: every grasp in the MuJoCo evaluator (``cadgrasp.sim_eval``) in ``protocol`` mode (as
   published: any object lifted) and ``strict`` mode (the target lifted and held, objects collide, gravity on).
 * **Success rate** = successes / grasps, pooled over the scenes and seeds of a density;
@@ -23,7 +23,7 @@ Protocol (``docs/benchmark.md``):
 "n_success", "per_seed", "scene_mean_success_rate", "views", "views_without_grasp", "note"}``; with an ``out``
 folder it also writes per-scene and per-grasp JSON, the tables as Markdown, the penetration-depth histogram and
 the thumb-joint histograms. Per-scene parts are kept under ``out/parts/<bench>/`` so an interrupted run resumes.
-The parts are made here or, one scene (all its seeds) per task, on an executor (``--ray``: ``main_parts``), with
+The parts are made here or, one scene (all its seeds) per task, on an executor (``--ray``: ``main.parts``), with
 the same results.
 """
 
@@ -36,10 +36,10 @@ import torch
 
 from cadgrasp.bench.device import device_info
 from cadgrasp.bench.inputs import dataset_layout
-from cadgrasp.bench.main_parts import MODES, PART_THREADS, Progress, RowFn, run_scenes
-from cadgrasp.bench.main_parts import PER_VIEW_RULE as PER_VIEW_RULE  # its documented place (docs/benchmark.md)
-from cadgrasp.bench.main_report import PAPER, code_version, data_version
-from cadgrasp.bench.main_rows import ROWS, CADGraspRow, LearnedModels, OneStageRow, OracleRow
+from cadgrasp.bench.main.parts import MODES, PART_THREADS, Progress, RowFn, run_scenes
+from cadgrasp.bench.main.parts import PER_VIEW_RULE as PER_VIEW_RULE  # its documented place (docs/benchmark.md)
+from cadgrasp.bench.main.report import PAPER, code_version, data_version
+from cadgrasp.bench.main.rows import ROWS, CADGraspRow, LearnedModels, OneStageRow, OracleRow
 from cadgrasp.configs import config_to_dict
 from cadgrasp.data.executor import Executor
 from cadgrasp.data.layout import DatasetLayout
@@ -107,7 +107,7 @@ class MainBenchConfig:
     """Evaluator threads (None: all cores; one in a Ray task); the verdicts do not depend on it."""
     runtime_threads: int | None = None
     """Torch threads of ``bench runtime`` (None: torch's default, one per core, what ``cadgrasp predict`` gets).
-    ``main`` and ``ablation`` always make a scene with one (``main_parts.PART_THREADS``), so that verdicts do not
+    ``main`` and ``ablation`` always make a scene with one (``main.parts.PART_THREADS``), so that verdicts do not
     depend on the machine; runtime simulates nothing and times what a user's call costs."""
     stage1: LearnedStage1Config = field(default_factory=LearnedStage1Config)
     """The learned stage 1 (seeds per view, wrist top-k, samplers)."""
@@ -167,7 +167,7 @@ class MainBenchConfig:
 
 def ablation_variants(p: PipelineConfig) -> dict[str, tuple[PipelineConfig, str]]:
     """The ablation switches (paper Table 3), one at a time on the full pipeline ``p``, as (stage-2 pipeline,
-    IBS choice of ``main_rows.choose_ibs``); every variant optimizes one IBS per view:
+    IBS choice of ``main.rows.choose_ibs``); every variant optimizes one IBS per view:
 
     * ``full``: the valid IBS with the largest force-closure score Q, the best of its k particles by energy;
     * ``no_ibs_ranking``: the first IBS candidate (the best wrist pose's), not scored and not filtered (stage 2
@@ -397,7 +397,7 @@ def row_plan(bench: str, c: MainBenchConfig) -> tuple[list[str], dict[str, str]]
 
 def bench_rows(bench: str, c: MainBenchConfig) -> dict[str, RowFn]:
     """The rows of ``row_plan(bench, c)`` as ``fn(observation, scene, seed, grasps_file) -> RowOutput``, the
-    learned models loaded once (here, or in a worker: ``main_parts.ScenePartWork``)."""
+    learned models loaded once (here, or in a worker: ``main.parts.ScenePartWork``)."""
     names, _ = row_plan(bench, c)
     learned = LearnedModels(c.weights(), c.stage1_config()) if set(names) - {"oracle"} else None
     info = {name: model_info(name, w) for name, w in c.weights().items()} if learned else {}
@@ -463,8 +463,8 @@ def bench_main(
     progress: Progress | None = None,
 ) -> dict:
     """Table 1 on our test scenes (module docstring); writes the run folder ``out`` when given. ``executor``
-    (``cadgrasp.data.executor``, e.g. Ray) makes the scenes' parts (``main_parts``): the same results."""
-    from cadgrasp.bench.main_output import write_main
+    (``cadgrasp.data.executor``, e.g. Ray) makes the scenes' parts (``main.parts``): the same results."""
+    from cadgrasp.bench.main.output import write_main
 
     c = config or MainBenchConfig()
     layout, ran, skipped, code, (records, scenes, files, wall) = _bench_run("main", dataset, c, out, executor, progress)
@@ -496,7 +496,7 @@ def bench_ablation(
 ) -> dict:
     """Table 3 on our test scenes: CADGrasp with each switch of ``ablation_variants`` (default: dense scenes);
     ``executor`` as in ``bench_main``."""
-    from cadgrasp.bench.main_output import write_ablation
+    from cadgrasp.bench.main.output import write_ablation
 
     c = config or MainBenchConfig(densities=("dense",))
     layout, ran, _, code, (records, scenes, files, wall) = _bench_run("ablation", dataset, c, out, executor, progress)
@@ -522,7 +522,7 @@ def bench_runtime(
     """The runtime table: seconds per stage per view and per returned grasp for cadgrasp and one_stage (no
     simulation), beside the paper's (RTX 4090). Always here, in this process: concurrent one-thread tasks on
     shared cores would time the contention, not the pipeline."""
-    from cadgrasp.bench.main_output import write_runtime
+    from cadgrasp.bench.main.output import write_runtime
 
     c = config or MainBenchConfig()
     layout, ran, skipped, code, (records, scenes, files, wall) = _bench_run("runtime", dataset, c, out, None, progress)

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from cadgrasp.atomic import atomic_write_bytes, atomic_write_json
-from cadgrasp.bench.main_report import PAPER, histogram_png, markdown_table, pct, success_cell
+from cadgrasp.bench.main.report import PAPER, histogram_png, markdown_table, pct, success_cell
 from cadgrasp.kinematics.hand_model import HandModel
 
 MODES = ("protocol", "strict")

@@ -10,7 +10,7 @@ driver; once per worker process, ``_rows_for``) and returns the scene's per-gras
 writes the parts** and assembles the records in the selection's order (density, then scene name), so the run's
 JSON does not depend on the order in which scenes finish.
 
-Every random stream is seeded by the bench seed and the scene / view (``main_views``, ``main_rows``), never by
+Every random stream is seeded by the bench seed and the scene / view (``main.views``, ``main.rows``), never by
 what ran before in the process, and every part is made with ``PART_THREADS`` (one) torch thread, here as on a
 worker: torch sums a convolution in another order with another thread count, which moves a grasp in its last
 bits and can flip a verdict. So a scene's records (verdicts, scores, energies, chosen IBS) are the same on any
@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from cadgrasp.atomic import atomic_write_json
-from cadgrasp.bench.main_views import render_views, scene_density, select_scenes
+from cadgrasp.bench.main.views import render_views, scene_density, select_scenes
 from cadgrasp.bench.robustness import JITTER, jittered
 from cadgrasp.configs import config_hash, config_to_dict
 from cadgrasp.data.executor import Executor, require_cpu_device
@@ -43,13 +43,13 @@ from cadgrasp.threads import torch_threads
 
 MODES = ("protocol", "strict")
 PER_VIEW_RULE = "one IBS per view (largest valid Q), best of k particles"
-"""The per-view selection of the IBS rows (``main_rows``), in the parts' key: parts made under another rule
+"""The per-view selection of the IBS rows (``main.rows``), in the parts' key: parts made under another rule
 (before it: the lowest energy over all valid IBS) are not reused."""
 
 RowFn = Callable[..., Any]
-"""``fn(observation, scene, seed, grasps_file) -> main_rows.RowOutput``."""
+"""``fn(observation, scene, seed, grasps_file) -> main.rows.RowOutput``."""
 RowsBuilder = Callable[[str, Any], dict[str, RowFn]]
-"""``build(bench, config) -> {row name: RowFn}`` (``main_bench.bench_rows``: loads the models)."""
+"""``build(bench, config) -> {row name: RowFn}`` (``main.bench.bench_rows``: loads the models)."""
 Progress = Callable[[int, int, str], None]
 """``progress(n_done, n_total, note)``, called by the driver after each scene."""
 PART_THREADS = 1
