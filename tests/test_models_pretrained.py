@@ -229,3 +229,19 @@ def test_convert_to_fp16_for_shipping_keeps_extra_and_records_the_source(tmp_pat
     back = ToyNet.from_pretrained(tmp_path / "ship")
     x = torch.randn(4, 3)
     assert torch.allclose(back(x), m(x), atol=1e-2) and back.net[0].weight.dtype == torch.float32
+
+
+def test_one_loader_resolves_folders_files_and_records(tmp_path):
+    from cadgrasp.models.loading import model_folder, recorded_scene_folder, trained_points
+    from cadgrasp.models.pretrained import MissingWeightsError, default_weights_dir
+
+    assert model_folder("default", "ibs", "ibs_diffusion") == default_weights_dir("ibs_diffusion")
+    (tmp_path / "config.json").write_text("{}")
+    assert model_folder(tmp_path / "config.json", "ibs") == tmp_path  # a file inside names its folder
+    with pytest.raises(MissingWeightsError, match="wrist='/nowhere'"):
+        model_folder("/nowhere", "wrist")
+    assert trained_points({"data": {"n_points": 5000}}, None, 20_000) == 5000
+    assert trained_points({"data": {"n_points": 5000}}, 123, 20_000) == 123  # given wins
+    assert trained_points({}, None, 20_000) == 20_000
+    assert recorded_scene_folder({"data": {"scene_weights": "scene_net"}}) == default_weights_dir("scene_net")
+    assert recorded_scene_folder({"data": {"random_scene": {}}}) is None

@@ -56,6 +56,7 @@ from cadgrasp.data.datasets import (
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.geometry.transforms import transform_points
 from cadgrasp.ibs.encoding import decode_channels
+from cadgrasp.models.loading import model_folder, trained_points
 from cadgrasp.models.pretrained import (
     MissingWeightsError,
     PretrainedModel,
@@ -197,9 +198,10 @@ def load_model(kind: str, spec: str | None, device: str) -> LoadedModel:
                 return LoadedModel(kind, note=f"{exc}; baseline only (or pass {flag} RUN)")
         folder = default_weights_dir(kind)
     else:
-        folder = Path(spec)
-        if not folder.exists():
-            raise InputError(f"{flag} {spec}: no such model folder; pass a `cadgrasp train` run folder or default")
+        try:
+            folder = model_folder(spec, flag, kind)
+        except MissingWeightsError as exc:
+            raise InputError(str(exc)) from None
     meta = read_model_config(folder)
     if meta["kind"] != kind:
         raise InputError(f"{flag} {spec}: holds a {meta['kind']} model, not a {kind}; pass a {kind} run folder")
@@ -295,13 +297,9 @@ def pick_views(n: int, max_views: int | None) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, max_views).round().astype(int))
 
 
-def _trained_points(m: LoadedModel, given: int | None, default: int) -> int:
-    """``given``, else the cloud size the model was trained with (its config extra's ``data.n_points``)."""
-    if given is not None:
-        return given
-    rec = m.extra.get("data") if m.model is not None else None
-    n = rec.get("n_points") if isinstance(rec, dict) else None
-    return n if isinstance(n, int) and not isinstance(n, bool) and n > 0 else default
+def _record(m: LoadedModel) -> dict:
+    """A loaded model's training record (config.json ``extra``); empty without a model."""
+    return m.extra if m.model is not None else {}
 
 
 def _threads(cfg: ModelsBenchConfig) -> int | None:
@@ -649,8 +647,8 @@ def bench_models(data: str | Path, config: ModelsBenchConfig | None = None) -> d
     with torch_threads(_threads(c)):
         loaded = {kind: load_model(kind, getattr(c, f"{kind.split('_')[0]}_weights"), c.device) for kind in KINDS}
         scene = loaded["scene_net"]
-        n_points = _trained_points(scene, c.n_points, ViewCloudConfig().n_points)
-        ibs_points = _trained_points(loaded["ibs_diffusion"], c.ibs_points, IBSGridConfig().n_points)
+        n_points = trained_points(_record(scene), c.n_points, ViewCloudConfig().n_points)
+        ibs_points = trained_points(_record(loaded["ibs_diffusion"]), c.ibs_points, IBSGridConfig().n_points)
         c = dataclasses.replace(c, ibs_points=ibs_points)
         metrics, timing, evaluated, info = _scene_and_wrist(root, c, scene, loaded["wrist_diffusion"], n_points)
         ibs_metrics, ibs_timing, ibs_info = _ibs_section(root, c, loaded["ibs_diffusion"], evaluated)

@@ -31,7 +31,6 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -44,10 +43,9 @@ from cadgrasp.models.inputs import (
     IBS_CONDITION_POINTS,
     SCENE_NET_POINTS,
     condition_grids,
-    frozen_scene_net,
     scene_net_inputs,
 )
-from cadgrasp.models.pretrained import MissingWeightsError, default_weights_dir, load_default, read_model_config
+from cadgrasp.models.loading import RECORDED, load_pretrained, recorded_scene_folder, recorded_scene_net, trained_points
 from cadgrasp.models.scene_net import SceneNet
 from cadgrasp.models.scene_seeds import inference_graspness, select_seeds
 from cadgrasp.models.wrist_diffusion import WristDiffusion
@@ -61,8 +59,6 @@ TIMING_KEYS = ("scene_network", "wrist_sampling", "ibs_generation")
 """Keys of ``LearnedStage1.last_timings`` [s], the paper's runtime-table rows of stage 1: the network with its
 inputs and the seed rule; one wrist sample per seed and the ranking; the condition grids, IBS sampling and
 decoding of every candidate."""
-RECORDED = "recorded"
-"""``from_pretrained(scene=...)`` value: the scene network the wrist model records it was trained on."""
 VIEW_FIX = (
     "build it from a depth view: cadgrasp.rendering.view_to_observation / cadgrasp.stage1.oracle_view for a "
     "rendered view, the cadgrasp.camera projection for a real camera or a point cloud"
@@ -213,45 +209,6 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def _trained_points(record: dict, given: int | None, default: int) -> int:
-    """``given``, else ``n_points`` of a model's training record (config.json ``extra``), else ``default``."""
-    if given is not None:
-        return given
-    data = record.get("data")
-    n = data.get("n_points") if isinstance(data, dict) else None
-    return n if isinstance(n, int) and not isinstance(n, bool) and n > 0 else default
-
-
-def _load(kind: str, cls: type, spec: str | Path | Any, arg: str, device: str) -> tuple[Any, Path | None, dict]:
-    """A model of ``kind`` from a folder, ``default`` or an instance; its folder (None for an instance) and its
-    training record (config.json ``extra``; empty for an instance)."""
-    if isinstance(spec, cls):
-        return spec.to(device).eval(), None, {}
-    if isinstance(spec, str) and spec == "default":
-        model = load_default(kind, device)  # MissingWeightsError names how to train them
-        folder = default_weights_dir(kind)
-    else:
-        folder = Path(spec)
-        if folder.is_file() and folder.name in ("config.json", "model.safetensors"):
-            folder = folder.parent
-        if not folder.exists():
-            raise MissingWeightsError(
-                f"{arg}={str(spec)!r}: no such model folder; pass a `cadgrasp train` run folder, a folder written by "
-                "save_pretrained, or 'default' for the shipped weights"
-            )
-        model = cls.from_pretrained(folder, device)  # refuses another kind, corrupt or mismatched weights
-    return model, folder, dict(read_model_config(folder)["extra"])
-
-
-def _recorded_folder(record: dict) -> Path | None:
-    """The scene-network folder a wrist model's training record names (None: none, or a random one)."""
-    data = record.get("data")
-    sw = data.get("scene_weights") if isinstance(data, dict) else None
-    if not isinstance(sw, str):
-        return None
-    return default_weights_dir("scene_net") if sw in ("scene_net", "default") else Path(sw)
-
-
 class LearnedStage1:
     """Observation -> IBS candidates with the three learned models (module docstring). A ``Stage1``."""
 
@@ -307,9 +264,9 @@ class LearnedStage1:
         # here instead of there and back on every sample call (~14 ms per IBS candidate; the same numbers)
         self.ibs.to(memory_format=sampling_layout(torch.device(dev)))
         records = records or {}
-        self.scene_points = _trained_points(records.get("scene_net", {}), self.cfg.scene_points, SCENE_NET_POINTS)
+        self.scene_points = trained_points(records.get("scene_net", {}), self.cfg.scene_points, SCENE_NET_POINTS)
         """Points the scene network sees at most (its training cloud size)."""
-        self.ibs_points = _trained_points(records.get("ibs_diffusion", {}), self.cfg.ibs_points, IBS_CONDITION_POINTS)
+        self.ibs_points = trained_points(records.get("ibs_diffusion", {}), self.cfg.ibs_points, IBS_CONDITION_POINTS)
         """Points voxelized into an IBS condition at most (the IBS model's training cloud size)."""
         self.grid = IBSGrid(ibs.config.resolution, ibs.config.extent_m)
         self.last_timings: dict[str, float] = {}
@@ -331,13 +288,13 @@ class LearnedStage1:
         random one included). A wrist model recording another scene network than ``scene`` is refused: its
         features would mean nothing to it. Missing weights raise ``MissingWeightsError`` naming the fix."""
         cfg = config or LearnedStage1Config()
-        w, _, w_rec = _load("wrist_diffusion", WristDiffusion, wrist, "wrist", cfg.device)
+        w, _, w_rec = load_pretrained("wrist_diffusion", WristDiffusion, wrist, "wrist", cfg.device)
         if isinstance(scene, str) and scene == RECORDED:
-            s, s_rec = cls._recorded(w_rec, cfg.device)
+            s, s_rec = recorded_scene_net(w_rec, cfg.device)
         else:
-            s, s_dir, s_rec = _load("scene_net", SceneNet, scene, "scene", cfg.device)
+            s, s_dir, s_rec = load_pretrained("scene_net", SceneNet, scene, "scene", cfg.device)
             data = w_rec.get("data") if isinstance(w_rec.get("data"), dict) else {}
-            want = _recorded_folder(w_rec)
+            want = recorded_scene_folder(w_rec)
             if s_dir is not None and data.get("random_scene") is not None:
                 raise InputError(
                     f"the wrist model was trained on a randomly initialised scene network (a ci run), not on "
@@ -348,29 +305,8 @@ class LearnedStage1:
                     f"the wrist model was trained on the scene network {data.get('scene_weights')!r} but "
                     f"scene={str(scene)!r} is {s_dir}; pass that scene network (or scene='{RECORDED}')"
                 )
-        i, _, i_rec = _load("ibs_diffusion", IBSDiffusion, ibs, "ibs", cfg.device)
+        i, _, i_rec = load_pretrained("ibs_diffusion", IBSDiffusion, ibs, "ibs", cfg.device)
         return cls(s, w, i, cfg, records={"scene_net": s_rec, "ibs_diffusion": i_rec})
-
-    @staticmethod
-    def _recorded(record: dict, device: str) -> tuple[SceneNet, dict]:
-        """The scene network (and its record) a wrist model's training record names."""
-        from cadgrasp.configs import config_from_dict
-        from cadgrasp.models.scene_net import SceneNetConfig
-
-        data = record.get("data")
-        if not isinstance(data, dict) or (data.get("scene_weights") is None) == (data.get("random_scene") is None):
-            raise InputError(
-                f"scene='{RECORDED}': the wrist model records no scene network it was trained on; pass scene=FOLDER"
-            )
-        folder = _recorded_folder(record)
-        if folder is not None:
-            s, _, rec = _load("scene_net", SceneNet, folder, "scene (recorded by the wrist model)", device)
-            return s, rec
-        random = data.get("random_scene")
-        if random is not None:
-            random = config_from_dict(SceneNetConfig, random, source="the wrist model's training record")
-        net = frozen_scene_net(data.get("scene_weights"), random, int(data.get("random_scene_seed", 0)))
-        return net.to(device), {}
 
     # ------------------------------------------------------------------------------------------ checks
     def check_observation(self, observation: Observation | None) -> Observation:
