@@ -414,302 +414,387 @@ def _train(
     progress: Progress | None,
     init: str | Path | None,
 ) -> dict[str, Any]:
-    from cadgrasp.data.jobs import code_version
-
-    if not world.main:
-        progress = None
+    """One run, in its steps: settle the run folder, build model and data, restore a checkpoint, loop, finish."""
     model_cfg, data_cfg, preset = resolve_preset(task, preset_name, steps, overrides)
-    data_dir, out = Path(data_dir).resolve(), Path(out_dir)
-    settings = {
-        "task": task.name,
-        "preset": preset_name,
-        "model": config_to_dict(model_cfg),
-        "data": config_to_dict(data_cfg),
-        "train": config_to_dict(preset),
-        "data_dir": str(data_dir),
-        "scenes": list(scenes) if scenes is not None else None,
-    }
-    init_record = None
-    if init is not None:  # only then a key: runs without it keep their settings hash
-        init_record = init_source(init)
-        settings["init"] = init_record
-    sha = config_hash(settings)
-    # Every rank runs the read-only checks (so a refusal is raised by all, none waits on the others); only
-    # rank 0 removes an old run (``overwrite``).
-    if world.main or not overwrite:
-        _check_run_folder(out, settings, sha, resume, overwrite and world.main)
-    ckpt_dir, state_path = out / "checkpoint", out / "checkpoint" / STATE_FILE
+    run = _Run(world, task, preset_name, model_cfg, data_cfg, preset, Path(data_dir).resolve(), Path(out_dir), dev)
+    run.settle_folder(scenes, init, resume, overwrite)
+    run.build(scenes, init)
+    run.restore(resume)
+    run.loop(progress if world.main else None)
+    return run.finish()
 
-    seed = preset.seed
-    _seed_all(seed, "init")
-    model = task.build_model(model_cfg)
-    if not isinstance(model, PretrainedModel):
-        raise CadGraspError(f"task {task.name}: build_model returned a {type(model).__name__}, not a PretrainedModel")
-    model.to(dev)
-    if world.distributed:
-        if getattr(task, "sync_batchnorm", False):  # BatchNorm over the global batch, as in one process
-            ddp.convert_sync_batchnorm(model)
-        ddp.broadcast_module(model)
-    # a task may train in another layout (the IBS UNet: channels-last on the CPU); before the optimizer and the EMA
-    # copy the parameters, so their state follows it; checkpoints are saved contiguous either way
-    layout = task.memory_format(dev) if hasattr(task, "memory_format") else None
-    if layout is not None:
-        model.to(memory_format=layout)
-    dataset = task.build_dataset(data_dir, data_cfg, tuple(scenes) if scenes is not None else None)
-    if init is not None:  # after the dataset: a task may start parts of its model there (scene_wrist's init_scene)
-        load_init_weights(model, init)
-    n = len(dataset)
-    if n == 0:
-        raise CadGraspError(f"{data_dir}: the {task.name} dataset holds no samples; check the folder's labels")
-    ddp.check_batch_splits(
-        min(n, preset.batch_size),
-        world,
-        f"the global batch (train.batch_size {preset.batch_size}, dataset of {n} samples)",
-    )
-    weight_key = getattr(task, "loss_weight", None)
-    params = [p for p in model.parameters() if p.requires_grad]
-    if not params:
-        raise CadGraspError(f"task {task.name}: the model has no trainable parameters")
-    # Only now, with model and data built, does the folder become a run (a bad dataset leaves it as it was).
-    if world.main:
-        atomic_write_json(
-            out / "run.json",
-            {
-                "format": RUN_FORMAT,
-                "version": RUN_VERSION,
-                "settings_sha256": sha,
-                "settings": settings,
-                "device": str(dev),
-                "world_size": world.size,
-                "cadgrasp_version": code_version(),
-            },
-        )
-    ddp.barrier(world)  # the others read the checkpoint only once rank 0 has settled the folder
-    optimizer = torch.optim.AdamW(params, lr=preset.lr, weight_decay=preset.weight_decay)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, WarmupCosine(preset.warmup_steps, preset.steps, preset.lr_min / preset.lr)
-    )
-    ema = EMA(model, preset.ema_decay) if preset.ema_decay is not None else None
-    log = MetricsLog(out / "metrics.jsonl")
-    acc = _Log(sums={})
-    step, epoch, batch_i, elapsed, samples_total = 0, 0, 0, 0.0, 0
-    _seed_all(seed, "train")
-    resumed_from = None
-    if resume and state_path.is_file():
-        st = _load_state(state_path)
-        model.load_state_dict(st["model"])
-        optimizer.load_state_dict(st["optimizer"])
-        scheduler.load_state_dict(st["scheduler"])
-        if ema is not None:
-            ema.load_state_dict(st["ema"])
-        step, epoch, batch_i = st["step"], st["epoch"], st["batch"]
-        elapsed, samples_total = st["elapsed_s"], st["samples_total"]
-        acc = _Log(
-            sums=st["log"]["sums"],
-            steps=st["log"]["steps"],
-            samples=st["log"]["samples"],
-            nonfinite=st["log"]["nonfinite"],
-        )
-        _set_rng_state(st["rng"], dev)
-        resumed_from = step
-    if world.main:
-        truncate_after(log.path, step)
 
-    def checkpoint() -> None:
-        if not world.main:
+@dataclass
+class _Position:
+    """Where a run stands (checkpointed with the weights, so a resumed run continues bit for bit)."""
+
+    step: int = 0
+    epoch: int = 0
+    batch: int = 0
+    """Index of the next batch in the epoch's batch list."""
+    elapsed_s: float = 0.0
+    """Seconds spent in training steps, over every session of the run."""
+    samples_total: int = 0
+
+
+class _Run:
+    """The state of one training run and its steps (``_train``)."""
+
+    def __init__(
+        self,
+        world: ddp.World,
+        task: TrainTask,
+        preset_name: str,
+        model_cfg: Any,
+        data_cfg: Any,
+        preset: TrainPreset,
+        data_dir: Path,
+        out: Path,
+        dev: torch.device,
+    ) -> None:
+        self.world, self.task, self.preset_name, self.preset = world, task, preset_name, preset
+        self.model_cfg, self.data_cfg, self.data_dir, self.out, self.dev = model_cfg, data_cfg, data_dir, out, dev
+        self.ckpt_dir = out / "checkpoint"
+        self.state_path = self.ckpt_dir / STATE_FILE
+        self.pos = _Position()
+        self.acc = _Log(sums={})
+        self.resumed_from: int | None = None
+
+    # ------------------------------------------------------------------------------------------------ steps
+    def settle_folder(
+        self, scenes: tuple[str, ...] | None, init: str | Path | None, resume: bool, overwrite: bool
+    ) -> None:
+        """The run's settings and their hash; refuses a folder made with other settings (rank 0 removes an old run
+        when ``overwrite``)."""
+        self.settings = {
+            "task": self.task.name,
+            "preset": self.preset_name,
+            "model": config_to_dict(self.model_cfg),
+            "data": config_to_dict(self.data_cfg),
+            "train": config_to_dict(self.preset),
+            "data_dir": str(self.data_dir),
+            "scenes": list(scenes) if scenes is not None else None,
+        }
+        self.init_record = None
+        if init is not None:  # only then a key: runs without it keep their settings hash
+            self.init_record = init_source(init)
+            self.settings["init"] = self.init_record
+        self.sha = config_hash(self.settings)
+        # Every rank runs the read-only checks (so a refusal is raised by all, none waits on the others); only
+        # rank 0 removes an old run (``overwrite``).
+        if self.world.main or not overwrite:
+            _check_run_folder(self.out, self.settings, self.sha, resume, overwrite and self.world.main)
+
+    def build(self, scenes: tuple[str, ...] | None, init: str | Path | None) -> None:
+        """Model, dataset and trainable parameters; then the folder becomes a run (``run.json``), the optimizer,
+        its schedule and the EMA are made, and the metrics log opened."""
+        from cadgrasp.data.jobs import code_version
+
+        task, world, dev, preset = self.task, self.world, self.dev, self.preset
+        _seed_all(preset.seed, "init")
+        model = task.build_model(self.model_cfg)
+        if not isinstance(model, PretrainedModel):
+            raise CadGraspError(
+                f"task {task.name}: build_model returned a {type(model).__name__}, not a PretrainedModel"
+            )
+        model.to(dev)
+        if world.distributed:
+            if getattr(task, "sync_batchnorm", False):  # BatchNorm over the global batch, as in one process
+                ddp.convert_sync_batchnorm(model)
+            ddp.broadcast_module(model)
+        # a task may train in another layout (the IBS UNet: channels-last on the CPU); before the optimizer and the
+        # EMA copy the parameters, so their state follows it; checkpoints are saved contiguous either way
+        layout = task.memory_format(dev) if hasattr(task, "memory_format") else None
+        if layout is not None:
+            model.to(memory_format=layout)
+        dataset = task.build_dataset(self.data_dir, self.data_cfg, tuple(scenes) if scenes is not None else None)
+        if init is not None:  # after the dataset: a task may start parts of its model there (scene_wrist's init_scene)
+            load_init_weights(model, init)
+        n = len(dataset)
+        if n == 0:
+            raise CadGraspError(f"{self.data_dir}: the {task.name} dataset holds no samples; check the folder's labels")
+        ddp.check_batch_splits(
+            min(n, preset.batch_size),
+            world,
+            f"the global batch (train.batch_size {preset.batch_size}, dataset of {n} samples)",
+        )
+        params = [p for p in model.parameters() if p.requires_grad]
+        if not params:
+            raise CadGraspError(f"task {task.name}: the model has no trainable parameters")
+        # Only now, with model and data built, does the folder become a run (a bad dataset leaves it as it was).
+        if world.main:
+            atomic_write_json(
+                self.out / "run.json",
+                {
+                    "format": RUN_FORMAT,
+                    "version": RUN_VERSION,
+                    "settings_sha256": self.sha,
+                    "settings": self.settings,
+                    "device": str(dev),
+                    "world_size": world.size,
+                    "cadgrasp_version": code_version(),
+                },
+            )
+        ddp.barrier(world)  # the others read the checkpoint only once rank 0 has settled the folder
+        self.model, self.dataset, self.n, self.params = model, dataset, n, params
+        self.optimizer = torch.optim.AdamW(params, lr=preset.lr, weight_decay=preset.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, WarmupCosine(preset.warmup_steps, preset.steps, preset.lr_min / preset.lr)
+        )
+        self.ema = EMA(model, preset.ema_decay) if preset.ema_decay is not None else None
+        self.log = MetricsLog(self.out / "metrics.jsonl")
+
+    def restore(self, resume: bool) -> None:
+        """Seed the training streams, then continue from the checkpoint when resuming (weights, optimizer, schedule,
+        EMA, position, the running log sums and every random generator)."""
+        _seed_all(self.preset.seed, "train")
+        if resume and self.state_path.is_file():
+            st = _load_state(self.state_path)
+            self.model.load_state_dict(st["model"])
+            self.optimizer.load_state_dict(st["optimizer"])
+            self.scheduler.load_state_dict(st["scheduler"])
+            if self.ema is not None:
+                self.ema.load_state_dict(st["ema"])
+            self.pos = _Position(st["step"], st["epoch"], st["batch"], st["elapsed_s"], st["samples_total"])
+            lg = st["log"]
+            self.acc = _Log(sums=lg["sums"], steps=lg["steps"], samples=lg["samples"], nonfinite=lg["nonfinite"])
+            _set_rng_state(st["rng"], self.dev)
+            self.resumed_from = self.pos.step
+        if self.world.main:
+            truncate_after(self.log.path, self.pos.step)
+
+    def checkpoint(self) -> None:
+        """The trainer state and the (EMA) weights in ``checkpoint/``, and the loss plot (rank 0)."""
+        if not self.world.main:
             return
+        p = self.pos
         st = {
-            "step": step,
-            "epoch": epoch,
-            "batch": batch_i,
-            "elapsed_s": elapsed,
-            "samples_total": samples_total,
-            "model": model.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "scheduler": scheduler.state_dict(),
-            "ema": ema.state_dict() if ema is not None else None,
-            "rng": _rng_state(dev),
-            "log": acc.state(),
+            "step": p.step,
+            "epoch": p.epoch,
+            "batch": p.batch,
+            "elapsed_s": p.elapsed_s,
+            "samples_total": p.samples_total,
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "ema": self.ema.state_dict() if self.ema is not None else None,
+            "rng": _rng_state(self.dev),
+            "log": self.acc.state(),
         }
         buf = io.BytesIO()
         torch.save(st, buf)
-        with _weights(model, ema.shadow if ema is not None else None):
-            model.save_pretrained(ckpt_dir, extra={"step": step, "of_steps": preset.steps, "task": task.name})
-        atomic_write_bytes(state_path, buf.getvalue())
-        plot_loss_curves(read_metrics(log.path), out / "loss.png", title=f"{task.name} / {preset_name}")
+        with _weights(self.model, self.ema.shadow if self.ema is not None else None):
+            extra = {"step": p.step, "of_steps": self.preset.steps, "task": self.task.name}
+            self.model.save_pretrained(self.ckpt_dir, extra=extra)
+        atomic_write_bytes(self.state_path, buf.getvalue())
+        plot_loss_curves(
+            read_metrics(self.log.path), self.out / "loss.png", title=f"{self.task.name} / {self.preset_name}"
+        )
 
-    bf16 = preset.precision == "bf16"
-    loader_gen = torch.Generator()
-    it, batches = None, []
-    last_ckpt = step if resumed_from is not None else -1
-    first_loss = None
-    t_run = time.perf_counter()
-    stop = False
-    with _stop_on_sigint() as flag:
-        acc.t0 = time.perf_counter()
-        # One process stops as soon as Ctrl-C comes; ranks stop together, at the step where they agreed to.
-        while step < preset.steps and not stop and not (flag["stop"] and not world.distributed):
-            t_step = time.perf_counter()
-            if it is None:
-                batches = epoch_batches(n, preset.batch_size, seed, epoch)
-                if hasattr(dataset, "set_epoch"):
-                    dataset.set_epoch(epoch)
-                loader_gen.manual_seed(derive_seed(seed, "loader", epoch))
-                it = iter(
-                    DataLoader(
-                        dataset,
-                        batch_sampler=[ddp.rank_share(b, world)[1] for b in batches[batch_i:]],
-                        collate_fn=task.collate,
-                        num_workers=preset.num_workers,
-                        worker_init_fn=functools.partial(_worker_init, seed, epoch) if preset.num_workers else None,
-                        generator=loader_gen,  # its own: the loader must not draw from the global generator
-                        pin_memory=dev.type == "cuda",
-                    )
-                )
-            try:
-                batch = next(it)
-            except RuntimeError:
-                if flag["stop"]:  # a worker hit by the same Ctrl-C
-                    break
-                raise
-            bs = len(batches[batch_i])
-            positions, share = ddp.rank_share(batches[batch_i], world)
-            batch = {k: v.to(dev, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-            batch["sample_seeds"] = [derive_seed(seed, "sample", step, j) for j in positions]
-            if world.distributed:
-                batch["global_sum"] = functools.partial(ddp.all_reduce_sum, device=dev)
-                _seed_all(seed, "step", step, "rank", world.rank)
-            model.train()
-            with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=bf16):
-                terms = task.loss(model, batch)
-            loss = terms.get("loss") if isinstance(terms, dict) else None
-            if not isinstance(loss, torch.Tensor) or loss.ndim != 0:
-                raise CadGraspError(f"task {task.name}: loss() must return a dict whose 'loss' is a scalar tensor")
-            lr = optimizer.param_groups[0]["lr"]
-            optimizer.zero_grad(set_to_none=True)
-            if world.distributed:
-                weight = _loss_weight(terms, weight_key, len(share), task.name)
-                factor, weight_total = ddp.loss_scale(weight, dev, world)
-                (loss.float() * factor).backward()
-                ddp.all_reduce_gradients(params)
-            else:
-                loss.float().backward()
-            bad = False
-            for p in params:
-                if p.grad is not None and not torch.isfinite(p.grad).all():
-                    p.grad.nan_to_num_(nan=0.0, posinf=0.0, neginf=0.0)
-                    bad = True
-            if preset.grad_clip > 0:
-                gnorm = float(torch.nn.utils.clip_grad_norm_(params, preset.grad_clip))
-            else:
-                gnorm = float(
-                    torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in params if p.grad is not None]))
-                )
-            optimizer.step()
-            scheduler.step()
-            if world.distributed:
-                ddp.average_buffers(model, world)
-            if ema is not None:
-                ema.update(model)
-            step += 1
-            samples_total += bs
-            batch_i += 1
-            if batch_i >= len(batches):
-                epoch, batch_i, it = epoch + 1, 0, None
-            # Scalars only: a task may return tensors for its own use; they are not logged.
-            values = {
-                k: float(v.detach().float()) if isinstance(v, torch.Tensor) else float(v)
-                for k, v in terms.items()
-                if (isinstance(v, torch.Tensor) and v.numel() == 1) or isinstance(v, int | float)
-            }
-            if world.distributed:
-                values, stop = _reduce_terms(values, weight, weight_total, weight_key, flag["stop"], dev, world)
-            else:
-                stop = flag["stop"]
-            if first_loss is None:
-                first_loss = values["loss"]
-            for k, v in values.items():
-                acc.sums[k] = acc.sums.get(k, 0.0) + v
-            acc.sums["grad_norm"] = acc.sums.get("grad_norm", 0.0) + gnorm
-            acc.sums["lr"] = acc.sums.get("lr", 0.0) + lr
-            acc.steps += 1
-            acc.samples += bs
-            acc.nonfinite += int(bad)
-            elapsed += time.perf_counter() - t_step
-            if step % preset.log_every == 0 or step == preset.steps:
-                now = time.perf_counter()
-                row = {"step": step, "epoch": epoch}
-                row["lr"] = acc.sums.pop("lr") / acc.steps
-                row |= {k: v / acc.steps for k, v in acc.sums.items()}
-                row["nonfinite_grad_steps"] = acc.nonfinite
-                row["samples_per_s"] = acc.samples / max(now - acc.t0, 1e-9)
-                row["elapsed_s"] = elapsed
-                if world.main:
-                    log.append(row)
-                acc = _Log(sums={}, t0=now)
-            if progress is not None:
-                progress(step, preset.steps, f"loss {values['loss']:.4g} lr {lr:.2e}")
-            if step % preset.checkpoint_every == 0 or step == preset.steps:
-                checkpoint()
-                last_ckpt = step
-        if (stop or flag["stop"]) and step < preset.steps:
-            if last_ckpt != step:
-                checkpoint()
-            ddp.barrier(world)
-            raise TrainingInterrupted(step, preset.steps, ckpt_dir)
-    wall = time.perf_counter() - t_run
-    ddp.barrier(world)  # rank 0 has written every metrics line
-    rows = read_metrics(log.path)
-    summary = {
-        "task": task.name,
-        "preset": preset_name,
-        "out": str(out),
-        "model": str(out / "model.safetensors"),
-        "metrics": str(log.path),
-        "loss_png": str(out / "loss.png"),
-        "steps": preset.steps,
-        "steps_this_run": preset.steps - (resumed_from or 0),
-        "resumed_from": resumed_from,
-        "wall_s": elapsed,
-        "wall_s_this_run": wall,
-        "samples_per_s": samples_total / elapsed if elapsed > 0 else None,
-        "batch_size": preset.batch_size,
-        "world_size": world.size,
-        "device": str(dev),
-        "first_loss": rows[0].get("loss") if rows else first_loss,
-        "final_loss": rows[-1].get("loss") if rows else None,
-        "dataset_items": n,
-    }
-    scenes_used = dataset_scenes(dataset)
-    extra = {
-        "task": task.name,
-        "preset": preset_name,
-        "steps": preset.steps,
-        "wall_s": elapsed,
-        "samples_per_s": summary["samples_per_s"],
-        "device": str(dev),
-        "world_size": world.size,
-        "data_dir": str(data_dir),
-        "dataset_items": n,
-        "dataset_scenes": scenes_used,
-        "final_loss": summary["final_loss"],
-        "train": config_to_dict(preset),
-        "data": config_to_dict(data_cfg),
-        "settings_sha256": sha,
-        "cadgrasp_version": code_version(),
-    }
-    if init_record is not None:
-        extra["init"] = init_record
-    if world.main:
-        with _weights(model, ema.shadow if ema is not None else None):
-            model.save_pretrained(out, extra=extra)
-            finalize = getattr(task, "finalize", None)
-            if finalize is not None:  # e.g. the joint scene_wrist task exports its two halves
-                finalize(model, out, extra)
-        plot_loss_curves(rows, out / "loss.png", title=f"{task.name} / {preset_name}")
-    ddp.barrier(world)  # every rank returns with the run folder complete
-    summary["dataset_scenes"] = len(scenes_used) if scenes_used is not None else None
-    return summary
+    def _batches(self, loader_gen: torch.Generator) -> tuple[list[list[int]], Iterator[dict]]:
+        """The epoch's batch list and a loader over its batches from the current one on (this rank's share)."""
+        preset, seed, epoch = self.preset, self.preset.seed, self.pos.epoch
+        batches = epoch_batches(self.n, preset.batch_size, seed, epoch)
+        if hasattr(self.dataset, "set_epoch"):
+            self.dataset.set_epoch(epoch)
+        loader_gen.manual_seed(derive_seed(seed, "loader", epoch))
+        it = iter(
+            DataLoader(
+                self.dataset,
+                batch_sampler=[ddp.rank_share(b, self.world)[1] for b in batches[self.pos.batch :]],
+                collate_fn=self.task.collate,
+                num_workers=preset.num_workers,
+                worker_init_fn=functools.partial(_worker_init, seed, epoch) if preset.num_workers else None,
+                generator=loader_gen,  # its own: the loader must not draw from the global generator
+                pin_memory=self.dev.type == "cuda",
+            )
+        )
+        return batches, it
+
+    def _step(
+        self, batch: dict, positions: list[int], share: list[int]
+    ) -> tuple[dict, float, float, bool, float, float]:
+        """One optimizer step on ``batch``: the loss terms, its loss weight and the global one (data-parallel), the
+        gradient norm, whether a gradient had to be cleaned of NaN / inf, and the learning rate it ran with."""
+        task, world, dev, preset, model = self.task, self.world, self.dev, self.preset, self.model
+        seed, step = preset.seed, self.pos.step
+        batch = {k: v.to(dev, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+        batch["sample_seeds"] = [derive_seed(seed, "sample", step, j) for j in positions]
+        if world.distributed:
+            batch["global_sum"] = functools.partial(ddp.all_reduce_sum, device=dev)
+            _seed_all(seed, "step", step, "rank", world.rank)
+        model.train()
+        with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=preset.precision == "bf16"):
+            terms = task.loss(model, batch)
+        loss = terms.get("loss") if isinstance(terms, dict) else None
+        if not isinstance(loss, torch.Tensor) or loss.ndim != 0:
+            raise CadGraspError(f"task {task.name}: loss() must return a dict whose 'loss' is a scalar tensor")
+        lr = self.optimizer.param_groups[0]["lr"]
+        self.optimizer.zero_grad(set_to_none=True)
+        weight = weight_total = 0.0
+        if world.distributed:
+            weight = _loss_weight(terms, getattr(task, "loss_weight", None), len(share), task.name)
+            factor, weight_total = ddp.loss_scale(weight, dev, world)
+            (loss.float() * factor).backward()
+            ddp.all_reduce_gradients(self.params)
+        else:
+            loss.float().backward()
+        bad = False
+        for p in self.params:
+            if p.grad is not None and not torch.isfinite(p.grad).all():
+                p.grad.nan_to_num_(nan=0.0, posinf=0.0, neginf=0.0)
+                bad = True
+        if preset.grad_clip > 0:
+            gnorm = float(torch.nn.utils.clip_grad_norm_(self.params, preset.grad_clip))
+        else:
+            norms = [p.grad.norm() for p in self.params if p.grad is not None]
+            gnorm = float(torch.linalg.vector_norm(torch.stack(norms)))
+        self.optimizer.step()
+        self.scheduler.step()
+        if world.distributed:
+            ddp.average_buffers(model, world)
+        if self.ema is not None:
+            self.ema.update(model)
+        return terms, weight, weight_total, bad, gnorm, lr
+
+    def _account(self, values: dict[str, float], gnorm: float, lr: float, bs: int, bad: bool) -> None:
+        """Add a step to the running sums; every ``log_every`` steps (and at the last) write their means."""
+        acc, preset, pos = self.acc, self.preset, self.pos
+        for k, v in values.items():
+            acc.sums[k] = acc.sums.get(k, 0.0) + v
+        acc.sums["grad_norm"] = acc.sums.get("grad_norm", 0.0) + gnorm
+        acc.sums["lr"] = acc.sums.get("lr", 0.0) + lr
+        acc.steps += 1
+        acc.samples += bs
+        acc.nonfinite += int(bad)
+        if pos.step % preset.log_every == 0 or pos.step == preset.steps:
+            now = time.perf_counter()
+            row = {"step": pos.step, "epoch": pos.epoch}
+            row["lr"] = acc.sums.pop("lr") / acc.steps
+            row |= {k: v / acc.steps for k, v in acc.sums.items()}
+            row["nonfinite_grad_steps"] = acc.nonfinite
+            row["samples_per_s"] = acc.samples / max(now - acc.t0, 1e-9)
+            row["elapsed_s"] = pos.elapsed_s
+            if self.world.main:
+                self.log.append(row)
+            self.acc = _Log(sums={}, t0=now)
+
+    def loop(self, progress: Progress | None) -> None:
+        """Steps until the preset's last, checkpointing every ``checkpoint_every``; Ctrl-C checkpoints and raises
+        ``TrainingInterrupted`` (every rank at the step where they agreed to stop)."""
+        preset, world, pos = self.preset, self.world, self.pos
+        loader_gen = torch.Generator()
+        it, batches = None, []
+        last_ckpt = pos.step if self.resumed_from is not None else -1
+        self.first_loss = None
+        self.t_run = time.perf_counter()
+        stop = False
+        with _stop_on_sigint() as flag:
+            self.acc.t0 = time.perf_counter()
+            # One process stops as soon as Ctrl-C comes; ranks stop together, at the step where they agreed to.
+            while pos.step < preset.steps and not stop and not (flag["stop"] and not world.distributed):
+                t_step = time.perf_counter()
+                if it is None:
+                    batches, it = self._batches(loader_gen)
+                try:
+                    batch = next(it)
+                except RuntimeError:
+                    if flag["stop"]:  # a worker hit by the same Ctrl-C
+                        break
+                    raise
+                bs = len(batches[pos.batch])
+                positions, share = ddp.rank_share(batches[pos.batch], world)
+                terms, weight, weight_total, bad, gnorm, lr = self._step(batch, positions, share)
+                pos.step += 1
+                pos.samples_total += bs
+                pos.batch += 1
+                if pos.batch >= len(batches):
+                    pos.epoch, pos.batch, it = pos.epoch + 1, 0, None
+                # Scalars only: a task may return tensors for its own use; they are not logged.
+                values = {
+                    k: float(v.detach().float()) if isinstance(v, torch.Tensor) else float(v)
+                    for k, v in terms.items()
+                    if (isinstance(v, torch.Tensor) and v.numel() == 1) or isinstance(v, int | float)
+                }
+                if world.distributed:
+                    key = getattr(self.task, "loss_weight", None)
+                    values, stop = _reduce_terms(values, weight, weight_total, key, flag["stop"], self.dev, world)
+                else:
+                    stop = flag["stop"]
+                if self.first_loss is None:
+                    self.first_loss = values["loss"]
+                pos.elapsed_s += time.perf_counter() - t_step
+                self._account(values, gnorm, lr, bs, bad)
+                if progress is not None:
+                    progress(pos.step, preset.steps, f"loss {values['loss']:.4g} lr {lr:.2e}")
+                if pos.step % preset.checkpoint_every == 0 or pos.step == preset.steps:
+                    self.checkpoint()
+                    last_ckpt = pos.step
+            if (stop or flag["stop"]) and pos.step < preset.steps:
+                if last_ckpt != pos.step:
+                    self.checkpoint()
+                ddp.barrier(world)
+                raise TrainingInterrupted(pos.step, preset.steps, self.ckpt_dir)
+
+    def finish(self) -> dict[str, Any]:
+        """The final (EMA) weights with their training record in the run folder, the loss plot, and the summary."""
+        from cadgrasp.data.jobs import code_version
+
+        wall = time.perf_counter() - self.t_run
+        world, preset, pos, task, out = self.world, self.preset, self.pos, self.task, self.out
+        ddp.barrier(world)  # rank 0 has written every metrics line
+        rows = read_metrics(self.log.path)
+        elapsed = pos.elapsed_s
+        summary = {
+            "task": task.name,
+            "preset": self.preset_name,
+            "out": str(out),
+            "model": str(out / "model.safetensors"),
+            "metrics": str(self.log.path),
+            "loss_png": str(out / "loss.png"),
+            "steps": preset.steps,
+            "steps_this_run": preset.steps - (self.resumed_from or 0),
+            "resumed_from": self.resumed_from,
+            "wall_s": elapsed,
+            "wall_s_this_run": wall,
+            "samples_per_s": pos.samples_total / elapsed if elapsed > 0 else None,
+            "batch_size": preset.batch_size,
+            "world_size": world.size,
+            "device": str(self.dev),
+            "first_loss": rows[0].get("loss") if rows else self.first_loss,
+            "final_loss": rows[-1].get("loss") if rows else None,
+            "dataset_items": self.n,
+        }
+        scenes_used = dataset_scenes(self.dataset)
+        extra = {
+            "task": task.name,
+            "preset": self.preset_name,
+            "steps": preset.steps,
+            "wall_s": elapsed,
+            "samples_per_s": summary["samples_per_s"],
+            "device": str(self.dev),
+            "world_size": world.size,
+            "data_dir": str(self.data_dir),
+            "dataset_items": self.n,
+            "dataset_scenes": scenes_used,
+            "final_loss": summary["final_loss"],
+            "train": config_to_dict(preset),
+            "data": config_to_dict(self.data_cfg),
+            "settings_sha256": self.sha,
+            "cadgrasp_version": code_version(),
+        }
+        if self.init_record is not None:
+            extra["init"] = self.init_record
+        if world.main:
+            with _weights(self.model, self.ema.shadow if self.ema is not None else None):
+                self.model.save_pretrained(out, extra=extra)
+                finalize = getattr(task, "finalize", None)
+                if finalize is not None:  # e.g. the joint scene_wrist task exports its two halves
+                    finalize(self.model, out, extra)
+            plot_loss_curves(rows, out / "loss.png", title=f"{task.name} / {self.preset_name}")
+        ddp.barrier(world)  # every rank returns with the run folder complete
+        summary["dataset_scenes"] = len(scenes_used) if scenes_used is not None else None
+        return summary
 
 
 def _loss_weight(terms: dict[str, Any], key: str | None, samples: int, task_name: str) -> float:
