@@ -10,7 +10,5 @@ if [ ! -f "$OUT/generate-dense.manifest.json" ]; then
   cadgrasp scenes generate "$OUT" --density dense --objects random_urdfs --split train --count 8 --seed 0
 fi
 cadgrasp synth "$OUT" --hand leap --grasps-per-object 8 --seed 0 --batch 32 --max-rounds 2 --no-graspness
-# derived labels (deterministic; each step is resumable):
-cadgrasp scenes render "$OUT" --views 8                      # OUT/views/<scene>/view_XXXX.npz
-cadgrasp synth "$OUT" --hand leap --grasps-per-object 8 --seed 0 --batch 32 --max-rounds 2   # grasps done: graspness only
-cadgrasp ibs "$OUT" --views all                              # OUT/ibs/<scene>.npz
+# derived labels (deterministic, resumable): OUT/views (8 per scene), OUT/graspness, OUT/ibs (visibility of every view)
+cadgrasp data prepare "$OUT" --views 8

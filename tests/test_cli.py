@@ -49,10 +49,7 @@ def test_learned_demo_reports_what_it_measured(capsys, tmp_path):
 
 
 def test_eval_json_has_the_promised_fields(capsys):
-    assert (
-        main(["eval", "--scene", str(BOX_SCENE), "--grasps", str(BOX_GRASPS["leap"]), "--mode", "strict", "--json"])
-        == 0
-    )
+    assert main(["eval", str(BOX_SCENE), str(BOX_GRASPS["leap"]), "--mode", "strict", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert {"success_rate", "n", "mode", "records"} <= set(out)
     assert out["mode"] == "strict" and out["n"] == 1
@@ -60,14 +57,14 @@ def test_eval_json_has_the_promised_fields(capsys):
 
 
 def test_eval_text_output(capsys):
-    assert main(["eval", "--scene", str(BOX_SCENE), "--grasps", str(BOX_GRASPS["leap"])]) == 0
+    assert main(["eval", str(BOX_SCENE), str(BOX_GRASPS["leap"])]) == 0
     assert "success rate: 1.000 (1/1, protocol mode)" in capsys.readouterr().out
 
 
 def test_bad_input_exits_2_with_a_message(tmp_path, capsys):
     bad = tmp_path / "g.json"
     bad.write_text(json.dumps({"format": "cadgrasp.grasps", "version": 1, "hand": "shadow", "grasps": []}))
-    assert main(["eval", "--scene", str(BOX_SCENE), "--grasps", str(bad)]) == 2
+    assert main(["eval", str(BOX_SCENE), str(bad)]) == 2
     err = capsys.readouterr().err
     assert "unknown hand 'shadow'" in err and "leap" in err
 
@@ -101,7 +98,7 @@ def test_assets_fetch_json_of_cached_assets(capsys):
 def test_eval_flags_come_from_eval_config(capsys):
     from cadgrasp.sim_eval import EvalConfig
 
-    args = ["eval", "--scene", str(BOX_SCENE), "--grasps", str(BOX_GRASPS["leap"]), "--workers", "1", "--json"]
+    args = ["eval", str(BOX_SCENE), str(BOX_GRASPS["leap"]), "--workers", "1", "--json"]
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["mode"] == EvalConfig().mode  # the default is the dataclass's, not re-declared by the CLI
@@ -197,23 +194,26 @@ def test_ibs_compute_and_show(tmp_path, capsys):
     shutil.copy(BOX_GRASPS["leap"], d / "grasps" / "box.json")
     assert main(["scenes", "render", str(d), "--views", "1", "--size", "64x48", "--backend", "raycast", "--json"]) == 0
     capsys.readouterr()
-    assert main(["ibs", str(d), "--views", "all", "--json"]) == 0
+    assert main(["ibs", "label", str(d), "--views", "all", "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["ibs_written"] == 1 and s["with_thumb_and_other_contact"] == 1.0 and s["visible_fraction"] == 1.0
     assert json.loads((d / "ibs" / "config.json").read_text())["config"]["views"] == "all"  # resolved config beside
-    assert main(["ibs", str(d), "--views", "all", "--json"]) == 0
+    assert main(["ibs", "label", str(d), "--views", "all", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["scenes_skipped"] == 1
     for out in ("ibs.png", "ibs.html"):
-        assert main(["ibs", str(d), "show", "--scene", "box", "--out", str(tmp_path / out)]) == 0
+        assert main(["ibs", "show", str(d), "--scene", "box", "--out", str(tmp_path / out)]) == 0
         assert (tmp_path / out).stat().st_size > 1000
     capsys.readouterr()
-    assert main(["ibs", str(d), "--json", "show", "--out", str(tmp_path / "j.png")]) == 0  # --json before show
-    shown = json.loads(capsys.readouterr().out)
+    # the earlier grammar still works for one release, with a deprecation line: --json before show kept
+    assert main(["ibs", str(d), "--json", "show", "--out", str(tmp_path / "j.png")]) == 0
+    out = capsys.readouterr()
+    assert "deprecated; use `cadgrasp ibs show" in out.err
+    shown = json.loads(out.out)
     assert shown["scene"] == "box" and shown["grasp"] == 0 and shown["thumb_voxels"] > 0
     html = (tmp_path / "ibs.html").read_text()
     assert "<script>" in html and "http" not in html.split("<script>")[1]  # self-contained
-    assert main(["ibs", str(tmp_path), "show", "--out", str(tmp_path / "x.png")]) == 2
-    assert main(["ibs", str(d), "--resolution", "20"]) == 2  # other settings: refused, not silently stale
+    assert main(["ibs", "show", str(tmp_path), "--out", str(tmp_path / "x.png")]) == 2
+    assert main(["ibs", "label", str(d), "--resolution", "20"]) == 2  # other settings: refused, not silently stale
     assert "other settings" in capsys.readouterr().err
 
 
@@ -270,7 +270,7 @@ def test_synth_json_then_eval_confirms(tmp_path, capsys):
     assert set(out["rejected"]) >= {"penetration", "pregrasp_collision", "not_lifted"}
     if out["kept"]:
         grasps = str(tmp_path / "grasps" / "box.npz")
-        assert main(["eval", "--scene", str(tmp_path / "box.json"), "--grasps", grasps, "--json"]) == 0
+        assert main(["eval", str(tmp_path / "box.json"), grasps, "--json"]) == 0
         assert json.loads(capsys.readouterr().out)["success_rate"] == 1.0
     assert main(args) == 0  # resumed: nothing to do
     assert "1 already done" in capsys.readouterr().out
@@ -361,3 +361,18 @@ def test_progress_is_one_line_per_item_where_stderr_is_a_log(capsys):
     with progress_bar(0, "render", enabled=False) as bar:  # --json: nothing
         bar(1, 3)
     assert capsys.readouterr().err == ""
+
+
+def test_earlier_cli_forms_map_to_todays_grammar_with_a_deprecation_line(capsys):
+    from cadgrasp.cli.main import current_grammar
+
+    assert current_grammar(["ibs", "D", "--views", "all"])[0] == ["ibs", "label", "D", "--views", "all"]
+    new, line = current_grammar(["ibs", "D", "--json", "show", "--out", "x.png"])
+    assert new == ["ibs", "show", "D", "--out", "x.png", "--json"] and "ibs show D" in line
+    new, line = current_grammar(["eval", "--scene=s.json", "--mode", "strict", "--grasps", "g.npz"])
+    assert new == ["eval", "s.json", "g.npz", "--mode", "strict"] and "eval SCENE GRASPS" in line
+    for today in (["ibs", "label", "D"], ["ibs", "show", "D", "--out", "x"], ["eval", "s", "g"], ["ibs", "--help"]):
+        assert current_grammar(today) == (today, None)
+    assert main(["eval", "--scene", str(BOX_SCENE), "--grasps", str(BOX_GRASPS["leap"]), "--json"]) == 0
+    out = capsys.readouterr()
+    assert json.loads(out.out)["n"] == 1 and out.err.count("\n") == 1 and "deprecated" in out.err

@@ -1,4 +1,7 @@
-"""``cadgrasp eval``: run grasps through the MuJoCo lift protocol and print verdicts."""
+"""``cadgrasp eval SCENE GRASPS``: run grasps through the MuJoCo lift protocol and print verdicts.
+
+The earlier form ``cadgrasp eval --scene SCENE --grasps GRASPS`` still works for one release, with a deprecation
+line (``cli.main.current_grammar``)."""
 
 import argparse
 
@@ -11,8 +14,8 @@ from cadgrasp.sim_eval.config import MODES
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate grasps in a scene (lift protocol, MuJoCo)", description=__doc__)
-    p.add_argument("--scene", required=True, help="the scene file (scene.json) the grasps were made for")
-    p.add_argument("--grasps", required=True, help="grasp file (.json or .npz) of a registered hand")
+    p.add_argument("scene", metavar="SCENE", help="the scene file (scene.json) the grasps were made for")
+    p.add_argument("grasps", metavar="GRASPS", help="grasp file (.json or .npz) of a registered hand")
     add_config_arguments(
         p,
         EvalConfig,

@@ -1,15 +1,15 @@
-"""``cadgrasp ibs DIR`` computes sparse IBS labels for every stored grasp; ``cadgrasp ibs DIR show`` draws one.
+"""``cadgrasp ibs label DIR`` computes sparse IBS labels for every stored grasp; ``cadgrasp ibs show DIR`` draws one.
 
 DIR is the dataset folder (``docs/formats.md``): DIR/<scene>.json, DIR/grasps/<scene>.npz and
 DIR/views/<scene>/view_XXXX.npz -> DIR/ibs/<scene>.npz, with the job's manifest and resolved config in
 DIR/ibs/. ``--scene`` is a scene name (the file stem inside DIR, e.g. dense_00001), as in every dataset
-command. The labelling flags go before ``show``; the picture's flags after it.
+command. The earlier forms ``cadgrasp ibs DIR`` and ``cadgrasp ibs DIR show`` still work for one release, with a
+deprecation line (``cli.main.current_grammar``).
 """
 
 import argparse
 
 from cadgrasp.cli._common import (
-    JSON_HELP,
     add_json_flag,
     add_ray_flag,
     dataset_folder,
@@ -28,31 +28,34 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     from cadgrasp.ibs.grid import IBSGrid
 
     p = sub.add_parser(
-        "ibs", help="sparse IBS labels of a dataset (resumable); `ibs DIR show` draws one", description=__doc__
+        "ibs", help="sparse IBS labels of a dataset (resumable); `ibs show DIR` draws one", description=__doc__
     )
-    p.add_argument("dir", metavar="DIR", help="the dataset folder (scene files and DIR/grasps/ from `cadgrasp synth`)")
-    add_config_arguments(p, IBSDatasetConfig, include=["views", "seed"])
+    s = p.add_subparsers(dest="ibs_command", required=True, metavar="{label,show}")
+    lb = s.add_parser("label", help="IBS labels of every stored grasp of DIR (resumable)", description=__doc__)
+    lb.add_argument("dir", metavar="DIR", help="the dataset folder (scene files and DIR/grasps/ from `cadgrasp synth`)")
+    add_config_arguments(lb, IBSDatasetConfig, include=["views", "seed"])
     add_config_arguments(
-        p, IBSGrid, include=["resolution"], helps={"resolution": "IBS grid voxels per axis"}, defaults=_grid()
+        lb, IBSGrid, include=["resolution"], helps={"resolution": "IBS grid voxels per axis"}, defaults=_grid()
     )
-    p.add_argument("--device", type=device_name, default="cpu", help="cpu or cuda[:N] for the labelling (default: cpu)")
-    p.add_argument(
+    lb.add_argument(
+        "--device", type=device_name, default="cpu", help="cpu or cuda[:N] for the labelling (default: cpu)"
+    )
+    lb.add_argument(
         "--overwrite",
         action="store_true",
         help="recompute every scene even if DIR/ibs was made with other settings (default: refuse)",
     )
-    add_ray_flag(p)
-    add_json_flag(p)
-    p.set_defaults(func=run_compute)
-    s = p.add_subparsers(dest="ibs_command", required=False, metavar="[show]")
+    add_ray_flag(lb)
+    add_json_flag(lb)
+    lb.set_defaults(func=run_compute)
     w = s.add_parser(
         "show", help="picture of one IBS with the scene cloud and the hand (.png or .html)", description=__doc__
     )
+    w.add_argument("dir", metavar="DIR", help="the dataset folder with IBS labels (DIR/ibs/)")
     w.add_argument("--scene", default=None, help="scene name, a file stem in DIR (default: the first with IBS)")
     w.add_argument("--grasp", type=int_at_least(0), default=0, help="grasp index in the scene's IBS file (default: 0)")
     w.add_argument("--out", required=True, help="picture file, .png or .html (required)")
-    # SUPPRESS: `ibs DIR --json show` keeps the --json given before `show` (a subparser default would reset it).
-    w.add_argument("--json", action="store_true", default=argparse.SUPPRESS, help=JSON_HELP)
+    add_json_flag(w)
     w.set_defaults(func=run_show)
 
 

@@ -22,7 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "scenes": ("cadgrasp.cli.scenes", "generate, render and show cluttered scenes"),
     "synth": ("cadgrasp.cli.synth", "grasp-data synthesis: validated grasps and graspness labels"),
     "data": ("cadgrasp.cli.data", "dataset folders: `data info DIR` reports what one holds"),
-    "ibs": ("cadgrasp.cli.ibs", "sparse IBS labels of a dataset (resumable); `ibs DIR show` draws one"),
+    "ibs": ("cadgrasp.cli.ibs", "sparse IBS labels of a dataset (resumable); `ibs show DIR` draws one"),
     "train": (
         "cadgrasp.cli.train",
         "train a stage-1 model (scene, wrist, scene_wrist, ibs) on a dataset folder; resumable",
@@ -61,9 +61,46 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     return p
 
 
+def current_grammar(argv: list[str]) -> tuple[list[str], str | None]:
+    """``argv`` in today's grammar, ``cadgrasp <noun> <verb> [DIR]`` with positional inputs, and the deprecation
+    line for an earlier form (None: already today's). The earlier forms, kept for one release:
+    ``ibs DIR [flags]`` (now ``ibs label DIR``), ``ibs DIR [flags] show [flags]`` (now ``ibs show DIR``; of the
+    flags before ``show`` only ``--json`` ever applied to it) and ``eval --scene S --grasps G`` (now ``eval S G``)."""
+    if len(argv) >= 2 and argv[0] == "ibs" and not argv[1].startswith("-") and argv[1] not in ("label", "show"):
+        if "show" in argv[2:]:
+            k = argv.index("show", 2)
+            before = ["--json"] if "--json" in argv[2:k] else []
+            new = ["ibs", "show", argv[1], *argv[k + 1 :], *before]
+            return new, f"`cadgrasp ibs DIR show` is deprecated; use `cadgrasp ibs show {argv[1]}`"
+        return ["ibs", "label", *argv[1:]], f"`cadgrasp ibs DIR` is deprecated; use `cadgrasp ibs label {argv[1]}`"
+    if argv[:1] == ["eval"] and any(
+        a in ("--scene", "--grasps") or a.startswith(("--scene=", "--grasps=")) for a in argv
+    ):
+        rest, found = [], {}
+        i = 1
+        while i < len(argv):
+            a = argv[i]
+            name = a.split("=", 1)[0]
+            if name in ("--scene", "--grasps"):
+                if "=" in a:
+                    found[name] = a.split("=", 1)[1]
+                elif i + 1 < len(argv):
+                    found[name] = argv[i + 1]
+                    i += 1
+                i += 1
+                continue
+            rest.append(a)
+            i += 1
+        new = ["eval", *[found[k] for k in ("--scene", "--grasps") if k in found], *rest]
+        return new, "`cadgrasp eval --scene S --grasps G` is deprecated; use `cadgrasp eval SCENE GRASPS`"
+    return argv, None
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; returns the exit code (usage errors included: argparse's exit is caught)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv, deprecated = current_grammar(list(sys.argv[1:] if argv is None else argv))
+    if deprecated is not None:
+        print(f"cadgrasp: {deprecated} (the old form goes in the next release)", file=sys.stderr)
     try:
         args = build_parser(argv).parse_args(argv)
     except SystemExit as exc:  # --help, --version (0) and one-line usage errors (2)

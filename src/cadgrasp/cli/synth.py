@@ -3,7 +3,7 @@
 DIR is the dataset folder (``docs/formats.md``): writes DIR/grasps/<scene>.npz (validated grasps with their
 grasp point and verdicts) with the job's manifest and resolved config (DIR/grasps/config.json), then
 graspness labels DIR/graspness/<scene>/view_XXXX.npz for the scenes' rendered views (if any). Every later
-job (``cadgrasp ibs DIR``, ``bench oracle``) finds the grasps there. Resumable: rerun the same command after
+job (``cadgrasp ibs label DIR``, ``bench oracle``) finds the grasps there. Resumable: rerun the same command after
 an interruption. ``--preset quick`` is a smoke run (one short round per object); flags override a preset.
 """
 

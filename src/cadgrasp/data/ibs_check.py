@@ -6,7 +6,7 @@ oracle benchmark and in stage 2's inputs. A held, robust grasp whose own IBS fai
 whose thumb and finger patches are 45-65 degrees off antipodal; 18-32 % of the kept grasps before this filter)
 therefore teaches the IBS model a candidate the pipeline throws away, and is an oracle case that can never be
 run. ``IBSCheckConfig.require`` (on by default) drops it: each grasp kept by :func:`cadgrasp.data.synth.
-synthesize_scene` is labelled against its complete scene exactly as ``cadgrasp ibs DIR`` labels it (same
+synthesize_scene` is labelled against its complete scene exactly as ``cadgrasp ibs label DIR`` labels it (same
 ``IBSLabelConfig``) and scored as ``cadgrasp data info`` scores it (same ``FCConfig``); the score is stored as
 the ``ibs_fc_score`` column.
 
@@ -31,7 +31,7 @@ class IBSCheckConfig:
     require: bool = True
     """Drop kept grasps whose complete-scene IBS fails the force-closure filter; False stores every kept grasp."""
     labels: IBSLabelConfig = field(default_factory=IBSLabelConfig)
-    """The IBS rule (``cadgrasp ibs DIR``'s default)."""
+    """The IBS rule (``cadgrasp ibs label DIR``'s default)."""
     fc: FCConfig = field(default_factory=FCConfig)
     """The force-closure filter (``cadgrasp data info``'s default)."""
 

@@ -159,7 +159,7 @@ def _ibs_valid(layout: DatasetLayout, cfg: InfoConfig, scenes: dict, notes: list
     files = layout.list_ibs()
     counts = {"ibs": 0, "ibs_valid": 0, "ibs_files": len(files)}
     if not files:
-        notes.append(f"ibs_valid_fraction: no IBS labels in {layout.ibs_dir} (make them with `cadgrasp ibs DIR`)")
+        notes.append(f"ibs_valid_fraction: no IBS labels in {layout.ibs_dir} (make them with `cadgrasp ibs label DIR`)")
         return None, counts
     if not cfg.ibs:
         notes.append("ibs_valid_fraction: not computed (--no-ibs)")

@@ -124,7 +124,7 @@ class IBSTask:
         if target.shape[-1] != R:
             raise InputError(
                 f"the dataset's IBS grid is {target.shape[-1]}^3 but the model's is {R}^3; set "
-                f"IBSDiffusionConfig.resolution to the label grid (`cadgrasp ibs DIR --resolution`)"
+                f"IBSDiffusionConfig.resolution to the label grid (`cadgrasp ibs label DIR --resolution`)"
             )
         n = target.shape[0]
         seeds = batch.get("sample_seeds")

@@ -132,7 +132,7 @@ class GraspPoseDataset(ViewCloudDataset):
                 return pts
         raise DatasetError(
             f"{self.layout.find_grasps(scene)} stores no grasp points (`point`) and {p} does not give them all; "
-            f"{GRASPS_FIX} (synthesis stores points) or compute the IBS with `cadgrasp ibs DIR`"
+            f"{GRASPS_FIX} (synthesis stores points) or compute the IBS with `cadgrasp ibs label DIR`"
         )
 
     def sample(self, index: int, epoch: int = 0) -> dict[str, torch.Tensor]:

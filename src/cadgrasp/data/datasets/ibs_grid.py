@@ -6,7 +6,7 @@ One item = one (scene, view) with at least ``min_visible`` IBS visible in that v
 camera -> table (``T_table_camera``) -> IBS (``T_table_ibs``) and voxelized on the label's grid
 (:func:`cadgrasp.ibs.encoding.condition_grid`: voxels holding a point strictly inside the cube).
 
-Visibility comes from the IBS file's ``visible`` flags when it lists the view (``cadgrasp ibs DIR --views all``),
+Visibility comes from the IBS file's ``visible`` flags when it lists the view (``cadgrasp ibs label DIR --views all``),
 else it is computed once at construction from the cloud the IBS job would draw
 (``derive_seed(seed, scene, "cloud", k)``, ``visibility_points`` points).
 
@@ -124,7 +124,7 @@ class IBSGridDataset(Dataset):
         if len(grids) > 1:
             raise DatasetError(
                 f"the IBS files of {self.layout.root} use different grids {sorted(grids)}; "
-                "recompute them with one config (`cadgrasp ibs DIR --overwrite`)"
+                "recompute them with one config (`cadgrasp ibs label DIR --overwrite`)"
             )
         if not self.items:
             raise DatasetError(
