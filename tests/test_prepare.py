@@ -29,6 +29,9 @@ def test_prepare_makes_what_training_reads_and_resumes_with_the_folders_settings
     again = json.loads(capsys.readouterr().out)
     assert again["render"]["views_written"] == 0 and again["graspness"]["views_labelled"] == 0
     assert again["ibs"]["ibs_written"] == 0
+    # the graspness step alone, as its own verb: up to date
+    assert main(["data", "graspness", str(tmp_path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["views_labelled"] == 0
     # another view count is refused with the count the folder holds
     assert main(["data", "prepare", str(tmp_path), "--views", "3"]) == 2
     assert "--views 2" in capsys.readouterr().err

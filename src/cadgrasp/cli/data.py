@@ -29,7 +29,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     from cadgrasp.data.info import InfoConfig
 
     p = sub.add_parser("data", help="dataset folders: `data info DIR` reports what one holds", description=__doc__)
-    s = p.add_subparsers(dest="data_command", required=True, metavar="{info,prepare,ibs-filter,merge,repair}")
+    s = p.add_subparsers(dest="data_command", required=True, metavar="{info,prepare,graspness,ibs-filter,merge,repair}")
     i = s.add_parser(
         "info", help="counts, split, contact gaps and label fractions of a dataset folder", description=__doc__
     )
@@ -58,6 +58,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_ray_flag(pr)
     add_json_flag(pr)
     pr.set_defaults(func=run_prepare)
+    gr = s.add_parser(
+        "graspness",
+        help="graspness labels of every rendered view from the stored grasps (resumable)",
+        description="Labels every view DIR/views/<scene>/view_XXXX.npz with per-point graspness from the stored "
+        "grasps into DIR/graspness/ (cadgrasp.data.graspness), redoing a scene whose scene, grasp or view files "
+        "changed; `cadgrasp synth` runs it after synthesis unless --no-graspness, `cadgrasp data prepare` as its "
+        "second step.",
+    )
+    gr.add_argument("dir", metavar="DIR", help="the dataset folder (DIR/views/ and DIR/grasps/)")
+    gr.add_argument(
+        "--overwrite", action="store_true", help="relabel even if DIR/graspness was made with other settings"
+    )
+    add_ray_flag(gr)
+    add_json_flag(gr)
+    gr.set_defaults(func=run_graspness)
     f = s.add_parser(
         "ibs-filter",
         help="drop stored grasps whose IBS fails the force-closure filter (folders synthesized before it)",
@@ -134,6 +149,19 @@ def run_prepare(args: argparse.Namespace) -> int:
         f"  IBS labels: {i['ibs_written']} written, {i['scenes_skipped']} scenes already done, "
         f"{i['scenes_without_grasps']} scenes without grasps"
     )
+    return 0
+
+
+def run_graspness(args: argparse.Namespace) -> int:
+    from cadgrasp.data.graspness import compute_dataset_graspness
+
+    executor = executor_from_args(args)
+    with progress_bar(0, "graspness", enabled=not args.json, unit="scene") as bar:
+        out = compute_dataset_graspness(dataset_folder(args.dir), bar, overwrite=args.overwrite, executor=executor)
+    if args.json:
+        print_json(out)
+    else:
+        print(f"graspness labels: {out['views_labelled']} views labelled, {out['views_skipped']} up to date")
     return 0
 
 
