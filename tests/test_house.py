@@ -77,3 +77,36 @@ def test_stage2s_old_name_still_imports_with_a_warning():
         old = importlib.import_module("cadgrasp.optimize")
     assert old.OptimizerConfig is stage2.OptimizerConfig
     assert importlib.import_module("cadgrasp.optimize.optimizer") is optimizer
+
+
+def test_configs_share_one_validator():
+    import dataclasses
+
+    import pytest
+
+    from cadgrasp.configs import check_fields
+    from cadgrasp.errors import ConfigError
+    from cadgrasp.stage2 import OptimizerConfig, SettleConfig
+    from cadgrasp.stage2.inputs import InputConfig
+
+    @dataclasses.dataclass
+    class Toy:
+        n: int = 1
+        r: float = 0.5
+
+    check_fields(Toy(), "int >= 1", "n")
+    check_fields(Toy(), "(0, 1)", "r")
+    for bad, rule, words in (
+        (Toy(n=0), "int >= 1", "Toy.n = 0"),
+        (Toy(n=True), "int >= 0", "integer"),
+        (Toy(r=float("nan")), ">= 0", "finite"),
+        (Toy(r=1.0), "(0, 1)", "(0, 1)"),
+    ):
+        with pytest.raises(ConfigError, match=words.replace("(", r"\(").replace(")", r"\)")):
+            check_fields(bad, rule, "n" if rule.startswith("int") else "r")
+    with pytest.raises(ConfigError, match=r"SettleConfig.iterations = -1 .* integer >= 0"):
+        SettleConfig(iterations=-1)
+    with pytest.raises(ConfigError, match=r"OptimizerConfig.particles = 0 .* integer >= 1"):
+        OptimizerConfig(particles=0)
+    with pytest.raises(ConfigError, match=r"InputConfig.scene_radius_m .* > 0 \[m\]"):
+        InputConfig(scene_radius_m=0.0)

@@ -213,3 +213,38 @@ def _from_plain(tp: Any, v: Any, owner: str, field: str) -> Any:
             raise bad("must be a path string")
         return Path(v)
     return v
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) or type(v).__name__ in ("int64", "int32")
+
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) or type(v).__name__ in ("float64", "float32")
+
+
+def _finite(v: Any) -> bool:
+    return _is_real(v) and float("-inf") < float(v) < float("inf")
+
+
+CHECKS: dict[str, tuple[typing.Callable[[Any], bool], str]] = {
+    "int >= 0": (lambda v: _is_int(v) and v >= 0, "must be an integer >= 0"),
+    "int >= 1": (lambda v: _is_int(v) and v >= 1, "must be an integer >= 1"),
+    "finite": (_finite, "must be finite"),
+    ">= 0": (lambda v: _finite(v) and v >= 0, "must be finite and >= 0"),
+    "> 0": (lambda v: _finite(v) and v > 0, "must be finite and > 0"),
+    "[0, 1]": (lambda v: _finite(v) and 0 <= v <= 1, "must be in [0, 1]"),
+    "(0, 1)": (lambda v: _finite(v) and 0 < v < 1, "must be in (0, 1)"),
+}
+"""The shared config checks: rule name -> (test, what the error says is allowed)."""
+
+
+def check_fields(cfg: Any, rule: str, *names: str, unit: str = "") -> None:
+    """Raise ``ConfigError`` for the first field of ``cfg`` in ``names`` that breaks ``rule`` (a :data:`CHECKS`
+    name), naming the dataclass, the field, its value and the rule (with ``unit``, e.g. ``[m]``). The small shared
+    validator of the configs' ``__post_init__``: ``check_fields(self, ">= 0", "margin_m", "weight")``."""
+    test, allowed = CHECKS[rule]
+    for name in names:
+        v = getattr(cfg, name)
+        if not test(v):
+            raise ConfigError(type(cfg).__name__, name, v, f"{allowed} {unit}".rstrip())

@@ -18,7 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from cadgrasp.errors import ConfigError, InputError
+from cadgrasp.configs import check_fields
+from cadgrasp.errors import InputError
 from cadgrasp.ibs.encoding import grid_of
 from cadgrasp.ibs.frame import table_to_ibs
 from cadgrasp.ibs.ranking import orient_towards_hand, pca_normals
@@ -47,14 +48,9 @@ class InputConfig:
     """Seed of the draws (one stream for the whole batch, in candidate order)."""
 
     def __post_init__(self) -> None:
-        for name in ("scene_radius_m", "scene_normal_radius_m"):
-            if not getattr(self, name) > 0:
-                raise ConfigError("InputConfig", name, getattr(self, name), "must be > 0 [m]")
-        if not np.isfinite(self.scene_min_height_m):
-            raise ConfigError("InputConfig", "scene_min_height_m", self.scene_min_height_m, "must be finite [m]")
-        for name in ("n_surface", "n_other", "n_thumb", "n_scene"):
-            if getattr(self, name) < 1:
-                raise ConfigError("InputConfig", name, getattr(self, name), "must be >= 1")
+        check_fields(self, "> 0", "scene_radius_m", "scene_normal_radius_m", unit="[m]")
+        check_fields(self, "finite", "scene_min_height_m", unit="[m]")
+        check_fields(self, "int >= 1", "n_surface", "n_other", "n_thumb", "n_scene")
 
 
 @dataclass

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from cadgrasp.configs import LEGACY
+from cadgrasp.configs import LEGACY, check_fields
 from cadgrasp.errors import ConfigError
 from cadgrasp.geometry.rot6d import matrix_to_rot6d, rot6d_to_matrix
 from cadgrasp.geometry.sampling import euler_zyx_to_matrix_torch, farthest_point_sampling
@@ -163,12 +163,8 @@ class SettleConfig:
     the phase runs."""
 
     def __post_init__(self) -> None:
-        if self.iterations < 0:
-            raise ConfigError("SettleConfig", "iterations", self.iterations, "must be an integer >= 0")
-        for name in ("margin_m", "weight", "contact_scale", "lr_scale", "self_cover", "rank_weight"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise ConfigError("SettleConfig", name, v, "must be finite and >= 0")
+        check_fields(self, "int >= 0", "iterations")
+        check_fields(self, ">= 0", "margin_m", "weight", "contact_scale", "lr_scale", "self_cover", "rank_weight")
 
 
 @dataclass(frozen=True)
@@ -236,11 +232,8 @@ class OptimizerConfig:
                 raise ConfigError("OptimizerConfig", name, getattr(self, name), "must be >= 1 or None")
         if self.nearest_radius_m is not None and not (np.isfinite(self.nearest_radius_m) and self.nearest_radius_m > 0):
             raise ConfigError("OptimizerConfig", "nearest_radius_m", self.nearest_radius_m, "must be > 0 [m] or None")
-        for name in ("iterations", "particles", "lr_step", "surface_points", "nearest_refresh"):
-            if getattr(self, name) < 1:
-                raise ConfigError("OptimizerConfig", name, getattr(self, name), "must be >= 1")
-        if not self.lr > 0:
-            raise ConfigError("OptimizerConfig", "lr", self.lr, "must be > 0")
+        check_fields(self, "int >= 1", "iterations", "particles", "lr_step", "surface_points", "nearest_refresh")
+        check_fields(self, "> 0", "lr")
         if not (np.isfinite(self.observed_shell_m) and 0 < self.observed_shell_m <= 0.1):
             raise ConfigError("OptimizerConfig", "observed_shell_m", self.observed_shell_m, "must be in (0, 0.1] m")
         if not (np.isfinite(self.table_margin_m) and 0 <= self.table_margin_m < 0.05):
