@@ -349,3 +349,26 @@ def _l_prism():
 def test_unknown_object_set_lists_the_choices():
     with pytest.raises(UnknownNameError, match="primitives"):
         get_object_set("ycb")
+
+
+def test_a_lone_centimetre_mesh_is_named_for_its_units_and_unit_scale_on_the_command_line_fixes_it(tmp_path, home):
+    import json
+
+    from cadgrasp.cli.main import main
+
+    d = tmp_path / "cm"
+    d.mkdir()
+    write_obj(d / "mug.obj", [_box((2.0, 3.0, 4.0))])  # an 8 cm box written in centimetres
+    out = tmp_path / "out"
+    # the file's own problem comes first, not the set's size
+    assert main(["scenes", "generate", str(out), "--objects", str(d), "--density", "loose", "--count", "1"]) == 2
+    assert not (home / "objects").exists()  # checked, nothing prepared
+    args = ["scenes", "generate", str(out), "--objects", str(d), "--density", "loose", "--count", "2"]
+    assert main([*args, "--unit-scale", "0.01", "--json"]) == 0  # one mesh: loose scenes of one object
+    scenes = [load_scene(out / f"loose_0000{i}.json") for i in range(2)]
+    assert all(len(s.objects) == 1 for s in scenes)
+    cfg = json.loads((out / "generate-loose.config.json").read_text())["config"]
+    assert cfg["unit_scale"] == 0.01  # recorded with the job
+    assert (
+        main(["scenes", "generate", str(out), "--objects", "primitives", "--unit-scale", "0.01", "--count", "1"]) == 2
+    )

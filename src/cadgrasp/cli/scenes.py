@@ -37,7 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_config_arguments(
         g,
         GenerateConfig,
-        include=["density", "objects", "seed", "split"],
+        include=["density", "objects", "seed", "split", "unit_scale"],
         choices={"density": list(DENSITIES), "split": ["train", "test", "all"]},
     )
     g.add_argument(
@@ -94,6 +94,7 @@ def run_generate(args: argparse.Namespace) -> int:
             overwrite=args.overwrite,
             prepare_progress=mesh_bar,
             executor=executor,
+            unit_scale=cfg.unit_scale,
         )
     if args.json:
         print_json(summary)

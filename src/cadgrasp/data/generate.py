@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cadgrasp.configs import LEGACY
 from cadgrasp.data.executor import Executor
 from cadgrasp.data.jobs import JobRunner, Progress
 from cadgrasp.data.layout import LEGACY_GENERATE, DatasetLayout, generate_job
@@ -45,12 +46,19 @@ class GenerateConfig:
     """Version of the scene generator (:data:`cadgrasp.scenes.generate.GENERATOR_VERSION`)."""
     scene: SceneGenConfig = field(default_factory=SceneGenConfig)
     """Drop-and-settle settings."""
+    unit_scale: float | None = field(default=None, metadata={LEGACY: None})
+    """Factor from a mesh folder's file units to metres (0.01: centimetres, 0.001: millimetres); None: the files are
+    in metres, and a file that looks otherwise is refused with its factor. Only for a folder of meshes."""
 
     def __post_init__(self) -> None:
         if self.density not in DENSITIES:
             raise ConfigError("GenerateConfig", "density", self.density, f"use one of {list(DENSITIES)}")
         if self.split not in (None, "train", "test", "all"):
             raise ConfigError("GenerateConfig", "split", self.split, "use train, test or all")
+        if self.unit_scale is not None and not (
+            isinstance(self.unit_scale, (int, float)) and 1e-6 <= self.unit_scale <= 1e3
+        ):
+            raise ConfigError("GenerateConfig", "unit_scale", self.unit_scale, "use e.g. 0.01 (cm) or 0.001 (mm)")
 
 
 @dataclass(frozen=True)
@@ -89,18 +97,27 @@ def generate_scenes(
     overwrite: bool = False,
     prepare_progress: Callable[[int, int, str], None] | None = None,
     executor: Executor | None = None,
+    unit_scale: float | None = None,
 ) -> dict:
     """Generate scenes 0..count-1 (skipping complete ones already there); returns the job summary. A folder of
     meshes is checked and prepared whole first (``prepare_progress(n_done, n_total, note)`` per mesh), and its
-    per-object metadata written to ``<out>/objects.json``. ``executor`` (:mod:`cadgrasp.data.executor`) runs
-    the scenes elsewhere (Ray) with the same files; the meshes are prepared here, before."""
+    per-object metadata written to ``<out>/objects.json``; every file is checked before the set's size is (a bad
+    file is named as such, not reported as too few objects). ``unit_scale``: the mesh folder's file units in metres
+    (``GenerateConfig.unit_scale``). ``executor`` (:mod:`cadgrasp.data.executor`) runs the scenes elsewhere (Ray)
+    with the same files; the meshes are prepared here, before."""
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise CadGraspError(f"--count must be an integer >= 1, got {count!r}")
-    GenerateConfig(density, objects, seed, split)  # a bad request fails before any object is read
-    object_set = get_object_set(objects)
+    GenerateConfig(density, objects, seed, split, unit_scale=unit_scale)  # a bad request fails before any file is read
+    object_set = get_object_set(objects, unit_scale=unit_scale)
     split = object_set.resolve_split(split)
-    pool = object_set.require(split, DENSITIES["dense" if density == "random" else density][1], density)
-    cfg = GenerateConfig(density, object_set.name, seed, split, scene=config or SceneGenConfig())
+    if hasattr(object_set, "check"):  # user meshes: every file's checks before the set's size is judged
+        object_set.check(object_set.ids(split))
+    pool = object_set.require(split, DENSITIES["dense" if density == "random" else density][0], density)
+    metas = None
+    if hasattr(object_set, "prepare"):  # user meshes: every decomposition before the first scene
+        metas = object_set.prepare(pool, progress=prepare_progress)
+    scene_cfg = config or SceneGenConfig()
+    cfg = GenerateConfig(density, object_set.name, seed, split, scene=scene_cfg, unit_scale=unit_scale)
     layout = DatasetLayout(Path(out))
     if layout.manifest(LEGACY_GENERATE).is_file():
         raise FormatError(
@@ -111,8 +128,7 @@ def generate_scenes(
     names = [scene_name(density, k) for k in range(count)]
     job = generate_job(density)
     runner = JobRunner(layout, job, JOB_VERSION, cfg, names, overwrite=overwrite, progress=progress)
-    if hasattr(object_set, "prepare"):  # user meshes: every check and decomposition before the first scene
-        metas = object_set.prepare(pool, progress=prepare_progress)
+    if metas is not None:
         atomic_write_json(layout.root / "objects.json", {**object_set.report_header(), "objects": metas})
 
     runner.run(GenerateWork(layout.root, object_set, cfg), executor)

@@ -81,5 +81,5 @@ class ObjectSet(ABC):
         fixes.append("more objects in the set")
         raise CadGraspError(
             f"object set {self.name!r} has {len(pool)} objects in split {split!r} ({n_all} in all); a {density} "
-            f"scene needs up to {needed}. Use " + ", or ".join(fixes)
+            f"scene needs at least {needed}. Use " + ", or ".join(fixes)
         )

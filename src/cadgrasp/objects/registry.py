@@ -3,24 +3,29 @@
 import dataclasses
 from pathlib import Path
 
-from cadgrasp.errors import FormatError, UnknownNameError
+from cadgrasp.errors import CadGraspError, FormatError, UnknownNameError
 from cadgrasp.objects.base import ObjectSet
 from cadgrasp.objects.primitives import PrimitiveSet
 from cadgrasp.objects.random_urdfs import RandomUrdfSet
-from cadgrasp.objects.user_meshes import UserMeshSet, prepared_asset
+from cadgrasp.objects.user_meshes import PrepareConfig, UserMeshSet, prepared_asset
 from cadgrasp.structures import BUILTIN_OBJECT_SETS, MeshAsset
 
 BUILTIN_SETS = BUILTIN_OBJECT_SETS
 
 
-def get_object_set(spec: str) -> ObjectSet:
-    """``primitives``, ``random_urdfs`` or a folder of meshes."""
+def get_object_set(spec: str, unit_scale: float | None = None) -> ObjectSet:
+    """``primitives``, ``random_urdfs`` or a folder of meshes (``unit_scale``: its file units in metres, e.g. 0.01
+    for centimetres; None: metres, a file that looks otherwise is refused with its factor)."""
+    if unit_scale is not None and not Path(spec).expanduser().is_dir():
+        raise CadGraspError(
+            f"--unit-scale {unit_scale}: only a folder of meshes has file units; {spec!r} is a built-in set"
+        )
     if spec == "primitives":
         return PrimitiveSet()
     if spec == "random_urdfs":
         return RandomUrdfSet()
     if Path(spec).expanduser().is_dir():
-        return UserMeshSet(spec)
+        return UserMeshSet(spec, PrepareConfig(unit_scale=unit_scale))
     raise UnknownNameError("object set", spec, list(BUILTIN_SETS) + ["<folder of .obj/.stl/.ply/.glb meshes>"])
 
 

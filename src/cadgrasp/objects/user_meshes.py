@@ -159,7 +159,8 @@ def check_mesh(path: Path, sha256: str, unit_scale: float | None = None) -> Chec
         if factor != 1.0:
             raise FormatError(
                 f"{path}: longest side {longest:.3g} file units looks like {unit}; meshes are read in metres: scale "
-                f"it by {factor} (re-export in metres, or prepare the folder with PrepareConfig(unit_scale={factor}))"
+                f"it by {factor} (re-export in metres, or pass `--unit-scale {factor}`, "
+                f"PrepareConfig(unit_scale={factor}))"
             )
         unit_scale = 1.0
     size = longest * unit_scale
@@ -296,9 +297,9 @@ class UserMeshSet(ObjectSet):
             raise UnknownNameError(f"mesh in {self.folder}", object_id, self.all_ids())
         return src
 
-    def prepare(self, ids: list[str] | None = None, progress: Progress | None = None) -> dict[str, dict]:
-        """Check every mesh (then raise one error listing every bad file), then prepare the ones not cached,
-        reporting ``progress(n_done, n_total, note)`` per mesh; returns ``{object id: metadata}``."""
+    def check(self, ids: list[str] | None = None) -> dict[str, CheckedMesh]:
+        """Check every mesh not prepared yet (read, units, size), raising one error listing every bad file; returns
+        the checked meshes still to prepare (the cached ones are loaded). Nothing is prepared."""
         ids = self.all_ids() if ids is None else ids
         checked, problems = {}, []
         for oid in ids:
@@ -317,6 +318,13 @@ class UserMeshSet(ObjectSet):
                 + "\n  ".join(problems)
                 + "\nFix or remove these files, then run again."
             )
+        return checked
+
+    def prepare(self, ids: list[str] | None = None, progress: Progress | None = None) -> dict[str, dict]:
+        """Check every mesh (``check``: one error listing every bad file), then prepare the ones not cached,
+        reporting ``progress(n_done, n_total, note)`` per mesh; returns ``{object id: metadata}``."""
+        ids = self.all_ids() if ids is None else ids
+        checked = self.check(ids)
         n = len(ids)
         done = n - len(checked)
         if progress:

@@ -141,8 +141,11 @@ def generate_scene(
     pool = object_set.ids(split)
     rng = np.random.default_rng(seed)
     lo, hi = DENSITIES["dense" if density == "random" else density]
-    if len(pool) < hi:
-        raise CadGraspError(f"object set {object_set.name!r} ({split}) has {len(pool)} objects; {density} needs {hi}")
+    if len(pool) < lo:
+        raise CadGraspError(
+            f"object set {object_set.name!r} ({split}) has {len(pool)} objects; a {density} scene needs at least {lo}"
+        )
+    hi = min(hi, len(pool))  # a set smaller than the density's largest count fills its scenes with what it has
     name = name or f"{density}_{seed}"
     for attempt in range(cfg.max_attempts):
         n = int(rng.integers(lo, hi + 1))
