@@ -463,3 +463,19 @@ def test_docs_camera_json_example_loads(tmp_path):
     assert (cam.width, cam.height, cam.depth_scale) == (640, 480, 0.001)
     np.testing.assert_allclose(cam.K, CameraIntrinsics().K)
     assert cam.T_table_camera[2, 3] > 0
+
+
+def test_plane_fit_finds_the_table_of_a_rolled_camera():
+    """A camera rolled about its optical axis (any angle): the table is the plane the boxes stand on."""
+    rng = np.random.default_rng(6)
+    n_true = np.array([0.05, -0.72, -0.69])
+    n_true /= np.linalg.norm(n_true)
+    pts, n_plane = _synthetic_table(rng, n_true, 0.46, n_out=0)
+    for roll_deg in (90.0, 150.0, 180.0, 270.0):
+        c, s = np.cos(np.deg2rad(roll_deg)), np.sin(np.deg2rad(roll_deg))
+        R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])  # about the optical axis z
+        tp = fit_table_plane(pts @ R.T)
+        assert _angle_deg(tp.normal_camera, R @ n_true) < 0.5, roll_deg
+        assert abs(tp.camera_height_m - 0.46) < 0.003
+        # rolled a quarter turn the table's normal is image-sideways (the upright rule); beyond, image-down
+        assert ("rolled" in tp.source) == (roll_deg in (150.0, 180.0)), (roll_deg, tp.source)

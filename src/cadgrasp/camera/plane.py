@@ -10,8 +10,11 @@ from the table; the project's rendered views are made so), so the table's normal
 -y) or, looking straight down, sideways in the image; a wall behind the scene, seen by a camera that looks
 down at the table, has its normal pointing to image-down. Planes whose normal is more than
 ``up_tolerance_deg`` below the image's horizontal are therefore skipped, and of the others the one with the
-most inliers is the table. When none qualifies the fit refuses: pass ``T_table_camera`` in the camera JSON or
-crop the view with a mask.
+most inliers is the table. A camera rolled about its optical axis (a wrist camera, a camera mounted sideways) breaks
+that rule; when no plane is upright, the table is the plane that things stand on: the one with the most points just
+above it (``object_band_m``, not on any plane found) over its own inliers, which a bare wall behind the scene does
+not have. When neither finds a plane the fit refuses: pass ``T_table_camera`` in the camera JSON or crop the view
+with a mask.
 
 The table frame (deterministic for a given cloud and config): z is the oriented normal; x is the camera's x
 axis projected on the plane (its y axis when x is nearly normal to the plane); y = z x x; the origin is the
@@ -25,6 +28,8 @@ import numpy as np
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.geometry.transforms import invert_transform
 
+EDGE_MARGIN_M = 0.03
+"""Feet closer than this to the border of a plane's inlier extent do not count as standing on it [m]."""
 PLANE_FIX = "pass T_table_camera in the camera JSON, or crop the view to the table and objects with a mask"
 
 
@@ -44,6 +49,10 @@ class PlaneFitConfig:
     """Planes searched (the table, and walls or a floor that may dominate the view)."""
     up_tolerance_deg: float = 10.0
     """A table normal may point at most this far below the image's horizontal (camera +y side) [deg]."""
+    object_band_m: tuple[float, float] = (0.005, 0.15)
+    """Heights [m] above a plane at which points count as standing on it (the rolled-camera rule)."""
+    min_object_fraction: float = 0.01
+    """The rolled-camera rule needs at least this fraction of the cloud standing on the plane it picks."""
     refine_iterations: int = 3
     """Least-squares refinements (inliers recomputed after each)."""
     seed: int = 0
@@ -193,12 +202,17 @@ def fit_table_plane(points_camera: np.ndarray, config: PlaneFitConfig | None = N
         )
     min_up = -np.sin(np.deg2rad(cfg.up_tolerance_deg))
     upright = [c for c in candidates if -c[0][1] >= min_up and c[1] > cfg.inlier_distance_m]
-    if not upright:
-        raise InputError(
-            f"no table plane found: the {len(candidates)} plane(s) found face image-down (a wall?) or pass through "
-            f"the camera; is the camera upside down? {PLANE_FIX}"
-        )
-    n, d, inl = max(upright, key=lambda c: int(c[2].sum()))  # first maximum on ties: deterministic
+    source = "fitted"
+    if upright:
+        n, d, inl = max(upright, key=lambda c: int(c[2].sum()))  # first maximum on ties: deterministic
+    else:
+        n, d, inl, standing = _most_stood_on(p, candidates, cfg)
+        if standing < cfg.min_object_fraction * N:
+            raise InputError(
+                f"no table plane found: the {len(candidates)} plane(s) found face image-down (a wall?) or pass "
+                f"through the camera, and none has objects standing on it; is the camera upside down? {PLANE_FIX}"
+            )
+        source = "fitted (rolled camera: the plane objects stand on)"
     res = p[inl] @ n + d
     return TablePlane(
         T_table_camera=table_frame(n, d, p[inl].mean(0)),
@@ -206,8 +220,37 @@ def fit_table_plane(points_camera: np.ndarray, config: PlaneFitConfig | None = N
         inlier_fraction=float(inl.sum()) / N,
         rms_m=float(np.sqrt(np.mean(res**2))),
         n_inliers=int(inl.sum()),
-        source="fitted",
+        source=source,
     )
+
+
+def _most_stood_on(p: np.ndarray, candidates: list, cfg: PlaneFitConfig) -> tuple[np.ndarray, float, np.ndarray, int]:
+    """Of the camera-facing candidate planes, the one with the most points (on no candidate plane) at heights in
+    ``object_band_m`` above it whose foot lies within its inliers' extent (the bounding box in the plane's own
+    axes, less :data:`EDGE_MARGIN_M`): (n, d, inliers, that count)."""
+    on_any = np.zeros(len(p), bool)
+    for _, _, inl in candidates:
+        on_any |= inl
+    best, best_count = None, -1
+    for n, d, inl in candidates:
+        if d <= cfg.inlier_distance_m:
+            continue  # through the camera
+        a = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+        a /= np.linalg.norm(a)
+        b = np.cross(n, a)
+        uv = np.c_[p @ a, p @ b]
+        # inside the inliers' extent, away from its border: another plane meeting this one at an edge (a table
+        # before a wall) stands on that edge, objects stand inside
+        lo, hi = uv[inl].min(0) + EDGE_MARGIN_M, uv[inl].max(0) - EDGE_MARGIN_M
+        h = p @ n + d
+        stand = (~on_any) & (h > cfg.object_band_m[0]) & (h < cfg.object_band_m[1])
+        stand &= np.all((uv >= lo) & (uv <= hi), axis=1)
+        count = int(stand.sum())
+        if count > best_count:
+            best, best_count = (n, d, inl), count
+    if best is None:
+        return candidates[0][0], candidates[0][1], candidates[0][2], 0
+    return (*best, best_count)
 
 
 def given_table_plane(
