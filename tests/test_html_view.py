@@ -105,3 +105,53 @@ def test_browser_check_sees_a_broken_page(tmp_path):
     attrs = _body_attrs(run.stdout)
     assert "notDefinedAnywhere" in attrs.get("error", "") and "drawn" not in attrs
     assert any("notDefinedAnywhere" in ln for ln in _console(run.stderr))
+
+
+def _viewer_page(tmp_path):
+    from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
+    from cadgrasp.formats import load_grasps, load_scene
+    from cadgrasp.ibs.scene_points import ScenePoints
+    from cadgrasp.ibs.viewer import GraspLayers, HandMesher, cloud_colours, render_viewer
+
+    scene = load_scene(BOX_SCENE)
+    g = load_grasps(BOX_GRASPS["leap"])
+    centre = np.r_[g.T_table_wrist[0, :2, 3], 0.0]
+    cloud = ScenePoints(scene).scene_set(centre[:2])
+    mesher = HandMesher("leap")
+    grasps = []
+    for i, shift in enumerate((0.0, 0.05)):  # the stored grasp and a copy moved 5 cm: two grasps to choose from
+        v, f = mesher.at(g, 0)
+        contacts = {"thumb": v[:20] - centre, "other": v[-20:] - centre, "surface": v[::7] - centre}
+        grasps.append(GraspLayers(f"#{i + 1}", v - centre + [shift, 0, 0], f, contacts))
+    pts = cloud - centre
+    return render_viewer(pts, cloud_colours(cloud), grasps, tmp_path / "viewer.html", title="viewer test"), grasps
+
+
+def test_viewer_is_self_contained_with_one_grasp_at_a_time(tmp_path):
+    page, grasps = _viewer_page(tmp_path)
+    html = page.read_text()
+    assert not re.search(r"https?://", html) and not re.search(r"<(script|link|img)\b[^>]*\b(src|href)\s*=", html)
+    for layer in ("cloud", "surface", "contacts", "hand"):  # the layer switches
+        assert f'id="{layer}"' in html
+    assert '<select id="g">' in html and len(grasps[0].hand_faces) > 500  # the hand as triangles, not points
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="headless Chromium not installed (apt-get install -y chromium)")
+def test_viewer_draws_the_hand_in_headless_chromium(tmp_path):
+    from cadgrasp.ibs.viewer import HAND_RGB
+
+    page, grasps = _viewer_page(tmp_path)
+    shot = tmp_path / "shot.png"
+    run = _chromium(tmp_path, page.resolve().as_uri(), "--dump-dom", f"--screenshot={shot}")
+    assert run.returncode == 0 and shot.is_file(), run.stderr[-2000:]
+    attrs = _body_attrs(run.stdout)
+    assert "error" not in attrs, f"uncaught error in the page: {attrs['error']}"
+    assert attrs.get("grasps") == "2" and int(attrs.get("drawn", 0)) > len(grasps[0].hand_faces)
+    assert _console(run.stderr) == [], _console(run.stderr)
+    img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+    canvas = img.copy()
+    canvas[:160, :420] = 255  # the legend and controls are HTML
+    # the hand is visible: many pixels of its shaded blue (its hue at any shade: b > g > r, saturated)
+    r, g, b = canvas[..., 0], canvas[..., 1], canvas[..., 2]
+    blue = (b > g) & (g > r) & (b - r > 40) & (np.abs(b * HAND_RGB[0] - r * HAND_RGB[2]) < 40 * b)
+    assert blue.sum() > 2000, f"the hand is not visible ({blue.sum()} px)"

@@ -13,6 +13,7 @@ import torch
 from PIL import Image, ImageDraw
 
 from cadgrasp.ibs.encoding import ibs_point_sets
+from cadgrasp.ibs.viewer import GraspLayers, HandMesher, cloud_colours
 from cadgrasp.ibs.viz import COLOURS
 from cadgrasp.kinematics import HandModel, sample_hand_point_sets, transform_link_points
 from cadgrasp.predict.prediction import Prediction
@@ -40,33 +41,33 @@ def hand_points_table(pred: Prediction, max_points: int = 1500) -> list[np.ndarr
     return list(h)
 
 
-def prediction_layers(
-    pred: Prediction, cloud_table: np.ndarray, max_scene: int = 20000
-) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """The picture layers (``cadgrasp.ibs.viz`` names) and the centre [m] (table frame) they are moved by:
-    the scene cloud near the grasps, every grasp's hand, and the union of their predicted IBS sets."""
-    cloud = np.asarray(cloud_table, np.float64).reshape(-1, 3)
+def viewer_layers(
+    pred: Prediction, observation_points: np.ndarray, labels: np.ndarray | None = None, max_scene: int = 20000
+) -> tuple[np.ndarray, np.ndarray, list[GraspLayers], np.ndarray]:
+    """What the grasp viewer (``cadgrasp.ibs.viewer``) draws: the cloud near the grasps (moved by the centre, as
+    the PNG and HTML always were) with its colours (per object with ``labels``, else by height), one ``GraspLayers`` per
+    grasp (its hand's cover at the grasp, its own IBS sets; best first) and the centre [m, table frame]."""
+    cloud = np.asarray(observation_points, np.float64).reshape(-1, 3)
     if len(pred):
         centre = pred.point.mean(axis=0)
     else:
         above = cloud[cloud[:, 2] > 0.005]
         centre = (above if len(above) else cloud).mean(axis=0)
     centre = centre * np.array([1.0, 1.0, 0.0])  # keep z = 0 at the table top
-    sc = cloud[np.linalg.norm(cloud[:, :2] - centre[:2], axis=1) < CROP_RADIUS_M]
-    if len(sc) > max_scene:
-        sc = sc[np.random.default_rng(0).choice(len(sc), max_scene, replace=False)]
-    lay = {"scene": sc - centre}
-    hands = hand_points_table(pred)
-    if hands:
-        lay["hand"] = np.concatenate(hands) - centre
-    sets: dict[str, list[np.ndarray]] = {"surface": [], "other": [], "thumb": []}
-    for c in pred.candidates:
-        for k, v in ibs_point_sets(c.ibs, frame="table").items():
-            sets[k].append(v - centre)
-    for k, v in sets.items():
-        if v:
-            lay[k] = np.concatenate(v)
-    return lay, centre
+    keep = np.flatnonzero(np.linalg.norm(cloud[:, :2] - centre[:2], axis=1) < CROP_RADIUS_M)
+    if len(keep) > max_scene:
+        keep = np.sort(np.random.default_rng(0).choice(keep, max_scene, replace=False))
+    colours = cloud_colours(cloud[keep], None if labels is None else np.asarray(labels)[keep])
+    grasps = []
+    if len(pred):
+        mesher = HandMesher(pred.hand)
+        gs = pred.grasp_set()
+        for i in range(len(pred)):
+            v, f = mesher.at(gs, i)
+            sets = {k: p - centre for k, p in ibs_point_sets(pred.candidates[i].ibs, frame="table").items()}
+            label = f"#{i + 1}: energy {pred.energy[i]:.3g}, Q {pred.fc_score[i]:.2f}"
+            grasps.append(GraspLayers(label, v - centre, f, sets))
+    return cloud[keep] - centre, colours, grasps, centre
 
 
 def render_overlay(

@@ -6,8 +6,9 @@
 * ``report.json``: the configuration, the device, the stage-1 models (path, sha256, training steps), the
   table plane, the timings (per call and per returned grasp, beside the paper's runtime table) and every
   grasp (score, energy, object, poses, joints by name);
-* ``prediction.png`` and ``prediction.html``: the observed cloud, the hands and their predicted IBS
-  (``cadgrasp.ibs.viz``; the HTML is self-contained and works offline);
+* ``prediction.png`` and ``prediction.html``: the observed cloud coloured per object (or by height), the hand
+  drawn as its cover at the grasp and its predicted IBS (``cadgrasp.ibs.viewer``): the PNG the best grasp, the
+  HTML one grasp at a time with a selector and layer switches (self-contained, works offline);
 * ``overlay.png`` (with a colour image): the hands drawn over it.
 """
 
@@ -21,10 +22,10 @@ from cadgrasp.atomic import atomic_write_json
 from cadgrasp.configs import config_to_dict
 from cadgrasp.errors import InputError
 from cadgrasp.formats.grasps import save_grasps
-from cadgrasp.ibs.viz import render_html, render_png
+from cadgrasp.ibs.viewer import render_viewer, render_viewer_png
 from cadgrasp.machine import device_info as machine_info
 from cadgrasp.predict.config import PredictConfig
-from cadgrasp.predict.pictures import prediction_layers, render_overlay
+from cadgrasp.predict.pictures import render_overlay, viewer_layers
 from cadgrasp.predict.prediction import PAPER_SECONDS_PER_GRASP, Prediction
 from cadgrasp.structures import Observation
 from cadgrasp.version import __version__
@@ -86,9 +87,10 @@ def save_prediction(
     files: dict[str, Path] = {"grasps": out / "grasps.json"}
     save_grasps(pred.grasp_set(), files["grasps"])
     title = title or f"{len(pred)} {pred.hand} grasps predicted by CADGrasp ({pred.source or 'observation'})"
-    lay, centre = prediction_layers(pred, observation.points_table)
-    files["png"] = render_png(lay, out / "prediction.png", title=title)
-    files["html"] = render_html(lay, out / "prediction.html", title=title)
+    scene, colours, grasps, centre = viewer_layers(pred, observation.points_table, observation.labels)
+    best = f"{title}; the best grasp" if len(pred) else title
+    files["png"] = render_viewer_png(scene, colours, grasps[0] if grasps else None, out / "prediction.png", title=best)
+    files["html"] = render_viewer(scene, colours, grasps, out / "prediction.html", title=title)
     if color is not None:
         if K is None or observation.T_table_camera is None:
             raise InputError("save_prediction: a colour overlay needs K and the observation's camera pose; pass K=")
