@@ -154,13 +154,13 @@ class SettleConfig:
     move_wrist: bool = field(default=False, metadata={LEGACY: True})
     """Let the wrist move in this phase; False: the joints alone settle (the wrist stays where the main phases put
     it), so a hand sunk into its object opens its fingers instead of backing its palm off the contacts."""
-    rank_weight: float = field(default=100.0, metadata={LEGACY: 0.0})
+    rank_weight: float = field(default=0.0, metadata={LEGACY: 0.0})
     """Weight of this phase's summed shortfall [m] (from ``margin_m`` outside the IBS) in the final energy that ranks
-    each IBS's particles (0: the main phases' total alone, as the official optimizer). The lowest main-phase energy
-    picks a particle that fails the judge's penetration check more often than its siblings: on the two validation
-    splits (111 grasps) weight 100 took strict successes from 65.8 to 71.2 % (protocol 89.2 -> 87.4 %;
-    docs/optimize.md). The shortfall is reported per particle either way (``OptimizationResult.all_terms``) when
-    the phase runs."""
+    each IBS's particles (0: the main phases' total alone, as the official optimizer). Off by default: on three
+    validation splits of data/train (179 grasps, every particle simulated) weight 100 moved strict successes from
+    68.7 to 72.1 % and protocol from 89.9 to 88.3 %, within the seed noise, and not on the third split alone
+    (docs/optimize.md). The shortfall is reported per particle either way (``OptimizationResult.all_terms``) when
+    the phase runs, for a learned choice among the particles."""
 
     def __post_init__(self) -> None:
         check_fields(self, "int >= 0", "iterations")
