@@ -178,6 +178,33 @@ def render_viewer(
     return out
 
 
+def _raster(
+    img: np.ndarray, zb: np.ndarray, uv: np.ndarray, z: np.ndarray, faces: np.ndarray, colours: np.ndarray
+) -> None:
+    """Fill triangles ``faces`` (F, 3) of vertices at pixels ``uv`` (V, 2) and depths ``z`` (V,) [m] into ``img``
+    (H, W, 3) with ``colours`` (F, 3), where nearer than the depth buffer ``zb`` (H, W), which they update."""
+    H, W = zb.shape
+    for t, (a, b, c) in enumerate(faces):
+        (x0, y0), (x1, y1), (x2, y2) = uv[a], uv[b], uv[c]
+        lo_x, hi_x = int(max(np.floor(min(x0, x1, x2)), 0)), int(min(np.ceil(max(x0, x1, x2)), W - 1))
+        lo_y, hi_y = int(max(np.floor(min(y0, y1, y2)), 0)), int(min(np.ceil(max(y0, y1, y2)), H - 1))
+        if lo_x > hi_x or lo_y > hi_y:
+            continue
+        det = (y1 - y2) * (x0 - x2) + (x2 - x1) * (y0 - y2)
+        if abs(det) < 1e-9:
+            continue
+        px, py = np.meshgrid(np.arange(lo_x, hi_x + 1) + 0.5, np.arange(lo_y, hi_y + 1) + 0.5)
+        w0 = ((y1 - y2) * (px - x2) + (x2 - x1) * (py - y2)) / det
+        w1 = ((y2 - y0) * (px - x2) + (x0 - x2) * (py - y2)) / det
+        w2 = 1 - w0 - w1
+        inside = (w0 >= -1e-6) & (w1 >= -1e-6) & (w2 >= -1e-6)
+        depth = w0 * z[a] + w1 * z[b] + w2 * z[c]
+        win = zb[lo_y : hi_y + 1, lo_x : hi_x + 1]
+        near = inside & (depth < win)
+        win[near] = depth[near]
+        img[lo_y : hi_y + 1, lo_x : hi_x + 1][near] = colours[t].astype(np.uint8)
+
+
 def render_viewer_png(
     scene: np.ndarray,
     colours: np.ndarray,
@@ -193,40 +220,42 @@ def render_viewer_png(
     canvas = Image.new("RGB", (2 * W, H + 40), "white")
     for k, eye in enumerate((np.array([0.28, -0.28, 0.3]), np.array([0.0, -0.4, 0.08]))):
         T = np.linalg.inv(look_at(eye, np.zeros(3)))
-        img = np.full((H, W, 3), 255, np.uint8)
 
         def project(p: np.ndarray, T: np.ndarray = T) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             q = p @ T[:3, :3].T + T[:3, 3]
             z = np.maximum(q[:, 2], 1e-3)
             return intr.fx * q[:, 0] / z + intr.cx, intr.fy * q[:, 1] / z + intr.cy, q[:, 2]
 
-        u, v, z = project(scene)
-        order = np.argsort(-z)  # far first: near points cover them
-        for du in (0, 1):
-            for dv in (0, 1):
-                uu, vv = np.round(u[order]).astype(int) + du, np.round(v[order]).astype(int) + dv
-                ok = (z[order] > 0.01) & (uu >= 0) & (uu < W) & (vv >= 0) & (vv < H)
-                img[vv[ok], uu[ok]] = np.asarray(colours)[order][ok]
-        panel = Image.fromarray(img)
-        draw = ImageDraw.Draw(panel)
-        if grasp is not None:
-            s = grasp.sets.get("surface", np.zeros((0, 3)))
-            su, sv, _ = project(s)
-            for a, b in zip(su, sv):
-                draw.point((a, b), fill=COLOURS["surface"])
+        img = np.full((H, W, 3), 255, np.uint8)
+        zb = np.full((H, W), np.inf)
+        if grasp is not None:  # the hand first, into the depth buffer: the cloud in front of it still shows
             hu, hv, hz = project(grasp.hand_vertices)
             f = np.asarray(grasp.hand_faces)
             P = grasp.hand_vertices @ T[:3, :3].T + T[:3, 3]
             nrm = np.cross(P[f[:, 1]] - P[f[:, 0]], P[f[:, 2]] - P[f[:, 0]])
             nrm /= np.linalg.norm(nrm, axis=1, keepdims=True) + 1e-12
             shade = 0.35 + 0.65 * np.abs(nrm @ np.array([0.3, -0.5, -0.8]) / np.linalg.norm([0.3, -0.5, -0.8]))
-            for t in np.argsort(-hz[f].mean(1)):  # painter's order
-                col = tuple(int(c * shade[t]) for c in HAND_RGB)
-                draw.polygon([(hu[i], hv[i]) for i in f[t]], fill=col, outline=col)
-            for name in ("other", "thumb"):
+            _raster(img, zb, np.c_[hu, hv], hz, f, np.outer(shade, HAND_RGB))
+        u, v, z = project(scene)
+        for du in (0, 1):
+            for dv in (0, 1):
+                uu, vv = np.round(u).astype(int) + du, np.round(v).astype(int) + dv
+                ok = (z > 0.01) & (uu >= 0) & (uu < W) & (vv >= 0) & (vv < H)
+                uu, vv, zz, cc = uu[ok], vv[ok], z[ok], np.asarray(colours)[ok]
+                order = np.argsort(-zz)  # far first: near points cover them
+                uu, vv, zz, cc = uu[order], vv[order], zz[order], cc[order]
+                front = zz < zb[vv, uu] + 0.002
+                img[vv[front], uu[front]] = cc[front]
+        panel = Image.fromarray(img)
+        draw = ImageDraw.Draw(panel)
+        if grasp is not None:
+            for name, r in (("surface", 0), ("other", 1), ("thumb", 1)):
                 cu, cv, _ = project(grasp.sets.get(name, np.zeros((0, 3))))
                 for a, b in zip(cu, cv):
-                    draw.ellipse((a - 3, b - 3, a + 3, b + 3), fill=COLOURS[name])
+                    if r:
+                        draw.ellipse((a - r, b - r, a + r, b + r), fill=COLOURS[name])
+                    else:
+                        draw.point((a, b), fill=COLOURS[name])
         canvas.paste(panel, (k * W, 40))
     draw = ImageDraw.Draw(canvas)
     x = 6
