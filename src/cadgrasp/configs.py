@@ -14,6 +14,8 @@ import functools
 import hashlib
 import inspect
 import json
+import math
+import numbers
 import os
 import textwrap
 import types
@@ -215,16 +217,12 @@ def _from_plain(tp: Any, v: Any, owner: str, field: str) -> Any:
     return v
 
 
-def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool) or type(v).__name__ in ("int64", "int32")
-
-
-def _is_real(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) or type(v).__name__ in ("float64", "float32")
+def _is_int(v: Any) -> bool:  # NumPy's integers register as numbers.Integral, its floats as numbers.Real
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
 
 
 def _finite(v: Any) -> bool:
-    return _is_real(v) and float("-inf") < float(v) < float("inf")
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
 
 
 CHECKS: dict[str, tuple[typing.Callable[[Any], bool], str]] = {

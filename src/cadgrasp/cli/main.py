@@ -13,6 +13,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable
+from typing import NoReturn
 
 from cadgrasp.cli._common import CliParser, input_error_message
 
@@ -61,6 +62,13 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     return p
 
 
+class _QuietParser(argparse.ArgumentParser):
+    """Reads the earlier forms' flags only; a malformed one is left to today's parser to report."""
+
+    def error(self, message: str) -> NoReturn:
+        raise ValueError(message)
+
+
 def current_grammar(argv: list[str]) -> tuple[list[str], str | None]:
     """``argv`` in today's grammar, ``cadgrasp <noun> <verb> [DIR]`` with positional inputs, and the deprecation
     line for an earlier form (None: already today's). The earlier forms, kept for one release:
@@ -73,26 +81,18 @@ def current_grammar(argv: list[str]) -> tuple[list[str], str | None]:
             new = ["ibs", "show", argv[1], *argv[k + 1 :], *before]
             return new, f"`cadgrasp ibs DIR show` is deprecated; use `cadgrasp ibs show {argv[1]}`"
         return ["ibs", "label", *argv[1:]], f"`cadgrasp ibs DIR` is deprecated; use `cadgrasp ibs label {argv[1]}`"
-    if argv[:1] == ["eval"] and any(
-        a in ("--scene", "--grasps") or a.startswith(("--scene=", "--grasps=")) for a in argv
-    ):
-        rest, found = [], {}
-        i = 1
-        while i < len(argv):
-            a = argv[i]
-            name = a.split("=", 1)[0]
-            if name in ("--scene", "--grasps"):
-                if "=" in a:
-                    found[name] = a.split("=", 1)[1]
-                elif i + 1 < len(argv):
-                    found[name] = argv[i + 1]
-                    i += 1
-                i += 1
-                continue
-            rest.append(a)
-            i += 1
-        new = ["eval", *[found[k] for k in ("--scene", "--grasps") if k in found], *rest]
-        return new, "`cadgrasp eval --scene S --grasps G` is deprecated; use `cadgrasp eval SCENE GRASPS`"
+    if argv[:1] == ["eval"]:
+        old = _QuietParser(add_help=False, allow_abbrev=False)
+        old.add_argument("--scene")
+        old.add_argument("--grasps")
+        try:
+            found, rest = old.parse_known_args(argv[1:])
+        except ValueError:  # e.g. --scene without a file: today's parser says so
+            return argv, None
+        if found.scene is not None or found.grasps is not None:
+            files = [f for f in (found.scene, found.grasps) if f is not None]
+            deprecated = "`cadgrasp eval --scene S --grasps G` is deprecated; use `cadgrasp eval SCENE GRASPS`"
+            return ["eval", *files, *rest], deprecated
     return argv, None
 
 

@@ -279,6 +279,8 @@ class UserMeshSet(ObjectSet):
             raise CadGraspError(f"object folder {self.folder} has no {'/'.join(SUFFIXES)} meshes")
         self._sha: dict[str, str] = {}
         self._meta: dict[str, dict] = {}
+        self._checked: dict[str, CheckedMesh] = {}
+        """Meshes ``check`` read and passed that ``prepare`` has not prepared yet (each file is read once)."""
 
     def all_ids(self) -> list[str]:
         return sorted(self.files)
@@ -308,6 +310,9 @@ class UserMeshSet(ObjectSet):
             if meta is not None and self._unit_ok(meta):
                 self._meta[oid] = meta
                 continue
+            if oid in self._checked:
+                checked[oid] = self._checked[oid]
+                continue
             try:
                 checked[oid] = check_mesh(self._file(oid), sha, self.config.unit_scale)
             except FormatError as exc:
@@ -318,6 +323,7 @@ class UserMeshSet(ObjectSet):
                 + "\n  ".join(problems)
                 + "\nFix or remove these files, then run again."
             )
+        self._checked.update(checked)
         return checked
 
     def prepare(self, ids: list[str] | None = None, progress: Progress | None = None) -> dict[str, dict]:
@@ -332,6 +338,7 @@ class UserMeshSet(ObjectSet):
         for oid, m in checked.items():
             meta = prepare_checked(m, self.config)
             self._meta[oid] = meta
+            del self._checked[oid]
             done += 1
             if progress:
                 progress(done, n, f"{oid}: {meta['method']}, {meta['parts']} part(s), {meta['prepare_s']:.1f} s")
