@@ -2,6 +2,7 @@
 box scene without, tiny model and optimizer settings (the shipped weights)."""
 
 import argparse
+import dataclasses
 import json
 import re
 
@@ -399,6 +400,8 @@ def test_ablation_variants_switch_one_thing_each():
     assert v["no_grasp_ranking_k1"][0].optimizer.particles == 1 and v["no_grasp_ranking_k1"][1] == "best_fc"
     assert v["no_decomposition"][0].optimizer.decomposition is False and v["no_decomposition"][1] == "best_fc"
     assert v["no_decomposition"][0].optimizer.particles == 5
+    with_critic = ablation_variants(dataclasses.replace(p, critic="default"))
+    assert list(with_critic)[-1] == "no_critic" and with_critic["no_critic"] == (p, "best_fc")
 
 
 @pytest.mark.parametrize("bench", ["main", "ablation", "runtime"])

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from cadgrasp.configs import check_fields
 from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.ranking import FCConfig, score_candidate
 from cadgrasp.stage1.base import RoundedStage1, ScoringStage1, Stage1
@@ -47,6 +48,19 @@ class PipelineConfig:
     False (it optimizes the invalid candidates too), propose once."""
     device: str = "cpu"
     """Torch device of stage 2 (``cpu`` or ``cuda[:N]``)."""
+    critic: str | None = None
+    """The grasp critic (``cadgrasp.critic``: P(strict success) from the observed cloud): ``default`` (the shipped
+    weights), a model or run folder, or None (no critic: stage 2's energy alone ranks, the official rule)."""
+    critic_particles: bool = True
+    """With a critic: keep, of each IBS's k particles, the one the critic finds most likely to hold (else the lowest
+    final energy)."""
+    critic_candidates: bool = True
+    """With a critic: order the grasps of a view's candidates by the critic's probability (else by energy)."""
+    critic_retry_below: float = 0.0
+    """With a critic and a stage 1 that has more wrist poses: while the best grasp's probability is below this, the
+    next round of wrist poses is optimized too (within ``ibs_rounds`` rounds and ``critic_budget_s``); 0: never."""
+    critic_budget_s: float = 10.0
+    """Seconds after which no further round is started for ``critic_retry_below``."""
 
     def __post_init__(self) -> None:
         if not (self.device == "cpu" or self.device.startswith("cuda")):
@@ -54,6 +68,10 @@ class PipelineConfig:
         r = self.ibs_rounds
         if isinstance(r, bool) or not isinstance(r, int) or r < 1:
             raise ConfigError("PipelineConfig", "ibs_rounds", r, "must be an integer >= 1 (1: the official one round)")
+        if self.critic is not None and (not isinstance(self.critic, str) or not self.critic or self.critic == "none"):
+            raise ConfigError("PipelineConfig", "critic", self.critic, "use 'default', a model folder, or None")
+        check_fields(self, "[0, 1]", "critic_retry_below")
+        check_fields(self, "> 0", "critic_budget_s", unit="[s]")
 
 
 def rank_by_force_closure(
@@ -118,6 +136,11 @@ class GraspPipeline:
         self.cfg = config or PipelineConfig()
         self.stage1 = stage1
         self.optimizer = IBSGraspOptimizer(hand, self.cfg.optimizer, self.cfg.device)
+        self.critic = None
+        if self.cfg.critic is not None:
+            from cadgrasp.critic.scoring import Critic  # only a pipeline with a critic loads it
+
+            self.critic = Critic(self.cfg.critic, self.optimizer.spec.name, self.cfg.device)
 
     @property
     def hand(self) -> str:
@@ -127,8 +150,16 @@ class GraspPipeline:
         """``rank_by_force_closure`` with this pipeline's filter."""
         return rank_by_force_closure(candidates, self.cfg.force_closure)
 
-    def optimize(self, candidates: list[IBSCandidate], timings: dict[str, float] | None = None) -> RankedGrasps:
-        """Stage 2 on the candidates (ranked first if they are not), one batch; see ``RankedGrasps``."""
+    def optimize(
+        self,
+        candidates: list[IBSCandidate],
+        timings: dict[str, float] | None = None,
+        observation: Observation | list[Observation | None] | None = None,
+    ) -> RankedGrasps:
+        """Stage 2 on the candidates (ranked first if they are not), one batch; see ``RankedGrasps``.
+
+        With a critic, ``observation`` is what the camera saw (one for every candidate, or one per candidate); a
+        candidate without one is judged against its own cloud, which must then be an observed one."""
         timings = dict(timings or {})
         t0 = time.perf_counter()
         ranked = self.rank(candidates)
@@ -144,16 +175,74 @@ class GraspPipeline:
         timings["inputs"] = time.perf_counter() - t0
         res = self.optimizer.optimize(inp, [c.ibs.target for c in sel])
         timings["optimization"] = res.seconds
-        order = np.argsort(res.energy, kind="stable")
-        return RankedGrasps(
-            grasps=res.grasps.subset(order),
-            energy=res.energy[order],
-            candidate_index=np.asarray(keep, dtype=np.int64)[order],
-            terms={k: v[order] for k, v in res.terms.items()},
-            timings=timings,
-            skipped=skipped,
-            candidates=ranked,
+        keep_idx = np.asarray(keep, dtype=np.int64)
+        if self.critic is None:
+            order = np.argsort(res.energy, kind="stable")
+            return RankedGrasps(
+                grasps=res.grasps.subset(order),
+                energy=res.energy[order],
+                candidate_index=keep_idx[order],
+                terms={k: v[order] for k, v in res.terms.items()},
+                timings=timings,
+                skipped=skipped,
+                candidates=ranked,
+            )
+        t0 = time.perf_counter()
+        obs = observation if isinstance(observation, list) else [observation] * len(ranked)
+        if len(obs) != len(ranked):
+            raise InputError(f"{len(obs)} observations for {len(ranked)} candidates; give one, or one per candidate")
+        prob = self._critic_probability(res, sel, [obs[i] for i in keep])  # (I, k)
+        timings["critic"] = time.perf_counter() - t0
+        k = res.all_energy.shape[1]
+        energy_pick = np.argmin(np.where(np.isfinite(res.all_energy), res.all_energy, np.inf), axis=1)
+        critic_pick = np.argmax(prob, axis=1) if self.cfg.critic_particles else energy_pick
+
+        def ranked_for(pick: np.ndarray, by_critic: bool) -> RankedGrasps:
+            rows = np.arange(len(sel)) * k + pick
+            e = res.all_energy[np.arange(len(sel)), pick]
+            p = prob[np.arange(len(sel)), pick]
+            order = np.lexsort((e, -p)) if by_critic else np.argsort(e, kind="stable")
+            g = res.particles.subset(rows[order])
+            g.score = -e[order]
+            return RankedGrasps(
+                grasps=g,
+                energy=e[order],
+                candidate_index=keep_idx[order],
+                terms={n: v[np.arange(len(sel)), pick][order] for n, v in res.all_terms.items()},
+                timings=timings,
+                skipped=skipped,
+                candidates=ranked,
+                success_probability=p[order],
+            )
+
+        out = ranked_for(critic_pick, self.cfg.critic_candidates)
+        out.without_critic = ranked_for(energy_pick, False)
+        return out
+
+    def _critic_probability(self, res, cands: list[IBSCandidate], obs: list[Observation | None]) -> np.ndarray:
+        """(I, k) the critic's P(strict success) of every particle, each read against what the camera saw."""
+        k = res.all_energy.shape[1]
+        clouds, cams = [], []
+        for c, o in zip(cands, obs):
+            if o is not None:
+                pts, cam = o.points_table, o.camera_centre_table
+            elif c.cloud_source == "observed":
+                pts, cam = c.cloud, c.viewpoint
+            else:
+                raise InputError(
+                    "the critic reads what a camera saw, and this candidate's cloud is the complete scene: pass the "
+                    "observation to GraspPipeline.optimize(candidates, observation=...)"
+                )
+            local = self.critic.local_cloud(pts, c.ibs.T_table_ibs[:3, 3])
+            clouds += [local] * k
+            cams += [np.zeros(3) if cam is None else np.asarray(cam, np.float64)] * k
+        has_cam = all(
+            (o is not None and o.camera_centre_table is not None) or (o is None and c.viewpoint is not None)
+            for c, o in zip(cands, obs)
         )
+        terms = {n: v.reshape(-1) for n, v in res.all_terms.items()}
+        p = self.critic.probability(res.particles, clouds, np.stack(cams) if has_cam else None, terms)
+        return p.reshape(len(cands), k)
 
     def run(self, observation: Observation | None) -> RankedGrasps:
         """Stage 1 on one observation (``propose_ranked``: ``ibs_rounds`` rounds at most), then ``optimize``."""
@@ -161,8 +250,26 @@ class GraspPipeline:
             raise InputError("this GraspPipeline has no stage 1; pass one, or call optimize(candidates)")
         # a pipeline that optimizes invalid candidates too has nothing to look further for
         rounds = self.cfg.ibs_rounds if self.cfg.skip_invalid else 1
-        ranked, timings, _ = propose_ranked(self.stage1, observation, rounds, self.cfg.force_closure)
-        return self.optimize(ranked, timings)
+        t0 = time.perf_counter()
+        ranked, timings, done = propose_ranked(self.stage1, observation, rounds, self.cfg.force_closure)
+        out = self.optimize(ranked, timings, observation)
+        # the critic's retry: while the best grasp is unlikely to hold, the next wrist poses too (as the IBS rounds)
+        while (
+            self.critic is not None
+            and self.cfg.critic_retry_below > 0
+            and isinstance(self.stage1, RoundedStage1)
+            and done < rounds
+            and time.perf_counter() - t0 < self.cfg.critic_budget_s
+            and (not len(out) or float(out.success_probability.max()) < self.cfg.critic_retry_below)
+        ):
+            t1 = time.perf_counter()
+            more = self.stage1.propose_round(observation, done)
+            done += 1
+            if not more:
+                break
+            extra = self.optimize(more, {"stage1": time.perf_counter() - t1}, observation)
+            out = merge_ranked(out, extra, self.cfg.critic_candidates)
+        return out
 
     def _empty(self, ranked: list[IBSCandidate], skipped: np.ndarray, timings: dict[str, float]) -> RankedGrasps:
         spec = self.optimizer.spec
@@ -176,3 +283,40 @@ class GraspPipeline:
             point=np.zeros((0, 3)),
         )
         return RankedGrasps(grasps, np.zeros(0), np.zeros(0, np.int64), {}, timings, skipped, ranked)
+
+
+def merge_ranked(a: RankedGrasps, b: RankedGrasps, by_critic: bool) -> RankedGrasps:
+    """Two rounds' results as one: ``b``'s candidates after ``a``'s, the grasps re-ordered (by the critic's
+    probability, then energy; or by energy), the seconds summed per stage."""
+    n = len(a.candidates)
+    grasps = GraspSet(
+        a.grasps.hand,
+        a.grasps.joint_names,
+        np.concatenate([a.grasps.T_table_wrist, b.grasps.T_table_wrist]),
+        np.concatenate([a.grasps.q, b.grasps.q]),
+        np.concatenate([a.grasps.score, b.grasps.score]) if a.grasps.score is not None else None,
+        (a.grasps.target or [None] * len(a)) + (b.grasps.target or [None] * len(b)),
+        np.concatenate([a.grasps.point, b.grasps.point]) if a.grasps.point is not None else None,
+    )
+    energy = np.concatenate([a.energy, b.energy])
+    prob = None
+    if a.success_probability is not None and b.success_probability is not None:
+        prob = np.concatenate([a.success_probability, b.success_probability])
+    order = np.lexsort((energy, -prob)) if by_critic and prob is not None else np.argsort(energy, kind="stable")
+    timings = dict(a.timings)
+    for key, v in b.timings.items():
+        timings[key] = timings.get(key, 0.0) + v
+    terms = {k: np.concatenate([v, b.terms[k]])[order] for k, v in a.terms.items() if k in b.terms}
+    out = RankedGrasps(
+        grasps.subset(order),
+        energy[order],
+        np.concatenate([a.candidate_index, b.candidate_index + n])[order],
+        terms,
+        timings,
+        np.concatenate([a.skipped, b.skipped + n]),
+        a.candidates + b.candidates,
+        None if prob is None else prob[order],
+    )
+    if a.without_critic is not None and b.without_critic is not None:
+        out.without_critic = merge_ranked(a.without_critic, b.without_critic, False)
+    return out

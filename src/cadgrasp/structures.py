@@ -324,6 +324,11 @@ class RankedGrasps:
     """(S,) int64 candidate indices not optimized (they failed the force-closure filter)."""
     candidates: list[IBSCandidate] = field(default_factory=list)
     """The candidates given to stage 2, ranked (force-closure fields filled); ``candidate_index`` points here."""
+    success_probability: np.ndarray | None = None
+    """(G,) the grasp critic's P(strict success) of each grasp (``PipelineConfig.critic``); None without a critic."""
+    without_critic: "RankedGrasps | None" = None
+    """With a critic: what stage 2's energy alone would have returned from the same particles (lowest final energy per
+    IBS, energy order), with the critic's probabilities; for paired comparisons (``bench oracle --critic``)."""
 
     def __len__(self) -> int:
         return len(self.grasps)

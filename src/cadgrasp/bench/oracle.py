@@ -53,7 +53,7 @@ from cadgrasp.sim_eval import EvalConfig, Evaluator, eval_settings, gentle_squee
 from cadgrasp.stage1 import OracleStage1, OracleViewConfig, oracle_view
 from cadgrasp.stage2 import EnergyWeights
 from cadgrasp.stage2.recovery import determined_inputs, recovery_errors
-from cadgrasp.structures import IBS_CLOUD_SOURCES, GraspSet, IBSCandidate, Scene
+from cadgrasp.structures import IBS_CLOUD_SOURCES, GraspSet, IBSCandidate, Observation, RankedGrasps, Scene
 
 ABLATIONS = ("no_decomposition", "no_ranking_k1", "no_penetration")
 """JSON names of the ablations (the docs use the same names)."""
@@ -129,6 +129,8 @@ class _Case:
     reference_penetration_m: float
     grasp: GraspSet
     """The thrown-away grasp (one)."""
+    observation: Observation | None = None
+    """The oracle's single view of the scene (what a critic reads); None when no source or critic needs it."""
 
 
 @dataclass(frozen=True)
@@ -227,16 +229,19 @@ def _cases(
         stage1 = OracleStage1(scene, grasps, "complete")
         ref = _penetration(scene, grasps)
         per_source = {"complete": ranker.rank(stage1.candidates("complete"))}
-        if "observed" in sources:
+        observation = None
+        if "observed" in sources or c.pipeline.critic is not None:
             view = oracle_view(scene, sorted({ibs.target for ibs in stage1.labels}), c.view)
             views[scene.name] = {"try_index": view.try_index, "target_pixels": view.target_pixels}
-            per_source["observed"] = ranker.rank(stage1.candidates("observed", view.observation))
+            observation = view.observation
+        if "observed" in sources:
+            per_source["observed"] = ranker.rank(stage1.candidates("observed", observation))
         for k in range(len(grasps)):
             if not (per_source["complete"][k].valid or include_invalid):
                 skipped += 1
                 continue
             cands = {s: per_source[s][k] for s in sources}
-            cases.append(_Case(scene, cands, ref[k], grasps.subset([k])))
+            cases.append(_Case(scene, cands, ref[k], grasps.subset([k]), observation))
             if max_grasps and len(cases) >= max_grasps:
                 return cases, skipped, views
     return cases, skipped, views
@@ -261,10 +266,48 @@ def _evaluate(cases: list[_Case], grasps: GraspSet, executor: Executor | None = 
 def _optimize_and_evaluate(pipe: GraspPipeline, cases: list[_Case], source: str, executor: Executor | None = None):
     """Stage 2 on every case's candidate (one batch), then the simulation: the result, the grasps and energies in
     case order, and the per-case outcomes of ``_evaluate``."""
-    res = pipe.optimize([c.candidates[source] for c in cases])
+    res = pipe.optimize([c.candidates[source] for c in cases], observation=[c.observation for c in cases])
     grasps = res.in_candidate_order()
     energy = res.energy[np.argsort(res.candidate_index, kind="stable")]
     return res, grasps, energy, _evaluate(cases, grasps, executor)
+
+
+def _headline(out: dict[str, list]) -> dict:
+    """The success rates and penetration of one set of evaluated grasps."""
+    return {
+        "success_protocol": float(np.mean(out["protocol"])),
+        "success_strict": float(np.mean(out["strict"])),
+        "success_strict_before": float(np.mean(out["strict_before"])),
+        "success_strict_gentle": float(np.mean(out["strict_gentle"])),
+        "success_strict_jitter": float(np.mean(out["strict_jitter"])),
+        "grasp_penetration_mm": _pen_stats(np.array(out["grasp_penetration_m"])),
+        "failures_strict": dict(Counter(r for r in out["reason_strict"] if r is not None)),
+    }
+
+
+def _critic_summary(res: RankedGrasps, out: dict[str, list], cases: list[_Case], executor: Executor | None) -> dict:
+    """With a critic: the same particles chosen by stage 2's energy alone (evaluated here: a paired comparison), and
+    how the critic's probabilities of the returned grasps agree with their verdicts."""
+    from cadgrasp.bench.critic_bench import calibration, roc_auc
+
+    base = res.without_critic
+    back = np.argsort(base.candidate_index, kind="stable")
+    before = _evaluate(cases, base.grasps.subset(back), executor)
+    order = np.argsort(res.candidate_index, kind="stable")
+    prob = res.success_probability[order]
+    strict = np.asarray(out["strict"], bool)
+    cal = calibration(prob, strict)
+    return {
+        "without_critic": _headline(before),
+        "changed_choices": int(
+            sum(not np.allclose(a, b) for a, b in zip(res.grasps.subset(order).q, base.grasps.subset(back).q))
+        ),  # fmt: skip
+        "mean_probability": float(prob.mean()),
+        "auc_strict": roc_auc(prob, strict),
+        "brier": cal["brier"],
+        "ece": cal["ece"],
+        "seconds_per_grasp": res.timings.get("critic", 0.0) / len(cases),
+    }
 
 
 ORACLE_BARS = {
@@ -299,7 +342,7 @@ def _run_variant(
 ) -> tuple[dict, GraspSet]:
     pipe = GraspPipeline(hand, None, cfg)
     res, grasps, energy, out = _optimize_and_evaluate(pipe, cases, source, executor)
-    one = pipe.optimize([cases[0].candidates[source]])
+    one = pipe.optimize([cases[0].candidates[source]], observation=[cases[0].observation])
     summary = {
         "success_protocol": float(np.mean(out["protocol"])),
         "success_strict": float(np.mean(out["strict"])),
@@ -334,6 +377,8 @@ def _run_variant(
             for i, c in enumerate(cases)
         ],
     }
+    if res.without_critic is not None:
+        summary["critic"] = _critic_summary(res, out, cases, executor)
     return summary, grasps
 
 

@@ -1,4 +1,4 @@
-"""``cadgrasp bench eval|scenes|ibs|synth|oracle|models|main|ablation|runtime``: measured speed and quality;
+"""``cadgrasp bench eval|scenes|ibs|synth|oracle|critic|models|main|ablation|runtime``: measured speed and quality;
 every report prints its configuration and device.
 
 Each benchmark's settings are a config dataclass next to it (``cadgrasp.bench.*``: ``EvalBenchConfig``,
@@ -11,7 +11,7 @@ so a benchmark measures the job with the job's own defaults.
 import argparse
 from pathlib import Path
 
-from cadgrasp.cli._common import add_json_flag, executor_from_args, int_at_least, print_json
+from cadgrasp.cli._common import add_json_flag, device_name, executor_from_args, int_at_least, print_json
 from cadgrasp.cli._config_args import add_config_arguments, config_from_args
 from cadgrasp.cli._stage2_args import add_stage2_arguments, optimizer_from_args
 
@@ -103,7 +103,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         op, OracleBenchConfig, exclude=["pipeline", "view"], rename={"include_invalid_ibs": "invalid_ibs"}
     )
     add_stage2_arguments(op, seed=True)
-    add_config_arguments(op, PipelineConfig, include=["device"])
+    add_config_arguments(op, PipelineConfig, include=["device", "critic", "critic_particles"])
     op.add_argument(
         "--ray",
         nargs="?",
@@ -116,6 +116,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     add_json_flag(op)
     op.set_defaults(func=run_oracle)
+
+    from cadgrasp.bench.critic_bench import CriticBenchConfig
+
+    cp = s.add_parser("critic", help="the grasp critic on held-out simulated attempts: AUC, calibration, choices")
+    cp.add_argument(
+        "dir", type=Path, metavar="DIR", help="a dataset folder with DIR/attempts/ (`cadgrasp data attempts`)"
+    )
+    add_config_arguments(cp, CriticBenchConfig, include=["model", "split", "sources"])
+    cp.add_argument("--device", type=device_name, default="cpu", help="cpu or cuda[:N] (default: cpu)")
+    add_json_flag(cp)
+    cp.set_defaults(func=run_critic)
 
     mp = s.add_parser("models", help="stage-1 models (scene, wrist, IBS) vs non-learned baselines; speed per item")
     mp.add_argument(
@@ -278,6 +289,15 @@ def run_oracle(args: argparse.Namespace) -> int:
                     f"    {'':17s} robustness, strict: under a gentle squeeze {v['success_strict_gentle']:.0%}, "
                     f"wrist jittered 2 mm / 2 deg {v['success_strict_jitter']:.0%} of the copies"
                 )
+            if "critic" in v:
+                cr, wo = v["critic"], v["critic"]["without_critic"]
+                auc = "n/a" if cr["auc_strict"] is None else f"{cr['auc_strict']:.2f}"
+                print(
+                    f"    {'':17s} the same particles without the critic (energy's choice): protocol "
+                    f"{wo['success_protocol']:.1%}, strict {wo['success_strict']:.1%}; the critic changed "
+                    f"{cr['changed_choices']} choices, AUC {auc}, ECE {cr['ece']:.3f}, "
+                    f"{1000 * cr['seconds_per_grasp']:.1f} ms/grasp"
+                )
         sd = block["seeds"]
         if len(sd["per_seed"]) > 1:
             each = ", ".join(
@@ -321,6 +341,36 @@ def run_oracle(args: argparse.Namespace) -> int:
                     else ""
                 )
             )
+    return 0
+
+
+def run_critic(args: argparse.Namespace) -> int:
+    from cadgrasp.bench.critic_bench import CriticBenchConfig, bench_critic
+
+    r = bench_critic(args.dir, config_from_args(CriticBenchConfig, args), args.device)
+    if args.json:
+        print_json(r)
+        return 0
+    c = r["config"]
+    print(
+        f"critic benchmark: {c['model']} on {c['attempts']} attempts of the {c['scenes']} hold-out scenes of "
+        f"{c['dataset']}/{c['split']}; device {c['device']} ({c['torch_threads']} torch threads), "
+        f"{r['ms_per_attempt_batched']:.2f} ms per attempt batched"
+    )
+    for src, v in r["sources"].items():
+        auc = "n/a" if v["auc_strict"] is None else f"{v['auc_strict']:.3f}"
+        auc_e = "n/a" if v["auc_energy"] is None else f"{v['auc_energy']:.3f}"
+        sel = v["selection"]
+        print(
+            f"  {src}: {v['attempts']} attempts, strict base rate {v['base_rate_strict']:.1%}; AUC {auc} (energy "
+            f"alone {auc_e}), Brier {v['brier']:.3f}, ECE {v['ece']:.3f}"
+        )
+        print(
+            f"    choosing among the particles of {sel['ibs']} IBS (strict / protocol): lowest energy "
+            f"{sel['energy']['strict']:.1%} / {sel['energy']['protocol']:.1%}, critic {sel['critic']['strict']:.1%} "
+            f"/ {sel['critic']['protocol']:.1%}, random {sel['random']['strict']:.1%}, best of k "
+            f"{sel['best_of_k']['strict']:.1%}"
+        )
     return 0
 
 

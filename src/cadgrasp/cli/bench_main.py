@@ -68,7 +68,7 @@ def add_main_parsers(s: argparse._SubParsersAction) -> None:
         )
         add_config_arguments(p, LearnedStage1Config, include=STAGE1_FLAGS)
         add_stage2_arguments(p)
-        add_config_arguments(p, PipelineConfig, include=["device", "ibs_rounds"])
+        add_config_arguments(p, PipelineConfig, include=["device", "ibs_rounds", "critic", "critic_particles"])
         p.add_argument(
             "--out",
             type=Path,

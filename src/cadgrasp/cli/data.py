@@ -2,7 +2,8 @@
 ``cadgrasp data ibs-filter DIR``: apply synthesis's IBS force-closure filter to a folder made before it;
 ``cadgrasp data merge SRC DEST``: bring the grasps of scenes synthesized in another folder into a dataset;
 ``cadgrasp data repair DIR``: bring a folder validated before the judge's grasp-pose rules under them;
-``cadgrasp data prepare DIR``: views, graspness and IBS labels of a synthesized folder, for training and benchmarks.
+``cadgrasp data prepare DIR``: views, graspness and IBS labels of a synthesized folder, for training and benchmarks;
+``cadgrasp data attempts DIR``: stage 2's particles of the stored grasps' IBS, simulated: the grasp critic's data.
 
 Scenes per density, distinct objects, grasps and hand, the object split, the kept grasps' contact gaps and
 held / target-lifted / robust fractions (from the grasp files' columns), and the share of stored IBS labels
@@ -29,7 +30,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     from cadgrasp.data.info import InfoConfig
 
     p = sub.add_parser("data", help="dataset folders: `data info DIR` reports what one holds", description=__doc__)
-    s = p.add_subparsers(dest="data_command", required=True, metavar="{info,prepare,graspness,ibs-filter,merge,repair}")
+    s = p.add_subparsers(
+        dest="data_command", required=True, metavar="{info,prepare,graspness,ibs-filter,merge,repair,attempts}"
+    )
     i = s.add_parser(
         "info", help="counts, split, contact gaps and label fractions of a dataset folder", description=__doc__
     )
@@ -111,6 +114,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--workers", type=int, default=1, help="worker processes, one scene each (default: 1)")
     add_json_flag(r)
     r.set_defaults(func=run_repair)
+    from cadgrasp.data.attempts import AttemptsConfig
+
+    a = s.add_parser(
+        "attempts",
+        help="stage 2's particles of the stored grasps' ground-truth IBS, each simulated: the grasp critic's data",
+        description="For every scene with stored grasps: the ground-truth IBS of some of them, read against the "
+        "oracle's single view and the complete scene, optimized by stage 2, and every particle judged in protocol "
+        "and strict mode, into DIR/attempts/<scene>.npz with the observed cloud near each grasp "
+        "(cadgrasp.data.attempts). Resumable: rerun as it is after an interruption. Train the critic on it with "
+        "`cadgrasp train critic DIR`.",
+    )
+    a.add_argument("dir", metavar="DIR", help="the dataset folder (scene files and DIR/grasps/)")
+    add_config_arguments(a, AttemptsConfig, include=["hand", "grasps_per_scene", "sources", "seed"])
+    a.add_argument("--scenes", nargs="+", default=None, metavar="SCENE", help="only these scenes (default: all)")
+    a.add_argument("--workers", type=int_at_least(1), default=1, help="worker processes, one scene each (default 1)")
+    a.add_argument("--overwrite", action="store_true", help="redo a folder made with other settings")
+    add_json_flag(a)
+    a.set_defaults(func=run_attempts)
 
 
 def run_info(args: argparse.Namespace) -> int:
@@ -212,4 +233,23 @@ def run_repair(args: argparse.Namespace) -> int:
             f"{out['after']} of {out['before']} grasps in {out['scenes']} scenes kept: {out['kept_as_is']} as they "
             f"were, {out['refined_kept']} refined; dropped: {out['rejected']} ({out['cpu_s']} CPU s)"
         )
+    return 0
+
+
+def run_attempts(args: argparse.Namespace) -> int:
+    from cadgrasp.data.attempts import AttemptsConfig, make_attempts
+    from cadgrasp.data.executor import make_executor
+
+    cfg = config_from_args(AttemptsConfig, args)
+    executor = make_executor(workers=args.workers) if args.workers > 1 else None
+    with progress_bar(0, "attempts", enabled=not args.json, unit="scene") as bar:
+        s = make_attempts(dataset_folder(args.dir), cfg, args.scenes, bar, args.overwrite, executor)
+    if args.json:
+        print_json(s)
+        return 0
+    rate = "-" if s["strict_rate"] is None else f"{s['strict_rate']:.1%}"
+    print(
+        f"attempts: {s['attempts']} of {s['ibs']} IBS in {s['scenes']} scenes ({s['scenes_done']} made now, "
+        f"{s['scenes_skipped']} already done) in {s['wall_s']:.0f} s; strict success {rate} of the attempts"
+    )
     return 0

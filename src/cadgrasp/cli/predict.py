@@ -70,6 +70,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_config_arguments(p, LearnedStage1Config, include=STAGE1_FLAGS, group="stage 1")
     add_stage2_arguments(p, group="stage 2")
     add_config_arguments(p, PipelineConfig, include=["ibs_rounds"], group="stage 1")
+    add_config_arguments(
+        p, PipelineConfig, include=["critic", "critic_particles", "critic_candidates", "critic_retry_below"],
+        group="grasp critic",
+    )  # fmt: skip
     add_json_flag(p)
     p.set_defaults(func=run)
 
@@ -177,7 +181,8 @@ def grasp_line(pred, i: int) -> str:
     w = (pred.T_camera_wrist if pred.T_camera_wrist is not None else pred.T_table_wrist)[i, :3, 3]
     return (
         f"  grasp {i}: score {pred.score[i]:+.3f} (energy {pred.energy[i]:.3f}), IBS Q {pred.fc_score[i]:.2f}, "
-        f"object {obj}, grasp point ({p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f}) m table, wrist "
+        + ("" if pred.success_probability is None else f"P(success) {pred.success_probability[i]:.2f}, ")
+        + f"object {obj}, grasp point ({p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f}) m table, wrist "
         f"({w[0]:+.3f}, {w[1]:+.3f}, {w[2]:+.3f}) m {where}, seed {pred.seed_index[i]}"
     )
 

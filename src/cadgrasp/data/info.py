@@ -303,6 +303,7 @@ def dataset_info(root: str | Path, config: InfoConfig | None = None) -> dict:
     report["scenes_with_grasps"] = scenes_with_grasps
     report["grasps_counted"] = {GAP_COLUMN: int(sum(len(x) for x in gaps)), **counted}
     report.update(ibs_counts)
+    report["attempts"] = attempts_summary(layout)
     report["generate_jobs"] = sorted(job_splits)
     report["synth_requests"] = _synth_requests(layout, notes)
     report["root"] = str(layout.root)
@@ -311,6 +312,46 @@ def dataset_info(root: str | Path, config: InfoConfig | None = None) -> dict:
     report["issue12_bars"] = data_bars(report)
     report["judge_bars"] = judge_bars(report)
     return report
+
+
+def attempts_summary(layout: DatasetLayout) -> dict | None:
+    """The critic's data (``attempts/``, :mod:`cadgrasp.data.attempts`) per IBS source: attempts, IBS, the strict and
+    protocol success of all attempts, of stage 2's lowest-energy particle and of the best of the k; None without."""
+    from cadgrasp.data.attempts import load_attempts
+
+    files = sorted(layout.attempts_dir.glob("*.npz")) if layout.attempts_dir.is_dir() else []
+    if not files:
+        return None
+    per: dict[str, dict[str, list]] = {}
+    for f in files:
+        a, _ = load_attempts(f)
+        for src in np.unique(a["source"]):
+            m = a["source"] == src
+            d = per.setdefault(str(src), {"strict": [], "protocol": [], "energy_pick": [], "best": [], "reasons": []})
+            d["strict"].append(a["strict"][m])
+            d["protocol"].append(a["protocol"][m])
+            d["reasons"].append(a["reason_strict"][m])
+            for i in np.unique(a["ibs"][m]):
+                g = m & (a["ibs"] == i)
+                j = np.flatnonzero(g)[np.argmin(a["energy"][g])]
+                d["energy_pick"].append((a["strict"][j], a["protocol"][j]))
+                d["best"].append((a["strict"][g].any(), a["protocol"][g].any()))
+    out: dict = {"scenes": len(files), "sources": {}}
+    for src, d in per.items():
+        st, pr = np.concatenate(d["strict"]), np.concatenate(d["protocol"])
+        ep, best = np.asarray(d["energy_pick"], bool), np.asarray(d["best"], bool)
+        out["sources"][src] = {
+            "attempts": int(len(st)),
+            "ibs": int(len(ep)),
+            "strict": float(st.mean()),
+            "protocol": float(pr.mean()),
+            "lowest_energy_strict": float(ep[:, 0].mean()),
+            "lowest_energy_protocol": float(ep[:, 1].mean()),
+            "best_of_k_strict": float(best[:, 0].mean()),
+            "best_of_k_protocol": float(best[:, 1].mean()),
+            "failures_strict": dict(Counter(r for r in np.concatenate(d["reasons"]) if r)),
+        }
+    return out
 
 
 DATA_BARS = {
@@ -393,6 +434,14 @@ def info_table(report: dict) -> str:
 
     rows = [(k, show(report[k])) for k in INFO_KEYS]
     rows.append(("ibs", f"{report['ibs_valid']} valid of {report['ibs']}"))
+    att = report.get("attempts")
+    if att:
+        for src, v in att["sources"].items():
+            rows.append((
+                f"attempts {src}",
+                f"{v['attempts']} of {v['ibs']} IBS in {att['scenes']} scenes: strict {v['strict']:.1%} (lowest "
+                f"energy {v['lowest_energy_strict']:.1%}, best of k {v['best_of_k_strict']:.1%})",
+            ))  # fmt: skip
     bars = report.get("issue12_bars") or {}
     missed = [k for k, v in bars.items() if v["met"] is False]
     rows.append(("data bars", "all met" if not missed else "NOT met: " + ", ".join(missed)))

@@ -14,6 +14,8 @@
       graspness/manifest.json, config.json                                  job graspness
       ibs/<scene>.npz               sparse IBS labels of every grasp (cadgrasp.ibs_set)
       ibs/manifest.json, config.json                                        job ibs
+      attempts/<scene>.npz          stage-2 particles of its ground-truth IBS, simulated (the critic's data)
+      attempts/manifest.json, config.json                                   job attempts
 
 A dataset holds the grasps of one hand (the hand is stored in each grasp file and in synth's config).
 """
@@ -56,6 +58,7 @@ JOB_DIRS = {
     "render": "views",
     "graspness": "graspness",
     "ibs": "ibs",
+    "attempts": "attempts",
 }
 """Each job's output folder, relative to the root; its manifest and config live there (the generate jobs,
 at the root, prefix theirs with the job name)."""
@@ -169,6 +172,13 @@ class DatasetLayout:
         return sorted(self.ibs_dir.glob("*.npz"))
 
     # jobs -----------------------------------------------------------------------------------------
+    @property
+    def attempts_dir(self) -> Path:
+        return self.root / JOB_DIRS["attempts"]
+
+    def attempts(self, scene: str) -> Path:
+        return self.attempts_dir / f"{scene}.npz"
+
     def job_dir(self, job: str) -> Path:
         if job not in JOB_DIRS:
             raise CadGraspError(f"unknown job {job!r}; jobs: {', '.join(JOB_DIRS)}")

@@ -48,6 +48,7 @@ KIND_MODULES: dict[str, str] = {
     "wrist_diffusion": "cadgrasp.models.wrist_diffusion",
     "ibs_diffusion": "cadgrasp.models.ibs_diffusion",
     "scene_wrist": "cadgrasp.models.scene_wrist",
+    "grasp_critic": "cadgrasp.critic.model",
 }
 """Kind -> the module defining it, imported on first use so that loading a folder by its kind works without
 importing every model first (as ``cli.main.COMMANDS``). The model modules import this one, never the reverse

@@ -85,6 +85,9 @@ class Prediction:
     """Of them, how many passed the force-closure filter (stage 2 optimized those)."""
     source: str = ""
     """The observation's source."""
+    success_probability: np.ndarray | None = None
+    """(K,) the grasp critic's P(strict success) of each grasp (``PipelineConfig.critic``), so a robot can decide
+    whether to execute; None when the pipeline ran without a critic."""
 
     def __len__(self) -> int:
         return int(self.T_table_wrist.shape[0])
@@ -129,6 +132,8 @@ class Prediction:
         extras["object_label"] = self.object_label.astype(np.int64)
         extras["pregrasp_ok"] = self.pregrasp_ok.astype(bool)
         extras["squeeze_ok"] = self.squeeze_ok.astype(bool)
+        if self.success_probability is not None:
+            extras["success_probability"] = self.success_probability.astype(np.float64)
         return GraspSet(
             self.hand,
             self.joint_names,
@@ -148,6 +153,7 @@ class Prediction:
                 "rank": i,
                 "score": float(self.score[i]),
                 "energy": float(self.energy[i]),
+                "success_probability": None if self.success_probability is None else float(self.success_probability[i]),
                 "fc_score": _finite_or_none(self.fc_score[i]),
                 "object": self.target[i],
                 "object_label": int(self.object_label[i]),
@@ -295,4 +301,7 @@ def build_prediction(
         n_candidates=len(ranked.candidates),
         n_valid=int(sum(bool(c.valid) for c in ranked.candidates)),
         source=observation.source,
+        success_probability=None
+        if ranked.success_probability is None
+        else np.asarray(ranked.success_probability[:K], np.float64),
     )

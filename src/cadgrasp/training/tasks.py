@@ -19,6 +19,7 @@ TASK_MODULES: dict[str, str] = {
     "wrist": "cadgrasp.training.wrist_task",
     "ibs": "cadgrasp.training.ibs_task",
     "scene_wrist": "cadgrasp.training.scene_wrist_task",
+    "critic": "cadgrasp.training.critic_task",
 }
 """Task name -> module defining it."""
 

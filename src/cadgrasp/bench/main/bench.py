@@ -175,9 +175,11 @@ def ablation_variants(p: PipelineConfig) -> dict[str, tuple[PipelineConfig, str]
     * ``no_grasp_ranking_k1``: the IBS of ``full`` with one particle, no choice among k trials
       (``OptimizerConfig.particles`` = 1);
     * ``no_decomposition``: the IBS of ``full``, one contact class in stage 2, no thumb / other-finger split
-      (``OptimizerConfig.decomposition`` False; the IBS model itself still predicts both classes)."""
+      (``OptimizerConfig.decomposition`` False; the IBS model itself still predicts both classes);
+    * ``no_critic`` (only when ``p`` has a grasp critic, ``PipelineConfig.critic``): the same without it, the
+      particle of the lowest final energy (the official rule)."""
     o = p.optimizer
-    return {
+    out = {
         "full": (p, "best_fc"),
         "no_ibs_ranking": (p, "first"),
         "no_grasp_ranking_k1": (dataclasses.replace(p, optimizer=dataclasses.replace(o, particles=1)), "best_fc"),
@@ -186,6 +188,9 @@ def ablation_variants(p: PipelineConfig) -> dict[str, tuple[PipelineConfig, str]
             "best_fc",
         ),
     }
+    if p.critic is not None:
+        out["no_critic"] = (dataclasses.replace(p, critic=None), "best_fc")
+    return out
 
 
 # ---------------------------------------------------------------------------------------------- aggregation

@@ -1,0 +1,157 @@
+"""``cadgrasp bench critic DATA --model RUN``: the grasp critic on held-out simulated attempts.
+
+On the attempts of the hold-out scenes (``--split``, default the folder's ``splits/object_disjoint.json``: objects
+the critic never trained on), per IBS source:
+
+- how well it separates strict successes from failures: ROC AUC, Brier score, expected calibration error (10
+  equal-width bins) and the base rate;
+- what it buys when it chooses: per IBS (the k particles stage 2 made of it), the strict / protocol success of the
+  particle with the lowest final energy (stage 2's own rule), of the critic's most likely one, of a random particle
+  (the mean) and of the best of the k (an oracle: at least one particle passes).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cadgrasp.critic.model import TERM_NAMES, GraspCritic
+from cadgrasp.errors import CadGraspError
+from cadgrasp.models.loading import load_pretrained
+from cadgrasp.training.critic_task import AttemptArrays, attempt_scenes, holdout_scenes, load_attempt_arrays
+
+DEFAULT_SPLIT = "splits/object_disjoint.json"
+
+
+@dataclass(frozen=True)
+class CriticBenchConfig:
+    model: str = "default"
+    """The critic: a run folder, a model folder or ``default`` (the shipped weights)."""
+    split: str = DEFAULT_SPLIT
+    """Hold-out file relative to the dataset folder (its ``val`` scenes are measured)."""
+    sources: tuple[str, ...] = ("observed", "complete")
+    batch: int = 512
+
+
+def roc_auc(score: np.ndarray, label: np.ndarray) -> float | None:
+    """Area under the ROC curve (the Mann-Whitney statistic, ties counted half); None with one class only."""
+    label = label.astype(bool)
+    n1, n0 = int(label.sum()), int((~label).sum())
+    if not n1 or not n0:
+        return None
+    order = np.argsort(score, kind="mergesort")
+    ranks = np.empty(len(score))
+    s = score[order]
+    i = 0
+    while i < len(s):  # average ranks over ties
+        j = i
+        while j + 1 < len(s) and s[j + 1] == s[i]:
+            j += 1
+        ranks[order[i : j + 1]] = (i + j) / 2 + 1
+        i = j + 1
+    return float((ranks[label].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
+
+
+def calibration(prob: np.ndarray, label: np.ndarray, bins: int = 10) -> dict:
+    """Brier score, expected calibration error and the reliability table (equal-width bins)."""
+    label = label.astype(float)
+    edges = np.linspace(0, 1, bins + 1)
+    which = np.clip(np.digitize(prob, edges[1:-1]), 0, bins - 1)
+    table, ece = [], 0.0
+    for b in range(bins):
+        m = which == b
+        if m.any():
+            conf, acc = float(prob[m].mean()), float(label[m].mean())
+            ece += m.mean() * abs(conf - acc)
+            table.append({"bin": [float(edges[b]), float(edges[b + 1])], "n": int(m.sum()), "predicted": conf,
+                          "observed": acc})  # fmt: skip
+    return {"brier": float(np.mean((prob - label) ** 2)), "ece": float(ece), "reliability": table}
+
+
+def choose(group: np.ndarray, score: np.ndarray) -> np.ndarray:
+    """Per group (in order of first appearance), the index of its highest-scoring member (first on ties)."""
+    out = {}
+    for i, (g, s) in enumerate(zip(group, score)):
+        if g not in out or s > score[out[g]]:
+            out[g] = i
+    return np.asarray(list(out.values()), dtype=np.int64)
+
+
+def selection(arrays: AttemptArrays, prob: np.ndarray, mask: np.ndarray) -> dict:
+    """Success of each choice rule among the particles of every IBS (restricted to ``mask``)."""
+    idx = np.flatnonzero(mask)
+    g, st, pr = arrays.group[idx], arrays.strict[idx], arrays.protocol[idx]
+    groups = np.unique(g)
+    out = {"ibs": int(len(groups))}
+    for name, score in (("energy", -arrays.energy[idx]), ("critic", prob[idx])):
+        pick = choose(g, score)
+        out[name] = {"strict": float(st[pick].mean()), "protocol": float(pr[pick].mean())}
+    out["random"] = {
+        "strict": float(np.mean([st[g == k].mean() for k in groups])),
+        "protocol": float(np.mean([pr[g == k].mean() for k in groups])),
+    }
+    out["best_of_k"] = {
+        "strict": float(np.mean([st[g == k].any() for k in groups])),
+        "protocol": float(np.mean([pr[g == k].any() for k in groups])),
+    }
+    return out
+
+
+def predict_arrays(model: GraspCritic, arrays: AttemptArrays, batch: int = 512) -> np.ndarray:
+    """(N,) P(strict success) of every attempt."""
+    idx = [TERM_NAMES.index(t) for t in model.config.stage2_terms]
+    out = []
+    dev = next(model.parameters()).device
+    with torch.no_grad():
+        n = len(arrays.strict)
+        for a in range(0, n, batch):
+            x = {k: v[a : a + batch].to(dev) for k, v in arrays.features.items()}
+            terms = arrays.terms[a : a + batch, idx].to(dev) if idx else None
+            out.append(model.probability(x, terms).cpu().numpy())
+    return np.concatenate(out)
+
+
+def bench_critic(folder: str | Path, config: CriticBenchConfig | None = None, device: str = "cpu") -> dict:
+    """The report of the module docstring, as a JSON-able dict."""
+    cfg = config or CriticBenchConfig()
+    folder = Path(folder)
+    model, mfolder, record = load_pretrained("grasp_critic", GraspCritic, cfg.model, "--model", device)
+    val = holdout_scenes(folder, cfg.split)
+    scenes = attempt_scenes(folder, tuple(val))
+    if not scenes:
+        raise CadGraspError(f"{folder}: none of the {len(val)} hold-out scenes of {cfg.split} has an attempts file")
+    arrays = load_attempt_arrays(folder, scenes, model.config.hand, model.config.features, cfg.sources)
+    t0 = time.perf_counter()
+    prob = predict_arrays(model, arrays, cfg.batch)
+    seconds = time.perf_counter() - t0
+    report = {
+        "config": {
+            "dataset": str(folder),
+            "model": str(mfolder or cfg.model),
+            "split": cfg.split,
+            "scenes": len(scenes),
+            "attempts": int(len(prob)),
+            "device": device,
+            "torch_threads": torch.get_num_threads(),
+        },  # fmt: skip
+        "model_record": {k: record.get(k) for k in ("data", "steps", "cpu_hours") if k in record},
+        "ms_per_attempt_batched": 1000 * seconds / max(1, len(prob)),
+        "sources": {},
+    }
+    for src in cfg.sources:
+        m = arrays.source == src
+        if not m.any():
+            continue
+        report["sources"][src] = {
+            "attempts": int(m.sum()),
+            "base_rate_strict": float(arrays.strict[m].mean()),
+            "auc_strict": roc_auc(prob[m], arrays.strict[m]),
+            "auc_energy": roc_auc(-arrays.energy[m], arrays.strict[m]),
+            **calibration(prob[m], arrays.strict[m]),
+            "selection": selection(arrays, prob, m),
+        }
+    return report
