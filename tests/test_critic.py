@@ -128,6 +128,12 @@ def test_critic_saves_and_loads(tmp_path, fx, box_grasps):
     torch.testing.assert_close(net.probability(x), back.probability(x))
     with pytest.raises(ConfigError, match="stage2_terms"):
         CriticConfig(stage2_terms=("nonsense",))
+    # a critic of the global features and stage 2's terms alone has no point encoders, and needs the terms
+    lean = GraspCritic(CriticConfig(points=False, stage2_terms=("penetration", "shortfall"))).eval()
+    assert not any(n.startswith(("hand_enc", "cloud_enc", "slot")) for n in lean.state_dict())
+    assert lean.probability(x, torch.ones(len(g), 2)).shape == (len(g),)
+    with pytest.raises(ValueError, match="pass terms"):
+        lean.probability(x)
 
 
 def test_a_critic_of_one_hand_refuses_another(tmp_path):
@@ -199,7 +205,7 @@ def test_train_and_bench_the_critic_on_attempts(attempts_root, tmp_path):
 
     r, _, _ = attempts_root
     held = AttemptDataset(r, "leap", SMALL, CriticDataConfig(holdout="splits/hold.json"))
-    assert held.scenes == ["box_scene"] and len(held) == 10
+    assert held.scenes == ["box_scene"] and len(held) == 2 and held[0]["target"].shape == (5, 4)
     train(get_task("critic"), r, "ci", tmp_path / "run", overrides={"data.holdout": "splits/hold.json"})
     rep = bench_critic(
         r, CriticBenchConfig(model=str(tmp_path / "run"), split="splits/hold.json", sources=("observed",))

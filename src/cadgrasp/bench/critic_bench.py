@@ -115,6 +115,32 @@ def predict_arrays(model: GraspCritic, arrays: AttemptArrays, batch: int = 512) 
     return np.concatenate(out)
 
 
+def _time_end_to_end(model: GraspCritic, folder: Path, scene: str, device: str, repeats: int = 5) -> dict:
+    """Milliseconds per candidate of ``Critic.probability`` (cloud crop, features and network) on one thread, for
+    one IBS's k particles and for a batch of 5 IBS x k (what one view's stage 2 hands it), the median of ``repeats``."""
+    from cadgrasp.critic.scoring import Critic
+    from cadgrasp.data.attempts import load_attempts
+    from cadgrasp.data.layout import DatasetLayout
+    from cadgrasp.structures import GraspSet
+    from cadgrasp.threads import torch_threads
+
+    a, _ = load_attempts(DatasetLayout(folder).attempts(scene))
+    critic = Critic(model, model.config.hand, device)
+    out = {}
+    with torch_threads(1):
+        for n in (int(a["particle"].max()) + 1, min(len(a["q"]), 5 * (int(a["particle"].max()) + 1))):
+            g = GraspSet(model.config.hand, critic.features.spec.joint_names, a["T_table_wrist"][:n], a["q"][:n])
+            terms = {t: a[f"term_{t}"][:n] for t in model.config.stage2_terms}
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                clouds = [critic.local_cloud(a["cloud_table"][i], a["T_table_ibs"][i, :3, 3]) for i in a["ibs"][:n]]
+                critic.probability(g, clouds, a["camera_table"], terms)
+                times.append(time.perf_counter() - t0)
+            out[f"batch_{n}"] = 1000 * float(np.median(times)) / n
+    return out
+
+
 def bench_critic(folder: str | Path, config: CriticBenchConfig | None = None, device: str = "cpu") -> dict:
     """The report of the module docstring, as a JSON-able dict."""
     cfg = config or CriticBenchConfig()
@@ -128,6 +154,7 @@ def bench_critic(folder: str | Path, config: CriticBenchConfig | None = None, de
     t0 = time.perf_counter()
     prob = predict_arrays(model, arrays, cfg.batch)
     seconds = time.perf_counter() - t0
+    end_to_end = _time_end_to_end(model, folder, scenes[0], device)
     report = {
         "config": {
             "dataset": str(folder),
@@ -140,6 +167,7 @@ def bench_critic(folder: str | Path, config: CriticBenchConfig | None = None, de
         },  # fmt: skip
         "model_record": {k: record.get(k) for k in ("data", "steps", "cpu_hours") if k in record},
         "ms_per_attempt_batched": 1000 * seconds / max(1, len(prob)),
+        "ms_per_candidate_end_to_end": end_to_end,
         "sources": {},
     }
     for src in cfg.sources:

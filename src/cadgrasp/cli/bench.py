@@ -354,9 +354,12 @@ def run_critic(args: argparse.Namespace) -> int:
     c = r["config"]
     print(
         f"critic benchmark: {c['model']} on {c['attempts']} attempts of the {c['scenes']} hold-out scenes of "
-        f"{c['dataset']}/{c['split']}; device {c['device']} ({c['torch_threads']} torch threads), "
-        f"{r['ms_per_attempt_batched']:.2f} ms per attempt batched"
+        f"{c['dataset']}/{c['split']}; device {c['device']} ({c['torch_threads']} torch threads)"
     )
+    e2e = ", ".join(
+        f"{k.removeprefix('batch_')} at once {v:.2f} ms" for k, v in r["ms_per_candidate_end_to_end"].items()
+    )
+    print(f"  time per candidate, one thread, crop + features + network: {e2e}")
     for src, v in r["sources"].items():
         auc = "n/a" if v["auc_strict"] is None else f"{v['auc_strict']:.3f}"
         auc_e = "n/a" if v["auc_energy"] is None else f"{v['auc_energy']:.3f}"

@@ -341,7 +341,9 @@ def load_default(kind: str, device: str | torch.device = "cpu") -> PretrainedMod
     if kind not in known:
         raise UnknownNameError("model kind", kind, known)
     if not has_default(kind):
-        task = {"scene_net": "scene", "wrist_diffusion": "wrist", "ibs_diffusion": "ibs"}.get(kind, "TASK")
+        task = {"scene_net": "scene", "wrist_diffusion": "wrist", "ibs_diffusion": "ibs", "grasp_critic": "critic"}.get(
+            kind, "TASK"
+        )
         raise MissingWeightsError(
             f"no default weights for {kind} shipped in this version (cadgrasp {__version__}); train them with "
             f"`cadgrasp train {task} DATA --preset cpu --out RUN` and load RUN with from_pretrained"

@@ -151,6 +151,7 @@ class CADGrasp:
                 "ibs_generation": float(sub.get("ibs_generation", t.get("stage1", 0.0) if not sub else 0.0)),
                 "ibs_ranking": float(t.get("ibs_ranking", 0.0)),
                 "optimization": float(t.get("inputs", 0.0) + t.get("optimization", 0.0)),
+                "critic": float(t.get("critic", 0.0)),  # 0 without a critic
             }
             pred = build_prediction(
                 ranked,

@@ -18,7 +18,7 @@ from cadgrasp.sim_eval.config import EvalConfig
 from cadgrasp.sim_eval.waypoints import compute_waypoints
 from cadgrasp.structures import GraspSet, IBSCandidate, Observation, RankedGrasps
 
-STAGES = ("scene_network", "wrist_sampling", "ibs_generation", "ibs_ranking", "optimization")
+STAGES = ("scene_network", "wrist_sampling", "ibs_generation", "ibs_ranking", "optimization", "critic")
 """The stages of a prediction's ``timings`` (the paper's runtime table splits wrist pose estimation, IBS
 generation, IBS ranking, and grasp optimization and ranking); ``timings`` also has ``postprocessing`` (the
 pre-grasp and squeeze solve, object assignment) and ``total`` (the whole call, wall clock)."""

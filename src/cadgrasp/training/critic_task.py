@@ -11,6 +11,10 @@ protocol one weighted ``CriticDataConfig.protocol_weight``). The scenes a hold-o
 ``cadgrasp bench critic`` can measure the critic on objects it never saw.
 
 The features do not depend on the weights: they are computed once when the dataset is built (~2 ms per attempt).
+
+Presets: ``ci`` (a small network with point encoders, seconds), ``cpu`` (the shipped critic: the global features and
+stage 2's eight final energy terms, no point encoders, 3,000 steps of 32 IBS; chosen on the hold-out, where the point
+encoders overfit the 10,520 attempts of ``data/train``: docs/critic.md), ``gpu`` (the same, 6,000 steps of 64).
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import torch
 from torch.utils.data import Dataset
 
 from cadgrasp.critic.features import CriticFeatures, FeatureConfig
-from cadgrasp.critic.model import TERM_NAMES, CriticConfig, GraspCritic
+from cadgrasp.critic.model import PENETRATION_SCALE_M, TERM_NAMES, CriticConfig, GraspCritic
 from cadgrasp.data.attempts import load_attempts
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError
@@ -43,6 +47,11 @@ class CriticDataConfig:
     """A JSON file (relative to the dataset folder) whose ``val`` list names scenes left out of training."""
     protocol_weight: float = 0.5
     """Weight of the protocol-success logit's loss (the strict one weighs 1)."""
+    penetration_weight: float = 0.5
+    """Weight of the penetration outputs' loss (smooth L1 on the judge's penetrations in 5 mm units)."""
+    rank_weight: float = 1.0
+    """Weight of the choice loss: per IBS whose particles both pass and fail strict mode, minus the log of the
+    softmax share (over its k strict logits) of the passing ones; what the critic is for is choosing among them."""
     scenes: tuple[str, ...] = ()
     """Only these scenes (empty: every scene with an attempts file)."""
 
@@ -86,6 +95,9 @@ class AttemptArrays:
     protocol: np.ndarray
     energy: np.ndarray
     """(N,) the particle's final energy (stage 2's own ranking)."""
+    penetration_m: np.ndarray
+    """(N,) the judge's grasp-pose penetration into the scene and (next) between the hand's links [m]."""
+    self_penetration_m: np.ndarray
     group: np.ndarray
     """(N,) int: attempts of one IBS read against one source share a group (the k particles stage 2 chose from)."""
     scene: np.ndarray
@@ -100,9 +112,8 @@ def load_attempt_arrays(
     layout = DatasetLayout(Path(folder))
     fx = CriticFeatures(hand, features)
     feats: dict[str, list[torch.Tensor]] = {k: [] for k in FEATURE_KEYS}
-    cols: dict[str, list] = {
-        k: [] for k in ("terms", "strict", "protocol", "energy", "group", "scene", "source", "reason")
-    }
+    names = ("terms", "strict", "protocol", "energy", "pen", "self", "group", "scene", "source", "reason")
+    cols: dict[str, list] = {k: [] for k in names}
     next_group = 0
     for s in scenes:
         a, meta = load_attempts(layout.attempts(s))
@@ -123,6 +134,8 @@ def load_attempt_arrays(
         cols["terms"].append(t)
         for k in ("strict", "protocol", "energy"):
             cols[k].append(a[k][idx])
+        cols["pen"].append(a["grasp_penetration_m"][idx])
+        cols["self"].append(a["self_penetration_m"][idx])
         keys = [(str(src), int(i)) for src, i in zip(a["source"][idx], a["ibs"][idx])]
         ids = {key: n for n, key in enumerate(dict.fromkeys(keys))}
         cols["group"].append(np.asarray([next_group + ids[key] for key in keys]))
@@ -138,6 +151,8 @@ def load_attempt_arrays(
         np.concatenate(cols["strict"]).astype(bool),
         np.concatenate(cols["protocol"]).astype(bool),
         np.concatenate(cols["energy"]),
+        np.concatenate(cols["pen"]),
+        np.concatenate(cols["self"]),
         np.concatenate(cols["group"]),
         np.concatenate(cols["scene"]),
         np.concatenate(cols["source"]),
@@ -146,7 +161,8 @@ def load_attempt_arrays(
 
 
 class AttemptDataset(Dataset):
-    """One sample per attempt: its features, ``terms`` (T,) and ``target`` (2,) float (strict, protocol)."""
+    """One sample per IBS and source: its k attempts' features (k, ...), ``terms`` (k, T) and ``target`` (k, 4)
+    float (:data:`cadgrasp.critic.model.OUTPUTS`), so that a batch holds whole groups for the choice loss."""
 
     def __init__(self, folder: Path, hand: str, features: FeatureConfig, cfg: CriticDataConfig) -> None:
         self.scenes = attempt_scenes(folder, cfg.scenes, holdout_scenes(folder, cfg.holdout))
@@ -154,16 +170,25 @@ class AttemptDataset(Dataset):
             raise CadGraspError(
                 f"{folder}: no attempts to train the critic on; make them with `cadgrasp data attempts {folder}`"
             )
-        self.arrays = load_attempt_arrays(folder, self.scenes, hand, features, cfg.sources)
-        self.target = torch.as_tensor(np.stack([self.arrays.strict, self.arrays.protocol], 1), dtype=torch.float32)
+        self.arrays = a = load_attempt_arrays(folder, self.scenes, hand, features, cfg.sources)
+        pen = np.clip(np.stack([a.penetration_m, a.self_penetration_m], 1) / PENETRATION_SCALE_M, 0, 3)
+        self.target = torch.as_tensor(
+            np.concatenate([np.stack([a.strict, a.protocol], 1), pen], 1), dtype=torch.float32
+        )
+        order = np.argsort(a.group, kind="stable")
+        sizes = np.bincount(a.group)
+        if len(set(sizes[sizes > 0])) != 1:
+            raise CadGraspError(f"{folder}: the attempts' IBS have different particle counts {sorted(set(sizes))}")
+        self.rows = torch.as_tensor(order.reshape(-1, int(sizes.max())))  # (groups, k) attempt indices
 
     def __len__(self) -> int:
-        return len(self.target)
+        return len(self.rows)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        out = {k: v[i] for k, v in self.arrays.features.items()}
-        out["terms"] = self.arrays.terms[i]
-        out["target"] = self.target[i]
+        r = self.rows[i]
+        out = {k: v[r] for k, v in self.arrays.features.items()}
+        out["terms"] = self.arrays.terms[r]
+        out["target"] = self.target[r]
         return out
 
 
@@ -175,22 +200,24 @@ class CriticTask:
         "ci": (
             CriticConfig(width=16, embed=4, features=FeatureConfig(hand_points=64, cloud_points=64)),
             CriticDataConfig(),
-            replace(CI, batch_size=8),
+            replace(CI, batch_size=2),
         ),
         "cpu": (
-            CriticConfig(),
+            CriticConfig(points=False, stage2_terms=TERM_NAMES),
             CriticDataConfig(holdout="splits/object_disjoint.json"),
-            replace(CPU, steps=3000, batch_size=128, lr=1e-3, warmup_steps=100, checkpoint_every=500),
+            replace(CPU, steps=3000, batch_size=32, lr=1e-3, warmup_steps=100, checkpoint_every=500),
         ),
         "gpu": (
-            CriticConfig(),
+            CriticConfig(points=False, stage2_terms=TERM_NAMES),
             CriticDataConfig(holdout="splits/object_disjoint.json"),
-            replace(GPU, steps=6000, batch_size=256, lr=1e-3, num_workers=0),
+            replace(GPU, steps=6000, batch_size=64, lr=1e-3, num_workers=0),
         ),
     }
 
     def __init__(self) -> None:
         self._hand_cfg: CriticConfig | None = None
+        self._weights = (CriticDataConfig.protocol_weight, CriticDataConfig.rank_weight)
+        self._pen_weight = CriticDataConfig.penetration_weight
 
     def build_model(self, model_config: CriticConfig) -> GraspCritic:
         self._hand_cfg = model_config
@@ -202,23 +229,42 @@ class CriticTask:
         if split_scenes is not None:
             dataset_config = replace(dataset_config, scenes=tuple(split_scenes))
         mc = self._hand_cfg or CriticConfig()
-        self._protocol_weight = dataset_config.protocol_weight
+        self._weights = (dataset_config.protocol_weight, dataset_config.rank_weight)
+        self._pen_weight = dataset_config.penetration_weight
         return AttemptDataset(Path(data_dir), mc.hand, mc.features, dataset_config)
 
     def collate(self, items: list[dict]) -> dict[str, torch.Tensor]:
         return {k: torch.stack([it[k] for it in items]) for k in items[0]}
 
     def loss(self, model: GraspCritic, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Binary cross-entropy of both logits over every attempt, plus the choice loss within each IBS."""
+        B, k = batch["target"].shape[:2]
+        flat = {key: batch[key].flatten(0, 1) for key in (*FEATURE_KEYS, "terms", "target")}
         idx = [TERM_NAMES.index(t) for t in model.config.stage2_terms]
-        terms = batch["terms"][:, idx] if idx else None
-        logits = model(batch["hand"], batch["cloud"], batch["cloud_mask"], batch["glob"], terms)
-        y = batch["target"]
+        terms = flat["terms"][:, idx] if idx else None
+        logits = model(flat["hand"], flat["cloud"], flat["cloud_mask"], flat["glob"], terms)
+        y = flat["target"]
         bce = torch.nn.functional.binary_cross_entropy_with_logits
         strict = bce(logits[:, 0], y[:, 0])
         protocol = bce(logits[:, 1], y[:, 1])
-        w = getattr(self, "_protocol_weight", 0.5)
+        pen = torch.nn.functional.smooth_l1_loss(logits[:, 2:], y[:, 2:])
+        ls = logits[:, 0].reshape(B, k).log_softmax(1)
+        ok = y[:, 0].reshape(B, k) > 0.5
+        mixed = ok.any(1) & ~ok.all(1)
+        if mixed.any():
+            choice = -torch.logsumexp(ls.masked_fill(~ok, -torch.inf), 1)[mixed].mean()
+        else:
+            choice = logits.sum() * 0.0
+        w, wr = self._weights
         acc = ((logits[:, 0] > 0).float() == y[:, 0]).float().mean()
-        return {"loss": strict + w * protocol, "bce_strict": strict, "bce_protocol": protocol, "acc_strict": acc}
+        return {
+            "loss": strict + w * protocol + wr * choice + self._pen_weight * pen,
+            "bce_strict": strict,
+            "bce_protocol": protocol,
+            "penetration": pen,
+            "choice": choice,
+            "acc_strict": acc,
+        }
 
 
 TASK = CriticTask()

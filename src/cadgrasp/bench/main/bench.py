@@ -55,7 +55,7 @@ from cadgrasp.stage1.learned import LearnedStage1Config
 
 ABLATIONS = ("full", "no_ibs_ranking", "no_grasp_ranking_k1", "no_decomposition")
 """Rows of ``bench ablation`` (the paper's Table 3 switches, one at a time)."""
-STAGE_KEYS = ("scene_network", "wrist_sampling", "ibs_generation", "ibs_ranking", "optimization", "total")
+STAGE_KEYS = ("scene_network", "wrist_sampling", "ibs_generation", "ibs_ranking", "optimization", "critic", "total")
 
 
 @dataclass(frozen=True)
