@@ -242,3 +242,25 @@ def test_the_pipeline_keeps_the_particle_the_critic_likes_best(tmp_path, box_sce
     full = OracleStage1(box_scene, box_grasps["leap"], "complete").candidates("complete")
     with pytest.raises(InputError, match="pass the observation"):
         GraspPipeline("leap", None, cfg).optimize(full)
+
+
+@pytest.mark.slow
+def test_attempts_of_the_learned_stage_1(tmp_path, turned_box_grasps):
+    from cadgrasp.data.attempts import AttemptsConfig, load_attempts, make_attempts
+    from cadgrasp.data.layout import DatasetLayout
+    from cadgrasp.examples import BOX_SCENE
+    from cadgrasp.formats import save_grasps
+    from cadgrasp.stage1 import OracleViewConfig
+
+    shutil.copy(BOX_SCENE, tmp_path / "box_scene.json")
+    save_grasps(turned_box_grasps, DatasetLayout(tmp_path).grasps("box_scene"))
+    cfg = AttemptsConfig(
+        grasps_per_scene=1, sources=("observed", "learned"), view=OracleViewConfig(width=320, height=240)
+    )
+    make_attempts(tmp_path, cfg)
+    a, _ = load_attempts(DatasetLayout(tmp_path).attempts("box_scene"))
+    learned = a["source"] == "learned"
+    assert learned.any() and (~learned).sum() == 5
+    # every attempt's stored cloud and IBS frame are its own candidate's: the learned ones come after the labels'
+    assert len(a["T_table_ibs"]) == len(a["cloud_count"]) == 1 + len(np.unique(a["ibs"][learned]))
+    assert a["ibs"][learned].min() == 1

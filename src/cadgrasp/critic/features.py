@@ -104,10 +104,12 @@ class CriticFeatures:
         q: np.ndarray,
         clouds: list[np.ndarray],
         camera_table: np.ndarray | None = None,
+        lines_of_sight: bool = True,
     ) -> dict[str, Tensor]:
         """Inputs for B grasps: ``T_table_wrist`` (B, 4, 4), ``q`` (B, J) [rad], ``clouds`` B arrays (n_b, 3) [m]
         (table frame; each grasp's cloud near it, shared arrays are fine), ``camera_table`` (3,) or (B, 3) [m] or
-        None. Returns ``hand`` (B, M, 8), ``cloud`` (B, P, 5), ``cloud_mask`` (B, P) bool, ``glob`` (B, J + 4)."""
+        None. Returns ``hand`` (B, M, 10), ``cloud`` (B, P, 5), ``cloud_mask`` (B, P) bool, ``glob`` (B, J + 4).
+        ``lines_of_sight`` False leaves the two line-of-sight channels 0 (for a critic that reads no points)."""
         cfg, dev = self.cfg, self.device
         B = len(T_table_wrist)
         T_w = torch.as_tensor(np.asarray(T_table_wrist), dtype=torch.float32, device=dev).reshape(B, 4, 4)
@@ -138,7 +140,7 @@ class CriticFeatures:
         dh = torch.where(has, dh, torch.full_like(dh, cfg.reach_m)).clamp(max=cfg.reach_m)
         off_h = torch.where(has, off_h, torch.zeros_like(off_h)).clamp(-cfg.depth_m, cfg.depth_m)
         behind = torch.zeros(B, cfg.hand_points, 2, device=dev)
-        if camera_table is not None:
+        if camera_table is not None and lines_of_sight:
             c = torch.as_tensor(np.asarray(camera_table, np.float32), device=dev).reshape(-1, 3).expand(B, 3)
             vp, vc = p_tab - c[:, None], pad - c[:, None]  # (B, M, 3), (B, n, 3) lines of sight
             rp, rc = vp.norm(dim=-1).clamp(min=1e-6), vc.norm(dim=-1).clamp(min=1e-6)

@@ -60,7 +60,13 @@ class Critic:
         out = []
         for a in range(0, G, batch):
             sl = slice(a, min(G, a + batch))
-            x = self.features(grasps.T_table_wrist[sl], grasps.q[sl], clouds[sl], None if cams is None else cams[sl])
+            x = self.features(
+                grasps.T_table_wrist[sl],
+                grasps.q[sl],
+                clouds[sl],
+                None if cams is None else cams[sl],
+                lines_of_sight=self.model.config.points,  # a critic without point encoders never reads them
+            )
             t = None
             if names:
                 t = torch.as_tensor(np.stack([terms[n][sl] for n in names], 1), dtype=torch.float32, device=self.device)

@@ -1,4 +1,4 @@
-"""The grasp critic's data: every stage-2 particle of a scene's ground-truth IBS, simulated in both modes.
+"""The grasp critic's data: every stage-2 particle of a scene's IBS, simulated in both modes.
 
 ``make_attempts(DIR)`` (``cadgrasp data attempts DIR``) writes, per scene with stored grasps,
 ``attempts/<scene>.npz``: for up to ``AttemptsConfig.grasps_per_scene`` of its grasps (evenly spaced), the
@@ -7,8 +7,10 @@ ground-truth IBS (``OracleStage1``) read against each IBS source (``observed``: 
 and strict mode, the judge's grasp-pose penetration and self-penetration, and stage 2's final energy terms. What a
 camera saw is stored beside them: per IBS, up to ``cloud_points`` points of the observed cloud within
 ``cloud_radius_m`` of its grasp point (table frame), and the camera centre, so the critic trains on what it will see
-at inference (never the complete scene). The job runner (:mod:`cadgrasp.data.jobs`) makes it resumable: a scene is
-redone when its scene or grasp file changed, and a folder made with other settings is refused.
+at inference (never the complete scene). The ``learned`` source (not a default) adds the IBS the learned stage 1
+proposes from the same view (their targets inferred by the judge: the object nearest the palm). The job runner
+(:mod:`cadgrasp.data.jobs`) makes it resumable: a scene is redone when its scene or grasp file changed, and a folder
+made with other settings is refused.
 """
 
 from dataclasses import dataclass, field
@@ -32,7 +34,11 @@ from cadgrasp.stage2.inputs import prepare_inputs
 JOB = "attempts"
 JOB_VERSION = 1
 ATTEMPTS_FORMAT = 1
-SOURCES = ("observed", "complete")
+SOURCES = ("observed", "complete", "learned")
+"""IBS sources of attempts: the ground-truth IBS read against the oracle's view (``observed``) or the complete scene
+(``complete``), or the IBS the learned stage 1 proposes from the oracle's view (``learned``: its first round, wrist
+pose by wrist pose, read against the view as at inference)."""
+DEFAULT_SOURCES = ("observed", "complete")
 
 
 @dataclass(frozen=True)
@@ -43,8 +49,8 @@ class AttemptsConfig:
     """The hand stage 2 optimizes and the judge simulates."""
     grasps_per_scene: int = 8
     """Stored grasps used per scene (evenly spaced in the file): their ground-truth IBS are the attempts' IBS."""
-    sources: tuple[str, ...] = SOURCES
-    """IBS sources (the cloud stage 2 reads the IBS against), each a separate set of attempts."""
+    sources: tuple[str, ...] = DEFAULT_SOURCES
+    """IBS sources (:data:`SOURCES`), each a separate set of attempts."""
     pipeline: PipelineConfig = field(default_factory=lambda: PipelineConfig(skip_invalid=False))
     """Stage 2 (its defaults; every IBS is optimized, valid or not: the critic also sees the hard ones)."""
     view: OracleViewConfig = field(default_factory=OracleViewConfig)
@@ -94,15 +100,7 @@ class AttemptsWork:
         pipe = GraspPipeline(cfg.hand, None, cfg.pipeline)
         k = cfg.pipeline.optimizer.particles
         rng = np.random.default_rng(derive_seed(cfg.seed, "attempts", name))
-        clouds = []
-        for ibs in stage1.labels:  # what the camera saw near each grasp
-            d = np.linalg.norm(obs.points_table - ibs.T_table_ibs[:3, 3], axis=1)
-            near = np.flatnonzero(d < cfg.cloud_radius_m)
-            if len(near) > cfg.cloud_points:
-                near = np.sort(rng.choice(near, cfg.cloud_points, replace=False))
-            pts = np.zeros((cfg.cloud_points, 3), np.float32)
-            pts[: len(near)] = obs.points_table[near]
-            clouds.append((pts, len(near)))
+        clouds = [_near(obs.points_table, ibs.T_table_ibs[:3, 3], cfg, rng) for ibs in stage1.labels]
         judges = {
             "protocol": Evaluator(scene, cfg.hand, EvalConfig()),
             "strict": Evaluator(scene, cfg.hand, EvalConfig(mode="strict")),
@@ -115,8 +113,19 @@ class AttemptsWork:
             )
         }  # fmt: skip
         terms: dict[str, list] = {}
+        ibs_frames = [ibs.T_table_ibs for ibs in stage1.labels]
         for source in cfg.sources:
-            cands = stage1.candidates(source, obs if source == "observed" else None)
+            first = 0  # the stored cloud of candidate i of this source is clouds[first + i]
+            if source == "learned":
+                cands = _learned_stage1(cfg.seed, name).propose(obs)
+                first = len(clouds)
+                for c in cands:
+                    clouds.append(_near(obs.points_table, c.ibs.T_table_ibs[:3, 3], cfg, rng))
+                    ibs_frames.append(c.ibs.T_table_ibs)
+                if not cands:
+                    continue
+            else:
+                cands = stage1.candidates(source, obs if source == "observed" else None)
             cands = pipe.rank(cands)
             inp = prepare_inputs(cands, cfg.pipeline.inputs, cfg.pipeline.device, observed=False)
             res = pipe.optimizer.optimize(inp, [c.ibs.target for c in cands])
@@ -125,7 +134,7 @@ class AttemptsWork:
                 recs = {m: ev.evaluate(g).records for m, ev in judges.items()}
                 for j in range(k):
                     cols["source"].append(source)
-                    cols["ibs"].append(i)
+                    cols["ibs"].append(first + i)
                     cols["particle"].append(j)
                     cols["T_table_wrist"].append(g.T_table_wrist[j])
                     cols["q"].append(g.q[j])
@@ -149,7 +158,7 @@ class AttemptsWork:
             arrays[f"term_{t}"] = np.asarray(v)
         arrays["cloud_table"] = np.stack([c[0] for c in clouds]).astype(np.float32)
         arrays["cloud_count"] = np.asarray([c[1] for c in clouds], np.int64)
-        arrays["T_table_ibs"] = np.stack([ibs.T_table_ibs for ibs in stage1.labels])
+        arrays["T_table_ibs"] = np.stack(ibs_frames)
         arrays["grasp_index"] = pick
         arrays["camera_table"] = np.asarray(obs.camera_centre_table, np.float64)
         arrays["view_try"] = np.asarray(view.try_index)
@@ -164,6 +173,34 @@ class AttemptsWork:
             "protocol": int(arrays["protocol"].sum()),
         }
         return [out], stats
+
+
+def _near(points: np.ndarray, centre: np.ndarray, cfg: AttemptsConfig, rng: np.random.Generator):
+    """What the camera saw near a grasp point: (cloud_points, 3) float32 padded, and the count."""
+    near = np.flatnonzero(np.linalg.norm(points - centre, axis=1) < cfg.cloud_radius_m)
+    if len(near) > cfg.cloud_points:
+        near = np.sort(rng.choice(near, cfg.cloud_points, replace=False))
+    pts = np.zeros((cfg.cloud_points, 3), np.float32)
+    pts[: len(near)] = points[near]
+    return pts, len(near)
+
+
+_LEARNED: dict = {}
+
+
+def _learned_stage1(seed: int, scene: str):
+    """The shipped learned stage 1, loaded once per process, seeded per scene."""
+    import dataclasses
+
+    from cadgrasp.stage1.learned import LearnedStage1
+
+    if "base" not in _LEARNED:
+        _LEARNED["base"] = LearnedStage1.from_pretrained()
+    b = _LEARNED["base"]
+    cfg = dataclasses.replace(
+        b.cfg, seed=derive_seed(seed, "attempts-learned", scene), scene_points=b.scene_points, ibs_points=b.ibs_points
+    )
+    return LearnedStage1(b.scene_net, b.wrist, b.ibs, cfg)
 
 
 def save_attempts(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
