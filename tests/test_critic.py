@@ -264,3 +264,25 @@ def test_attempts_of_the_learned_stage_1(tmp_path, turned_box_grasps):
     # every attempt's stored cloud and IBS frame are its own candidate's: the learned ones come after the labels'
     assert len(a["T_table_ibs"]) == len(a["cloud_count"]) == 1 + len(np.unique(a["ibs"][learned]))
     assert a["ibs"][learned].min() == 1
+
+
+def test_merged_rounds_keep_their_candidates_and_order_by_the_critic():
+    from cadgrasp.pipeline import merge_ranked
+    from cadgrasp.structures import GraspSet, IBSCandidate, RankedGrasps, SparseIBS
+
+    z = np.zeros(0, np.int64)
+    cand = IBSCandidate(SparseIBS(np.arange(5), z, z, np.eye(4)), np.zeros((0, 3)))
+
+    def ranked(n: int, prob: list[float], energy: list[float]) -> RankedGrasps:
+        g = GraspSet("leap", tuple(f"j{i}" for i in range(16)), np.tile(np.eye(4), (n, 1, 1)), np.zeros((n, 16)),
+                     score=-np.asarray(energy), target=[None] * n, point=np.zeros((n, 3)))  # fmt: skip
+        return RankedGrasps(g, np.asarray(energy), np.arange(n), {"contact": np.asarray(energy)},
+                            {"optimization": 1.0}, np.zeros(0, np.int64), [cand] * n, np.asarray(prob))  # fmt: skip
+
+    a, b = ranked(2, [0.3, 0.2], [1.0, 2.0]), ranked(2, [0.9, 0.1], [5.0, 0.5])
+    m = merge_ranked(a, b, by_critic=True)
+    np.testing.assert_array_equal(m.candidate_index, [2, 0, 1, 3])  # b's candidates after a's, best first
+    np.testing.assert_allclose(m.success_probability, [0.9, 0.3, 0.2, 0.1])
+    assert m.timings["optimization"] == 2.0 and len(m.candidates) == 4
+    by_energy = merge_ranked(a, b, by_critic=False)
+    np.testing.assert_array_equal(by_energy.candidate_index, [3, 0, 1, 2])
