@@ -344,16 +344,10 @@ def _run_variant(
     res, grasps, energy, out = _optimize_and_evaluate(pipe, cases, source, executor)
     one = pipe.optimize([cases[0].candidates[source]], observation=[cases[0].observation])
     summary = {
-        "success_protocol": float(np.mean(out["protocol"])),
-        "success_strict": float(np.mean(out["strict"])),
-        "success_strict_before": float(np.mean(out["strict_before"])),
-        "success_strict_gentle": float(np.mean(out["strict_gentle"])),
-        "success_strict_jitter": float(np.mean(out["strict_jitter"])),
+        **_headline(out),
         "penetration_mm": _pen_stats(np.array(out["penetration_m"])),
-        "grasp_penetration_mm": _pen_stats(np.array(out["grasp_penetration_m"])),
         "self_penetration_mm": _pen_stats(np.array(out["self_penetration_m"])),
         "failures_protocol": dict(Counter(r for r in out["reason_protocol"] if r is not None)),
-        "failures_strict": dict(Counter(r for r in out["reason_strict"] if r is not None)),
         "failures_strict_before": dict(Counter(r for r in out["reason_strict_before"] if r is not None)),
         "seconds_per_grasp_batched": res.timings["optimization"] / len(cases),
         "seconds_single_ibs": one.timings["optimization"],
