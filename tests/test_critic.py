@@ -286,3 +286,30 @@ def test_merged_rounds_keep_their_candidates_and_order_by_the_critic():
     assert m.timings["optimization"] == 2.0 and len(m.candidates) == 4
     by_energy = merge_ranked(a, b, by_critic=False)
     np.testing.assert_array_equal(by_energy.candidate_index, [3, 0, 1, 2])
+
+
+def test_attempt_files_refuse_broken_and_foreign_content(tmp_path):
+    from cadgrasp.errors import FormatError
+    from cadgrasp.formats.attempts import load_attempts, save_attempts
+
+    n = 5
+    cols = {
+        "source": np.array(["observed"] * n), "ibs": np.zeros(n, np.int64), "particle": np.arange(n),
+        "T_table_wrist": np.tile(np.eye(4), (n, 1, 1)), "q": np.zeros((n, 16)), "protocol": np.ones(n, bool),
+        "strict": np.zeros(n, bool), "reason_protocol": np.array([""] * n), "reason_strict": np.array(["dropped"] * n),
+        "grasp_penetration_m": np.zeros(n), "self_penetration_m": np.zeros(n), "energy": np.ones(n),
+        "cloud_table": np.zeros((1, 16, 3), np.float32), "cloud_count": np.array([16]),
+        "T_table_ibs": np.eye(4)[None], "camera_table": np.ones(3),
+    }  # fmt: skip
+    save_attempts(tmp_path / "a.npz", cols, {"scene": "s", "hand": "leap"})
+    back, meta = load_attempts(tmp_path / "a.npz")
+    assert meta == {"scene": "s", "hand": "leap"} and np.array_equal(back["particle"], cols["particle"])
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(FormatError, match="bad.npz"):
+        load_attempts(tmp_path / "bad.npz")
+    np.savez(tmp_path / "views.npz", format=np.array("cadgrasp.view"), version=np.array(1))
+    with pytest.raises(FormatError, match="cadgrasp.attempts"):
+        load_attempts(tmp_path / "views.npz")
+    with pytest.raises(FormatError, match="IBS without a stored cloud"):
+        save_attempts(tmp_path / "c.npz", {**cols, "ibs": np.full(n, 3)}, {})
+        load_attempts(tmp_path / "c.npz")

@@ -119,8 +119,8 @@ def _time_end_to_end(model: GraspCritic, folder: Path, scene: str, device: str, 
     """Milliseconds per candidate of ``Critic.probability`` (cloud crop, features and network) on one thread, for
     one IBS's k particles and for a batch of 5 IBS x k (what one view's stage 2 hands it), the median of ``repeats``."""
     from cadgrasp.critic.scoring import Critic
-    from cadgrasp.data.attempts import load_attempts
     from cadgrasp.data.layout import DatasetLayout
+    from cadgrasp.formats.attempts import load_attempts
     from cadgrasp.structures import GraspSet
     from cadgrasp.threads import torch_threads
 

@@ -18,22 +18,23 @@ from pathlib import Path
 
 import numpy as np
 
-from cadgrasp.atomic import atomic_write_bytes
 from cadgrasp.data.executor import Executor
 from cadgrasp.data.jobs import JobRunner, Progress, file_sha256
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError, ConfigError
+from cadgrasp.formats.attempts import load_attempts, save_attempts  # noqa: F401 (load_attempts: re-exported)
 from cadgrasp.formats.grasps import load_grasps
 from cadgrasp.formats.scene import load_scene
+from cadgrasp.ibs.ranking import FCConfig
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.seeds import derive_seed
 from cadgrasp.sim_eval import EvalConfig, Evaluator
 from cadgrasp.stage1.oracle import OracleStage1, OracleViewConfig, oracle_view
-from cadgrasp.stage2.inputs import prepare_inputs
+from cadgrasp.stage2.inputs import InputConfig, prepare_inputs
+from cadgrasp.stage2.optimizer import OptimizerConfig
 
 JOB = "attempts"
 JOB_VERSION = 1
-ATTEMPTS_FORMAT = 1
 SOURCES = ("observed", "complete", "learned")
 """IBS sources of attempts: the ground-truth IBS read against the oracle's view (``observed``) or the complete scene
 (``complete``), or the IBS the learned stage 1 proposes from the oracle's view (``learned``: its first round, wrist
@@ -51,8 +52,12 @@ class AttemptsConfig:
     """Stored grasps used per scene (evenly spaced in the file): their ground-truth IBS are the attempts' IBS."""
     sources: tuple[str, ...] = DEFAULT_SOURCES
     """IBS sources (:data:`SOURCES`), each a separate set of attempts."""
-    pipeline: PipelineConfig = field(default_factory=lambda: PipelineConfig(skip_invalid=False))
-    """Stage 2 (its defaults; every IBS is optimized, valid or not: the critic also sees the hard ones)."""
+    optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
+    """Stage 2 (its defaults). Every IBS is optimized, valid or not: the critic also sees the hard ones."""
+    inputs: InputConfig = field(default_factory=InputConfig)
+    """Stage 2's IBS-point draws."""
+    force_closure: FCConfig = field(default_factory=FCConfig)
+    """The IBS ranking (its kept contacts are stage 2's inputs)."""
     view: OracleViewConfig = field(default_factory=OracleViewConfig)
     """The single view the observed source and the stored cloud come from."""
     cloud_radius_m: float = 0.2
@@ -69,6 +74,11 @@ class AttemptsConfig:
             raise ConfigError("AttemptsConfig", "sources", self.sources, f"use a non-empty subset of {SOURCES}")
         if not self.cloud_radius_m > 0 or self.cloud_points < 16:
             raise ConfigError("AttemptsConfig", "cloud_points", self.cloud_points, "radius > 0 and >= 16 points")
+
+    def pipeline(self) -> PipelineConfig:
+        """The pipeline the attempts run: this stage 2 and IBS ranking, every candidate optimized."""
+        return PipelineConfig(optimizer=self.optimizer, inputs=self.inputs, force_closure=self.force_closure,
+                              skip_invalid=False)  # fmt: skip
 
 
 def evenly_spaced(n: int, k: int) -> np.ndarray:
@@ -97,8 +107,8 @@ class AttemptsWork:
         stage1 = OracleStage1(scene, grasps, "complete")
         view = oracle_view(scene, sorted({ibs.target for ibs in stage1.labels}), cfg.view)
         obs = view.observation
-        pipe = GraspPipeline(cfg.hand, None, cfg.pipeline)
-        k = cfg.pipeline.optimizer.particles
+        pipe = GraspPipeline(cfg.hand, None, cfg.pipeline())
+        k = cfg.optimizer.particles
         rng = np.random.default_rng(derive_seed(cfg.seed, "attempts", name))
         clouds = [_near(obs.points_table, ibs.T_table_ibs[:3, 3], cfg, rng) for ibs in stage1.labels]
         judges = {
@@ -127,7 +137,7 @@ class AttemptsWork:
             else:
                 cands = stage1.candidates(source, obs if source == "observed" else None)
             cands = pipe.rank(cands)
-            inp = prepare_inputs(cands, cfg.pipeline.inputs, cfg.pipeline.device, observed=False)
+            inp = prepare_inputs(cands, cfg.inputs, "cpu", observed=False)
             res = pipe.optimizer.optimize(inp, [c.ibs.target for c in cands])
             for i, c in enumerate(cands):
                 g = res.particles.subset(list(range(i * k, i * k + k)))
@@ -164,7 +174,7 @@ class AttemptsWork:
         arrays["view_try"] = np.asarray(view.try_index)
         arrays["target"] = np.asarray([ibs.target for ibs in stage1.labels]).astype("U64")
         out = layout.attempts(name)
-        meta = {"format": ATTEMPTS_FORMAT, "scene": name, "hand": cfg.hand, "grasps_sha256": file_sha256(gf)}
+        meta = {"scene": name, "hand": cfg.hand, "grasps_sha256": file_sha256(gf)}
         save_attempts(out, arrays, meta)
         stats = {
             "ibs": len(pick),
@@ -201,39 +211,6 @@ def _learned_stage1(seed: int, scene: str):
         b.cfg, seed=derive_seed(seed, "attempts-learned", scene), scene_points=b.scene_points, ibs_points=b.ibs_points
     )
     return LearnedStage1(b.scene_net, b.wrist, b.ibs, cfg)
-
-
-def save_attempts(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
-    """Write one scene's attempts atomically (npz; ``meta`` as a JSON string)."""
-    import io
-    import json
-
-    buf = io.BytesIO()
-    np.savez_compressed(buf, meta=np.asarray(json.dumps(meta, sort_keys=True)), **arrays)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def load_attempts(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
-    """One scene's attempts and its meta; a file of another format or a broken one is refused by name."""
-    import json
-    import zipfile
-
-    p = Path(path)
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
-        raise CadGraspError(
-            f"{p} is not a readable attempts file ({e}); delete it and rerun `cadgrasp data attempts`"
-        ) from None
-    meta = json.loads(str(arrays.pop("meta", "{}")))
-    if meta.get("format") != ATTEMPTS_FORMAT:
-        raise CadGraspError(
-            f"{p} is attempts format {meta.get('format')!r}, this cadgrasp reads {ATTEMPTS_FORMAT}; "
-            "rerun `cadgrasp data attempts` on its folder with --overwrite"
-        )
-    return arrays, meta
 
 
 def make_attempts(

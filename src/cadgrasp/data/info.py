@@ -317,7 +317,7 @@ def dataset_info(root: str | Path, config: InfoConfig | None = None) -> dict:
 def attempts_summary(layout: DatasetLayout) -> dict | None:
     """The critic's data (``attempts/``, :mod:`cadgrasp.data.attempts`) per IBS source: attempts, IBS, the strict and
     protocol success of all attempts, of stage 2's lowest-energy particle and of the best of the k; None without."""
-    from cadgrasp.data.attempts import load_attempts
+    from cadgrasp.formats.attempts import load_attempts
 
     files = sorted(layout.attempts_dir.glob("*.npz")) if layout.attempts_dir.is_dir() else []
     if not files:

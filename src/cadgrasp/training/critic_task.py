@@ -29,9 +29,9 @@ from torch.utils.data import Dataset
 
 from cadgrasp.critic.features import CriticFeatures, FeatureConfig
 from cadgrasp.critic.model import PENETRATION_SCALE_M, TERM_NAMES, CriticConfig, GraspCritic
-from cadgrasp.data.attempts import load_attempts
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError
+from cadgrasp.formats.attempts import load_attempts
 from cadgrasp.training.presets import CI, CPU, GPU, TrainPreset
 
 FEATURE_KEYS = ("hand", "cloud", "cloud_mask", "glob")
