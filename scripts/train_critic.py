@@ -82,8 +82,14 @@ exists).
 |---|---|---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
-Time: {report["ms_per_attempt_batched"]:.2f} ms per attempt batched on {report["config"]["torch_threads"]} threads \
-(features and network).
+Time (`cadgrasp bench critic`, one thread): cloud crop, features and network \
+{
+        ", ".join(
+            f"{v:.1f} ms per candidate for {k.removeprefix('batch_')} at once"
+            for k, v in report["ms_per_candidate_end_to_end"].items()
+        )
+    }. The wall time above is the training steps; building the features of \
+the attempts before them is not counted.
 """
 
 

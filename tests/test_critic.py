@@ -313,3 +313,19 @@ def test_attempt_files_refuse_broken_and_foreign_content(tmp_path):
     with pytest.raises(FormatError, match="IBS without a stored cloud"):
         save_attempts(tmp_path / "c.npz", {**cols, "ibs": np.full(n, 3)}, {})
         load_attempts(tmp_path / "c.npz")
+
+
+def test_the_shipped_critic_loads_with_its_card_and_scores_a_grasp(box_grasps):
+    from cadgrasp.critic.scoring import Critic
+    from cadgrasp.models.pretrained import default_weights_dir, read_model_config
+
+    folder = default_weights_dir("grasp_critic")
+    meta = read_model_config(folder)
+    assert meta["sha256"] in (folder / "MODEL_CARD.md").read_text()
+    critic = Critic("default", "leap")
+    g = box_grasps["leap"]
+    names = critic.model.config.stage2_terms
+    p = critic.probability(g, [np.zeros((0, 3))] * len(g), None, {n: np.zeros(len(g)) for n in names})
+    assert p.shape == (len(g),) and np.all((p > 0) & (p < 1))
+    with pytest.raises(InputError, match="terms"):
+        critic.probability(g, [np.zeros((0, 3))] * len(g))
