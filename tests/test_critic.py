@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from cadgrasp.bench.critic_bench import calibration, choose, roc_auc
+from cadgrasp.bench.critic_bench import choose
+from cadgrasp.bench.model_metrics import calibration, roc_auc
 from cadgrasp.critic.features import CriticFeatures, FeatureConfig, crop_cloud
 from cadgrasp.critic.model import CriticConfig, GraspCritic
 from cadgrasp.errors import ConfigError, InputError
@@ -176,9 +177,10 @@ def attempts_root(tmp_path_factory, turned_box_grasps):
 
 @pytest.mark.slow
 def test_attempts_are_simulated_particles_and_resume(attempts_root):
-    from cadgrasp.data.attempts import load_attempts, make_attempts
+    from cadgrasp.data.attempts import make_attempts
     from cadgrasp.data.info import attempts_summary
     from cadgrasp.data.layout import DatasetLayout
+    from cadgrasp.formats.attempts import load_attempts
 
     r, cfg, summary = attempts_root
     assert summary["scenes"] == 2 and summary["ibs"] == 4 and summary["attempts"] == 20
@@ -246,10 +248,11 @@ def test_the_pipeline_keeps_the_particle_the_critic_likes_best(tmp_path, box_sce
 
 @pytest.mark.slow
 def test_attempts_of_the_learned_stage_1(tmp_path, turned_box_grasps):
-    from cadgrasp.data.attempts import AttemptsConfig, load_attempts, make_attempts
+    from cadgrasp.data.attempts import AttemptsConfig, make_attempts
     from cadgrasp.data.layout import DatasetLayout
     from cadgrasp.examples import BOX_SCENE
     from cadgrasp.formats import save_grasps
+    from cadgrasp.formats.attempts import load_attempts
     from cadgrasp.stage1 import OracleViewConfig
 
     shutil.copy(BOX_SCENE, tmp_path / "box_scene.json")

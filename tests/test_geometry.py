@@ -81,3 +81,11 @@ def test_one_pose_validator_names_each_fault():
     assert check_rigid(mm, "pose", max_translation_m=None)[0, 3] == 100.0
     with pytest.raises(FormatError, match="4x4"):
         check_rigid(np.eye(3), "pose")
+
+
+def test_evenly_spaced_indices_cover_the_range():
+    from cadgrasp.geometry.sampling import evenly_spaced_indices
+
+    np.testing.assert_array_equal(evenly_spaced_indices(10, 3), [0, 4, 9])  # round(4.5) = 4: NumPy rounds to even
+    np.testing.assert_array_equal(evenly_spaced_indices(3, 8), [0, 1, 2])
+    np.testing.assert_array_equal(evenly_spaced_indices(5, None), np.arange(5))

@@ -22,7 +22,7 @@ from cadgrasp.errors import ConfigError, InputError
 from cadgrasp.ibs.ranking import FCConfig, score_candidate
 from cadgrasp.stage1.base import RoundedStage1, ScoringStage1, Stage1
 from cadgrasp.stage2.inputs import InputConfig, prepare_inputs
-from cadgrasp.stage2.optimizer import IBSGraspOptimizer, OptimizerConfig
+from cadgrasp.stage2.optimizer import IBSGraspOptimizer, OptimizationResult, OptimizerConfig
 from cadgrasp.structures import GraspSet, IBSCandidate, Observation, RankedGrasps
 from cadgrasp.threads import share_out
 
@@ -177,49 +177,21 @@ class GraspPipeline:
         timings["optimization"] = res.seconds
         keep_idx = np.asarray(keep, dtype=np.int64)
         if self.critic is None:
-            order = np.argsort(res.energy, kind="stable")
-            return RankedGrasps(
-                grasps=res.grasps.subset(order),
-                energy=res.energy[order],
-                candidate_index=keep_idx[order],
-                terms={k: v[order] for k, v in res.terms.items()},
-                timings=timings,
-                skipped=skipped,
-                candidates=ranked,
-            )
+            return _ranked(res, res.chosen, keep_idx, None, False, timings, skipped, ranked)
         t0 = time.perf_counter()
         obs = observation if isinstance(observation, list) else [observation] * len(ranked)
         if len(obs) != len(ranked):
             raise InputError(f"{len(obs)} observations for {len(ranked)} candidates; give one, or one per candidate")
         prob = self._critic_probability(res, sel, [obs[i] for i in keep])  # (I, k)
         timings["critic"] = time.perf_counter() - t0
-        k = res.all_energy.shape[1]
-        energy_pick = np.argmin(np.where(np.isfinite(res.all_energy), res.all_energy, np.inf), axis=1)
-        critic_pick = np.argmax(prob, axis=1) if self.cfg.critic_particles else energy_pick
-
-        def ranked_for(pick: np.ndarray, by_critic: bool) -> RankedGrasps:
-            rows = np.arange(len(sel)) * k + pick
-            e = res.all_energy[np.arange(len(sel)), pick]
-            p = prob[np.arange(len(sel)), pick]
-            order = np.lexsort((e, -p)) if by_critic else np.argsort(e, kind="stable")
-            g = res.particles.subset(rows[order])
-            g.score = -e[order]
-            return RankedGrasps(
-                grasps=g,
-                energy=e[order],
-                candidate_index=keep_idx[order],
-                terms={n: v[np.arange(len(sel)), pick][order] for n, v in res.all_terms.items()},
-                timings=timings,
-                skipped=skipped,
-                candidates=ranked,
-                success_probability=p[order],
-            )
-
-        out = ranked_for(critic_pick, self.cfg.critic_candidates)
-        out.without_critic = ranked_for(energy_pick, False)
+        pick = np.argmax(prob, axis=1) if self.cfg.critic_particles else res.chosen
+        out = _ranked(res, pick, keep_idx, prob, self.cfg.critic_candidates, timings, skipped, ranked)
+        out.without_critic = _ranked(res, res.chosen, keep_idx, prob, False, timings, skipped, ranked)
         return out
 
-    def _critic_probability(self, res, cands: list[IBSCandidate], obs: list[Observation | None]) -> np.ndarray:
+    def _critic_probability(
+        self, res: OptimizationResult, cands: list[IBSCandidate], obs: list[Observation | None]
+    ) -> np.ndarray:
         """(I, k) the critic's P(strict success) of every particle, each read against what the camera saw."""
         k = res.all_energy.shape[1]
         clouds, cams = [], []
@@ -233,16 +205,12 @@ class GraspPipeline:
                     "the critic reads what a camera saw, and this candidate's cloud is the complete scene: pass the "
                     "observation to GraspPipeline.optimize(candidates, observation=...)"
                 )
-            local = self.critic.local_cloud(pts, c.ibs.T_table_ibs[:3, 3])
-            clouds += [local] * k
-            cams += [np.zeros(3) if cam is None else np.asarray(cam, np.float64)] * k
-        has_cam = all(
-            (o is not None and o.camera_centre_table is not None) or (o is None and c.viewpoint is not None)
-            for c, o in zip(cands, obs)
-        )
+            clouds += [self.critic.local_cloud(pts, c.ibs.T_table_ibs[:3, 3])] * k
+            cams.append(cam)
+        # the camera direction only where every candidate has its camera (the critic reads zeros otherwise)
+        per_particle = None if any(c is None for c in cams) else np.repeat(np.asarray(cams, np.float64), k, axis=0)
         terms = {n: v.reshape(-1) for n, v in res.all_terms.items()}
-        p = self.critic.probability(res.particles, clouds, np.stack(cams) if has_cam else None, terms)
-        return p.reshape(len(cands), k)
+        return self.critic.probability(res.particles, clouds, per_particle, terms).reshape(len(cands), k)
 
     def run(self, observation: Observation | None) -> RankedGrasps:
         """Stage 1 on one observation (``propose_ranked``: ``ibs_rounds`` rounds at most), then ``optimize``."""
@@ -283,6 +251,34 @@ class GraspPipeline:
             point=np.zeros((0, 3)),
         )
         return RankedGrasps(grasps, np.zeros(0), np.zeros(0, np.int64), {}, timings, skipped, ranked)
+
+
+def _ranked(
+    res: OptimizationResult,
+    pick: np.ndarray,
+    keep: np.ndarray,
+    prob: np.ndarray | None,
+    by_critic: bool,
+    timings: dict[str, float],
+    skipped: np.ndarray,
+    candidates: list[IBSCandidate],
+) -> RankedGrasps:
+    """The ``RankedGrasps`` of particle ``pick[i]`` (I,) of each optimized IBS i (candidate ``keep[i]``), ordered by
+    the critic's probability ``prob`` (I, k), then energy (``by_critic``), or by energy."""
+    rows = np.arange(len(pick))
+    e = res.all_energy[rows, pick]
+    p = None if prob is None else prob[rows, pick]
+    order = np.lexsort((e, -p)) if by_critic else np.argsort(e, kind="stable")
+    return RankedGrasps(
+        grasps=res.particles.subset((rows * res.all_energy.shape[1] + pick)[order]),  # scores: -energy
+        energy=e[order],
+        candidate_index=keep[order],
+        terms={n: v[rows, pick][order] for n, v in res.all_terms.items()},
+        timings=timings,
+        skipped=skipped,
+        candidates=candidates,
+        success_probability=None if p is None else p[order],
+    )
 
 
 def merge_ranked(a: RankedGrasps, b: RankedGrasps, by_critic: bool) -> RankedGrasps:

@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cadgrasp.critic.model import TERM_NAMES, GraspCritic
+from cadgrasp.bench.model_metrics import calibration, roc_auc
+from cadgrasp.critic.model import GraspCritic
 from cadgrasp.errors import CadGraspError
 from cadgrasp.models.loading import load_pretrained
 from cadgrasp.training.critic_task import AttemptArrays, attempt_scenes, holdout_scenes, load_attempt_arrays
@@ -35,41 +36,6 @@ class CriticBenchConfig:
     """Hold-out file relative to the dataset folder (its ``val`` scenes are measured)."""
     sources: tuple[str, ...] = ("observed", "complete")
     batch: int = 512
-
-
-def roc_auc(score: np.ndarray, label: np.ndarray) -> float | None:
-    """Area under the ROC curve (the Mann-Whitney statistic, ties counted half); None with one class only."""
-    label = label.astype(bool)
-    n1, n0 = int(label.sum()), int((~label).sum())
-    if not n1 or not n0:
-        return None
-    order = np.argsort(score, kind="mergesort")
-    ranks = np.empty(len(score))
-    s = score[order]
-    i = 0
-    while i < len(s):  # average ranks over ties
-        j = i
-        while j + 1 < len(s) and s[j + 1] == s[i]:
-            j += 1
-        ranks[order[i : j + 1]] = (i + j) / 2 + 1
-        i = j + 1
-    return float((ranks[label].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
-
-
-def calibration(prob: np.ndarray, label: np.ndarray, bins: int = 10) -> dict:
-    """Brier score, expected calibration error and the reliability table (equal-width bins)."""
-    label = label.astype(float)
-    edges = np.linspace(0, 1, bins + 1)
-    which = np.clip(np.digitize(prob, edges[1:-1]), 0, bins - 1)
-    table, ece = [], 0.0
-    for b in range(bins):
-        m = which == b
-        if m.any():
-            conf, acc = float(prob[m].mean()), float(label[m].mean())
-            ece += m.mean() * abs(conf - acc)
-            table.append({"bin": [float(edges[b]), float(edges[b + 1])], "n": int(m.sum()), "predicted": conf,
-                          "observed": acc})  # fmt: skip
-    return {"brier": float(np.mean((prob - label) ** 2)), "ece": float(ece), "reliability": table}
 
 
 def choose(group: np.ndarray, score: np.ndarray) -> np.ndarray:
@@ -103,15 +69,13 @@ def selection(arrays: AttemptArrays, prob: np.ndarray, mask: np.ndarray) -> dict
 
 def predict_arrays(model: GraspCritic, arrays: AttemptArrays, batch: int = 512) -> np.ndarray:
     """(N,) P(strict success) of every attempt."""
-    idx = [TERM_NAMES.index(t) for t in model.config.stage2_terms]
     out = []
     dev = next(model.parameters()).device
     with torch.no_grad():
         n = len(arrays.strict)
         for a in range(0, n, batch):
             x = {k: v[a : a + batch].to(dev) for k, v in arrays.features.items()}
-            terms = arrays.terms[a : a + batch, idx].to(dev) if idx else None
-            out.append(model.probability(x, terms).cpu().numpy())
+            out.append(model.probability(x, model.read_terms(arrays.terms[a : a + batch].to(dev))).cpu().numpy())
     return np.concatenate(out)
 
 

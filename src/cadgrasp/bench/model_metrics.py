@@ -191,3 +191,28 @@ def nearest_by_condition(query: np.ndarray, conditions: np.ndarray) -> int:
     union = (c | q).sum(1)
     jac = np.where(union > 0, inter / np.maximum(union, 1), 1.0)
     return int(np.argmax(jac))
+
+
+def roc_auc(score: np.ndarray, label: np.ndarray) -> float | None:
+    """Area under the ROC curve (the Mann-Whitney statistic on average ranks: ties count half); None with one class."""
+    label = np.asarray(label).astype(bool)
+    n1, n0 = int(label.sum()), int((~label).sum())
+    if not n1 or not n0:
+        return None
+    return float((rankdata(score)[label].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
+
+
+def calibration(prob: np.ndarray, label: np.ndarray, bins: int = 10) -> dict:
+    """Brier score, expected calibration error and the reliability table (equal-width bins) of probabilities."""
+    label = np.asarray(label).astype(float)
+    edges = np.linspace(0, 1, bins + 1)
+    which = np.clip(np.digitize(prob, edges[1:-1]), 0, bins - 1)
+    table, ece = [], 0.0
+    for b in range(bins):
+        m = which == b
+        if m.any():
+            conf, acc = float(prob[m].mean()), float(label[m].mean())
+            ece += m.mean() * abs(conf - acc)
+            table.append({"bin": [float(edges[b]), float(edges[b + 1])], "n": int(m.sum()), "predicted": conf,
+                          "observed": acc})  # fmt: skip
+    return {"brier": float(np.mean((prob - label) ** 2)), "ece": float(ece), "reliability": table}

@@ -54,6 +54,7 @@ from cadgrasp.data.datasets import (
     ViewCloudDataset,
 )
 from cadgrasp.errors import ConfigError, InputError
+from cadgrasp.geometry.sampling import evenly_spaced_indices
 from cadgrasp.geometry.transforms import transform_points
 from cadgrasp.ibs.encoding import decode_channels
 from cadgrasp.models.loading import model_folder, trained_points
@@ -292,9 +293,7 @@ def _timed(device: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tu
 
 def pick_views(n: int, max_views: int | None) -> np.ndarray:
     """Indices of the evaluated views: all, or ``max_views`` evenly spread (so several scenes are covered)."""
-    if max_views is None or max_views >= n:
-        return np.arange(n)
-    return np.unique(np.linspace(0, n - 1, max_views).round().astype(int))
+    return evenly_spaced_indices(n, max_views)
 
 
 def _record(m: LoadedModel) -> dict:

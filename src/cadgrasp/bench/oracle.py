@@ -42,6 +42,7 @@ import numpy as np
 
 from cadgrasp.bench.device import device_info
 from cadgrasp.bench.inputs import MAKE_GRASPS, dataset_layout
+from cadgrasp.bench.model_metrics import calibration, roc_auc
 from cadgrasp.bench.robustness import jittered
 from cadgrasp.data.executor import Executor
 from cadgrasp.data.layout import DatasetLayout
@@ -288,8 +289,6 @@ def _headline(out: dict[str, list]) -> dict:
 def _critic_summary(res: RankedGrasps, out: dict[str, list], cases: list[_Case], executor: Executor | None) -> dict:
     """With a critic: the same particles chosen by stage 2's energy alone (evaluated here: a paired comparison), and
     how the critic's probabilities of the returned grasps agree with their verdicts."""
-    from cadgrasp.bench.critic_bench import calibration, roc_auc
-
     base = res.without_critic
     back = np.argsort(base.candidate_index, kind="stable")
     before = _evaluate(cases, base.grasps.subset(back), executor)

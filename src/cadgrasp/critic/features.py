@@ -66,12 +66,23 @@ def global_channels(num_joints: int) -> int:
     return num_joints + 4
 
 
+def near_indices(
+    points: np.ndarray, centre: np.ndarray, radius_m: float, max_points: int, rng: np.random.Generator
+) -> np.ndarray:
+    """Sorted indices of the points (N, 3) [m] within ``radius_m`` of ``centre`` (3,), a random ``max_points`` of
+    them when there are more: the one crop of what the camera saw near a grasp, for the critic's data
+    (``data.attempts``) and its inference (``crop_cloud``)."""
+    near = np.flatnonzero(np.linalg.norm(points - centre, axis=1) < radius_m)
+    if len(near) > max_points:
+        near = np.sort(rng.choice(near, max_points, replace=False))
+    return near
+
+
 def crop_cloud(points_table: np.ndarray, centre: np.ndarray, cfg: FeatureConfig, seed: int = 0) -> np.ndarray:
     """(n, 3) [m] the observed points within ``crop_radius_m`` of ``centre`` (3,), at most ``crop_points``."""
     pts = np.asarray(points_table, dtype=np.float32).reshape(-1, 3)
-    near = np.flatnonzero(np.linalg.norm(pts - np.asarray(centre, np.float32), axis=1) < cfg.crop_radius_m)
-    if len(near) > cfg.crop_points:
-        near = np.sort(np.random.default_rng(seed).choice(near, cfg.crop_points, replace=False))
+    near = near_indices(pts, np.asarray(centre, np.float32), cfg.crop_radius_m, cfg.crop_points,
+                        np.random.default_rng(seed))  # fmt: skip
     return pts[near]
 
 
@@ -92,10 +103,6 @@ class CriticFeatures:
         self.points, self.normals, self.link = ps.surface_points[idx], ps.surface_normals[idx], ps.surface_link[idx]
         self.T_root_palm = self.model.T_root_palm
         self.q_lo, self.q_hi = self.model.q_lower, self.model.q_upper
-
-    @property
-    def glob_channels(self) -> int:
-        return global_channels(self.spec.num_joints)
 
     @torch.no_grad()
     def __call__(
@@ -139,9 +146,11 @@ class CriticFeatures:
         has = dh < cfg.reach_m  # a hand point with no cloud point within reach has no offset to speak of
         dh = torch.where(has, dh, torch.full_like(dh, cfg.reach_m)).clamp(max=cfg.reach_m)
         off_h = torch.where(has, off_h, torch.zeros_like(off_h)).clamp(-cfg.depth_m, cfg.depth_m)
-        behind = torch.zeros(B, cfg.hand_points, 2, device=dev)
-        if camera_table is not None and lines_of_sight:
+        c = None  # (B, 3) the camera centre, table frame
+        if camera_table is not None:
             c = torch.as_tensor(np.asarray(camera_table, np.float32), device=dev).reshape(-1, 3).expand(B, 3)
+        behind = torch.zeros(B, cfg.hand_points, 2, device=dev)
+        if c is not None and lines_of_sight:
             vp, vc = p_tab - c[:, None], pad - c[:, None]  # (B, M, 3), (B, n, 3) lines of sight
             rp, rc = vp.norm(dim=-1).clamp(min=1e-6), vc.norm(dim=-1).clamp(min=1e-6)
             cos = torch.einsum("bmk,bnk->bmn", vp / rp[..., None], vc / rc[..., None])
@@ -176,8 +185,7 @@ class CriticFeatures:
             mask = torch.cat([mask, torch.zeros(B, P - k, dtype=torch.bool, device=dev)], 1)
         qn = 2 * (qt - self.q_lo) / (self.q_hi - self.q_lo).clamp(min=1e-6) - 1
         cam = torch.zeros(B, 3, device=dev)
-        if camera_table is not None:
-            c = torch.as_tensor(np.asarray(camera_table, np.float32), device=dev).reshape(-1, 3).expand(B, 3)
+        if c is not None:
             v = ((c - t)[:, None] @ R)[:, 0]
             cam = v / v.norm(dim=1, keepdim=True).clamp(min=1e-6)
         glob = torch.cat([qn, cam, mask.float().mean(1, keepdim=True)], 1)

@@ -16,6 +16,7 @@ from torch import Tensor, nn
 
 from cadgrasp.configs import check_fields
 from cadgrasp.critic.features import CLOUD_CHANNELS, HAND_CHANNELS, FeatureConfig, global_channels
+from cadgrasp.errors import ConfigError
 from cadgrasp.models.pretrained import PretrainedModel
 
 PENETRATION_SCALE_M = 0.005
@@ -46,8 +47,6 @@ class CriticConfig:
         check_fields(self, "[0, 1]", "dropout")
         bad = [t for t in self.stage2_terms if t not in TERM_NAMES]
         if bad:
-            from cadgrasp.errors import ConfigError
-
             raise ConfigError("CriticConfig", "stage2_terms", self.stage2_terms, f"use names of {TERM_NAMES}")
 
 
@@ -92,6 +91,11 @@ class GraspCritic(PretrainedModel):
                 raise ValueError(f"this critic reads stage 2's terms {self.config.stage2_terms}; pass terms (B, T)")
             parts.append(torch.log1p(terms.clamp(min=0)))
         return self.head(torch.cat(parts, -1))
+
+    def read_terms(self, all_terms: Tensor) -> Tensor | None:
+        """The columns of ``all_terms`` (B, len(TERM_NAMES)) this critic reads (``stage2_terms``); None: none."""
+        idx = [TERM_NAMES.index(t) for t in self.config.stage2_terms]
+        return all_terms[:, idx] if idx else None
 
     def probability(self, inputs: dict[str, Tensor], terms: Tensor | None = None) -> Tensor:
         """(B,) P(strict success)."""

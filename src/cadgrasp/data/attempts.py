@@ -18,13 +18,16 @@ from pathlib import Path
 
 import numpy as np
 
+from cadgrasp.configs import check_fields
+from cadgrasp.critic.features import near_indices
 from cadgrasp.data.executor import Executor
 from cadgrasp.data.jobs import JobRunner, Progress, file_sha256
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import CadGraspError, ConfigError
-from cadgrasp.formats.attempts import load_attempts, save_attempts  # noqa: F401 (load_attempts: re-exported)
+from cadgrasp.formats.attempts import save_attempts
 from cadgrasp.formats.grasps import load_grasps
 from cadgrasp.formats.scene import load_scene
+from cadgrasp.geometry.sampling import evenly_spaced_indices
 from cadgrasp.ibs.ranking import FCConfig
 from cadgrasp.pipeline import GraspPipeline, PipelineConfig
 from cadgrasp.seeds import derive_seed
@@ -67,25 +70,18 @@ class AttemptsConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.grasps_per_scene < 1:
-            raise ConfigError("AttemptsConfig", "grasps_per_scene", self.grasps_per_scene, "must be >= 1")
+        check_fields(self, "int >= 1", "grasps_per_scene")
+        check_fields(self, "> 0", "cloud_radius_m", unit="[m]")
+        if not isinstance(self.cloud_points, int) or self.cloud_points < 16:
+            raise ConfigError("AttemptsConfig", "cloud_points", self.cloud_points, "must be an integer >= 16")
         bad = [s for s in self.sources if s not in SOURCES]
         if bad or not self.sources:
             raise ConfigError("AttemptsConfig", "sources", self.sources, f"use a non-empty subset of {SOURCES}")
-        if not self.cloud_radius_m > 0 or self.cloud_points < 16:
-            raise ConfigError("AttemptsConfig", "cloud_points", self.cloud_points, "radius > 0 and >= 16 points")
 
     def pipeline(self) -> PipelineConfig:
         """The pipeline the attempts run: this stage 2 and IBS ranking, every candidate optimized."""
         return PipelineConfig(optimizer=self.optimizer, inputs=self.inputs, force_closure=self.force_closure,
                               skip_invalid=False)  # fmt: skip
-
-
-def evenly_spaced(n: int, k: int) -> np.ndarray:
-    """``min(n, k)`` indices spread evenly over ``range(n)``."""
-    if n <= k:
-        return np.arange(n)
-    return np.unique(np.round(np.linspace(0, n - 1, k)).astype(np.int64))
 
 
 @dataclass(frozen=True)
@@ -102,7 +98,7 @@ class AttemptsWork:
         grasps = load_grasps(gf)
         if not len(grasps):  # a scene synthesis found no grasp for: nothing to attempt
             return [], {"ibs": 0, "attempts": 0, "strict": 0, "protocol": 0}
-        pick = evenly_spaced(len(grasps), cfg.grasps_per_scene)
+        pick = evenly_spaced_indices(len(grasps), cfg.grasps_per_scene)
         grasps = grasps.subset(pick)
         stage1 = OracleStage1(scene, grasps, "complete")
         view = oracle_view(scene, sorted({ibs.target for ibs in stage1.labels}), cfg.view)
@@ -187,9 +183,7 @@ class AttemptsWork:
 
 def _near(points: np.ndarray, centre: np.ndarray, cfg: AttemptsConfig, rng: np.random.Generator):
     """What the camera saw near a grasp point: (cloud_points, 3) float32 padded, and the count."""
-    near = np.flatnonzero(np.linalg.norm(points - centre, axis=1) < cfg.cloud_radius_m)
-    if len(near) > cfg.cloud_points:
-        near = np.sort(rng.choice(near, cfg.cloud_points, replace=False))
+    near = near_indices(points, centre, cfg.cloud_radius_m, cfg.cloud_points, rng)
     pts = np.zeros((cfg.cloud_points, 3), np.float32)
     pts[: len(near)] = points[near]
     return pts, len(near)
@@ -200,17 +194,11 @@ _LEARNED: dict = {}
 
 def _learned_stage1(seed: int, scene: str):
     """The shipped learned stage 1, loaded once per process, seeded per scene."""
-    import dataclasses
-
     from cadgrasp.stage1.learned import LearnedStage1
 
     if "base" not in _LEARNED:
         _LEARNED["base"] = LearnedStage1.from_pretrained()
-    b = _LEARNED["base"]
-    cfg = dataclasses.replace(
-        b.cfg, seed=derive_seed(seed, "attempts-learned", scene), scene_points=b.scene_points, ibs_points=b.ibs_points
-    )
-    return LearnedStage1(b.scene_net, b.wrist, b.ibs, cfg)
+    return _LEARNED["base"].reseeded(derive_seed(seed, "attempts-learned", scene))
 
 
 def make_attempts(

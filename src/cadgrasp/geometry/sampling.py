@@ -4,6 +4,13 @@ import numpy as np
 import torch
 
 
+def evenly_spaced_indices(n: int, k: int | None) -> np.ndarray:
+    """Indices of at most ``k`` items spread evenly over ``range(n)`` (all of them when ``k`` is None or >= n)."""
+    if k is None or k >= n:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, k).round().astype(np.int64))
+
+
 def random_quat(rng: np.random.Generator) -> np.ndarray:
     """A uniformly random unit quaternion (w, x, y, z), w >= 0."""
     q = rng.normal(size=4)

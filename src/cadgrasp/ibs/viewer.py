@@ -17,7 +17,7 @@ import torch
 from PIL import Image, ImageDraw
 from scipy.spatial import ConvexHull
 
-from cadgrasp.ibs.viz import COLOURS
+from cadgrasp.ibs.viz import COLOURS, save_with_legend
 from cadgrasp.kinematics import HandModel
 from cadgrasp.kinematics.cover import cover_pieces
 from cadgrasp.rendering.camera import CameraIntrinsics, look_at
@@ -257,15 +257,6 @@ def render_viewer_png(
                     else:
                         draw.point((a, b), fill=COLOURS[name])
         canvas.paste(panel, (k * W, 40))
-    draw = ImageDraw.Draw(canvas)
-    x = 6
-    for name, label in (("hand", "hand"), ("surface", "IBS surface"), ("other", "other-finger contact"),
-                        ("thumb", "thumb contact")):  # fmt: skip
-        draw.rectangle([x, 24, x + 10, 34], fill=HAND_RGB if name == "hand" else COLOURS[name])
-        draw.text((x + 14, 23), label, fill=(0, 0, 0))
-        x += 24 + 7 * len(label)
-    draw.text((6, 4), title, fill=(0, 0, 0))
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    canvas.save(out)
-    return out
+    entries = [(HAND_RGB, "hand"), (COLOURS["surface"], "IBS surface"), (COLOURS["other"], "other-finger contact"),
+               (COLOURS["thumb"], "thumb contact")]  # fmt: skip
+    return save_with_legend(canvas, entries, title, out, gap=24)

@@ -87,16 +87,22 @@ def render_png(
         panels.append(img)
     W, H = size
     canvas = Image.new("RGB", (2 * W, H + 40), "white")
-    draw = ImageDraw.Draw(canvas)
     for i, p in enumerate(panels):
         canvas.paste(Image.fromarray(p), (i * W, 40))
+    entries = [(COLOURS[n], f"{LABELS[n]} ({len(lay[n])})") for n in ("scene", "hand", "surface", "other", "thumb")
+               if n in lay]  # fmt: skip
+    return save_with_legend(canvas, entries, title, out, gap=20)
+
+
+def save_with_legend(canvas: Image.Image, entries: list[tuple[tuple, str]], title: str, out: str | Path, gap: int):
+    """Write ``canvas`` to ``out`` with ``title`` and a legend row (a colour swatch and its label per entry, ``gap`` +
+    7 px per character apart) across its top 40 px; returns the path."""
+    draw = ImageDraw.Draw(canvas)
     x = 6
-    for name in ("scene", "hand", "surface", "other", "thumb"):
-        if name in lay:
-            draw.rectangle([x, 24, x + 10, 34], fill=COLOURS[name])
-            label = f"{LABELS[name]} ({len(lay[name])})"
-            draw.text((x + 14, 23), label, fill=(0, 0, 0))
-            x += 20 + 7 * len(label)
+    for colour, label in entries:
+        draw.rectangle([x, 24, x + 10, 34], fill=colour)
+        draw.text((x + 14, 23), label, fill=(0, 0, 0))
+        x += gap + 7 * len(label)
     draw.text((6, 4), title, fill=(0, 0, 0))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -274,6 +274,12 @@ class LearnedStage1:
         self._wrists: tuple[Observation | None, LearnedWristSamples] | None = None
         """The observation of the last round 0 and its wrist samples (``propose_round``'s later rounds)."""
 
+    def reseeded(self, seed: int) -> LearnedStage1:
+        """A stage 1 on the same models with another seed; the cloud sizes read from the training records are pinned,
+        so the copy sees what this one does."""
+        cfg = replace(self.cfg, seed=seed, scene_points=self.scene_points, ibs_points=self.ibs_points)
+        return LearnedStage1(self.scene_net, self.wrist, self.ibs, cfg)
+
     @classmethod
     def from_pretrained(
         cls,

@@ -266,6 +266,8 @@ class OptimizationResult:
     are minus the final energies."""
     all_terms: dict[str, np.ndarray] = field(default_factory=dict)
     """Per energy term, (I, k) for every particle."""
+    chosen: np.ndarray | None = None
+    """(I,) int64: which particle of each IBS ``grasps`` holds (the lowest final energy, NaN counted as 1e10)."""
 
 
 class IBSGraspOptimizer:
@@ -546,7 +548,8 @@ class IBSGraspOptimizer:
         terms = {n: v[np.arange(n_ibs), best.cpu().numpy()] for n, v in all_terms.items()}
         grasps = every.subset(idx.cpu().numpy())
         seconds = time.perf_counter() - t_start
-        return OptimizationResult(grasps, energy, terms, total.cpu().numpy(), seconds, every, all_terms)
+        chosen = best.cpu().numpy().astype(np.int64)
+        return OptimizationResult(grasps, energy, terms, total.cpu().numpy(), seconds, every, all_terms, chosen)
 
     def _grasp_set(
         self, x: list[torch.Tensor], rep: torch.Tensor, inp: IBSInputs, scores: np.ndarray, targets: list | None

@@ -215,12 +215,13 @@ class CriticTask:
     }
 
     def __init__(self) -> None:
-        self._hand_cfg: CriticConfig | None = None
-        self._weights = (CriticDataConfig.protocol_weight, CriticDataConfig.rank_weight)
-        self._pen_weight = CriticDataConfig.penetration_weight
+        # the trainer builds the model, then the dataset, then calls loss: the dataset reads the model's hand and
+        # features, the loss the dataset config's weights
+        self._model_cfg = CriticConfig()
+        self._data_cfg = CriticDataConfig()
 
     def build_model(self, model_config: CriticConfig) -> GraspCritic:
-        self._hand_cfg = model_config
+        self._model_cfg = model_config
         return GraspCritic(model_config)
 
     def build_dataset(
@@ -228,9 +229,8 @@ class CriticTask:
     ) -> AttemptDataset:
         if split_scenes is not None:
             dataset_config = replace(dataset_config, scenes=tuple(split_scenes))
-        mc = self._hand_cfg or CriticConfig()
-        self._weights = (dataset_config.protocol_weight, dataset_config.rank_weight)
-        self._pen_weight = dataset_config.penetration_weight
+        self._data_cfg = dataset_config
+        mc = self._model_cfg
         return AttemptDataset(Path(data_dir), mc.hand, mc.features, dataset_config)
 
     def collate(self, items: list[dict]) -> dict[str, torch.Tensor]:
@@ -240,9 +240,7 @@ class CriticTask:
         """Binary cross-entropy of both logits over every attempt, plus the choice loss within each IBS."""
         B, k = batch["target"].shape[:2]
         flat = {key: batch[key].flatten(0, 1) for key in (*FEATURE_KEYS, "terms", "target")}
-        idx = [TERM_NAMES.index(t) for t in model.config.stage2_terms]
-        terms = flat["terms"][:, idx] if idx else None
-        logits = model(flat["hand"], flat["cloud"], flat["cloud_mask"], flat["glob"], terms)
+        logits = model(flat["hand"], flat["cloud"], flat["cloud_mask"], flat["glob"], model.read_terms(flat["terms"]))
         y = flat["target"]
         bce = torch.nn.functional.binary_cross_entropy_with_logits
         strict = bce(logits[:, 0], y[:, 0])
@@ -255,10 +253,10 @@ class CriticTask:
             choice = -torch.logsumexp(ls.masked_fill(~ok, -torch.inf), 1)[mixed].mean()
         else:
             choice = logits.sum() * 0.0
-        w, wr = self._weights
+        d = self._data_cfg
         acc = ((logits[:, 0] > 0).float() == y[:, 0]).float().mean()
         return {
-            "loss": strict + w * protocol + wr * choice + self._pen_weight * pen,
+            "loss": strict + d.protocol_weight * protocol + d.rank_weight * choice + d.penetration_weight * pen,
             "bce_strict": strict,
             "bce_protocol": protocol,
             "penetration": pen,

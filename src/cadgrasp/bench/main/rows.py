@@ -162,10 +162,7 @@ class LearnedModels:
         )
 
     def stage1(self, seed: int) -> LearnedStage1:
-        b = self.base
-        # pin the cloud sizes read from the training records, so the copy sees what the loaded one would
-        cfg = dataclasses.replace(b.cfg, seed=seed, scene_points=b.scene_points, ibs_points=b.ibs_points)
-        return LearnedStage1(b.scene_net, b.wrist, b.ibs, cfg)
+        return self.base.reseeded(seed)
 
 
 class CADGraspRow:
