@@ -332,3 +332,21 @@ def test_the_shipped_critic_loads_with_its_card_and_scores_a_grasp(box_grasps):
     assert p.shape == (len(g),) and np.all((p > 0) & (p < 1))
     with pytest.raises(InputError, match="terms"):
         critic.probability(g, [np.zeros((0, 3))] * len(g))
+
+
+def test_the_critics_bars_are_issue_40s_numbers():
+    from cadgrasp.bench.main.bench import CRITIC_GOAL_S_PER_GRASP, runtime_table
+    from cadgrasp.bench.oracle import critic_bars
+
+    ok = critic_bars(
+        {"success_protocol": 0.96, "success_strict": 0.95}, {"success_protocol": 0.9, "success_strict": 0.86}
+    )
+    assert ok["met"] and ok["strict_gain_points"]["value"] == pytest.approx(9.0)
+    short = critic_bars(
+        {"success_protocol": 0.843, "success_strict": 0.638}, {"success_protocol": 0.882, "success_strict": 0.636}
+    )
+    assert not short["met"] and not short["success_strict"]["met"] and not short["strict_gain_points"]["met"]
+    assert (short["success_protocol"]["bar"], short["success_strict"]["bar"]) == (0.96, 0.94)
+    rec = {"row": "cadgrasp", "grasp": 1, "timings": {"critic": 0.15, "total": 2.0}}
+    rt = runtime_table([rec], ["cadgrasp"])["cadgrasp"]
+    assert CRITIC_GOAL_S_PER_GRASP == 0.1 and rt["critic_goal_met"] is False

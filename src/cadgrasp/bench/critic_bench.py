@@ -26,6 +26,8 @@ from cadgrasp.models.loading import load_pretrained
 from cadgrasp.training.critic_task import AttemptArrays, attempt_scenes, holdout_scenes, load_attempt_arrays
 
 DEFAULT_SPLIT = "splits/object_disjoint.json"
+MS_PER_CANDIDATE_BAR = 20.0
+"""Issue 40's bar: at most this many milliseconds per candidate on one CPU core, batched (crop, features, network)."""
 
 
 @dataclass(frozen=True)
@@ -132,6 +134,13 @@ def bench_critic(folder: str | Path, config: CriticBenchConfig | None = None, de
         "model_record": {k: record.get(k) for k in ("data", "steps", "cpu_hours") if k in record},
         "ms_per_attempt_batched": 1000 * seconds / max(1, len(prob)),
         "ms_per_candidate_end_to_end": end_to_end,
+        "bars": {
+            "ms_per_candidate": {
+                "value": max(end_to_end.values()),
+                "bar": MS_PER_CANDIDATE_BAR,
+                "met": bool(max(end_to_end.values()) <= MS_PER_CANDIDATE_BAR),
+            }
+        },
         "sources": {},
     }
     for src in cfg.sources:

@@ -306,7 +306,23 @@ def _critic_summary(res: RankedGrasps, out: dict[str, list], cases: list[_Case],
         "brier": cal["brier"],
         "ece": cal["ece"],
         "seconds_per_grasp": res.timings.get("critic", 0.0) / len(cases),
+        "bars": critic_bars(_headline(out), _headline(before)),
     }
+
+
+CRITIC_BARS = {"success_protocol": 0.96, "success_strict": 0.94, "strict_gain_points": 8.0}
+"""Issue 40's goals for the oracle with the critic (LEAP, ground-truth IBS): >= 96 % protocol and >= 94 % strict;
+the learned pipeline's goal, >= 8 points more strict successes than without the critic, is reported here too."""
+
+
+def critic_bars(with_critic: dict, without: dict) -> dict:
+    """The critic's bars (:data:`CRITIC_BARS`) beside the values, ``{name: {"value", "bar", "met"}}`` and ``met``."""
+    gain = 100 * (with_critic["success_strict"] - without["success_strict"])
+    values = {"success_protocol": with_critic["success_protocol"], "success_strict": with_critic["success_strict"],
+              "strict_gain_points": gain}  # fmt: skip
+    out = {k: {"value": float(v), "bar": CRITIC_BARS[k], "met": bool(v >= CRITIC_BARS[k])} for k, v in values.items()}
+    out["met"] = all(v["met"] for v in out.values())
+    return out
 
 
 ORACLE_BARS = {

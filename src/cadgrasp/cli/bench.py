@@ -298,6 +298,12 @@ def run_oracle(args: argparse.Namespace) -> int:
                     f"{cr['changed_choices']} choices, AUC {auc}, ECE {cr['ece']:.3f}, "
                     f"{1000 * cr['seconds_per_grasp']:.1f} ms/grasp"
                 )
+                judged = ", ".join(
+                    f"{k} {v['value']:.3g} (bar {v['bar']:g}: {'met' if v['met'] else 'NOT met'})"
+                    for k, v in cr["bars"].items()
+                    if k != "met"
+                )
+                print(f"    {'':17s} the critic's bars (issue 40): {judged}")
         sd = block["seeds"]
         if len(sd["per_seed"]) > 1:
             each = ", ".join(
@@ -359,7 +365,9 @@ def run_critic(args: argparse.Namespace) -> int:
     e2e = ", ".join(
         f"{k.removeprefix('batch_')} at once {v:.2f} ms" for k, v in r["ms_per_candidate_end_to_end"].items()
     )
-    print(f"  time per candidate, one thread, crop + features + network: {e2e}")
+    b = r["bars"]["ms_per_candidate"]
+    met = "met" if b["met"] else "NOT met"
+    print(f"  time per candidate, one thread, crop + features + network: {e2e} (bar {b['bar']:.0f} ms: {met})")
     for src, v in r["sources"].items():
         auc = "n/a" if v["auc_strict"] is None else f"{v['auc_strict']:.3f}"
         auc_e = "n/a" if v["auc_energy"] is None else f"{v['auc_energy']:.3f}"

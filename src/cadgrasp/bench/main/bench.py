@@ -324,6 +324,8 @@ def ahead_of_one_stage(results: dict) -> dict:
 
 GOAL_S_PER_GRASP = 2.0
 """The goal: end to end at most this many seconds per returned grasp on 2 CPU cores."""
+CRITIC_GOAL_S_PER_GRASP = 0.1
+"""The grasp critic's goal: at most this many seconds added per returned grasp."""
 
 
 def runtime_table(records: list[dict], rows: list[str]) -> dict:
@@ -348,6 +350,9 @@ def runtime_table(records: list[dict], rows: list[str]) -> dict:
             "goal_s_per_grasp": GOAL_S_PER_GRASP,
             "goal_met": None if total is None else bool(total <= GOAL_S_PER_GRASP),
         }
+        if "critic" in per_grasp:  # issue 40: the critic adds at most CRITIC_GOAL_S_PER_GRASP per returned grasp
+            out[row]["critic_goal_s_per_grasp"] = CRITIC_GOAL_S_PER_GRASP
+            out[row]["critic_goal_met"] = bool(per_grasp["critic"] <= CRITIC_GOAL_S_PER_GRASP)
     return out
 
 
