@@ -27,7 +27,7 @@ from cadgrasp.training.critic_task import AttemptArrays, attempt_scenes, holdout
 
 DEFAULT_SPLIT = "splits/object_disjoint.json"
 MS_PER_CANDIDATE_BAR = 20.0
-"""Issue 40's bar: at most this many milliseconds per candidate on one CPU core, batched (crop, features, network)."""
+"""The critic's bar: at most this many milliseconds per candidate on one CPU core, batched (crop, features, network)."""
 
 
 @dataclass(frozen=True)

@@ -311,7 +311,7 @@ def _critic_summary(res: RankedGrasps, out: dict[str, list], cases: list[_Case],
 
 
 CRITIC_BARS = {"success_protocol": 0.96, "success_strict": 0.94, "strict_gain_points": 8.0}
-"""Issue 40's goals for the oracle with the critic (LEAP, ground-truth IBS): >= 96 % protocol and >= 94 % strict;
+"""The critic's goals for the oracle with the critic (LEAP, ground-truth IBS): >= 96 % protocol and >= 94 % strict;
 the learned pipeline's goal, >= 8 points more strict successes than without the critic, is reported here too."""
 
 

@@ -303,7 +303,7 @@ def run_oracle(args: argparse.Namespace) -> int:
                     for k, v in cr["bars"].items()
                     if k != "met"
                 )
-                print(f"    {'':17s} the critic's bars (issue 40): {judged}")
+                print(f"    {'':17s} the critic's bars: {judged}")
         sd = block["seeds"]
         if len(sd["per_seed"]) > 1:
             each = ", ".join(

@@ -350,7 +350,7 @@ def runtime_table(records: list[dict], rows: list[str]) -> dict:
             "goal_s_per_grasp": GOAL_S_PER_GRASP,
             "goal_met": None if total is None else bool(total <= GOAL_S_PER_GRASP),
         }
-        if "critic" in per_grasp:  # issue 40: the critic adds at most CRITIC_GOAL_S_PER_GRASP per returned grasp
+        if "critic" in per_grasp:  # the critic's goal: it adds at most CRITIC_GOAL_S_PER_GRASP per returned grasp
             out[row]["critic_goal_s_per_grasp"] = CRITIC_GOAL_S_PER_GRASP
             out[row]["critic_goal_met"] = bool(per_grasp["critic"] <= CRITIC_GOAL_S_PER_GRASP)
     return out
