@@ -10,7 +10,7 @@ import pytest
 from cadgrasp.cli.main import main
 from cadgrasp.data.generate import GenerateConfig, generate_scenes
 from cadgrasp.data.info import INFO_KEYS, InfoConfig, dataset_info
-from cadgrasp.data.layout import DENSITY_NAMES, GENERATE_JOBS, RESERVED, DatasetLayout
+from cadgrasp.data.layout import DENSITY_NAMES, GENERATE_JOBS, RESERVED, DatasetLayout, is_reserved
 from cadgrasp.data.render import RenderConfig, render_scenes
 from cadgrasp.errors import CadGraspError
 from cadgrasp.examples import BOX_GRASPS, BOX_SCENE
@@ -22,7 +22,7 @@ TRAIN_SMALL = Path(__file__).resolve().parents[1] / "data" / "train_small"
 
 
 def _scene_bytes(root: Path) -> dict[str, bytes]:
-    return {p.name: p.read_bytes() for p in sorted(root.glob("*.json")) if p.name not in RESERVED}
+    return {p.name: p.read_bytes() for p in sorted(root.glob("*.json")) if not is_reserved(p.name)}
 
 
 @pytest.fixture(scope="module")
@@ -215,3 +215,27 @@ def test_judge_figures_measure_the_stored_grasps_now(tmp_path):
     none = dataset_info(tmp_path / "d", InfoConfig(ibs=False, physics=False))
     assert none["penetration_mm"] is None and none["gentle_squeeze_fraction"] is None
     assert none["judge_bars"]["penetration_p90_mm"]["met"] is None
+
+
+def test_a_scene_group_of_another_object_set_shares_the_folder_with_its_own_job(tmp_path, mixed, monkeypatch):
+    monkeypatch.setenv("CADGRASP_HOME", str(tmp_path / "home"))
+    root = tmp_path / "d"
+    shutil.copytree(mixed, root)
+    before = _scene_bytes(root)
+    s = generate_scenes(root, "loose", "household", 2, seed=0, group="household")
+    assert s["generated"] == 2
+    lay = DatasetLayout(root)
+    assert lay.generate_jobs()[-1] == "generate-household-loose"
+    assert lay.manifest("generate-household-loose").is_file() and is_reserved("generate-household-loose.config.json")
+    assert not is_reserved("household_loose_00000.json")
+    assert {"household_loose_00000", "household_loose_00001"} <= set(lay.scene_names())
+    for n in ("household_loose_00000", "household_loose_00001"):
+        sc = load_scene(lay.scene(n))
+        assert sc.meta["group"] == "household" and sc.meta["object_set"] == "household"
+    # the other jobs' scenes are untouched, and the group's job resumes
+    assert {k: v for k, v in _scene_bytes(root).items() if not k.startswith("household_")} == before
+    assert generate_scenes(root, "loose", "household", 2, seed=0, group="household")["generated"] == 0
+    r = dataset_info(root, InfoConfig(ibs=False, physics=False))
+    assert r["densities"]["loose"] == 3 and "generate-household-loose" in r["generate_jobs"]
+    with pytest.raises(CadGraspError, match="group.*lower-case letters"):
+        generate_scenes(root, "loose", "household", 1, group="House Hold")

@@ -11,7 +11,7 @@ import numpy as np
 from cadgrasp.errors import InputError
 
 PRIMITIVE_KINDS = ("box", "cylinder", "sphere", "capsule", "ellipsoid")
-BUILTIN_OBJECT_SETS = ("primitives", "random_urdfs")
+BUILTIN_OBJECT_SETS = ("primitives", "random_urdfs", "household")
 """Object sets that scene files refer to by set and id (resolved when a model is built)."""
 
 

@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-from cadgrasp.data.layout import RESERVED, DatasetLayout
+from cadgrasp.data.layout import DatasetLayout, is_reserved
 from cadgrasp.errors import InputError
 
 MAKE_SCENES = "`cadgrasp scenes generate --out DIR`"
@@ -19,7 +19,7 @@ def dataset_layout(root: str | Path, *, grasps: bool = False) -> DatasetLayout:
         what = "no such folder" if not root.exists() else "not a folder"
         raise InputError(f"{root}: {what}; pass a dataset folder holding {needs} (made by {MAKE_SCENES})")
     layout = DatasetLayout(root)
-    scenes = sorted(p for p in root.glob("*.json") if p.name not in RESERVED)
+    scenes = sorted(p for p in root.glob("*.json") if not is_reserved(p.name))
     if not scenes:
         raise InputError(f"{root} holds no scene files (<scene>.json); make them with {MAKE_SCENES}")
     if grasps and not any(layout.find_grasps(p.stem) for p in scenes):

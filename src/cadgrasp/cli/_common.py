@@ -240,7 +240,7 @@ def executor_from_args(args: argparse.Namespace, workers: int = 1):
 def dataset_folder(path: str | Path) -> Path:
     """The dataset folder ``path`` of a command that reads its scenes, or an error saying what the folder
     should hold and which command makes it (the CLI checks this before any work starts)."""
-    from cadgrasp.data.layout import RESERVED
+    from cadgrasp.data.layout import is_reserved
 
     root = Path(path)
     make = f"`cadgrasp scenes generate {path} --density dense --count N`"
@@ -252,6 +252,6 @@ def dataset_folder(path: str | Path) -> Path:
         raise CadGraspError(
             f"{path}: is a file, a dataset folder is expected (scene files <scene>.json, made by {make})"
         )
-    if not any(p.name not in RESERVED for p in root.glob("*.json")):
+    if not any(not is_reserved(p.name) for p in root.glob("*.json")):
         raise CadGraspError(f"{path}: the folder holds no scene files <scene>.json; make them with {make}")
     return root

@@ -37,14 +37,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_config_arguments(
         g,
         GenerateConfig,
-        include=["density", "objects", "seed", "split", "unit_scale"],
+        include=["density", "objects", "seed", "split", "unit_scale", "group"],
         choices={"density": list(DENSITIES), "split": ["train", "test", "all"]},
     )
     g.add_argument(
         "--count",
         type=int_at_least(1),
         required=True,
-        help="scenes <density>_00000 .. count-1 (a larger count with the same settings extends a set) (required)",
+        help="scenes <density>_00000 .. count-1, or <group>_<density>_00000 .. with --group (a larger count with the "
+        "same settings extends a set) (required)",
     )
     g.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     add_ray_flag(g)
@@ -95,6 +96,7 @@ def run_generate(args: argparse.Namespace) -> int:
             prepare_progress=mesh_bar,
             executor=executor,
             unit_scale=cfg.unit_scale,
+            group=cfg.group,
         )
     if args.json:
         print_json(summary)

@@ -18,7 +18,7 @@ from pathlib import Path
 from cadgrasp.configs import LEGACY
 from cadgrasp.data.executor import Executor
 from cadgrasp.data.jobs import JobRunner, Progress
-from cadgrasp.data.layout import LEGACY_GENERATE, DatasetLayout, generate_job
+from cadgrasp.data.layout import GROUP_RE, LEGACY_GENERATE, DatasetLayout, generate_job
 from cadgrasp.errors import CadGraspError, ConfigError, FormatError
 from cadgrasp.formats import save_scene
 from cadgrasp.formats._io import atomic_write_json
@@ -35,7 +35,7 @@ class GenerateConfig:
     density: str = "dense"
     """One of ``dense``, ``random``, ``loose`` (objects per scene, see ``docs/scenes.md``)."""
     objects: str = "primitives"
-    """Object set: ``primitives``, ``random_urdfs`` or a folder of meshes (stored as the set's name)."""
+    """Object set: ``primitives``, ``random_urdfs``, ``household`` or a folder of meshes (stored as the set's name)."""
     seed: int = 0
     """Run seed; scene ``name`` draws from ``derive_seed(seed, name)``."""
     split: str | None = None
@@ -50,7 +50,16 @@ class GenerateConfig:
     """Factor from a mesh folder's file units to metres (0.01: centimetres, 0.001: millimetres); None: the files are
     in metres, and a file that looks otherwise is refused with its factor. Only for a folder of meshes."""
 
+    group: str | None = field(default=None, metadata={LEGACY: None})
+    """Scene group: its scenes are named ``<group>_<density>_XXXXX`` and made by their own job
+    (``generate-<group>-<density>``), so scenes of another object set (or seed) share a dataset folder with the
+    others, e.g. ``--objects household --group household``; None: ``<density>_XXXXX``."""
+
     def __post_init__(self) -> None:
+        if self.group is not None and not GROUP_RE.match(str(self.group)):
+            raise ConfigError(
+                "GenerateConfig", "group", self.group, "use lower-case letters and digits, starting with a letter"
+            )
         if self.density not in DENSITIES:
             raise ConfigError("GenerateConfig", "density", self.density, f"use one of {list(DENSITIES)}")
         if self.split not in (None, "train", "test", "all"):
@@ -72,13 +81,15 @@ class GenerateWork:
     def __call__(self, name: str) -> tuple[list[Path], dict]:
         c = self.config
         sc = generate_scene(self.object_set, c.density, scene_seed(c.seed, name), c.split, name=name, config=c.scene)
+        if c.group is not None:
+            sc.meta["group"] = c.group
         path = DatasetLayout(self.root).scene(name)
         save_scene(sc, path)
         return [path], {"objects": len(sc.objects), "object_ids": list(sc.meta["object_ids"])}
 
 
-def scene_name(density: str, index: int) -> str:
-    return f"{density}_{index:05d}"
+def scene_name(density: str, index: int, group: str | None = None) -> str:
+    return f"{density}_{index:05d}" if group is None else f"{group}_{density}_{index:05d}"
 
 
 def scene_seed(seed: int, name: str) -> int:
@@ -98,16 +109,20 @@ def generate_scenes(
     prepare_progress: Callable[[int, int, str], None] | None = None,
     executor: Executor | None = None,
     unit_scale: float | None = None,
+    group: str | None = None,
 ) -> dict:
     """Generate scenes 0..count-1 (skipping complete ones already there); returns the job summary. A folder of
     meshes is checked and prepared whole first (``prepare_progress(n_done, n_total, note)`` per mesh), and its
     per-object metadata written to ``<out>/objects.json``; every file is checked before the set's size is (a bad
     file is named as such, not reported as too few objects). ``unit_scale``: the mesh folder's file units in metres
-    (``GenerateConfig.unit_scale``). ``executor`` (:mod:`cadgrasp.data.executor`) runs the scenes elsewhere (Ray)
+    (``GenerateConfig.unit_scale``). ``group``: the scene group (``GenerateConfig.group``). ``executor``
+    (:mod:`cadgrasp.data.executor`) runs the scenes elsewhere (Ray)
     with the same files; the meshes are prepared here, before."""
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise CadGraspError(f"--count must be an integer >= 1, got {count!r}")
-    GenerateConfig(density, objects, seed, split, unit_scale=unit_scale)  # a bad request fails before any file is read
+    GenerateConfig(
+        density, objects, seed, split, unit_scale=unit_scale, group=group
+    )  # a bad request fails before any file is read
     object_set = get_object_set(objects, unit_scale=unit_scale)
     split = object_set.resolve_split(split)
     if hasattr(object_set, "check"):  # user meshes: every file's checks before the set's size is judged
@@ -117,7 +132,7 @@ def generate_scenes(
     if hasattr(object_set, "prepare"):  # user meshes: every decomposition before the first scene
         metas = object_set.prepare(pool, progress=prepare_progress)
     scene_cfg = config or SceneGenConfig()
-    cfg = GenerateConfig(density, object_set.name, seed, split, scene=scene_cfg, unit_scale=unit_scale)
+    cfg = GenerateConfig(density, object_set.name, seed, split, scene=scene_cfg, unit_scale=unit_scale, group=group)
     layout = DatasetLayout(Path(out))
     if layout.manifest(LEGACY_GENERATE).is_file():
         raise FormatError(
@@ -125,8 +140,8 @@ def generate_scenes(
             f"folder to per-density generate jobs with `python -m cadgrasp.data.migrate {layout.root}`"
         )
     layout.root.mkdir(parents=True, exist_ok=True)
-    names = [scene_name(density, k) for k in range(count)]
-    job = generate_job(density)
+    names = [scene_name(density, k, group) for k in range(count)]
+    job = generate_job(density, group)
     runner = JobRunner(layout, job, JOB_VERSION, cfg, names, overwrite=overwrite, progress=progress)
     if metas is not None:
         atomic_write_json(layout.root / "objects.json", {**object_set.report_header(), "objects": metas})

@@ -253,11 +253,16 @@ def dataset_info(root: str | Path, config: InfoConfig | None = None) -> dict:
     gaps: list[np.ndarray] = []
     cols: dict[str, list[np.ndarray]] = {c: [] for c in FRACTION_COLUMNS.values()}
     lacking: dict[str, list[str]] = {c: [] for c in (GAP_COLUMN, *FRACTION_COLUMNS.values())}
+    by_density: Counter = Counter()
+    by_set: Counter = Counter()
     for name in scenes:
         gf = layout.find_grasps(name)
         if gf is None:
             continue
         g = load_grasps(gf)
+        meta = scenes[name].meta or {}
+        by_density[_density(name, meta)] += len(g)
+        by_set[str(meta.get("object_set") or "other")] += len(g)
         scenes_with_grasps += 1
         hands.add(g.hand)
         n_grasps += len(g)
@@ -299,6 +304,10 @@ def dataset_info(root: str | Path, config: InfoConfig | None = None) -> dict:
     ibs_frac, ibs_counts = _ibs_valid(layout, cfg, scenes, notes)
     report["ibs_valid_fraction"] = ibs_frac
     report.update(_judge_figures(layout, scenes, cfg, notes))
+    report["grasps_by_density"] = {
+        d: by_density[d] for d in (*DENSITY_NAMES, *sorted(set(by_density) - set(DENSITY_NAMES)))
+    }
+    report["grasps_by_object_set"] = dict(sorted(by_set.items()))
     report["object_instances"] = sum(len(sc.objects) for sc in scenes.values())
     report["scenes_with_grasps"] = scenes_with_grasps
     report["grasps_counted"] = {GAP_COLUMN: int(sum(len(x) for x in gaps)), **counted}
@@ -311,6 +320,7 @@ def dataset_info(root: str | Path, config: InfoConfig | None = None) -> dict:
     report["notes"] = notes
     report["issue12_bars"] = data_bars(report)
     report["judge_bars"] = judge_bars(report)
+    report["growth_bars"] = growth_bars(report)
     return report
 
 
@@ -418,6 +428,26 @@ def judge_bars(report: dict) -> dict:
     return out
 
 
+GROWTH_BARS = {"train_grasps_min": 15000, "dense_share_min": 0.25, "household_share_min": 0.25}
+"""The grown training data: a ``train`` split holds >= 15,000 grasps, >= 25 % of them in dense scenes and >= 25 % on
+the household-like objects (``household``)."""
+
+
+def growth_bars(report: dict) -> dict:
+    """:data:`GROWTH_BARS` beside a ``train`` report's values (empty for other splits)."""
+    if report.get("split") != "train":
+        return {}
+    n = report.get("grasps") or 0
+    share = lambda k, key: round((report.get(k) or {}).get(key, 0) / n, 4) if n else None  # noqa: E731
+    b = GROWTH_BARS
+    rows = {
+        "grasps": (n, b["train_grasps_min"]),
+        "dense_share": (share("grasps_by_density", "dense"), b["dense_share_min"]),
+        "household_share": (share("grasps_by_object_set", "household"), b["household_share_min"]),
+    }
+    return {k: {"value": v, "bar": bar, "met": None if v is None else v >= bar} for k, (v, bar) in rows.items()}
+
+
 def info_table(report: dict) -> str:
     """The report as a short two-column table (what ``cadgrasp data info`` prints without ``--json``)."""
 
@@ -448,6 +478,16 @@ def info_table(report: dict) -> str:
     judge = report.get("judge_bars") or {}
     missed = [k for k, v in judge.items() if v["met"] is False]
     rows.append(("judge bars", "all met" if not missed else "NOT met: " + ", ".join(missed)))
+    growth = report.get("growth_bars") or {}
+    if growth:
+        rows.append(("grasps by density", show(report.get("grasps_by_density"))))
+        rows.append(("grasps by object set", show(report.get("grasps_by_object_set"))))
+        rows.append((
+            "growth bars",
+            ", ".join(
+                f"{k} {show(v['value'])} ({'met' if v['met'] else 'NOT met'}: >= {v['bar']})" for k, v in growth.items()
+            ),
+        ))  # fmt: skip
     w = max(len(k) for k, _ in rows)
     lines = [f"{report['root']}"] + [f"  {k.ljust(w)}  {v}" for k, v in rows]
     lines += [f"  note: {n}" for n in report["notes"]]

@@ -3,9 +3,11 @@
 ::
 
     <root>/
-      <scene>.json                  scene files (cadgrasp.scene)            jobs generate-<density>
+      <scene>.json                  scene files (cadgrasp.scene)            jobs generate-[<group>-]<density>
       generate-<density>.manifest.json, generate-<density>.config.json
-                                    one generate job per density (dense, random, loose) in one folder
+                                    one generate job per density (dense, random, loose) in one folder, and one
+                                    per density of each scene group (generate-<group>-<density>: scenes
+                                    <group>_<density>_XXXXX, e.g. of another object set)
       grasps/<scene>.npz            validated grasps (cadgrasp.grasps; .json accepted for hand-made ones)
       grasps/manifest.json, config.json                                     job synth
       views/<scene>/view_XXXX.npz   rendered depth views (cadgrasp.view)
@@ -39,6 +41,12 @@ layout imports no simulator; a test checks they agree)."""
 GENERATE_JOBS = {f"generate-{d}": d for d in DENSITY_NAMES}
 """Generate job name -> density. Each density is its own resumable job in the dataset folder (its own
 config hash), so loose, random and dense scenes share one folder; scene names carry the density."""
+GROUP_RE = re.compile(r"^[a-z][a-z0-9]{0,31}$")
+"""A scene group's name (``GenerateConfig.group``): lower-case letters and digits, starting with a letter."""
+_GENERATE_RE = re.compile(
+    r"^generate-(?:(?P<group>[a-z][a-z0-9]{0,31})-)?(?P<density>" + "|".join(DENSITY_NAMES) + ")$"
+)
+_GENERATE_FILE_RE = re.compile(r"^(?P<job>generate-[a-z0-9-]+)\.(?:manifest|config)\.json$")
 LEGACY_GENERATE = "generate"
 """The single generate job of folders made before per-density jobs (root ``manifest.json``); refused with
 the migration command (:mod:`cadgrasp.data.migrate`)."""
@@ -49,7 +57,21 @@ RESERVED = frozenset(
     | {f"{job}.{MANIFEST}" for job in GENERATE_JOBS}
     | {f"{job}.{CONFIG}" for job in GENERATE_JOBS}
 )
-"""File names at the root that are not scenes."""
+"""File names at the root that are not scenes (with the generate jobs of scene groups: :func:`is_reserved`)."""
+
+
+def is_generate_job(job: str) -> bool:
+    """``generate-<density>`` or ``generate-<group>-<density>``."""
+    return _GENERATE_RE.match(job) is not None
+
+
+def is_reserved(filename: str) -> bool:
+    """Whether a file name at a dataset's root is a job's manifest or config, not a scene."""
+    if filename in RESERVED:
+        return True
+    m = _GENERATE_FILE_RE.match(filename)
+    return m is not None and is_generate_job(m.group("job"))
+
 
 JOB_DIRS = {
     LEGACY_GENERATE: "",
@@ -64,12 +86,14 @@ JOB_DIRS = {
 at the root, prefix theirs with the job name)."""
 
 
-def generate_job(density: str) -> str:
-    """The generate job of one density (``generate-dense``, ...)."""
-    job = f"generate-{density}"
-    if job not in GENERATE_JOBS:
+def generate_job(density: str, group: str | None = None) -> str:
+    """The generate job of one density (``generate-dense``, ...), or of one density of a scene group
+    (``generate-household-dense``)."""
+    if density not in DENSITY_NAMES:
         raise CadGraspError(f"unknown density {density!r}; densities: {', '.join(DENSITY_NAMES)}")
-    return job
+    if group is not None and not GROUP_RE.match(group):
+        raise CadGraspError(f"scene group {group!r}: use lower-case letters and digits, starting with a letter")
+    return f"generate-{density}" if group is None else f"generate-{group}-{density}"
 
 
 _VIEW = re.compile(r"^view_(\d{4,})\.npz$")
@@ -90,7 +114,7 @@ class DatasetLayout:
 
     def scene_files(self) -> list[Path]:
         """Every scene file, sorted; a clear error when there is none."""
-        files = sorted(p for p in self.root.glob("*.json") if p.name not in RESERVED)
+        files = sorted(p for p in self.root.glob("*.json") if not is_reserved(p.name))
         if not files:
             raise CadGraspError(
                 f"{self.root} holds no scene files (<scene>.json); generate some with `cadgrasp scenes generate`"
@@ -180,19 +204,29 @@ class DatasetLayout:
         return self.attempts_dir / f"{scene}.npz"
 
     def job_dir(self, job: str) -> Path:
+        if is_generate_job(job):
+            return self.root
         if job not in JOB_DIRS:
             raise CadGraspError(f"unknown job {job!r}; jobs: {', '.join(JOB_DIRS)}")
         return self.root / JOB_DIRS[job]
 
     def manifest(self, job: str) -> Path:
-        return self.job_dir(job) / (f"{job}.{MANIFEST}" if job in GENERATE_JOBS else MANIFEST)
+        return self.job_dir(job) / (f"{job}.{MANIFEST}" if is_generate_job(job) else MANIFEST)
 
     def config(self, job: str) -> Path:
-        return self.job_dir(job) / (f"{job}.{CONFIG}" if job in GENERATE_JOBS else CONFIG)
+        return self.job_dir(job) / (f"{job}.{CONFIG}" if is_generate_job(job) else CONFIG)
 
     def generate_jobs(self) -> list[str]:
-        """The generate jobs whose manifest is in the folder (in :data:`DENSITY_NAMES` order)."""
-        return [job for job in GENERATE_JOBS if self.manifest(job).is_file()]
+        """The generate jobs whose manifest is in the folder: the densities' (in :data:`DENSITY_NAMES` order), then
+        the scene groups' (sorted)."""
+        grouped = sorted(
+            m.group("job")
+            for p in self.root.glob("generate-*-*.manifest.json")
+            if (m := _GENERATE_FILE_RE.match(p.name))
+            and is_generate_job(m.group("job"))
+            and m.group("job") not in GENERATE_JOBS
+        )
+        return [job for job in GENERATE_JOBS if self.manifest(job).is_file()] + grouped
 
     def relative(self, path: Path) -> str:
         """``path`` relative to the root, with forward slashes (as manifests store it)."""

@@ -1,4 +1,5 @@
-"""Object sets for scene generation: embedded primitives, pybullet's random_urdfs, user mesh folders."""
+"""Object sets for scene generation: embedded primitives, pybullet's random_urdfs, procedural household objects,
+user mesh folders."""
 
 from cadgrasp.objects.base import SPLITS, ObjectSet, split_of
 from cadgrasp.objects.parts import mesh_parts

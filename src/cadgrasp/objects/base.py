@@ -5,7 +5,7 @@
 adding objects to a set never moves an existing object to the other split (stable as the set grows), and a
 test object is never used by scenes generated with ``--split train`` (object-disjoint).
 
-* Built-in sets (``primitives``, ``random_urdfs``) use the key ``"<set>/<id>"`` (:func:`split_of`); their
+* Built-in sets (``primitives``, ``random_urdfs``, ``household``) use the key ``"<set>/<id>"`` (:func:`split_of`); their
   ids are fixed names, so this is stable, and it is the rule the committed datasets were split by.
 * A folder of the user's meshes uses the key ``"sha256:<content hash of the mesh file>"``
   (:meth:`ObjectSet.split_key`): the split of a mesh follows its content, not the folder's name nor the file's
@@ -50,6 +50,11 @@ class ObjectSet(ABC):
     @abstractmethod
     def asset(self, object_id: str) -> PrimitiveAsset | MeshAsset:
         """The asset of one object."""
+
+    def mass_kg(self, object_id: str) -> float | None:
+        """The object's nominal mass [kg], or None where the set has none (scene generation then uses its
+        ``object_mass``)."""
+        return None
 
     def split_key(self, object_id: str) -> str:
         """What the split rule hashes for this object."""

@@ -5,6 +5,7 @@ from pathlib import Path
 
 from cadgrasp.errors import CadGraspError, FormatError, UnknownNameError
 from cadgrasp.objects.base import ObjectSet
+from cadgrasp.objects.household import HouseholdSet
 from cadgrasp.objects.primitives import PrimitiveSet
 from cadgrasp.objects.random_urdfs import RandomUrdfSet
 from cadgrasp.objects.user_meshes import PrepareConfig, UserMeshSet, prepared_asset
@@ -14,8 +15,8 @@ BUILTIN_SETS = BUILTIN_OBJECT_SETS
 
 
 def get_object_set(spec: str, unit_scale: float | None = None) -> ObjectSet:
-    """``primitives``, ``random_urdfs`` or a folder of meshes (``unit_scale``: its file units in metres, e.g. 0.01
-    for centimetres; None: metres, a file that looks otherwise is refused with its factor)."""
+    """``primitives``, ``random_urdfs``, ``household`` or a folder of meshes (``unit_scale``: its file units in
+    metres, e.g. 0.01 for centimetres; None: metres, a file that looks otherwise is refused with its factor)."""
     if unit_scale is not None and not Path(spec).expanduser().is_dir():
         raise CadGraspError(
             f"--unit-scale {unit_scale}: only a folder of meshes has file units; {spec!r} is a built-in set"
@@ -24,6 +25,8 @@ def get_object_set(spec: str, unit_scale: float | None = None) -> ObjectSet:
         return PrimitiveSet()
     if spec == "random_urdfs":
         return RandomUrdfSet()
+    if spec == "household":
+        return HouseholdSet()
     if Path(spec).expanduser().is_dir():
         return UserMeshSet(spec, PrepareConfig(unit_scale=unit_scale))
     raise UnknownNameError("object set", spec, list(BUILTIN_SETS) + ["<folder of .obj/.stl/.ply/.glb meshes>"])

@@ -73,7 +73,7 @@ def settle(scene: Scene, cfg: SceneGenConfig) -> tuple[Scene, float] | None:
     except Exception as exc:
         raise SimulationError(f"cannot compile scene {scene.name!r} for settling: {exc}") from exc
     bodies = object_bodies(m, scene)
-    set_object_masses(m, bodies, np.full(len(bodies), cfg.object_mass))
+    set_object_masses(m, bodies, np.array([o.mass for o in scene.objects]))
     m.dof_damping[:] = cfg.damping
     d = mujoco.MjData(m)
     dof = np.array([m.jnt_dofadr[m.body_jntadr[b]] for b in bodies])
@@ -105,7 +105,11 @@ def _drop(object_set: ObjectSet, ids: list[str], rng: np.random.Generator, cfg: 
     objs, placed = [], []  # placed: (xy, z, r)
     for oid in ids:
         o = SceneObject(
-            f"{object_set.name}_{oid}", object_set.asset(oid), np.zeros(3), random_quat(rng), mass=cfg.object_mass
+            f"{object_set.name}_{oid}",
+            object_set.asset(oid),
+            np.zeros(3),
+            random_quat(rng),
+            mass=object_set.mass_kg(oid) or cfg.object_mass,
         )
         r = _bounding_radius(o)
         xy = rng.uniform(-cfg.workspace_half_m, cfg.workspace_half_m, 2)
