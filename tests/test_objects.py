@@ -171,6 +171,24 @@ def home(tmp_path, monkeypatch):
     return h
 
 
+def _uv_sphere(r, rings=10, segments=16):
+    """A closed UV sphere (outward faces): vertex 0 the south pole, then rings, the north pole last."""
+    V = [[0.0, 0.0, -r]]
+    for i in range(1, rings):
+        th = np.pi * i / rings
+        V += [[r * np.sin(th) * np.cos(2 * np.pi * j / segments), r * np.sin(th) * np.sin(2 * np.pi * j / segments),
+               -r * np.cos(th)] for j in range(segments)]  # fmt: skip
+    V.append([0.0, 0.0, r])
+    top = len(V) - 1
+    ring = lambda i, j: 1 + (i - 1) * segments + j % segments  # noqa: E731
+    F = [[0, ring(1, j + 1), ring(1, j)] for j in range(segments)]
+    for i in range(1, rings - 1):
+        for j in range(segments):
+            F += [[ring(i, j), ring(i, j + 1), ring(i + 1, j + 1)], [ring(i, j), ring(i + 1, j + 1), ring(i + 1, j)]]
+    F += [[top, ring(rings - 1, j), ring(rings - 1, j + 1)] for j in range(segments)]
+    return np.array(V), np.array(F)
+
+
 def _folder(root, n, name="meshes"):
     d = root / name
     d.mkdir()
@@ -244,7 +262,8 @@ def test_prepare_caches_by_content_under_cadgrasp_home_not_the_folder(tmp_path, 
     (d / "box.mtl").write_text("newmtl m\nKd 1 0 0\n")  # a material file is ignored
     V, F = _box((0.03, 0.03, 0.05))
     (d / "tall.stl").write_bytes(_stl_bytes(V, F))
-    write_obj(d / "open.obj", [(V, F[:-2])])  # two triangles missing: not watertight
+    Vs, Fs = _uv_sphere(0.03)
+    write_obj(d / "open.obj", [(Vs, Fs[1:])])  # one small triangle missing at a pole: a hole, not watertight
     before = sorted(p.name for p in d.iterdir())
     calls = []
     s = UserMeshSet(d)
@@ -256,8 +275,10 @@ def test_prepare_caches_by_content_under_cadgrasp_home_not_the_folder(tmp_path, 
         assert (home / "objects" / "user" / m["sha256"] / "meta.json").is_file()
     assert metas["box"]["method"] == "whole" and metas["box"]["hull_ratio"] == pytest.approx(1.0)
     assert metas["box"]["parts"] == 1 and metas["box"]["watertight"]
-    assert metas["open"]["method"] == "hull" and not metas["open"]["watertight"]
-    assert "open surface" in metas["open"]["warnings"][0]
+    # the hole is filled and the closed sphere is its own hull
+    assert metas["open"]["method"] == "whole" and not metas["open"]["watertight"]
+    assert metas["open"]["repair"] == {"holes_filled": 1, "openings": 0, "remeshed": False}
+    assert "open surface" in metas["open"]["warnings"][0] and "repaired" in metas["open"]["warnings"][0]
     assert len(mesh_parts(s.asset("tall"))) == 1
     assert abs(mesh_volume(*mesh_parts(s.asset("tall"))[0])) == pytest.approx(0.06 * 0.06 * 0.1, rel=1e-6)
     # second prepare, even of a copy under another name: a cache hit, nothing prepared again

@@ -15,8 +15,11 @@ def main(src: str, dst: str) -> None:
     z = np.load(src)
     coacd.set_log_level("error")
     mesh = coacd.Mesh(np.asarray(z["V"], np.float64), np.asarray(z["F"], np.int32))
+    extra = {}
+    if "preprocess_mode" in z:  # "on": remesh watertight first (an open mesh); "auto": only a non-manifold one
+        extra = {"preprocess_mode": str(z["preprocess_mode"]), "preprocess_resolution": int(z["preprocess_resolution"])}
     parts = coacd.run_coacd(
-        mesh, threshold=float(z["threshold"]), max_convex_hull=int(z["max_parts"]), seed=int(z["seed"])
+        mesh, threshold=float(z["threshold"]), max_convex_hull=int(z["max_parts"]), seed=int(z["seed"]), **extra
     )
     out = {}
     for k, (v, f) in enumerate(parts):

@@ -8,12 +8,17 @@ generated (:meth:`UserMeshSet.asset` prepares one mesh on demand if that was ski
    its face section, a binary STL or PLY shorter than its declared counts), no faces, NaN vertices, flat,
    units (the longest side decides: up to 1 -> metres; 1-50 -> centimetres, scale 0.01; 50-5000 ->
    millimetres, scale 0.001; refused with that factor unless :attr:`PrepareConfig.unit_scale` says so).
-2. **Open surfaces** (edges not shared by two faces after welding seams) are usable: they have no volume, so
-   they are simulated as their convex hull (one part), recorded as a warning.
+2. **Open surfaces** (edges not shared by two faces after welding seams) are repaired, never replaced by a hull:
+   small holes (a loop of boundary edges smaller than a quarter of the object, :mod:`cadgrasp.objects.mesh_repair`)
+   are filled, and the mesh goes on as a closed one; a mesh with openings of its shape (a bowl or a mug modelled as
+   one sheet) or a boundary that is no set of simple loops is remeshed watertight by CoACD's manifold
+   preprocessing (``remesh_resolution``; a sheet becomes a thin shell round it, so a bowl keeps its cavity) and
+   decomposed (``method`` ``coacd_remeshed``).
 3. **Convex parts**, bounded in cost: a closed mesh with volume / hull volume >= ``convex_ratio`` (0.9) is its
    hull (one part); otherwise CoACD (``pip install 'cadgrasp[meshes]'``) with at most ``max_parts`` (16)
    parts in a child process stopped after ``time_budget_s`` (120 s); when it is over budget, crashes or is
-   not installed, the object falls back to its convex hull and the metadata says why.
+   not installed, the object falls back to its convex hull and the metadata says why (for an open mesh, with a
+   warning that its cavity is lost).
 4. **Cache** by content: ``<cache>/objects/user/<sha256 of the file>/`` (``cadgrasp.paths.cache_root()``,
    ``$CADGRASP_HOME``) holds ``parts.obj`` (in the file's units) and ``meta.json``; never the user's folder.
    A second prepare of the same content with the same settings is a cache hit, whatever the file's name.
@@ -45,11 +50,13 @@ from cadgrasp.formats.meshes import (
 )
 from cadgrasp.formats.scene import USER_SET
 from cadgrasp.objects.base import ObjectSet
+from cadgrasp.objects.mesh_repair import fill_small_holes
 from cadgrasp.paths import cache_root
 from cadgrasp.structures import MeshAsset
 
 SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf")
-PREPARE_VERSION = 1
+PREPARE_VERSION = 2
+"""2: open meshes are repaired (holes filled, or remeshed) and decomposed; 1 used their convex hull."""
 MAX_LONGEST_M = 1.0
 MIN_LONGEST_M = 0.01
 UNIT_RANGES = ((1.0, 1.0, "metres"), (50.0, 0.01, "centimetres"), (5000.0, 0.001, "millimetres"))
@@ -71,6 +78,9 @@ class PrepareConfig:
     """Wall-clock limit of one CoACD run [s], child start included; over it the object becomes its hull."""
     threshold: float = 0.05
     """CoACD's concavity threshold (smaller: more, tighter parts)."""
+    remesh_resolution: int = 50
+    """Voxel resolution of CoACD's watertight remesh of an open mesh across its longest side (20-100; a sheet
+    becomes a shell about one voxel thick)."""
     unit_scale: float | None = None
     """Factor from file units to metres for every mesh of the folder (0.01 for centimetres, 0.001 for
     millimetres); None: files must be in metres, and a file that looks otherwise is refused with its factor."""
@@ -82,6 +92,12 @@ class PrepareConfig:
             raise ConfigError("PrepareConfig", "max_parts", self.max_parts, "use an integer >= 1")
         if not self.time_budget_s > 0:
             raise ConfigError("PrepareConfig", "time_budget_s", self.time_budget_s, "use a positive number of seconds")
+        if (
+            isinstance(self.remesh_resolution, bool)
+            or not isinstance(self.remesh_resolution, int)
+            or not (20 <= self.remesh_resolution <= 200)
+        ):
+            raise ConfigError("PrepareConfig", "remesh_resolution", self.remesh_resolution, "use an integer in 20-200")
         if not 0.0 < self.threshold < 1.0:
             raise ConfigError("PrepareConfig", "threshold", self.threshold, "use a value in (0, 1), e.g. 0.05")
         if self.unit_scale is not None and not 1e-6 <= self.unit_scale <= 1e3:
@@ -144,8 +160,8 @@ def check_mesh(path: Path, sha256: str, unit_scale: float | None = None) -> Chec
                 "newline, so the file was cut in its face section; export or download it again"
             )
         warnings.append(
-            f"open surface ({open_edges} boundary edges, not watertight): simulated as its convex hull; "
-            "close the surface for a tighter, decomposed shape"
+            f"open surface ({open_edges} boundary edges, not watertight): repaired before decomposition (small "
+            "holes filled, openings remeshed watertight)"
         )
     longest = float(np.ptp(V, axis=0).max())
     if unit_scale is None:
@@ -172,15 +188,27 @@ def check_mesh(path: Path, sha256: str, unit_scale: float | None = None) -> Chec
     return CheckedMesh(path, sha256, V, F, float(unit_scale), open_edges, warnings)
 
 
-def _decompose(V: np.ndarray, F: np.ndarray, cfg: PrepareConfig) -> tuple[list | None, str | None]:
-    """CoACD parts, or None and the reason it fell back (not installed, over budget, crashed, failed)."""
+def _decompose(
+    V: np.ndarray, F: np.ndarray, cfg: PrepareConfig, remesh: bool = False
+) -> tuple[list | None, str | None]:
+    """CoACD parts, or None and the reason it fell back (not installed, over budget, crashed, failed); ``remesh``:
+    CoACD remeshes the surface watertight first (its manifold preprocessing at ``cfg.remesh_resolution``)."""
     import importlib.util
 
     if importlib.util.find_spec("coacd") is None:
         return None, "CoACD is not installed (`pip install 'cadgrasp[meshes]'`)"
     with tempfile.TemporaryDirectory(prefix="cadgrasp_coacd_") as tmp:
         src, dst = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
-        np.savez(src, V=V, F=F, threshold=cfg.threshold, max_parts=cfg.max_parts, seed=0)
+        np.savez(
+            src,
+            V=V,
+            F=F,
+            threshold=cfg.threshold,
+            max_parts=cfg.max_parts,
+            seed=0,
+            preprocess_mode="on" if remesh else "auto",
+            preprocess_resolution=cfg.remesh_resolution,
+        )
         cmd = [sys.executable, "-m", "cadgrasp.objects._coacd_worker", str(src), str(dst)]
         try:
             run = subprocess.run(cmd, capture_output=True, text=True, timeout=cfg.time_budget_s)
@@ -199,23 +227,32 @@ def prepare_checked(m: CheckedMesh, cfg: PrepareConfig) -> dict:
     warnings = list(m.warnings)
     ratio = None
     reason = None
-    if m.open_edges:
-        method, parts = "hull", [convex_hull(m.V)]
-    else:
-        hull = convex_hull(m.V)
-        hull_vol = abs(mesh_volume(*hull))
-        ratio = abs(mesh_volume(m.V, m.F)) / hull_vol if hull_vol > 0 else 0.0
-        if ratio >= cfg.convex_ratio:
-            method, parts = "whole", [hull]
+    V, F = m.V, m.F
+    repair = None
+    closed = m.open_edges == 0
+    if not closed:
+        fill = fill_small_holes(m.V, m.F)
+        repair = {"holes_filled": fill.filled, "openings": fill.left_open, "remeshed": False}
+        if fill.simple and fill.left_open == 0:
+            V, F, closed = fill.V, fill.F, True
         else:
-            found, reason = _decompose(m.V, m.F, cfg)
-            found = [p for p in found or [] if len(p[1]) >= 4]
-            if found:
-                method, parts = "coacd", found[: cfg.max_parts]
-            else:
-                reason = reason or "CoACD returned no usable part"
-                method, parts = "hull_fallback", [hull]
-                warnings.append(f"{reason}: simulated as its convex hull")
+            repair["remeshed"] = True
+    hull = convex_hull(V)
+    if closed:
+        hull_vol = abs(mesh_volume(*hull))
+        ratio = abs(mesh_volume(V, F)) / hull_vol if hull_vol > 0 else 0.0
+    if closed and ratio >= cfg.convex_ratio:
+        method, parts = "whole", [hull]
+    else:
+        found, reason = _decompose(V, F, cfg, remesh=not closed)
+        found = [p for p in found or [] if len(p[1]) >= 4]
+        if found:
+            method, parts = ("coacd" if closed else "coacd_remeshed"), found[: cfg.max_parts]
+        else:
+            reason = reason or "CoACD returned no usable part"
+            method, parts = "hull_fallback", [hull]
+            lost = "" if closed else " (its openings and cavities are lost)"
+            warnings.append(f"{reason}: simulated as its convex hull{lost}")
     out = prepared_dir(m.sha256)
     write_obj(out / "parts.obj", parts)
     extent = (np.ptp(m.V, axis=0) * m.unit_scale).tolist()
@@ -229,6 +266,7 @@ def prepare_checked(m: CheckedMesh, cfg: PrepareConfig) -> dict:
         "hull_ratio": ratio,
         "watertight": m.open_edges == 0,
         "boundary_edges": m.open_edges,
+        "repair": repair,
         "unit_scale": m.unit_scale,
         "extent_m": extent,
         "fallback_reason": reason if method == "hull_fallback" else None,
