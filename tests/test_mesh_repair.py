@@ -9,7 +9,6 @@ from cadgrasp.objects.mesh_repair import boundary_loops, fill_small_holes
 from cadgrasp.objects.user_meshes import PrepareConfig, UserMeshSet
 from cadgrasp.scenes.generate import SceneGenConfig, settle
 from cadgrasp.structures import PrimitiveAsset, Scene, SceneObject
-
 from test_objects import _uv_sphere  # noqa: E402  (tests/ is on the path)
 
 
