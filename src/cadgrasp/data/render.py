@@ -3,21 +3,33 @@
 View ``k`` of scene ``s`` has the camera pose drawn from ``derive_seed(seed, s, "view", k)`` and, with
 ``noise``, depth noise from ``derive_seed(seed, s, "noise", k)`` (:mod:`cadgrasp.seeds`): a view depends
 only on (seed, scene, view index), never on how many views were asked for.
+
+``randomize`` (domain randomization, for training views that look like a real camera's): camera poses from
+:data:`cadgrasp.rendering.camera.RANDOMIZED_VIEWS` (any roll, elevations 20-90 deg), structures that are not objects
+beside the table (:mod:`cadgrasp.rendering.fixtures`, from ``derive_seed(seed, s, "fixtures", k)``), the depth of an
+active-stereo camera (:func:`cadgrasp.rendering.noise.add_stereo_noise`) and, in ``mask_cut`` of the views, the
+straight cut edge of a workspace mask (pixels beyond a line on the table, ``derive_seed(seed, s, "mask", k)``).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from cadgrasp.configs import LEGACY, check_fields
 from cadgrasp.data.executor import Executor
 from cadgrasp.data.jobs import JobRunner, Progress
 from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import ConfigError
 from cadgrasp.formats import load_scene
 from cadgrasp.formats.views import save_view
-from cadgrasp.rendering import CameraIntrinsics, SceneRenderer, add_depth_noise, sample_views
+from cadgrasp.rendering import CameraIntrinsics, SceneRenderer, ViewSamplerConfig, add_depth_noise, sample_views
+from cadgrasp.rendering.camera import RANDOMIZED_VIEWS
+from cadgrasp.rendering.fixtures import sample_fixtures
+from cadgrasp.rendering.noise import add_stereo_noise
+from cadgrasp.rendering.pointcloud import backproject, to_table
 from cadgrasp.seeds import derive_seed
+from cadgrasp.structures import DepthView
 
 JOB_VERSION = 2
 """2: one seed per view from :func:`cadgrasp.seeds.derive_seed` (1 drew all poses from one stream per scene)."""
@@ -35,6 +47,15 @@ class RenderConfig:
     """Add the depth-noise model (:func:`cadgrasp.rendering.add_depth_noise`)."""
     seed: int = 0
     """Run seed of the camera poses and the noise."""
+    randomize: bool = field(default=False, metadata={LEGACY: False})
+    """Domain randomization: rolled and straight-down cameras, structures beside the table that are not objects, an
+    active-stereo camera's depth and workspace-mask edges (``cadgrasp.data.render``); replaces ``noise``'s model."""
+    mask_cut: float = field(default=0.3, metadata={LEGACY: 0.3})
+    """With ``randomize``: the fraction of views cut by a workspace mask's edge."""
+
+    def sampler(self) -> ViewSamplerConfig:
+        """The camera-pose distribution of these views."""
+        return RANDOMIZED_VIEWS if self.randomize else ViewSamplerConfig()
 
     def __post_init__(self) -> None:
         if isinstance(self.views, bool) or not isinstance(self.views, int) or self.views < 1:
@@ -43,11 +64,33 @@ class RenderConfig:
             raise ConfigError("RenderConfig", "size", self.size, "must be (width, height), each >= 8 px")
         if self.backend not in ("auto", "gl", "raycast"):
             raise ConfigError("RenderConfig", "backend", self.backend, "use auto, gl or raycast")
+        check_fields(self, "[0, 1]", "mask_cut")
 
 
-def view_pose(scene: str, index: int, seed: int = 0) -> np.ndarray:
-    """Camera pose ``T_table_camera`` (4, 4) of view ``index`` of ``scene`` (a scene file stem)."""
-    return sample_views(1, derive_seed(seed, scene, "view", index))[0]
+def view_pose(scene: str, index: int, seed: int = 0, sampler: ViewSamplerConfig | None = None) -> np.ndarray:
+    """Camera pose ``T_table_camera`` (4, 4) of view ``index`` of ``scene`` (a scene file stem); ``sampler``: the pose
+    distribution (:meth:`RenderConfig.sampler`; default the plain views')."""
+    return sample_views(1, derive_seed(seed, scene, "view", index), config=sampler)[0]
+
+
+def cut_by_mask_edge(view: DepthView, rng: np.random.Generator, scene_points: np.ndarray) -> DepthView:
+    """The view with every pixel beyond a random line on the table removed (depth 0, label -1), as a user's
+    workspace mask cuts a real image: the line runs 2-20 cm beyond the objects' points ``scene_points`` (n, 3) [m]
+    on a random side."""
+    yaw = rng.uniform(0, 2 * np.pi)
+    d = np.array([np.cos(yaw), np.sin(yaw)])
+    limit = float((scene_points[:, :2] @ d).max()) + rng.uniform(0.02, 0.2) if len(scene_points) else 0.3
+    H, W = view.depth.shape
+    pc, idx = backproject(view)
+    beyond = idx[to_table(pc, view.T_table_camera)[:, :2] @ d > limit]
+    depth = view.depth.copy().reshape(-1)
+    depth[beyond] = 0.0
+    seg = None
+    if view.segmentation is not None:
+        seg = view.segmentation.copy().reshape(-1)
+        seg[beyond] = -1
+        seg = seg.reshape(H, W)
+    return replace(view, depth=depth.reshape(H, W), segmentation=seg)
 
 
 @dataclass(frozen=True)
@@ -60,13 +103,24 @@ class RenderWork:
     def __call__(self, name: str) -> tuple[list[Path], dict]:
         cfg, layout = self.config, DatasetLayout(self.root)
         scene = load_scene(layout.scene(name))
-        r = SceneRenderer(scene, CameraIntrinsics().resized(*cfg.size), backend=cfg.backend)
+        r = SceneRenderer(scene, CameraIntrinsics().resized(*cfg.size), backend=cfg.backend, fixtures=cfg.randomize)
+        centres = np.array([o.position for o in scene.objects]).reshape(-1, 3)
         out = []
         try:
             for k in range(cfg.views):
-                v = r.render(view_pose(name, k, cfg.seed), view_index=k)
+                fixtures = None
+                if cfg.randomize:
+                    fixtures = sample_fixtures(scene, np.random.default_rng(derive_seed(cfg.seed, name, "fixtures", k)))
+                v = r.render(view_pose(name, k, cfg.seed, cfg.sampler()), view_index=k, fixtures=fixtures)
                 v.scene = layout.scene(name).name
-                if cfg.noise:
+                if cfg.randomize:
+                    v = add_stereo_noise(v, seed=derive_seed(cfg.seed, name, "noise", k))
+                    mask_rng = np.random.default_rng(derive_seed(cfg.seed, name, "mask", k))
+                    if mask_rng.uniform() < cfg.mask_cut:
+                        objects = v.segmentation is not None and (v.segmentation > 0).any()
+                        pts = _object_points(v) if objects else centres
+                        v = cut_by_mask_edge(v, mask_rng, pts)
+                elif cfg.noise:
                     v = add_depth_noise(v, seed=derive_seed(cfg.seed, name, "noise", k))
                 p = layout.view(name, k)
                 save_view(v, p)
@@ -74,6 +128,12 @@ class RenderWork:
         finally:
             r.close()
         return out, {"views": cfg.views, "backend": r.backend}
+
+
+def _object_points(view: DepthView) -> np.ndarray:
+    """Table-frame points (n, 3) [m] of the view's object pixels."""
+    pc, idx = backproject(view)
+    return to_table(pc, view.T_table_camera)[view.segmentation.reshape(-1)[idx] > 0]
 
 
 def scene_files(folder: Path) -> list[Path]:

@@ -75,6 +75,14 @@ class ViewSamplerConfig:
     """Angle above the table plane [deg]."""
     target_jitter_m: float = 0.03
     """The look-at point is the workspace centre plus uniform jitter in [-j, j]^2 [m]."""
+    roll_deg: tuple[float, float] = (0.0, 0.0)
+    """Rotation of the camera about its optical axis [deg], uniform in this range (a camera on a robot's wrist or
+    mounted sideways); (0, 0): image 'up' points up the table's normal, and no roll is drawn (the poses of earlier
+    views are unchanged)."""
+
+
+RANDOMIZED_VIEWS = ViewSamplerConfig(distance_m=(0.45, 0.95), elevation_deg=(20.0, 90.0), roll_deg=(0.0, 360.0))
+"""Views for domain randomization: any roll, from 20 deg above the table to straight down."""
 
 
 def sample_views(
@@ -91,4 +99,8 @@ def sample_views(
         target = np.asarray(centre, float) + np.r_[rng.uniform(-cfg.target_jitter_m, cfg.target_jitter_m, 2), 0.0]
         eye = target + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         out[i] = look_at(eye, target)
+        if cfg.roll_deg != (0.0, 0.0):
+            a = np.deg2rad(rng.uniform(*cfg.roll_deg))
+            c, s = np.cos(a), np.sin(a)
+            out[i, :3, :3] = out[i, :3, :3] @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return out

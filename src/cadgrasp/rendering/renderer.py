@@ -15,6 +15,7 @@ import numpy as np
 
 from cadgrasp.errors import CadGraspError
 from cadgrasp.rendering.camera import CameraIntrinsics
+from cadgrasp.rendering.fixtures import BOX, CYLINDER, FLOOR_DEPTH_M, POOL, FixtureSet
 from cadgrasp.scenes.mjcf_scene import add_objects, add_table
 from cadgrasp.structures import DepthView, Scene
 
@@ -36,11 +37,31 @@ PALETTE = np.array(
 )
 BACKENDS = ("auto", "gl", "raycast")
 _FAR = 10.0  # [m]
+_SLAB_HALF_M = 4.0
+"""Half-extent [m] of the table slab of a render model with fixtures."""
+_PARKED_Z_M = -50.0
+"""Height [m] of the fixture geoms a view does not use (under the floor, out of every view)."""
 
 
-def build_render_model(scene: Scene, intr: CameraIntrinsics) -> mujoco.MjModel:
+def build_render_model(scene: Scene, intr: CameraIntrinsics, fixtures: bool = False) -> mujoco.MjModel:
+    """The scene's render model; with ``fixtures`` the table is a slab whose edge can be moved into view over a
+    floor, and a pool of fixture geoms waits out of sight (:mod:`cadgrasp.rendering.fixtures`)."""
     mjs = mujoco.MjSpec()
     add_table(mjs, scene, 0, 0, [0.02, 1.0])
+    if fixtures:
+        table = mjs.geom("table")
+        table.type = mujoco.mjtGeom.mjGEOM_BOX
+        table.size = [_SLAB_HALF_M, _SLAB_HALF_M, 0.02]
+        table.pos = [0.0, 0.0, -0.02]
+        mjs.worldbody.add_geom(
+            name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05], pos=[0, 0, -FLOOR_DEPTH_M]
+        ).rgba = [0.35, 0.33, 0.3, 1.0]
+        for kind, n in POOL.items():
+            gtype = mujoco.mjtGeom.mjGEOM_BOX if kind == BOX else mujoco.mjtGeom.mjGEOM_CYLINDER
+            for k in range(n):
+                g = mjs.worldbody.add_geom(name=f"fixture/{kind}{k}", type=gtype, size=[0.05, 0.05, 0.05])
+                g.pos = [0.0, 0.0, _PARKED_Z_M]
+                g.rgba = [0.55 + 0.04 * k, 0.5, 0.45, 1.0]
     add_objects(mjs, scene, 0, 0, [0.02, 1.0])
     for i, obj in enumerate(scene.objects):
         body = mjs.body(f"object/{obj.name}")
@@ -71,12 +92,16 @@ def build_render_model(scene: Scene, intr: CameraIntrinsics) -> mujoco.MjModel:
 class SceneRenderer:
     """Renders depth + segmentation of one scene from arbitrary camera poses."""
 
-    def __init__(self, scene: Scene, intrinsics: CameraIntrinsics | None = None, backend: str = "auto") -> None:
+    def __init__(
+        self, scene: Scene, intrinsics: CameraIntrinsics | None = None, backend: str = "auto", fixtures: bool = False
+    ) -> None:
+        """``fixtures``: the model can show structures that are not objects (:meth:`render`'s ``fixtures``)."""
         if backend not in BACKENDS:
             raise CadGraspError(f"unknown render backend {backend!r}; use one of {BACKENDS}")
         self.scene = scene
         self.intr = intrinsics or CameraIntrinsics()
-        self.model = build_render_model(scene, self.intr)
+        self.fixtures = fixtures
+        self.model = build_render_model(scene, self.intr, fixtures)
         self.data = mujoco.MjData(self.model)
         mujoco.mj_forward(self.model, self.data)
         self._geom_label = np.zeros(self.model.ngeom, dtype=np.int16)
@@ -117,8 +142,43 @@ class SceneRenderer:
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
 
-    def render(self, T_table_camera: np.ndarray, view_index: int = 0) -> DepthView:
+    def _place_fixtures(self, fixtures: FixtureSet) -> None:
+        """Move the pool's geoms onto ``fixtures`` (the rest out of sight) and the table slab's edge."""
+        m = self.model
+        used = {BOX: 0, CYLINDER: 0}
+        for kind, n in POOL.items():
+            for k in range(n):
+                m.geom_pos[m.geom(f"fixture/{kind}{k}").id] = [0.0, 0.0, _PARKED_Z_M]
+        for f in fixtures.fixtures:
+            if used[f.kind] >= POOL[f.kind]:
+                raise CadGraspError(f"a view asks for more than {POOL[f.kind]} fixture {f.kind}es")
+            g = m.geom(f"fixture/{f.kind}{used[f.kind]}").id
+            used[f.kind] += 1
+            size = np.array(list(f.size) + [0.0] * (3 - len(f.size)))
+            m.geom_size[g] = size
+            m.geom_pos[g] = f.position
+            m.geom_quat[g] = [np.cos(f.yaw_rad / 2), 0.0, 0.0, np.sin(f.yaw_rad / 2)]
+            half = size if f.kind == BOX else np.array([size[0], size[0], size[1]])
+            m.geom_rbound[g] = float(np.linalg.norm(half))  # the ray caster's culling bounds follow the size
+            m.geom_aabb[g] = np.r_[0.0, 0.0, 0.0, half]
+        t = m.geom("table").id
+        edge = fixtures.table_edge
+        if edge is None:
+            m.geom_pos[t] = [0.0, 0.0, -0.02]
+            m.geom_quat[t] = [1.0, 0.0, 0.0, 0.0]
+        else:  # the slab's face along the edge's direction at the edge's distance
+            d = np.array([np.cos(edge.yaw_rad), np.sin(edge.yaw_rad)])
+            m.geom_pos[t] = [*(d * (edge.distance_m - _SLAB_HALF_M)), -0.02]
+            m.geom_quat[t] = [np.cos(edge.yaw_rad / 2), 0.0, 0.0, np.sin(edge.yaw_rad / 2)]
+
+    def render(self, T_table_camera: np.ndarray, view_index: int = 0, fixtures: FixtureSet | None = None) -> DepthView:
+        """One view; ``fixtures`` (a renderer made with ``fixtures=True``): the structures beside the objects in this
+        view (none: an unbounded table, as without fixtures)."""
         T = np.asarray(T_table_camera, dtype=np.float64)
+        if fixtures is not None and not self.fixtures:
+            raise CadGraspError("this renderer was made without fixtures: SceneRenderer(..., fixtures=True)")
+        if self.fixtures:
+            self._place_fixtures(fixtures or FixtureSet())
         self._place_camera(T)
         depth, seg = self._render_gl() if self._gl is not None else self._render_rays(T)
         return DepthView(

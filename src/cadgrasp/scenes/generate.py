@@ -48,7 +48,7 @@ class SceneGenConfig:
             raise ValueError("need 0 < workspace_half_m < keep_radius_m")
 
 
-def _bounding_radius(obj: SceneObject) -> float:
+def bounding_radius(obj: SceneObject) -> float:
     from cadgrasp.objects.parts import mesh_parts
 
     if isinstance(obj.asset, PrimitiveAsset):
@@ -111,7 +111,7 @@ def _drop(object_set: ObjectSet, ids: list[str], rng: np.random.Generator, cfg: 
             random_quat(rng),
             mass=object_set.mass_kg(oid) or cfg.object_mass,
         )
-        r = _bounding_radius(o)
+        r = bounding_radius(o)
         xy = rng.uniform(-cfg.workspace_half_m, cfg.workspace_half_m, 2)
         z = r + 0.005
         for xy_j, z_j, r_j in placed:
