@@ -45,11 +45,13 @@ from cadgrasp.models.inputs import (
     condition_grids,
     scene_net_inputs,
 )
-from cadgrasp.models.loading import RECORDED, load_pretrained, recorded_scene_folder, recorded_scene_net, trained_points
+from cadgrasp.models.loading import trained_points
 from cadgrasp.models.scene_net import SceneNet
 from cadgrasp.models.scene_seeds import inference_graspness, select_seeds
 from cadgrasp.models.wrist_diffusion import WristDiffusion
 from cadgrasp.seeds import derive_seed
+from cadgrasp.stage1.learned_models import LearnedModels
+from cadgrasp.stage1.observation import check_observation
 from cadgrasp.structures import IBSCandidate, Observation, WristPoseCandidates
 from cadgrasp.threads import torch_threads
 
@@ -59,10 +61,6 @@ TIMING_KEYS = ("scene_network", "wrist_sampling", "ibs_generation")
 """Keys of ``LearnedStage1.last_timings`` [s], the paper's runtime-table rows of stage 1: the network with its
 inputs and the seed rule; one wrist sample per seed and the ranking; the condition grids, IBS sampling and
 decoding of every candidate."""
-VIEW_FIX = (
-    "build it from a depth view: cadgrasp.rendering.view_to_observation / cadgrasp.stage1.oracle_view for a "
-    "rendered view, the cadgrasp.camera projection for a real camera or a point cloud"
-)
 
 
 @dataclass(frozen=True)
@@ -224,18 +222,7 @@ class LearnedStage1:
         ``records``: training records (config.json ``extra``) by ``scene_net`` / ``ibs_diffusion``, for the
         cloud sizes the models were trained with."""
         self.cfg = config or LearnedStage1Config()
-        for name, m, cls in (
-            ("scene_net", scene_net, SceneNet),
-            ("wrist", wrist, WristDiffusion),
-            ("ibs", ibs, IBSDiffusion),
-        ):
-            if not isinstance(m, cls):
-                raise InputError(f"LearnedStage1: {name} must be a {cls.__name__}, got {type(m).__name__}")
-        if wrist.config.feature_dim != scene_net.feature_dim:
-            raise InputError(
-                f"the wrist model takes {wrist.config.feature_dim}-d features but the scene network gives "
-                f"{scene_net.feature_dim}-d; pass the scene network the wrist model was trained with"
-            )
+        LearnedModels(scene_net, wrist, ibs, records or {})  # checks the three fit together
         single = ibs.config.mode == "single_pass"
         sampler = self.cfg.ibs_sampler
         if sampler == "auto":
@@ -288,71 +275,17 @@ class LearnedStage1:
         ibs: str | Path | IBSDiffusion = "default",
         config: LearnedStage1Config | None = None,
     ) -> LearnedStage1:
-        """Each model from a run / weights folder, ``"default"`` (the shipped weights) or an instance.
-
-        ``scene="recorded"`` takes the scene network the wrist model records it was trained on (a ``ci`` run's
-        random one included). A wrist model recording another scene network than ``scene`` is refused: its
-        features would mean nothing to it. Missing weights raise ``MissingWeightsError`` naming the fix."""
+        """Each model from a run / weights folder, ``"default"`` (the shipped weights) or an instance
+        (:meth:`cadgrasp.stage1.learned_models.LearnedModels.load`, which refuses a scene network the wrist model
+        was not trained on); then the sampler on them."""
         cfg = config or LearnedStage1Config()
-        w, _, w_rec = load_pretrained("wrist_diffusion", WristDiffusion, wrist, "wrist", cfg.device)
-        if isinstance(scene, str) and scene == RECORDED:
-            s, s_rec = recorded_scene_net(w_rec, cfg.device)
-        else:
-            s, s_dir, s_rec = load_pretrained("scene_net", SceneNet, scene, "scene", cfg.device)
-            data = w_rec.get("data") if isinstance(w_rec.get("data"), dict) else {}
-            want = recorded_scene_folder(w_rec)
-            if s_dir is not None and data.get("random_scene") is not None:
-                raise InputError(
-                    f"the wrist model was trained on a randomly initialised scene network (a ci run), not on "
-                    f"{s_dir}; pass scene='{RECORDED}'"
-                )
-            if s_dir is not None and want is not None and want.resolve() != s_dir.resolve():
-                raise InputError(
-                    f"the wrist model was trained on the scene network {data.get('scene_weights')!r} but "
-                    f"scene={str(scene)!r} is {s_dir}; pass that scene network (or scene='{RECORDED}')"
-                )
-        i, _, i_rec = load_pretrained("ibs_diffusion", IBSDiffusion, ibs, "ibs", cfg.device)
-        return cls(s, w, i, cfg, records={"scene_net": s_rec, "ibs_diffusion": i_rec})
+        m = LearnedModels.load(scene, wrist, ibs, cfg.device)
+        return cls(m.scene_net, m.wrist, m.ibs, cfg, records=m.records)
 
-    # ------------------------------------------------------------------------------------------ checks
     def check_observation(self, observation: Observation | None) -> Observation:
-        """The observation if the scene network can read it, else an ``InputError`` naming what is missing."""
-        if not isinstance(observation, Observation):
-            raise InputError(
-                f"LearnedStage1 needs an Observation of one depth view, got {type(observation).__name__}; {VIEW_FIX}"
-            )
-        pts = np.asarray(observation.points_table)
-        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
-            raise InputError(f"the observation has points of shape {pts.shape}; it needs (N, 3) [m] with N >= 1")
-        if not np.isfinite(pts).all():
-            bad = int((~np.isfinite(pts)).any(axis=1).sum())
-            raise InputError(
-                f"{bad} of {len(pts)} observation points are NaN or infinite; drop them (depth 0 = no point)"
-            )
-        T = observation.T_table_camera
-        if T is None or np.shape(T) != (4, 4) or not np.isfinite(T).all():
-            raise InputError(
-                "the learned stage 1 needs the camera pose (Observation.T_table_camera (4, 4)): the models read the "
-                f"cloud in the camera frame; {VIEW_FIX}"
-            )
-        pix, hw = observation.pixel_index, observation.image_hw
-        if pix is None or hw is None:
-            what = "pixel_index (the flat pixel v W + u of each point)" if pix is None else "image_hw ((H, W) [px])"
-            raise InputError(
-                f"the observation has no {what}: the scene network is a range-image network and reads each point's "
-                f"pixel in its depth view; set Observation.pixel_index and Observation.image_hw, or {VIEW_FIX}"
-            )
-        pix = np.asarray(pix)
-        if pix.shape != (len(pts),) or not np.issubdtype(pix.dtype, np.integer):
-            raise InputError(
-                f"Observation.pixel_index must be (N,) = ({len(pts)},) integers, got {pix.shape} {pix.dtype}"
-            )
-        if len(hw) != 2 or min(int(n) for n in hw) < 1 or pix.min() < 0 or pix.max() >= int(hw[0]) * int(hw[1]):
-            raise InputError(
-                f"Observation.pixel_index spans [{pix.min()}, {pix.max()}] but image_hw = {tuple(hw)}; pixel indices "
-                "must lie in [0, H W) of the view they were taken from"
-            )
-        return observation
+        """The observation if the scene network can read it, else an ``InputError`` naming what is missing
+        (:func:`cadgrasp.stage1.observation.check_observation`)."""
+        return check_observation(observation)
 
     # ------------------------------------------------------------------------------------------ stages
     def _seed(self, purpose: str, *keys: int) -> int:
