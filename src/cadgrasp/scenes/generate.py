@@ -14,7 +14,8 @@ from dataclasses import asdict, dataclass
 import mujoco
 import numpy as np
 
-from cadgrasp.errors import CadGraspError, SimulationError
+from cadgrasp.configs import check_fields
+from cadgrasp.errors import CadGraspError, ConfigError, SimulationError
 from cadgrasp.geometry.sampling import random_quat
 from cadgrasp.objects.base import ObjectSet
 from cadgrasp.scenes.mjcf_scene import add_objects, add_table, object_bodies, set_object_masses
@@ -44,8 +45,18 @@ class SceneGenConfig:
     object_mass: float = 0.1
 
     def __post_init__(self) -> None:
-        if self.workspace_half_m <= 0 or self.keep_radius_m <= self.workspace_half_m:
-            raise ValueError("need 0 < workspace_half_m < keep_radius_m")
+        check_fields(self, "> 0", "workspace_half_m", "timestep", "settle_max_s")
+        check_fields(self, ">= 0", "drop_gap_m")
+        check_fields(self, ">= 0", "damping", "rest_linear_mps", "rest_angular_rps", "rest_hold_s")
+        check_fields(self, "int >= 1", "max_attempts")
+        check_fields(self, "> 0", "object_mass", unit="[kg]")
+        if self.keep_radius_m <= self.workspace_half_m:
+            raise ConfigError(
+                "SceneGenConfig",
+                "keep_radius_m",
+                self.keep_radius_m,
+                f"must exceed workspace_half_m = {self.workspace_half_m} [m]",
+            )
 
 
 def bounding_radius(obj: SceneObject) -> float:
