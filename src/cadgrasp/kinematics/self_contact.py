@@ -196,3 +196,41 @@ def max_self_penetration(link_poses: Float[Tensor, "B L 4 4"], polys: LinkPolyto
     depth, b, _, _ = self_penetration_depths(link_poses, polys)
     out = link_poses.new_zeros(link_poses.shape[0])
     return out.scatter_reduce(0, b, depth, "amax", include_self=True)
+
+
+def onto_cover(
+    points: Tensor, normals: Tensor, link: Tensor, polytopes: LinkPolytopes, max_move_m: Tensor | None = None
+) -> Tensor:
+    """Surface points of the collision geometry (N, 3) [m], link frames, moved along their outward normals (N, 3) to
+    the surface of their link's cover (``link_polytopes(model, exact=True)``): the farthest exit of the ray
+    p + t n from the pieces of the point's link that contain p (t = 0 where none does), at most ``max_move_m`` (L,)
+    [m] of the link (how far its cover grew, ``CoverPiece.grown_m``: a ray along a piece's long axis would leave it
+    far away). Where the collision geometry leaves a link's visual mesh outside (a LEAP fingertip's pad by up to 3
+    mm), the moved point lies on the mesh's side, as the judge measures it."""
+    P = polytopes
+    n_p, n_d = P.planes[..., :3], P.planes[..., 3]  # (Q, F, 3), (Q, F)
+    t_out = torch.zeros(len(points), dtype=points.dtype, device=points.device)
+    for q in range(len(P.link)):
+        rows = torch.nonzero(link == P.link[q]).flatten()
+        if not len(rows):
+            continue
+        p, n = points[rows], normals[rows]
+        side = p @ n_p[q].T + n_d[q]  # (R, F) <= 0 inside
+        inside = (side <= 1e-6).all(1)
+        rate = n @ n_p[q].T  # (R, F): how fast the ray nears each plane
+        exit_t = torch.where(rate > 1e-9, -side / rate.clamp_min(1e-9), torch.full_like(side, float("inf"))).amin(1)
+        exit_t = torch.where(inside & torch.isfinite(exit_t), exit_t.clamp_min(0.0), torch.zeros_like(exit_t))
+        t_out[rows] = torch.maximum(t_out[rows], exit_t)
+    if max_move_m is not None:
+        t_out = torch.minimum(t_out, max_move_m[link])
+    return points + t_out[:, None] * normals
+
+
+def cover_growth(model: HandModel) -> Tensor:
+    """(L,) how far each link's cover grew beyond its collision geoms [m] (the largest ``CoverPiece.grown_m``)."""
+    grown = torch.zeros(len(model.links), dtype=model.dtype, device=model.device)
+    by_name = {lk.name: i for i, lk in enumerate(model.links)}
+    for piece in cover_pieces(model.spec):
+        if piece.body in by_name:
+            grown[by_name[piece.body]] = max(float(grown[by_name[piece.body]]), piece.grown_m)
+    return grown

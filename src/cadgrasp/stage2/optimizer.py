@@ -49,7 +49,12 @@ from cadgrasp.kinematics.energies import joint_limit_energy, self_penetration_en
 from cadgrasp.kinematics.hand_model import HandModel
 from cadgrasp.kinematics.point_sets import sample_hand_point_sets
 from cadgrasp.kinematics.registry import get_hand
-from cadgrasp.kinematics.self_contact import link_polytopes, self_penetration_energy_exact
+from cadgrasp.kinematics.self_contact import (
+    cover_growth,
+    link_polytopes,
+    onto_cover,
+    self_penetration_energy_exact,
+)
 from cadgrasp.stage2.adamw import StepAdamW
 from cadgrasp.stage2.energies import (
     contact_energy,
@@ -200,6 +205,11 @@ class OptimizerConfig:
     """Sample the penetration term's surface points on the hand's cover (``kinematics.cover``: the collision geoms
     grown to contain the visual meshes, what the judge's penetration check measures on) instead of the collision
     geometry alone. Off by default until the benchmarks are measured with it."""
+    cover_contacts: bool = field(default=False, metadata={LEGACY: False})
+    """Move the contact terms' palmar points along their normals onto the hand's cover (``kinematics.self_contact.
+    onto_cover``: where the collision geometry leaves the visual mesh outside, as on LEAP's fingertip pads by up to 3
+    mm), so that the pads the contact terms place on the IBS are the ones the judge measures; with
+    ``cover_surface`` the penetration term reads the same geometry. Off by default until measured."""
     settle: SettleConfig = field(default_factory=SettleConfig)
     """The settling phase after the official two (``SettleConfig``; ``iterations`` 0: the official optimizer)."""
     nearest_refresh: int = 4
@@ -302,8 +312,12 @@ class IBSGraspOptimizer:
         )
         pal_t = ps.palmar_mask & torch.isin(ps.surface_link, thumb)
         pal_f = ps.palmar_mask & torch.isin(ps.surface_link, fingers)
-        self.thumb_pts, self.thumb_link = ps.surface_points[pal_t], ps.surface_link[pal_t]
-        self.finger_pts, self.finger_link = ps.surface_points[pal_f], ps.surface_link[pal_f]
+        palmar = ps.surface_points
+        if cfg.cover_contacts:
+            polys, grown = link_polytopes(self.hand, True), cover_growth(self.hand)
+            palmar = onto_cover(ps.surface_points, ps.surface_normals, ps.surface_link, polys, grown)
+        self.thumb_pts, self.thumb_link = palmar[pal_t], ps.surface_link[pal_t]
+        self.finger_pts, self.finger_link = palmar[pal_f], ps.surface_link[pal_f]
         self.kp, self.kp_r, self.kp_link = ps.keypoints, ps.keypoint_radius, ps.keypoint_link
         self.kp_pairs = ps.keypoint_pairs(self.hand)
         self.T_palm_root = torch.linalg.inv(self.hand.T_root_palm)

@@ -1,0 +1,266 @@
+"""Retrain the learned stage 1 and ship only what beats the shipped weights on a validation split.
+
+One call (``scripts/train_stage1.py``) trains the scene network with the wrist diffusion (task ``scene_wrist``: the
+wrist model reads the scene network's features, so the two ship together or not at all) and the IBS diffusion
+(``ibs``) on a training folder, each starting from the shipped weights when their sizes match (a fine-tune: no
+session's compute is lost) or from scratch; measures the new and the shipped models with ``bench models`` on a
+validation folder (object-disjoint from the training one: ``scripts/object_disjoint_split.py``); and ships a group
+only when it beats the shipped one there (:func:`beats`): on average over the group's metrics, and on none of them
+worse by more than ``tolerance``. The report and each shipped model's card record the data version, the steps,
+the CPU-hours and the validation figures of both.
+"""
+
+import hashlib
+import json
+import platform
+import resource
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+
+from cadgrasp.bench.device import device_info
+from cadgrasp.bench.models_bench import ModelsBenchConfig, bench_models
+from cadgrasp.configs import check_fields
+from cadgrasp.data.layout import DatasetLayout
+from cadgrasp.errors import ConfigError
+from cadgrasp.formats._io import atomic_write_json
+from cadgrasp.models.pretrained import convert_pretrained, default_weights_dir, read_model_config
+from cadgrasp.training import get_task, train
+
+GROUPS = {
+    "scene_wrist": {
+        "kinds": {"scene_net": "scene_net", "wrist_diffusion": "wrist_diffusion"},
+        "metrics": ("objectness_accuracy", "graspness_spearman", "wrist_recall@1", "wrist_recall@5"),
+    },
+    "ibs": {
+        "kinds": {"ibs_diffusion": "."},
+        "metrics": ("ibs_voxel_iou", "ibs_thumb_contact_f1", "ibs_other_contact_f1"),
+    },
+}
+"""Each training task, the shipped kinds it makes (and their folders inside its run), and the ``bench models``
+metrics that judge it (all higher-is-better)."""
+
+
+@dataclass(frozen=True)
+class ReleaseConfig:
+    preset: str = "cpu"
+    """Training preset of both tasks (``ci``, ``cpu``, ``gpu``)."""
+    device: str = "cpu"
+    steps: dict[str, int] = field(default_factory=dict)
+    """Steps by task (``scene_wrist``, ``ibs``); a task not named trains its preset's steps."""
+    init: str = "shipped"
+    """``shipped``: the IBS diffusion starts from the shipped weights when the preset's sizes are theirs (and
+    ``scene_wrist`` as its preset says: ``cpu`` from the shipped scene network); ``none``: every task from its
+    preset's initialisation."""
+    tasks: tuple[str, ...] = ("scene_wrist", "ibs")
+    tolerance: float = 0.01
+    """A group beats the shipped one if its metrics are better on average and none is worse by more than this."""
+    max_views: int | None = None
+    """Validation views ``bench models`` reads at most (None: all)."""
+    bench_seed: int = 0
+    bench: dict = field(default_factory=dict)
+    """Other ``ModelsBenchConfig`` fields of both measurements (e.g. ``n_seeds``), the same for the new and the
+    shipped models."""
+
+    def __post_init__(self) -> None:
+        if self.init not in ("shipped", "none"):
+            raise ConfigError("ReleaseConfig", "init", self.init, "use shipped or none")
+        bad = [t for t in self.tasks if t not in GROUPS]
+        if bad or not self.tasks:
+            raise ConfigError("ReleaseConfig", "tasks", self.tasks, f"use some of {', '.join(GROUPS)}")
+        check_fields(self, ">= 0", "tolerance")
+
+
+def data_version(root: Path) -> dict:
+    """What a model was trained on: scene, grasp and view counts and a digest of the scene names and their grasp
+    files' contents (the same data gives the same digest on any machine)."""
+    layout = DatasetLayout(root)
+    h = hashlib.sha256()
+    n_grasp_files = 0
+    for name in layout.scene_names():
+        h.update(name.encode())
+        g = layout.find_grasps(name)
+        if g is not None:
+            n_grasp_files += 1
+            h.update(hashlib.sha256(Path(g).read_bytes()).digest())
+    n_views = sum(1 for _ in layout.views_dir.glob("*/view_*.npz")) if layout.views_dir.is_dir() else 0
+    return {
+        "folder": str(root),
+        "scenes": len(layout.scene_names()),
+        "scenes_with_grasps": n_grasp_files,
+        "views": n_views,
+        "sha256": h.hexdigest()[:16],
+    }
+
+
+def beats(new: dict[str, float | None], shipped: dict[str, float | None], tolerance: float) -> tuple[bool, str]:
+    """Whether metrics ``new`` beat ``shipped`` (both higher-is-better, by name): better on average over the metrics
+    both have, and none worse by more than ``tolerance``; and why, in words."""
+    names = [m for m in new if new[m] is not None and shipped.get(m) is not None]
+    if not names:
+        return False, "no metric to compare"
+    diff = {m: float(new[m]) - float(shipped[m]) for m in names}
+    worse = [m for m in names if diff[m] < -tolerance]
+    mean = sum(diff.values()) / len(diff)
+    what = ", ".join(f"{m} {diff[m]:+.4f}" for m in names)
+    if worse:
+        return False, f"worse on {', '.join(worse)} by more than {tolerance} ({what})"
+    if mean <= 0:
+        return False, f"not better on average ({what})"
+    return True, f"better on average by {mean:+.4f} ({what})"
+
+
+def _cpu_s() -> float:
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _metrics(report: dict, names: tuple[str, ...]) -> dict[str, float | None]:
+    return {m: (report["metrics"].get(m) or {}).get("model") for m in names}
+
+
+def _init_for(task: str, preset: str, init: str) -> str | None:
+    """The shipped weights a task starts from (``train --init``): the IBS diffusion's when the preset's network is
+    the shipped one's size; ``scene_wrist`` starts as its preset says (``cpu``: the shipped scene network,
+    ``data.init_scene``, and a fresh wrist MLP; ``gpu``: the official sizes from scratch)."""
+    if init != "shipped" or task != "ibs":
+        return None
+    shipped = default_weights_dir("ibs_diffusion")
+    if not (shipped / "model.safetensors").is_file():
+        return None
+    own = asdict(get_task(task).presets[preset][0])
+    ship_cfg = read_model_config(shipped)["config"]
+    keys = ("resolution", "extent_m", "base_channels", "norm", "hand_prior", "mode")
+    return "ibs_diffusion" if all(own.get(k) == ship_cfg.get(k) for k in keys) else None
+
+
+def release(
+    train_dir: str | Path,
+    val_dir: str | Path,
+    runs: str | Path,
+    config: ReleaseConfig | None = None,
+    ship_to: str | Path | None = None,
+) -> dict:
+    """Train, measure on ``val_dir`` beside the shipped weights, ship the groups that beat them (into the package's
+    weights, or ``ship_to``: a folder of ``<kind>/`` model folders); the report (also ``runs/release.json``)."""
+    cfg = config or ReleaseConfig()
+    runs = Path(runs)
+    train_dir, val_dir = Path(train_dir), Path(val_dir)
+    report: dict = {"config": asdict(cfg), "data": data_version(train_dir), "validation": data_version(val_dir)}
+    report["device"] = device_info(cfg.device)
+    report["tasks"] = {}
+    for task in cfg.tasks:
+        init = _init_for(task, cfg.preset, cfg.init)
+        t0, c0 = time.perf_counter(), _cpu_s()
+        summary = train(
+            get_task(task),
+            train_dir,
+            cfg.preset,
+            runs / task,
+            steps=cfg.steps.get(task),
+            device=cfg.device,
+            resume=(runs / task / "checkpoint").exists(),
+            init=init,
+        )
+        report["tasks"][task] = {
+            "init": init,
+            "steps": summary.get("steps"),
+            "wall_s": round(time.perf_counter() - t0, 1),
+            "cpu_hours": round((_cpu_s() - c0) / 3600, 4),
+        }
+    bench = ModelsBenchConfig(
+        **{**cfg.bench, "max_views": cfg.max_views, "seed": cfg.bench_seed, "device": cfg.device, "train": train_dir}
+    )
+    shipped = bench_models(val_dir, bench)
+    weights = {}
+    for task in cfg.tasks:
+        for kind, sub in GROUPS[task]["kinds"].items():
+            weights[f"{kind.split('_')[0]}_weights"] = str((runs / task / sub).resolve())
+    new = bench_models(val_dir, ModelsBenchConfig(**{**asdict(bench), **weights}))
+    report["bench_shipped"], report["bench_new"] = shipped["metrics"], new["metrics"]
+    for task in cfg.tasks:
+        names = GROUPS[task]["metrics"]
+        a, b = _metrics(new, names), _metrics(shipped, names)
+        ok, why = beats(a, b, cfg.tolerance)
+        entry = report["tasks"][task]
+        entry.update({"validation_new": a, "validation_shipped": b, "ship": ok, "why": why, "shipped_to": []})
+        if ok:
+            for kind, sub in GROUPS[task]["kinds"].items():
+                dst = (Path(ship_to) / kind) if ship_to is not None else default_weights_dir(kind)
+                src = runs / task / sub
+                scene_dst = "scene_net" if ship_to is None else str((Path(ship_to) / "scene_net").resolve())
+                extra = _ship_extra(kind, src, scene_dst) | {"release": _card_facts(report, task)}
+                convert_pretrained(src, dst, dtype=torch.float16, extra=extra)
+                (dst / "MODEL_CARD.md").write_text(model_card(kind, report, task))
+                entry["shipped_to"].append(str(dst))
+    runs.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(runs / "release.json", report)
+    return report
+
+
+def _ship_extra(kind: str, run: Path, scene_weights: str) -> dict:
+    """The shipped wrist model records the scene network shipped with it (``scene_weights``: ``scene_net``, the
+    package's, or its folder) as the one its features come from."""
+    if kind != "wrist_diffusion":
+        return {}
+    data = dict(read_model_config(run)["extra"].get("data", {}))
+    source = data.get("scene_weights")
+    data["scene_weights"] = scene_weights
+    return {"data": data, "trained_on_scene_net": source}
+
+
+def _card_facts(report: dict, task: str) -> dict:
+    t = report["tasks"][task]
+    return {
+        "data": report["data"],
+        "validation_data": report["validation"],
+        "steps": t["steps"],
+        "cpu_hours": t["cpu_hours"],
+        "init": t["init"],
+        "validation_new": t["validation_new"],
+        "validation_shipped_before": t["validation_shipped"],
+    }
+
+
+def model_card(kind: str, report: dict, task: str) -> str:
+    """The model card of a shipped model: what it was trained on, how long, and its validation figures against the
+    weights it replaced."""
+    t, cfg, dev = report["tasks"][task], report["config"], report["device"]
+    rows = "\n".join(
+        f"| {m} | {_fmt(t['validation_new'][m])} | {_fmt(t['validation_shipped'][m])} |" for m in t["validation_new"]
+    )
+    d, v = report["data"], report["validation"]
+    data = f"`{d['folder']}`: {d['scenes']} scenes, {d['scenes_with_grasps']} with grasps, {d['views']} views"
+    val = f"`{v['folder']}`: {v['scenes']} scenes, {v['views']} views"
+    hw = f"{dev.get('cpu')} ({dev.get('cpu_count')} cores), torch {dev.get('torch')}, {platform.python_version()}"
+    return f"""# {kind}: shipped default weights
+
+Trained and chosen by `python scripts/train_stage1.py {d["folder"]} {v["folder"]} --preset {cfg["preset"]}`
+(`cadgrasp.bench.release`): task `{task}`, shipped because it beat the weights it replaces on the validation split:
+{t["why"]}.
+
+| | |
+|---|---|
+| data | {data} (digest `{d["sha256"]}`) |
+| validation | {val} (digest `{v["sha256"]}`), object-disjoint from the data |
+| preset / steps | `{cfg["preset"]}` / {t["steps"]} |
+| started from | {t["init"] or "the preset initialisation"} |
+| CPU-hours / wall | {t["cpu_hours"]} h / {t["wall_s"]} s |
+| hardware | {hw}, {cfg["device"]} |
+
+Validation (`cadgrasp bench models {v["folder"]}`, the same views for both):
+
+| metric | these weights | the weights before |
+|---|---|---|
+{rows}
+"""
+
+
+def _fmt(x: float | None) -> str:
+    return "-" if x is None else f"{x:.4f}"
+
+
+def save_report(report: dict, path: Path) -> None:
+    path.write_text(json.dumps(report, indent=1))
