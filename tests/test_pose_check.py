@@ -247,3 +247,31 @@ def test_pose_limits_are_validated():
         with pytest.raises(Exception, match="grasp_penetration_max_m"):
             EvalConfig(grasp_penetration_max_m=bad)
     assert replace(EvalConfig(), self_penetration_max_m=None).self_penetration_max_m is None
+
+
+def test_points_moved_onto_the_cover_lie_on_its_surface():
+    """``onto_cover`` (stage 2's ``cover_contacts``): collision-surface points go along their normals to their link's
+    cover, never farther than the link's cover grew, and stay where the cover is the collision geometry."""
+    from cadgrasp.kinematics.point_sets import sample_hand_point_sets
+    from cadgrasp.kinematics.self_contact import cover_growth, onto_cover
+
+    hand = HandModel(get_hand("leap"), dtype=torch.float64)
+    ps = sample_hand_point_sets(hand)
+    polys = link_polytopes(hand, exact=True)
+    grown = cover_growth(hand)
+    moved = onto_cover(ps.surface_points, ps.surface_normals, ps.surface_link, polys, grown)
+    step = (moved - ps.surface_points).norm(dim=1)
+    assert (step <= grown[ps.surface_link] + 1e-9).all()
+    assert 0.0 < float(grown.max()) < 0.011  # LEAP's cover grows up to ~10 mm (the palm)
+    # a moved point is on its link's cover: inside or on every plane of some piece of the link, on one of them
+    pl = polys.planes
+    for i in torch.nonzero(step > 1e-4).flatten()[:200]:
+        pieces = torch.nonzero(polys.link == ps.surface_link[i]).flatten()
+        side = pl[pieces, :, :3] @ moved[i] + pl[pieces, :, 3]  # (P, F)
+        on_some = ((side <= 1e-6).all(1) & (side.max(1).values > -1e-6)).any()
+        capped = step[i] >= grown[ps.surface_link[i]] - 1e-9
+        assert bool(on_some) or bool(capped)
+    # on a link the cover did not grow, nothing moves
+    flat = grown[ps.surface_link] == 0
+    if flat.any():
+        assert step[flat].max() < 1e-12

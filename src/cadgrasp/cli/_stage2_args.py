@@ -29,7 +29,7 @@ def add_stage2_arguments(p: argparse.ArgumentParser, group: str | None = None, s
 
     target = p.add_argument_group(group) if group else p  # one group for the flags of both classes
     include = ["iterations", "lr", "lr_step", "particles", "nearest_radius_m", "table_margin_m", "observed_shell_m"]
-    include += ["cover_surface"]
+    include += ["cover_surface", "cover_contacts"]
     include += ["seed"] if seed else []
     add_config_arguments(target, OptimizerConfig, include=include, rename={"seed": "stage2_seed"})
     add_config_arguments(
