@@ -1,15 +1,16 @@
 """Retrain the learned stage 1 and ship only what beats the shipped weights on a validation split.
 
-    python scripts/train_stage1.py TRAIN VAL --runs RUNS [--preset cpu|gpu|ci] [--device cuda]
+    python scripts/train_stage1.py TRAIN VAL [VAL ...] --runs RUNS [--preset cpu|gpu|ci] [--device cuda]
         [--scene-wrist-steps N] [--ibs-steps N] [--init shipped|none] [--tasks scene_wrist,ibs] [--max-views N]
         [--ship-to DIR]
 
 TRAIN and VAL: the folds of ``python scripts/object_disjoint_split.py data/train SPLIT.json --link TRAIN VAL`` (or any
 two dataset folders with views, graspness and IBS labels). Trains ``scene_wrist`` and ``ibs`` into RUNS (resumable:
-rerun the same command), benches the new and the shipped models on VAL with ``bench models``, ships each group
-that beats the shipped one (``cadgrasp.bench.release``) into the package's weights (or ``--ship-to DIR``) with its
-model card, and writes RUNS/release.json. On a GPU machine: ``--preset gpu --device cuda``. On a shared CPU machine
-run it with ``OMP_NUM_THREADS=1``.
+rerun the same command), benches the new and the shipped models on each VAL with ``bench models``, ships each group
+that beats the shipped one on every VAL (``cadgrasp.bench.release``) into the package's weights (or ``--ship-to
+DIR``) with its model card, and writes RUNS/release.json. On a GPU machine: ``--preset gpu --device cuda``. On a
+shared CPU machine run it with ``OMP_NUM_THREADS=1``. Several VAL folders: e.g. the plain and the domain-randomized
+views of the same validation scenes (a model for real cameras must not get worse on clean ones).
 """
 
 import argparse
@@ -22,7 +23,7 @@ from cadgrasp.bench.release import ReleaseConfig, release
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("train", type=Path)
-    ap.add_argument("val", type=Path)
+    ap.add_argument("val", type=Path, nargs="+")
     ap.add_argument("--runs", type=Path, required=True)
     ap.add_argument("--preset", default="cpu")
     ap.add_argument("--device", default="cpu")

@@ -59,7 +59,8 @@ def test_a_ci_release_trains_measures_and_ships_only_what_wins(folds, tmp_path, 
     assert report["data"] == data_version(train_dir)
     for task in ("scene_wrist", "ibs"):
         t = report["tasks"][task]
-        assert t["steps"] > 0 and t["cpu_hours"] > 0 and set(t["validation_new"]) == set(rel.GROUPS[task]["metrics"])
+        assert t["steps"] > 0 and t["cpu_hours"] > 0
+        assert set(t["validation_new"][str(val_dir)]) == set(rel.GROUPS[task]["metrics"])
         # the untrained ci networks do not beat the shipped ones: nothing is shipped, the package is untouched
         assert t["ship"] is False and t["shipped_to"] == [] and t["why"]
     assert not (tmp_path / "ship").exists()
@@ -68,13 +69,13 @@ def test_a_ci_release_trains_measures_and_ships_only_what_wins(folds, tmp_path, 
     # a group that wins is shipped with its card, and the shipped pair loads as a stage 1
     monkeypatch.setattr(rel, "beats", lambda new, old, tol: (True, "forced by the test"))
     with torch_threads(1):
-        report = release(
-            train_dir, val_dir, tmp_path / "runs", cfg, ship_to=tmp_path / "ship"
-        )  # resumed: no retraining
+        # resumed (no retraining), measured on two folders
+        report = release(train_dir, [val_dir, train_dir], tmp_path / "runs", cfg, ship_to=tmp_path / "ship")
     assert all(report["tasks"][t]["ship"] for t in ("scene_wrist", "ibs"))
     for kind in ("scene_net", "wrist_diffusion", "ibs_diffusion"):
         card = (tmp_path / "ship" / kind / "MODEL_CARD.md").read_text()
         assert "forced by the test" in card and "CPU-hours" in card and report["data"]["sha256"] in card
+        assert card.count("| metric | these weights |") == 2  # a table per validation folder
         assert read_model_config(tmp_path / "ship" / kind)["extra"]["release"]["steps"] > 0
     ship = tmp_path / "ship"
     recorded = read_model_config(ship / "wrist_diffusion")["extra"]["data"]["scene_weights"]

@@ -117,10 +117,6 @@ def _cpu_s() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def _metrics(report: dict, names: tuple[str, ...]) -> dict[str, float | None]:
-    return {m: (report["metrics"].get(m) or {}).get("model") for m in names}
-
-
 def _init_for(task: str, preset: str, init: str) -> str | None:
     """The shipped weights a task starts from (``train --init``): the IBS diffusion's when the preset's network is
     the shipped one's size; ``scene_wrist`` starts as its preset says (``cpu``: the shipped scene network,
@@ -138,17 +134,21 @@ def _init_for(task: str, preset: str, init: str) -> str | None:
 
 def release(
     train_dir: str | Path,
-    val_dir: str | Path,
+    val_dirs: str | Path | list[str | Path],
     runs: str | Path,
     config: ReleaseConfig | None = None,
     ship_to: str | Path | None = None,
 ) -> dict:
-    """Train, measure on ``val_dir`` beside the shipped weights, ship the groups that beat them (into the package's
-    weights, or ``ship_to``: a folder of ``<kind>/`` model folders); the report (also ``runs/release.json``)."""
+    """Train, measure on every folder of ``val_dirs`` beside the shipped weights, ship the groups that beat them on
+    every one (into the package's weights, or ``ship_to``: a folder of ``<kind>/`` model folders); the report (also
+    ``runs/release.json``). Several validation folders: e.g. the same scenes as plain and as domain-randomized views,
+    so that a model made for real cameras is not shipped if it got worse on clean ones."""
     cfg = config or ReleaseConfig()
     runs = Path(runs)
-    train_dir, val_dir = Path(train_dir), Path(val_dir)
-    report: dict = {"config": asdict(cfg), "data": data_version(train_dir), "validation": data_version(val_dir)}
+    train_dir = Path(train_dir)
+    vals = [Path(v) for v in (val_dirs if isinstance(val_dirs, list) else [val_dirs])]
+    report: dict = {"config": asdict(cfg), "data": data_version(train_dir)}
+    report["validation"] = {str(v): data_version(v) for v in vals}
     report["device"] = device_info(cfg.device)
     report["tasks"] = {}
     for task in cfg.tasks:
@@ -173,17 +173,20 @@ def release(
     bench = ModelsBenchConfig(
         **{**cfg.bench, "max_views": cfg.max_views, "seed": cfg.bench_seed, "device": cfg.device, "train": train_dir}
     )
-    shipped = bench_models(val_dir, bench)
     weights = {}
     for task in cfg.tasks:
         for kind, sub in GROUPS[task]["kinds"].items():
             weights[f"{kind.split('_')[0]}_weights"] = str((runs / task / sub).resolve())
-    new = bench_models(val_dir, ModelsBenchConfig(**{**asdict(bench), **weights}))
-    report["bench_shipped"], report["bench_new"] = shipped["metrics"], new["metrics"]
+    shipped = {str(v): bench_models(v, bench)["metrics"] for v in vals}
+    new = {str(v): bench_models(v, ModelsBenchConfig(**{**asdict(bench), **weights}))["metrics"] for v in vals}
+    report["bench_shipped"], report["bench_new"] = shipped, new
     for task in cfg.tasks:
         names = GROUPS[task]["metrics"]
-        a, b = _metrics(new, names), _metrics(shipped, names)
-        ok, why = beats(a, b, cfg.tolerance)
+        a = {v: _metrics(new[v], names) for v in new}
+        b = {v: _metrics(shipped[v], names) for v in shipped}
+        verdicts = {v: beats(a[v], b[v], cfg.tolerance) for v in a}
+        ok = all(won for won, _ in verdicts.values())
+        why = "; ".join(f"{Path(v).name}: {w}" for v, (_, w) in verdicts.items())
         entry = report["tasks"][task]
         entry.update({"validation_new": a, "validation_shipped": b, "ship": ok, "why": why, "shipped_to": []})
         if ok:
@@ -198,6 +201,10 @@ def release(
     runs.mkdir(parents=True, exist_ok=True)
     atomic_write_json(runs / "release.json", report)
     return report
+
+
+def _metrics(report_metrics: dict, names: tuple[str, ...]) -> dict[str, float | None]:
+    return {m: (report_metrics.get(m) or {}).get("model") for m in names}
 
 
 def _ship_extra(kind: str, run: Path, scene_weights: str) -> dict:
@@ -226,36 +233,39 @@ def _card_facts(report: dict, task: str) -> dict:
 
 def model_card(kind: str, report: dict, task: str) -> str:
     """The model card of a shipped model: what it was trained on, how long, and its validation figures against the
-    weights it replaced."""
+    weights it replaced, per validation folder."""
     t, cfg, dev = report["tasks"][task], report["config"], report["device"]
-    rows = "\n".join(
-        f"| {m} | {_fmt(t['validation_new'][m])} | {_fmt(t['validation_shipped'][m])} |" for m in t["validation_new"]
-    )
-    d, v = report["data"], report["validation"]
+    d = report["data"]
     data = f"`{d['folder']}`: {d['scenes']} scenes, {d['scenes_with_grasps']} with grasps, {d['views']} views"
-    val = f"`{v['folder']}`: {v['scenes']} scenes, {v['views']} views"
     hw = f"{dev.get('cpu')} ({dev.get('cpu_count')} cores), torch {dev.get('torch')}, {platform.python_version()}"
+    vals = " ".join(f"`{v}`" for v in report["validation"])
+    tables = []
+    for v, facts in report["validation"].items():
+        rows = "\n".join(
+            f"| {m} | {_fmt(x)} | {_fmt(t['validation_shipped'][v][m])} |" for m, x in t["validation_new"][v].items()
+        )
+        tables.append(
+            f"On `{v}` ({facts['scenes']} scenes, {facts['views']} views, digest `{facts['sha256']}`):\n\n"
+            f"| metric | these weights | the weights before |\n|---|---|---|\n{rows}\n"
+        )
     return f"""# {kind}: shipped default weights
 
-Trained and chosen by `python scripts/train_stage1.py {d["folder"]} {v["folder"]} --preset {cfg["preset"]}`
-(`cadgrasp.bench.release`): task `{task}`, shipped because it beat the weights it replaces on the validation split:
-{t["why"]}.
+Trained and chosen by `python scripts/train_stage1.py {d["folder"]} {vals} --preset {cfg["preset"]}`
+(`cadgrasp.bench.release`): task `{task}`, shipped because it beat the weights it replaces on every validation
+folder: {t["why"]}.
 
 | | |
 |---|---|
 | data | {data} (digest `{d["sha256"]}`) |
-| validation | {val} (digest `{v["sha256"]}`), object-disjoint from the data |
 | preset / steps | `{cfg["preset"]}` / {t["steps"]} |
 | started from | {t["init"] or "the preset initialisation"} |
 | CPU-hours / wall | {t["cpu_hours"]} h / {t["wall_s"]} s |
 | hardware | {hw}, {cfg["device"]} |
 
-Validation (`cadgrasp bench models {v["folder"]}`, the same views for both):
+Validation (`cadgrasp bench models VAL`, the same views for both; the validation folders are object-disjoint from
+the data):
 
-| metric | these weights | the weights before |
-|---|---|---|
-{rows}
-"""
+{chr(10).join(tables)}"""
 
 
 def _fmt(x: float | None) -> str:
