@@ -82,3 +82,27 @@ def test_a_ci_release_trains_measures_and_ships_only_what_wins(folds, tmp_path, 
     assert recorded == str((ship / "scene_net").resolve())  # into the package it records "scene_net"
     st = LearnedStage1.from_pretrained(ship / "scene_net", ship / "wrist_diffusion", ship / "ibs_diffusion")
     assert st.scene_net.config.width == 4 and next(st.ibs.parameters()).dtype == torch.float32
+
+
+def test_a_cpu_release_starts_from_both_shipped_halves(tmp_path):
+    """``init = shipped``: the joint model a cpu ``scene_wrist`` fine-tune starts from holds the shipped scene network
+    (its height head included) and the shipped wrist diffusion, tensor for tensor, and the overrides give the preset's
+    model their configs."""
+    from cadgrasp.models.scene_net import SceneNet
+    from cadgrasp.models.scene_wrist import SceneWristModel
+    from cadgrasp.models.wrist_diffusion import WristDiffusion
+    from cadgrasp.training.trainer import resolve_preset
+
+    folder, overrides = rel._init_for("scene_wrist", "cpu", "shipped", tmp_path)
+    joint = SceneWristModel.from_pretrained(folder)
+    scene = SceneNet.from_pretrained(default_weights_dir("scene_net"))
+    wrist = WristDiffusion.from_pretrained(default_weights_dir("wrist_diffusion"))
+    for half, shipped in ((joint.scene, scene), (joint.wrist, wrist)):
+        ref = shipped.state_dict()
+        assert all(torch.equal(ref[k], v) for k, v in half.state_dict().items())
+    assert joint.config.scene.height_head and not joint.config.scene.freeze_backbone
+    model_cfg, data_cfg, _ = resolve_preset(rel.get_task("scene_wrist"), "cpu", overrides=overrides)
+    assert model_cfg == joint.config and data_cfg.init_scene is None
+    assert rel._init_for("scene_wrist", "ci", "shipped", tmp_path) == (None, {})  # other sizes: the preset's start
+    assert rel._init_for("ibs", "cpu", "shipped", tmp_path)[0] == "ibs_diffusion"
+    assert rel._init_for("ibs", "cpu", "none", tmp_path) == (None, {})

@@ -15,7 +15,7 @@ import json
 import platform
 import resource
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -27,6 +27,9 @@ from cadgrasp.data.layout import DatasetLayout
 from cadgrasp.errors import ConfigError
 from cadgrasp.formats._io import atomic_write_json
 from cadgrasp.models.pretrained import convert_pretrained, default_weights_dir, read_model_config
+from cadgrasp.models.scene_net import SceneNet
+from cadgrasp.models.scene_wrist import SceneWristConfig, SceneWristModel
+from cadgrasp.models.wrist_diffusion import WristDiffusion
 from cadgrasp.training import get_task, train
 
 GROUPS = {
@@ -51,9 +54,8 @@ class ReleaseConfig:
     steps: dict[str, int] = field(default_factory=dict)
     """Steps by task (``scene_wrist``, ``ibs``); a task not named trains its preset's steps."""
     init: str = "shipped"
-    """``shipped``: the IBS diffusion starts from the shipped weights when the preset's sizes are theirs (and
-    ``scene_wrist`` as its preset says: ``cpu`` from the shipped scene network); ``none``: every task from its
-    preset's initialisation."""
+    """``shipped``: each task starts from the shipped weights when the preset's sizes are theirs (``scene_wrist`` from
+    both shipped halves); ``none``: every task as its preset starts."""
     tasks: tuple[str, ...] = ("scene_wrist", "ibs")
     tolerance: float = 0.01
     """A group beats the shipped one if its metrics are better on average and none is worse by more than this."""
@@ -117,19 +119,36 @@ def _cpu_s() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def _init_for(task: str, preset: str, init: str) -> str | None:
-    """The shipped weights a task starts from (``train --init``): the IBS diffusion's when the preset's network is
-    the shipped one's size; ``scene_wrist`` starts as its preset says (``cpu``: the shipped scene network,
-    ``data.init_scene``, and a fresh wrist MLP; ``gpu``: the official sizes from scratch)."""
-    if init != "shipped" or task != "ibs":
-        return None
-    shipped = default_weights_dir("ibs_diffusion")
-    if not (shipped / "model.safetensors").is_file():
-        return None
-    own = asdict(get_task(task).presets[preset][0])
-    ship_cfg = read_model_config(shipped)["config"]
-    keys = ("resolution", "extent_m", "base_channels", "norm", "hand_prior", "mode")
-    return "ibs_diffusion" if all(own.get(k) == ship_cfg.get(k) for k in keys) else None
+def _init_for(task: str, preset: str, init: str, runs: Path) -> tuple[str | None, dict]:
+    """The weights a task starts from (``train --init``) and the preset overrides that give its model their config:
+    the shipped IBS diffusion when the preset's network is its size; for ``scene_wrist`` a joint model made of the
+    shipped scene network and wrist diffusion (``runs/init_scene_wrist``) when the preset's scene network is theirs in
+    size, so a fine-tune starts from both halves (the height head kept); else (None, {}): the preset's own start
+    (``cpu``: the shipped scene network and a fresh wrist MLP; ``gpu``: the official sizes from scratch)."""
+    if init != "shipped":
+        return None, {}
+    if task == "ibs":
+        shipped = default_weights_dir("ibs_diffusion")
+        if not (shipped / "model.safetensors").is_file():
+            return None, {}
+        own = asdict(get_task(task).presets[preset][0])
+        ship_cfg = read_model_config(shipped)["config"]
+        keys = ("resolution", "extent_m", "base_channels", "norm", "hand_prior", "mode")
+        return ("ibs_diffusion" if all(own.get(k) == ship_cfg.get(k) for k in keys) else None), {}
+    s_dir, w_dir = default_weights_dir("scene_net"), default_weights_dir("wrist_diffusion")
+    if not ((s_dir / "model.safetensors").is_file() and (w_dir / "model.safetensors").is_file()):
+        return None, {}
+    scene, wrist = SceneNet.from_pretrained(s_dir), WristDiffusion.from_pretrained(w_dir)
+    want = get_task(task).presets[preset][0].scene
+    size = ("width", "depth", "feature_dim")
+    if any(getattr(scene.config, k) != getattr(want, k) for k in size):
+        return None, {}
+    cfg = SceneWristConfig(replace(scene.config, freeze_backbone=False), wrist.config)
+    joint = SceneWristModel(cfg)
+    joint.scene.load_state_dict(scene.state_dict())
+    joint.wrist.load_state_dict(wrist.state_dict())
+    folder = joint.save_pretrained(runs / "init_scene_wrist", extra={"made_from": [str(s_dir), str(w_dir)]})
+    return str(folder), {"model.scene": cfg.scene, "model.wrist": cfg.wrist, "data.init_scene": None}
 
 
 def release(
@@ -152,7 +171,7 @@ def release(
     report["device"] = device_info(cfg.device)
     report["tasks"] = {}
     for task in cfg.tasks:
-        init = _init_for(task, cfg.preset, cfg.init)
+        init, overrides = _init_for(task, cfg.preset, cfg.init, runs)
         t0, c0 = time.perf_counter(), _cpu_s()
         summary = train(
             get_task(task),
@@ -162,6 +181,7 @@ def release(
             steps=cfg.steps.get(task),
             device=cfg.device,
             resume=(runs / task / "checkpoint").exists(),
+            overrides=overrides or None,
             init=init,
         )
         report["tasks"][task] = {
