@@ -190,9 +190,9 @@ def release(
             "wall_s": round(time.perf_counter() - t0, 1),
             "cpu_hours": round((_cpu_s() - c0) / 3600, 4),
         }
-    bench = ModelsBenchConfig(
-        **{**cfg.bench, "max_views": cfg.max_views, "seed": cfg.bench_seed, "device": cfg.device, "train": train_dir}
-    )
+    skip = {} if "ibs" in cfg.tasks else {"ibs_weights": None}  # the IBS figures only judge an IBS model
+    fixed = {"max_views": cfg.max_views, "seed": cfg.bench_seed, "device": cfg.device, "train": train_dir}
+    bench = ModelsBenchConfig(**{**cfg.bench, **skip, **fixed})
     weights = {}
     for task in cfg.tasks:
         for kind, sub in GROUPS[task]["kinds"].items():
