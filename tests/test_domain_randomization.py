@@ -54,6 +54,18 @@ def test_fixtures_keep_clear_of_every_object(scene):
         assert edge.distance_m >= (xy @ d + r).max() + ALL.clearance_m[0] - 1e-3  # the table's edge is beyond them
     with pytest.raises(Exception, match="wall"):
         FixtureConfig(wall=1.5)
+    # with the camera's position, nothing tall stands on its side of the objects (it would hide them or hold it)
+    centre = (xy - r[:, None]).min(0) / 2 + (xy + r[:, None]).max(0) / 2
+    for seed in range(20):
+        eye = np.r_[np.random.default_rng(seed).normal(size=2), 0.5]
+        eye[:2] = eye[:2] / np.linalg.norm(eye[:2]) * 0.6
+        fs = sample_fixtures(scene, np.random.default_rng(seed), ALL, eye=eye)
+        to_eye = np.arctan2(eye[1] - centre[1], eye[0] - centre[0])
+        for f in fs.fixtures:
+            if f.kind == "box" and min(f.size[:2]) <= 0.0061:
+                continue  # a bin's rim, low, round the objects
+            a = np.arctan2(f.position[1] - centre[1], f.position[0] - centre[0]) - to_eye
+            assert abs(np.degrees(np.angle(np.exp(1j * a)))) > 60, (seed, f)
 
 
 def test_fixtures_render_as_not_objects_in_both_backends_and_the_table_edge_shows_the_floor(scene):

@@ -25,7 +25,7 @@ from cadgrasp.formats import load_scene
 from cadgrasp.formats.views import save_view
 from cadgrasp.rendering import CameraIntrinsics, SceneRenderer, ViewSamplerConfig, add_depth_noise, sample_views
 from cadgrasp.rendering.camera import RANDOMIZED_VIEWS
-from cadgrasp.rendering.fixtures import sample_fixtures
+from cadgrasp.rendering.fixtures import FixtureSet, sample_fixtures
 from cadgrasp.rendering.noise import add_stereo_noise
 from cadgrasp.rendering.pointcloud import backproject, to_table
 from cadgrasp.seeds import derive_seed
@@ -108,10 +108,14 @@ class RenderWork:
         out = []
         try:
             for k in range(cfg.views):
+                T = view_pose(name, k, cfg.seed, cfg.sampler())
                 fixtures = None
                 if cfg.randomize:
-                    fixtures = sample_fixtures(scene, np.random.default_rng(derive_seed(cfg.seed, name, "fixtures", k)))
-                v = r.render(view_pose(name, k, cfg.seed, cfg.sampler()), view_index=k, fixtures=fixtures)
+                    rng = np.random.default_rng(derive_seed(cfg.seed, name, "fixtures", k))
+                    fixtures = sample_fixtures(scene, rng, eye=T[:3, 3])
+                v = r.render(T, view_index=k, fixtures=fixtures)
+                if cfg.randomize and not (v.segmentation > 0).any():  # the structures hide every object: none
+                    v = r.render(T, view_index=k, fixtures=FixtureSet())
                 v.scene = layout.scene(name).name
                 if cfg.randomize:
                     v = add_stereo_noise(v, seed=derive_seed(cfg.seed, name, "noise", k))

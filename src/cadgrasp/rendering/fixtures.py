@@ -94,17 +94,32 @@ def _beside(fp: _Footprint, yaw: float, gap: float) -> tuple[np.ndarray, np.ndar
     return centre + d * (reach + gap), d
 
 
-def sample_fixtures(scene: Scene, rng: np.random.Generator, config: FixtureConfig | None = None) -> FixtureSet:
-    """The structures of one view (each kind present with its probability), none within the clearance of an object."""
+def sample_fixtures(
+    scene: Scene, rng: np.random.Generator, config: FixtureConfig | None = None, eye: np.ndarray | None = None
+) -> FixtureSet:
+    """The structures of one view (each kind present with its probability), none within the clearance of an object.
+    ``eye`` (3,) [m]: the camera's position; boxes and robot bases then stand more than 70 deg round from its direction
+    as seen from the objects, a wall more than 110 deg (behind them), so that none hides the objects or holds the
+    camera."""
     cfg = config or FixtureConfig()
     fp = _footprint(scene)
     out: list[Fixture] = []
     gap = lambda: float(rng.uniform(*cfg.clearance_m))  # noqa: E731
+    centre = (fp.lo + fp.hi) / 2
+    towards = None if eye is None else float(np.arctan2(eye[1] - centre[1], eye[0] - centre[0]))
+
+    def side(least_deg: float = 70.0) -> float:
+        """A direction from the objects, at least ``least_deg`` round from the camera's."""
+        u = float(rng.uniform())
+        if towards is None:
+            return 2 * np.pi * u
+        return towards + float(np.deg2rad(least_deg + u * (360.0 - 2 * least_deg)))
+
     if rng.uniform() < cfg.wall:
-        yaw = float(rng.uniform(0, 2 * np.pi))
+        yaw = side(110.0)  # behind the objects: a wall is long
         p, _ = _beside(fp, yaw, gap() + 0.01)
         h = float(rng.uniform(0.15, 0.4))
-        out.append(Fixture(BOX, (0.01, 0.75, h), (float(p[0]), float(p[1]), h), yaw))
+        out.append(Fixture(BOX, (0.01, 0.5, h), (float(p[0]), float(p[1]), h), yaw))
     if rng.uniform() < cfg.bin and len(out) + 4 <= POOL[BOX]:
         m = float(rng.uniform(*cfg.bin_margin_m))
         lo, hi = fp.lo - m, fp.hi + m
@@ -122,12 +137,12 @@ def sample_fixtures(scene: Scene, rng: np.random.Generator, config: FixtureConfi
             if len(out) >= POOL[BOX] - 1:
                 break
             half = (float(rng.uniform(0.07, 0.2)), float(rng.uniform(0.07, 0.2)), float(rng.uniform(0.05, 0.2)))
-            yaw = float(rng.uniform(0, 2 * np.pi))
+            yaw = side()
             p, _ = _beside(fp, yaw, gap() + float(np.hypot(half[0], half[1])))  # any yaw keeps the gap
             out.append(Fixture(BOX, half, (float(p[0]), float(p[1]), half[2]), float(rng.uniform(0, np.pi))))
     if rng.uniform() < cfg.robot_base and len(out) < POOL[BOX]:
         r, hh = float(rng.uniform(0.06, 0.1)), float(rng.uniform(0.08, 0.2))
-        yaw = float(rng.uniform(0, 2 * np.pi))
+        yaw = side()
         p, d = _beside(fp, yaw, gap() + r)
         out.append(Fixture(CYLINDER, (r, hh), (float(p[0]), float(p[1]), hh)))
         link = (float(rng.uniform(0.04, 0.06)), float(rng.uniform(0.04, 0.06)), float(rng.uniform(0.08, 0.15)))
