@@ -63,6 +63,28 @@ def write_bench_dataset(root, grasps):
     return root
 
 
+def labelled_box_folder(root, grasps):
+    """``root`` as a dataset folder of the bundled box scene with ``grasps``: 2 rendered views (160 x 120, ray cast),
+    graspness and IBS labels of every view (the tiny folder the stage-1 benches and releases are tested on)."""
+    import shutil
+
+    from cadgrasp.data.graspness import compute_dataset_graspness
+    from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
+    from cadgrasp.data.layout import DatasetLayout
+    from cadgrasp.data.render import RenderConfig, render_scenes
+    from cadgrasp.examples import BOX_SCENE
+    from cadgrasp.formats import save_grasps
+    from cadgrasp.threads import torch_threads
+
+    shutil.copy(BOX_SCENE, root / "box_scene.json")
+    save_grasps(grasps, DatasetLayout(root).grasps("box_scene"))
+    render_scenes(root, RenderConfig(views=2, size=(160, 120), backend="raycast"))
+    with torch_threads(1):
+        compute_dataset_graspness(root)
+        compute_dataset_ibs(root, IBSDatasetConfig(views="all"))
+    return root
+
+
 def pytest_collection_modifyitems(config, items):
     """Test tiers: ``long`` and ``gpu`` tests run only when a ``-m`` expression names them (``pytest -m long``);
     every other test runs in ``pytest`` (CI, ``make test``: the fast and the ``slow`` tier), and ``pytest -m "not

@@ -2,23 +2,17 @@
 
 import dataclasses
 import json
-import shutil
 
 import pytest
 
 from cadgrasp.bench.models_bench import ModelsBenchConfig, bench_models, pick_views, speed_targets
 from cadgrasp.cli.main import main
-from cadgrasp.data.graspness import compute_dataset_graspness
-from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
-from cadgrasp.data.layout import DatasetLayout
-from cadgrasp.data.render import RenderConfig, render_scenes
 from cadgrasp.errors import ConfigError, InputError
-from cadgrasp.examples import BOX_SCENE
-from cadgrasp.formats import save_grasps
 from cadgrasp.models.ibs_diffusion import IBSDiffusion, IBSDiffusionConfig
 from cadgrasp.models.scene_net import SceneNet, SceneNetConfig
 from cadgrasp.threads import torch_threads
 from cadgrasp.training import get_task, train
+from conftest import labelled_box_folder
 
 TIMING = {"scene_net_s_per_view", "wrist_s_per_view", "wrist_sampler", "wrist_steps"}
 TIMING |= {"ibs_s_per_item", "ibs_sampler", "ibs_steps"}
@@ -29,14 +23,7 @@ FAST = dict(n_seeds=32, ibs_points=4000, max_train_ibs=50, threads=1)
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory, turned_box_grasps):
-    r = tmp_path_factory.mktemp("bench_models")
-    shutil.copy(BOX_SCENE, r / "box_scene.json")
-    save_grasps(turned_box_grasps, DatasetLayout(r).grasps("box_scene"))
-    render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
-    with torch_threads(1):
-        compute_dataset_graspness(r)
-        compute_dataset_ibs(r, IBSDatasetConfig(views="all"))
-    return r
+    return labelled_box_folder(tmp_path_factory.mktemp("bench_models"), turned_box_grasps)
 
 
 @pytest.fixture(scope="module")

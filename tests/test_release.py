@@ -1,22 +1,15 @@
 """Retraining stage 1 and shipping only what beats the shipped weights (``cadgrasp.bench.release``,
 ``scripts/train_stage1.py``), with the ``ci`` preset on a tiny box dataset."""
 
-import shutil
-
 import pytest
 import torch
 
 from cadgrasp.bench import release as rel
 from cadgrasp.bench.release import ReleaseConfig, beats, data_version, release
-from cadgrasp.data.graspness import compute_dataset_graspness
-from cadgrasp.data.ibs_labels import IBSDatasetConfig, compute_dataset_ibs
-from cadgrasp.data.layout import DatasetLayout
-from cadgrasp.data.render import RenderConfig, render_scenes
-from cadgrasp.examples import BOX_SCENE
-from cadgrasp.formats import save_grasps
 from cadgrasp.models.pretrained import default_weights_dir, read_model_config
 from cadgrasp.stage1 import LearnedStage1
 from cadgrasp.threads import torch_threads
+from conftest import labelled_box_folder
 
 FAST = {"n_seeds": 32, "ibs_points": 4000, "max_train_ibs": 50, "threads": 1}
 
@@ -32,16 +25,7 @@ def test_beats_needs_a_better_average_and_no_metric_much_worse():
 @pytest.fixture(scope="module")
 def folds(tmp_path_factory, turned_box_grasps):
     """Two folders of the box scene (the same scene: the mechanics only) with views, graspness and IBS labels."""
-    out = []
-    for name in ("train", "val"):
-        r = tmp_path_factory.mktemp(name)
-        shutil.copy(BOX_SCENE, r / "box_scene.json")
-        save_grasps(turned_box_grasps, DatasetLayout(r).grasps("box_scene"))
-        render_scenes(r, RenderConfig(views=2, size=(160, 120), backend="raycast"))
-        with torch_threads(1):
-            compute_dataset_graspness(r)
-            compute_dataset_ibs(r, IBSDatasetConfig(views="all"))
-        out.append(r)
+    out = [labelled_box_folder(tmp_path_factory.mktemp(name), turned_box_grasps) for name in ("train", "val")]
     return out
 
 
