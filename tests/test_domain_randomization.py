@@ -66,6 +66,13 @@ def test_fixtures_keep_clear_of_every_object(scene):
                 continue  # a bin's rim, low, round the objects
             a = np.arctan2(f.position[1] - centre[1], f.position[0] - centre[0]) - to_eye
             assert abs(np.degrees(np.angle(np.exp(1j * a)))) > 60, (seed, f)
+    # a camera straight down over the objects has no side: nothing tall stands within its reach
+    for seed in range(20):
+        eye = np.r_[centre, 0.6]
+        for f in sample_fixtures(scene, np.random.default_rng(seed), ALL, eye=eye).fixtures:
+            top = f.position[2] + f.size[-1]
+            half = max(f.size[0], f.size[1]) if f.kind == "box" else f.size[0]
+            assert top <= 0.25 + 1e-9 or np.linalg.norm(np.asarray(f.position[:2]) - centre) - half >= 0.3 - 1e-9
 
 
 def test_fixtures_render_as_not_objects_in_both_backends_and_the_table_edge_shows_the_floor(scene):
@@ -193,6 +200,7 @@ def test_randomized_render_job_keeps_old_hashes_and_writes_what_it_says(tmp_path
         np.testing.assert_allclose(v.T_table_camera, view_pose("dense_00000", k, 0, RANDOMIZED_VIEWS))
         assert not np.allclose(v.T_table_camera, view_pose("dense_00000", k, 0, plain))
         assert (v.depth == 0).mean() > 0.01  # shadows, dropouts and the mask's cut
+        assert ((v.depth > 0) & (v.segmentation > 0)).any() and (v.depth > 0).mean() >= 0.2  # never blind
 
 
 def test_a_mask_edge_cuts_everything_beyond_its_line(scene):

@@ -114,11 +114,15 @@ class RenderWork:
                     rng = np.random.default_rng(derive_seed(cfg.seed, name, "fixtures", k))
                     fixtures = sample_fixtures(scene, rng, eye=T[:3, 3])
                 v = r.render(T, view_index=k, fixtures=fixtures)
-                if cfg.randomize and not (v.segmentation > 0).any():  # the structures hide every object: none
-                    v = r.render(T, view_index=k, fixtures=FixtureSet())
                 v.scene = layout.scene(name).name
                 if cfg.randomize:
-                    v = add_stereo_noise(v, seed=derive_seed(cfg.seed, name, "noise", k))
+                    noise_seed = derive_seed(cfg.seed, name, "noise", k)
+                    noisy = add_stereo_noise(v, seed=noise_seed)
+                    if not _usable(noisy):  # the structures hide the objects or blind the camera: a view without
+                        v = r.render(T, view_index=k, fixtures=FixtureSet())
+                        v.scene = layout.scene(name).name
+                        noisy = add_stereo_noise(v, seed=noise_seed)
+                    v = noisy
                     mask_rng = np.random.default_rng(derive_seed(cfg.seed, name, "mask", k))
                     if mask_rng.uniform() < cfg.mask_cut:
                         objects = v.segmentation is not None and (v.segmentation > 0).any()
@@ -132,6 +136,12 @@ class RenderWork:
         finally:
             r.close()
         return out, {"views": cfg.views, "backend": r.backend}
+
+
+def _usable(view: DepthView) -> bool:
+    """A randomized view worth training on: some object pixels with depth and most of the image measured."""
+    has = view.depth > 0
+    return bool((has & (view.segmentation > 0)).any()) and float(has.mean()) >= 0.2
 
 
 def _object_points(view: DepthView) -> np.ndarray:

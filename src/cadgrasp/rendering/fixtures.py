@@ -94,6 +94,16 @@ def _beside(fp: _Footprint, yaw: float, gap: float) -> tuple[np.ndarray, np.ndar
     return centre + d * (reach + gap), d
 
 
+def _clear_of(f: Fixture, eye: np.ndarray, reach_m: float = 0.3, below_m: float = 0.35) -> bool:
+    """Whether fixture ``f`` keeps ``reach_m`` [m] from the camera at ``eye`` in the table plane, or stays ``below_m``
+    below it."""
+    top = f.position[2] + f.size[-1]
+    if float(top) <= float(eye[2]) - below_m:
+        return True
+    half = max(f.size[0], f.size[1]) if f.kind == BOX else f.size[0]
+    return bool(float(np.linalg.norm(np.asarray(f.position[:2]) - eye[:2])) - float(half) >= reach_m)
+
+
 def sample_fixtures(
     scene: Scene, rng: np.random.Generator, config: FixtureConfig | None = None, eye: np.ndarray | None = None
 ) -> FixtureSet:
@@ -147,6 +157,8 @@ def sample_fixtures(
         out.append(Fixture(CYLINDER, (r, hh), (float(p[0]), float(p[1]), hh)))
         link = (float(rng.uniform(0.04, 0.06)), float(rng.uniform(0.04, 0.06)), float(rng.uniform(0.08, 0.15)))
         out.append(Fixture(BOX, link, (float(p[0]), float(p[1]), 2 * hh + link[2]), yaw))
+    if eye is not None:  # none near the camera (a camera straight down has no side): it would fill the view
+        out = [f for f in out if _clear_of(f, np.asarray(eye, float))]
     edge = None
     if rng.uniform() < cfg.table_edge:
         yaw = float(rng.uniform(0, 2 * np.pi))
