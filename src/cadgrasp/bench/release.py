@@ -190,8 +190,15 @@ def release(
             "wall_s": round(time.perf_counter() - t0, 1),
             "cpu_hours": round((_cpu_s() - c0) / 3600, 4),
         }
-    skip = {} if "ibs" in cfg.tasks else {"ibs_weights": None}  # the IBS figures only judge an IBS model
-    fixed = {"max_views": cfg.max_views, "seed": cfg.bench_seed, "device": cfg.device, "train": train_dir}
+    # the IBS figures (and their baselines, drawn from the training IBS) only judge an IBS model
+    ibs = "ibs" in cfg.tasks
+    skip = {} if ibs else {"ibs_weights": None}
+    fixed = {
+        "max_views": cfg.max_views,
+        "seed": cfg.bench_seed,
+        "device": cfg.device,
+        "train": train_dir if ibs else None,
+    }
     bench = ModelsBenchConfig(**{**cfg.bench, **skip, **fixed})
     weights = {}
     for task in cfg.tasks:
