@@ -204,12 +204,14 @@ class OptimizerConfig:
     cover_surface: bool = field(default=False, metadata={LEGACY: False})
     """Sample the penetration term's surface points on the hand's cover (``kinematics.cover``: the collision geoms
     grown to contain the visual meshes, what the judge's penetration check measures on) instead of the collision
-    geometry alone. Off by default until the benchmarks are measured with it."""
+    geometry alone. Off by default: on three validation splits of data/train no gain beyond noise, and worse on the
+    bundled box (docs/optimize.md, "The cover's surface")."""
     cover_contacts: bool = field(default=False, metadata={LEGACY: False})
     """Move the contact terms' palmar points along their normals onto the hand's cover (``kinematics.self_contact.
     onto_cover``: where the collision geometry leaves the visual mesh outside, as on LEAP's fingertip pads by up to 3
     mm), so that the pads the contact terms place on the IBS are the ones the judge measures; with
-    ``cover_surface`` the penetration term reads the same geometry. Off by default until measured."""
+    ``cover_surface`` the penetration term reads the same geometry. Off by default: with ``cover_surface`` no better
+    than it alone on a validation split (docs/optimize.md, "The cover's surface")."""
     settle: SettleConfig = field(default_factory=SettleConfig)
     """The settling phase after the official two (``SettleConfig``; ``iterations`` 0: the official optimizer)."""
     nearest_refresh: int = 4
