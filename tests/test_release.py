@@ -48,6 +48,7 @@ def test_a_ci_release_trains_measures_and_ships_only_what_wins(folds, tmp_path, 
         # the untrained ci networks do not beat the shipped ones: nothing is shipped, the package is untouched
         assert t["ship"] is False and t["shipped_to"] == [] and t["why"]
     assert not (tmp_path / "ship").exists()
+    first = {t: report["tasks"][t]["cpu_hours"] for t in ("scene_wrist", "ibs")}
     assert shipped_before == {k: (default_weights_dir(k) / "model.safetensors").read_bytes() for k in shipped_before}
 
     # a group that wins is shipped with its card, and the shipped pair loads as a stage 1
@@ -56,6 +57,7 @@ def test_a_ci_release_trains_measures_and_ships_only_what_wins(folds, tmp_path, 
         # resumed (no retraining), measured on two folders
         report = release(train_dir, [val_dir, train_dir], tmp_path / "runs", cfg, ship_to=tmp_path / "ship")
     assert all(report["tasks"][t]["ship"] for t in ("scene_wrist", "ibs"))
+    assert all(report["tasks"][t]["cpu_hours"] >= first[t] for t in first)  # the run's cost over both calls
     for kind in ("scene_net", "wrist_diffusion", "ibs_diffusion"):
         card = (tmp_path / "ship" / kind / "MODEL_CARD.md").read_text()
         assert "forced by the test" in card and "CPU-hours" in card and report["data"]["sha256"] in card

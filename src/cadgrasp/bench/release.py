@@ -88,6 +88,9 @@ def data_version(root: Path) -> dict:
             n_grasp_files += 1
             h.update(hashlib.sha256(Path(g).read_bytes()).digest())
     n_views = sum(1 for _ in layout.views_dir.glob("*/view_*.npz")) if layout.views_dir.is_dir() else 0
+    views_cfg = layout.config("render")
+    if views_cfg.is_file():  # how the views were made (plain or randomized) is part of what was trained on
+        h.update(hashlib.sha256(views_cfg.read_bytes()).digest())
     return {
         "folder": str(root),
         "scenes": len(layout.scene_names()),
@@ -184,11 +187,16 @@ def release(
             overrides=overrides or None,
             init=init,
         )
+        # the cost of the run over every call that trained it (a resumed or finished run adds what this call spent)
+        cost_file = runs / task / "release_cost.json"
+        cost = json.loads(cost_file.read_text()) if cost_file.is_file() else {"cpu_s": 0.0, "wall_s": 0.0}
+        cost = {"cpu_s": cost["cpu_s"] + _cpu_s() - c0, "wall_s": cost["wall_s"] + time.perf_counter() - t0}
+        atomic_write_json(cost_file, cost)
         report["tasks"][task] = {
             "init": init,
             "steps": summary.get("steps"),
-            "wall_s": round(time.perf_counter() - t0, 1),
-            "cpu_hours": round((_cpu_s() - c0) / 3600, 4),
+            "wall_s": round(cost["wall_s"], 1),
+            "cpu_hours": round(cost["cpu_s"] / 3600, 4),
         }
     # the IBS figures (and their baselines, drawn from the training IBS) only judge an IBS model
     ibs = "ibs" in cfg.tasks
