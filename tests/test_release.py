@@ -35,7 +35,7 @@ def test_a_ci_release_trains_measures_and_ships_only_what_wins(folds, tmp_path, 
     shipped_before = {
         k: (default_weights_dir(k) / "model.safetensors").read_bytes() for k in rel.GROUPS["ibs"]["kinds"]
     }
-    cfg = ReleaseConfig(preset="ci", init="none", bench=FAST)
+    cfg = ReleaseConfig(preset="ci", init="none", bench=FAST, lr={"ibs": 5e-4})
     with torch_threads(1):
         report = release(train_dir, val_dir, tmp_path / "runs", cfg, ship_to=tmp_path / "ship")
     assert (tmp_path / "runs" / "release.json").is_file()
@@ -49,6 +49,7 @@ def test_a_ci_release_trains_measures_and_ships_only_what_wins(folds, tmp_path, 
         assert t["ship"] is False and t["shipped_to"] == [] and t["why"]
     assert not (tmp_path / "ship").exists()
     first = {t: report["tasks"][t]["cpu_hours"] for t in ("scene_wrist", "ibs")}
+    assert read_model_config(tmp_path / "runs" / "ibs")["extra"]["train"]["lr"] == 5e-4  # a task's own lr
     assert shipped_before == {k: (default_weights_dir(k) / "model.safetensors").read_bytes() for k in shipped_before}
 
     # a group that wins is shipped with its card, and the shipped pair loads as a stage 1

@@ -53,6 +53,8 @@ class ReleaseConfig:
     device: str = "cpu"
     steps: dict[str, int] = field(default_factory=dict)
     """Steps by task (``scene_wrist``, ``ibs``); a task not named trains its preset's steps."""
+    lr: dict[str, float] = field(default_factory=dict)
+    """Learning rate by task (a fine-tune may want less than its preset's); a task not named uses its preset's."""
     init: str = "shipped"
     """``shipped``: each task starts from the shipped weights when the preset's sizes are theirs (``scene_wrist`` from
     both shipped halves); ``none``: every task as its preset starts."""
@@ -184,7 +186,7 @@ def release(
             steps=cfg.steps.get(task),
             device=cfg.device,
             resume=(runs / task / "checkpoint").exists(),
-            overrides=overrides or None,
+            overrides={**overrides, **({"lr": cfg.lr[task]} if task in cfg.lr else {})} or None,
             init=init,
         )
         # the cost of the run over every call that trained it (a resumed or finished run adds what this call spent)
