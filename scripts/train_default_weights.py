@@ -31,6 +31,7 @@ from pathlib import Path
 import torch
 
 from cadgrasp.bench.device import device_info
+from cadgrasp.bench.release import shipped_extra
 from cadgrasp.models.pretrained import convert_pretrained, default_weights_dir, read_model_config
 from cadgrasp.training import get_task, train
 
@@ -113,7 +114,7 @@ def main() -> None:
         if not a.no_ship:
             for t in JOINT_HALVES if task == "scene_wrist" else (task,):
                 dst = default_weights_dir(KINDS[t])
-                convert_pretrained(runs[t], dst, dtype=torch.float16, extra=ship_extra(t, runs[t]))
+                convert_pretrained(runs[t], dst, dtype=torch.float16, extra=shipped_extra(KINDS[t], runs[t]))
                 print(f"   shipped {runs[t]} -> {dst}", flush=True)
     test = a.test or a.train_data
     cmd = [sys.executable, "-m", "cadgrasp.cli.main", "bench", "models", str(test), "--json", "--threads", "1"]
@@ -148,18 +149,6 @@ def subset(data: Path, scenes, out: Path) -> Path:
                 dst.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(src, dst)
     return out
-
-
-def ship_extra(task: str, run: Path) -> dict:
-    """What the shipped copy records beyond the run's extra: the wrist model's scene network becomes the shipped
-    one (the run folder it was trained on is not shipped), with that run's checksum kept."""
-    if task != "wrist":
-        return {}
-    extra = read_model_config(run)["extra"]
-    data = dict(extra.get("data", {}))
-    source = data.get("scene_weights")
-    data["scene_weights"] = "scene_net"
-    return {"data": data, "trained_on_scene_net": source}
 
 
 def card(task: str, a: argparse.Namespace, test: Path, bench: dict) -> None:

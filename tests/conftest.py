@@ -63,6 +63,28 @@ def write_bench_dataset(root, grasps):
     return root
 
 
+def drop_sphere_into(asset, parts, radius_m=0.012):
+    """A vessel (a mesh ``asset`` with its convex ``parts``, upright, its bottom on the table) and a sphere of
+    ``radius_m`` dropped on its axis 3 cm above its rim, settled: (vessel's settled height, sphere's settled
+    position (3,), the parts' lower and upper corners (3,) each) [m]."""
+    import numpy as np
+
+    from cadgrasp.scenes.generate import SceneGenConfig, settle
+    from cadgrasp.structures import PrimitiveAsset, Scene, SceneObject
+
+    V = np.concatenate([p[0] for p in parts])
+    lo, hi = V.min(0), V.max(0)
+    up = np.array([1.0, 0.0, 0.0, 0.0])
+    vessel = SceneObject("vessel", asset, np.array([0.0, 0.0, -lo[2]]), up, mass=0.3)
+    ball = SceneObject(
+        "ball", PrimitiveAsset("sphere", (radius_m,)), np.array([0, 0, hi[2] - lo[2] + 0.03]), up, mass=0.02
+    )
+    result = settle(Scene([vessel, ball], name="drop"), SceneGenConfig(settle_max_s=4.0))
+    assert result is not None, "the drop did not settle"
+    settled, _ = result
+    return float(settled.objects[0].position[2]), settled.objects[1].position, lo, hi
+
+
 def labelled_box_folder(root, grasps):
     """``root`` as a dataset folder of the bundled box scene with ``grasps``: 2 rendered views (160 x 120, ray cast),
     graspness and IBS labels of every view (the tiny folder the stage-1 benches and releases are tested on)."""

@@ -10,8 +10,8 @@ from cadgrasp.formats import load_scene
 from cadgrasp.formats.meshes import mesh_volume, read_obj_groups
 from cadgrasp.objects import get_object_set, mesh_parts, resolve_mesh_asset, split_of
 from cadgrasp.objects.household import CATEGORIES, PER_CATEGORY, household_object
-from cadgrasp.scenes.generate import SceneGenConfig, settle
-from cadgrasp.structures import MeshAsset, PrimitiveAsset, Scene, SceneObject
+from cadgrasp.structures import MeshAsset
+from conftest import drop_sphere_into
 
 
 @pytest.fixture
@@ -68,31 +68,13 @@ def test_household_parts_are_convex_and_written_once_to_the_cache(home):
     assert len(mesh_parts(s.asset("bowl_003"))) == 21
 
 
-def _upright(name: str, asset, height: float) -> SceneObject:
-    return SceneObject(name, asset, np.array([0.0, 0.0, height]), np.array([1.0, 0.0, 0.0, 0.0]), mass=0.3)
-
-
 @pytest.mark.parametrize("object_id", ["bowl_000", "mug_001"])
 def test_a_small_sphere_dropped_into_a_bowl_or_mug_rests_in_its_cavity(home, object_id):
     """A concave object keeps its cavity in simulation: a sphere dropped on its axis settles on the floor inside,
     not on a solid hull at the rim."""
-    s = get_object_set("household")
     parts, _ = household_object(object_id)
-    V = np.concatenate([p[0] for p in parts])
-    lo, hi = V.min(0), V.max(0)
     r = 0.012
-    vessel = _upright(object_id, s.asset(object_id), -lo[2])  # its bottom on the table
-    ball = SceneObject(
-        "ball",
-        PrimitiveAsset("sphere", (r,)),
-        np.array([0.0, 0.0, hi[2] - lo[2] + 0.03]),
-        np.array([1.0, 0, 0, 0]),
-        mass=0.02,
-    )
-    result = settle(Scene([vessel, ball], name="drop"), SceneGenConfig(settle_max_s=4.0))
-    assert result is not None
-    settled, _ = result
-    vessel_z, ball_pos = settled.objects[0].position[2], settled.objects[1].position
+    vessel_z, ball_pos, lo, hi = drop_sphere_into(get_object_set("household").asset(object_id), parts, r)
     rim = hi[2] - lo[2]
     assert abs(vessel_z - (-lo[2])) < 0.005  # the vessel stood still
     floor = parts[0][0][:, 2].max() - lo[2]  # the top of the bottom part

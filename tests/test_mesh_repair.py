@@ -7,8 +7,7 @@ from cadgrasp.formats.meshes import boundary_edges, mesh_volume, write_obj
 from cadgrasp.objects import mesh_parts
 from cadgrasp.objects.mesh_repair import boundary_loops, fill_small_holes
 from cadgrasp.objects.user_meshes import PrepareConfig, UserMeshSet
-from cadgrasp.scenes.generate import SceneGenConfig, settle
-from cadgrasp.structures import PrimitiveAsset, Scene, SceneObject
+from conftest import drop_sphere_into
 from test_objects import _uv_sphere  # noqa: E402  (tests/ is on the path)
 
 
@@ -76,17 +75,7 @@ def test_an_open_bowl_is_remeshed_and_decomposed_and_keeps_its_cavity(tmp_path, 
     s = UserMeshSet(d, PrepareConfig(time_budget_s=300.0))
     meta = s.prepare()["bowl"]
     assert meta["method"] == "coacd_remeshed" and meta["parts"] > 1, meta
-    parts = mesh_parts(s.asset("bowl"))
-    V = np.concatenate([p[0] for p in parts])
-    lo, hi = V.min(0), V.max(0)
-    r = 0.012
-    bowl = SceneObject("bowl", s.asset("bowl"), np.array([0.0, 0.0, -lo[2]]), np.array([1.0, 0, 0, 0]), mass=0.3)
-    ball = SceneObject(
-        "ball", PrimitiveAsset("sphere", (r,)), np.array([0.0, 0.0, hi[2] - lo[2] + 0.03]), np.array([1.0, 0, 0, 0]),
-        mass=0.02,
-    )  # fmt: skip
-    result = settle(Scene([bowl, ball], name="drop"), SceneGenConfig(settle_max_s=4.0))
-    assert result is not None
-    ball_z = result[0].objects[1].position[2]
+    _, ball, lo, hi = drop_sphere_into(s.asset("bowl"), mesh_parts(s.asset("bowl")))
+    ball_z = ball[2]
     # in the cavity, near its bottom (the sheet's lowest point is 6 cm below the rim); on a hull: above the rim
     assert ball_z < 0.5 * (hi[2] - lo[2]), (ball_z, hi[2] - lo[2])

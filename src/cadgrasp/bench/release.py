@@ -20,6 +20,7 @@ from pathlib import Path
 
 import torch
 
+from cadgrasp.atomic import atomic_write_bytes
 from cadgrasp.bench.device import device_info
 from cadgrasp.bench.models_bench import ModelsBenchConfig, bench_models
 from cadgrasp.configs import check_fields
@@ -231,9 +232,9 @@ def release(
                 dst = (Path(ship_to) / kind) if ship_to is not None else default_weights_dir(kind)
                 src = runs / task / sub
                 scene_dst = "scene_net" if ship_to is None else str((Path(ship_to) / "scene_net").resolve())
-                extra = _ship_extra(kind, src, scene_dst) | {"release": _card_facts(report, task)}
+                extra = shipped_extra(kind, src, scene_dst) | {"release": _card_facts(report, task)}
                 convert_pretrained(src, dst, dtype=torch.float16, extra=extra)
-                (dst / "MODEL_CARD.md").write_text(model_card(kind, report, task))
+                atomic_write_bytes(dst / "MODEL_CARD.md", model_card(kind, report, task).encode())
                 entry["shipped_to"].append(str(dst))
     runs.mkdir(parents=True, exist_ok=True)
     atomic_write_json(runs / "release.json", report)
@@ -244,9 +245,10 @@ def _metrics(report_metrics: dict, names: tuple[str, ...]) -> dict[str, float | 
     return {m: (report_metrics.get(m) or {}).get("model") for m in names}
 
 
-def _ship_extra(kind: str, run: Path, scene_weights: str) -> dict:
-    """The shipped wrist model records the scene network shipped with it (``scene_weights``: ``scene_net``, the
-    package's, or its folder) as the one its features come from."""
+def shipped_extra(kind: str, run: Path, scene_weights: str = "scene_net") -> dict:
+    """What a shipped copy of the model folder ``run`` (of ``kind``) records beyond its run's extra: a wrist model
+    names the scene network shipped with it (``scene_weights``: ``scene_net``, the package's, or its folder) as the
+    one its features come from, the run it was trained on kept as ``trained_on_scene_net``; other kinds nothing."""
     if kind != "wrist_diffusion":
         return {}
     data = dict(read_model_config(run)["extra"].get("data", {}))
@@ -307,7 +309,3 @@ the data):
 
 def _fmt(x: float | None) -> str:
     return "-" if x is None else f"{x:.4f}"
-
-
-def save_report(report: dict, path: Path) -> None:
-    path.write_text(json.dumps(report, indent=1))

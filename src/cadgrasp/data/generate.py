@@ -18,7 +18,7 @@ from pathlib import Path
 from cadgrasp.configs import LEGACY
 from cadgrasp.data.executor import Executor
 from cadgrasp.data.jobs import JobRunner, Progress
-from cadgrasp.data.layout import GROUP_RE, LEGACY_GENERATE, DatasetLayout, generate_job
+from cadgrasp.data.layout import GROUP_RE, GROUP_RULE, LEGACY_GENERATE, DatasetLayout, generate_job
 from cadgrasp.errors import CadGraspError, ConfigError, FormatError
 from cadgrasp.formats import save_scene
 from cadgrasp.formats._io import atomic_write_json
@@ -57,9 +57,7 @@ class GenerateConfig:
 
     def __post_init__(self) -> None:
         if self.group is not None and not GROUP_RE.match(str(self.group)):
-            raise ConfigError(
-                "GenerateConfig", "group", self.group, "use lower-case letters and digits, starting with a letter"
-            )
+            raise ConfigError("GenerateConfig", "group", self.group, GROUP_RULE)
         if self.density not in DENSITIES:
             raise ConfigError("GenerateConfig", "density", self.density, f"use one of {list(DENSITIES)}")
         if self.split not in (None, "train", "test", "all"):

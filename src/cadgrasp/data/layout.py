@@ -41,11 +41,11 @@ layout imports no simulator; a test checks they agree)."""
 GENERATE_JOBS = {f"generate-{d}": d for d in DENSITY_NAMES}
 """Generate job name -> density. Each density is its own resumable job in the dataset folder (its own
 config hash), so loose, random and dense scenes share one folder; scene names carry the density."""
-GROUP_RE = re.compile(r"^[a-z][a-z0-9]{0,31}$")
-"""A scene group's name (``GenerateConfig.group``): lower-case letters and digits, starting with a letter."""
-_GENERATE_RE = re.compile(
-    r"^generate-(?:(?P<group>[a-z][a-z0-9]{0,31})-)?(?P<density>" + "|".join(DENSITY_NAMES) + ")$"
-)
+_GROUP = r"[a-z][a-z0-9]{0,31}"
+GROUP_RE = re.compile(f"^{_GROUP}$")
+"""A scene group's name (``GenerateConfig.group``): :data:`GROUP_RULE`."""
+GROUP_RULE = "use lower-case letters and digits, starting with a letter"
+_GENERATE_RE = re.compile(f"^generate-(?:(?P<group>{_GROUP})-)?(?P<density>" + "|".join(DENSITY_NAMES) + ")$")
 _GENERATE_FILE_RE = re.compile(r"^(?P<job>generate-[a-z0-9-]+)\.(?:manifest|config)\.json$")
 LEGACY_GENERATE = "generate"
 """The single generate job of folders made before per-density jobs (root ``manifest.json``); refused with
@@ -92,7 +92,7 @@ def generate_job(density: str, group: str | None = None) -> str:
     if density not in DENSITY_NAMES:
         raise CadGraspError(f"unknown density {density!r}; densities: {', '.join(DENSITY_NAMES)}")
     if group is not None and not GROUP_RE.match(group):
-        raise CadGraspError(f"scene group {group!r}: use lower-case letters and digits, starting with a letter")
+        raise CadGraspError(f"scene group {group!r}: {GROUP_RULE}")
     return f"generate-{density}" if group is None else f"generate-{group}-{density}"
 
 

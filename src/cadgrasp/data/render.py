@@ -27,7 +27,7 @@ from cadgrasp.rendering import CameraIntrinsics, SceneRenderer, ViewSamplerConfi
 from cadgrasp.rendering.camera import RANDOMIZED_VIEWS
 from cadgrasp.rendering.fixtures import FixtureSet, sample_fixtures
 from cadgrasp.rendering.noise import add_stereo_noise
-from cadgrasp.rendering.pointcloud import backproject, to_table
+from cadgrasp.rendering.pointcloud import backproject, to_table, workspace_points
 from cadgrasp.seeds import derive_seed
 from cadgrasp.structures import DepthView
 
@@ -146,8 +146,8 @@ def _usable(view: DepthView) -> bool:
 
 def _object_points(view: DepthView) -> np.ndarray:
     """Table-frame points (n, 3) [m] of the view's object pixels."""
-    pc, idx = backproject(view)
-    return to_table(pc, view.T_table_camera)[view.segmentation.reshape(-1)[idx] > 0]
+    points, _, labels = workspace_points(view, 0.0)
+    return points[labels > 0]
 
 
 def scene_files(folder: Path) -> list[Path]:

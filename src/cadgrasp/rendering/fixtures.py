@@ -10,7 +10,8 @@ The renderer holds a fixed pool of fixture geoms (boxes and cylinders) and moves
 scene's render model is built once for all its views.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -68,11 +69,11 @@ class FixtureConfig:
         check_fields(self, "[0, 1]", "wall", "bin", "boxes", "robot_base", "table_edge")
 
 
-@dataclass(frozen=True)
-class _Footprint:
-    lo: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    """(2,) xy corner [m] of the objects' bounding box, grown by each object's bounding radius."""
-    hi: np.ndarray = field(default_factory=lambda: np.zeros(2))
+class _Footprint(NamedTuple):
+    """The xy corners lo, hi (2,) [m] of the objects' bounding box, grown by each object's bounding radius."""
+
+    lo: np.ndarray
+    hi: np.ndarray
 
 
 def _footprint(scene: Scene) -> _Footprint:
@@ -153,7 +154,7 @@ def sample_fixtures(
     if rng.uniform() < cfg.robot_base and len(out) < POOL[BOX]:
         r, hh = float(rng.uniform(0.06, 0.1)), float(rng.uniform(0.08, 0.2))
         yaw = side()
-        p, d = _beside(fp, yaw, gap() + r)
+        p, _ = _beside(fp, yaw, gap() + r)
         out.append(Fixture(CYLINDER, (r, hh), (float(p[0]), float(p[1]), hh)))
         link = (float(rng.uniform(0.04, 0.06)), float(rng.uniform(0.04, 0.06)), float(rng.uniform(0.08, 0.15)))
         out.append(Fixture(BOX, link, (float(p[0]), float(p[1]), 2 * hh + link[2]), yaw))

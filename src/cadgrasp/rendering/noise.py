@@ -25,16 +25,20 @@ class DepthNoiseConfig:
     quantum_m: float = 0.001
 
 
+def _four_neighbours(z: np.ndarray) -> list[np.ndarray]:
+    """The depth (H, W) of each pixel's upper, lower, left and right neighbour (the image edge repeated)."""
+    H, W = z.shape
+    pad = np.pad(z, 1, mode="edge")
+    return [pad[dy : dy + H, dx : dx + W] for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2))]
+
+
 def add_depth_noise(view: DepthView, seed: int, config: DepthNoiseConfig | None = None) -> DepthView:
     cfg = config or DepthNoiseConfig()
     rng = np.random.default_rng(seed)
     z = view.depth.astype(np.float64)
     valid = z > 0
     noisy = z + rng.normal(size=z.shape) * (cfg.sigma0_m + cfg.sigma2_per_m * z**2)
-    pad = np.pad(z, 1, mode="edge")
-    jump = np.zeros_like(z, dtype=bool)
-    for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
-        jump |= np.abs(pad[dy : dy + z.shape[0], dx : dx + z.shape[1]] - z) > cfg.edge_jump_m
+    jump = np.any([np.abs(n - z) > cfg.edge_jump_m for n in _four_neighbours(z)], axis=0)
     drop = np.where(jump, rng.uniform(size=z.shape) < cfg.edge_dropout, rng.uniform(size=z.shape) < cfg.random_dropout)
     noisy = np.round(noisy / cfg.quantum_m) * cfg.quantum_m
     noisy[~valid | drop] = 0.0
@@ -109,7 +113,6 @@ def add_stereo_noise(view: DepthView, seed: int, config: StereoNoiseConfig | Non
     cfg = config or StereoNoiseConfig()
     rng = np.random.default_rng(seed)
     z = view.depth.astype(np.float64)
-    H, W = z.shape
     fb = float(view.K[0, 0]) * cfg.baseline_m  # [px m]
     valid = z > 0
     disparity = np.where(valid, fb / np.where(valid, z, 1.0), 0.0)
@@ -123,8 +126,7 @@ def add_stereo_noise(view: DepthView, seed: int, config: StereoNoiseConfig | Non
             drop |= thin & (rng.uniform(size=z.shape) < cfg.thin_dropout)
             if rng.uniform() < cfg.dark_object:
                 drop |= part & (_smooth_field(z.shape, rng, 24) < cfg.dark_fraction)
-    pad = np.pad(z, 1, mode="edge")
-    neighbours = [pad[dy : dy + H, dx : dx + W] for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2))]
+    neighbours = _four_neighbours(z)
     far = np.max(neighbours, axis=0)
     near = np.min(np.where(np.stack(neighbours) > 0, neighbours, np.inf), axis=0)
     # a discontinuity, not a steep surface: the jump exceeds edge_jump_m and 4 pixel footprints (z / f each)

@@ -102,6 +102,12 @@ class SceneRenderer:
         self.intr = intrinsics or CameraIntrinsics()
         self.fixtures = fixtures
         self.model = build_render_model(scene, self.intr, fixtures)
+        self._pool = (
+            {kind: [self.model.geom(f"fixture/{kind}{k}").id for k in range(n)] for kind, n in POOL.items()}
+            if fixtures
+            else {}
+        )
+        """The fixture geoms of each kind (with ``fixtures``)."""
         self.data = mujoco.MjData(self.model)
         mujoco.mj_forward(self.model, self.data)
         self._geom_label = np.zeros(self.model.ngeom, dtype=np.int16)
@@ -146,13 +152,12 @@ class SceneRenderer:
         """Move the pool's geoms onto ``fixtures`` (the rest out of sight) and the table slab's edge."""
         m = self.model
         used = {BOX: 0, CYLINDER: 0}
-        for kind, n in POOL.items():
-            for k in range(n):
-                m.geom_pos[m.geom(f"fixture/{kind}{k}").id] = [0.0, 0.0, _PARKED_Z_M]
+        for ids in self._pool.values():
+            m.geom_pos[ids] = [0.0, 0.0, _PARKED_Z_M]
         for f in fixtures.fixtures:
             if used[f.kind] >= POOL[f.kind]:
                 raise CadGraspError(f"a view asks for more than {POOL[f.kind]} fixture {f.kind}es")
-            g = m.geom(f"fixture/{f.kind}{used[f.kind]}").id
+            g = self._pool[f.kind][used[f.kind]]
             used[f.kind] += 1
             size = np.array(list(f.size) + [0.0] * (3 - len(f.size)))
             m.geom_size[g] = size
