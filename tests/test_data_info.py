@@ -239,3 +239,22 @@ def test_a_scene_group_of_another_object_set_shares_the_folder_with_its_own_job(
     assert r["densities"]["loose"] == 3 and "generate-household-loose" in r["generate_jobs"]
     with pytest.raises(CadGraspError, match="group.*lower-case letters"):
         generate_scenes(root, "loose", "household", 1, group="House Hold")
+
+
+def test_growth_bars_are_checked_at_the_issue_numbers():
+    """A train split's grasps against 15,000 and its dense and household shares against 25 %, at the bar exactly."""
+    from cadgrasp.data.info import GROWTH_BARS, growth_bars
+
+    assert GROWTH_BARS == {"train_grasps_min": 15000, "dense_share_min": 0.25, "household_share_min": 0.25}
+    at = {
+        "split": "train",
+        "grasps": 15000,
+        "grasps_by_density": {"dense": 3750, "random": 11250},
+        "grasps_by_object_set": {"household": 3750, "random_urdfs": 11250},
+    }
+    assert all(v["met"] for v in growth_bars(at).values())
+    short = {**at, "grasps": 14999, "grasps_by_density": {"dense": 3749}, "grasps_by_object_set": {"household": 100}}
+    bars = growth_bars(short)
+    assert [k for k, v in bars.items() if not v["met"]] == ["grasps", "dense_share", "household_share"]
+    assert growth_bars({**at, "split": "test"}) == {}
+    assert growth_bars({"split": "train", "grasps": 0})["dense_share"]["met"] is None
